@@ -1,0 +1,73 @@
+//! `Compact`: stream compaction, flags → indices of the kept elements, in order
+//! (exclusive flag scan, then glsl/compact.comp scatters).
+
+use std::sync::Arc;
+
+use super::{check_capacity, check_len, groups_1d, Scan, ScanKind, ScanScratch};
+use crate::error::Result;
+use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+
+const WG: u32 = 128;
+
+pub struct Compact {
+    scatter: ComputePipeline,
+    scan: Scan,
+}
+
+/// Scratch for compactions of up to `capacity` flags.
+pub struct CompactScratch {
+    offsets: Buffer,
+    scan: ScanScratch,
+}
+
+impl Compact {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Ok(Self { scatter: ComputePipeline::embedded(ctx, "compact", &[(0, WG)])?, scan: Scan::new(ctx)? })
+    }
+
+    pub fn scratch(&self, ctx: &Arc<Context>, capacity: usize) -> Result<CompactScratch> {
+        Ok(CompactScratch {
+            offsets: Buffer::with_len::<u32>(ctx, "compact offsets", capacity)?,
+            scan: self.scan.scratch(ctx, capacity)?,
+        })
+    }
+
+    /// Records: `kept_indices[0..count) = indices i < n with flags[i] != 0`, ascending;
+    /// `count[0]` = how many. `kept_indices` must hold `n` elements (the worst case).
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        flags: &'a Buffer,
+        n: u32,
+        kept_indices: &'a Buffer,
+        count: &'a Buffer,
+        scratch: &'a CompactScratch,
+    ) -> Result<()> {
+        check_capacity("compact kept_indices", kept_indices, n)?;
+        self.scan.record(rec, flags, &scratch.offsets, n, ScanKind::ExclusiveFlags, Some(count), &scratch.scan)?;
+        if n == 0 {
+            return Ok(());
+        }
+        let groups = groups_1d(self.scatter.context().info(), n.div_ceil(WG) as u64)?;
+        rec.dispatch(&self.scatter, &[flags, &scratch.offsets, kept_indices], bytemuck::bytes_of(&n), groups)
+    }
+
+    /// Uploads `flags`, compacts on the GPU and returns the kept indices. For tests and tools.
+    pub fn run(&self, ctx: &Arc<Context>, flags: &[u32]) -> Result<Vec<u32>> {
+        let n = check_len("compact", flags.len())?;
+        let flag_buf = Buffer::from_slice(ctx, "compact flags", flags)?;
+        let kept = Buffer::with_len::<u32>(ctx, "compact kept_indices", flags.len())?;
+        let count = Buffer::with_len::<u32>(ctx, "compact count", 1)?;
+        let scratch = self.scratch(ctx, flags.len())?;
+        let mut rec = Recorder::new(ctx)?;
+        rec.fill(&kept, 0xDEAD_BEEF, None)?;
+        rec.fill(&count, 0xDEAD_BEEF, None)?;
+        self.record(&mut rec, &flag_buf, n, &kept, &count, &scratch)?;
+        rec.submit_and_wait()?;
+        let count = count.download::<u32>(1)?[0] as usize;
+        if count > flags.len() {
+            return Err(crate::Error::InvalidArgument(format!("compaction counted {count} of {} flags", flags.len())));
+        }
+        kept.download(count)
+    }
+}

@@ -1,0 +1,34 @@
+//! `Fill`: writes one u32 value over a range (glsl/fill_u32.comp). The smallest complete pass:
+//! a template for new ones (pipeline from embedded SPIR-V, push constants, dispatch size).
+
+use std::sync::Arc;
+
+use super::{check_capacity, groups_1d};
+use crate::error::Result;
+use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+
+const WG: u32 = 64;
+
+pub struct Fill {
+    pipeline: ComputePipeline,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    value: u32,
+}
+
+impl Fill {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "fill_u32", &[(0, WG)])? })
+    }
+
+    /// Records `dst[0..n) = value`.
+    pub fn record<'a>(&'a self, rec: &mut Recorder<'a>, dst: &'a Buffer, n: u32, value: u32) -> Result<()> {
+        check_capacity("fill", dst, n)?;
+        let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(WG) as u64)?;
+        rec.dispatch(&self.pipeline, &[dst], bytemuck::bytes_of(&Push { n, value }), groups)
+    }
+}

@@ -1,0 +1,55 @@
+//! One typed wrapper per GLSL pass (or small family of passes): buffers in, buffers out,
+//! dispatch sizes worked out from the device. Each wrapper records into a caller's
+//! [`Recorder`](crate::vk::Recorder), so passes compose into one submission, and offers a
+//! synchronous convenience call for tests and tools.
+
+mod compact;
+mod fill;
+mod radix_sort;
+mod scan;
+
+pub use compact::{Compact, CompactScratch};
+pub use fill::Fill;
+pub use radix_sort::{RadixSort, SortScratch};
+pub use scan::{Scan, ScanKind, ScanScratch};
+
+use crate::error::{Error, Result};
+use crate::vk::DeviceInfo;
+
+/// Workgroup grid for `groups` workgroups of 1D work: rows of at most the device's
+/// x-limit; shaders read the flat id with `flat_workgroup_id()` (glsl/common.glsl).
+pub fn groups_1d(info: &DeviceInfo, groups: u64) -> Result<[u32; 3]> {
+    let max_x = info.max_workgroup_count[0].max(1) as u64;
+    if groups <= max_x {
+        return Ok([groups as u32, 1, 1]);
+    }
+    let rows = groups.div_ceil(max_x);
+    if rows > info.max_workgroup_count[1] as u64 {
+        return Err(Error::InvalidArgument(format!("{groups} workgroups exceed the device's dispatch limits")));
+    }
+    // Every row full except possibly extra groups past `groups`: shaders bound-check by n.
+    Ok([max_x as u32, rows as u32, 1])
+}
+
+/// Number of subgroups a workgroup of `wg` invocations can have at most on this device.
+pub(crate) fn max_subgroups(info: &DeviceInfo, wg: u32) -> u32 {
+    let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
+    wg.div_ceil(smallest.max(1))
+}
+
+/// Checks that a host-side element count fits the u32 indexing of the passes.
+pub(crate) fn check_len(what: &str, n: usize) -> Result<u32> {
+    u32::try_from(n).map_err(|_| Error::InvalidArgument(format!("{what}: {n} elements exceed u32 indexing")))
+}
+
+/// Checks that `buffer` holds at least `n` u32.
+pub(crate) fn check_capacity(what: &str, buffer: &crate::vk::Buffer, n: u32) -> Result<()> {
+    if (buffer.size() / 4) < n as u64 {
+        return Err(Error::InvalidArgument(format!(
+            "{what}: buffer {:?} holds {} u32, {n} needed",
+            buffer.name(),
+            buffer.size() / 4
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,220 @@
+//! `RadixSort`: stable LSD radix sort of u32 keys with optional u32 values over a caller-chosen
+//! bit range, 8 bits per pass (glsl/radix_upsweep.comp, glsl/radix_scatter.comp and the
+//! scan between them). Sorting only the bits that vary is what makes tile sorts cheap: 12 tile
+//! bits take 2 passes instead of 4.
+//!
+//! Keys wider than 32 bits: sort stably by the low key, then stably by the high key, carrying
+//! the payload (LSD order). The renderer does exactly this with depth, then tile id, using
+//! [`Gather`](super::Gather) to bring the second key into the first sort's order.
+
+use std::sync::Arc;
+
+use super::{check_capacity, check_len, groups_1d, max_subgroups, Scan, ScanKind, ScanScratch};
+use crate::error::{Error, Result};
+use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+
+/// Bits sorted per pass (256 buckets).
+pub const DIGIT_BITS: u32 = 8;
+
+pub struct RadixSort {
+    upsweep: ComputePipeline,
+    scatter: ComputePipeline,
+    scan: Scan,
+    wg: u32,
+    items: u32,
+    dummy: Buffer,
+}
+
+/// Ping-pong and histogram buffers for sorts of up to `capacity` pairs.
+pub struct SortScratch {
+    capacity: u32,
+    keys_tmp: Buffer,
+    values_tmp: Buffer,
+    block_hist: Buffer,
+    block_offsets: Buffer,
+    scan: ScanScratch,
+}
+
+impl SortScratch {
+    pub fn capacity(&self) -> u32 {
+        self.capacity
+    }
+    /// Bytes of GPU memory this scratch holds.
+    pub fn bytes(&self) -> u64 {
+        self.keys_tmp.size() + self.values_tmp.size() + self.block_hist.size() + self.block_offsets.size()
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct UpsweepPush {
+    n: u32,
+    shift: u32,
+    bits: u32,
+    num_blocks: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ScatterPush {
+    n: u32,
+    shift: u32,
+    bits: u32,
+    num_blocks: u32,
+    has_values: u32,
+}
+
+impl RadixSort {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Self::with_items(ctx, 16)
+    }
+
+    /// `items`: keys per invocation per tile (tuning knob; 16 is the default).
+    pub fn with_items(ctx: &Arc<Context>, items: u32) -> Result<Self> {
+        let info = ctx.info();
+        if !info.has_subgroup_ops(&["basic", "ballot"]) {
+            return Err(Error::NoDevice(format!("{} lacks subgroup ballot, which the sort needs", info.name)));
+        }
+        if items == 0 || items > 64 {
+            return Err(Error::InvalidArgument(format!("radix sort items per invocation {items} not in 1..=64")));
+        }
+        let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
+        // At most 16 subgroups: the scatter keeps a 256-bin histogram per subgroup (16 KiB).
+        let wg = (16 * smallest.max(1)).min(256).min(info.max_workgroup_invocations);
+        let max_sg = max_subgroups(info, wg);
+        if max_sg * 256 * 4 > info.max_shared_memory {
+            return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
+        }
+        let spec = [(0, wg), (1, items), (2, max_sg)];
+        Ok(Self {
+            upsweep: ComputePipeline::embedded(ctx, "radix_upsweep", &spec[..2])?,
+            scatter: ComputePipeline::embedded(ctx, "radix_scatter", &spec)?,
+            scan: Scan::new(ctx)?,
+            wg,
+            items,
+            dummy: Buffer::new(ctx, "sort dummy", 16, Memory::Device)?,
+        })
+    }
+
+    /// Keys handled by one workgroup in each pass.
+    pub fn tile(&self) -> u32 {
+        self.wg * self.items
+    }
+
+    pub fn scratch(&self, ctx: &Arc<Context>, capacity: usize) -> Result<SortScratch> {
+        let capacity = check_len("sort", capacity)?;
+        let blocks = capacity.div_ceil(self.tile()).max(1) as usize;
+        let hist_len = blocks * (1 << DIGIT_BITS);
+        Ok(SortScratch {
+            capacity,
+            keys_tmp: Buffer::with_len::<u32>(ctx, "sort keys ping-pong", capacity as usize)?,
+            values_tmp: Buffer::with_len::<u32>(ctx, "sort values ping-pong", capacity as usize)?,
+            block_hist: Buffer::with_len::<u32>(ctx, "sort block_hist", hist_len)?,
+            block_offsets: Buffer::with_len::<u32>(ctx, "sort block_offsets", hist_len)?,
+            scan: self.scan.scratch(ctx, hist_len)?,
+        })
+    }
+
+    /// Records a stable sort of `keys[0..n)` (and `values[0..n)` alongside) by the key bits
+    /// `bit_offset .. bit_offset + bit_count`; other bits are carried but ignored. The result
+    /// is in `keys`/`values`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        keys: &'a Buffer,
+        values: Option<&'a Buffer>,
+        n: u32,
+        bit_offset: u32,
+        bit_count: u32,
+        scratch: &'a SortScratch,
+    ) -> Result<()> {
+        if bit_offset.checked_add(bit_count).is_none_or(|end| end > 32) {
+            return Err(Error::InvalidArgument(format!(
+                "sort bit range {bit_offset}..{} is outside a 32-bit key",
+                bit_offset as u64 + bit_count as u64
+            )));
+        }
+        if n > scratch.capacity {
+            return Err(Error::InvalidArgument(format!(
+                "sort of {n} pairs with scratch for {}",
+                scratch.capacity
+            )));
+        }
+        check_capacity("sort keys", keys, n)?;
+        if let Some(v) = values {
+            check_capacity("sort values", v, n)?;
+        }
+        if n <= 1 || bit_count == 0 {
+            return Ok(());
+        }
+        let info = self.scatter.context().info();
+        let num_blocks = n.div_ceil(self.tile());
+        let groups = groups_1d(info, num_blocks as u64)?;
+        let passes = bit_count.div_ceil(DIGIT_BITS);
+        let vals = values.unwrap_or(&self.dummy);
+        let vals_tmp = if values.is_some() { &scratch.values_tmp } else { &self.dummy };
+        for p in 0..passes {
+            let shift = bit_offset + p * DIGIT_BITS;
+            let bits = DIGIT_BITS.min(bit_offset + bit_count - shift);
+            let (src_k, src_v, dst_k, dst_v) =
+                if p % 2 == 0 { (keys, vals, &scratch.keys_tmp, vals_tmp) } else { (&scratch.keys_tmp, vals_tmp, keys, vals) };
+            let up = UpsweepPush { n, shift, bits, num_blocks };
+            rec.dispatch(&self.upsweep, &[src_k, &scratch.block_hist], bytemuck::bytes_of(&up), groups)?;
+            let hist_len = num_blocks << bits;
+            self.scan.record(
+                rec,
+                &scratch.block_hist,
+                &scratch.block_offsets,
+                hist_len,
+                ScanKind::Exclusive,
+                None,
+                &scratch.scan,
+            )?;
+            let sc = ScatterPush { n, shift, bits, num_blocks, has_values: u32::from(values.is_some()) };
+            rec.dispatch(
+                &self.scatter,
+                &[src_k, src_v, &scratch.block_offsets, dst_k, dst_v],
+                bytemuck::bytes_of(&sc),
+                groups,
+            )?;
+        }
+        if passes % 2 == 1 {
+            rec.copy(&scratch.keys_tmp, keys, n as u64 * 4)?;
+            if let Some(v) = values {
+                rec.no_barrier_next();
+                rec.copy(&scratch.values_tmp, v, n as u64 * 4)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Uploads, sorts on the GPU, downloads. For tests and tools.
+    pub fn sort_pairs(
+        &self,
+        ctx: &Arc<Context>,
+        keys: &[u32],
+        values: Option<&[u32]>,
+        bit_offset: u32,
+        bit_count: u32,
+    ) -> Result<(Vec<u32>, Option<Vec<u32>>)> {
+        let n = check_len("sort", keys.len())?;
+        if let Some(v) = values {
+            if v.len() != keys.len() {
+                return Err(Error::InvalidArgument(format!("{} keys but {} values", keys.len(), v.len())));
+            }
+        }
+        let key_buf = Buffer::from_slice(ctx, "sort keys", keys)?;
+        let val_buf = values.map(|v| Buffer::from_slice(ctx, "sort values", v)).transpose()?;
+        let scratch = self.scratch(ctx, keys.len())?;
+        let mut rec = Recorder::new(ctx)?;
+        // Poison the ping-pong buffers so an element a pass forgot to write shows up.
+        rec.fill(&scratch.keys_tmp, 0xDEAD_BEEF, None)?;
+        rec.fill(&scratch.values_tmp, 0xDEAD_BEEF, None)?;
+        self.record(&mut rec, &key_buf, val_buf.as_ref(), n, bit_offset, bit_count, &scratch)?;
+        rec.submit_and_wait()?;
+        let k = key_buf.download(keys.len())?;
+        let v = val_buf.as_ref().map(|b| b.download(keys.len())).transpose()?;
+        Ok((k, v))
+    }
+}

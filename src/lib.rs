@@ -1,0 +1,15 @@
+//! vksplat: Gaussian splatting on raw Vulkan compute.
+//!
+//! Layers (each talks only to the one below): `kernels` (one typed wrapper per GLSL pass)
+//! over `vk` (the only place raw `ash` lives). See README.md for the picture.
+
+pub mod error;
+pub mod kernels;
+pub mod vk;
+
+pub use error::{Error, Result};
+
+/// SPIR-V of every `glsl/*.comp`, compiled by build.rs.
+pub mod shaders {
+    include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
+}

@@ -1,0 +1,491 @@
+//! `Recorder`: records dispatches, copies, fills and timestamps into one command buffer and
+//! submits it with a bounded fence wait. It borrows every buffer and pipeline it records
+//! (`'a`), so nothing it uses can be dropped while it lives; it is reusable: record once,
+//! `submit_and_wait` many times (benchmarks do this).
+//!
+//! Every command is separated from the previous one by a full compute/transfer memory
+//! barrier. Passes in this engine are almost always dependent, so the simple rule costs
+//! little and removes a whole class of synchronisation bugs; `no_barrier_next` opts out.
+
+use std::marker::PhantomData;
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::{Buffer, ComputePipeline, Context};
+use crate::error::{Error, Result, VkResultExt};
+
+const MAX_TIMESTAMPS: u32 = 512;
+const SETS_PER_POOL: u32 = 256;
+
+/// GPU timestamps of one submission, in nanoseconds since the first stamp.
+#[derive(Clone, Debug, Default)]
+pub struct Timings {
+    pub stamps: Vec<(String, f64)>,
+}
+
+impl Timings {
+    /// Nanoseconds from the stamp labelled `from` to the stamp labelled `to`.
+    pub fn between(&self, from: &str, to: &str) -> Option<f64> {
+        let a = self.stamps.iter().find(|(l, _)| l == from)?.1;
+        let b = self.stamps.iter().find(|(l, _)| l == to)?.1;
+        Some(b - a)
+    }
+    /// Nanoseconds from the first to the last stamp.
+    pub fn total_ns(&self) -> f64 {
+        match (self.stamps.first(), self.stamps.last()) {
+            (Some(a), Some(b)) => b.1 - a.1,
+            _ => 0.0,
+        }
+    }
+    /// (label of the stamp that ends the interval, ns) for each consecutive pair.
+    pub fn intervals(&self) -> Vec<(String, f64)> {
+        self.stamps.windows(2).map(|w| (w[1].0.clone(), w[1].1 - w[0].1)).collect()
+    }
+}
+
+pub struct Recorder<'a> {
+    ctx: Arc<Context>,
+    pool: vk::CommandPool,
+    cmd: vk::CommandBuffer,
+    fence: vk::Fence,
+    descriptor_pools: Vec<vk::DescriptorPool>,
+    sets_in_last_pool: u32,
+    query_pool: vk::QueryPool,
+    labels: Vec<String>,
+    recording: bool,
+    commands: u32,
+    skip_next_barrier: bool,
+    dispatches: u32,
+    _borrows: PhantomData<&'a ()>,
+}
+
+impl<'a> Recorder<'a> {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let device = &ctx.device;
+        let mut r = Recorder {
+            ctx: ctx.clone(),
+            pool: vk::CommandPool::null(),
+            cmd: vk::CommandBuffer::null(),
+            fence: vk::Fence::null(),
+            descriptor_pools: Vec::new(),
+            sets_in_last_pool: SETS_PER_POOL,
+            query_pool: vk::QueryPool::null(),
+            labels: Vec::new(),
+            recording: false,
+            commands: 0,
+            skip_next_barrier: false,
+            dispatches: 0,
+            _borrows: PhantomData,
+        };
+        // SAFETY (this block): plain object creation on a valid device; `r`'s Drop destroys
+        // whatever was created if a later step fails.
+        unsafe {
+            r.pool = device
+                .create_command_pool(
+                    &vk::CommandPoolCreateInfo::default()
+                        .queue_family_index(ctx.info().queue_family)
+                        .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
+                    None,
+                )
+                .vk_ctx("vkCreateCommandPool")?;
+            r.cmd = device
+                .allocate_command_buffers(
+                    &vk::CommandBufferAllocateInfo::default()
+                        .command_pool(r.pool)
+                        .level(vk::CommandBufferLevel::PRIMARY)
+                        .command_buffer_count(1),
+                )
+                .vk_ctx("vkAllocateCommandBuffers")?[0];
+            r.fence = device.create_fence(&vk::FenceCreateInfo::default(), None).vk_ctx("vkCreateFence")?;
+            if ctx.info().timestamp_valid_bits > 0 {
+                r.query_pool = device
+                    .create_query_pool(
+                        &vk::QueryPoolCreateInfo::default().query_type(vk::QueryType::TIMESTAMP).query_count(MAX_TIMESTAMPS),
+                        None,
+                    )
+                    .vk_ctx("vkCreateQueryPool")?;
+            }
+        }
+        r.begin()?;
+        Ok(r)
+    }
+
+    fn begin(&mut self) -> Result<()> {
+        // SAFETY: the command buffer is not pending (we always wait before re-recording).
+        unsafe {
+            self.ctx
+                .device
+                .begin_command_buffer(self.cmd, &vk::CommandBufferBeginInfo::default())
+                .vk_ctx("vkBeginCommandBuffer")?;
+            if self.query_pool != vk::QueryPool::null() {
+                self.ctx.device.cmd_reset_query_pool(self.cmd, self.query_pool, 0, MAX_TIMESTAMPS);
+            }
+        }
+        self.recording = true;
+        self.commands = 0;
+        self.labels.clear();
+        Ok(())
+    }
+
+    /// Throws away what was recorded and starts a new recording.
+    pub fn reset(&mut self) -> Result<()> {
+        if self.recording {
+            // SAFETY: ending an open recording so the buffer can be reset.
+            unsafe { self.ctx.device.end_command_buffer(self.cmd) }.vk_ctx("vkEndCommandBuffer")?;
+        }
+        // SAFETY: not pending (submissions are waited for), pool allows reset.
+        unsafe {
+            self.ctx
+                .device
+                .reset_command_buffer(self.cmd, vk::CommandBufferResetFlags::empty())
+                .vk_ctx("vkResetCommandBuffer")?;
+            for p in self.descriptor_pools.drain(..) {
+                self.ctx.device.destroy_descriptor_pool(p, None);
+            }
+        }
+        self.sets_in_last_pool = SETS_PER_POOL;
+        self.dispatches = 0;
+        self.begin()
+    }
+
+    fn ensure_recording(&self) -> Result<()> {
+        if self.recording {
+            Ok(())
+        } else {
+            Err(Error::InvalidArgument("recorder was already submitted; call reset() to record again".into()))
+        }
+    }
+
+    fn barrier_before_command(&mut self) {
+        if self.commands > 0 && !self.skip_next_barrier {
+            let barrier = vk::MemoryBarrier::default()
+                .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
+                .dst_access_mask(
+                    vk::AccessFlags::SHADER_READ
+                        | vk::AccessFlags::SHADER_WRITE
+                        | vk::AccessFlags::TRANSFER_READ
+                        | vk::AccessFlags::TRANSFER_WRITE
+                        | vk::AccessFlags::INDIRECT_COMMAND_READ,
+                );
+            let stages =
+                vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER | vk::PipelineStageFlags::DRAW_INDIRECT;
+            // SAFETY: recording; the barrier struct outlives the call.
+            unsafe {
+                self.ctx.device.cmd_pipeline_barrier(
+                    self.cmd,
+                    stages,
+                    stages,
+                    vk::DependencyFlags::empty(),
+                    &[barrier],
+                    &[],
+                    &[],
+                )
+            };
+        }
+        self.skip_next_barrier = false;
+        self.commands += 1;
+    }
+
+    /// The next command may run concurrently with the previous one (they touch disjoint data).
+    pub fn no_barrier_next(&mut self) {
+        self.skip_next_barrier = true;
+    }
+
+    fn allocate_set(&mut self, layout: vk::DescriptorSetLayout, n_bindings: u32) -> Result<vk::DescriptorSet> {
+        let device = &self.ctx.device;
+        if self.sets_in_last_pool >= SETS_PER_POOL {
+            let sizes = [
+                vk::DescriptorPoolSize::default()
+                    .ty(vk::DescriptorType::STORAGE_BUFFER)
+                    .descriptor_count(SETS_PER_POOL * 16),
+                vk::DescriptorPoolSize::default().ty(vk::DescriptorType::UNIFORM_BUFFER).descriptor_count(SETS_PER_POOL),
+            ];
+            // SAFETY: valid device and create info.
+            let pool = unsafe {
+                device.create_descriptor_pool(
+                    &vk::DescriptorPoolCreateInfo::default().max_sets(SETS_PER_POOL).pool_sizes(&sizes),
+                    None,
+                )
+            }
+            .vk_ctx("vkCreateDescriptorPool")?;
+            self.descriptor_pools.push(pool);
+            self.sets_in_last_pool = 0;
+        }
+        if n_bindings > 16 {
+            return Err(Error::InvalidArgument(format!("{n_bindings} bindings in one pass; at most 16 are supported")));
+        }
+        let pool = *self.descriptor_pools.last().expect("pool was just ensured");
+        let layouts = [layout];
+        // SAFETY: pool has room (max_sets and descriptor counts sized above).
+        let set = unsafe {
+            device.allocate_descriptor_sets(&vk::DescriptorSetAllocateInfo::default().descriptor_pool(pool).set_layouts(&layouts))
+        }
+        .vk_ctx("vkAllocateDescriptorSets")?[0];
+        self.sets_in_last_pool += 1;
+        Ok(set)
+    }
+
+    /// Records one dispatch of `pipeline` with `buffers` bound to bindings 0..n in order,
+    /// `push` as push constants (size must equal the shader's block) and `groups` workgroups.
+    pub fn dispatch(
+        &mut self,
+        pipeline: &'a ComputePipeline,
+        buffers: &[&'a Buffer],
+        push: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        self.ensure_recording()?;
+        let name = pipeline.name();
+        let bindings = pipeline.bindings();
+        if buffers.len() != bindings.len() {
+            return Err(Error::InvalidArgument(format!(
+                "pass {name} has {} bindings ({}), {} buffers were given",
+                bindings.len(),
+                bindings.iter().map(|b| b.name.as_str()).collect::<Vec<_>>().join(", "),
+                buffers.len()
+            )));
+        }
+        if push.len() as u32 != pipeline.push_constant_size() {
+            return Err(Error::InvalidArgument(format!(
+                "pass {name} takes {} bytes of push constants, {} were given",
+                pipeline.push_constant_size(),
+                push.len()
+            )));
+        }
+        let info = self.ctx.info();
+        for (i, g) in groups.iter().enumerate() {
+            if *g > info.max_workgroup_count[i] {
+                return Err(Error::InvalidArgument(format!(
+                    "pass {name}: {g} workgroups in dimension {i} exceed the device limit {}",
+                    info.max_workgroup_count[i]
+                )));
+            }
+        }
+        let max_range = info.max_storage_buffer_range as u64;
+        for (b, buf) in bindings.iter().zip(buffers) {
+            if buf.size() > max_range {
+                return Err(Error::InvalidArgument(format!(
+                    "pass {name}: buffer {:?} for binding {} ({}) is {} bytes, over the device's \
+                     storage-buffer range of {max_range} bytes; split the work",
+                    buf.name(),
+                    b.binding,
+                    b.name,
+                    buf.size()
+                )));
+            }
+        }
+        let set = self.allocate_set(pipeline.set_layout, bindings.len() as u32)?;
+        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+            .iter()
+            .map(|b| [vk::DescriptorBufferInfo::default().buffer(b.raw()).offset(0).range(vk::WHOLE_SIZE)])
+            .collect();
+        let writes: Vec<vk::WriteDescriptorSet> = bindings
+            .iter()
+            .zip(&infos)
+            .map(|(b, info)| {
+                vk::WriteDescriptorSet::default()
+                    .dst_set(set)
+                    .dst_binding(b.binding)
+                    .descriptor_type(b.descriptor_type)
+                    .buffer_info(info)
+            })
+            .collect();
+        self.barrier_before_command();
+        let device = &self.ctx.device;
+        // SAFETY: recording; the set, pipeline and buffers are alive for 'a (borrowed).
+        unsafe {
+            device.update_descriptor_sets(&writes, &[]);
+            device.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipeline.pipeline);
+            device.cmd_bind_descriptor_sets(self.cmd, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &[set], &[]);
+            if !push.is_empty() {
+                device.cmd_push_constants(self.cmd, pipeline.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
+            }
+            if groups.iter().all(|g| *g > 0) {
+                device.cmd_dispatch(self.cmd, groups[0], groups[1], groups[2]);
+            }
+        }
+        self.dispatches += 1;
+        Ok(())
+    }
+
+    /// Like `dispatch`, with the workgroup count read from `args` (3 u32) at `offset` bytes.
+    pub fn dispatch_indirect(
+        &mut self,
+        pipeline: &'a ComputePipeline,
+        buffers: &[&'a Buffer],
+        push: &[u8],
+        args: &'a Buffer,
+        offset: u64,
+    ) -> Result<()> {
+        if offset % 4 != 0 || offset + 12 > args.size() {
+            return Err(Error::InvalidArgument(format!(
+                "indirect args at offset {offset} do not fit buffer {:?} of {} bytes",
+                args.name(),
+                args.size()
+            )));
+        }
+        // Record as a dispatch of zero groups for validation and binding, then the indirect.
+        self.dispatch(pipeline, buffers, push, [0, 0, 0])?;
+        // SAFETY: recording; `args` lives for 'a and holds 3 u32 at `offset`.
+        unsafe { self.ctx.device.cmd_dispatch_indirect(self.cmd, args.raw(), offset) };
+        Ok(())
+    }
+
+    /// Copies `bytes` from the start of `src` to the start of `dst`.
+    pub fn copy(&mut self, src: &'a Buffer, dst: &'a Buffer, bytes: u64) -> Result<()> {
+        self.copy_region(src, 0, dst, 0, bytes)
+    }
+
+    pub fn copy_region(&mut self, src: &'a Buffer, src_offset: u64, dst: &'a Buffer, dst_offset: u64, bytes: u64) -> Result<()> {
+        self.ensure_recording()?;
+        if src_offset + bytes > src.size() || dst_offset + bytes > dst.size() {
+            return Err(Error::InvalidArgument(format!(
+                "copy of {bytes} bytes from {:?}+{src_offset} ({} bytes) to {:?}+{dst_offset} ({} bytes) is out of range",
+                src.name(),
+                src.size(),
+                dst.name(),
+                dst.size()
+            )));
+        }
+        if bytes == 0 {
+            return Ok(());
+        }
+        self.barrier_before_command();
+        let region = [vk::BufferCopy::default().src_offset(src_offset).dst_offset(dst_offset).size(bytes)];
+        // SAFETY: recording; ranges checked above; buffers borrowed for 'a.
+        unsafe { self.ctx.device.cmd_copy_buffer(self.cmd, src.raw(), dst.raw(), &region) };
+        Ok(())
+    }
+
+    /// Fills the first `bytes` (a multiple of 4; `None` = whole buffer) with the u32 `value`.
+    pub fn fill(&mut self, dst: &'a Buffer, value: u32, bytes: Option<u64>) -> Result<()> {
+        self.ensure_recording()?;
+        let bytes = bytes.unwrap_or(dst.size() & !3);
+        if bytes % 4 != 0 || bytes > dst.size() {
+            return Err(Error::InvalidArgument(format!(
+                "fill of {bytes} bytes on buffer {:?} of {} bytes",
+                dst.name(),
+                dst.size()
+            )));
+        }
+        if bytes == 0 {
+            return Ok(());
+        }
+        self.barrier_before_command();
+        // SAFETY: recording; range checked; buffer borrowed for 'a.
+        unsafe { self.ctx.device.cmd_fill_buffer(self.cmd, dst.raw(), 0, bytes, value) };
+        Ok(())
+    }
+
+    /// Writes a GPU timestamp after all previously recorded work has finished.
+    pub fn timestamp(&mut self, label: &str) -> Result<()> {
+        self.ensure_recording()?;
+        if self.query_pool == vk::QueryPool::null() {
+            return Ok(());
+        }
+        let index = self.labels.len() as u32;
+        if index >= MAX_TIMESTAMPS {
+            return Err(Error::InvalidArgument(format!("more than {MAX_TIMESTAMPS} timestamps in one recording")));
+        }
+        // A barrier makes "after previous work" explicit for the timestamp as well.
+        self.barrier_before_command();
+        self.commands -= 1; // a timestamp is not a command that later work depends on
+        // SAFETY: recording; query index < pool size; the pool was reset at begin.
+        unsafe {
+            self.ctx
+                .device
+                .cmd_write_timestamp(self.cmd, vk::PipelineStageFlags::BOTTOM_OF_PIPE, self.query_pool, index)
+        };
+        self.labels.push(label.to_string());
+        Ok(())
+    }
+
+    /// Number of dispatches recorded so far.
+    pub fn dispatch_count(&self) -> u32 {
+        self.dispatches
+    }
+
+    /// Ends recording (first time), submits, waits at most the context's fence timeout and
+    /// returns the timestamps. Validation messages raised while recording or executing make
+    /// this return `Err(Error::Validation)`.
+    pub fn submit_and_wait(&mut self) -> Result<Timings> {
+        let device = &self.ctx.device;
+        if self.recording {
+            // SAFETY: ending our own recording.
+            unsafe { device.end_command_buffer(self.cmd) }.vk_ctx("vkEndCommandBuffer")?;
+            self.recording = false;
+        }
+        let cmds = [self.cmd];
+        let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+        {
+            let queue = self.ctx.queue();
+            // SAFETY: the queue is externally synchronised by its mutex; the fence is unsignaled.
+            unsafe { device.queue_submit(*queue, &submit, self.fence) }.vk_ctx("vkQueueSubmit")?;
+        }
+        let timeout = self.ctx.fence_timeout;
+        // SAFETY: waiting on our own fence.
+        let waited = unsafe { device.wait_for_fences(&[self.fence], true, timeout.as_nanos().min(u64::MAX as u128) as u64) };
+        match waited {
+            Ok(()) => {}
+            Err(vk::Result::TIMEOUT) => {
+                // The work is still in flight: leak this recorder's objects rather than free
+                // memory the GPU may still use.
+                self.pool = vk::CommandPool::null();
+                self.fence = vk::Fence::null();
+                self.query_pool = vk::QueryPool::null();
+                self.descriptor_pools.clear();
+                return Err(Error::Timeout(timeout));
+            }
+            Err(r) => return Err(Error::vk("vkWaitForFences", r)),
+        }
+        // SAFETY: the fence is signaled and owned by us.
+        unsafe { device.reset_fences(&[self.fence]) }.vk_ctx("vkResetFences")?;
+        self.ctx.check_validation()?;
+        self.read_timestamps()
+    }
+
+    fn read_timestamps(&self) -> Result<Timings> {
+        if self.labels.is_empty() || self.query_pool == vk::QueryPool::null() {
+            return Ok(Timings::default());
+        }
+        let mut raw = vec![0u64; self.labels.len()];
+        // SAFETY: the submission finished; queries 0..len were written.
+        unsafe {
+            self.ctx.device.get_query_pool_results(
+                self.query_pool,
+                0,
+                &mut raw,
+                vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT,
+            )
+        }
+        .vk_ctx("vkGetQueryPoolResults")?;
+        let bits = self.ctx.info().timestamp_valid_bits;
+        let mask = if bits >= 64 { u64::MAX } else { (1u64 << bits) - 1 };
+        let period = self.ctx.info().timestamp_period_ns as f64;
+        let t0 = raw[0] & mask;
+        let stamps = self
+            .labels
+            .iter()
+            .zip(&raw)
+            .map(|(l, t)| (l.clone(), ((t & mask).wrapping_sub(t0) & mask) as f64 * period))
+            .collect();
+        Ok(Timings { stamps })
+    }
+}
+
+impl Drop for Recorder<'_> {
+    fn drop(&mut self) {
+        let device = &self.ctx.device;
+        // SAFETY: every submission was waited for (or its objects leaked on timeout), so none
+        // of these objects is in use. Null handles are ignored by Vulkan.
+        unsafe {
+            for p in self.descriptor_pools.drain(..) {
+                device.destroy_descriptor_pool(p, None);
+            }
+            device.destroy_query_pool(self.query_pool, None);
+            device.destroy_fence(self.fence, None);
+            device.destroy_command_pool(self.pool, None);
+        }
+    }
+}

@@ -1,0 +1,58 @@
+//! Shared test harness: one validation-enabled context per test binary, seeded randomness
+//! (fresh seed per run, printed so a failure can be replayed with VKSPLAT_TEST_SEED).
+#![allow(dead_code)]
+
+use std::sync::{Arc, OnceLock};
+
+use vksplat::vk::{Context, ContextOptions};
+
+/// The shared context. Validation is always on in tests (VKSPLAT_VALIDATION is forced).
+pub fn ctx() -> Arc<Context> {
+    static CTX: OnceLock<Arc<Context>> = OnceLock::new();
+    CTX.get_or_init(|| {
+        let mut opts = ContextOptions::from_env();
+        opts.validation = true;
+        let ctx = Context::with_options(&opts).expect("create Vulkan context (is mesa-vulkan-drivers installed?)");
+        eprintln!("test device: {} subgroup {}", ctx.info().name, ctx.info().subgroup_size);
+        ctx
+    })
+    .clone()
+}
+
+/// Fails the test if validation reported anything on this thread.
+pub fn assert_validation_clean(ctx: &Context) {
+    let msgs = ctx.take_validation_messages();
+    assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
+}
+
+/// splitmix64: small, fast, good enough for test data.
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator for `test_name`: VKSPLAT_TEST_SEED if set, else a fresh seed (printed).
+    pub fn for_test(test_name: &str) -> Self {
+        let seed = std::env::var("VKSPLAT_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+            let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+            (t as u64) ^ (std::process::id() as u64).rotate_left(32)
+        });
+        eprintln!("{test_name}: VKSPLAT_TEST_SEED={seed}");
+        Rng(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    pub fn next_u32(&mut self) -> u32 {
+        (self.next_u64() >> 32) as u32
+    }
+    /// Uniform in 0..n (n > 0).
+    pub fn below(&mut self, n: u32) -> u32 {
+        ((self.next_u32() as u64 * n as u64) >> 32) as u32
+    }
+    pub fn vec_u32(&mut self, n: usize) -> Vec<u32> {
+        (0..n).map(|_| self.next_u32()).collect()
+    }
+}
