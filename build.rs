@@ -17,10 +17,8 @@ fn main() {
     let out_dir = PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
     println!("cargo:rerun-if-changed=glsl");
 
-    let mut sources: Vec<PathBuf> = fs::read_dir(&glsl_dir)
-        .expect("glsl/ directory")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .collect();
+    let mut sources: Vec<PathBuf> =
+        fs::read_dir(&glsl_dir).expect("glsl/ directory").filter_map(|e| e.ok().map(|e| e.path())).collect();
     sources.sort();
     for p in &sources {
         println!("cargo:rerun-if-changed={}", p.display());
@@ -43,10 +41,7 @@ fn main() {
         opts.set_include_callback(move |name, _ty, _from, _depth| {
             let path = inc_dir.join(name);
             fs::read_to_string(&path)
-                .map(|content| shaderc::ResolvedInclude {
-                    resolved_name: path.display().to_string(),
-                    content,
-                })
+                .map(|content| shaderc::ResolvedInclude { resolved_name: path.display().to_string(), content })
                 .map_err(|e| format!("cannot include {}: {e}", path.display()))
         });
         match compiler.compile_into_spirv(&text, shaderc::ShaderKind::Compute, &file_name, "main", Some(&opts)) {
@@ -59,21 +54,14 @@ fn main() {
                 let spv_path = out_dir.join(format!("{stem}.spv"));
                 fs::write(&spv_path, art.as_binary_u8()).expect("write spv");
                 let konst = stem.to_uppercase();
-                writeln!(
-                    generated,
-                    "pub const {konst}: &[u8] = include_bytes!(r\"{}\");",
-                    spv_path.display()
-                )
-                .expect("fmt");
+                writeln!(generated, "pub const {konst}: &[u8] = include_bytes!(r\"{}\");", spv_path.display())
+                    .expect("fmt");
                 names.push((stem, konst));
             }
             Err(e) => failures.push(format!("glsl/{file_name}:\n{e}")),
         }
     }
     if !failures.is_empty() {
-        for f in &failures {
-            eprintln!("{f}");
-        }
         panic!("GLSL compilation failed:\n{}", failures.join("\n"));
     }
     generated.push_str("pub const ALL: &[(&str, &[u8])] = &[\n");

@@ -60,7 +60,9 @@ impl GaussianScene {
         ];
         for (name, got, want) in lens {
             if got != want {
-                return Err(Error::InvalidArgument(format!("scene: {name} has {got} values, {want} expected for {n} Gaussians")));
+                return Err(Error::InvalidArgument(format!(
+                    "scene: {name} has {got} values, {want} expected for {n} Gaussians"
+                )));
             }
         }
         Ok(())

@@ -7,11 +7,12 @@ use super::{check_capacity, check_len, groups_1d, Scan, ScanKind, ScanScratch};
 use crate::error::Result;
 use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
 
-const WG: u32 = 128;
+const WANTED_WG: u32 = 128;
 
 pub struct Compact {
     scatter: ComputePipeline,
     scan: Scan,
+    wg: u32,
 }
 
 /// Scratch for compactions of up to `capacity` flags.
@@ -22,7 +23,8 @@ pub struct CompactScratch {
 
 impl Compact {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Ok(Self { scatter: ComputePipeline::embedded(ctx, "compact", &[(0, WG)])?, scan: Scan::new(ctx)? })
+        let wg = ctx.info().workgroup_size(WANTED_WG);
+        Ok(Self { scatter: ComputePipeline::embedded(ctx, "compact", &[(0, wg)])?, scan: Scan::new(ctx)?, wg })
     }
 
     pub fn scratch(&self, ctx: &Arc<Context>, capacity: usize) -> Result<CompactScratch> {
@@ -48,7 +50,7 @@ impl Compact {
         if n == 0 {
             return Ok(());
         }
-        let groups = groups_1d(self.scatter.context().info(), n.div_ceil(WG) as u64)?;
+        let groups = groups_1d(self.scatter.context().info(), n.div_ceil(self.wg) as u64)?;
         rec.dispatch(&self.scatter, &[flags, &scratch.offsets, kept_indices], bytemuck::bytes_of(&n), groups)
     }
 

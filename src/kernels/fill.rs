@@ -7,10 +7,11 @@ use super::{check_capacity, groups_1d};
 use crate::error::Result;
 use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
 
-const WG: u32 = 64;
+const WANTED_WG: u32 = 64;
 
 pub struct Fill {
     pipeline: ComputePipeline,
+    wg: u32,
 }
 
 #[repr(C)]
@@ -22,13 +23,14 @@ struct Push {
 
 impl Fill {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "fill_u32", &[(0, WG)])? })
+        let wg = ctx.info().workgroup_size(WANTED_WG);
+        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "fill_u32", &[(0, wg)])?, wg })
     }
 
     /// Records `dst[0..n) = value`.
     pub fn record<'a>(&'a self, rec: &mut Recorder<'a>, dst: &'a Buffer, n: u32, value: u32) -> Result<()> {
         check_capacity("fill", dst, n)?;
-        let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(WG) as u64)?;
+        let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
         rec.dispatch(&self.pipeline, &[dst], bytemuck::bytes_of(&Push { n, value }), groups)
     }
 }

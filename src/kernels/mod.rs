@@ -5,11 +5,13 @@
 
 mod compact;
 mod fill;
+mod gather;
 mod radix_sort;
 mod scan;
 
 pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
+pub use gather::Gather;
 pub use radix_sort::{RadixSort, SortScratch};
 pub use scan::{Scan, ScanKind, ScanScratch};
 

@@ -80,7 +80,7 @@ impl RadixSort {
         }
         let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
         // At most 16 subgroups: the scatter keeps a 256-bin histogram per subgroup (16 KiB).
-        let wg = (16 * smallest.max(1)).min(256).min(info.max_workgroup_invocations);
+        let wg = info.workgroup_size((16 * smallest.max(1)).min(256));
         let max_sg = max_subgroups(info, wg);
         if max_sg * 256 * 4 > info.max_shared_memory {
             return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
@@ -136,10 +136,7 @@ impl RadixSort {
             )));
         }
         if n > scratch.capacity {
-            return Err(Error::InvalidArgument(format!(
-                "sort of {n} pairs with scratch for {}",
-                scratch.capacity
-            )));
+            return Err(Error::InvalidArgument(format!("sort of {n} pairs with scratch for {}", scratch.capacity)));
         }
         check_capacity("sort keys", keys, n)?;
         if let Some(v) = values {
@@ -157,8 +154,11 @@ impl RadixSort {
         for p in 0..passes {
             let shift = bit_offset + p * DIGIT_BITS;
             let bits = DIGIT_BITS.min(bit_offset + bit_count - shift);
-            let (src_k, src_v, dst_k, dst_v) =
-                if p % 2 == 0 { (keys, vals, &scratch.keys_tmp, vals_tmp) } else { (&scratch.keys_tmp, vals_tmp, keys, vals) };
+            let (src_k, src_v, dst_k, dst_v) = if p % 2 == 0 {
+                (keys, vals, &scratch.keys_tmp, vals_tmp)
+            } else {
+                (&scratch.keys_tmp, vals_tmp, keys, vals)
+            };
             let up = UpsweepPush { n, shift, bits, num_blocks };
             rec.dispatch(&self.upsweep, &[src_k, &scratch.block_hist], bytemuck::bytes_of(&up), groups)?;
             let hist_len = num_blocks << bits;

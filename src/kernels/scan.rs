@@ -58,7 +58,7 @@ struct DownsweepPush {
 impl Scan {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let info = ctx.info();
-        let wg = 256.min(info.max_workgroup_invocations);
+        let wg = info.workgroup_size(256);
         let items = 8;
         let spec = [(0, wg), (1, items), (2, max_subgroups(info, wg))];
         Ok(Self {
@@ -132,8 +132,20 @@ impl Scan {
         let flags = u32::from(kind == ScanKind::ExclusiveFlags);
         let inclusive = u32::from(kind == ScanKind::Inclusive);
         // Level i's values: the caller's input at level 0, the block sums above.
-        let level_in = |i: usize| if i == 0 { input } else { &scratch.level_sums[i - 1] };
-        let level_out = |i: usize| if i == 0 { output } else { &scratch.level_sums[i - 1] };
+        let level_in = |i: usize| {
+            if i == 0 {
+                input
+            } else {
+                &scratch.level_sums[i - 1]
+            }
+        };
+        let level_out = |i: usize| {
+            if i == 0 {
+                output
+            } else {
+                &scratch.level_sums[i - 1]
+            }
+        };
 
         for i in 0..top {
             let push = ReducePush { n: sizes[i], transform_flags: if i == 0 { flags } else { 0 } };

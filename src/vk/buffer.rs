@@ -38,10 +38,8 @@ impl Buffer {
         let usage = vk::BufferUsageFlags::STORAGE_BUFFER
             | vk::BufferUsageFlags::TRANSFER_SRC
             | vk::BufferUsageFlags::TRANSFER_DST;
-        let info = vk::BufferCreateInfo::default()
-            .size(size.max(4))
-            .usage(usage)
-            .sharing_mode(vk::SharingMode::EXCLUSIVE);
+        let info =
+            vk::BufferCreateInfo::default().size(size.max(4)).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         let device = &ctx.device;
         // SAFETY: valid device and create info.
         let raw = unsafe { device.create_buffer(&info, None) }.vk_ctx("vkCreateBuffer")?;
@@ -132,8 +130,7 @@ impl Buffer {
         let size = self.size as usize;
         let name = &self.name;
         let a = self.allocation.as_mut().and_then(|a| a.mapped_slice_mut());
-        a.map(|s| &mut s[..size])
-            .ok_or_else(|| Error::InvalidArgument(format!("buffer {name:?} is not host-visible")))
+        a.map(|s| &mut s[..size]).ok_or_else(|| Error::InvalidArgument(format!("buffer {name:?} is not host-visible")))
     }
 
     /// Copies `data` to the start of the buffer (through a staging buffer, waits).

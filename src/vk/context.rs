@@ -36,9 +36,11 @@ impl Default for ContextOptions {
 
 impl ContextOptions {
     pub fn from_env() -> Self {
-        let mut o = Self::default();
-        o.validation = matches!(std::env::var("VKSPLAT_VALIDATION").as_deref(), Ok("1") | Ok("true"));
-        o.device = std::env::var("VKSPLAT_DEVICE").ok().filter(|s| !s.is_empty());
+        let mut o = Self {
+            validation: matches!(std::env::var("VKSPLAT_VALIDATION").as_deref(), Ok("1") | Ok("true")),
+            device: std::env::var("VKSPLAT_DEVICE").ok().filter(|s| !s.is_empty()),
+            ..Self::default()
+        };
         if let Some(secs) = std::env::var("VKSPLAT_FENCE_TIMEOUT_S").ok().and_then(|s| s.parse::<f64>().ok()) {
             if secs.is_finite() && secs > 0.0 {
                 o.fence_timeout = Duration::from_secs_f64(secs);
@@ -69,6 +71,9 @@ pub struct DeviceInfo {
     pub max_shared_memory: u32,
     pub max_storage_buffer_range: u32,
     pub max_workgroup_invocations: u32,
+    /// Most subgroups one workgroup may hold (VK 1.3); with a pinned subgroup size this caps
+    /// the workgroup at `subgroup_size * max_workgroup_subgroups`.
+    pub max_workgroup_subgroups: u32,
     pub max_workgroup_count: [u32; 3],
     pub max_push_constants: u32,
     pub float32_atomic_add: bool,
@@ -81,6 +86,22 @@ impl DeviceInfo {
     /// Whether the device supports every subgroup operation the kernels use.
     pub fn has_subgroup_ops(&self, needed: &[&str]) -> bool {
         needed.iter().all(|n| self.subgroup_ops.contains(n))
+    }
+
+    /// The largest workgroup size not above `wanted` that the device accepts for our
+    /// pipelines (invocation limit; subgroup-count limit when the subgroup size is pinned),
+    /// rounded down to a multiple of the subgroup size.
+    pub fn workgroup_size(&self, wanted: u32) -> u32 {
+        let mut wg = wanted.min(self.max_workgroup_invocations);
+        if self.subgroup_size_pinned {
+            wg = wg.min(self.subgroup_size.saturating_mul(self.max_workgroup_subgroups));
+        }
+        let s = self.subgroup_size.max(1);
+        if wg >= s {
+            wg - wg % s
+        } else {
+            wg.max(1)
+        }
     }
 }
 
@@ -98,11 +119,19 @@ impl std::fmt::Display for DeviceInfo {
         writeln!(f, "subgroup ops:            {}", self.subgroup_ops.join(" "))?;
         writeln!(f, "shared memory:           {} bytes", self.max_shared_memory)?;
         writeln!(f, "max storage buffer:      {} bytes", self.max_storage_buffer_range)?;
-        writeln!(f, "max workgroup size:      {}", self.max_workgroup_invocations)?;
+        writeln!(
+            f,
+            "max workgroup size:      {} ({} subgroups)",
+            self.max_workgroup_invocations, self.max_workgroup_subgroups
+        )?;
         writeln!(f, "max workgroup count:     {:?}", self.max_workgroup_count)?;
         writeln!(f, "max push constants:      {} bytes", self.max_push_constants)?;
         writeln!(f, "float32 atomic add:      {}", self.float32_atomic_add)?;
-        write!(f, "timestamps:              {} ns/tick, {} valid bits", self.timestamp_period_ns, self.timestamp_valid_bits)
+        write!(
+            f,
+            "timestamps:              {} ns/tick, {} valid bits",
+            self.timestamp_period_ns, self.timestamp_valid_bits
+        )
     }
 }
 
@@ -199,8 +228,8 @@ impl Context {
         }
         if opts.validation {
             // SAFETY: plain query.
-            let available_layers = unsafe { entry.enumerate_instance_layer_properties() }
-                .vk_ctx("vkEnumerateInstanceLayerProperties")?;
+            let available_layers =
+                unsafe { entry.enumerate_instance_layer_properties() }.vk_ctx("vkEnumerateInstanceLayerProperties")?;
             if !available_layers.iter().any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER)) {
                 return Err(Error::Loader(
                     "VKSPLAT_VALIDATION=1 but VK_LAYER_KHRONOS_validation is not installed \
@@ -298,9 +327,8 @@ impl Context {
                 Err(why) => skipped.push(why),
             }
         }
-        let names = || {
-            candidates.iter().map(|(_, i)| format!("[{}] {}", i.index, i.name)).collect::<Vec<_>>().join(", ")
-        };
+        let names =
+            || candidates.iter().map(|(_, i)| format!("[{}] {}", i.index, i.name)).collect::<Vec<_>>().join(", ");
         if let Some(sel) = selector {
             let found = if let Ok(idx) = sel.parse::<usize>() {
                 candidates.iter().position(|(_, i)| i.index == idx)
@@ -318,7 +346,8 @@ impl Context {
             };
         }
         // SAFETY: plain query.
-        let rank = |pd: vk::PhysicalDevice| type_rank(unsafe { instance.get_physical_device_properties(pd) }.device_type);
+        let rank =
+            |pd: vk::PhysicalDevice| type_rank(unsafe { instance.get_physical_device_properties(pd) }.device_type);
         candidates.sort_by_key(|(pd, i)| (rank(*pd), i.index));
         if candidates.is_empty() {
             return Err(Error::NoDevice(format!("no device meets vksplat's needs: {}", skipped.join("; "))));
@@ -398,6 +427,7 @@ impl Context {
                 max_shared_memory: props.limits.max_compute_shared_memory_size,
                 max_storage_buffer_range: props.limits.max_storage_buffer_range,
                 max_workgroup_invocations: props.limits.max_compute_work_group_invocations,
+                max_workgroup_subgroups: if is13 { size_control.max_compute_workgroup_subgroups } else { u32::MAX },
                 max_workgroup_count: props.limits.max_compute_work_group_count,
                 max_push_constants: props.limits.max_push_constants_size,
                 float32_atomic_add: has_atomic_float && chain.atomic_float.shader_buffer_float32_atomic_add == vk::TRUE,
@@ -414,7 +444,8 @@ impl Context {
         info: &DeviceInfo,
     ) -> Result<(ash::Device, DeviceInfo)> {
         let priorities = [1.0f32];
-        let queue_info = [vk::DeviceQueueCreateInfo::default().queue_family_index(info.queue_family).queue_priorities(&priorities)];
+        let queue_info =
+            [vk::DeviceQueueCreateInfo::default().queue_family_index(info.queue_family).queue_priorities(&priorities)];
         let mut ext_names: Vec<*const c_char> = Vec::new();
         let mut v13 = vk::PhysicalDeviceVulkan13Features::default();
         let mut atomic_float = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default();
@@ -425,7 +456,8 @@ impl Context {
             ext_names.push(ash::ext::shader_atomic_float::NAME.as_ptr());
             atomic_float = atomic_float.shader_buffer_float32_atomic_add(true);
         }
-        let mut create = vk::DeviceCreateInfo::default().queue_create_infos(&queue_info).enabled_extension_names(&ext_names);
+        let mut create =
+            vk::DeviceCreateInfo::default().queue_create_infos(&queue_info).enabled_extension_names(&ext_names);
         if info.subgroup_size_pinned {
             create = create.push_next(&mut v13);
         }

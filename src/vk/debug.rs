@@ -55,7 +55,9 @@ impl DebugMessenger {
     pub(crate) fn new(entry: &ash::Entry, instance: &ash::Instance) -> Result<Self> {
         let loader = ash::ext::debug_utils::Instance::new(entry, instance);
         let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
-            .message_severity(vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR)
+            .message_severity(
+                vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+            )
             .message_type(
                 vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
                     | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
@@ -63,8 +65,8 @@ impl DebugMessenger {
             )
             .pfn_user_callback(Some(callback));
         // SAFETY: instance was created with VK_EXT_debug_utils enabled.
-        let messenger = unsafe { loader.create_debug_utils_messenger(&info, None) }
-            .vk_ctx("vkCreateDebugUtilsMessengerEXT")?;
+        let messenger =
+            unsafe { loader.create_debug_utils_messenger(&info, None) }.vk_ctx("vkCreateDebugUtilsMessengerEXT")?;
         Ok(Self { loader, messenger })
     }
 }

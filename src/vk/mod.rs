@@ -11,5 +11,5 @@ mod recorder;
 
 pub use buffer::{Buffer, Memory};
 pub use context::{Context, ContextOptions, DeviceInfo};
-pub use pipeline::{reflect, BindingInfo, ComputePipeline, Reflection};
+pub use pipeline::{check_spirv_structure, reflect, BindingInfo, ComputePipeline, Reflection};
 pub use recorder::{Recorder, Timings};

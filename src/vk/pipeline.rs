@@ -39,7 +39,8 @@ pub struct Reflection {
 /// buffers is supported; anything else is a clear error.
 pub fn reflect(name: &str, spirv: &[u8]) -> Result<Reflection> {
     let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
-    let module = rspirv_reflect::Reflection::new_from_spirv(spirv).map_err(|e| shader_err(format!("reflection: {e}")))?;
+    let module =
+        rspirv_reflect::Reflection::new_from_spirv(spirv).map_err(|e| shader_err(format!("reflection: {e}")))?;
     let sets = module.get_descriptor_sets().map_err(|e| shader_err(format!("reflection: {e}")))?;
     let mut bindings = Vec::new();
     for (set, set_bindings) in &sets {
@@ -69,15 +70,97 @@ pub fn reflect(name: &str, spirv: &[u8]) -> Result<Reflection> {
     Ok(Reflection { bindings, push_constant_size, entry_point: "main".to_string() })
 }
 
+/// Structural check before any SPIR-V reaches the driver (drivers may crash on malformed
+/// modules; lavapipe does): it parses, has a GLCompute entry point whose function is defined,
+/// every function is closed and every block ends in a terminator, all ids are below the
+/// bound. Not a full validator: shaders are validated by glslang/spirv-opt at build time.
+pub fn check_spirv_structure(name: &str, spirv: &[u8]) -> Result<()> {
+    use rspirv::spirv::{ExecutionModel, Op};
+    let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
+    // Walk the instruction stream first: every instruction's word count must fit (the
+    // parser below trusts them).
+    if !spirv.len().is_multiple_of(4) || spirv.len() < 20 {
+        return Err(shader_err(format!("{} bytes is not a whole SPIR-V module", spirv.len())));
+    }
+    let words: Vec<u32> = spirv.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    if words[0] != 0x0723_0203 {
+        return Err(shader_err(format!("bad SPIR-V magic {:#010x}", words[0])));
+    }
+    let mut at = 5;
+    while at < words.len() {
+        let count = (words[at] >> 16) as usize;
+        if count == 0 || at + count > words.len() {
+            return Err(shader_err(format!(
+                "instruction at word {at} claims {count} words; module is truncated or corrupt"
+            )));
+        }
+        at += count;
+    }
+    let module = rspirv::dr::load_words(&words).map_err(|e| shader_err(format!("SPIR-V does not parse: {e}")))?;
+    let bound = module.header.as_ref().map(|h| h.bound).ok_or_else(|| shader_err("no SPIR-V header".into()))?;
+    let entry = module
+        .entry_points
+        .iter()
+        .find(|e| matches!(e.operands.first(), Some(rspirv::dr::Operand::ExecutionModel(ExecutionModel::GLCompute))))
+        .ok_or_else(|| shader_err("no GLCompute entry point".into()))?;
+    let entry_fn = match entry.operands.get(1) {
+        Some(rspirv::dr::Operand::IdRef(id)) => *id,
+        _ => return Err(shader_err("malformed OpEntryPoint".into())),
+    };
+    let mut found_entry = false;
+    for f in &module.functions {
+        let def = f.def.as_ref().ok_or_else(|| shader_err("function without OpFunction".into()))?;
+        if f.end.is_none() {
+            return Err(shader_err("function without OpFunctionEnd (truncated module?)".into()));
+        }
+        if f.blocks.is_empty() {
+            return Err(shader_err("function without a body".into()));
+        }
+        for b in &f.blocks {
+            let last = b.instructions.last().map(|i| i.class.opcode);
+            let terminated = matches!(
+                last,
+                Some(
+                    Op::Return
+                        | Op::ReturnValue
+                        | Op::Branch
+                        | Op::BranchConditional
+                        | Op::Switch
+                        | Op::Kill
+                        | Op::Unreachable
+                        | Op::TerminateInvocation
+                )
+            );
+            if !terminated {
+                return Err(shader_err("basic block without a terminator (truncated module?)".into()));
+            }
+            for inst in &b.instructions {
+                if inst.result_id.is_some_and(|id| id >= bound) {
+                    return Err(shader_err(format!(
+                        "id {} is not below the bound {bound}",
+                        inst.result_id.unwrap_or(0)
+                    )));
+                }
+            }
+        }
+        found_entry |= def.result_id == Some(entry_fn);
+    }
+    if !found_entry {
+        return Err(shader_err(format!("entry point function %{entry_fn} is not defined (truncated module?)")));
+    }
+    Ok(())
+}
+
 impl ComputePipeline {
     /// Builds a pipeline from SPIR-V bytes. `spec` sets specialisation constants by id
     /// (u32 values; by convention id 0 is the workgroup size `local_size_x_id = 0`).
     pub fn new(ctx: &Arc<Context>, name: &str, spirv: &[u8], spec: &[(u32, u32)]) -> Result<Self> {
         let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
-        if spirv.len() % 4 != 0 || spirv.len() < 20 {
+        if !spirv.len().is_multiple_of(4) || spirv.len() < 20 {
             return Err(shader_err(format!("SPIR-V of {} bytes is not a whole module", spirv.len())));
         }
         let words = ash::util::read_spv(&mut std::io::Cursor::new(spirv)).map_err(|e| shader_err(format!("{e}")))?;
+        check_spirv_structure(name, spirv)?;
         let refl = reflect(name, spirv)?;
         if refl.push_constant_size > ctx.info().max_push_constants {
             return Err(shader_err(format!(
@@ -101,7 +184,10 @@ impl ComputePipeline {
         let mut objects = PipelineObjects { device: Some(device.clone()), ..Default::default() };
         // SAFETY: valid device; bindings reference local data.
         objects.set_layout = unsafe {
-            device.create_descriptor_set_layout(&vk::DescriptorSetLayoutCreateInfo::default().bindings(&layout_bindings), None)
+            device.create_descriptor_set_layout(
+                &vk::DescriptorSetLayoutCreateInfo::default().bindings(&layout_bindings),
+                None,
+            )
         }
         .vk_ctx("vkCreateDescriptorSetLayout")?;
         let ranges = [vk::PushConstantRange::default()
@@ -114,10 +200,12 @@ impl ComputePipeline {
             layout_info = layout_info.push_constant_ranges(&ranges);
         }
         // SAFETY: valid device and layout info.
-        objects.layout = unsafe { device.create_pipeline_layout(&layout_info, None) }.vk_ctx("vkCreatePipelineLayout")?;
+        objects.layout =
+            unsafe { device.create_pipeline_layout(&layout_info, None) }.vk_ctx("vkCreatePipelineLayout")?;
         // SAFETY: words is valid SPIR-V produced by our build (or the caller's).
-        objects.module = unsafe { device.create_shader_module(&vk::ShaderModuleCreateInfo::default().code(&words), None) }
-            .map_err(|r| shader_err(format!("vkCreateShaderModule: {r}")))?;
+        objects.module =
+            unsafe { device.create_shader_module(&vk::ShaderModuleCreateInfo::default().code(&words), None) }
+                .map_err(|r| shader_err(format!("vkCreateShaderModule: {r}")))?;
 
         let entries: Vec<vk::SpecializationMapEntry> = spec
             .iter()

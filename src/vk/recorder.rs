@@ -101,7 +101,9 @@ impl<'a> Recorder<'a> {
             if ctx.info().timestamp_valid_bits > 0 {
                 r.query_pool = device
                     .create_query_pool(
-                        &vk::QueryPoolCreateInfo::default().query_type(vk::QueryType::TIMESTAMP).query_count(MAX_TIMESTAMPS),
+                        &vk::QueryPoolCreateInfo::default()
+                            .query_type(vk::QueryType::TIMESTAMP)
+                            .query_count(MAX_TIMESTAMPS),
                         None,
                     )
                     .vk_ctx("vkCreateQueryPool")?;
@@ -168,8 +170,9 @@ impl<'a> Recorder<'a> {
                         | vk::AccessFlags::TRANSFER_WRITE
                         | vk::AccessFlags::INDIRECT_COMMAND_READ,
                 );
-            let stages =
-                vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER | vk::PipelineStageFlags::DRAW_INDIRECT;
+            let stages = vk::PipelineStageFlags::COMPUTE_SHADER
+                | vk::PipelineStageFlags::TRANSFER
+                | vk::PipelineStageFlags::DRAW_INDIRECT;
             // SAFETY: recording; the barrier struct outlives the call.
             unsafe {
                 self.ctx.device.cmd_pipeline_barrier(
@@ -199,7 +202,9 @@ impl<'a> Recorder<'a> {
                 vk::DescriptorPoolSize::default()
                     .ty(vk::DescriptorType::STORAGE_BUFFER)
                     .descriptor_count(SETS_PER_POOL * 16),
-                vk::DescriptorPoolSize::default().ty(vk::DescriptorType::UNIFORM_BUFFER).descriptor_count(SETS_PER_POOL),
+                vk::DescriptorPoolSize::default()
+                    .ty(vk::DescriptorType::UNIFORM_BUFFER)
+                    .descriptor_count(SETS_PER_POOL),
             ];
             // SAFETY: valid device and create info.
             let pool = unsafe {
@@ -219,7 +224,9 @@ impl<'a> Recorder<'a> {
         let layouts = [layout];
         // SAFETY: pool has room (max_sets and descriptor counts sized above).
         let set = unsafe {
-            device.allocate_descriptor_sets(&vk::DescriptorSetAllocateInfo::default().descriptor_pool(pool).set_layouts(&layouts))
+            device.allocate_descriptor_sets(
+                &vk::DescriptorSetAllocateInfo::default().descriptor_pool(pool).set_layouts(&layouts),
+            )
         }
         .vk_ctx("vkAllocateDescriptorSets")?[0];
         self.sets_in_last_pool += 1;
@@ -318,7 +325,7 @@ impl<'a> Recorder<'a> {
         args: &'a Buffer,
         offset: u64,
     ) -> Result<()> {
-        if offset % 4 != 0 || offset + 12 > args.size() {
+        if !offset.is_multiple_of(4) || offset + 12 > args.size() {
             return Err(Error::InvalidArgument(format!(
                 "indirect args at offset {offset} do not fit buffer {:?} of {} bytes",
                 args.name(),
@@ -337,7 +344,14 @@ impl<'a> Recorder<'a> {
         self.copy_region(src, 0, dst, 0, bytes)
     }
 
-    pub fn copy_region(&mut self, src: &'a Buffer, src_offset: u64, dst: &'a Buffer, dst_offset: u64, bytes: u64) -> Result<()> {
+    pub fn copy_region(
+        &mut self,
+        src: &'a Buffer,
+        src_offset: u64,
+        dst: &'a Buffer,
+        dst_offset: u64,
+        bytes: u64,
+    ) -> Result<()> {
         self.ensure_recording()?;
         if src_offset + bytes > src.size() || dst_offset + bytes > dst.size() {
             return Err(Error::InvalidArgument(format!(
@@ -362,7 +376,7 @@ impl<'a> Recorder<'a> {
     pub fn fill(&mut self, dst: &'a Buffer, value: u32, bytes: Option<u64>) -> Result<()> {
         self.ensure_recording()?;
         let bytes = bytes.unwrap_or(dst.size() & !3);
-        if bytes % 4 != 0 || bytes > dst.size() {
+        if !bytes.is_multiple_of(4) || bytes > dst.size() {
             return Err(Error::InvalidArgument(format!(
                 "fill of {bytes} bytes on buffer {:?} of {} bytes",
                 dst.name(),
@@ -391,11 +405,14 @@ impl<'a> Recorder<'a> {
         // A barrier makes "after previous work" explicit for the timestamp as well.
         self.barrier_before_command();
         self.commands -= 1; // a timestamp is not a command that later work depends on
-        // SAFETY: recording; query index < pool size; the pool was reset at begin.
+                            // SAFETY: recording; query index < pool size; the pool was reset at begin.
         unsafe {
-            self.ctx
-                .device
-                .cmd_write_timestamp(self.cmd, vk::PipelineStageFlags::BOTTOM_OF_PIPE, self.query_pool, index)
+            self.ctx.device.cmd_write_timestamp(
+                self.cmd,
+                vk::PipelineStageFlags::BOTTOM_OF_PIPE,
+                self.query_pool,
+                index,
+            )
         };
         self.labels.push(label.to_string());
         Ok(())
@@ -425,7 +442,8 @@ impl<'a> Recorder<'a> {
         }
         let timeout = self.ctx.fence_timeout;
         // SAFETY: waiting on our own fence.
-        let waited = unsafe { device.wait_for_fences(&[self.fence], true, timeout.as_nanos().min(u64::MAX as u128) as u64) };
+        let waited =
+            unsafe { device.wait_for_fences(&[self.fence], true, timeout.as_nanos().min(u64::MAX as u128) as u64) };
         match waited {
             Ok(()) => {}
             Err(vk::Result::TIMEOUT) => {

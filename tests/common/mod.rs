@@ -32,7 +32,8 @@ impl Rng {
     /// A generator for `test_name`: VKSPLAT_TEST_SEED if set, else a fresh seed (printed).
     pub fn for_test(test_name: &str) -> Self {
         let seed = std::env::var("VKSPLAT_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
-            let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+            let t =
+                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
             (t as u64) ^ (std::process::id() as u64).rotate_left(32)
         });
         eprintln!("{test_name}: VKSPLAT_TEST_SEED={seed}");

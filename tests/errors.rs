@@ -1,0 +1,116 @@
+//! Bad shaders, bad arguments and validation errors come back as clear `Err`s.
+
+mod common;
+
+use vksplat::kernels::{RadixSort, Scan, ScanKind};
+use vksplat::vk::{Buffer, ComputePipeline, Recorder};
+use vksplat::Error;
+
+#[test]
+fn garbage_spirv_is_a_shader_error() {
+    let ctx = common::ctx();
+    let not_spirv = [0x07u8, 0x23, 0x02, 0x03, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20];
+    for bytes in [&not_spirv[..], &[0u8; 3][..], &[][..]] {
+        match ComputePipeline::new(&ctx, "broken", bytes, &[]) {
+            Err(Error::Shader { name, reason }) => {
+                assert_eq!(name, "broken");
+                assert!(!reason.is_empty());
+            }
+            Err(other) => panic!("expected a shader error, got {other}"),
+            Ok(_) => panic!("garbage SPIR-V built a pipeline"),
+        }
+    }
+    // Truncated real SPIR-V: cut a valid module in half.
+    let (_, spv) = vksplat::shaders::ALL.iter().find(|(n, _)| *n == "fill_u32").unwrap();
+    let half = &spv[..(spv.len() / 2) & !3];
+    assert!(matches!(ComputePipeline::new(&ctx, "half", half, &[(0, 64)]), Err(Error::Shader { .. })));
+    // Every prefix of a real module is refused before it reaches the driver.
+    for cut in (20..spv.len()).step_by(4) {
+        let r = vksplat::vk::check_spirv_structure("prefix", &spv[..cut]);
+        assert!(r.is_err(), "prefix of {cut} of {} bytes accepted", spv.len());
+    }
+    vksplat::vk::check_spirv_structure("whole", spv).unwrap();
+    assert!(matches!(ComputePipeline::embedded(&ctx, "no_such_pass", &[]), Err(Error::Shader { .. })));
+    let _ = ctx.take_validation_messages();
+}
+
+#[test]
+fn dispatch_checks_bindings_and_push_constants() {
+    let ctx = common::ctx();
+    let p = ComputePipeline::embedded(&ctx, "fill_u32", &[(0, 64)]).unwrap();
+    assert_eq!(p.bindings().len(), 1, "reflected from the SPIR-V");
+    assert_eq!(p.push_constant_size(), 8);
+    let a = Buffer::with_len::<u32>(&ctx, "a", 16).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    let err = rec.dispatch(&p, &[&a, &a], &[0u8; 8], [1, 1, 1]).unwrap_err();
+    assert!(err.to_string().contains("1 bindings"), "{err}");
+    let err = rec.dispatch(&p, &[&a], &[0u8; 4], [1, 1, 1]).unwrap_err();
+    assert!(err.to_string().contains("8 bytes of push constants"), "{err}");
+    let err = rec.dispatch(&p, &[&a], &[0u8; 8], [u32::MAX, 1, 1]).unwrap_err();
+    assert!(err.to_string().contains("workgroups"), "{err}");
+    rec.submit_and_wait().unwrap();
+    // A submitted recorder refuses more commands until reset.
+    assert!(rec.fill(&a, 0, None).is_err());
+    rec.reset().unwrap();
+    rec.fill(&a, 7, None).unwrap();
+    rec.submit_and_wait().unwrap();
+    assert_eq!(a.download::<u32>(16).unwrap(), vec![7; 16]);
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn bad_sizes_and_ranges_are_invalid_arguments() {
+    let ctx = common::ctx();
+    let sort = RadixSort::new(&ctx).unwrap();
+    let scan = Scan::new(&ctx).unwrap();
+    let keys = Buffer::with_len::<u32>(&ctx, "keys", 100).unwrap();
+    let small = Buffer::with_len::<u32>(&ctx, "small", 10).unwrap();
+    let scratch = sort.scratch(&ctx, 100).unwrap();
+    let scan_scratch = scan.scratch(&ctx, 100).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    let bad_range = sort.record(&mut rec, &keys, None, 100, 30, 10, &scratch).unwrap_err();
+    assert!(matches!(bad_range, Error::InvalidArgument(_)), "{bad_range}");
+    let over = sort.record(&mut rec, &keys, None, 101, 0, 32, &scratch).unwrap_err();
+    assert!(over.to_string().contains("scratch"), "{over}");
+    let short_values = sort.record(&mut rec, &keys, Some(&small), 100, 0, 32, &scratch).unwrap_err();
+    assert!(short_values.to_string().contains("\"small\""), "{short_values}");
+    let short_out = scan.record(&mut rec, &keys, &small, 100, ScanKind::Exclusive, None, &scan_scratch).unwrap_err();
+    assert!(short_out.to_string().contains("holds 10 u32"), "{short_out}");
+    let mismatch = sort.sort_pairs(&ctx, &[1, 2, 3], Some(&[1, 2]), 0, 32).unwrap_err();
+    assert!(mismatch.to_string().contains("3 keys but 2 values"), "{mismatch}");
+    let upload = small.upload(&[0u32; 11]).unwrap_err();
+    assert!(upload.to_string().contains("44 bytes"), "{upload}");
+    drop(rec);
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn validation_errors_are_caught() {
+    let ctx = common::ctx();
+    assert!(ctx.validation_enabled());
+    // Provoke a validation error through raw ash: a zero-sized buffer is invalid usage.
+    let info = ash::vk::BufferCreateInfo::default().size(0).usage(ash::vk::BufferUsageFlags::STORAGE_BUFFER);
+    // SAFETY: deliberately invalid create info; the layer reports it, the driver may still
+    // return a handle, which is destroyed right away.
+    unsafe {
+        if let Ok(b) = ctx.device().create_buffer(&info, None) {
+            ctx.device().destroy_buffer(b, None);
+        }
+    }
+    let msgs = ctx.take_validation_messages();
+    assert!(msgs.iter().any(|m| m.contains("VUID-VkBufferCreateInfo-size")), "no validation message: {msgs:?}");
+}
+
+#[test]
+fn device_info_is_sane() {
+    let ctx = common::ctx();
+    let info = ctx.info();
+    assert!(info.subgroup_size.is_power_of_two() && info.subgroup_size >= 1);
+    assert!(info.min_subgroup_size <= info.subgroup_size && info.subgroup_size <= info.max_subgroup_size);
+    assert!(info.has_subgroup_ops(&["basic", "arithmetic", "ballot"]), "{:?}", info.subgroup_ops);
+    assert!(info.max_storage_buffer_range >= 1 << 27 || info.device_type != "CPU");
+    let wg = info.workgroup_size(256);
+    assert!(wg >= info.subgroup_size && wg.is_multiple_of(info.subgroup_size));
+    let text = info.to_string();
+    assert!(text.contains(&info.name) && text.contains("subgroup size"));
+}
