@@ -111,6 +111,12 @@ fn device_info_is_sane() {
     assert!(info.max_storage_buffer_range >= 1 << 27 || info.device_type != "CPU");
     let wg = info.workgroup_size(256);
     assert!(wg >= info.subgroup_size && wg.is_multiple_of(info.subgroup_size));
+    // The suite runs at several lavapipe widths: make sure each run really got its size.
+    if let Some(width) = std::env::var("LP_NATIVE_VECTOR_WIDTH").ok().and_then(|w| w.parse::<u32>().ok()) {
+        if info.name.contains("llvmpipe") {
+            assert_eq!(info.subgroup_size, width / 32, "LP_NATIVE_VECTOR_WIDTH={width}");
+        }
+    }
     let text = info.to_string();
     assert!(text.contains(&info.name) && text.contains("subgroup size"));
 }

@@ -12,7 +12,7 @@ mod scan;
 pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
 pub use gather::Gather;
-pub use radix_sort::{RadixSort, SortScratch};
+pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
 
 use crate::error::{Error, Result};
@@ -40,7 +40,7 @@ pub(crate) fn max_subgroups(info: &DeviceInfo, wg: u32) -> u32 {
 }
 
 /// Checks that a host-side element count fits the u32 indexing of the passes.
-pub(crate) fn check_len(what: &str, n: usize) -> Result<u32> {
+pub fn check_len(what: &str, n: usize) -> Result<u32> {
     u32::try_from(n).map_err(|_| Error::InvalidArgument(format!("{what}: {n} elements exceed u32 indexing")))
 }
 
@@ -54,4 +54,10 @@ pub(crate) fn check_capacity(what: &str, buffer: &crate::vk::Buffer, n: u32) -> 
         )));
     }
     Ok(())
+}
+
+/// A tuning knob from the environment (`VKSPLAT_<NAME>`), else `default`. Lets a kernel
+/// engineer try shapes without rebuilding; benches print what was used.
+pub(crate) fn tuning(name: &str, default: u32) -> u32 {
+    std::env::var(format!("VKSPLAT_{name}")).ok().and_then(|s| s.parse().ok()).filter(|v| *v > 0).unwrap_or(default)
 }

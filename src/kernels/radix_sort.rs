@@ -66,7 +66,7 @@ struct ScatterPush {
 
 impl RadixSort {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Self::with_items(ctx, 16)
+        Self::with_items(ctx, super::tuning("SORT_ITEMS", 16))
     }
 
     /// `items`: keys per invocation per tile (tuning knob; 16 is the default).
@@ -80,7 +80,8 @@ impl RadixSort {
         }
         let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
         // At most 16 subgroups: the scatter keeps a 256-bin histogram per subgroup (16 KiB).
-        let wg = info.workgroup_size((16 * smallest.max(1)).min(256));
+        let subgroups = super::tuning("SORT_SUBGROUPS", 16).min(16);
+        let wg = info.workgroup_size((subgroups * smallest.max(1)).min(256));
         let max_sg = max_subgroups(info, wg);
         if max_sg * 256 * 4 > info.max_shared_memory {
             return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));

@@ -4,6 +4,7 @@
 use std::sync::Arc;
 
 use super::{check_capacity, check_len, groups_1d, max_subgroups};
+
 use crate::error::Result;
 use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
 
@@ -58,8 +59,8 @@ struct DownsweepPush {
 impl Scan {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let info = ctx.info();
-        let wg = info.workgroup_size(256);
-        let items = 8;
+        let wg = info.workgroup_size(super::tuning("SCAN_WG", 256));
+        let items = super::tuning("SCAN_ITEMS", 8);
         let spec = [(0, wg), (1, items), (2, max_subgroups(info, wg))];
         Ok(Self {
             reduce: ComputePipeline::embedded(ctx, "scan_reduce", &spec)?,

@@ -57,6 +57,7 @@ pub struct Recorder<'a> {
     commands: u32,
     skip_next_barrier: bool,
     dispatches: u32,
+    profile: bool,
     _borrows: PhantomData<&'a ()>,
 }
 
@@ -76,6 +77,7 @@ impl<'a> Recorder<'a> {
             commands: 0,
             skip_next_barrier: false,
             dispatches: 0,
+            profile: std::env::var_os("VKSPLAT_PROFILE_DISPATCHES").is_some(),
             _borrows: PhantomData,
         };
         // SAFETY (this block): plain object creation on a valid device; `r`'s Drop destroys
@@ -243,7 +245,8 @@ impl<'a> Recorder<'a> {
         groups: [u32; 3],
     ) -> Result<()> {
         self.ensure_recording()?;
-        let name = pipeline.name();
+        let name = pipeline.name().to_string();
+        let name = name.as_str();
         let bindings = pipeline.bindings();
         if buffers.len() != bindings.len() {
             return Err(Error::InvalidArgument(format!(
@@ -313,7 +316,16 @@ impl<'a> Recorder<'a> {
             }
         }
         self.dispatches += 1;
+        if self.profile {
+            self.timestamp(name)?;
+        }
         Ok(())
+    }
+
+    /// With profiling on, every dispatch is followed by a timestamp labelled with its pass
+    /// name, so `Timings::intervals` gives per-pass GPU times (also `VKSPLAT_PROFILE_DISPATCHES`).
+    pub fn set_profile(&mut self, on: bool) {
+        self.profile = on;
     }
 
     /// Like `dispatch`, with the workgroup count read from `args` (3 u32) at `offset` bytes.

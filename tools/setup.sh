@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs the system packages vksplat needs on Debian/Ubuntu (idempotent): lavapipe
+# (mesa-vulkan-drivers), the Khronos validation layer, the Vulkan loader, and the
+# shaderc/glslang/SPIRV-Tools static libraries build.rs links. Needs root or sudo.
+set -euo pipefail
+packages=(mesa-vulkan-drivers vulkan-validationlayers libvulkan1 libvulkan-dev vulkan-tools
+          libshaderc-dev glslang-dev spirv-tools pkg-config build-essential)
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  echo "installing: ${missing[*]}"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+command -v cargo >/dev/null || { echo "cargo not found: install Rust from rustup.rs" >&2; exit 1; }
+echo "system packages ready"
