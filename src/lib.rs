@@ -6,6 +6,7 @@
 pub mod camera;
 pub mod error;
 pub mod kernels;
+pub mod reference;
 pub mod scene;
 pub mod vk;
 

@@ -1,0 +1,18 @@
+//! Plain f64 CPU implementations that the GPU passes are tested against.
+//!
+//! Written for clarity, never for speed: one Gaussian and one pixel at a time, in f64, with
+//! every threshold named. The semantics are those of the reference implementations in the
+//! field (Inria's `diff-gaussian-rasterization` for 3DGS); each module states where it
+//! deliberately differs (e.g. culling of non-finite Gaussians) so the GPU can mirror it.
+//!
+//! - [`sh`]: real spherical harmonics to degree 3, colour from SH.
+//! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
+
+pub mod render3dgs;
+pub mod sh;
+
+pub use render3dgs::{
+    depth_order, project, project_with, rasterize, render, render_with, tile_grid, tile_lists,
+    tile_rect, CullReason, ProjectedGaussian, ReferenceImage, ReferenceOptions,
+};
+pub use sh::{color_from_sh, eval_sh, sh_basis};
