@@ -6,8 +6,8 @@ use vksplat::camera::Camera;
 use vksplat::reference::render3dgs::sigmoid;
 use vksplat::reference::sh::{num_coeffs, SH_C0, SH_C1, SH_C2, SH_C3};
 use vksplat::reference::{
-    depth_order, eval_sh, project, render, sh_basis, tile_grid, tile_lists, CullReason,
-    ProjectedGaussian, ReferenceImage,
+    depth_order, eval_sh, project, render, sh_basis, tile_grid, tile_lists, CullReason, ProjectedGaussian,
+    ReferenceImage,
 };
 use vksplat::scene::GaussianScene;
 
@@ -96,10 +96,7 @@ fn assert_close(what: &str, got: f64, want: f64, tol: f64) {
 
 fn assert_rgb(what: &str, got: [f64; 3], want: [f64; 3], tol: f64) {
     for c in 0..3 {
-        assert!(
-            close(got[c], want[c], tol),
-            "{what}[{c}]: got {got:?}, want {want:?}"
-        );
+        assert!(close(got[c], want[c], tol), "{what}[{c}]: got {got:?}, want {want:?}");
     }
 }
 
@@ -157,14 +154,7 @@ fn isotropic_gaussian_at_centre() {
     // Outside the tile rectangle only the background shows.
     let corner = img.index(0, 0);
     assert_eq!(img.rgb[corner], BG);
-    assert_eq!(
-        (
-            img.n_contrib[corner],
-            img.final_t[corner],
-            img.depth[corner]
-        ),
-        (0, 1.0, 0.0)
-    );
+    assert_eq!((img.n_contrib[corner], img.final_t[corner], img.depth[corner]), (0, 1.0, 0.0));
 }
 
 #[test]
@@ -218,10 +208,7 @@ fn sh_degree1_direction_signs() {
         sh
     };
     let red = |mean: [f32; 3], coeff: usize, degree: u32| {
-        let g = G {
-            sh: one_hot(coeff),
-            ..iso(mean, 0.1, 0.5, [0.5; 3])
-        };
+        let g = G { sh: one_hot(coeff), ..iso(mean, 0.1, 0.5, [0.5; 3]) };
         project(&scene(1, &[g]), &cam, degree).expect("valid")[0].color[0]
     };
     let k = f64::from(k);
@@ -229,41 +216,16 @@ fn sh_degree1_direction_signs() {
     // Straight ahead: dir = +z, coefficient 2 is +C1·z.
     assert_close("+z", red([0.0, 0.0, 5.0], 2, 1), 0.5 + SH_C1 * k, 1e-7);
     // dir = (1, 0, 5)/√26: coefficient 3 is −C1·x.
-    assert_close(
-        "+x",
-        red([1.0, 0.0, 5.0], 3, 1),
-        0.5 - SH_C1 * k * inv,
-        1e-7,
-    );
-    assert_close(
-        "−x",
-        red([-1.0, 0.0, 5.0], 3, 1),
-        0.5 + SH_C1 * k * inv,
-        1e-7,
-    );
+    assert_close("+x", red([1.0, 0.0, 5.0], 3, 1), 0.5 - SH_C1 * k * inv, 1e-7);
+    assert_close("−x", red([-1.0, 0.0, 5.0], 3, 1), 0.5 + SH_C1 * k * inv, 1e-7);
     // dir = (0, 1, 5)/√26: coefficient 1 is −C1·y.
-    assert_close(
-        "+y",
-        red([0.0, 1.0, 5.0], 1, 1),
-        0.5 - SH_C1 * k * inv,
-        1e-7,
-    );
+    assert_close("+y", red([0.0, 1.0, 5.0], 1, 1), 0.5 - SH_C1 * k * inv, 1e-7);
     // Coefficient 2 off-axis: +C1·z = C1·5/√26.
-    assert_close(
-        "z off-axis",
-        red([0.0, 1.0, 5.0], 2, 1),
-        0.5 + SH_C1 * k * 5.0 * inv,
-        1e-7,
-    );
+    assert_close("z off-axis", red([0.0, 1.0, 5.0], 2, 1), 0.5 + SH_C1 * k * 5.0 * inv, 1e-7);
     // Active degree 0 ignores the degree-1 coefficients.
     assert_eq!(red([1.0, 0.0, 5.0], 3, 0), 0.5);
     // An active degree above the scene's is lowered to it.
-    assert_close(
-        "degree 3 on a degree-1 scene",
-        red([1.0, 0.0, 5.0], 3, 3),
-        0.5 - SH_C1 * k * inv,
-        1e-7,
-    );
+    assert_close("degree 3 on a degree-1 scene", red([1.0, 0.0, 5.0], 3, 3), 0.5 - SH_C1 * k * inv, 1e-7);
 }
 
 #[test]
@@ -273,10 +235,7 @@ fn sh_direction_is_world_space_from_camera_centre() {
     cam.world_to_camera = Mat4::from_translation(Vec3::new(0.0, 0.0, 5.0));
     let mut sh = vec![0.0f32; 12];
     sh[2 * 3] = 1.0; // coefficient 2 (C1·z), red
-    let g = G {
-        sh,
-        ..iso([0.0, 0.0, 0.0], 0.1, 0.5, [0.5; 3])
-    };
+    let g = G { sh, ..iso([0.0, 0.0, 0.0], 0.1, 0.5, [0.5; 3]) };
     let p = project(&scene(1, &[g]), &cam, 1).expect("valid")[0];
     assert_eq!(p.depth, 5.0);
     assert_eq!(p.mean2d, [32.5, 32.5]);
@@ -286,23 +245,12 @@ fn sh_direction_is_world_space_from_camera_centre() {
 #[test]
 fn look_at_camera_matches_identity_camera() {
     // Looking at the origin from +x: the Gaussian lands on the principal point at depth 5.
-    let mut cam = Camera::look_at(
-        64,
-        64,
-        100.0,
-        100.0,
-        Vec3::new(5.0, 0.0, 0.0),
-        Vec3::ZERO,
-        Vec3::Y,
-    );
+    let mut cam = Camera::look_at(64, 64, 100.0, 100.0, Vec3::new(5.0, 0.0, 0.0), Vec3::ZERO, Vec3::Y);
     cam.cx = 32.5;
     cam.cy = 32.5;
     let g = iso([0.0, 0.0, 0.0], 0.1, 0.8, [0.9, 0.4, 0.2]);
     let p = project_one(&g, &cam);
-    let q = project_one(
-        &iso([0.0, 0.0, 5.0], 0.1, 0.8, [0.9, 0.4, 0.2]),
-        &centred_camera(),
-    );
+    let q = project_one(&iso([0.0, 0.0, 5.0], 0.1, 0.8, [0.9, 0.4, 0.2]), &centred_camera());
     assert_close("depth", p.depth, 5.0, 1e-6);
     for k in 0..2 {
         assert_close("mean2d", p.mean2d[k], 32.5, 1e-5);
@@ -347,11 +295,7 @@ fn sh_basis_is_orthonormal() {
     for (k, row) in gram.iter().enumerate() {
         for (l, &value) in row.iter().enumerate() {
             let want = if k == l { 1.0 } else { 0.0 };
-            assert!(
-                (value * w - want).abs() < 2e-3,
-                "<Y{k}, Y{l}> = {}",
-                value * w
-            );
+            assert!((value * w - want).abs() < 2e-3, "<Y{k}, Y{l}> = {}", value * w);
         }
     }
 }
@@ -397,11 +341,7 @@ fn invalid_gaussians_are_culled() {
         assert_eq!(p.cull, *want, "{what}");
         assert_eq!(p.visible, want.is_none(), "{what}");
         if !p.visible {
-            assert_eq!(
-                p,
-                ProjectedGaussian::culled(p.cull.unwrap_or(CullReason::NonFinite)),
-                "{what}"
-            );
+            assert_eq!(p, ProjectedGaussian::culled(p.cull.unwrap_or(CullReason::NonFinite)), "{what}");
         }
     }
 
@@ -410,17 +350,10 @@ fn invalid_gaussians_are_culled() {
     g.sh = [good.sh.clone(), vec![f32::NAN; 9]].concat();
     let s = scene(1, &[g]);
     assert!(project(&s, &cam, 0).expect("valid")[0].visible);
-    assert_eq!(
-        project(&s, &cam, 1).expect("valid")[0].cull,
-        Some(CullReason::NonFinite)
-    );
+    assert_eq!(project(&s, &cam, 1).expect("valid")[0].cull, Some(CullReason::NonFinite));
 
     // Culled Gaussians leave no trace: the image equals that of the good Gaussian alone.
-    let mut all: Vec<G> = cases
-        .iter()
-        .filter(|c| c.2.is_some())
-        .map(|c| c.1.clone())
-        .collect();
+    let mut all: Vec<G> = cases.iter().filter(|c| c.2.is_some()).map(|c| c.1.clone()).collect();
     all.insert(3, good.clone());
     let with = render(&scene(0, &all), &cam, BG, 0).expect("render");
     let alone = render(&scene(0, &[good]), &cam, BG, 0).expect("render");
@@ -466,22 +399,13 @@ fn large_offscreen_gaussian_colours_the_edge() {
 
     // A small Gaussian at the same place has a radius box that misses the image.
     let small = iso([-2.625, 0.0, 5.0], 0.05, 0.9, [0.2, 0.9, 0.4]);
-    assert_eq!(
-        project_one(&small, &cam).cull,
-        Some(CullReason::OutsideImage)
-    );
+    assert_eq!(project_one(&small, &cam).cull, Some(CullReason::OutsideImage));
 }
 
 #[test]
 fn early_stop_before_the_saturating_gaussian() {
     let cam = centred_camera();
-    let colours = [
-        [0.9, 0.1, 0.1],
-        [0.1, 0.9, 0.1],
-        [0.1, 0.1, 0.9],
-        [0.9, 0.9, 0.9],
-        [0.9, 0.1, 0.9],
-    ];
+    let colours = [[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9], [0.9, 0.9, 0.9], [0.9, 0.1, 0.9]];
     // A faint Gaussian in front (α < 1/255: skipped, but it is list entry 1), then five
     // opaque layers straight ahead at depths 2..6.
     let mut gaussians = vec![iso([0.0, 0.0, 1.5], 0.1, 0.002, [0.5; 3])];
@@ -526,14 +450,7 @@ fn early_stop_before_the_saturating_gaussian() {
 fn tile_rect_on_tile_borders() {
     // f = 128, z = 2: Inria x = 64·X + 32 exactly; y fixed at Inria 40.
     let cam = camera(64, 64, 128.0, 32.5, 32.5);
-    let at = |u_inria: f32| {
-        iso(
-            [(u_inria - 32.0) / 64.0, 8.0 / 64.0, 2.0],
-            1e-9,
-            0.5,
-            [0.5; 3],
-        )
-    };
+    let at = |u_inria: f32| iso([(u_inria - 32.0) / 64.0, 8.0 / 64.0, 2.0], 1e-9, 0.5, [0.5; 3]);
     // A point-like Gaussian: cov = 0.3·I, λ = 0.3 + sqrt(0.1), radius ceil(2.35) = 3.
     assert_eq!(project_one(&at(16.0), &cam).radius, 3);
     let cases = [
@@ -553,11 +470,7 @@ fn tile_rect_on_tile_borders() {
     }
     // Boxes that end before the first pixel centre or start beyond the grid are culled.
     for u in [-3.0, 67.0] {
-        assert_eq!(
-            project_one(&at(u), &cam).cull,
-            Some(CullReason::OutsideImage),
-            "Inria x {u}"
-        );
+        assert_eq!(project_one(&at(u), &cam).cull, Some(CullReason::OutsideImage), "Inria x {u}");
     }
 
     // Tile lists hold a Gaussian exactly in the tiles of its rectangle.
@@ -582,10 +495,7 @@ fn tile_rect_on_tile_borders() {
     let at = |u_inria: f32| iso([(u_inria - 35.0) / 64.0, 0.0, 2.0], 1e-9, 0.5, [0.5; 3]);
     let p = project_one(&at(69.0), &cam);
     assert_eq!(p.tile_rect, ([4, 0], [5, 1]));
-    assert_eq!(
-        project_one(&at(100.0), &cam).cull,
-        Some(CullReason::OutsideImage)
-    );
+    assert_eq!(project_one(&at(100.0), &cam).cull, Some(CullReason::OutsideImage));
 }
 
 #[test]
@@ -600,21 +510,11 @@ fn front_gaussian_dominates() {
     let i = img.index(32, 32);
     let (a1, a2) = (opacity_of(&red_front), opacity_of(&blue_back));
     let (c1, c2) = (dc_color(&red_front), dc_color(&blue_back));
-    let want =
-        [0, 1, 2].map(|k| a1 * c1[k] + (1.0 - a1) * a2 * c2[k] + (1.0 - a1) * (1.0 - a2) * BG[k]);
+    let want = [0, 1, 2].map(|k| a1 * c1[k] + (1.0 - a1) * a2 * c2[k] + (1.0 - a1) * (1.0 - a2) * BG[k]);
     assert_rgb("pixel", img.rgb[i], want, 1e-12);
-    assert!(
-        img.rgb[i][0] > 2.0 * img.rgb[i][2],
-        "red in front dominates: {:?}",
-        img.rgb[i]
-    );
+    assert!(img.rgb[i][0] > 2.0 * img.rgb[i][2], "red in front dominates: {:?}", img.rgb[i]);
     let (w1, w2) = (a1, (1.0 - a1) * a2);
-    assert_close(
-        "depth",
-        img.depth[i],
-        (w1 * 3.0 + w2 * 6.0) / (w1 + w2),
-        1e-12,
-    );
+    assert_close("depth", img.depth[i], (w1 * 3.0 + w2 * 6.0) / (w1 + w2), 1e-12);
     assert_eq!(img.median_depth[i], 3.0);
     assert_eq!(img.n_contrib[i], 2);
 
@@ -622,15 +522,11 @@ fn front_gaussian_dominates() {
     let first = iso([0.0, 0.0, 4.0], 0.1, 0.7, [0.95, 0.05, 0.05]);
     let second = iso([0.0, 0.0, 4.0], 0.1, 0.6, [0.05, 0.05, 0.95]);
     let s = scene(0, &[first.clone(), second.clone()]);
-    assert_eq!(
-        depth_order(&project(&s, &cam, 0).expect("valid")),
-        vec![0, 1]
-    );
+    assert_eq!(depth_order(&project(&s, &cam, 0).expect("valid")), vec![0, 1]);
     let img = render(&s, &cam, BG, 0).expect("render");
     let (a1, a2) = (opacity_of(&first), opacity_of(&second));
     let (c1, c2) = (dc_color(&first), dc_color(&second));
-    let want =
-        [0, 1, 2].map(|k| a1 * c1[k] + (1.0 - a1) * a2 * c2[k] + (1.0 - a1) * (1.0 - a2) * BG[k]);
+    let want = [0, 1, 2].map(|k| a1 * c1[k] + (1.0 - a1) * a2 * c2[k] + (1.0 - a1) * (1.0 - a2) * BG[k]);
     assert_rgb("tie pixel", pixel_rgb(&img, 32, 32), want, 1e-12);
 }
 
@@ -642,10 +538,7 @@ fn faint_alpha_is_skipped() {
     let img = render(&scene(0, std::slice::from_ref(&faint)), &cam, BG, 0).expect("render");
     let i = img.index(32, 32);
     assert_eq!(img.rgb[i], BG);
-    assert_eq!(
-        (img.alpha[i], img.final_t[i], img.depth[i], img.n_contrib[i]),
-        (0.0, 1.0, 0.0, 0)
-    );
+    assert_eq!((img.alpha[i], img.final_t[i], img.depth[i], img.n_contrib[i]), (0.0, 1.0, 0.0, 0));
 
     // 0.005 > 1/255 contributes.
     let visible = iso([0.0, 0.0, 5.0], 0.1, 0.005, [1.0, 1.0, 1.0]);

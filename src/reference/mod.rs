@@ -12,7 +12,7 @@ pub mod render3dgs;
 pub mod sh;
 
 pub use render3dgs::{
-    depth_order, project, project_with, rasterize, render, render_with, tile_grid, tile_lists,
-    tile_rect, CullReason, ProjectedGaussian, ReferenceImage, ReferenceOptions,
+    depth_order, project, project_with, rasterize, render, render_with, tile_grid, tile_lists, tile_rect, CullReason,
+    ProjectedGaussian, ReferenceImage, ReferenceOptions,
 };
 pub use sh::{color_from_sh, eval_sh, sh_basis};

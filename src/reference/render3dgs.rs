@@ -59,11 +59,7 @@ pub struct ReferenceOptions {
 
 impl Default for ReferenceOptions {
     fn default() -> Self {
-        Self {
-            low_pass: 0.3,
-            frustum_guard: 1.3,
-            tile_size: 16,
-        }
+        Self { low_pass: 0.3, frustum_guard: 1.3, tile_size: 16 }
     }
 }
 
@@ -167,17 +163,8 @@ impl ReferenceImage {
 
 /// Projects every Gaussian of `scene` with the default [`ReferenceOptions`]. `active_sh_degree`
 /// above the scene's degree is lowered to it.
-pub fn project(
-    scene: &GaussianScene,
-    camera: &Camera,
-    active_sh_degree: u32,
-) -> Result<Vec<ProjectedGaussian>> {
-    project_with(
-        scene,
-        camera,
-        active_sh_degree,
-        &ReferenceOptions::default(),
-    )
+pub fn project(scene: &GaussianScene, camera: &Camera, active_sh_degree: u32) -> Result<Vec<ProjectedGaussian>> {
+    project_with(scene, camera, active_sh_degree, &ReferenceOptions::default())
 }
 
 /// [`project`] with explicit options. Fails only on a malformed scene (array lengths, SH
@@ -194,9 +181,7 @@ pub fn project_with(
     let view = View::new(camera)?;
     let degree = active_sh_degree.min(scene.sh_degree).min(MAX_SH_DEGREE);
     Ok((0..scene.len())
-        .map(|i| {
-            project_one(scene, i, &view, degree, options).unwrap_or_else(ProjectedGaussian::culled)
-        })
+        .map(|i| project_one(scene, i, &view, degree, options).unwrap_or_else(ProjectedGaussian::culled))
         .collect())
 }
 
@@ -207,13 +192,7 @@ pub fn render(
     background: [f64; 3],
     active_sh_degree: u32,
 ) -> Result<ReferenceImage> {
-    render_with(
-        scene,
-        camera,
-        background,
-        active_sh_degree,
-        &ReferenceOptions::default(),
-    )
+    render_with(scene, camera, background, active_sh_degree, &ReferenceOptions::default())
 }
 
 /// [`render`] with explicit options.
@@ -225,13 +204,7 @@ pub fn render_with(
     options: &ReferenceOptions,
 ) -> Result<ReferenceImage> {
     let projected = project_with(scene, camera, active_sh_degree, options)?;
-    Ok(rasterize(
-        &projected,
-        camera.width,
-        camera.height,
-        background,
-        options.tile_size,
-    ))
+    Ok(rasterize(&projected, camera.width, camera.height, background, options.tile_size))
 }
 
 /// Blends already projected Gaussians into a `width × height` image (the second half of
@@ -267,11 +240,7 @@ pub fn rasterize(
             let i = image.index(x, y);
             image.rgb[i] = [0, 1, 2].map(|c| px.color[c] + px.transmittance * background[c]);
             image.alpha[i] = 1.0 - px.transmittance;
-            image.depth[i] = if px.weight_sum > 0.0 {
-                px.weighted_depth / px.weight_sum
-            } else {
-                0.0
-            };
+            image.depth[i] = if px.weight_sum > 0.0 { px.weighted_depth / px.weight_sum } else { 0.0 };
             image.median_depth[i] = px.median_depth;
             image.n_contrib[i] = px.n_contrib;
             image.final_t[i] = px.transmittance;
@@ -290,9 +259,7 @@ pub fn tile_grid(width: u32, height: u32, tile_size: u32) -> [u32; 2] {
 
 /// Indices of the visible Gaussians, sorted by depth ascending; equal depths keep index order.
 pub fn depth_order(projected: &[ProjectedGaussian]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..projected.len())
-        .filter(|&i| projected[i].visible)
-        .collect();
+    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].visible).collect();
     // `sort_by` is stable, so ties stay in ascending index order.
     order.sort_by(|&a, &b| projected[a].depth.total_cmp(&projected[b].depth));
     order
@@ -305,13 +272,7 @@ pub fn tile_lists(projected: &[ProjectedGaussian], grid: [u32; 2]) -> Vec<Vec<us
     let mut lists = Vec::with_capacity(grid[0] as usize * grid[1] as usize);
     for ty in 0..grid[1] {
         for tx in 0..grid[0] {
-            lists.push(
-                order
-                    .iter()
-                    .copied()
-                    .filter(|&g| projected[g].touches_tile(tx, ty))
-                    .collect(),
-            );
+            lists.push(order.iter().copied().filter(|&g| projected[g].touches_tile(tx, ty)).collect());
         }
     }
     lists
@@ -401,9 +362,7 @@ impl View {
             )));
         }
         if !w.is_finite() {
-            return Err(Error::InvalidArgument(
-                "camera: world_to_camera is not finite".into(),
-            ));
+            return Err(Error::InvalidArgument("camera: world_to_camera is not finite".into()));
         }
         let rotation = [0, 1, 2].map(|r| [0, 1, 2].map(|c| w.col(c)[r]));
         let translation = [w.w_axis.x, w.w_axis.y, w.w_axis.z];
@@ -419,10 +378,7 @@ impl View {
             cx: f64::from(camera.cx),
             cy: f64::from(camera.cy),
             near: f64::from(camera.near),
-            tan_half_fov: [
-                f64::from(camera.width) / (2.0 * fx),
-                f64::from(camera.height) / (2.0 * fy),
-            ],
+            tan_half_fov: [f64::from(camera.width) / (2.0 * fx), f64::from(camera.height) / (2.0 * fy)],
             image: [camera.width, camera.height],
         })
     }
@@ -568,38 +524,21 @@ pub fn rotation_from_quat(quat: [f64; 4]) -> Option<[[f64; 3]; 3]> {
     }
     let [w, x, y, z] = quat.map(|v| v / norm);
     Some([
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
     ])
 }
 
 /// World-space covariance `Σ = R S Sᵀ Rᵀ`, `S = diag(exp(log_scale))`.
-fn covariance_3d(
-    log_scale: [f64; 3],
-    quat: [f64; 4],
-) -> std::result::Result<[[f64; 3]; 3], CullReason> {
+fn covariance_3d(log_scale: [f64; 3], quat: [f64; 4]) -> std::result::Result<[[f64; 3]; 3], CullReason> {
     let r = rotation_from_quat(quat).ok_or(CullReason::NonFinite)?;
     let scale = check_all(log_scale.map(f64::exp))?;
     let mut sigma = [[0.0; 3]; 3];
     for (row, sigma_row) in sigma.iter_mut().enumerate() {
         for (col, entry) in sigma_row.iter_mut().enumerate() {
             // (R S)(R S)ᵀ entry = Σ_k R[row][k] s_k² R[col][k].
-            *entry = (0..3)
-                .map(|k| r[row][k] * scale[k] * scale[k] * r[col][k])
-                .sum();
+            *entry = (0..3).map(|k| r[row][k] * scale[k] * scale[k] * r[col][k]).sum();
         }
     }
     for sigma_row in sigma {
@@ -622,10 +561,7 @@ fn project_covariance(
     // Written as Inria's min(lim, max(−lim, v)); `f64::clamp` would panic on a bad limit.
     let tx = lim_x.min((-lim_x).max(x / z)) * z;
     let ty = lim_y.min((-lim_y).max(y / z)) * z;
-    let jacobian = [
-        [view.fx / z, 0.0, -view.fx * tx / (z * z)],
-        [0.0, view.fy / z, -view.fy * ty / (z * z)],
-    ];
+    let jacobian = [[view.fx / z, 0.0, -view.fx * tx / (z * z)], [0.0, view.fy / z, -view.fy * ty / (z * z)]];
     // T = J · W (2×3).
     let mut t = [[0.0; 3]; 2];
     for (r, t_row) in t.iter_mut().enumerate() {
@@ -646,22 +582,13 @@ fn project_covariance(
             *entry = sum;
         }
     }
-    check_all([
-        cov[0][0] + options.low_pass,
-        cov[0][1],
-        cov[1][1] + options.low_pass,
-    ])
+    check_all([cov[0][0] + options.low_pass, cov[0][1], cov[1][1] + options.low_pass])
 }
 
 /// Inria's `getRect` on its integer-centred coordinates (`mean2d − 0.5`): per axis
 /// `min = clamp(trunc((m − r) / tile), 0, grid)`, `max = clamp(trunc((m + r + tile − 1) / tile),
 /// 0, grid)`, truncating toward zero like a C `int` cast.
-pub fn tile_rect(
-    mean2d: [f64; 2],
-    radius: f64,
-    grid: [u32; 2],
-    tile_size: u32,
-) -> ([u32; 2], [u32; 2]) {
+pub fn tile_rect(mean2d: [f64; 2], radius: f64, grid: [u32; 2], tile_size: u32) -> ([u32; 2], [u32; 2]) {
     let tile = f64::from(tile_size);
     let mut rect_min = [0u32; 2];
     let mut rect_max = [0u32; 2];

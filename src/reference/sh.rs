@@ -22,13 +22,8 @@ pub const SH_C0: f64 = 0.28209479177387814;
 /// Degree-1 constant, sqrt(3) / (2·sqrt(π)).
 pub const SH_C1: f64 = 0.4886025119029199;
 /// Degree-2 constants, in Inria's order.
-pub const SH_C2: [f64; 5] = [
-    1.0925484305920792,
-    -1.0925484305920792,
-    0.31539156525252005,
-    -1.0925484305920792,
-    0.5462742152960396,
-];
+pub const SH_C2: [f64; 5] =
+    [1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396];
 /// Degree-3 constants, in Inria's order.
 pub const SH_C3: [f64; 7] = [
     -0.5900435899266435,
@@ -56,10 +51,7 @@ pub fn num_coeffs(degree: u32) -> usize {
 /// # Panics
 /// If `degree > 3`.
 pub fn sh_basis(degree: u32, dir: [f64; 3]) -> [f64; 16] {
-    assert!(
-        degree <= MAX_SH_DEGREE,
-        "SH degree {degree} (0..=3 supported)"
-    );
+    assert!(degree <= MAX_SH_DEGREE, "SH degree {degree} (0..=3 supported)");
     let [x, y, z] = dir;
     let mut basis = [0.0; 16];
     basis[0] = SH_C0;
@@ -102,12 +94,7 @@ pub fn sh_basis(degree: u32, dir: [f64; 3]) -> [f64; 16] {
 pub fn eval_sh(degree: u32, sh: &[f32], dir: [f64; 3]) -> [f64; 3] {
     let basis = sh_basis(degree, dir);
     let n = num_coeffs(degree);
-    assert!(
-        sh.len() >= 3 * n,
-        "SH block has {} values, degree {degree} needs {}",
-        sh.len(),
-        3 * n
-    );
+    assert!(sh.len() >= 3 * n, "SH block has {} values, degree {degree} needs {}", sh.len(), 3 * n);
     let mut result = [0.0; 3];
     for (k, coeff) in sh.chunks_exact(3).take(n).enumerate() {
         for (channel, value) in result.iter_mut().enumerate() {
