@@ -1,6 +1,8 @@
 //! The one error type of the library: every Vulkan failure, allocation failure, timeout and
 //! bad argument comes back as an `Error`, never as a panic.
 
+use std::path::PathBuf;
+
 use ash::vk;
 
 #[derive(Debug, thiserror::Error)]
@@ -25,6 +27,12 @@ pub enum Error {
     Shader { name: String, reason: String },
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// A file could not be opened, read or written.
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// A file was read but its contents are malformed or unsupported.
+    #[error("{}: {reason}", path.display())]
+    Format { path: PathBuf, reason: String },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

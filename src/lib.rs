@@ -5,6 +5,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod io;
 pub mod kernels;
 pub mod scene;
 pub mod vk;
