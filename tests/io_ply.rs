@@ -435,7 +435,10 @@ fn write_ply(path: &Path, count_text: &str, props: &[(&str, String)], body: &[u8
     std::fs::write(path, bytes).unwrap();
 }
 
-fn floats(names: &[String]) -> Vec<(&'static str, String)> {
+/// (type, name) pairs of a PLY header.
+type Props = Vec<(&'static str, String)>;
+
+fn floats(names: &[String]) -> Props {
     names.iter().map(|n| ("float", n.clone())).collect()
 }
 
@@ -594,7 +597,7 @@ fn ascii_errors_name_vertex() {
         (
             "big.ply",
             format!("{}{ok}{ok}", ok.replace("-1.000", "1e39")),
-            vec!["vertex 0", "opacity", "inf"],
+            vec!["vertex 0", "opacity", "1e39 is out of float range"],
         ),
     ];
     for (name, data, needles) in cases {
@@ -657,15 +660,12 @@ fn bad_vertex_properties_are_refused() {
     let dir = tmp_dir("bad_props");
     let base = inria_names(0);
     let f = floats(&base);
-    fn edited(
-        base: &[(&'static str, String)],
-        edit: impl FnOnce(&mut Vec<(&'static str, String)>),
-    ) -> Vec<(&'static str, String)> {
+    fn edited(base: &[(&'static str, String)], edit: impl FnOnce(&mut Props)) -> Props {
         let mut p = base.to_vec();
         edit(&mut p);
         p
     }
-    let with = |edit: fn(&mut Vec<(&'static str, String)>)| edited(&f, edit);
+    let with = |edit: fn(&mut Props)| edited(&f, edit);
     let rest10: Vec<String> = {
         let mut v = inria_names(0);
         v.extend((0..10).map(|i| format!("f_rest_{i}")));
@@ -676,7 +676,7 @@ fn bad_vertex_properties_are_refused() {
         v.extend((0..8).chain([9]).map(|i| format!("f_rest_{i}")));
         v
     };
-    let cases: Vec<(&str, Vec<(&str, String)>, Vec<&str>)> = vec![
+    let cases: Vec<(&str, Props, Vec<&str>)> = vec![
         (
             "sh10.ply",
             floats(&rest10),

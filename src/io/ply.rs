@@ -213,7 +213,7 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
                     .parse::<u64>()
                     .ok()
                     .filter(|_| words[2].bytes().all(|b| b.is_ascii_digit()))
-                    .ok_or_else(|| bad("element count is not a non-negative integer"))?;
+                    .ok_or_else(|| bad("element count is not an integer in 0..=2^64-1"))?;
                 elements.push(Element {
                     name: words[1].to_string(),
                     count,
@@ -456,7 +456,7 @@ impl Builder {
 
 fn non_finite(path: &Path, layout: &Layout, vertex: u64, slot: usize, value: f64) -> Error {
     let what = if value.is_finite() {
-        format!("{value} is out of float range")
+        format!("{value:e} is out of float range")
     } else {
         format!("{value} is not finite")
     };
@@ -719,15 +719,13 @@ fn read_ascii<R: BufRead>(
             ));
         }
         let mut tokens = line.split_whitespace();
-        let mut got = 0usize;
-        for &(scalar, slot) in &layout.props {
+        for (got, &(scalar, slot)) in layout.props.iter().enumerate() {
             let Some(tok) = tokens.next() else {
                 return Err(format_err(
                     path,
                     format!("vertex {index}: {got} values on the line, {nprops} expected"),
                 ));
             };
-            got += 1;
             if let Some(s) = slot {
                 let parsed = if scalar == Scalar::F64 {
                     tok.parse::<f64>().ok()
@@ -745,7 +743,9 @@ fn read_ascii<R: BufRead>(
                 })?;
                 let f = d as f32;
                 if !f.is_finite() {
-                    return Err(non_finite(path, layout, index, s, d));
+                    // Report what was written ("1e39" is out of range, "inf" not finite).
+                    let written = tok.parse::<f64>().unwrap_or(d);
+                    return Err(non_finite(path, layout, index, s, written));
                 }
                 values[s] = f;
             }
