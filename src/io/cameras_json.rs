@@ -9,7 +9,8 @@ use std::io::Write;
 use std::path::Path;
 
 use glam::{Mat4, Vec4};
-use serde::{Deserialize, Serialize};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use super::{format_err, io_err, write_atomic};
 use crate::camera::Camera;
@@ -27,12 +28,12 @@ pub struct NamedCamera {
 const ORTHO_TOLERANCE: f64 = 1e-3;
 
 /// One entry on disk, fields in the order the trainer writes them.
-#[derive(Serialize, Deserialize)]
+#[derive(Serialize)]
 struct Entry {
     id: u64,
     img_name: String,
-    width: u32,
-    height: u32,
+    width: i64,
+    height: i64,
     position: [f64; 3],
     rotation: [[f64; 3]; 3],
     fy: f64,
@@ -41,15 +42,14 @@ struct Entry {
 
 /// Checks an entry's numbers; the error text is the problem alone.
 fn check_entry(e: &Entry) -> std::result::Result<(), String> {
-    if e.width == 0 || e.height == 0 {
-        return Err(format!(
-            "image size {}x{} must be positive",
-            e.width, e.height
-        ));
+    for (name, v) in [("width", e.width), ("height", e.height)] {
+        if v <= 0 || v > u32::MAX as i64 {
+            return Err(format!("{name} = {v} must be a positive 32-bit integer"));
+        }
     }
     for (name, v) in [("fx", e.fx), ("fy", e.fy)] {
         if !(v as f32).is_finite() {
-            return Err(format!("{name} = {v} is not a finite float"));
+            return Err(format!("{name} = {v:e} is not a finite float"));
         }
         if v <= 0.0 {
             return Err(format!("{name} = {v} must be positive"));
@@ -57,7 +57,7 @@ fn check_entry(e: &Entry) -> std::result::Result<(), String> {
     }
     for (i, &v) in e.position.iter().enumerate() {
         if !(v as f32).is_finite() {
-            return Err(format!("position[{i}] = {v} is not a finite float"));
+            return Err(format!("position[{i}] = {v:e} is not a finite float"));
         }
     }
     let r = &e.rotation;
@@ -107,8 +107,42 @@ fn entry_to_camera(e: &Entry) -> NamedCamera {
     NamedCamera {
         id: e.id,
         name: e.img_name.clone(),
-        camera: Camera::new(e.width, e.height, e.fx as f32, e.fy as f32, w2c),
+        // check_entry made sure the sizes fit u32.
+        camera: Camera::new(
+            e.width as u32,
+            e.height as u32,
+            e.fx as f32,
+            e.fy as f32,
+            w2c,
+        ),
     }
+}
+
+/// Field `name` of a JSON object, with the field named in any error.
+fn field<T: DeserializeOwned>(
+    obj: &serde_json::Map<String, serde_json::Value>,
+    name: &str,
+) -> std::result::Result<T, String> {
+    let v = obj
+        .get(name)
+        .ok_or_else(|| format!("missing field '{name}'"))?;
+    T::deserialize(v).map_err(|e| format!("field '{name}': {e}"))
+}
+
+fn parse_entry(v: &serde_json::Value) -> std::result::Result<Entry, String> {
+    let obj = v.as_object().ok_or("not a JSON object")?;
+    let entry = Entry {
+        id: field(obj, "id")?,
+        img_name: field(obj, "img_name")?,
+        width: field(obj, "width")?,
+        height: field(obj, "height")?,
+        position: field(obj, "position")?,
+        rotation: field(obj, "rotation")?,
+        fy: field(obj, "fy")?,
+        fx: field(obj, "fx")?,
+    };
+    check_entry(&entry)?;
+    Ok(entry)
 }
 
 /// Describes entry `i` for error messages.
@@ -130,9 +164,8 @@ pub fn load_cameras_json(path: impl AsRef<Path>) -> Result<Vec<NamedCamera>> {
         .ok_or_else(|| format_err(path, "expected a JSON list of cameras at the top level"))?;
     let mut out = Vec::with_capacity(list.len());
     for (i, v) in list.iter().enumerate() {
-        let entry = Entry::deserialize(v)
-            .map_err(|e| format_err(path, format!("{}: {e}", entry_label(i, v))))?;
-        check_entry(&entry).map_err(|e| format_err(path, format!("{}: {e}", entry_label(i, v))))?;
+        let entry =
+            parse_entry(v).map_err(|e| format_err(path, format!("{}: {e}", entry_label(i, v))))?;
         out.push(entry_to_camera(&entry));
     }
     Ok(out)
@@ -167,8 +200,8 @@ fn camera_to_entry(nc: &NamedCamera) -> std::result::Result<Entry, String> {
     let entry = Entry {
         id: nc.id,
         img_name: nc.name.clone(),
-        width: cam.width,
-        height: cam.height,
+        width: cam.width as i64,
+        height: cam.height as i64,
         position,
         rotation,
         fy: short(cam.fy),
