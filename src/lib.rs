@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod camera;
 pub mod error;
+pub mod io;
 pub mod kernels;
 pub mod reference;
 pub mod scene;
