@@ -33,21 +33,9 @@ fn rotation(ax: f64, ay: f64, az: f64) -> M3 {
 
 /// One entry exactly as the 3DGS trainer's `camera_to_JSON` + `json.dump` lays it out.
 /// `size` is (width, height), `focal` is (fy, fx) in the trainer's key order.
-fn entry_json(
-    id: i64,
-    name: &str,
-    size: (i64, i64),
-    pos: [f64; 3],
-    rot: &M3,
-    focal: (f64, f64),
-) -> String {
+fn entry_json(id: i64, name: &str, size: (i64, i64), pos: [f64; 3], rot: &M3, focal: (f64, f64)) -> String {
     let ((w, h), (fy, fx)) = (size, focal);
-    let v = |a: &[f64]| {
-        a.iter()
-            .map(|x| format!("{x:?}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let v = |a: &[f64]| a.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ");
     format!(
         "{{\"id\": {id}, \"img_name\": \"{name}\", \"width\": {w}, \"height\": {h}, \"position\": [{}], \"rotation\": [[{}], [{}], [{}]], \"fy\": {fy:?}, \"fx\": {fx:?}}}",
         v(&pos),
@@ -64,14 +52,8 @@ struct Cam {
 
 fn cams() -> [Cam; 2] {
     [
-        Cam {
-            pos: [1.5, -2.0, 3.25],
-            rot: rotation(0.3, -0.7, 2.1),
-        },
-        Cam {
-            pos: [0.0, 0.0, -4.0],
-            rot: rotation(0.0, 0.0, 0.0),
-        },
+        Cam { pos: [1.5, -2.0, 3.25], rot: rotation(0.3, -0.7, 2.1) },
+        Cam { pos: [0.0, 0.0, -4.0], rot: rotation(0.0, 0.0, 0.0) },
     ]
 }
 
@@ -79,22 +61,8 @@ fn write_file(dir: &Path) -> PathBuf {
     let c = cams();
     let text = format!(
         "[{}, {}]",
-        entry_json(
-            0,
-            "DSC_0001",
-            (1600, 1200),
-            c[0].pos,
-            &c[0].rot,
-            (1150.5, 1161.25)
-        ),
-        entry_json(
-            1,
-            "DSC_0002",
-            (800, 600),
-            c[1].pos,
-            &c[1].rot,
-            (500.0, 510.0)
-        ),
+        entry_json(0, "DSC_0001", (1600, 1200), c[0].pos, &c[0].rot, (1150.5, 1161.25)),
+        entry_json(1, "DSC_0002", (800, 600), c[1].pos, &c[1].rot, (500.0, 510.0)),
     );
     let path = dir.join("cameras.json");
     std::fs::write(&path, text).unwrap();
@@ -121,16 +89,10 @@ fn trainer_file_converts_to_world_to_camera() {
     assert_eq!((loaded[1].camera.cx, loaded[1].camera.cy), (400.0, 300.0));
     for (nc, cj) in loaded.iter().zip(&c) {
         let centre = Vec3::new(cj.pos[0] as f32, cj.pos[1] as f32, cj.pos[2] as f32);
-        assert!(
-            close(nc.camera.position(), centre, 1e-5),
-            "{:?}",
-            nc.camera.position()
-        );
+        assert!(close(nc.camera.position(), centre, 1e-5), "{:?}", nc.camera.position());
         // A point at camera-space d lies at C + R·d in world space (R = camera-to-world).
         let d = [0.3, -0.2, 4.0];
-        let world: Vec<f64> = (0..3)
-            .map(|i| cj.pos[i] + (0..3).map(|j| cj.rot[i][j] * d[j]).sum::<f64>())
-            .collect();
+        let world: Vec<f64> = (0..3).map(|i| cj.pos[i] + (0..3).map(|j| cj.rot[i][j] * d[j]).sum::<f64>()).collect();
         let world = Vec3::new(world[0] as f32, world[1] as f32, world[2] as f32);
         let got = nc.camera.world_to_camera.transform_point3(world);
         assert!(close(got, Vec3::new(0.3, -0.2, 4.0), 1e-5), "{got:?}");
@@ -160,9 +122,7 @@ fn save_then_load_round_trips_with_trainer_shape() {
             (ca.width, ca.height, ca.fx, ca.fy, ca.cx, ca.cy),
             (cb.width, cb.height, cb.fx, cb.fy, cb.cx, cb.cy)
         );
-        let diff = (ca.world_to_camera - cb.world_to_camera)
-            .abs()
-            .to_cols_array();
+        let diff = (ca.world_to_camera - cb.world_to_camera).abs().to_cols_array();
         assert!(diff.iter().all(|&d| d < 1e-5), "{diff:?}");
     }
     // Same shape as the trainer's: a list of objects with exactly these keys, in this order.
@@ -170,9 +130,7 @@ fn save_then_load_round_trips_with_trainer_shape() {
     let value: serde_json::Value = serde_json::from_str(&text).unwrap();
     let list = value.as_array().unwrap();
     assert_eq!(list.len(), 2);
-    let keys = [
-        "id", "img_name", "width", "height", "position", "rotation", "fy", "fx",
-    ];
+    let keys = ["id", "img_name", "width", "height", "position", "rotation", "fy", "fx"];
     for e in list {
         let obj = e.as_object().unwrap();
         assert_eq!(obj.len(), keys.len());
@@ -184,10 +142,7 @@ fn save_then_load_round_trips_with_trainer_shape() {
         assert!(rot.len() == 3 && rot.iter().all(|r| r.as_array().unwrap().len() == 3));
     }
     let first = &text[..text.find('}').unwrap()];
-    let pos: Vec<usize> = keys
-        .iter()
-        .map(|k| first.find(&format!("\"{k}\"")).unwrap())
-        .collect();
+    let pos: Vec<usize> = keys.iter().map(|k| first.find(&format!("\"{k}\"")).unwrap()).collect();
     assert!(pos.windows(2).all(|w| w[0] < w[1]), "key order {pos:?}");
     // Values written are the trainer's: rotation rows are camera-to-world, position = centre.
     let c = cams();
@@ -201,35 +156,17 @@ fn save_then_load_round_trips_with_trainer_shape() {
     assert_eq!(list[0]["fx"].as_f64(), Some(1161.25));
     assert_eq!(list[1]["img_name"].as_str(), Some("DSC_0002"));
     // No temporary file left behind.
-    let names: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .collect();
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
 }
 
 #[test]
 fn look_at_camera_round_trips() {
     let dir = tmp_dir("look_at");
-    let cam = Camera::look_at(
-        640,
-        480,
-        500.0,
-        520.0,
-        Vec3::new(2.0, -1.0, 3.0),
-        Vec3::ZERO,
-        Vec3::new(0.0, -1.0, 0.0),
-    );
+    let cam = Camera::look_at(640, 480, 500.0, 520.0, Vec3::new(2.0, -1.0, 3.0), Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0));
     let out = dir.join("cams.json");
-    save_cameras_json(
-        &out,
-        &[NamedCamera {
-            id: 7,
-            name: "view".into(),
-            camera: cam,
-        }],
-    )
-    .unwrap();
+    save_cameras_json(&out, &[NamedCamera { id: 7, name: "view".into(), camera: cam }]).unwrap();
     let back = load_cameras_json(&out).unwrap();
     assert_eq!(back.len(), 1);
     assert_eq!((back[0].id, back[0].name.as_str()), (7, "view"));
@@ -238,9 +175,7 @@ fn look_at_camera_round_trips() {
     // The target projects to the principal point.
     let p = b.world_to_camera.transform_point3(Vec3::ZERO);
     assert!(p.x.abs() < 1e-5 && p.y.abs() < 1e-5 && p.z > 0.0, "{p:?}");
-    let diff = (b.world_to_camera - cam.world_to_camera)
-        .abs()
-        .to_cols_array();
+    let diff = (b.world_to_camera - cam.world_to_camera).abs().to_cols_array();
     assert!(diff.iter().all(|&d| d < 1e-5), "{diff:?}");
 }
 
@@ -256,10 +191,7 @@ fn assert_format_err(path: &Path, needles: &[&str]) {
     let err = load_cameras_json(path).expect_err("expected an error");
     assert!(matches!(err, Error::Format { .. }), "{err:?}");
     let msg = err.to_string();
-    assert!(
-        msg.contains(path.file_name().unwrap().to_str().unwrap()),
-        "file not named: {msg}"
-    );
+    assert!(msg.contains(path.file_name().unwrap().to_str().unwrap()), "file not named: {msg}");
     for n in needles {
         assert!(msg.contains(n), "error lacks {n:?}: {msg}");
     }
@@ -278,73 +210,26 @@ fn bad_files_are_refused_naming_file_and_entry() {
     mirror[2] = mirror[2].map(|x| -x);
     let one = |e: String| format!("[{good}, {e}]");
     let cases: Vec<(&str, String, Vec<&str>)> = vec![
-        (
-            "malformed.json",
-            format!("[{good}, {{\"id\": 1,"),
-            vec!["malformed JSON"],
-        ),
-        (
-            "nan.json",
-            good.replace("90.0, \"fx\"", "NaN, \"fx\""),
-            vec!["malformed JSON"],
-        ),
+        ("malformed.json", format!("[{good}, {{\"id\": 1,"), vec!["malformed JSON"]),
+        ("nan.json", good.replace("90.0, \"fx\"", "NaN, \"fx\""), vec!["malformed JSON"]),
         ("not_list.json", good.clone(), vec!["list"]),
-        (
-            "not_object.json",
-            format!("[{good}, 5]"),
-            vec!["entry 1", "not a JSON object"],
-        ),
-        (
-            "missing.json",
-            one(good.replace(", \"fx\": 90.0", "")),
-            vec!["entry 1", "\"a\"", "missing field 'fx'"],
-        ),
-        (
-            "bad_type.json",
-            one(good.replace("\"width\": 100", "\"width\": \"100\"")),
-            vec!["entry 1", "field 'width'"],
-        ),
+        ("not_object.json", format!("[{good}, 5]"), vec!["entry 1", "not a JSON object"]),
+        ("missing.json", one(good.replace(", \"fx\": 90.0", "")), vec!["entry 1", "\"a\"", "missing field 'fx'"]),
+        ("bad_type.json", one(good.replace("\"width\": 100", "\"width\": \"100\"")), vec!["entry 1", "field 'width'"]),
         (
             "bad_shape.json",
             one(good.replace("[0.0, 0.0, 0.0], \"rotation\"", "[0.0, 0.0], \"rotation\"")),
             vec!["field 'position'"],
         ),
-        (
-            "neg_id.json",
-            one(good.replace("\"id\": 0", "\"id\": -1")),
-            vec!["field 'id'"],
-        ),
-        (
-            "zero_w.json",
-            one(good.replace("\"width\": 100", "\"width\": 0")),
-            vec!["entry 1", "width = 0"],
-        ),
-        (
-            "neg_h.json",
-            one(good.replace("\"height\": 80", "\"height\": -3")),
-            vec!["height = -3"],
-        ),
-        (
-            "zero_fx.json",
-            one(good.replace("\"fx\": 90.0", "\"fx\": 0.0")),
-            vec!["fx = 0"],
-        ),
-        (
-            "neg_fy.json",
-            one(good.replace("\"fy\": 90.0", "\"fy\": -5.0")),
-            vec!["fy = -5"],
-        ),
-        (
-            "huge_fx.json",
-            one(good.replace("\"fx\": 90.0", "\"fx\": 1e39")),
-            vec!["fx = 1e39 is not a finite float"],
-        ),
+        ("neg_id.json", one(good.replace("\"id\": 0", "\"id\": -1")), vec!["field 'id'"]),
+        ("zero_w.json", one(good.replace("\"width\": 100", "\"width\": 0")), vec!["entry 1", "width = 0"]),
+        ("neg_h.json", one(good.replace("\"height\": 80", "\"height\": -3")), vec!["height = -3"]),
+        ("zero_fx.json", one(good.replace("\"fx\": 90.0", "\"fx\": 0.0")), vec!["fx = 0"]),
+        ("neg_fy.json", one(good.replace("\"fy\": 90.0", "\"fy\": -5.0")), vec!["fy = -5"]),
+        ("huge_fx.json", one(good.replace("\"fx\": 90.0", "\"fx\": 1e39")), vec!["fx = 1e39 is not a finite float"]),
         (
             "huge_pos.json",
-            one(good.replace(
-                "[0.0, 0.0, 0.0], \"rotation\"",
-                "[0.0, 1e300, 0.0], \"rotation\"",
-            )),
+            one(good.replace("[0.0, 0.0, 0.0], \"rotation\"", "[0.0, 1e300, 0.0], \"rotation\"")),
             vec!["position[1]", "not a finite float"],
         ),
         (
@@ -352,11 +237,7 @@ fn bad_files_are_refused_naming_file_and_entry() {
             one(entry_json(3, "s", (10, 10), [0.0; 3], &scaled, (5.0, 5.0))),
             vec!["entry 1", "\"s\"", "not orthonormal"],
         ),
-        (
-            "mirror.json",
-            one(entry_json(3, "m", (10, 10), [0.0; 3], &mirror, (5.0, 5.0))),
-            vec!["reflection"],
-        ),
+        ("mirror.json", one(entry_json(3, "m", (10, 10), [0.0; 3], &mirror, (5.0, 5.0))), vec!["reflection"]),
     ];
     for (name, text, needles) in cases {
         let p = dir.join(name);
@@ -364,25 +245,11 @@ fn bad_files_are_refused_naming_file_and_entry() {
         assert_format_err(&p, &needles);
     }
     let p = dir.join("slightly.json");
-    std::fs::write(
-        &p,
-        one(entry_json(
-            3,
-            "s",
-            (10, 10),
-            [0.0; 3],
-            &slightly,
-            (5.0, 5.0),
-        )),
-    )
-    .unwrap();
+    std::fs::write(&p, one(entry_json(3, "s", (10, 10), [0.0; 3], &slightly, (5.0, 5.0)))).unwrap();
     assert_eq!(load_cameras_json(&p).unwrap().len(), 2);
     // Missing file.
     let err = load_cameras_json(dir.join("absent.json")).unwrap_err();
-    assert!(
-        matches!(err, Error::Io { .. }) && err.to_string().contains("absent.json"),
-        "{err}"
-    );
+    assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("absent.json"), "{err}");
 }
 
 #[test]
@@ -390,36 +257,18 @@ fn save_refuses_cameras_the_format_cannot_hold() {
     let dir = tmp_dir("save_bad");
     let out = dir.join("cams.json");
     let good = Camera::new(100, 80, 90.0, 90.0, Mat4::IDENTITY);
-    let named = |camera: Camera| {
-        [NamedCamera {
-            id: 0,
-            name: "x".into(),
-            camera,
-        }]
-    };
+    let named = |camera: Camera| [NamedCamera { id: 0, name: "x".into(), camera }];
     let mut off_centre = good;
     off_centre.cx = 10.0;
     let scaled = Camera::new(100, 80, 90.0, 90.0, Mat4::from_scale(Vec3::splat(2.0)));
     let zero_f = Camera::new(100, 80, 0.0, 90.0, Mat4::IDENTITY);
-    let nan_t = Camera::new(
-        100,
-        80,
-        90.0,
-        90.0,
-        Mat4::from_translation(Vec3::new(f32::NAN, 0.0, 0.0)),
-    );
-    for (cam, needle) in [
-        (off_centre, "principal point"),
-        (scaled, "not orthonormal"),
-        (zero_f, "fx = 0"),
-        (nan_t, "position"),
-    ] {
+    let nan_t = Camera::new(100, 80, 90.0, 90.0, Mat4::from_translation(Vec3::new(f32::NAN, 0.0, 0.0)));
+    for (cam, needle) in
+        [(off_centre, "principal point"), (scaled, "not orthonormal"), (zero_f, "fx = 0"), (nan_t, "position")]
+    {
         let err = save_cameras_json(&out, &named(cam)).unwrap_err();
         assert!(matches!(err, Error::InvalidArgument(_)), "{err:?}");
-        assert!(
-            err.to_string().contains(needle) && err.to_string().contains("cams.json"),
-            "{err}"
-        );
+        assert!(err.to_string().contains(needle) && err.to_string().contains("cams.json"), "{err}");
     }
     assert!(!out.exists());
     save_cameras_json(&out, &named(good)).unwrap();

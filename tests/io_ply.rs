@@ -46,15 +46,8 @@ fn raw_record(bytes: &[u8], nprops: usize, i: usize) -> Vec<f32> {
 }
 
 /// Checks Gaussian `i` of an SH3 scene against a raw record in Inria order (62 floats).
-fn assert_inria_record(
-    scene: &GaussianScene,
-    normals: Option<&Vec<[f32; 3]>>,
-    i: usize,
-    raw: &[f32],
-) {
-    let same = |a: f32, b: f32, what: &str| {
-        assert_eq!(a.to_bits(), b.to_bits(), "G{i} {what}: {a} vs {b}")
-    };
+fn assert_inria_record(scene: &GaussianScene, normals: Option<&Vec<[f32; 3]>>, i: usize, raw: &[f32]) {
+    let same = |a: f32, b: f32, what: &str| assert_eq!(a.to_bits(), b.to_bits(), "G{i} {what}: {a} vs {b}");
     for c in 0..3 {
         same(scene.means[i][c], raw[c], "mean");
         if let Some(n) = normals {
@@ -80,10 +73,7 @@ fn assert_inria_record(
 /// The error text must name the file and contain every `needle`.
 fn assert_format_err(result: vksplat::Result<impl std::fmt::Debug>, path: &Path, needles: &[&str]) {
     let err = result.expect_err("expected an error");
-    assert!(
-        matches!(err, Error::Format { .. }),
-        "not a Format error: {err:?}"
-    );
+    assert!(matches!(err, Error::Format { .. }), "not a Format error: {err:?}");
     let msg = err.to_string();
     let name = path.file_name().unwrap().to_str().unwrap();
     assert!(msg.contains(name), "error does not name the file: {msg}");
@@ -130,15 +120,9 @@ fn fruit_drops_save_is_byte_identical() {
     let loaded = load_ply(&src).unwrap();
     let out = dir.join("out.ply");
     save_ply(&out, &loaded.scene, loaded.normals.as_deref()).unwrap();
-    assert!(
-        read(&src) == read(&out),
-        "saved file differs from the original"
-    );
+    assert!(read(&src) == read(&out), "saved file differs from the original");
     // Only the result is left in the directory (the temporary file was renamed).
-    let names: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .collect();
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(names, vec![std::ffi::OsString::from("out.ply")]);
     // Saving over an existing file replaces it.
     let mut smaller = loaded.scene.clone();
@@ -183,8 +167,8 @@ fn donut_saves_in_inria_layout_and_reloads() {
     save_ply(&out, &loaded.scene, None).unwrap();
     let bytes = read(&out);
     let names = [
-        "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0",
-        "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+        "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+        "rot_0", "rot_1", "rot_2", "rot_3",
     ];
     let mut want = String::from("ply\nformat binary_little_endian 1.0\nelement vertex 45624\n");
     for n in names {
@@ -208,18 +192,9 @@ fn pc_short_loads_declared_count_and_warns_about_trailing_bytes() {
     let extra = bytes.len() - header_len(&bytes) - 100 * 248;
     assert_eq!(extra, 14_029);
     assert_eq!(loaded.warnings.len(), 1, "{:?}", loaded.warnings);
-    assert!(
-        loaded.warnings[0].contains("14029 bytes"),
-        "{}",
-        loaded.warnings[0]
-    );
+    assert!(loaded.warnings[0].contains("14029 bytes"), "{}", loaded.warnings[0]);
     for i in [0, 99] {
-        assert_inria_record(
-            &loaded.scene,
-            loaded.normals.as_ref(),
-            i,
-            &raw_record(&bytes, 62, i),
-        );
+        assert_inria_record(&loaded.scene, loaded.normals.as_ref(), i, &raw_record(&bytes, 62, i));
     }
 }
 
@@ -229,9 +204,7 @@ fn pc_short_loads_declared_count_and_warns_about_trailing_bytes() {
 fn biker_decoded_golden_with_inf_opacity_is_refused() {
     let path = data("spz-biker-playcanvas/biker_spz_decoded_first4096_inria.ply");
     let bytes = read(&path);
-    let first_inf = (0..4096)
-        .find(|&i| !raw_record(&bytes, 62, i)[54].is_finite())
-        .unwrap();
+    let first_inf = (0..4096).find(|&i| !raw_record(&bytes, 62, i)[54].is_finite()).unwrap();
     assert_eq!(first_inf, 2216);
     assert_format_err(load_ply(&path), &path, &["vertex 2216", "'opacity'", "inf"]);
 }
@@ -249,15 +222,12 @@ fn ascii_version_of_pc_short_loads_identically() {
     let dir = tmp_dir("ascii_pc_short");
     let (header, body) = pc_short_clean();
     // Same properties plus an extra integer column, ASCII, written by this test.
-    let header = header
-        .replace("binary_little_endian", "ascii")
-        .replace("end_header\n", "property int flag\nend_header\n");
+    let header =
+        header.replace("binary_little_endian", "ascii").replace("end_header\n", "property int flag\nend_header\n");
     let mut text = header.replace("ply\n", "ply\ncomment written by the test\n");
     for rec in body.chunks_exact(248) {
-        let vals: Vec<String> = rec
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes(b.try_into().unwrap()).to_string())
-            .collect();
+        let vals: Vec<String> =
+            rec.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap()).to_string()).collect();
         text += &vals.join(" ");
         text += " -7\n";
     }
@@ -284,10 +254,7 @@ fn ascii_sh1_shuffled_order_doubles_and_extras() {
     for i in (0..9).rev() {
         props.push(("float".into(), format!("f_rest_{i}")));
     }
-    for n in [
-        "scale_2", "scale_0", "scale_1", "opacity", "rot_0", "rot_1", "rot_2", "f_dc_2", "f_dc_0",
-        "f_dc_1",
-    ] {
+    for n in ["scale_2", "scale_0", "scale_1", "opacity", "rot_0", "rot_1", "rot_2", "f_dc_2", "f_dc_0", "f_dc_1"] {
         props.push(("float".into(), n.into()));
     }
     props.push(("int16".into(), "extra".into()));
@@ -316,14 +283,7 @@ fn ascii_sh1_shuffled_order_doubles_and_extras() {
             "f_dc_0" => 10.0,
             "f_dc_1" => 11.0,
             "f_dc_2" => 12.0,
-            other => {
-                100.0
-                    + other
-                        .strip_prefix("f_rest_")
-                        .unwrap()
-                        .parse::<f64>()
-                        .unwrap()
-            }
+            other => 100.0 + other.strip_prefix("f_rest_").unwrap().parse::<f64>().unwrap(),
         };
         format!("{}", base + x)
     };
@@ -351,11 +311,7 @@ fn ascii_sh1_shuffled_order_doubles_and_extras() {
         for c in 0..3 {
             for k in 1..4 {
                 // f_rest_{c*3 + k-1} = 100 + that index.
-                assert_eq!(
-                    sh[k * 3 + c],
-                    f(100.0 + (c * 3 + k - 1) as f64),
-                    "v{v} k{k} c{c}"
-                );
+                assert_eq!(sh[k * 3 + c], f(100.0 + (c * 3 + k - 1) as f64), "v{v} k{k} c{c}");
             }
         }
     }
@@ -365,9 +321,7 @@ fn ascii_sh1_shuffled_order_doubles_and_extras() {
 fn big_endian_matches_little_endian() {
     let dir = tmp_dir("big_endian");
     let (header, body) = pc_short_clean();
-    let mut out = header
-        .replace("binary_little_endian", "binary_big_endian")
-        .into_bytes();
+    let mut out = header.replace("binary_little_endian", "binary_big_endian").into_bytes();
     for w in body.chunks_exact(4) {
         out.extend(w.iter().rev());
     }
@@ -386,14 +340,8 @@ fn other_elements_are_skipped() {
     // A fixed-size element before vertex (3 rows of uchar + short = 9 bytes) and a list
     // element after it.
     let header = header
-        .replace(
-            "element vertex",
-            "element extra 3\nproperty uchar a\nproperty short b\nelement vertex",
-        )
-        .replace(
-            "end_header\n",
-            "element face 1\nproperty list uchar int vertex_indices\nend_header\n",
-        );
+        .replace("element vertex", "element extra 3\nproperty uchar a\nproperty short b\nelement vertex")
+        .replace("end_header\n", "element face 1\nproperty list uchar int vertex_indices\nend_header\n");
     let mut out = header.into_bytes();
     out.extend([0xAAu8; 9]);
     out.extend(&body);
@@ -411,11 +359,7 @@ fn other_elements_are_skipped() {
 
 /// Inria property names for `rest` f_rest properties.
 fn inria_names(rest: usize) -> Vec<String> {
-    let mut v: Vec<String> = [
-        "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
-    ]
-    .map(String::from)
-    .to_vec();
+    let mut v: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).to_vec();
     v.extend((0..rest).map(|i| format!("f_rest_{i}")));
     v.push("opacity".into());
     v.extend((0..3).map(|i| format!("scale_{i}")));
@@ -461,10 +405,7 @@ fn not_a_ply_is_refused() {
     let cases: [(&str, Vec<u8>); 4] = [
         ("empty.ply", vec![]),
         ("text.ply", b"hello world\nformat ascii 1.0\n".to_vec()),
-        (
-            "jpeg.ply",
-            vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 0x10, b'J', b'F', b'I', b'F'],
-        ),
+        ("jpeg.ply", vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 0x10, b'J', b'F', b'I', b'F']),
         // 2 MiB with no newline at all: refused without reading it as a header line.
         ("junk.ply", vec![b'p'; 2 << 20]),
     ];
@@ -479,23 +420,40 @@ fn not_a_ply_is_refused() {
 fn bad_headers_are_refused() {
     let dir = tmp_dir("bad_headers");
     let names = inria_names(0);
-    let good: Vec<String> = names
-        .iter()
-        .map(|n| format!("property float {n}\n"))
-        .collect();
+    let good: Vec<String> = names.iter().map(|n| format!("property float {n}\n")).collect();
     let good = good.concat();
     let cases: Vec<(&str, String, &[&str])> = vec![
         ("no_end.ply", format!("ply\nformat binary_little_endian 1.0\nelement vertex 1\n{good}"), &["end_header"]),
         ("no_format.ply", format!("ply\nelement vertex 1\n{good}end_header\n"), &["format"]),
-        ("bad_format.ply", format!("ply\nformat binary_middle_endian 1.0\nelement vertex 1\n{good}end_header\n"), &["encoding"]),
+        (
+            "bad_format.ply",
+            format!("ply\nformat binary_middle_endian 1.0\nelement vertex 1\n{good}end_header\n"),
+            &["encoding"],
+        ),
         ("version.ply", format!("ply\nformat ascii 2.0\nelement vertex 1\n{good}end_header\n"), &["version"]),
         ("neg_count.ply", format!("ply\nformat ascii 1.0\nelement vertex -5\n{good}end_header\n"), &["count"]),
         ("text_count.ply", format!("ply\nformat ascii 1.0\nelement vertex many\n{good}end_header\n"), &["count"]),
-        ("huge_count.ply", format!("ply\nformat ascii 1.0\nelement vertex 99999999999999999999999\n{good}end_header\n"), &["count"]),
-        ("bad_type.ply", format!("ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\n{good}end_header\n"), &["type"]),
-        ("orphan_prop.ply", format!("ply\nformat ascii 1.0\nproperty float x\nelement vertex 1\n{good}end_header\n"), &["before any element"]),
+        (
+            "huge_count.ply",
+            format!("ply\nformat ascii 1.0\nelement vertex 99999999999999999999999\n{good}end_header\n"),
+            &["count"],
+        ),
+        (
+            "bad_type.ply",
+            format!("ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\n{good}end_header\n"),
+            &["type"],
+        ),
+        (
+            "orphan_prop.ply",
+            format!("ply\nformat ascii 1.0\nproperty float x\nelement vertex 1\n{good}end_header\n"),
+            &["before any element"],
+        ),
         ("keyword.ply", format!("ply\nformat ascii 1.0\nelement vertex 1\n{good}banana\nend_header\n"), &["keyword"]),
-        ("no_vertex.ply", "ply\nformat ascii 1.0\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n".into(), &["no 'vertex'"]),
+        (
+            "no_vertex.ply",
+            "ply\nformat ascii 1.0\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n".into(),
+            &["no 'vertex'"],
+        ),
     ];
     for (name, text, needles) in cases {
         let p = dir.join(name);
@@ -514,11 +472,7 @@ fn truncated_binary_is_refused() {
     assert_format_err(
         load_ply(&p),
         &p,
-        &[
-            "4721 vertices",
-            "248 bytes",
-            format!("{} bytes follow", 1000 * 248 + 100).as_str(),
-        ],
+        &["4721 vertices", "248 bytes", format!("{} bytes follow", 1000 * 248 + 100).as_str()],
     );
     // Header only.
     std::fs::write(&p, &bytes[..h]).unwrap();
@@ -559,41 +513,19 @@ fn ascii_errors_name_vertex() {
     }
     head += "end_header\n";
     // Padded values so that a short file still passes the size plausibility check.
-    let ok = "0.000 0.000 0.000 0.000 0.000 0.000 0.100 0.200 0.300 -1.000 -4.000 -4.000 -4.000 1.000 0.000 0.000 0.000\n";
+    let ok =
+        "0.000 0.000 0.000 0.000 0.000 0.000 0.100 0.200 0.300 -1.000 -4.000 -4.000 -4.000 1.000 0.000 0.000 0.000\n";
     let cases: Vec<(&str, String, Vec<&str>)> = vec![
-        (
-            "short.ply",
-            format!("{ok}{ok}"),
-            vec!["truncated", "2 of 3"],
-        ),
-        (
-            "few.ply",
-            format!("{ok}0 0 0\n{ok}"),
-            vec!["vertex 1", "3 values", "17 expected"],
-        ),
-        (
-            "many.ply",
-            format!("{ok}{ok}{} 5\n", ok.trim_end()),
-            vec!["vertex 2", "18 values"],
-        ),
-        (
-            "word.ply",
-            format!("{ok}{}{ok}", ok.replace("0.200", "abc")),
-            vec!["vertex 1", "f_dc_1", "'abc'"],
-        ),
+        ("short.ply", format!("{ok}{ok}"), vec!["truncated", "2 of 3"]),
+        ("few.ply", format!("{ok}0 0 0\n{ok}"), vec!["vertex 1", "3 values", "17 expected"]),
+        ("many.ply", format!("{ok}{ok}{} 5\n", ok.trim_end()), vec!["vertex 2", "18 values"]),
+        ("word.ply", format!("{ok}{}{ok}", ok.replace("0.200", "abc")), vec!["vertex 1", "f_dc_1", "'abc'"]),
         (
             "nan.ply",
-            format!(
-                "{ok}{ok}{}",
-                ok.replace("-1.000 -4.000 -4.000", "-1.000 -4.000 nan")
-            ),
+            format!("{ok}{ok}{}", ok.replace("-1.000 -4.000 -4.000", "-1.000 -4.000 nan")),
             vec!["vertex 2", "scale_1", "NaN"],
         ),
-        (
-            "inf.ply",
-            format!("{}{ok}{ok}", ok.replace("0.100", "-inf")),
-            vec!["vertex 0", "f_dc_0", "inf"],
-        ),
+        ("inf.ply", format!("{}{ok}{ok}", ok.replace("0.100", "-inf")), vec!["vertex 0", "f_dc_0", "inf"]),
         (
             "big.ply",
             format!("{}{ok}{ok}", ok.replace("-1.000", "1e39")),
@@ -608,11 +540,7 @@ fn ascii_errors_name_vertex() {
     // A double that does not fit f32 is named as out of range.
     let p = dir.join("double.ply");
     let head_d = head.replace("property float x\n", "property double x\n");
-    std::fs::write(
-        &p,
-        format!("{head_d}{ok}{}{ok}", ok.replacen("0.000", "1e300", 1)),
-    )
-    .unwrap();
+    std::fs::write(&p, format!("{head_d}{ok}{}{ok}", ok.replacen("0.000", "1e300", 1))).unwrap();
     assert_format_err(load_ply(&p), &p, &["vertex 1", "'x'", "out of float range"]);
 }
 
@@ -637,11 +565,7 @@ fn non_finite_binary_values_name_vertex_and_property() {
         assert_format_err(
             load_ply(&p),
             &p,
-            &[
-                format!("vertex {vertex}").as_str(),
-                format!("'{prop}'").as_str(),
-                needle,
-            ],
+            &[format!("vertex {vertex}").as_str(), format!("'{prop}'").as_str(), needle],
         );
     }
     // A non-finite value in an ignored extra property is not an error.
@@ -677,22 +601,14 @@ fn bad_vertex_properties_are_refused() {
         v
     };
     let cases: Vec<(&str, Props, Vec<&str>)> = vec![
-        (
-            "sh10.ply",
-            floats(&rest10),
-            vec!["10 f_rest", "fit no SH degree"],
-        ),
+        ("sh10.ply", floats(&rest10), vec!["10 f_rest", "fit no SH degree"]),
         ("gap.ply", floats(&gap), vec!["f_rest_8 is missing"]),
         (
             "list.ply",
             with(|p| p.push(("list uchar int", "vertex_indices".into()))),
             vec!["list property", "vertex_indices"],
         ),
-        (
-            "uchar.ply",
-            with(|p| p[9].0 = "uchar"),
-            vec!["'opacity'", "uchar", "float or double"],
-        ),
+        ("uchar.ply", with(|p| p[9].0 = "uchar"), vec!["'opacity'", "uchar", "float or double"]),
         ("int.ply", with(|p| p[0].0 = "int32"), vec!["'x'", "int"]),
         (
             "missing.ply",
@@ -702,16 +618,8 @@ fn bad_vertex_properties_are_refused() {
             }),
             vec!["missing", "scale_1", "rot_3"],
         ),
-        (
-            "normals.ply",
-            with(|p| p.retain(|x| x.1 != "ny")),
-            vec!["nx, ny, nz"],
-        ),
-        (
-            "dup.ply",
-            with(|p| p.push(("float", "opacity".into()))),
-            vec!["'opacity'", "twice"],
-        ),
+        ("normals.ply", with(|p| p.retain(|x| x.1 != "ny")), vec!["nx, ny, nz"]),
+        ("dup.ply", with(|p| p.push(("float", "opacity".into()))), vec!["'opacity'", "twice"]),
     ];
     for (name, props, needles) in cases {
         let p = dir.join(name);
@@ -751,33 +659,18 @@ fn save_refuses_bad_scenes() {
     let scene = load_ply(data(PC_SHORT)).unwrap().scene;
     let out = dir.join("out.ply");
     let bad_normals = vec![[0.0f32; 3]; 3];
-    assert!(matches!(
-        save_ply(&out, &scene, Some(bad_normals.as_slice())),
-        Err(Error::InvalidArgument(_))
-    ));
-    assert!(matches!(
-        save_ply(&out, &GaussianScene::default(), None),
-        Err(Error::InvalidArgument(_))
-    ));
+    assert!(matches!(save_ply(&out, &scene, Some(bad_normals.as_slice())), Err(Error::InvalidArgument(_))));
+    assert!(matches!(save_ply(&out, &GaussianScene::default(), None), Err(Error::InvalidArgument(_))));
     let mut nan = scene.clone();
     nan.opacity_logits[42] = f32::NAN;
     let err = save_ply(&out, &nan, None).unwrap_err();
-    assert!(
-        err.to_string().contains("Gaussian 42") && err.to_string().contains("opacity"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("Gaussian 42") && err.to_string().contains("opacity"), "{err}");
     let mut short = scene.clone();
     short.sh.pop();
-    assert!(matches!(
-        save_ply(&out, &short, None),
-        Err(Error::InvalidArgument(_))
-    ));
+    assert!(matches!(save_ply(&out, &short, None), Err(Error::InvalidArgument(_))));
     assert!(!out.exists(), "a refused save must not create the file");
     // Into a directory that does not exist: an Io error naming the path, nothing left behind.
     let err = save_ply(dir.join("no/such/dir/x.ply"), &scene, None).unwrap_err();
-    assert!(
-        matches!(err, Error::Io { .. }) && err.to_string().contains("x.ply"),
-        "{err}"
-    );
+    assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("x.ply"), "{err}");
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
 }

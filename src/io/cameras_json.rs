@@ -78,12 +78,9 @@ fn check_entry(e: &Entry) -> std::result::Result<(), String> {
         }
     }
     if worst > ORTHO_TOLERANCE {
-        return Err(format!(
-            "rotation is not orthonormal (largest |RᵀR − I| entry {worst:.3e} > {ORTHO_TOLERANCE:e})"
-        ));
+        return Err(format!("rotation is not orthonormal (largest |RᵀR − I| entry {worst:.3e} > {ORTHO_TOLERANCE:e})"));
     }
-    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
         + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
     if det < 0.0 {
         return Err("rotation is a reflection (determinant −1), not a rotation".to_string());
@@ -98,23 +95,12 @@ fn entry_to_camera(e: &Entry) -> NamedCamera {
     let rt = |i: usize, j: usize| r[j][i];
     let t: [f64; 3] = std::array::from_fn(|i| -(0..3).map(|j| rt(i, j) * c[j]).sum::<f64>());
     let col = |j: usize| Vec4::new(rt(0, j) as f32, rt(1, j) as f32, rt(2, j) as f32, 0.0);
-    let w2c = Mat4::from_cols(
-        col(0),
-        col(1),
-        col(2),
-        Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, 1.0),
-    );
+    let w2c = Mat4::from_cols(col(0), col(1), col(2), Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, 1.0));
     NamedCamera {
         id: e.id,
         name: e.img_name.clone(),
         // check_entry made sure the sizes fit u32.
-        camera: Camera::new(
-            e.width as u32,
-            e.height as u32,
-            e.fx as f32,
-            e.fy as f32,
-            w2c,
-        ),
+        camera: Camera::new(e.width as u32, e.height as u32, e.fx as f32, e.fy as f32, w2c),
     }
 }
 
@@ -123,9 +109,7 @@ fn field<T: DeserializeOwned>(
     obj: &serde_json::Map<String, serde_json::Value>,
     name: &str,
 ) -> std::result::Result<T, String> {
-    let v = obj
-        .get(name)
-        .ok_or_else(|| format!("missing field '{name}'"))?;
+    let v = obj.get(name).ok_or_else(|| format!("missing field '{name}'"))?;
     T::deserialize(v).map_err(|e| format!("field '{name}': {e}"))
 }
 
@@ -157,15 +141,12 @@ fn entry_label(i: usize, value: &serde_json::Value) -> String {
 pub fn load_cameras_json(path: impl AsRef<Path>) -> Result<Vec<NamedCamera>> {
     let path = path.as_ref();
     let text = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    let value: serde_json::Value = serde_json::from_slice(&text)
-        .map_err(|e| format_err(path, format!("malformed JSON: {e}")))?;
-    let list = value
-        .as_array()
-        .ok_or_else(|| format_err(path, "expected a JSON list of cameras at the top level"))?;
+    let value: serde_json::Value =
+        serde_json::from_slice(&text).map_err(|e| format_err(path, format!("malformed JSON: {e}")))?;
+    let list = value.as_array().ok_or_else(|| format_err(path, "expected a JSON list of cameras at the top level"))?;
     let mut out = Vec::with_capacity(list.len());
     for (i, v) in list.iter().enumerate() {
-        let entry =
-            parse_entry(v).map_err(|e| format_err(path, format!("{}: {e}", entry_label(i, v))))?;
+        let entry = parse_entry(v).map_err(|e| format_err(path, format!("{}: {e}", entry_label(i, v))))?;
         out.push(entry_to_camera(&entry));
     }
     Ok(out)
@@ -191,12 +172,10 @@ fn camera_to_entry(nc: &NamedCamera) -> std::result::Result<Entry, String> {
     }
     // w2c rotation W (rows i, cols j) = m.col(j)[i]; camera-to-world R = Wᵀ, so
     // R[i][j] = W[j][i] = m.col(i)[j]. C = −Wᵀ·t = −R·t.
-    let rotation: [[f64; 3]; 3] =
-        std::array::from_fn(|i| std::array::from_fn(|j| short(m.col(i)[j])));
+    let rotation: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| short(m.col(i)[j])));
     let t = m.w_axis;
     let exact: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m.col(i)[j] as f64));
-    let position: [f64; 3] =
-        std::array::from_fn(|i| -(0..3).map(|j| exact[i][j] * t[j] as f64).sum::<f64>());
+    let position: [f64; 3] = std::array::from_fn(|i| -(0..3).map(|j| exact[i][j] * t[j] as f64).sum::<f64>());
     let entry = Entry {
         id: nc.id,
         img_name: nc.name.clone(),
@@ -219,17 +198,12 @@ pub fn save_cameras_json(path: impl AsRef<Path>, cameras: &[NamedCamera]) -> Res
     let mut entries = Vec::with_capacity(cameras.len());
     for (i, nc) in cameras.iter().enumerate() {
         let e = camera_to_entry(nc).map_err(|e| {
-            Error::InvalidArgument(format!(
-                "save_cameras_json {}: camera {i} ({:?}): {e}",
-                path.display(),
-                nc.name
-            ))
+            Error::InvalidArgument(format!("save_cameras_json {}: camera {i} ({:?}): {e}", path.display(), nc.name))
         })?;
         entries.push(e);
     }
-    let text = serde_json::to_string_pretty(&entries).map_err(|e| {
-        Error::InvalidArgument(format!("save_cameras_json {}: {e}", path.display()))
-    })?;
+    let text = serde_json::to_string_pretty(&entries)
+        .map_err(|e| Error::InvalidArgument(format!("save_cameras_json {}: {e}", path.display())))?;
     write_atomic(path, |w| {
         w.write_all(text.as_bytes())?;
         w.write_all(b"\n")

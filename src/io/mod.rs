@@ -15,18 +15,12 @@ use crate::error::{Error, Result};
 
 /// `Error::Io` for `path`.
 pub(crate) fn io_err(path: &Path, source: std::io::Error) -> Error {
-    Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    Error::Io { path: path.to_path_buf(), source }
 }
 
 /// `Error::Format` for `path`.
 pub(crate) fn format_err(path: &Path, reason: impl Into<String>) -> Error {
-    Error::Format {
-        path: path.to_path_buf(),
-        reason: reason.into(),
-    }
+    Error::Format { path: path.to_path_buf(), reason: reason.into() }
 }
 
 /// The temporary name `<path>.tmp-<pid>` (same directory, so the rename stays on one
@@ -39,10 +33,7 @@ fn tmp_path(path: &Path) -> PathBuf {
 
 /// Writes a file atomically: `write` fills `<path>.tmp-<pid>`, which is flushed, fsynced and
 /// renamed over `path`. On any failure the temporary file is removed and `path` is untouched.
-pub(crate) fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<()> {
     let tmp = tmp_path(path);
     let result = (|| -> std::io::Result<()> {
         let file = File::create(&tmp)?;

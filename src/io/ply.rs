@@ -141,9 +141,7 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
     let mut elements: Vec<Element> = Vec::new();
     loop {
         line.clear();
-        let n = limited
-            .read_until(b'\n', &mut line)
-            .map_err(|e| io_err(path, e))?;
+        let n = limited.read_until(b'\n', &mut line).map_err(|e| io_err(path, e))?;
         len += n as u64;
         lineno += 1;
         let complete = line.last() == Some(&b'\n');
@@ -154,30 +152,19 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
             let first = line.strip_suffix(b"\n").unwrap_or(&line);
             let first = first.strip_suffix(b"\r").unwrap_or(first);
             if !complete || first != b"ply" {
-                return Err(format_err(
-                    path,
-                    "not a PLY file (the first line is not 'ply')",
-                ));
+                return Err(format_err(path, "not a PLY file (the first line is not 'ply')"));
             }
             continue;
         }
         if !complete {
             return Err(format_err(
                 path,
-                format!(
-                    "PLY header has no 'end_header' line (file ends or header exceeds {} bytes)",
-                    MAX_HEADER_BYTES
-                ),
+                format!("PLY header has no 'end_header' line (file ends or header exceeds {} bytes)", MAX_HEADER_BYTES),
             ));
         }
         let text = std::str::from_utf8(&line)
             .map_err(|_| format_err(path, format!("PLY header line {lineno} is not valid text")))?;
-        let bad = |what: &str| {
-            format_err(
-                path,
-                format!("PLY header line {lineno} ('{}'): {what}", text.trim_end()),
-            )
-        };
+        let bad = |what: &str| format_err(path, format!("PLY header line {lineno} ('{}'): {what}", text.trim_end()));
         let words: Vec<&str> = text.split_whitespace().collect();
         match words.first().copied() {
             None | Some("comment") | Some("obj_info") => {}
@@ -192,11 +179,7 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
                     "ascii" => Encoding::Ascii,
                     "binary_little_endian" => Encoding::LittleEndian,
                     "binary_big_endian" => Encoding::BigEndian,
-                    _ => {
-                        return Err(bad(
-                            "unknown encoding (ascii, binary_little_endian, binary_big_endian)",
-                        ))
-                    }
+                    _ => return Err(bad("unknown encoding (ascii, binary_little_endian, binary_big_endian)")),
                 });
                 if words[2] != "1.0" {
                     return Err(bad("unsupported PLY version (only 1.0)"));
@@ -214,21 +197,13 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
                     .ok()
                     .filter(|_| words[2].bytes().all(|b| b.is_ascii_digit()))
                     .ok_or_else(|| bad("element count is not an integer in 0..=2^64-1"))?;
-                elements.push(Element {
-                    name: words[1].to_string(),
-                    count,
-                    props: Vec::new(),
-                });
+                elements.push(Element { name: words[1].to_string(), count, props: Vec::new() });
             }
             Some("property") => {
-                let element = elements
-                    .last_mut()
-                    .ok_or_else(|| bad("property before any element"))?;
+                let element = elements.last_mut().ok_or_else(|| bad("property before any element"))?;
                 let (kind, name) = if words.get(1) == Some(&"list") {
                     if words.len() != 5 {
-                        return Err(bad(
-                            "expected 'property list <count type> <item type> <name>'",
-                        ));
+                        return Err(bad("expected 'property list <count type> <item type> <name>'"));
                     }
                     for t in &words[2..4] {
                         if Scalar::parse(t).is_none() {
@@ -243,21 +218,14 @@ fn parse_header<R: BufRead>(reader: &mut R, path: &Path) -> Result<Header> {
                     let t = Scalar::parse(words[1]).ok_or_else(|| bad("unknown property type"))?;
                     (PropKind::Scalar(t), words[2])
                 };
-                element.props.push(Property {
-                    name: name.to_string(),
-                    kind,
-                });
+                element.props.push(Property { name: name.to_string(), kind });
             }
             Some("end_header") => break,
             Some(_) => return Err(bad("unknown header keyword")),
         }
     }
     let encoding = encoding.ok_or_else(|| format_err(path, "PLY header has no 'format' line"))?;
-    Ok(Header {
-        encoding,
-        elements,
-        len,
-    })
+    Ok(Header { encoding, elements, len })
 }
 
 /// Where each Gaussian parameter sits in the canonical Inria order (the order `save_ply`
@@ -272,12 +240,8 @@ impl Slots {
     }
 
     fn names(&self) -> Vec<String> {
-        let mut v: Vec<String> = [
-            "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+        let mut v: Vec<String> =
+            ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].iter().map(|s| s.to_string()).collect();
         v.extend((0..self.rest).map(|i| format!("f_rest_{i}")));
         v.push("opacity".into());
         v.extend((0..3).map(|i| format!("scale_{i}")));
@@ -321,19 +285,13 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
     }
     let rest = rest_seen.len();
     let degree = degree_for_rest(rest).ok_or_else(|| {
-        format_err(
-            path,
-            format!("{rest} f_rest properties fit no SH degree (0, 9, 24 or 45 expected for degree 0..3)"),
-        )
+        format_err(path, format!("{rest} f_rest properties fit no SH degree (0, 9, 24 or 45 expected for degree 0..3)"))
     })?;
     rest_seen.sort_unstable();
     if let Some((pos, _)) = rest_seen.iter().enumerate().find(|&(pos, &i)| pos != i) {
         return Err(format_err(
             path,
-            format!(
-                "the {rest} f_rest properties are not f_rest_0..f_rest_{}: f_rest_{pos} is missing",
-                rest - 1
-            ),
+            format!("the {rest} f_rest properties are not f_rest_0..f_rest_{}: f_rest_{pos} is missing", rest - 1),
         ));
     }
     let slots = Slots { rest };
@@ -347,10 +305,7 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
             PropKind::List => {
                 return Err(format_err(
                     path,
-                    format!(
-                        "list property '{}' in element 'vertex' is not supported",
-                        p.name
-                    ),
+                    format!("list property '{}' in element 'vertex' is not supported", p.name),
                 ))
             }
         };
@@ -358,20 +313,13 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
         let slot = slot_names.iter().position(|n| *n == p.name);
         if let Some(s) = slot {
             if seen[s] {
-                return Err(format_err(
-                    path,
-                    format!("property '{}' is declared twice", p.name),
-                ));
+                return Err(format_err(path, format!("property '{}' is declared twice", p.name)));
             }
             seen[s] = true;
             if scalar != Scalar::F32 && scalar != Scalar::F64 {
                 return Err(format_err(
                     path,
-                    format!(
-                        "property '{}' has type {}; it must be float or double",
-                        p.name,
-                        scalar.name()
-                    ),
+                    format!("property '{}' has type {}; it must be float or double", p.name, scalar.name()),
                 ));
             }
         }
@@ -379,10 +327,7 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
     }
     let normals_present = seen[3..6].iter().filter(|&&b| b).count();
     if normals_present != 0 && normals_present != 3 {
-        return Err(format_err(
-            path,
-            "only some of nx, ny, nz are present (all three or none)",
-        ));
+        return Err(format_err(path, "only some of nx, ny, nz are present (all three or none)"));
     }
     let missing: Vec<&str> = seen
         .iter()
@@ -391,19 +336,9 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
         .map(|(s, _)| slot_names[s].as_str())
         .collect();
     if !missing.is_empty() {
-        return Err(format_err(
-            path,
-            format!("missing required vertex properties: {}", missing.join(", ")),
-        ));
+        return Err(format_err(path, format!("missing required vertex properties: {}", missing.join(", "))));
     }
-    Ok(Layout {
-        props,
-        slots,
-        slot_names,
-        degree,
-        has_normals: normals_present == 3,
-        record_size,
-    })
+    Ok(Layout { props, slots, slot_names, degree, has_normals: normals_present == 3, record_size })
 }
 
 /// Collects decoded records into the scene.
@@ -440,11 +375,7 @@ impl Builder {
         let per_channel = self.rest / 3; // K - 1
         for k in 0..=per_channel {
             for c in 0..3 {
-                s.sh.push(if k == 0 {
-                    v[6 + c]
-                } else {
-                    v[9 + c * per_channel + (k - 1)]
-                });
+                s.sh.push(if k == 0 { v[6 + c] } else { v[9 + c * per_channel + (k - 1)] });
             }
         }
         let o = 9 + self.rest;
@@ -455,18 +386,9 @@ impl Builder {
 }
 
 fn non_finite(path: &Path, layout: &Layout, vertex: u64, slot: usize, value: f64) -> Error {
-    let what = if value.is_finite() {
-        format!("{value:e} is out of float range")
-    } else {
-        format!("{value} is not finite")
-    };
-    format_err(
-        path,
-        format!(
-            "vertex {vertex}, property '{}': {what}",
-            layout.slot_names[slot]
-        ),
-    )
+    let what =
+        if value.is_finite() { format!("{value:e} is out of float range") } else { format!("{value} is not finite") };
+    format_err(path, format!("vertex {vertex}, property '{}': {what}", layout.slot_names[slot]))
 }
 
 /// Loads an Inria 3DGS PLY (see the module doc for what is accepted).
@@ -489,15 +411,9 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
     }
     let layout = vertex_layout(vertex, path)?;
     let mut warnings = Vec::new();
-    let after: Vec<&str> = header.elements[vi + 1..]
-        .iter()
-        .map(|e| e.name.as_str())
-        .collect();
+    let after: Vec<&str> = header.elements[vi + 1..].iter().map(|e| e.name.as_str()).collect();
     if !after.is_empty() {
-        warnings.push(format!(
-            "elements after 'vertex' ignored: {}",
-            after.join(", ")
-        ));
+        warnings.push(format!("elements after 'vertex' ignored: {}", after.join(", ")));
     }
 
     let (scene_builder, read_end) = match header.encoding {
@@ -515,13 +431,7 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
                     ),
                 ));
             }
-            let b = read_ascii(
-                &mut reader,
-                path,
-                &header.elements[..vi],
-                vertex.count,
-                &layout,
-            )?;
+            let b = read_ascii(&mut reader, path, &header.elements[..vi], vertex.count, &layout)?;
             (b, None)
         }
         Encoding::LittleEndian | Encoding::BigEndian => {
@@ -530,10 +440,7 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
                 let row = e.row_size().ok_or_else(|| {
                     format_err(
                         path,
-                        format!(
-                            "element '{}' before 'vertex' has list properties; cannot skip it",
-                            e.name
-                        ),
+                        format!("element '{}' before 'vertex' has list properties; cannot skip it", e.name),
                     )
                 })?;
                 skip += e.count as u128 * row as u128;
@@ -549,13 +456,10 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
                 ));
             }
             let skip = skip as u64; // <= body_len
-            let skipped = std::io::copy(&mut (&mut reader).take(skip), &mut std::io::sink())
-                .map_err(|e| io_err(path, e))?;
+            let skipped =
+                std::io::copy(&mut (&mut reader).take(skip), &mut std::io::sink()).map_err(|e| io_err(path, e))?;
             if skipped != skip {
-                return Err(format_err(
-                    path,
-                    "file ended while skipping elements before 'vertex'",
-                ));
+                return Err(format_err(path, "file ended while skipping elements before 'vertex'"));
             }
             let big = header.encoding == Encoding::BigEndian;
             let b = read_binary(&mut reader, path, vertex.count, &layout, big)?;
@@ -565,36 +469,21 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
 
     if after.is_empty() {
         match read_end {
-            Some(end) if body_len > end => warnings.push(format!(
-                "{} bytes after the {} declared vertices ignored",
-                body_len - end,
-                vertex.count
-            )),
+            Some(end) if body_len > end => {
+                warnings.push(format!("{} bytes after the {} declared vertices ignored", body_len - end, vertex.count))
+            }
             Some(_) => {}
             None => {
                 if has_non_whitespace(&mut reader, path)? {
-                    warnings.push(format!(
-                        "data after the {} declared vertices ignored",
-                        vertex.count
-                    ));
+                    warnings.push(format!("data after the {} declared vertices ignored", vertex.count));
                 }
             }
         }
     }
-    Ok(LoadedPly {
-        scene: scene_builder.scene,
-        normals: scene_builder.normals,
-        warnings,
-    })
+    Ok(LoadedPly { scene: scene_builder.scene, normals: scene_builder.normals, warnings })
 }
 
-fn read_binary<R: Read>(
-    reader: &mut R,
-    path: &Path,
-    count: u64,
-    layout: &Layout,
-    big: bool,
-) -> Result<Builder> {
+fn read_binary<R: Read>(reader: &mut R, path: &Path, count: u64, layout: &Layout, big: bool) -> Result<Builder> {
     // `count` fits in memory: the caller checked count * record_size against the file size.
     let mut builder = Builder::new(layout, count as usize);
     // Only the properties that are parameters, as (byte offset, is double, slot).
@@ -615,13 +504,7 @@ fn read_binary<R: Read>(
         let chunk = &mut buf[..n * rs];
         reader.read_exact(chunk).map_err(|e| {
             if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                format_err(
-                    path,
-                    format!(
-                        "truncated: file ends within vertices {index}..{}",
-                        index + n as u64
-                    ),
-                )
+                format_err(path, format!("truncated: file ends within vertices {index}..{}", index + n as u64))
             } else {
                 io_err(path, e)
             }
@@ -631,11 +514,7 @@ fn read_binary<R: Read>(
                 let v = if double {
                     let mut b = [0u8; 8];
                     b.copy_from_slice(&record[off..off + 8]);
-                    let d = if big {
-                        f64::from_be_bytes(b)
-                    } else {
-                        f64::from_le_bytes(b)
-                    };
+                    let d = if big { f64::from_be_bytes(b) } else { f64::from_le_bytes(b) };
                     let f = d as f32;
                     if !f.is_finite() {
                         return Err(non_finite(path, layout, index, slot, d));
@@ -644,11 +523,7 @@ fn read_binary<R: Read>(
                 } else {
                     let mut b = [0u8; 4];
                     b.copy_from_slice(&record[off..off + 4]);
-                    let f = if big {
-                        f32::from_be_bytes(b)
-                    } else {
-                        f32::from_le_bytes(b)
-                    };
+                    let f = if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
                     if !f.is_finite() {
                         return Err(non_finite(path, layout, index, slot, f as f64));
                     }
@@ -664,13 +539,7 @@ fn read_binary<R: Read>(
 }
 
 /// Reads one line of at most `max` bytes into `line`; Ok(false) at end of file.
-fn read_line_bounded<R: BufRead>(
-    reader: &mut R,
-    path: &Path,
-    line: &mut String,
-    max: u64,
-    what: &str,
-) -> Result<bool> {
+fn read_line_bounded<R: BufRead>(reader: &mut R, path: &Path, line: &mut String, max: u64, what: &str) -> Result<bool> {
     line.clear();
     let n = reader.take(max).read_line(line).map_err(|e| {
         if e.kind() == std::io::ErrorKind::InvalidData {
@@ -680,10 +549,7 @@ fn read_line_bounded<R: BufRead>(
         }
     })?;
     if n as u64 == max && !line.ends_with('\n') {
-        return Err(format_err(
-            path,
-            format!("{what}: line longer than {max} bytes"),
-        ));
+        return Err(format_err(path, format!("{what}: line longer than {max} bytes")));
     }
     Ok(n > 0)
 }
@@ -713,18 +579,12 @@ fn read_ascii<R: BufRead>(
     for index in 0..count {
         let what = format!("vertex {index}");
         if !read_line_bounded(reader, path, &mut line, max, &what)? {
-            return Err(format_err(
-                path,
-                format!("truncated: ASCII data ends after {index} of {count} vertices"),
-            ));
+            return Err(format_err(path, format!("truncated: ASCII data ends after {index} of {count} vertices")));
         }
         let mut tokens = line.split_whitespace();
         for (got, &(scalar, slot)) in layout.props.iter().enumerate() {
             let Some(tok) = tokens.next() else {
-                return Err(format_err(
-                    path,
-                    format!("vertex {index}: {got} values on the line, {nprops} expected"),
-                ));
+                return Err(format_err(path, format!("vertex {index}: {got} values on the line, {nprops} expected")));
             };
             if let Some(s) = slot {
                 let parsed = if scalar == Scalar::F64 {
@@ -735,10 +595,7 @@ fn read_ascii<R: BufRead>(
                 let d = parsed.ok_or_else(|| {
                     format_err(
                         path,
-                        format!(
-                            "vertex {index}, property '{}': '{tok}' is not a number",
-                            layout.slot_names[s]
-                        ),
+                        format!("vertex {index}, property '{}': '{tok}' is not a number", layout.slot_names[s]),
                     )
                 })?;
                 let f = d as f32;
@@ -754,10 +611,7 @@ fn read_ascii<R: BufRead>(
         if extra > 0 {
             return Err(format_err(
                 path,
-                format!(
-                    "vertex {index}: {} values on the line, {nprops} expected",
-                    nprops + extra
-                ),
+                format!("vertex {index}: {} values on the line, {nprops} expected", nprops + extra),
             ));
         }
         builder.push(&values);
@@ -782,9 +636,7 @@ fn has_non_whitespace<R: BufRead>(reader: &mut R, path: &Path) -> Result<bool> {
 
 /// The header `plyfile` writes for the Inria layout with `count` vertices and SH `degree`.
 fn inria_header(count: usize, degree: u32) -> String {
-    let slots = Slots {
-        rest: 3 * (sh_coeffs(degree) - 1),
-    };
+    let slots = Slots { rest: 3 * (sh_coeffs(degree) - 1) };
     let mut h = format!("ply\nformat binary_little_endian 1.0\nelement vertex {count}\n");
     for name in slots.names() {
         h.push_str("property float ");
@@ -802,11 +654,7 @@ fn inria_header(count: usize, degree: u32) -> String {
 ///
 /// Refuses (`Error::InvalidArgument`) an inconsistent or empty scene, normals of the wrong
 /// length, and non-finite values (which `load_ply` would refuse to read back).
-pub fn save_ply(
-    path: impl AsRef<Path>,
-    scene: &GaussianScene,
-    normals: Option<&[[f32; 3]]>,
-) -> Result<()> {
+pub fn save_ply(path: impl AsRef<Path>, scene: &GaussianScene, normals: Option<&[[f32; 3]]>) -> Result<()> {
     let path = path.as_ref();
     scene.validate()?;
     let n = scene.len();
@@ -827,9 +675,7 @@ pub fn save_ply(
     }
     let k = scene.coeffs();
     let per_channel = k - 1;
-    let slots = Slots {
-        rest: 3 * per_channel,
-    };
+    let slots = Slots { rest: 3 * per_channel };
     let names = slots.names();
     let record = |i: usize, v: &mut Vec<f32>| {
         v.clear();
