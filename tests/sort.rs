@@ -6,14 +6,24 @@ mod common;
 
 use std::sync::{Arc, OnceLock};
 
-use vksplat::kernels::{Gather, RadixSort};
+use vksplat::kernels::{Gather, RadixSort, SortVariant};
 use vksplat::vk::{Buffer, Context, Recorder};
 
 const SIZES: &[usize] = &[0, 1, 7, 255, 256, 257, 4095, 65537, (1 << 20) + 3];
 
+/// Both kernel shapes, so each is tested on every device (the default picks one by type).
+fn sorters() -> &'static [RadixSort] {
+    static SORTS: OnceLock<Vec<RadixSort>> = OnceLock::new();
+    SORTS.get_or_init(|| {
+        [SortVariant::Ballot, SortVariant::SerialRuns]
+            .into_iter()
+            .map(|v| RadixSort::with_variant(&common::ctx(), v).expect("radix sort pipelines"))
+            .collect()
+    })
+}
+
 fn sorter() -> &'static RadixSort {
-    static SORT: OnceLock<RadixSort> = OnceLock::new();
-    SORT.get_or_init(|| RadixSort::new(&common::ctx()).expect("radix sort pipelines"))
+    &sorters()[0]
 }
 
 /// Stable CPU reference: pairs ordered by the key bits `lo..lo+count`, ties in input order.
@@ -27,19 +37,22 @@ fn cpu_sort(keys: &[u32], values: &[u32], lo: u32, count: u32) -> (Vec<u32>, Vec
 fn check(ctx: &Arc<Context>, keys: &[u32], lo: u32, count: u32, what: &str) {
     // Values are the original positions, so equality of values proves stability.
     let values: Vec<u32> = (0..keys.len() as u32).collect();
-    let (gk, gv) = sorter().sort_pairs(ctx, keys, Some(&values), lo, count).expect("GPU sort");
-    let gv = gv.expect("values requested");
     let (wk, wv) = cpu_sort(keys, &values, lo, count);
-    if let Some(i) = (0..keys.len()).find(|&i| gk[i] != wk[i] || gv[i] != wv[i]) {
-        panic!(
-            "{what}: n={} bits {lo}..{}: first mismatch at {i}: got ({:#x}, {}) want ({:#x}, {})",
-            keys.len(),
-            lo + count,
-            gk[i],
-            gv[i],
-            wk[i],
-            wv[i]
-        );
+    for sort in sorters() {
+        let (gk, gv) = sort.sort_pairs(ctx, keys, Some(&values), lo, count).expect("GPU sort");
+        let gv = gv.expect("values requested");
+        if let Some(i) = (0..keys.len()).find(|&i| gk[i] != wk[i] || gv[i] != wv[i]) {
+            panic!(
+                "{what} ({:?}): n={} bits {lo}..{}: first mismatch at {i}: got ({:#x}, {}) want ({:#x}, {})",
+                sort.variant(),
+                keys.len(),
+                lo + count,
+                gk[i],
+                gv[i],
+                wk[i],
+                wv[i]
+            );
+        }
     }
     common::assert_validation_clean(ctx);
 }
@@ -102,11 +115,13 @@ fn sort_keys_only() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("sort_keys_only");
     let keys = rng.vec_u32(123_457);
-    let (got, none) = sorter().sort_pairs(&ctx, &keys, None, 0, 32).unwrap();
-    assert!(none.is_none());
     let mut want = keys.clone();
     want.sort_unstable();
-    assert_eq!(got, want);
+    for sort in sorters() {
+        let (got, none) = sort.sort_pairs(&ctx, &keys, None, 0, 32).unwrap();
+        assert!(none.is_none());
+        assert_eq!(got, want, "{:?}", sort.variant());
+    }
     common::assert_validation_clean(&ctx);
 }
 
@@ -117,9 +132,10 @@ fn sort_reuses_one_recording() {
     let mut rng = common::Rng::for_test("sort_reuse");
     let n = 70_001usize;
     let keys = Buffer::with_len::<u32>(&ctx, "keys", n).unwrap();
-    let scratch = sorter().scratch(&ctx, n).unwrap();
+    let sort = &sorters()[1];
+    let scratch = sort.scratch(&ctx, n).unwrap();
     let mut rec = Recorder::new(&ctx).unwrap();
-    sorter().record(&mut rec, &keys, None, n as u32, 0, 32, &scratch).unwrap();
+    sort.record(&mut rec, &keys, None, n as u32, 0, 32, &scratch).unwrap();
     for _ in 0..2 {
         let data = rng.vec_u32(n);
         keys.upload(&data).unwrap();

@@ -12,7 +12,7 @@ mod scan;
 pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
 pub use gather::Gather;
-pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
+pub use radix_sort::{RadixSort, SortScratch, SortVariant, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
 
 use crate::error::{Error, Result};

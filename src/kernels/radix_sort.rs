@@ -16,7 +16,30 @@ use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
 /// Bits sorted per pass (256 buckets).
 pub const DIGIT_BITS: u32 = 8;
 
+/// Which shape the per-pass kernels take. Both are stable and give identical results.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SortVariant {
+    /// GPU shape: coalesced loads, subgroup-ballot ranking (glsl/radix_scatter.comp).
+    Ballot,
+    /// CPU shape: each invocation owns a contiguous run, atomics- and ballot-free counting,
+    /// 16-byte loads (glsl/radix_scatter_serial.comp). Default on CPU devices (lavapipe).
+    SerialRuns,
+}
+
+impl SortVariant {
+    /// The variant for a device: `VKSPLAT_SORT_VARIANT=ballot|serial`, else by device type.
+    pub fn for_device(info: &crate::vk::DeviceInfo) -> Self {
+        match std::env::var("VKSPLAT_SORT_VARIANT").as_deref() {
+            Ok("ballot") => SortVariant::Ballot,
+            Ok("serial") => SortVariant::SerialRuns,
+            _ if info.device_type == "CPU" => SortVariant::SerialRuns,
+            _ => SortVariant::Ballot,
+        }
+    }
+}
+
 pub struct RadixSort {
+    variant: SortVariant,
     upsweep: ComputePipeline,
     scatter: ComputePipeline,
     scan: Scan,
@@ -32,6 +55,8 @@ pub struct SortScratch {
     values_tmp: Buffer,
     block_hist: Buffer,
     block_offsets: Buffer,
+    /// Per-invocation digit counts (serial-runs variant only; 4 bytes otherwise).
+    lane_counts: Buffer,
     scan: ScanScratch,
 }
 
@@ -41,7 +66,11 @@ impl SortScratch {
     }
     /// Bytes of GPU memory this scratch holds.
     pub fn bytes(&self) -> u64 {
-        self.keys_tmp.size() + self.values_tmp.size() + self.block_hist.size() + self.block_offsets.size()
+        self.keys_tmp.size()
+            + self.values_tmp.size()
+            + self.block_hist.size()
+            + self.block_offsets.size()
+            + self.lane_counts.size()
     }
 }
 
@@ -66,11 +95,42 @@ struct ScatterPush {
 
 impl RadixSort {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Self::with_items(ctx, super::tuning("SORT_ITEMS", 16))
+        Self::with_variant(ctx, SortVariant::for_device(ctx.info()))
+    }
+
+    pub fn with_variant(ctx: &Arc<Context>, variant: SortVariant) -> Result<Self> {
+        match variant {
+            SortVariant::Ballot => Self::ballot(ctx, super::tuning("SORT_ITEMS", 16)),
+            SortVariant::SerialRuns => Self::serial_runs(ctx),
+        }
+    }
+
+    pub fn variant(&self) -> SortVariant {
+        self.variant
+    }
+
+    fn serial_runs(ctx: &Arc<Context>) -> Result<Self> {
+        let info = ctx.info();
+        // A [invocation][256] histogram per workgroup: at most 16 invocations (16 KiB).
+        let wg = info.workgroup_size(info.subgroup_size * super::tuning("SORT_SUBGROUPS", 1)).min(16);
+        let items = super::tuning("SORT_ITEMS", (8192 / wg).max(16)).div_ceil(4) * 4;
+        if wg * 256 * 4 > info.max_shared_memory {
+            return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
+        }
+        let spec = [(0, wg), (1, items)];
+        Ok(Self {
+            variant: SortVariant::SerialRuns,
+            upsweep: ComputePipeline::embedded(ctx, "radix_upsweep_serial", &spec)?,
+            scatter: ComputePipeline::embedded(ctx, "radix_scatter_serial", &spec)?,
+            scan: Scan::new(ctx)?,
+            wg,
+            items,
+            dummy: Buffer::new(ctx, "sort dummy", 16, Memory::Device)?,
+        })
     }
 
     /// `items`: keys per invocation per tile (tuning knob; 16 is the default).
-    pub fn with_items(ctx: &Arc<Context>, items: u32) -> Result<Self> {
+    fn ballot(ctx: &Arc<Context>, items: u32) -> Result<Self> {
         let info = ctx.info();
         if !info.has_subgroup_ops(&["basic", "ballot"]) {
             return Err(Error::NoDevice(format!("{} lacks subgroup ballot, which the sort needs", info.name)));
@@ -88,6 +148,7 @@ impl RadixSort {
         }
         let spec = [(0, wg), (1, items), (2, max_sg)];
         Ok(Self {
+            variant: SortVariant::Ballot,
             upsweep: ComputePipeline::embedded(ctx, "radix_upsweep", &spec[..2])?,
             scatter: ComputePipeline::embedded(ctx, "radix_scatter", &spec)?,
             scan: Scan::new(ctx)?,
@@ -112,6 +173,11 @@ impl RadixSort {
             values_tmp: Buffer::with_len::<u32>(ctx, "sort values ping-pong", capacity as usize)?,
             block_hist: Buffer::with_len::<u32>(ctx, "sort block_hist", hist_len)?,
             block_offsets: Buffer::with_len::<u32>(ctx, "sort block_offsets", hist_len)?,
+            lane_counts: Buffer::with_len::<u32>(
+                ctx,
+                "sort lane_counts",
+                if self.variant == SortVariant::SerialRuns { blocks * self.wg as usize * 256 } else { 1 },
+            )?,
             scan: self.scan.scratch(ctx, hist_len)?,
         })
     }
@@ -161,7 +227,17 @@ impl RadixSort {
                 (&scratch.keys_tmp, vals_tmp, keys, vals)
             };
             let up = UpsweepPush { n, shift, bits, num_blocks };
-            rec.dispatch(&self.upsweep, &[src_k, &scratch.block_hist], bytemuck::bytes_of(&up), groups)?;
+            match self.variant {
+                SortVariant::Ballot => {
+                    rec.dispatch(&self.upsweep, &[src_k, &scratch.block_hist], bytemuck::bytes_of(&up), groups)?
+                }
+                SortVariant::SerialRuns => rec.dispatch(
+                    &self.upsweep,
+                    &[src_k, src_k, &scratch.block_hist, &scratch.lane_counts],
+                    bytemuck::bytes_of(&up),
+                    groups,
+                )?,
+            }
             let hist_len = num_blocks << bits;
             self.scan.record(
                 rec,
@@ -173,12 +249,20 @@ impl RadixSort {
                 &scratch.scan,
             )?;
             let sc = ScatterPush { n, shift, bits, num_blocks, has_values: u32::from(values.is_some()) };
-            rec.dispatch(
-                &self.scatter,
-                &[src_k, src_v, &scratch.block_offsets, dst_k, dst_v],
-                bytemuck::bytes_of(&sc),
-                groups,
-            )?;
+            match self.variant {
+                SortVariant::Ballot => rec.dispatch(
+                    &self.scatter,
+                    &[src_k, src_v, &scratch.block_offsets, dst_k, dst_v],
+                    bytemuck::bytes_of(&sc),
+                    groups,
+                )?,
+                SortVariant::SerialRuns => rec.dispatch(
+                    &self.scatter,
+                    &[src_k, src_k, src_v, src_v, &scratch.block_offsets, dst_k, dst_v, &scratch.lane_counts],
+                    bytemuck::bytes_of(&sc),
+                    groups,
+                )?,
+            }
         }
         if passes % 2 == 1 {
             rec.copy(&scratch.keys_tmp, keys, n as u64 * 4)?;

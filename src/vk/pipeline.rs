@@ -60,9 +60,9 @@ pub fn reflect(name: &str, spirv: &[u8]) -> Result<Reflection> {
         }
     }
     bindings.sort_by_key(|b| b.binding);
-    for (i, b) in bindings.iter().enumerate() {
-        if b.binding != i as u32 {
-            return Err(shader_err(format!("bindings must be 0..n without gaps; found {} at position {i}", b.binding)));
+    if let Some(last) = bindings.last() {
+        if last.binding >= 64 {
+            return Err(shader_err(format!("binding {} is too high (bindings are 0..n)", last.binding)));
         }
     }
     let push = module.get_push_constant_range().map_err(|e| shader_err(format!("reflection: {e}")))?;
@@ -263,8 +263,13 @@ impl ComputePipeline {
     pub fn name(&self) -> &str {
         &self.name
     }
+    /// The bindings the SPIR-V actually uses (the optimiser drops unused ones).
     pub fn bindings(&self) -> &[BindingInfo] {
         &self.bindings
+    }
+    /// How many buffers a dispatch takes: one per binding slot 0..=highest used binding.
+    pub fn binding_slots(&self) -> usize {
+        self.bindings.last().map_or(0, |b| b.binding as usize + 1)
     }
     pub fn push_constant_size(&self) -> u32 {
         self.push_constant_size

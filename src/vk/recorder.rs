@@ -248,11 +248,19 @@ impl<'a> Recorder<'a> {
         let name = pipeline.name().to_string();
         let name = name.as_str();
         let bindings = pipeline.bindings();
-        if buffers.len() != bindings.len() {
+        if buffers.len() != pipeline.binding_slots() {
             return Err(Error::InvalidArgument(format!(
                 "pass {name} has {} bindings ({}), {} buffers were given",
-                bindings.len(),
-                bindings.iter().map(|b| b.name.as_str()).collect::<Vec<_>>().join(", "),
+                pipeline.binding_slots(),
+                bindings
+                    .iter()
+                    .map(|b| if b.name.is_empty() {
+                        b.binding.to_string()
+                    } else {
+                        format!("{} {}", b.binding, b.name)
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 buffers.len()
             )));
         }
@@ -273,7 +281,8 @@ impl<'a> Recorder<'a> {
             }
         }
         let max_range = info.max_storage_buffer_range as u64;
-        for (b, buf) in bindings.iter().zip(buffers) {
+        for b in bindings {
+            let buf = buffers[b.binding as usize];
             if buf.size() > max_range {
                 return Err(Error::InvalidArgument(format!(
                     "pass {name}: buffer {:?} for binding {} ({}) is {} bytes, over the device's \
@@ -286,9 +295,12 @@ impl<'a> Recorder<'a> {
             }
         }
         let set = self.allocate_set(pipeline.set_layout, bindings.len() as u32)?;
-        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = bindings
             .iter()
-            .map(|b| [vk::DescriptorBufferInfo::default().buffer(b.raw()).offset(0).range(vk::WHOLE_SIZE)])
+            .map(|b| {
+                let buf = buffers[b.binding as usize];
+                [vk::DescriptorBufferInfo::default().buffer(buf.raw()).offset(0).range(vk::WHOLE_SIZE)]
+            })
             .collect();
         let writes: Vec<vk::WriteDescriptorSet> = bindings
             .iter()
