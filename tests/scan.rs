@@ -3,7 +3,7 @@
 
 mod common;
 
-use vksplat::kernels::{Compact, Scan, ScanKind};
+use vksplat::kernels::{Compact, Scan, ScanKind, ScanVariant};
 
 const SIZES: &[usize] = &[0, 1, 7, 255, 256, 257, 2047, 2048, 2049, 4095, 65537, (1 << 20) + 3];
 
@@ -23,22 +23,35 @@ fn cpu_scan(values: &[u32], kind: ScanKind) -> (Vec<u32>, u32) {
     (out, acc)
 }
 
-fn check(scan: &Scan, values: &[u32], kind: ScanKind, what: &str) {
+/// Both kernel shapes (the default picks one by device type), so each is tested everywhere.
+fn scans() -> Vec<Scan> {
     let ctx = common::ctx();
-    let (got, total) = scan.run(&ctx, values, kind).expect("GPU scan");
+    [ScanVariant::Tiled, ScanVariant::SerialRuns].into_iter().map(|v| Scan::with_variant(&ctx, v).unwrap()).collect()
+}
+
+fn check(scans: &[Scan], values: &[u32], kind: ScanKind, what: &str) {
+    let ctx = common::ctx();
     let (want, want_total) = cpu_scan(values, kind);
-    assert_eq!(got.len(), want.len());
-    if let Some(i) = (0..want.len()).find(|&i| got[i] != want[i]) {
-        panic!("{what} n={} {kind:?}: first mismatch at {i}: got {:#x} want {:#x}", values.len(), got[i], want[i]);
+    for scan in scans {
+        let (got, total) = scan.run(&ctx, values, kind).expect("GPU scan");
+        let v = scan.variant();
+        assert_eq!(got.len(), want.len());
+        if let Some(i) = (0..want.len()).find(|&i| got[i] != want[i]) {
+            panic!(
+                "{what} {v:?} n={} {kind:?}: first mismatch at {i}: got {:#x} want {:#x}",
+                values.len(),
+                got[i],
+                want[i]
+            );
+        }
+        assert_eq!(total, want_total, "{what} {v:?} n={} {kind:?}: total", values.len());
     }
-    assert_eq!(total, want_total, "{what} n={} {kind:?}: total", values.len());
     common::assert_validation_clean(&ctx);
 }
 
 #[test]
 fn scan_random_small_values_all_sizes_and_kinds() {
-    let ctx = common::ctx();
-    let scan = Scan::new(&ctx).unwrap();
+    let scan = scans();
     let mut rng = common::Rng::for_test("scan_random_small_values");
     for &n in SIZES {
         let values: Vec<u32> = (0..n).map(|_| rng.below(100)).collect();
@@ -50,8 +63,7 @@ fn scan_random_small_values_all_sizes_and_kinds() {
 
 #[test]
 fn scan_wraps_like_u32_arithmetic() {
-    let ctx = common::ctx();
-    let scan = Scan::new(&ctx).unwrap();
+    let scan = scans();
     let mut rng = common::Rng::for_test("scan_wraps");
     let values = rng.vec_u32(100_003);
     check(&scan, &values, ScanKind::Exclusive, "random u32");
@@ -60,10 +72,9 @@ fn scan_wraps_like_u32_arithmetic() {
 
 #[test]
 fn scan_three_levels() {
-    let ctx = common::ctx();
-    let scan = Scan::new(&ctx).unwrap();
-    let tile = scan.tile() as usize;
-    // More than tile² elements needs a third level of block sums.
+    let scan = scans();
+    // More than tile² elements needs a third level of block sums (the larger tile decides).
+    let tile = scan.iter().map(|s| s.tile() as usize).max().unwrap();
     let n = tile * tile + 17;
     let mut rng = common::Rng::for_test("scan_three_levels");
     let values: Vec<u32> = (0..n).map(|_| rng.below(3)).collect();
@@ -73,8 +84,7 @@ fn scan_three_levels() {
 
 #[test]
 fn scan_all_ones_and_all_zeros() {
-    let ctx = common::ctx();
-    let scan = Scan::new(&ctx).unwrap();
+    let scan = scans();
     for n in [1usize, 2048, 5000] {
         check(&scan, &vec![1; n], ScanKind::Exclusive, "ones");
         check(&scan, &vec![0; n], ScanKind::Inclusive, "zeros");

@@ -13,7 +13,7 @@ pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
 pub use gather::Gather;
 pub use radix_sort::{RadixSort, SortScratch, SortVariant, DIGIT_BITS};
-pub use scan::{Scan, ScanKind, ScanScratch};
+pub use scan::{Scan, ScanKind, ScanScratch, ScanVariant};
 
 use crate::error::{Error, Result};
 use crate::vk::DeviceInfo;

@@ -31,7 +31,29 @@ impl ScanScratch {
     }
 }
 
+/// Kernel shape; both compute the same sums (see glsl/scan_*_serial.comp).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScanVariant {
+    /// GPU shape: coalesced loads, tile staged in shared memory.
+    Tiled,
+    /// CPU shape: each invocation scans a contiguous run with 16-byte loads and stores.
+    SerialRuns,
+}
+
+impl ScanVariant {
+    /// `VKSPLAT_SCAN_VARIANT=tiled|serial`, else by device type (CPU → serial runs).
+    pub fn for_device(info: &crate::vk::DeviceInfo) -> Self {
+        match std::env::var("VKSPLAT_SCAN_VARIANT").as_deref() {
+            Ok("tiled") => ScanVariant::Tiled,
+            Ok("serial") => ScanVariant::SerialRuns,
+            _ if info.device_type == "CPU" => ScanVariant::SerialRuns,
+            _ => ScanVariant::Tiled,
+        }
+    }
+}
+
 pub struct Scan {
+    variant: ScanVariant,
     reduce: ComputePipeline,
     downsweep: ComputePipeline,
     wg: u32,
@@ -58,17 +80,36 @@ struct DownsweepPush {
 
 impl Scan {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Self::with_variant(ctx, ScanVariant::for_device(ctx.info()))
+    }
+
+    pub fn with_variant(ctx: &Arc<Context>, variant: ScanVariant) -> Result<Self> {
         let info = ctx.info();
-        let wg = info.workgroup_size(super::tuning("SCAN_WG", 256));
-        let items = super::tuning("SCAN_ITEMS", 8);
+        let (wg, items, names) = match variant {
+            ScanVariant::Tiled => (
+                info.workgroup_size(super::tuning("SCAN_WG", 256)),
+                super::tuning("SCAN_ITEMS", 8),
+                ["scan_reduce", "scan_downsweep"],
+            ),
+            ScanVariant::SerialRuns => (
+                info.workgroup_size(super::tuning("SCAN_WG", info.subgroup_size)),
+                super::tuning("SCAN_ITEMS", 256).div_ceil(4) * 4,
+                ["scan_reduce_serial", "scan_downsweep_serial"],
+            ),
+        };
         let spec = [(0, wg), (1, items), (2, max_subgroups(info, wg))];
         Ok(Self {
-            reduce: ComputePipeline::embedded(ctx, "scan_reduce", &spec)?,
-            downsweep: ComputePipeline::embedded(ctx, "scan_downsweep", &spec)?,
+            variant,
+            reduce: ComputePipeline::embedded(ctx, names[0], &spec)?,
+            downsweep: ComputePipeline::embedded(ctx, names[1], &spec)?,
             wg,
             items,
             dummy: Buffer::new(ctx, "scan dummy", 16, Memory::Device)?,
         })
+    }
+
+    pub fn variant(&self) -> ScanVariant {
+        self.variant
     }
 
     /// Elements handled by one workgroup.
@@ -151,7 +192,18 @@ impl Scan {
         for i in 0..top {
             let push = ReducePush { n: sizes[i], transform_flags: if i == 0 { flags } else { 0 } };
             let groups = groups_1d(info, sizes[i + 1] as u64)?;
-            rec.dispatch(&self.reduce, &[level_in(i), &scratch.level_sums[i]], bytemuck::bytes_of(&push), groups)?;
+            let input = level_in(i);
+            match self.variant {
+                ScanVariant::Tiled => {
+                    rec.dispatch(&self.reduce, &[input, &scratch.level_sums[i]], bytemuck::bytes_of(&push), groups)?
+                }
+                ScanVariant::SerialRuns => rec.dispatch(
+                    &self.reduce,
+                    &[input, input, &scratch.level_sums[i]],
+                    bytemuck::bytes_of(&push),
+                    groups,
+                )?,
+            }
         }
         let top_push = DownsweepPush {
             n: sizes[top],
@@ -161,12 +213,7 @@ impl Scan {
             transform_flags: if top == 0 { flags } else { 0 },
         };
         let total_buf = total.unwrap_or(&self.dummy);
-        rec.dispatch(
-            &self.downsweep,
-            &[level_in(top), level_out(top), &self.dummy, total_buf],
-            bytemuck::bytes_of(&top_push),
-            [1, 1, 1],
-        )?;
+        self.dispatch_downsweep(rec, level_in(top), level_out(top), &self.dummy, total_buf, &top_push, [1, 1, 1])?;
         for i in (0..top).rev() {
             let push = DownsweepPush {
                 n: sizes[i],
@@ -176,14 +223,37 @@ impl Scan {
                 transform_flags: if i == 0 { flags } else { 0 },
             };
             let groups = groups_1d(info, sizes[i + 1] as u64)?;
-            rec.dispatch(
-                &self.downsweep,
-                &[level_in(i), level_out(i), &scratch.level_sums[i], &self.dummy],
-                bytemuck::bytes_of(&push),
+            self.dispatch_downsweep(
+                rec,
+                level_in(i),
+                level_out(i),
+                &scratch.level_sums[i],
+                &self.dummy,
+                &push,
                 groups,
             )?;
         }
         Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn dispatch_downsweep<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        output: &'a Buffer,
+        offsets: &'a Buffer,
+        total: &'a Buffer,
+        push: &DownsweepPush,
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let push = bytemuck::bytes_of(push);
+        match self.variant {
+            ScanVariant::Tiled => rec.dispatch(&self.downsweep, &[input, output, offsets, total], push, groups),
+            ScanVariant::SerialRuns => {
+                rec.dispatch(&self.downsweep, &[input, input, output, output, offsets, total], push, groups)
+            }
+        }
     }
 
     /// Uploads `values`, scans them on the GPU and returns (scan, total). For tests and tools.
