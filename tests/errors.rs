@@ -120,3 +120,18 @@ fn device_info_is_sane() {
     let text = info.to_string();
     assert!(text.contains(&info.name) && text.contains("subgroup size"));
 }
+
+#[test]
+fn memory_exhaustion_is_an_error_not_a_panic() {
+    let ctx = common::ctx();
+    // 1 TiB cannot be allocated on any test machine.
+    let err = Buffer::new(&ctx, "huge", 1 << 40, vksplat::vk::Memory::Device).unwrap_err();
+    let text = err.to_string();
+    eprintln!("1 TiB buffer: {text}");
+    assert!(text.contains("huge") || text.contains("memory") || text.contains("vkCreateBuffer"), "{text}");
+    let _ = ctx.take_validation_messages();
+    // The context still works afterwards.
+    let b = Buffer::from_slice(&ctx, "after", &[1u32, 2, 3]).unwrap();
+    assert_eq!(b.download::<u32>(3).unwrap(), vec![1, 2, 3]);
+    common::assert_validation_clean(&ctx);
+}
