@@ -146,7 +146,27 @@ pub struct Context {
     info: DeviceInfo,
     debug: Option<DebugMessenger>,
     instance: ash::Instance,
+    /// False for a context made with [`Context::from_external`]: the embedding application
+    /// owns (and destroys) the instance and device.
+    owns_device: bool,
     _entry: ash::Entry,
+}
+
+/// Handles of a Vulkan device created by the embedding application, for
+/// [`Context::from_external`]. The device must have been created with Vulkan 1.2+, one queue
+/// of `queue_family` (compute capable), and, for subgroup pinning, the 1.3 features
+/// `subgroupSizeControl` + `computeFullSubgroups` (`subgroup_size_control_enabled`).
+pub struct ExternalDevice {
+    pub entry: ash::Entry,
+    pub instance: ash::Instance,
+    pub physical_device: vk::PhysicalDevice,
+    pub device: ash::Device,
+    pub queue_family: u32,
+    pub queue: vk::Queue,
+    /// Whether the device was created with subgroupSizeControl and computeFullSubgroups.
+    pub subgroup_size_control_enabled: bool,
+    /// Whether VK_EXT_shader_atomic_float with shaderBufferFloat32AtomicAdd was enabled.
+    pub float32_atomic_add_enabled: bool,
 }
 
 fn vk_version(v: u32) -> String {
@@ -307,8 +327,56 @@ impl Context {
             info,
             debug,
             instance,
+            owns_device: true,
             _entry: entry,
         }))
+    }
+
+    /// Wraps a device the application already has (a renderer embedding vksplat): vksplat
+    /// allocates its own memory and pipelines on it and submits to `queue` (callers must not
+    /// use that queue from other threads while vksplat submits, as Vulkan requires), and
+    /// destroys only what it created. The application keeps the instance and device alive
+    /// until this context and everything made from it is dropped.
+    pub fn from_external(ext: ExternalDevice, fence_timeout: Duration) -> Result<Arc<Self>> {
+        let index = {
+            // SAFETY: plain query on the caller's valid instance.
+            let all = unsafe { ext.instance.enumerate_physical_devices() }.vk_ctx("vkEnumeratePhysicalDevices")?;
+            all.iter().position(|&p| p == ext.physical_device).unwrap_or(0)
+        };
+        let mut info = Self::query_info(&ext.instance, ext.physical_device, index).map_err(Error::NoDevice)?;
+        info.subgroup_size_pinned &= ext.subgroup_size_control_enabled;
+        info.float32_atomic_add &= ext.float32_atomic_add_enabled;
+        if ext.queue_family != info.queue_family {
+            info.queue_family = ext.queue_family;
+        }
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: ext.instance.clone(),
+            device: ext.device.clone(),
+            physical_device: ext.physical_device,
+            debug_settings: Default::default(),
+            buffer_device_address: false,
+            allocation_sizes: Default::default(),
+        })?;
+        // SAFETY: valid device; an empty cache owned by this context.
+        let pipeline_cache = unsafe { ext.device.create_pipeline_cache(&vk::PipelineCacheCreateInfo::default(), None) }
+            .vk_ctx("vkCreatePipelineCache")?;
+        Ok(Arc::new(Self {
+            device: ext.device,
+            allocator: ManuallyDrop::new(Mutex::new(allocator)),
+            queue: Mutex::new(ext.queue),
+            pipeline_cache,
+            fence_timeout,
+            info,
+            debug: None,
+            instance: ext.instance,
+            owns_device: false,
+            _entry: ext.entry,
+        }))
+    }
+
+    /// The raw handles, for applications that record vksplat's buffers into their own work.
+    pub fn instance(&self) -> &ash::Instance {
+        &self.instance
     }
 
     fn pick_device(instance: &ash::Instance, selector: Option<&str>) -> Result<(vk::PhysicalDevice, DeviceInfo)> {
@@ -522,9 +590,11 @@ impl Drop for Context {
             let _ = self.device.device_wait_idle();
             self.device.destroy_pipeline_cache(self.pipeline_cache, None);
             ManuallyDrop::drop(&mut self.allocator);
-            self.device.destroy_device(None);
-            self.debug.take();
-            self.instance.destroy_instance(None);
+            if self.owns_device {
+                self.device.destroy_device(None);
+                self.debug.take();
+                self.instance.destroy_instance(None);
+            }
         }
     }
 }

@@ -10,6 +10,6 @@ mod pipeline;
 mod recorder;
 
 pub use buffer::{Buffer, Memory};
-pub use context::{Context, ContextOptions, DeviceInfo};
+pub use context::{Context, ContextOptions, DeviceInfo, ExternalDevice};
 pub use pipeline::{check_spirv_structure, reflect, BindingInfo, ComputePipeline, Reflection};
 pub use recorder::{Recorder, Timings};
