@@ -6,12 +6,14 @@
 mod compact;
 mod fill;
 mod gather;
+mod loss;
 mod radix_sort;
 mod scan;
 
 pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
 pub use gather::Gather;
+pub use loss::{LossScratch, PhotometricLoss};
 pub use radix_sort::{RadixSort, SortScratch, SortVariant, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch, ScanVariant};
 

@@ -7,7 +7,9 @@
 //!
 //! - [`sh`]: real spherical harmonics to degree 3, colour from SH.
 //! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
+//! - [`loss`]: L1 + SSIM photometric loss and its gradient.
 
+pub mod loss;
 pub mod render3dgs;
 pub mod sh;
 

@@ -222,7 +222,10 @@ impl ComputePipeline {
             .module(objects.module)
             .name(&entry)
             .specialization_info(&spec_info);
-        if ctx.info().subgroup_size_pinned {
+        // Pin only when the workgroup (spec constant 0, by convention) is whole subgroups.
+        let wg_x = spec.iter().find(|(id, _)| *id == 0).map(|(_, v)| *v);
+        let whole_subgroups = wg_x.is_none_or(|x| x % ctx.info().subgroup_size.max(1) == 0);
+        if ctx.info().subgroup_size_pinned && whole_subgroups {
             // Kernels size shared arrays from the subgroup size: pin it, with full subgroups.
             stage = stage.flags(vk::PipelineShaderStageCreateFlags::REQUIRE_FULL_SUBGROUPS).push_next(&mut required);
         }

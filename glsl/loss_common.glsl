@@ -1,0 +1,19 @@
+// loss_common.glsl: the SSIM window and constants shared by the loss passes.
+#ifndef VKSPLAT_LOSS_COMMON_GLSL
+#define VKSPLAT_LOSS_COMMON_GLSL
+
+// Normalised 11-tap Gaussian, sigma 1.5 (the 2D window is its outer product), as 3DGS uses.
+const float SSIM_WINDOW[11] = float[11](0.001028380, 0.007598758, 0.036000772, 0.109360690, 0.213005538,
+    0.266011725, 0.213005538, 0.109360690, 0.036000772, 0.007598758, 0.001028380);
+const float SSIM_C1 = 0.0001; // 0.01^2
+const float SSIM_C2 = 0.0009; // 0.03^2
+
+// Images are interleaved RGB, row-major: element (x, y, c) at (y * width + x) * 3 + c.
+struct LossParams {
+    uint width;
+    uint height;
+    float lambda;   // total = (1 - lambda) L1 + lambda (1 - SSIM)
+    float inv_count; // 1 / (width * height * 3)
+};
+
+#endif

@@ -1,0 +1,31 @@
+#version 460
+// loss_reduce: sums the per-workgroup partials of loss_ssim_v in a fixed order (one
+// invocation walks them), so the loss is bit-identical run to run.
+// Reads  partials[2 * g + {0, 1}] for g < num_partials.
+// Writes loss_out = (L1 mean, SSIM mean, total = (1 - lambda) L1 + lambda (1 - SSIM)).
+// Invocation 0 does it all (the partial count is width * height * 3 / workgroup size, small);
+// the workgroup is one subgroup wide only because pipelines pin full subgroups.
+#include "loss_common.glsl"
+
+layout(local_size_x_id = 0) in;
+layout(std430, set = 0, binding = 0) readonly buffer Partials { float partials[]; };
+layout(std430, set = 0, binding = 1) writeonly buffer LossOut { float loss_out[]; };
+layout(push_constant) uniform Push {
+    LossParams p;
+    uint num_partials;
+} pc;
+
+void main() {
+    if (gl_LocalInvocationID.x != 0) return;
+    float ssim = 0.0;
+    float l1 = 0.0;
+    for (uint g = 0; g < pc.num_partials; ++g) {
+        ssim += partials[2 * g];
+        l1 += partials[2 * g + 1];
+    }
+    ssim *= pc.p.inv_count;
+    l1 *= pc.p.inv_count;
+    loss_out[0] = l1;
+    loss_out[1] = ssim;
+    loss_out[2] = (1.0 - pc.p.lambda) * l1 + pc.p.lambda * (1.0 - ssim);
+}

@@ -1,0 +1,158 @@
+//! `PhotometricLoss`: the 3DGS training loss (1 − λ)·L1 + λ·(1 − SSIM) and its gradient with
+//! respect to the rendered image, on the GPU (glsl/loss_*.comp): separable 11-tap SSIM window
+//! forward, the SSIM derivative maps, the adjoint window back, and a fixed-order reduction of
+//! per-workgroup partial sums (deterministic: no float atomics).
+
+use std::sync::Arc;
+
+use super::{check_capacity, groups_1d, max_subgroups};
+use crate::error::{Error, Result};
+use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+
+const WANTED_WG: u32 = 128;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    width: u32,
+    height: u32,
+    lambda: f32,
+    inv_count: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ReducePush {
+    params: Params,
+    num_partials: u32,
+}
+
+pub struct PhotometricLoss {
+    ssim_h: ComputePipeline,
+    ssim_v: ComputePipeline,
+    back_h: ComputePipeline,
+    back_v: ComputePipeline,
+    reduce: ComputePipeline,
+    wg: u32,
+}
+
+/// Intermediate maps for images of up to `capacity` elements (width × height × 3).
+pub struct LossScratch {
+    capacity: usize,
+    h_stats: Buffer,
+    ssim_grads: Buffer,
+    h_grads: Buffer,
+    partials: Buffer,
+}
+
+impl PhotometricLoss {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let wg = ctx.info().workgroup_size(WANTED_WG);
+        let spec = [(0, wg)];
+        Ok(Self {
+            ssim_h: ComputePipeline::embedded(ctx, "loss_ssim_h", &spec)?,
+            ssim_v: ComputePipeline::embedded(ctx, "loss_ssim_v", &[(0, wg), (1, max_subgroups(ctx.info(), wg))])?,
+            back_h: ComputePipeline::embedded(ctx, "loss_ssim_back_h", &spec)?,
+            back_v: ComputePipeline::embedded(ctx, "loss_ssim_back_v", &spec)?,
+            reduce: ComputePipeline::embedded(ctx, "loss_reduce", &[(0, ctx.info().workgroup_size(1))])?,
+            wg,
+        })
+    }
+
+    pub fn scratch(&self, ctx: &Arc<Context>, width: u32, height: u32) -> Result<LossScratch> {
+        let count = width as usize * height as usize * 3;
+        let groups = count.div_ceil(self.wg as usize).max(1);
+        Ok(LossScratch {
+            capacity: count,
+            h_stats: Buffer::with_len::<f32>(ctx, "loss h_stats", 5 * count)?,
+            ssim_grads: Buffer::with_len::<f32>(ctx, "loss ssim_grads", 3 * count)?,
+            h_grads: Buffer::with_len::<f32>(ctx, "loss h_grads", 3 * count)?,
+            partials: Buffer::with_len::<f32>(ctx, "loss partials", 2 * groups)?,
+        })
+    }
+
+    /// Records the loss of `rendered` against `target` (interleaved RGB f32, `width × height`):
+    /// `loss_out` = [L1, SSIM, total], `grad_rendered` = d total / d rendered.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        rendered: &'a Buffer,
+        target: &'a Buffer,
+        width: u32,
+        height: u32,
+        lambda: f32,
+        grad_rendered: &'a Buffer,
+        loss_out: &'a Buffer,
+        scratch: &'a LossScratch,
+    ) -> Result<()> {
+        let count = width as u64 * height as u64 * 3;
+        if count == 0 {
+            return Err(Error::InvalidArgument(format!("loss of an empty {width}×{height} image")));
+        }
+        if count as usize > scratch.capacity {
+            return Err(Error::InvalidArgument(format!(
+                "loss of {width}×{height} with scratch for {} elements",
+                scratch.capacity
+            )));
+        }
+        if !(0.0..=1.0).contains(&lambda) {
+            return Err(Error::InvalidArgument(format!("SSIM weight lambda {lambda} not in [0, 1]")));
+        }
+        let count = count as u32;
+        for (what, b) in [("rendered", rendered), ("target", target), ("grad_rendered", grad_rendered)] {
+            check_capacity(&format!("loss {what}"), b, count)?;
+        }
+        check_capacity("loss output", loss_out, 3)?;
+        let params = Params { width, height, lambda, inv_count: 1.0 / count as f32 };
+        let info = self.ssim_h.context().info();
+        let groups_n = count.div_ceil(self.wg);
+        let groups = groups_1d(info, groups_n as u64)?;
+        let push = bytemuck::bytes_of(&params);
+        rec.dispatch(&self.ssim_h, &[rendered, target, &scratch.h_stats], push, groups)?;
+        rec.dispatch(
+            &self.ssim_v,
+            &[&scratch.h_stats, rendered, target, &scratch.ssim_grads, &scratch.partials],
+            push,
+            groups,
+        )?;
+        rec.dispatch(&self.back_h, &[&scratch.ssim_grads, &scratch.h_grads], push, groups)?;
+        rec.dispatch(&self.back_v, &[&scratch.h_grads, rendered, target, grad_rendered], push, groups)?;
+        // The grid may round up past groups_n; extra groups wrote nothing, so reduce only groups_n.
+        let reduce = ReducePush { params, num_partials: groups_n };
+        rec.no_barrier_next(); // the reduction only reads partials, written two passes ago
+        rec.dispatch(&self.reduce, &[&scratch.partials, loss_out], bytemuck::bytes_of(&reduce), [1, 1, 1])
+    }
+
+    /// Uploads both images, computes on the GPU, returns ([L1, SSIM, total], gradient).
+    pub fn run(
+        &self,
+        ctx: &Arc<Context>,
+        rendered: &[f32],
+        target: &[f32],
+        width: u32,
+        height: u32,
+        lambda: f32,
+    ) -> Result<([f32; 3], Vec<f32>)> {
+        let count = width as usize * height as usize * 3;
+        if rendered.len() != count || target.len() != count {
+            return Err(Error::InvalidArgument(format!(
+                "loss of {width}×{height} RGB needs {count} values each; got {} and {}",
+                rendered.len(),
+                target.len()
+            )));
+        }
+        let r = Buffer::from_slice(ctx, "loss rendered", rendered)?;
+        let t = Buffer::from_slice(ctx, "loss target", target)?;
+        let grad = Buffer::with_len::<f32>(ctx, "loss grad", count)?;
+        let out = Buffer::with_len::<f32>(ctx, "loss out", 3)?;
+        let scratch = self.scratch(ctx, width, height)?;
+        let mut rec = Recorder::new(ctx)?;
+        rec.fill(&grad, 0x7FC0_0000, None)?; // NaN: an unwritten element shows
+        rec.fill(&out, 0x7FC0_0000, None)?;
+        self.record(&mut rec, &r, &t, width, height, lambda, &grad, &out, &scratch)?;
+        rec.submit_and_wait()?;
+        let o = out.download::<f32>(3)?;
+        Ok(([o[0], o[1], o[2]], grad.download(count)?))
+    }
+}

@@ -1,0 +1,99 @@
+//! Photometric loss (L1 + SSIM) on the GPU against the f64 reference, and the reference's
+//! analytic gradient against f64 finite differences.
+
+mod common;
+
+use vksplat::kernels::PhotometricLoss;
+use vksplat::reference::loss::{photometric_loss, photometric_loss_f64};
+
+fn random_image(rng: &mut common::Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.below(1 << 24) as f32 / (1 << 24) as f32).collect()
+}
+
+#[test]
+fn reference_gradient_matches_finite_differences() {
+    let mut rng = common::Rng::for_test("loss_fd");
+    for &(w, h) in &[(1usize, 1usize), (7, 5), (13, 12)] {
+        let n = w * h * 3;
+        let r: Vec<f64> = random_image(&mut rng, n).into_iter().map(f64::from).collect();
+        let t: Vec<f64> = random_image(&mut rng, n).into_iter().map(f64::from).collect();
+        let lambda = 0.2;
+        let base = photometric_loss_f64(&r, &t, w, h, lambda);
+        let eps = 1e-6;
+        let mut worst: f64 = 0.0;
+        for i in (0..n).step_by(1 + n / 40) {
+            if (r[i] - t[i]).abs() < 10.0 * eps {
+                continue; // L1 is not differentiable there
+            }
+            let mut plus = r.clone();
+            plus[i] += eps;
+            let mut minus = r.clone();
+            minus[i] -= eps;
+            let fd = (photometric_loss_f64(&plus, &t, w, h, lambda).total
+                - photometric_loss_f64(&minus, &t, w, h, lambda).total)
+                / (2.0 * eps);
+            let err = (fd - base.grad[i]).abs() / fd.abs().max(base.grad[i].abs()).max(1e-12);
+            worst = worst.max(err);
+        }
+        assert!(worst < 1e-5, "{w}×{h}: worst relative gradient error {worst:e}");
+    }
+}
+
+#[test]
+fn gpu_loss_matches_reference() {
+    let ctx = common::ctx();
+    let loss = PhotometricLoss::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("loss_gpu");
+    for &(w, h) in &[(1u32, 1u32), (7, 5), (16, 16), (64, 48), (100, 37)] {
+        let n = (w * h * 3) as usize;
+        let r = random_image(&mut rng, n);
+        // A target correlated with the render, like a real training pair.
+        let t: Vec<f32> = r.iter().map(|v| (v * 0.7 + 0.3 * rng.below(1000) as f32 / 1000.0).min(1.0)).collect();
+        for lambda in [0.0f32, 0.2, 1.0] {
+            let ([l1, ssim, total], grad) = loss.run(&ctx, &r, &t, w, h, lambda).unwrap();
+            let want = photometric_loss(&r, &t, w as usize, h as usize, f64::from(lambda));
+            assert!((f64::from(l1) - want.l1).abs() < 1e-5, "{w}×{h} L1 {l1} vs {}", want.l1);
+            assert!((f64::from(ssim) - want.ssim).abs() < 1e-5, "{w}×{h} SSIM {ssim} vs {}", want.ssim);
+            assert!((f64::from(total) - want.total).abs() < 1e-5, "{w}×{h} total {total} vs {}", want.total);
+            let scale = want.grad.iter().fold(0.0f64, |m, g| m.max(g.abs())).max(1e-12);
+            let worst = grad
+                .iter()
+                .zip(&want.grad)
+                .map(|(g, w)| if g.is_finite() { (f64::from(*g) - w).abs() / scale } else { f64::INFINITY })
+                .fold(0.0f64, f64::max);
+            assert!(worst < 1e-4, "{w}×{h} λ={lambda}: gradient error {worst:e} of max |grad| {scale:e}");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn identical_images_have_zero_loss_and_gradient() {
+    let ctx = common::ctx();
+    let loss = PhotometricLoss::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("loss_identical");
+    let img = random_image(&mut rng, 40 * 30 * 3);
+    let ([l1, ssim, total], grad) = loss.run(&ctx, &img, &img, 40, 30, 0.2).unwrap();
+    assert_eq!(l1, 0.0);
+    assert!((ssim - 1.0).abs() < 1e-5, "SSIM of identical images {ssim}");
+    assert!(total.abs() < 1e-5);
+    assert!(grad.iter().all(|g| g.abs() < 1e-6), "max |grad| {}", grad.iter().fold(0.0f32, |m, g| m.max(g.abs())));
+}
+
+#[test]
+fn gpu_loss_is_deterministic_and_checks_arguments() {
+    let ctx = common::ctx();
+    let loss = PhotometricLoss::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("loss_deterministic");
+    let (w, h) = (57u32, 33u32);
+    let a = random_image(&mut rng, (w * h * 3) as usize);
+    let b = random_image(&mut rng, (w * h * 3) as usize);
+    let first = loss.run(&ctx, &a, &b, w, h, 0.2).unwrap();
+    let second = loss.run(&ctx, &a, &b, w, h, 0.2).unwrap();
+    assert_eq!(first.0.map(f32::to_bits), second.0.map(f32::to_bits));
+    assert!(first.1.iter().zip(&second.1).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(loss.run(&ctx, &a, &b, w, h + 1, 0.2).is_err(), "size mismatch");
+    assert!(loss.run(&ctx, &a, &b, w, h, 1.5).is_err(), "lambda out of range");
+    assert!(loss.run(&ctx, &[], &[], 0, 0, 0.2).is_err(), "empty image");
+    common::assert_validation_clean(&ctx);
+}
