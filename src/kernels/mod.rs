@@ -3,6 +3,7 @@
 //! [`Recorder`](crate::vk::Recorder), so passes compose into one submission, and offers a
 //! synchronous convenience call for tests and tools.
 
+mod adam;
 mod compact;
 mod fill;
 mod gather;
@@ -10,6 +11,7 @@ mod loss;
 mod radix_sort;
 mod scan;
 
+pub use adam::{Adam, AdamStep};
 pub use compact::{Compact, CompactScratch};
 pub use fill::Fill;
 pub use gather::Gather;

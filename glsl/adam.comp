@@ -1,0 +1,38 @@
+#version 460
+// adam: one Adam step over a flat parameter array (one dispatch per parameter group, each
+// with its own learning rate; params, grads and both moments share the SoA layout, so the
+// optimizer never needs to know what a parameter means).
+// Reads  params, grads, exp_avg (m), exp_avg_sq (v) [0..n).
+// Writes params, exp_avg, exp_avg_sq in place; grads are left for the caller to zero.
+// Bias correction as torch.optim.Adam: step_size = lr / (1 - beta1^t),
+//   p -= step_size * m / (sqrt(v) / sqrt(1 - beta2^t) + eps). A non-finite gradient element is
+// skipped (parameter and moments unchanged) so one bad pixel cannot poison the scene.
+#include "common.glsl"
+
+layout(local_size_x_id = 0) in;
+layout(std430, set = 0, binding = 0) buffer Params { float params[]; };
+layout(std430, set = 0, binding = 1) readonly buffer Grads { float grads[]; };
+layout(std430, set = 0, binding = 2) buffer ExpAvg { float exp_avg[]; };
+layout(std430, set = 0, binding = 3) buffer ExpAvgSq { float exp_avg_sq[]; };
+layout(push_constant) uniform Push {
+    uint n;
+    float lr;
+    float beta1;
+    float beta2;
+    float eps;
+    float bias_correction1; // 1 - beta1^t
+    float bias_correction2_sqrt; // sqrt(1 - beta2^t)
+} pc;
+
+void main() {
+    uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (i >= pc.n) return;
+    float g = grads[i];
+    if (isnan(g) || isinf(g)) return;
+    float m = pc.beta1 * exp_avg[i] + (1.0 - pc.beta1) * g;
+    float v = pc.beta2 * exp_avg_sq[i] + (1.0 - pc.beta2) * g * g;
+    exp_avg[i] = m;
+    exp_avg_sq[i] = v;
+    float denom = sqrt(v) / pc.bias_correction2_sqrt + pc.eps;
+    params[i] -= (pc.lr / pc.bias_correction1) * m / denom;
+}

@@ -1,0 +1,90 @@
+//! `Adam`: one optimizer step over a flat f32 parameter buffer (glsl/adam.comp), with
+//! torch.optim.Adam's bias correction. The trainer calls it once per parameter group
+//! (means, scales, quats, opacity, SH DC, SH rest) with that group's learning rate.
+
+use std::sync::Arc;
+
+use super::{check_capacity, groups_1d};
+use crate::error::{Error, Result};
+use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+
+const WANTED_WG: u32 = 256;
+
+/// Hyper-parameters of one step. `step` counts from 1.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    pub step: u32,
+}
+
+impl AdamStep {
+    /// 3DGS's settings: betas (0.9, 0.999), eps 1e-15.
+    pub fn new(lr: f32, step: u32) -> Self {
+        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-15, step }
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    bias_correction1: f32,
+    bias_correction2_sqrt: f32,
+}
+
+pub struct Adam {
+    pipeline: ComputePipeline,
+    wg: u32,
+}
+
+impl Adam {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let wg = ctx.info().workgroup_size(WANTED_WG);
+        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "adam", &[(0, wg)])?, wg })
+    }
+
+    /// Records one step over `params[0..n)` with `grads`, updating the moments in place.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &'a Buffer,
+        grads: &'a Buffer,
+        exp_avg: &'a Buffer,
+        exp_avg_sq: &'a Buffer,
+        n: u32,
+        step: AdamStep,
+    ) -> Result<()> {
+        if step.step == 0 {
+            return Err(Error::InvalidArgument("Adam steps count from 1".into()));
+        }
+        if !(step.lr.is_finite() && step.lr >= 0.0) {
+            return Err(Error::InvalidArgument(format!("Adam learning rate {}", step.lr)));
+        }
+        for (what, b) in [("params", params), ("grads", grads), ("exp_avg", exp_avg), ("exp_avg_sq", exp_avg_sq)] {
+            check_capacity(&format!("adam {what}"), b, n)?;
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let t = step.step as f64;
+        let push = Push {
+            n,
+            lr: step.lr,
+            beta1: step.beta1,
+            beta2: step.beta2,
+            eps: step.eps,
+            bias_correction1: (1.0 - f64::from(step.beta1).powf(t)) as f32,
+            bias_correction2_sqrt: (1.0 - f64::from(step.beta2).powf(t)).sqrt() as f32,
+        };
+        let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
+        rec.dispatch(&self.pipeline, &[params, grads, exp_avg, exp_avg_sq], bytemuck::bytes_of(&push), groups)
+    }
+}
