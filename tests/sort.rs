@@ -179,3 +179,34 @@ fn two_pass_sort_equals_64_bit_sort() {
     assert_eq!(got, want);
     common::assert_validation_clean(&ctx);
 }
+
+#[test]
+fn gather_rows_matches_cpu() {
+    let ctx = common::ctx();
+    let gather = Gather::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("gather_rows");
+    for &(src_rows, row_len, n) in &[(1usize, 1u32, 1usize), (10, 3, 25), (1000, 48, 777), (5, 4, 0)] {
+        let rows = rng.vec_u32(src_rows * row_len as usize);
+        // Duplicates, reordering and one index past the end (reads zeros).
+        let mut idx: Vec<u32> = (0..n).map(|_| rng.below(src_rows as u32)).collect();
+        if n > 2 {
+            idx[1] = src_rows as u32 + 3;
+        }
+        let rows_buf = Buffer::from_slice(&ctx, "rows", &rows).unwrap();
+        let idx_buf = Buffer::from_slice(&ctx, "idx", &idx).unwrap();
+        let out = Buffer::with_len::<u32>(&ctx, "out", (n * row_len as usize).max(1)).unwrap();
+        let mut rec = Recorder::new(&ctx).unwrap();
+        rec.fill(&out, 0xDEAD_BEEF, None).unwrap();
+        gather.record_rows(&mut rec, &rows_buf, row_len, &idx_buf, &out, n as u32).unwrap();
+        rec.submit_and_wait().unwrap();
+        let got = out.download::<u32>(n * row_len as usize).unwrap();
+        let rl = row_len as usize;
+        let want: Vec<u32> = idx
+            .iter()
+            .flat_map(|&j| (0..rl).map(move |c| (j as usize, c)))
+            .map(|(j, c)| if j < src_rows { rows[j * rl + c] } else { 0 })
+            .collect();
+        assert_eq!(got, want, "rows={src_rows} len={row_len} n={n}");
+    }
+    common::assert_validation_clean(&ctx);
+}

@@ -1,4 +1,5 @@
-//! `Gather`: `out[i] = values[indices[i]]` (glsl/gather_u32.comp).
+//! `Gather`: `out[i] = values[indices[i]]` (glsl/gather_u32.comp), and rows of any width
+//! (glsl/gather_rows.comp: `out[i][..] = rows[indices[i]][..]`).
 
 use std::sync::Arc;
 
@@ -10,6 +11,7 @@ const WANTED_WG: u32 = 128;
 
 pub struct Gather {
     pipeline: ComputePipeline,
+    rows: ComputePipeline,
     wg: u32,
 }
 
@@ -23,7 +25,11 @@ struct Push {
 impl Gather {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "gather_u32", &[(0, wg)])?, wg })
+        Ok(Self {
+            pipeline: ComputePipeline::embedded(ctx, "gather_u32", &[(0, wg)])?,
+            rows: ComputePipeline::embedded(ctx, "gather_rows", &[(0, wg)])?,
+            wg,
+        })
     }
 
     /// Records `out[0..n) = values[indices[0..n)]`; an index past `values` yields 0xFFFFFFFF.
@@ -43,5 +49,33 @@ impl Gather {
         let values_len = (values.size() / 4).min(u32::MAX as u64) as u32;
         let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
         rec.dispatch(&self.pipeline, &[values, indices, out], bytemuck::bytes_of(&Push { n, values_len }), groups)
+    }
+
+    /// Records `out[i][..] = rows[indices[i]][..]` for `i < n` over rows of `row_len` 32-bit
+    /// words (f32 or u32); an index past the source rows yields zeros.
+    pub fn record_rows<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        rows: &'a Buffer,
+        row_len: u32,
+        indices: &'a Buffer,
+        out: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if row_len == 0 {
+            return Err(crate::Error::InvalidArgument("gather of rows of length 0".into()));
+        }
+        let words = n.checked_mul(row_len).ok_or_else(|| {
+            crate::Error::InvalidArgument(format!("gather of {n} rows of {row_len} words overflows u32"))
+        })?;
+        check_capacity("gather indices", indices, n)?;
+        check_capacity("gather out", out, words)?;
+        if n == 0 {
+            return Ok(());
+        }
+        let src_rows = ((rows.size() / 4) / row_len as u64).min(u32::MAX as u64) as u32;
+        let groups = groups_1d(self.pipeline.context().info(), words.div_ceil(self.wg) as u64)?;
+        let push = [n, row_len, src_rows];
+        rec.dispatch(&self.rows, &[rows, indices, out], bytemuck::bytes_of(&push), groups)
     }
 }
