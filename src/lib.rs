@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod dataset;
 pub mod error;
 pub mod io;
 pub mod kernels;
