@@ -9,6 +9,7 @@ pub mod error;
 pub mod io;
 pub mod kernels;
 pub mod reference;
+pub mod render;
 pub mod scene;
 pub mod vk;
 

@@ -441,6 +441,25 @@ impl<'a> Recorder<'a> {
     pub fn submit_and_wait(&mut self) -> Result<Timings> {
         let device = &self.ctx.device;
         if self.recording {
+            if self.commands > 0 {
+                // Make every write visible to the host: a fence alone only makes device writes
+                // available to the device domain, and callers read mapped buffers right after.
+                let barrier = vk::MemoryBarrier::default()
+                    .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
+                    .dst_access_mask(vk::AccessFlags::HOST_READ);
+                // SAFETY: recording; the barrier struct outlives the call.
+                unsafe {
+                    device.cmd_pipeline_barrier(
+                        self.cmd,
+                        vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
+                        vk::PipelineStageFlags::HOST,
+                        vk::DependencyFlags::empty(),
+                        &[barrier],
+                        &[],
+                        &[],
+                    )
+                };
+            }
             // SAFETY: ending our own recording.
             unsafe { device.end_command_buffer(self.cmd) }.vk_ctx("vkEndCommandBuffer")?;
             self.recording = false;

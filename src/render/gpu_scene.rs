@@ -1,0 +1,104 @@
+//! `GpuScene`: a scene's raw (pre-activation) parameters in device buffers, one buffer per
+//! parameter (DESIGN's SoA layout, the layout gradients and Adam moments will share).
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::kernels::check_len;
+use crate::scene::GaussianScene;
+use crate::vk::{Buffer, Context};
+
+/// The Gaussians of a [`GaussianScene`] on the GPU:
+/// `means [N×3]`, `log_scales [N×3]`, `quats [N×4]` (w, x, y, z), `opacity_logits [N]`,
+/// `sh [N×K×3]` (`[gaussian][coefficient][rgb]`, K = (sh_degree + 1)²), all f32.
+pub struct GpuScene {
+    pub means: Buffer,
+    pub log_scales: Buffer,
+    pub quats: Buffer,
+    pub opacity_logits: Buffer,
+    pub sh: Buffer,
+    len: u32,
+    sh_degree: u32,
+}
+
+/// Refuses a buffer the device cannot bind as one storage buffer, naming it.
+pub(crate) fn check_storage_range(ctx: &Context, name: &str, bytes: u64) -> Result<()> {
+    let max = u64::from(ctx.info().max_storage_buffer_range);
+    if bytes > max {
+        return Err(Error::InvalidArgument(format!(
+            "buffer {name:?} would be {bytes} bytes ({:.1} MiB), over the device's maximum storage-buffer \
+             range of {max} bytes ({:.1} MiB); render fewer Gaussians or a smaller image on this device",
+            bytes as f64 / (1 << 20) as f64,
+            max as f64 / (1 << 20) as f64
+        )));
+    }
+    Ok(())
+}
+
+impl GpuScene {
+    /// Validates `scene` (array lengths, SH degree) and uploads it. Values are not checked:
+    /// non-finite Gaussians are culled by the renderer, as by the reference.
+    pub fn upload(ctx: &Arc<Context>, scene: &GaussianScene) -> Result<Self> {
+        scene.validate()?;
+        let len = check_len("scene", scene.len())?;
+        let flat3: &[f32] = bytemuck::cast_slice(&scene.means);
+        let scales: &[f32] = bytemuck::cast_slice(&scene.log_scales);
+        let quats: &[f32] = bytemuck::cast_slice(&scene.quats);
+        let parts: [(&str, &[f32]); 5] = [
+            ("means", flat3),
+            ("log_scales", scales),
+            ("quats", quats),
+            ("opacity_logits", &scene.opacity_logits),
+            ("sh", &scene.sh),
+        ];
+        for (name, data) in &parts {
+            check_storage_range(ctx, name, std::mem::size_of_val(*data) as u64)?;
+        }
+        let [means, log_scales, quats, opacity_logits, sh] =
+            parts.map(|(name, data)| Buffer::from_slice(ctx, name, data));
+        Ok(Self {
+            means: means?,
+            log_scales: log_scales?,
+            quats: quats?,
+            opacity_logits: opacity_logits?,
+            sh: sh?,
+            len,
+            sh_degree: scene.sh_degree,
+        })
+    }
+
+    /// Number of Gaussians.
+    pub fn len(&self) -> u32 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// SH degree the coefficients were stored for (0..=3).
+    pub fn sh_degree(&self) -> u32 {
+        self.sh_degree
+    }
+
+    /// SH coefficients per channel and Gaussian, (sh_degree + 1)².
+    pub fn sh_coeffs(&self) -> u32 {
+        (self.sh_degree + 1) * (self.sh_degree + 1)
+    }
+
+    /// Reads the scene back (tests, checkpoints).
+    pub fn download(&self) -> Result<GaussianScene> {
+        let n = self.len as usize;
+        let means: Vec<f32> = self.means.download(3 * n)?;
+        let log_scales: Vec<f32> = self.log_scales.download(3 * n)?;
+        let quats: Vec<f32> = self.quats.download(4 * n)?;
+        Ok(GaussianScene {
+            means: means.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            log_scales: log_scales.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            quats: quats.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
+            opacity_logits: self.opacity_logits.download(n)?,
+            sh_degree: self.sh_degree,
+            sh: self.sh.download(n * self.sh_coeffs() as usize * 3)?,
+        })
+    }
+}

@@ -1,0 +1,26 @@
+//! The GPU 3DGS forward renderer.
+//!
+//! - [`GpuScene`]: a [`GaussianScene`](crate::scene::GaussianScene) uploaded into the raw SoA
+//!   buffers of DESIGN (`means`, `log_scales`, `quats`, `opacity_logits`, `sh`).
+//! - [`Renderer`]: owns the pipelines, the sort/scan/gather kernels and the per-frame buffers
+//!   (sized from capacities, reused across frames, grown when too small), and renders a
+//!   [`Camera`](crate::camera::Camera) view into [`RenderOutputs`].
+//!
+//! Frame pipeline (one GLSL pass per step, see each file's header):
+//!
+//! ```text
+//! submission 1: project ─► sh_color (colour, last cull, depth keys) ─► radix sort by depth (32 bits)
+//!               ─► gather tiles_touched into depth order ─► exclusive scan (+ total)
+//!   host: read the intersection count (the one readback of the frame), grow buffers
+//! submission 2: emit_intersections ─► stable radix sort by tile id (ceil(log2 tiles) bits)
+//!               ─► fill 0 + tile_ranges ─► blend (one workgroup per 16×16 tile) ─► copy out
+//! ```
+//!
+//! The semantics are exactly those of [`crate::reference::render3dgs`] (Inria's
+//! diff-gaussian-rasterization); the tests compare every stage against it.
+
+mod gpu_scene;
+mod renderer;
+
+pub use gpu_scene::GpuScene;
+pub use renderer::{GpuProjection, RenderOptions, RenderOutputs, Renderer, TILE_SIZE};

@@ -1,0 +1,744 @@
+//! `Renderer`: records and runs the forward 3DGS frame (see the module docs of
+//! [`crate::render`] for the pass sequence) and brings the images back.
+
+use std::sync::Arc;
+
+use super::gpu_scene::check_storage_range;
+use super::GpuScene;
+use crate::camera::Camera;
+use crate::error::{Error, Result};
+use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, ScanScratch, SortScratch};
+use crate::reference::{CullReason, ProjectedGaussian, ReferenceOptions};
+use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+
+/// Tile edge in pixels (Inria's BLOCK_X = BLOCK_Y = 16); the blend runs one workgroup per tile.
+pub const TILE_SIZE: u32 = 16;
+/// Feature channels blended per Gaussian (RGB). The blend pass takes it as a specialisation
+/// constant; other channel counts are for later feature-field work.
+const CHANNELS: u32 = 3;
+/// Gaussians staged in shared memory per blend batch.
+const BATCH: u32 = 256;
+/// Workgroup size of the per-Gaussian and per-intersection passes.
+const WANTED_WG: u32 = 128;
+/// NaN bits used to poison buffers (`RenderOptions::poison`).
+const POISON: u32 = 0x7FC0_0000;
+/// Per-Gaussian buffers hold at most this many bytes per element (conic_opacity, tile_rects).
+const MAX_GAUSSIAN_ELEMENT: u64 = 16;
+
+/// How to render a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderOptions {
+    /// Colour composited behind the Gaussians (`rgb + T_final · background`).
+    pub background: [f32; 3],
+    /// SH degree to evaluate; `None` or anything above the scene's degree uses the scene's.
+    pub active_sh_degree: Option<u32>,
+    /// Testing aid: fill every per-frame buffer with NaN bits (0x7FC00000) before the passes
+    /// run, so any value a pass fails to write shows up in the outputs.
+    pub poison: bool,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self { background: [0.0; 3], active_sh_degree: None, poison: false }
+    }
+}
+
+/// A rendered frame, row-major (`index = y · width + x`), as [`crate::reference::ReferenceImage`]
+/// but in f32.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RenderOutputs {
+    pub width: u32,
+    pub height: u32,
+    /// Interleaved RGB, `3 · width · height` values: `Σ cᵢ wᵢ + T_final · background`.
+    pub rgb: Vec<f32>,
+    /// `1 − T_final`.
+    pub alpha: Vec<f32>,
+    /// Expected depth normalised by the accumulated weight, `Σ wᵢ zᵢ / Σ wᵢ` (0 where nothing
+    /// contributed), like the reference.
+    pub depth: Vec<f32>,
+    /// Depth of the Gaussian after which the transmittance first drops below 0.5 (0 if never).
+    pub median_depth: Vec<f32>,
+    /// Inria's `n_contrib`: tile-list position + 1 of the last Gaussian blended (0 if none).
+    pub n_contrib: Vec<u32>,
+    /// Transmittance after the last contribution.
+    pub final_t: Vec<f32>,
+    /// Number of (tile, Gaussian) intersections of the frame.
+    pub num_intersections: u32,
+    /// GPU time of the frame's two submissions in milliseconds (0 without timestamps).
+    pub gpu_ms: f64,
+}
+
+impl RenderOutputs {
+    /// Row-major index of pixel `(x, y)`.
+    pub fn index(&self, x: u32, y: u32) -> usize {
+        y as usize * self.width as usize + x as usize
+    }
+
+    /// RGB of pixel `(x, y)`.
+    pub fn rgb_at(&self, x: u32, y: u32) -> [f32; 3] {
+        let i = 3 * self.index(x, y);
+        [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
+    }
+
+    fn empty(width: u32, height: u32) -> Self {
+        Self { width, height, ..Self::default() }
+    }
+}
+
+/// The per-Gaussian outputs of the projection stage (project + sh_color), downloaded for tests
+/// and tools. A culled Gaussian has zeros everywhere and a nonzero `cull_reasons` entry.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GpuProjection {
+    pub depths: Vec<f32>,
+    pub means2d: Vec<[f32; 2]>,
+    /// Inverse 2D covariance `(a, b, c)` = `[[a, b], [b, c]]`.
+    pub conics: Vec<[f32; 3]>,
+    pub opacities: Vec<f32>,
+    pub radii: Vec<u32>,
+    /// `[min_x, min_y, max_x, max_y]`, tiles `[min, max)`.
+    pub tile_rects: Vec<[u32; 4]>,
+    pub tiles_touched: Vec<u32>,
+    pub colors: Vec<[f32; 3]>,
+    /// Bit c set where colour channel c was clamped at 0.
+    pub clamped: Vec<u32>,
+    /// 0 visible, else 1 + the index of the [`CullReason`] (non-finite, near plane,
+    /// degenerate covariance, outside the image).
+    pub cull_reasons: Vec<u32>,
+}
+
+impl GpuProjection {
+    pub fn len(&self) -> usize {
+        self.depths.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.depths.is_empty()
+    }
+
+    pub fn visible(&self, i: usize) -> bool {
+        self.cull_reasons[i] == 0 && self.tiles_touched[i] > 0
+    }
+
+    /// Why Gaussian `i` was culled (`None` if visible; an unknown code reads as non-finite).
+    pub fn cull_reason(&self, i: usize) -> Option<CullReason> {
+        match self.cull_reasons[i] {
+            0 => None,
+            2 => Some(CullReason::NearPlane),
+            3 => Some(CullReason::DegenerateCovariance),
+            4 => Some(CullReason::OutsideImage),
+            _ => Some(CullReason::NonFinite),
+        }
+    }
+
+    /// The same projection as the reference's f64 records, so `reference::rasterize` can blend
+    /// exactly what the GPU blends. `cov2d` is recomputed as the inverse of the conic.
+    pub fn to_reference(&self) -> Vec<ProjectedGaussian> {
+        (0..self.len())
+            .map(|i| {
+                if !self.visible(i) {
+                    return ProjectedGaussian::culled(self.cull_reason(i).unwrap_or(CullReason::NonFinite));
+                }
+                let [a, b, c] = self.conics[i].map(f64::from);
+                let det = a * c - b * b;
+                let r = self.tile_rects[i];
+                let rgb = self.colors[i].map(f64::from);
+                ProjectedGaussian {
+                    visible: true,
+                    cull: None,
+                    depth: f64::from(self.depths[i]),
+                    mean2d: self.means2d[i].map(f64::from),
+                    cov2d: [c / det, -b / det, a / det],
+                    conic: [a, b, c],
+                    radius: self.radii[i],
+                    tile_rect: ([r[0], r[1]], [r[2], r[3]]),
+                    tiles_touched: self.tiles_touched[i],
+                    color: rgb,
+                    clamped: [0, 1, 2].map(|ch| self.clamped[i] & (1 << ch) != 0),
+                    opacity: f64::from(self.opacities[i]),
+                }
+            })
+            .collect()
+    }
+}
+
+/// `glsl/render_params.glsl`'s `FrameParams`, std430.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct FrameParams {
+    w2c_rows: [[f32; 4]; 3],
+    centre: [f32; 4],
+    focal: [f32; 4],
+    clip: [f32; 4],
+    background: [f32; 4],
+    image: [u32; 4],
+    counts: [u32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct EmitPush {
+    n: u32,
+    num_isect: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RangesPush {
+    num_isect: u32,
+    num_tiles: u32,
+}
+
+/// What one frame is: sizes derived from the scene, camera and options.
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    n: u32,
+    width: u32,
+    height: u32,
+    tiles: [u32; 2],
+}
+
+impl Frame {
+    fn num_tiles(&self) -> u32 {
+        self.tiles[0] * self.tiles[1]
+    }
+    fn pixels(&self) -> u32 {
+        self.width * self.height
+    }
+}
+
+/// Per-Gaussian intermediates (DESIGN names) and the depth sort / scan scratch.
+struct GaussianBuffers {
+    capacity: u32,
+    depths: Buffer,
+    means2d: Buffer,
+    conic_opacity: Buffer,
+    radii: Buffer,
+    tile_rects: Buffer,
+    tiles_touched: Buffer,
+    cull_reasons: Buffer,
+    features: Buffer,
+    clamped_mask: Buffer,
+    depth_keys: Buffer,
+    depth_ids: Buffer,
+    tiles_touched_sorted: Buffer,
+    isect_offsets: Buffer,
+    sort: SortScratch,
+    scan: ScanScratch,
+}
+
+impl GaussianBuffers {
+    fn new(ctx: &Arc<Context>, sort: &RadixSort, scan: &Scan, capacity: u32) -> Result<Self> {
+        let n = capacity.max(1) as usize;
+        let b = |name: &str, words: usize| -> Result<Buffer> {
+            check_storage_range(ctx, name, 4 * words as u64)?;
+            Buffer::with_len::<u32>(ctx, name, words)
+        };
+        Ok(Self {
+            capacity,
+            depths: b("depths", n)?,
+            means2d: b("means2d", 2 * n)?,
+            conic_opacity: b("conic_opacity", 4 * n)?,
+            radii: b("radii", n)?,
+            tile_rects: b("tile_rects", 4 * n)?,
+            tiles_touched: b("tiles_touched", n)?,
+            cull_reasons: b("cull_reasons", n)?,
+            features: b("features", CHANNELS as usize * n)?,
+            clamped_mask: b("clamped_mask", n)?,
+            depth_keys: b("depth_keys", n)?,
+            depth_ids: b("depth_ids (gaussian_from_depth_rank)", n)?,
+            tiles_touched_sorted: b("tiles_touched in depth order", n)?,
+            isect_offsets: b("isect_offsets", n)?,
+            sort: sort.scratch(ctx, n)?,
+            scan: scan.scratch(ctx, n)?,
+        })
+    }
+
+    fn all(&self) -> [&Buffer; 13] {
+        [
+            &self.depths,
+            &self.means2d,
+            &self.conic_opacity,
+            &self.radii,
+            &self.tile_rects,
+            &self.tiles_touched,
+            &self.cull_reasons,
+            &self.features,
+            &self.clamped_mask,
+            &self.depth_keys,
+            &self.depth_ids,
+            &self.tiles_touched_sorted,
+            &self.isect_offsets,
+        ]
+    }
+}
+
+/// The intersection list and its tile sort scratch.
+struct IsectBuffers {
+    capacity: u32,
+    tile_keys: Buffer,
+    gaussian_ids: Buffer,
+    sort: SortScratch,
+}
+
+impl IsectBuffers {
+    fn new(ctx: &Arc<Context>, sort: &RadixSort, capacity: u32) -> Result<Self> {
+        let m = capacity.max(1) as usize;
+        check_storage_range(ctx, "isect_tile_keys", 4 * m as u64)?;
+        Ok(Self {
+            capacity,
+            tile_keys: Buffer::with_len::<u32>(ctx, "isect_tile_keys", m)?,
+            gaussian_ids: Buffer::with_len::<u32>(ctx, "isect_gaussian_ids", m)?,
+            sort: sort.scratch(ctx, m)?,
+        })
+    }
+}
+
+/// Per-pixel outputs, the tile ranges and the host-visible readback of the outputs.
+struct PixelBuffers {
+    pixels: u32,
+    tiles: u32,
+    color: Buffer,
+    alpha: Buffer,
+    depth: Buffer,
+    median_depth: Buffer,
+    n_contrib: Buffer,
+    final_t: Buffer,
+    tile_ranges: Buffer,
+    readback: Buffer,
+}
+
+impl PixelBuffers {
+    fn new(ctx: &Arc<Context>, pixels: u32, tiles: u32) -> Result<Self> {
+        let p = pixels.max(1) as usize;
+        let t = tiles.max(1) as usize;
+        let b = |name: &str, words: usize| -> Result<Buffer> {
+            check_storage_range(ctx, name, 4 * words as u64)?;
+            Buffer::with_len::<u32>(ctx, name, words)
+        };
+        Ok(Self {
+            pixels,
+            tiles,
+            color: b("out_color", CHANNELS as usize * p)?,
+            alpha: b("out_alpha", p)?,
+            depth: b("out_depth", p)?,
+            median_depth: b("out_median_depth", p)?,
+            n_contrib: b("out_n_contrib", p)?,
+            final_t: b("out_final_t", p)?,
+            tile_ranges: b("tile_ranges", 2 * t)?,
+            readback: Buffer::new(ctx, "render readback", 4 * (CHANNELS as u64 + 5) * p as u64, Memory::Download)?,
+        })
+    }
+}
+
+/// The GPU forward renderer. Owns the pipelines, the sort/scan/gather kernels and every
+/// per-frame buffer; buffers are sized from capacities, reused across frames and grown (by
+/// half again, within the device's storage-buffer range) when a frame needs more.
+pub struct Renderer {
+    ctx: Arc<Context>,
+    project: ComputePipeline,
+    sh_color: ComputePipeline,
+    emit: ComputePipeline,
+    tile_ranges: ComputePipeline,
+    blend: ComputePipeline,
+    sort: RadixSort,
+    scan: Scan,
+    gather: Gather,
+    wg: u32,
+    params: Buffer,
+    count: Buffer,
+    gaussians: Option<GaussianBuffers>,
+    isect: Option<IsectBuffers>,
+    pixels: Option<PixelBuffers>,
+    /// Gaussians of the last frame (what `download_projection` reads).
+    last_n: Option<u32>,
+}
+
+/// Capacity to allocate for `needed` elements: half again as many, capped so a buffer of
+/// `element_bytes` elements stays within `max_range`, never below `needed`.
+fn grown(needed: u32, element_bytes: u64, max_range: u64) -> u32 {
+    let want = (u64::from(needed) * 3 / 2).max(256);
+    let limit = (max_range / element_bytes).min(u64::from(u32::MAX));
+    want.min(limit).max(u64::from(needed)) as u32
+}
+
+/// Bits needed to hold every tile id below `num_tiles` (ceil(log2(num_tiles)), 0 for one tile).
+pub(crate) fn tile_bits(num_tiles: u32) -> u32 {
+    if num_tiles <= 1 {
+        0
+    } else {
+        32 - (num_tiles - 1).leading_zeros()
+    }
+}
+
+impl Renderer {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let info = ctx.info();
+        if !info.has_subgroup_ops(&["basic", "ballot"]) {
+            return Err(Error::NoDevice(format!("{} lacks subgroup ballot, which the blend pass needs", info.name)));
+        }
+        let wg = info.workgroup_size(WANTED_WG);
+        let blend_wg = info.workgroup_size(TILE_SIZE * TILE_SIZE);
+        let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
+        let shared = BATCH * (2 + 4 + 1 + CHANNELS) * 4 + 8;
+        if shared > info.max_shared_memory {
+            return Err(Error::NoDevice(format!(
+                "{}: the blend needs {shared} bytes of shared memory, the device has {}",
+                info.name, info.max_shared_memory
+            )));
+        }
+        let per_item = [(0, wg)];
+        Ok(Self {
+            project: ComputePipeline::embedded(ctx, "project", &per_item)?,
+            sh_color: ComputePipeline::embedded(ctx, "sh_color", &per_item)?,
+            emit: ComputePipeline::embedded(ctx, "emit_intersections", &per_item)?,
+            tile_ranges: ComputePipeline::embedded(ctx, "tile_ranges", &per_item)?,
+            blend: ComputePipeline::embedded(
+                ctx,
+                "blend",
+                &[(0, blend_wg), (1, pixels_per_invocation), (2, CHANNELS), (3, BATCH)],
+            )?,
+            sort: RadixSort::new(ctx)?,
+            scan: Scan::new(ctx)?,
+            gather: Gather::new(ctx)?,
+            wg,
+            params: Buffer::new(ctx, "frame params", std::mem::size_of::<FrameParams>() as u64, Memory::Upload)?,
+            count: Buffer::new(ctx, "intersection count", 4, Memory::Download)?,
+            gaussians: None,
+            isect: None,
+            pixels: None,
+            last_n: None,
+            ctx: ctx.clone(),
+        })
+    }
+
+    pub fn context(&self) -> &Arc<Context> {
+        &self.ctx
+    }
+
+    /// Renders `scene` from `camera`. Two submissions with one host readback between them (the
+    /// intersection count, which sizes the intersection buffers).
+    pub fn render(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<RenderOutputs> {
+        let frame = self.prepare(scene, camera, options)?;
+        if frame.pixels() == 0 {
+            self.last_n = None;
+            return Ok(RenderOutputs::empty(frame.width, frame.height));
+        }
+        let (num_isect, project_ns) = self.run_projection(scene, &frame, options)?;
+        self.ensure_isect(num_isect)?;
+        let raster_ns = self.run_raster(&frame, num_isect, options)?;
+        let mut out = self.read_outputs(&frame)?;
+        out.num_intersections = num_isect;
+        out.gpu_ms = (project_ns + raster_ns) / 1e6;
+        Ok(out)
+    }
+
+    /// Runs only the projection stage (project, sh_color, depth sort, scan) and downloads its
+    /// per-Gaussian outputs.
+    pub fn project(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<GpuProjection> {
+        let frame = self.prepare(scene, camera, options)?;
+        self.run_projection(scene, &frame, options)?;
+        self.download_projection()
+    }
+
+    /// The per-Gaussian projection outputs of the last frame (`render` or `project`).
+    pub fn download_projection(&self) -> Result<GpuProjection> {
+        let (Some(n), Some(g)) = (self.last_n, self.gaussians.as_ref()) else {
+            return Err(Error::InvalidArgument("download_projection: no frame has been rendered yet".into()));
+        };
+        let n = n as usize;
+        let f32s = |b: &Buffer, k: usize| b.download::<f32>(k * n);
+        let u32s = |b: &Buffer, k: usize| b.download::<u32>(k * n);
+        let means2d = f32s(&g.means2d, 2)?;
+        let conic_opacity = f32s(&g.conic_opacity, 4)?;
+        let rects = u32s(&g.tile_rects, 4)?;
+        let features = f32s(&g.features, CHANNELS as usize)?;
+        Ok(GpuProjection {
+            depths: f32s(&g.depths, 1)?,
+            means2d: means2d.chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
+            conics: conic_opacity.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
+            opacities: conic_opacity.chunks_exact(4).map(|c| c[3]).collect(),
+            radii: u32s(&g.radii, 1)?,
+            tile_rects: rects.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
+            tiles_touched: u32s(&g.tiles_touched, 1)?,
+            colors: features.chunks_exact(CHANNELS as usize).map(|c| [c[0], c[1], c[2]]).collect(),
+            clamped: u32s(&g.clamped_mask, 1)?,
+            cull_reasons: u32s(&g.cull_reasons, 1)?,
+        })
+    }
+
+    /// Checks the camera, writes the frame parameters and grows the per-Gaussian and
+    /// per-pixel buffers as needed.
+    fn prepare(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<Frame> {
+        let params = frame_params(camera, scene, options)?;
+        let (width, height) = (camera.width, camera.height);
+        let pixels = u64::from(width) * u64::from(height);
+        let pixels = check_len("image pixels", pixels as usize)?;
+        let tiles = [width.div_ceil(TILE_SIZE), height.div_ceil(TILE_SIZE)];
+        let max = self.ctx.info().max_workgroup_count;
+        if tiles[0] > max[0] || tiles[1] > max[1] {
+            return Err(Error::InvalidArgument(format!(
+                "image {width}x{height} has {}x{} tiles, over the device's workgroup-count limits {}x{}",
+                tiles[0], tiles[1], max[0], max[1]
+            )));
+        }
+        let frame = Frame { n: scene.len(), width, height, tiles };
+        let max_range = u64::from(self.ctx.info().max_storage_buffer_range);
+        if self.gaussians.as_ref().is_none_or(|g| g.capacity < frame.n) {
+            self.gaussians = None; // free the old buffers before allocating larger ones
+            let cap = grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range);
+            self.gaussians = Some(GaussianBuffers::new(&self.ctx, &self.sort, &self.scan, cap)?);
+        }
+        let num_tiles = frame.num_tiles();
+        if self.pixels.as_ref().is_none_or(|p| p.pixels < pixels || p.tiles < num_tiles) {
+            self.pixels = None;
+            // Exact sizes: images rarely grow a little at a time.
+            self.pixels = Some(PixelBuffers::new(&self.ctx, pixels, num_tiles)?);
+        }
+        self.params.mapped_mut()?.copy_from_slice(bytemuck::bytes_of(&params));
+        self.last_n = None;
+        Ok(frame)
+    }
+
+    fn ensure_isect(&mut self, num_isect: u32) -> Result<()> {
+        if self.isect.as_ref().is_none_or(|b| b.capacity < num_isect) {
+            self.isect = None;
+            let cap = grown(num_isect, 4, u64::from(self.ctx.info().max_storage_buffer_range));
+            self.isect = Some(IsectBuffers::new(&self.ctx, &self.sort, cap)?);
+        }
+        Ok(())
+    }
+
+    /// Submission 1: projection, colour, depth sort, tiles_touched in depth order, scan.
+    /// Returns the intersection count and the GPU time in ns.
+    fn run_projection(&mut self, scene: &GpuScene, frame: &Frame, options: &RenderOptions) -> Result<(u32, f64)> {
+        let g = self.gaussians.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
+        let n = frame.n;
+        let info = self.ctx.info();
+        let mut rec = Recorder::new(&self.ctx)?;
+        rec.timestamp("start")?;
+        if options.poison {
+            for b in g.all() {
+                rec.fill(b, POISON, None)?;
+            }
+            rec.fill(&self.count, POISON, None)?;
+        }
+        if n > 0 {
+            let groups = groups_1d(info, n.div_ceil(self.wg) as u64)?;
+            rec.dispatch(
+                &self.project,
+                &[
+                    &self.params,
+                    &scene.means,
+                    &scene.log_scales,
+                    &scene.quats,
+                    &scene.opacity_logits,
+                    &g.depths,
+                    &g.means2d,
+                    &g.conic_opacity,
+                    &g.radii,
+                    &g.tile_rects,
+                    &g.tiles_touched,
+                    &g.cull_reasons,
+                ],
+                &[],
+                groups,
+            )?;
+            rec.dispatch(
+                &self.sh_color,
+                &[
+                    &self.params,
+                    &scene.means,
+                    &scene.sh,
+                    &g.depths,
+                    &g.tiles_touched,
+                    &g.radii,
+                    &g.cull_reasons,
+                    &g.features,
+                    &g.clamped_mask,
+                    &g.depth_keys,
+                    &g.depth_ids,
+                ],
+                &[],
+                groups,
+            )?;
+            self.sort.record(&mut rec, &g.depth_keys, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
+            self.gather.record(&mut rec, &g.tiles_touched, &g.depth_ids, &g.tiles_touched_sorted, n)?;
+        }
+        // The scan's total lands in the host-visible `count` buffer.
+        self.scan.record(
+            &mut rec,
+            &g.tiles_touched_sorted,
+            &g.isect_offsets,
+            n,
+            ScanKind::Exclusive,
+            Some(&self.count),
+            &g.scan,
+        )?;
+        rec.timestamp("end")?;
+        let timings = rec.submit_and_wait()?;
+        drop(rec);
+        self.last_n = Some(n);
+        // THE host readback of the frame: the number of (tile, Gaussian) intersections, which
+        // sizes the intersection buffers and the tile sort. Everything else stays on the GPU.
+        let count = self.count.mapped()?;
+        let num_isect = u32::from_ne_bytes([count[0], count[1], count[2], count[3]]);
+        Ok((num_isect, timings.between("start", "end").unwrap_or(0.0)))
+    }
+
+    /// Submission 2: intersections, tile sort, tile ranges, blend, copy to the readback.
+    fn run_raster(&self, frame: &Frame, num_isect: u32, options: &RenderOptions) -> Result<f64> {
+        let missing = || Error::InvalidArgument("buffers not prepared".into());
+        let g = self.gaussians.as_ref().ok_or_else(missing)?;
+        let is = self.isect.as_ref().ok_or_else(missing)?;
+        let px = self.pixels.as_ref().ok_or_else(missing)?;
+        let info = self.ctx.info();
+        let num_tiles = frame.num_tiles();
+        let mut rec = Recorder::new(&self.ctx)?;
+        rec.timestamp("start")?;
+        let outputs = [&px.color, &px.alpha, &px.depth, &px.median_depth, &px.n_contrib, &px.final_t];
+        if options.poison {
+            for b in [&is.tile_keys, &is.gaussian_ids, &px.readback].into_iter().chain(outputs) {
+                rec.fill(b, POISON, None)?;
+            }
+        }
+        if num_isect > 0 {
+            let push = EmitPush { n: frame.n, num_isect };
+            let groups = groups_1d(info, frame.n.div_ceil(self.wg) as u64)?;
+            rec.dispatch(
+                &self.emit,
+                &[
+                    &self.params,
+                    &g.depth_ids,
+                    &g.tiles_touched,
+                    &g.isect_offsets,
+                    &g.tile_rects,
+                    &is.tile_keys,
+                    &is.gaussian_ids,
+                ],
+                bytemuck::bytes_of(&push),
+                groups,
+            )?;
+            // Stable: the depth order written by emit survives inside each tile.
+            self.sort.record(
+                &mut rec,
+                &is.tile_keys,
+                Some(&is.gaussian_ids),
+                num_isect,
+                0,
+                tile_bits(num_tiles),
+                &is.sort,
+            )?;
+        }
+        rec.fill(&px.tile_ranges, 0, Some(8 * u64::from(num_tiles)))?;
+        if num_isect > 0 {
+            let push = RangesPush { num_isect, num_tiles };
+            let groups = groups_1d(info, num_isect.div_ceil(self.wg) as u64)?;
+            rec.dispatch(&self.tile_ranges, &[&is.tile_keys, &px.tile_ranges], bytemuck::bytes_of(&push), groups)?;
+        }
+        rec.dispatch(
+            &self.blend,
+            &[
+                &self.params,
+                &px.tile_ranges,
+                &is.gaussian_ids,
+                &g.means2d,
+                &g.conic_opacity,
+                &g.depths,
+                &g.features,
+                &px.color,
+                &px.alpha,
+                &px.depth,
+                &px.median_depth,
+                &px.n_contrib,
+                &px.final_t,
+            ],
+            &[],
+            [frame.tiles[0], frame.tiles[1], 1],
+        )?;
+        let p = u64::from(frame.pixels()) * 4;
+        let mut offset = 0;
+        for (i, b) in outputs.into_iter().enumerate() {
+            let bytes = if i == 0 { p * u64::from(CHANNELS) } else { p };
+            if i > 0 {
+                rec.no_barrier_next(); // the copies are independent of each other
+            }
+            rec.copy_region(b, 0, &px.readback, offset, bytes)?;
+            offset += bytes;
+        }
+        rec.timestamp("end")?;
+        let timings = rec.submit_and_wait()?;
+        Ok(timings.between("start", "end").unwrap_or(0.0))
+    }
+
+    fn read_outputs(&self, frame: &Frame) -> Result<RenderOutputs> {
+        let px = self.pixels.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
+        let bytes = px.readback.mapped()?;
+        let p = frame.pixels() as usize * 4;
+        let mut at = 0;
+        let mut take = |len: usize| {
+            let s = &bytes[at..at + len];
+            at += len;
+            s
+        };
+        let rgb: Vec<f32> = bytemuck::pod_collect_to_vec(take(p * CHANNELS as usize));
+        let alpha = bytemuck::pod_collect_to_vec(take(p));
+        let depth = bytemuck::pod_collect_to_vec(take(p));
+        let median_depth = bytemuck::pod_collect_to_vec(take(p));
+        let n_contrib = bytemuck::pod_collect_to_vec(take(p));
+        let final_t = bytemuck::pod_collect_to_vec(take(p));
+        Ok(RenderOutputs {
+            width: frame.width,
+            height: frame.height,
+            rgb,
+            alpha,
+            depth,
+            median_depth,
+            n_contrib,
+            final_t,
+            ..RenderOutputs::default()
+        })
+    }
+}
+
+/// The camera in the layout the passes read, computed in f64 like the reference's `View`
+/// (camera centre from the inverse of the full matrix), then rounded to f32.
+fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOptions) -> Result<FrameParams> {
+    let scalars = [camera.fx, camera.fy, camera.cx, camera.cy, camera.near];
+    if !scalars.iter().all(|v| v.is_finite()) || camera.fx <= 0.0 || camera.fy <= 0.0 {
+        return Err(Error::InvalidArgument(format!(
+            "camera: fx {} fy {} cx {} cy {} near {} (finite, positive focal lengths expected)",
+            camera.fx, camera.fy, camera.cx, camera.cy, camera.near
+        )));
+    }
+    if !camera.world_to_camera.is_finite() {
+        return Err(Error::InvalidArgument("camera: world_to_camera is not finite".into()));
+    }
+    if !options.background.iter().all(|v| v.is_finite()) {
+        return Err(Error::InvalidArgument(format!("background {:?} is not finite", options.background)));
+    }
+    let w = camera.world_to_camera.as_dmat4();
+    let centre = w.inverse().w_axis;
+    if !centre.is_finite() {
+        return Err(Error::InvalidArgument("camera: world_to_camera is not invertible".into()));
+    }
+    let row = |r: usize| [0, 1, 2, 3].map(|c| w.col(c)[r] as f32);
+    let reference = ReferenceOptions::default();
+    let tan_x = f64::from(camera.width) / (2.0 * f64::from(camera.fx));
+    let tan_y = f64::from(camera.height) / (2.0 * f64::from(camera.fy));
+    let degree = options.active_sh_degree.unwrap_or(scene.sh_degree()).min(scene.sh_degree()).min(3);
+    let bg = options.background;
+    Ok(FrameParams {
+        w2c_rows: [row(0), row(1), row(2)],
+        centre: [centre.x as f32, centre.y as f32, centre.z as f32, 0.0],
+        focal: [camera.fx, camera.fy, camera.cx, camera.cy],
+        clip: [
+            camera.near,
+            (reference.frustum_guard * tan_x) as f32,
+            (reference.frustum_guard * tan_y) as f32,
+            reference.low_pass as f32,
+        ],
+        background: [bg[0], bg[1], bg[2], 0.0],
+        image: [camera.width, camera.height, camera.width.div_ceil(TILE_SIZE), camera.height.div_ceil(TILE_SIZE)],
+        counts: [scene.len(), degree, scene.sh_coeffs(), CHANNELS],
+    })
+}
