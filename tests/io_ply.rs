@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use vksplat::io::ply::OPACITY_LOGIT_CLAMP;
 use vksplat::io::{load_ply, save_ply};
 use vksplat::scene::GaussianScene;
 use vksplat::Error;
@@ -199,14 +200,30 @@ fn pc_short_loads_declared_count_and_warns_about_trailing_bytes() {
 }
 
 /// The SPZ-decoded golden file has opacity = +inf in 4 records (alpha byte 255 -> logit 1.0,
-/// see its SOURCE.md). Non-finite values are refused, naming the first one.
+/// see its SOURCE.md, which asks loaders to clamp). They load as +OPACITY_LOGIT_CLAMP with one
+/// warning naming the count and the first vertex; every other value is bit-exact.
 #[test]
-fn biker_decoded_golden_with_inf_opacity_is_refused() {
+fn biker_decoded_golden_with_inf_opacity_is_clamped() {
     let path = data("spz-biker-playcanvas/biker_spz_decoded_first4096_inria.ply");
     let bytes = read(&path);
-    let first_inf = (0..4096).find(|&i| !raw_record(&bytes, 62, i)[54].is_finite()).unwrap();
-    assert_eq!(first_inf, 2216);
-    assert_format_err(load_ply(&path), &path, &["vertex 2216", "'opacity'", "inf"]);
+    let infs: Vec<usize> = (0..4096).filter(|&i| !raw_record(&bytes, 62, i)[54].is_finite()).collect();
+    assert_eq!(infs.len(), 4);
+    assert_eq!(infs[0], 2216);
+    let loaded = load_ply(&path).unwrap();
+    assert_eq!(loaded.scene.len(), 4096);
+    assert_eq!(loaded.warnings.len(), 1, "{:?}", loaded.warnings);
+    let w = &loaded.warnings[0];
+    assert!(w.contains("4 vertices") && w.contains("vertex 2216") && w.contains("30"), "{w}");
+    for i in 0..4096 {
+        let raw = raw_record(&bytes, 62, i);
+        let want = if raw[54].is_finite() { raw[54] } else { OPACITY_LOGIT_CLAMP.copysign(raw[54]) };
+        assert_eq!(loaded.scene.opacity_logits[i].to_bits(), want.to_bits(), "vertex {i}");
+    }
+    assert_inria_record(&loaded.scene, loaded.normals.as_ref(), 2216, &{
+        let mut r = raw_record(&bytes, 62, 2216);
+        r[54] = OPACITY_LOGIT_CLAMP;
+        r
+    });
 }
 
 /// pc_short without its trailing garbage: (header, 100 records of 62 floats).

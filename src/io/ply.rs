@@ -9,7 +9,10 @@
 //!
 //! Every malformed input is an `Error::Format` naming the file: the declared vertex count is
 //! checked against the file size before anything is allocated, and any non-finite value is
-//! refused with its vertex index and property name. Data after the declared vertices is
+//! refused with its vertex index and property name, with one exception: an opacity logit of
+//! ±inf (what SPZ decoders write for an opacity of exactly 1; the biker data's SOURCE.md asks
+//! loaders to clamp) is clamped to ±[`OPACITY_LOGIT_CLAMP`] with a warning that counts them.
+//! NaN opacities and out-of-range finite values are still refused. Data after the declared vertices is
 //! ignored with a warning. Elements before `vertex` are skipped (binary: only if they have
 //! no list properties); elements after it are ignored with a warning.
 
@@ -34,6 +37,10 @@ pub struct LoadedPly {
 const MAX_HEADER_BYTES: u64 = 1 << 20;
 /// Binary records are read this many at a time.
 const CHUNK_RECORDS: usize = 4096;
+/// An opacity logit of ±inf (an opacity of exactly 1 or 0 run through the logit, as SPZ
+/// decoders write for alpha byte 255) is clamped to ±this, with a warning. sigmoid(30) is 1 in
+/// f32 and sigmoid(-30) ≈ 9e-14, so the Gaussian renders the same.
+pub const OPACITY_LOGIT_CLAMP: f32 = 30.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Encoding {
@@ -346,6 +353,8 @@ struct Builder {
     scene: GaussianScene,
     normals: Option<Vec<[f32; 3]>>,
     rest: usize,
+    /// Vertices whose opacity was ±inf and clamped: (count, first vertex index).
+    clamped_opacity: (u64, u64),
 }
 
 impl Builder {
@@ -362,7 +371,31 @@ impl Builder {
             },
             normals: layout.has_normals.then(|| Vec::with_capacity(count)),
             rest: layout.slots.rest,
+            clamped_opacity: (0, 0),
         }
+    }
+
+    /// The value to store for a non-finite `value` read for `slot` of `vertex`: an infinite
+    /// opacity logit is clamped to ±OPACITY_LOGIT_CLAMP (counted), anything else is refused.
+    fn non_finite(&mut self, path: &Path, layout: &Layout, vertex: u64, slot: usize, value: f64) -> Result<f32> {
+        if value.is_infinite() && layout.slot_names[slot] == "opacity" {
+            if self.clamped_opacity.0 == 0 {
+                self.clamped_opacity.1 = vertex;
+            }
+            self.clamped_opacity.0 += 1;
+            return Ok(OPACITY_LOGIT_CLAMP.copysign(value as f32));
+        }
+        Err(non_finite(path, layout, vertex, slot, value))
+    }
+
+    /// The warning for clamped opacities, if any.
+    fn warning(&self) -> Option<String> {
+        let (count, first) = self.clamped_opacity;
+        (count > 0).then(|| {
+            format!(
+                "{count} vertices have an infinite opacity logit (first: vertex {first}); clamped to ±{OPACITY_LOGIT_CLAMP}"
+            )
+        })
     }
 
     /// `v` is one record in slot order.
@@ -480,6 +513,7 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
             }
         }
     }
+    warnings.extend(scene_builder.warning());
     Ok(LoadedPly { scene: scene_builder.scene, normals: scene_builder.normals, warnings })
 }
 
@@ -517,17 +551,19 @@ fn read_binary<R: Read>(reader: &mut R, path: &Path, count: u64, layout: &Layout
                     let d = if big { f64::from_be_bytes(b) } else { f64::from_le_bytes(b) };
                     let f = d as f32;
                     if !f.is_finite() {
-                        return Err(non_finite(path, layout, index, slot, d));
+                        builder.non_finite(path, layout, index, slot, d)?
+                    } else {
+                        f
                     }
-                    f
                 } else {
                     let mut b = [0u8; 4];
                     b.copy_from_slice(&record[off..off + 4]);
                     let f = if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
                     if !f.is_finite() {
-                        return Err(non_finite(path, layout, index, slot, f as f64));
+                        builder.non_finite(path, layout, index, slot, f as f64)?
+                    } else {
+                        f
                     }
-                    f
                 };
                 values[slot] = v;
             }
@@ -598,11 +634,11 @@ fn read_ascii<R: BufRead>(
                         format!("vertex {index}, property '{}': '{tok}' is not a number", layout.slot_names[s]),
                     )
                 })?;
-                let f = d as f32;
+                let mut f = d as f32;
                 if !f.is_finite() {
                     // Report what was written ("1e39" is out of range, "inf" not finite).
                     let written = tok.parse::<f64>().unwrap_or(d);
-                    return Err(non_finite(path, layout, index, s, written));
+                    f = builder.non_finite(path, layout, index, s, written)?;
                 }
                 values[s] = f;
             }
