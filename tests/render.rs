@@ -566,3 +566,82 @@ fn bad_arguments_are_errors() {
     assert!(GpuScene::upload(&ctx, &broken).is_err());
     common::assert_validation_clean(&ctx);
 }
+
+// ---------------------------------------------------------------------------------------------
+// (c) End to end: GPU render vs reference::render on scenes built away from thresholds.
+
+/// Drops the Gaussians whose GPU and reference projections disagree on the radius or the tile
+/// rectangle (a ceil or trunc on a knife edge, where f32 and f64 may differ by design), so
+/// that the end-to-end comparison tests the renderer rather than those edges. Returns how many
+/// were dropped.
+fn away_from_rect_edges(scene: &mut GaussianScene, cam: &Camera, r: &mut Renderer) -> usize {
+    let ctx = common::ctx();
+    let gpu = r.project(&GpuScene::upload(&ctx, scene).unwrap(), cam, &RenderOptions::default()).unwrap();
+    let want = reference::project(scene, cam, scene.sh_degree).unwrap();
+    let got = gpu.to_reference();
+    let keep: Vec<bool> =
+        got.iter().zip(&want).map(|(g, w)| g.radius == w.radius && g.tile_rect == w.tile_rect).collect();
+    let k = sh_coeffs(scene.sh_degree) * 3;
+    let mut out = GaussianScene { sh_degree: scene.sh_degree, ..GaussianScene::default() };
+    for (i, _) in keep.iter().enumerate().filter(|(_, &k)| k) {
+        out.means.push(scene.means[i]);
+        out.log_scales.push(scene.log_scales[i]);
+        out.quats.push(scene.quats[i]);
+        out.opacity_logits.push(scene.opacity_logits[i]);
+        out.sh.extend_from_slice(&scene.sh[i * k..(i + 1) * k]);
+    }
+    let dropped = scene.len() - out.len();
+    *scene = out;
+    dropped
+}
+
+#[test]
+fn render_matches_reference_end_to_end() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("render_end_to_end");
+    let mut g = Gen(&mut rng);
+    let cases: &[(usize, u32, u32, u32, bool)] = &[
+        (1, 64, 48, 0, false),
+        (200, 64, 48, 3, false),
+        (2000, 160, 120, 3, true),
+        (5000, 200, 150, 1, false),
+        (10_000, 100, 75, 0, true),
+    ];
+    for &(n, w, h, degree, awkward) in cases {
+        let cam = random_camera(&mut g, w, h);
+        let mut scene = random_scene(&mut g, n, degree, &cam, awkward);
+        let dropped = away_from_rect_edges(&mut scene, &cam, &mut renderer());
+        let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
+        let gpu_scene = GpuScene::upload(&ctx, &scene).unwrap();
+        let out = renderer().render(&gpu_scene, &cam, &poisoned(bg, None)).unwrap();
+        let projected = reference::project(&scene, &cam, degree).unwrap();
+        let want = reference::rasterize(&projected, w, h, f64s(bg), 16);
+        let edges = knife_edges(&projected, w, h, 1e-4);
+        let st =
+            compare_images(&out, &want, 1e-4, Some(&edges), 2 + (w * h) as usize / 1000, &format!("n={n} {w}x{h}"));
+        eprintln!("end to end n={n} {w}x{h} (dropped {dropped} on rect edges): {st:?}");
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// A frame whose buffers exceed the device's storage-buffer range is refused with the
+/// buffer's name (lavapipe: 128 MiB; a 4096×4096 RGB image needs 192 MiB).
+#[test]
+fn oversized_buffers_are_named_errors() {
+    let ctx = common::ctx();
+    let scene = GpuScene::upload(&ctx, &one_gaussian([0.0, 0.0, 3.0], 0.3, 0.8, [0.9, 0.2, 0.1])).unwrap();
+    let (w, h) = (4096u32, 4096u32);
+    let color_bytes = 12 * u64::from(w) * u64::from(h);
+    if color_bytes <= u64::from(ctx.info().max_storage_buffer_range) {
+        eprintln!("device storage-buffer range is large enough for {w}x{h}; nothing to refuse");
+        return;
+    }
+    let cam = Camera::new(w, h, 2000.0, 2000.0, Mat4::IDENTITY);
+    let err = renderer().render(&scene, &cam, &RenderOptions::default()).expect_err("must be refused");
+    let msg = err.to_string();
+    assert!(msg.contains("out_color") && msg.contains("storage-buffer range"), "{msg}");
+    // The renderer still works afterwards.
+    let cam = Camera::new(64, 48, 40.0, 40.0, Mat4::IDENTITY);
+    render_both(&one_gaussian([0.0, 0.0, 3.0], 0.3, 0.8, [0.9, 0.2, 0.1]), &cam, [0.0; 3], "after refusal");
+    common::assert_validation_clean(&ctx);
+}
