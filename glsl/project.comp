@@ -5,7 +5,8 @@
 //        opacity_logits[N] (raw, pre-activation SoA; see DESIGN).
 // Writes depths[N] (camera z), means2d[2N] (pixels, centres at +0.5), conic_opacity[4N]
 //        (inverse 2D covariance a,b,c and sigmoid opacity), radii[N] (ceil(3 sqrt(lambda_max))),
-//        tile_rects[4N] (tiles [min, max) per axis), tiles_touched[N], cull_reasons[N].
+//        tile_rects[4N] (tiles [min, max) per axis), tiles_touched[N], cull_reasons[N], and
+//        depth_keys_lo[N]: the low half of the depth sort key (below).
 //        A culled Gaussian gets zeros everywhere and a nonzero cull reason.
 // Semantics are reference::render3dgs (Inria): near cull at z <= near, the EWA Jacobian at x/z,
 // y/z clamped to +-1.3 tan(half-fov), +0.3 low-pass, det <= 0 culled, radius from
@@ -20,6 +21,14 @@
 // normalised after dividing by their largest component (no underflow or overflow). The 3D
 // covariance is still formed, only to cull exactly where the reference culls it (an entry above
 // f32 range).
+// The camera-space position is a compensated dot product (Dot2: error-free products with fma
+// and error-free sums), so it is the correctly rounded f32 of the exact value in all but
+// astronomically rare cases: no cancellation error when the scene sits far from the world
+// origin, and depths that order exactly as the f64 reference's. Its residual (exact - rounded,
+// at most half an ulp) becomes depth_keys_lo, 16 bits of sub-ulp position, so sorting by
+// (f32 depth bits, depth_keys_lo) orders Gaussians whose f32 depths tie as the f64 reference
+// does instead of by index (real scenes have ~100 such ties per view; they changed pixels by
+// up to 6e-4).
 // No shared memory, no subgroup operations: plain per-element work.
 #include "common.glsl"
 #include "render_params.glsl"
@@ -38,6 +47,7 @@ layout(std430, set = 0, binding = 8) writeonly buffer Radii { uint radii[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer TileRects { uvec4 tile_rects[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 11) writeonly buffer CullReasons { uint cull_reasons[]; };
+layout(std430, set = 0, binding = 12) writeonly buffer DepthKeysLo { uint depth_keys_lo[]; };
 
 void cull(uint i, uint reason) {
     depths[i] = 0.0;
@@ -47,6 +57,35 @@ void cull(uint i, uint reason) {
     tile_rects[i] = uvec4(0u);
     tiles_touched[i] = 0u;
     cull_reasons[i] = reason;
+    depth_keys_lo[i] = 0u;
+}
+
+// Error-free transformation a + b = s + e (Knuth's TwoSum); `precise` keeps the compiler from
+// simplifying it away.
+float two_sum(float a, float b, out float e) {
+    precise float s = a + b;
+    precise float bv = s - a;
+    precise float av = s - bv;
+    precise float err = (a - av) + (b - bv);
+    e = err;
+    return s;
+}
+
+// t + dot(r, m) as (rounded sum, residual), as accurate as if computed in twice the working
+// precision (Ogita, Rump and Oishi's Dot2).
+vec2 dot2(vec3 r, float t, vec3 m) {
+    precise float s = t;
+    precise float c = 0.0;
+    for (int j = 0; j < 3; ++j) {
+        precise float prod = r[j] * m[j];
+        precise float prod_err = fma(r[j], m[j], -prod);
+        float sum_err;
+        s = two_sum(s, prod, sum_err);
+        c += sum_err + prod_err;
+    }
+    float lo;
+    const float hi = two_sum(s, c, lo);
+    return vec2(hi, lo);
 }
 
 float sigmoid(float x) {
@@ -70,9 +109,10 @@ void main() {
     }
 
     // Camera space (the affine part of world->camera, as Inria's transformPoint4x3).
-    const vec3 p = vec3(dot(params.w2c_row0.xyz, mean) + params.w2c_row0.w,
-                        dot(params.w2c_row1.xyz, mean) + params.w2c_row1.w,
-                        dot(params.w2c_row2.xyz, mean) + params.w2c_row2.w);
+    const vec2 px = dot2(params.w2c_row0.xyz, params.w2c_row0.w, mean);
+    const vec2 py = dot2(params.w2c_row1.xyz, params.w2c_row1.w, mean);
+    const vec2 pz = dot2(params.w2c_row2.xyz, params.w2c_row2.w, mean);
+    const vec3 p = vec3(px.x, py.x, pz.x);
     if (!finite3(p)) {
         cull(i, CULL_NON_FINITE);
         return;
@@ -129,7 +169,7 @@ void main() {
         return;
     }
     const vec3 conic = vec3(c / det, -b / det, a / det);
-    const vec2 mean2d = vec2(fx * p.x / p.z + params.focal.z, fy * p.y / p.z + params.focal.w);
+    const vec2 mean2d = vec2(fma(fx, p.x / p.z, params.focal.z), fma(fy, p.y / p.z, params.focal.w));
     if (!(finite3(conic) && finite2(mean2d))) {
         cull(i, CULL_NON_FINITE);
         return;
@@ -164,4 +204,9 @@ void main() {
     tile_rects[i] = rect;
     tiles_touched[i] = touched;
     cull_reasons[i] = CULL_NONE;
+    // Sub-ulp position of the exact depth around the rounded one: residual / ulp(z) is in
+    // [-0.5, 0.5] (z > near > 0 is a normal float), mapped monotonically to 16 bits.
+    const float ulp = uintBitsToFloat(floatBitsToUint(p.z) & 0x7f800000u) * 1.1920928955078125e-7;
+    const float frac = clamp(pz.y / ulp + 0.5, 0.0, 1.0);
+    depth_keys_lo[i] = min(uint(frac * 65536.0), 65535u);
 }

@@ -8,8 +8,9 @@
 //        (Inria's computeColorFromSH, degrees 0..3; reference::sh), clamped_mask[N] (bit c set
 //        when channel c was clamped at 0; the backward pass zeroes those gradients),
 //        depth_keys[N] (f32 depth bits as u32, which order like the depths since depth > near
-//        > 0; 0xFFFFFFFF for a culled Gaussian, so culled ones sort last) and depth_ids[N] = i
-//        (the values the depth sort carries).
+//        > 0; 0xFFFFFFFF for a culled Gaussian, so culled ones sort last; the high half of the
+//        depth key, project wrote the sub-ulp low half) and depth_ids[N] = i (the values the
+//        depth sorts carry).
 //        A Gaussian whose active SH coefficients or colour are not finite is culled here:
 //        tiles_touched[i] = radii[i] = 0 and cull_reasons[i] = non-finite, like the reference.
 // One invocation per Gaussian; the SH constants are reference::sh's, in Inria's order.

@@ -57,6 +57,27 @@ impl Camera {
         Self::new(width, height, fx, fy, w2c)
     }
 
+    /// Camera on an orbit around `target`: at `distance`, `azimuth` radians around the up axis
+    /// (0 = on the target's +z side), `elevation` radians above the horizon, looking at the
+    /// target, horizontal field of view `fov_x` radians. "Up" is world −y, the COLMAP / 3DGS
+    /// convention (OpenCV camera axes with y pointing down in the image).
+    #[allow(clippy::too_many_arguments)]
+    pub fn orbit(
+        width: u32,
+        height: u32,
+        fov_x: f32,
+        target: Vec3,
+        distance: f32,
+        azimuth: f32,
+        elevation: f32,
+    ) -> Self {
+        let up = Vec3::NEG_Y;
+        let dir =
+            Vec3::new(azimuth.sin() * elevation.cos(), 0.0, azimuth.cos() * elevation.cos()) + up * elevation.sin();
+        let f = Self::focal_from_fov(fov_x, width);
+        Self::look_at(width, height, f, f, target + dir * distance, target, up)
+    }
+
     /// Camera centre in world space.
     pub fn position(&self) -> Vec3 {
         self.world_to_camera.inverse().w_axis.truncate()

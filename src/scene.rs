@@ -1,6 +1,7 @@
 //! `GaussianScene`: a 3DGS scene on the host, in the engine's raw (pre-activation) SoA layout,
 //! the same layout the GPU buffers, gradients and Adam moments use (see DESIGN in README).
 
+use crate::camera::Camera;
 use crate::error::{Error, Result};
 
 /// Number of SH coefficients per colour channel for `degree` (0..=3): (degree + 1)².
@@ -66,5 +67,44 @@ impl GaussianScene {
             }
         }
         Ok(())
+    }
+
+    /// A robust centre and size of the scene: the per-axis median of the finite means, and the
+    /// 90th percentile of their distances from it (outliers and floaters do not move either).
+    /// `None` if no mean is finite.
+    pub fn robust_bounds(&self) -> Option<([f32; 3], f32)> {
+        let finite: Vec<[f32; 3]> = self.means.iter().copied().filter(|m| m.iter().all(|v| v.is_finite())).collect();
+        if finite.is_empty() {
+            return None;
+        }
+        let median = |mut v: Vec<f32>| {
+            v.sort_by(f32::total_cmp);
+            v[v.len() / 2]
+        };
+        let centre = [0, 1, 2].map(|a| median(finite.iter().map(|m| m[a]).collect()));
+        let mut dist: Vec<f32> = finite
+            .iter()
+            .map(|m| ((m[0] - centre[0]).powi(2) + (m[1] - centre[1]).powi(2) + (m[2] - centre[2]).powi(2)).sqrt())
+            .collect();
+        dist.sort_by(f32::total_cmp);
+        let radius = dist[(dist.len() - 1) * 9 / 10];
+        Some((centre, radius))
+    }
+
+    /// The default view of the scene: [`Camera::orbit`] around [`robust_bounds`](Self::robust_bounds)'
+    /// centre with a 60° horizontal field of view, at 2.2× the robust radius (so the bulk of the
+    /// scene fills the frame), `azimuth` and `elevation` in degrees.
+    pub fn orbit_camera(&self, width: u32, height: u32, azimuth_deg: f32, elevation_deg: f32) -> Camera {
+        let (centre, radius) = self.robust_bounds().unwrap_or(([0.0; 3], 1.0));
+        let distance = 2.2 * radius.max(1e-3);
+        Camera::orbit(
+            width,
+            height,
+            60f32.to_radians(),
+            glam::Vec3::from(centre),
+            distance,
+            azimuth_deg.to_radians(),
+            elevation_deg.to_radians(),
+        )
     }
 }

@@ -241,48 +241,6 @@ struct ImageStats {
     knife_edge_pixels: usize,
 }
 
-/// Per pixel: whether blending it (as the reference does) passes within `rel` (relative) of
-/// one of the blend's thresholds: power = 0, alpha = 1/255, alpha = 0.99, T·(1 − alpha) = 1e-4
-/// or 0.5. There f32 and f64 may take different branches.
-fn knife_edges(projected: &[ProjectedGaussian], width: u32, height: u32, rel: f64) -> Vec<bool> {
-    let grid = reference::tile_grid(width, height, 16);
-    let lists = reference::tile_lists(projected, grid);
-    let near = |v: f64, t: f64| (v - t).abs() <= rel * t.abs().max(1e-300);
-    let mut out = vec![false; (width * height) as usize];
-    for y in 0..height {
-        for x in 0..width {
-            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
-            let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
-            let mut t = 1.0f64;
-            let mut edge = false;
-            for &gi in list {
-                let g = &projected[gi];
-                let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
-                let [a, b, c] = g.conic;
-                let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-                edge |= power.abs() <= rel;
-                if power > 0.0 {
-                    continue;
-                }
-                let raw = g.opacity * power.exp();
-                edge |= near(raw, 1.0 / 255.0) || near(raw, 0.99);
-                let alpha = raw.min(0.99);
-                if alpha < 1.0 / 255.0 {
-                    continue;
-                }
-                let test_t = t * (1.0 - alpha);
-                edge |= near(test_t, 1e-4) || near(test_t, 0.5);
-                if test_t < 1e-4 {
-                    break;
-                }
-                t = test_t;
-            }
-            out[(y * width + x) as usize] = edge;
-        }
-    }
-    out
-}
-
 /// Compares a GPU render against a reference image: rgb, alpha and final T within `tol`
 /// (absolute), depth and median depth within `tol` relative, n_contrib equal. Pixels where
 /// `edges` is set may differ (they are counted; at most `max_edge` of them).
@@ -467,7 +425,7 @@ fn blend_matches_reference_rasterize_of_gpu_projection() {
         let want = reference::rasterize(&projected, w, h, f64s(bg), 16);
         // Same projection on both sides: only the blend's f32 arithmetic differs, so a pixel
         // may differ only where its walk passes within 1e-5 of a threshold.
-        let edges = knife_edges(&projected, w, h, 1e-5);
+        let edges = common::knife_edges(&projected, w, h, 1e-5);
         let st = compare_images(&out, &want, 1e-4, Some(&edges), 2, &format!("n={n} {w}x{h}"));
         eprintln!("n={n} {w}x{h} isect {}: {st:?}", out.num_intersections);
     }
@@ -497,7 +455,7 @@ fn render_both(scene: &GaussianScene, cam: &Camera, bg: [f32; 3], what: &str) ->
     let projected = reference::project(scene, cam, scene.sh_degree).unwrap();
     let want = reference::rasterize(&projected, cam.width, cam.height, f64s(bg), 16);
     // The projections differ in f32 rounding (~1e-6 relative), so knife edges are wider.
-    let edges = knife_edges(&projected, cam.width, cam.height, 1e-4);
+    let edges = common::knife_edges(&projected, cam.width, cam.height, 1e-4);
     compare_images(&out, &want, 1e-4, Some(&edges), 2 + want.rgb.len() / 1000, what);
     out
 }
@@ -616,7 +574,7 @@ fn render_matches_reference_end_to_end() {
         let out = renderer().render(&gpu_scene, &cam, &poisoned(bg, None)).unwrap();
         let projected = reference::project(&scene, &cam, degree).unwrap();
         let want = reference::rasterize(&projected, w, h, f64s(bg), 16);
-        let edges = knife_edges(&projected, w, h, 1e-4);
+        let edges = common::knife_edges(&projected, w, h, 1e-4);
         let st =
             compare_images(&out, &want, 1e-4, Some(&edges), 2 + (w * h) as usize / 1000, &format!("n={n} {w}x{h}"));
         eprintln!("end to end n={n} {w}x{h} (dropped {dropped} on rect edges): {st:?}");

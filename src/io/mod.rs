@@ -1,10 +1,13 @@
-//! File formats on the host: the Inria 3DGS PLY (`ply`) and the original trainer's
-//! `cameras.json` (`cameras_json`), plus the atomic-write helper both savers use.
+//! File formats on the host: the Inria 3DGS PLY (`ply`), the original trainer's
+//! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), plus the atomic-write helper
+//! every saver uses.
 
 pub mod cameras_json;
+pub mod image;
 pub mod ply;
 
 pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
+pub use image::{load_exr, save_exr, save_png_rgb, ChannelImage};
 pub use ply::{load_ply, save_ply, LoadedPly};
 
 use std::fs::File;

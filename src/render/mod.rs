@@ -9,8 +9,9 @@
 //! Frame pipeline (one GLSL pass per step, see each file's header):
 //!
 //! ```text
-//! submission 1: project ─► sh_color (colour, last cull, depth keys) ─► radix sort by depth (32 bits)
-//!               ─► gather tiles_touched into depth order ─► exclusive scan (+ total)
+//! submission 1: project ─► sh_color (colour, last cull, depth keys) ─► stable radix sorts by
+//!               the sub-ulp depth bits (16), then the f32 depth bits (32) ─► gather
+//!               tiles_touched into depth order ─► exclusive scan (+ total)
 //!   host: read the intersection count (the one readback of the frame), grow buffers
 //! submission 2: emit_intersections ─► stable radix sort by tile id (ceil(log2 tiles) bits)
 //!               ─► fill 0 + tile_ranges ─► blend (one workgroup per 16×16 tile) ─► copy out

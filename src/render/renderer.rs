@@ -1,12 +1,14 @@
 //! `Renderer`: records and runs the forward 3DGS frame (see the module docs of
 //! [`crate::render`] for the pass sequence) and brings the images back.
 
+use std::path::Path;
 use std::sync::Arc;
 
 use super::gpu_scene::check_storage_range;
 use super::GpuScene;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
+use crate::io::{save_exr, save_png_rgb, ChannelImage};
 use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, ScanScratch, SortScratch};
 use crate::reference::{CullReason, ProjectedGaussian, ReferenceOptions};
 use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
@@ -80,6 +82,39 @@ impl RenderOutputs {
         [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
     }
 
+    /// The EXR channels of the frame: R, G, B, A (= 1 − T_final), Z (expected depth), Zmed
+    /// (median depth).
+    pub fn to_channel_image(&self) -> ChannelImage {
+        let rgb = |c: usize| self.rgb.iter().skip(c).step_by(3).copied().collect::<Vec<f32>>();
+        ChannelImage {
+            width: self.width,
+            height: self.height,
+            channels: vec![
+                ("R".into(), rgb(0)),
+                ("G".into(), rgb(1)),
+                ("B".into(), rgb(2)),
+                ("A".into(), self.alpha.clone()),
+                ("Z".into(), self.depth.clone()),
+                ("Zmed".into(), self.median_depth.clone()),
+            ],
+        }
+    }
+
+    /// Writes the frame atomically: `.exr` with every channel of [`to_channel_image`]
+    /// (Self::to_channel_image), `.png` as 8-bit RGB (background composited).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        match ext.as_deref() {
+            Some("exr") => save_exr(path, &self.to_channel_image()),
+            Some("png") => save_png_rgb(path, self.width, self.height, &self.rgb),
+            _ => Err(Error::InvalidArgument(format!(
+                "{}: unknown image format (use .exr for all channels or .png for RGB)",
+                path.display()
+            ))),
+        }
+    }
+
     fn empty(width: u32, height: u32) -> Self {
         Self { width, height, ..Self::default() }
     }
@@ -98,6 +133,9 @@ pub struct GpuProjection {
     /// `[min_x, min_y, max_x, max_y]`, tiles `[min, max)`.
     pub tile_rects: Vec<[u32; 4]>,
     pub tiles_touched: Vec<u32>,
+    /// Sub-ulp position of the exact depth around `depths[i]` (16 bits, 0x8000 = exactly on
+    /// it): the low half of the depth sort key, which orders f32 depth ties like the f64 depth.
+    pub depth_keys_lo: Vec<u32>,
     pub colors: Vec<[f32; 3]>,
     /// Bit c set where colour channel c was clamped at 0.
     pub clamped: Vec<u32>,
@@ -130,8 +168,17 @@ impl GpuProjection {
         }
     }
 
+    /// The depth the GPU sorted by, as one f64: `depths[i]` plus the sub-ulp residual of the
+    /// low key (so ties in f32 order as on the GPU).
+    pub fn sort_depth(&self, i: usize) -> f64 {
+        let z = self.depths[i];
+        let ulp = f64::from(f32::from_bits(z.to_bits() & 0x7f80_0000)) * f64::from(f32::EPSILON);
+        f64::from(z) + ((f64::from(self.depth_keys_lo[i]) + 0.5) / 65536.0 - 0.5) * ulp
+    }
+
     /// The same projection as the reference's f64 records, so `reference::rasterize` can blend
-    /// exactly what the GPU blends. `cov2d` is recomputed as the inverse of the conic.
+    /// exactly what the GPU blends (in the GPU's depth order: `depth` is [`sort_depth`]
+    /// (Self::sort_depth)). `cov2d` is recomputed as the inverse of the conic.
     pub fn to_reference(&self) -> Vec<ProjectedGaussian> {
         (0..self.len())
             .map(|i| {
@@ -145,7 +192,7 @@ impl GpuProjection {
                 ProjectedGaussian {
                     visible: true,
                     cull: None,
-                    depth: f64::from(self.depths[i]),
+                    depth: self.sort_depth(i),
                     mean2d: self.means2d[i].map(f64::from),
                     cov2d: [c / det, -b / det, a / det],
                     conic: [a, b, c],
@@ -219,6 +266,8 @@ struct GaussianBuffers {
     features: Buffer,
     clamped_mask: Buffer,
     depth_keys: Buffer,
+    depth_keys_lo: Buffer,
+    depth_keys_sorted: Buffer,
     depth_ids: Buffer,
     tiles_touched_sorted: Buffer,
     isect_offsets: Buffer,
@@ -245,6 +294,8 @@ impl GaussianBuffers {
             features: b("features", CHANNELS as usize * n)?,
             clamped_mask: b("clamped_mask", n)?,
             depth_keys: b("depth_keys", n)?,
+            depth_keys_lo: b("depth_keys_lo", n)?,
+            depth_keys_sorted: b("depth_keys in low-key order", n)?,
             depth_ids: b("depth_ids (gaussian_from_depth_rank)", n)?,
             tiles_touched_sorted: b("tiles_touched in depth order", n)?,
             isect_offsets: b("isect_offsets", n)?,
@@ -253,7 +304,7 @@ impl GaussianBuffers {
         })
     }
 
-    fn all(&self) -> [&Buffer; 13] {
+    fn all(&self) -> [&Buffer; 15] {
         [
             &self.depths,
             &self.means2d,
@@ -265,6 +316,8 @@ impl GaussianBuffers {
             &self.features,
             &self.clamped_mask,
             &self.depth_keys,
+            &self.depth_keys_lo,
+            &self.depth_keys_sorted,
             &self.depth_ids,
             &self.tiles_touched_sorted,
             &self.isect_offsets,
@@ -460,6 +513,7 @@ impl Renderer {
             radii: u32s(&g.radii, 1)?,
             tile_rects: rects.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
             tiles_touched: u32s(&g.tiles_touched, 1)?,
+            depth_keys_lo: u32s(&g.depth_keys_lo, 1)?,
             colors: features.chunks_exact(CHANNELS as usize).map(|c| [c[0], c[1], c[2]]).collect(),
             clamped: u32s(&g.clamped_mask, 1)?,
             cull_reasons: u32s(&g.cull_reasons, 1)?,
@@ -539,6 +593,7 @@ impl Renderer {
                     &g.tile_rects,
                     &g.tiles_touched,
                     &g.cull_reasons,
+                    &g.depth_keys_lo,
                 ],
                 &[],
                 groups,
@@ -561,7 +616,11 @@ impl Renderer {
                 &[],
                 groups,
             )?;
-            self.sort.record(&mut rec, &g.depth_keys, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
+            // Depth order by the 48-bit key (f32 depth bits, 16 sub-ulp bits): the documented
+            // two-pass scheme, stable throughout so exact ties keep index order.
+            self.sort.record(&mut rec, &g.depth_keys_lo, Some(&g.depth_ids), n, 0, 16, &g.sort)?;
+            self.gather.record(&mut rec, &g.depth_keys, &g.depth_ids, &g.depth_keys_sorted, n)?;
+            self.sort.record(&mut rec, &g.depth_keys_sorted, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
             self.gather.record(&mut rec, &g.tiles_touched, &g.depth_ids, &g.tiles_touched_sorted, n)?;
         }
         // The scan's total lands in the host-visible `count` buffer.

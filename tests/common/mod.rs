@@ -4,6 +4,7 @@
 
 use std::sync::{Arc, OnceLock};
 
+use vksplat::reference::{self, ProjectedGaussian};
 use vksplat::vk::{Context, ContextOptions};
 
 /// The shared context. Validation is always on in tests (VKSPLAT_VALIDATION is forced).
@@ -56,4 +57,46 @@ impl Rng {
     pub fn vec_u32(&mut self, n: usize) -> Vec<u32> {
         (0..n).map(|_| self.next_u32()).collect()
     }
+}
+
+/// Per pixel: whether blending it (as the reference does) passes within `rel` (relative) of
+/// one of the blend's thresholds: power = 0, alpha = 1/255, alpha = 0.99, T·(1 − alpha) = 1e-4
+/// or 0.5. There f32 and f64 may take different branches.
+pub fn knife_edges(projected: &[ProjectedGaussian], width: u32, height: u32, rel: f64) -> Vec<bool> {
+    let grid = reference::tile_grid(width, height, 16);
+    let lists = reference::tile_lists(projected, grid);
+    let near = |v: f64, t: f64| (v - t).abs() <= rel * t.abs().max(1e-300);
+    let mut out = vec![false; (width * height) as usize];
+    for y in 0..height {
+        for x in 0..width {
+            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
+            let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+            let mut t = 1.0f64;
+            let mut edge = false;
+            for &gi in list {
+                let g = &projected[gi];
+                let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
+                let [a, b, c] = g.conic;
+                let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+                edge |= power.abs() <= rel;
+                if power > 0.0 {
+                    continue;
+                }
+                let raw = g.opacity * power.exp();
+                edge |= near(raw, 1.0 / 255.0) || near(raw, 0.99);
+                let alpha = raw.min(0.99);
+                if alpha < 1.0 / 255.0 {
+                    continue;
+                }
+                let test_t = t * (1.0 - alpha);
+                edge |= near(test_t, 1e-4) || near(test_t, 0.5);
+                if test_t < 1e-4 {
+                    break;
+                }
+                t = test_t;
+            }
+            out[(y * width + x) as usize] = edge;
+        }
+    }
+    out
 }

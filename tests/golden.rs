@@ -1,0 +1,235 @@
+//! Golden renders of the real scenes in ../shared/data: the GPU renderer must reproduce
+//! `tests/golden/*.exr` (channels R, G, B, A, Z = expected depth, Zmed = median depth).
+//!
+//! The goldens are written only by `tools/regen_golden.sh`, which runs the ignored test
+//! `regenerate_goldens` below: it renders each view on the GPU *and* with the f64 reference
+//! (`reference::render`, end to end) and refuses to write a golden whose RGB differs from the
+//! reference by more than 1e-4 at any pixel off a knife edge, or at more than 0.2% of the pixels
+//! on knife edges (pixels whose reference blend passes within 1e-4 relative of a threshold).
+//!
+//! Tolerance of the comparison: per pixel |ΔR,G,B,A| ≤ 1e-4 and |ΔZ|, |ΔZmed| ≤ 1e-4 ·
+//! max(depth, 1e-3), except that at most 0.2% of the pixels (at least 2) may exceed it, by at
+//! most 1e-2. The per-pixel bound covers the f32 rounding of another device or driver
+//! (different exp implementations, FMA contraction); the few outliers are knife edges, pixels
+//! where some Gaussian's alpha sits within rounding of 1/255 (or T of 1e-4) and another f32
+//! implementation takes the other branch, moving the pixel by about T/255 (regeneration sees
+//! one such pixel per view against the f64 reference). A real change of semantics moves many
+//! pixels by far more. On failure a diff EXR (per-channel absolute differences plus the new
+//! render) is written under target/golden-diff/ and the max / mean error of every channel is
+//! printed.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use vksplat::camera::Camera;
+use vksplat::io::{load_exr, load_ply, save_exr, ChannelImage};
+use vksplat::reference;
+use vksplat::render::{GpuScene, RenderOptions, RenderOutputs, Renderer};
+use vksplat::scene::GaussianScene;
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
+const GOLDEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden");
+
+/// (golden name, PLY under ../shared/data).
+const SCENES: [(&str, &str); 3] = [
+    ("fruit_drops", "3dgs-ply-fruit-drops/fruit_drops_minimal_inria62.ply"),
+    ("donut", "3dgs-ply-donut-sh0/donut_fused.ply"),
+    ("pc_short", "3dgs-ply-pc-short-truncated/pc_short.ply"),
+];
+const SIZES: [(u32, u32); 2] = [(64, 48), (160, 120)];
+/// Orbit angles of the golden views, degrees.
+const AZIMUTH: f32 = 30.0;
+const ELEVATION: f32 = 20.0;
+const BACKGROUND: [f32; 3] = [0.0, 0.0, 0.0];
+/// Per-pixel tolerance (absolute on R, G, B, A; relative on Z, Zmed).
+const TOLERANCE: f32 = 1e-4;
+/// Bound for the few knife-edge pixels allowed past TOLERANCE (one flipped alpha >= 1/255
+/// test moves a pixel by about T/255).
+const OUTLIER_BOUND: f64 = 1e-2;
+/// What regeneration accepts: max |GPU − f64 reference| on R, G, B, away from knife edges.
+const REFERENCE_TOLERANCE: f64 = 1e-4;
+/// A pixel is on a knife edge when the reference's walk through its Gaussians passes within
+/// this relative margin of a blend threshold (alpha = 1/255, T = 1e-4, ...), where f32 and f64
+/// may take different branches (see tests/common::knife_edges).
+const KNIFE_EDGE: f64 = 1e-4;
+
+/// Pixels that may differ beyond the tolerance on knife edges: 0.2% of the image, at least 2.
+fn max_edge_pixels((w, h): (u32, u32)) -> usize {
+    2 + (w * h) as usize / 500
+}
+
+/// (max |ΔRGB| off knife edges, max |ΔRGB| on them, knife-edge pixels over the tolerance).
+fn reference_errors(out: &RenderOutputs, want: &reference::ReferenceImage, edges: &[bool]) -> (f64, f64, usize) {
+    let (mut max_off, mut max_on, mut over) = (0.0f64, 0.0f64, 0usize);
+    for (i, (g, w)) in out.rgb.chunks_exact(3).zip(&want.rgb).enumerate() {
+        let e = (0..3).map(|c| (f64::from(g[c]) - w[c]).abs()).fold(0.0f64, |m, e| {
+            if e.is_nan() {
+                f64::INFINITY
+            } else {
+                m.max(e)
+            }
+        });
+        if edges[i] {
+            max_on = max_on.max(e);
+            over += usize::from(e > REFERENCE_TOLERANCE);
+        } else {
+            max_off = max_off.max(e);
+        }
+    }
+    (max_off, max_on, over)
+}
+
+fn scene(rel: &str) -> GaussianScene {
+    let loaded = load_ply(Path::new(DATA).join(rel)).unwrap_or_else(|e| panic!("{e}"));
+    loaded.scene
+}
+
+fn camera(scene: &GaussianScene, width: u32, height: u32) -> Camera {
+    scene.orbit_camera(width, height, AZIMUTH, ELEVATION)
+}
+
+fn golden_path(name: &str, (w, h): (u32, u32)) -> PathBuf {
+    Path::new(GOLDEN).join(format!("{name}_{w}x{h}.exr"))
+}
+
+fn render(r: &mut Renderer, scene: &GaussianScene, cam: &Camera) -> RenderOutputs {
+    let gpu = GpuScene::upload(r.context(), scene).unwrap();
+    let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true };
+    r.render(&gpu, cam, &options).unwrap()
+}
+
+#[test]
+fn renders_match_goldens() {
+    let ctx = common::ctx();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let mut failures = Vec::new();
+    for (name, rel) in SCENES {
+        let scene = scene(rel);
+        for size in SIZES {
+            let path = golden_path(name, size);
+            let golden =
+                load_exr(&path).unwrap_or_else(|e| panic!("{e} (run tools/regen_golden.sh to create the goldens)"));
+            let out = render(&mut r, &scene, &camera(&scene, size.0, size.1));
+            let got = out.to_channel_image();
+            if let Err(report) = compare(&got, &golden) {
+                let diff = write_diff(name, size, &got, &golden);
+                failures.push(format!("{}: {report}\n  diff EXR: {}", path.display(), diff.display()));
+            } else {
+                eprintln!("{name} {}x{}: matches ({} intersections)", size.0, size.1, out.num_intersections);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "golden mismatches:\n{}", failures.join("\n"));
+    common::assert_validation_clean(&ctx);
+}
+
+/// Per-pixel error of channel `name` (absolute, or relative to max(golden, 1e-3) for the
+/// depth channels Z and Zmed); NaN counts as infinite.
+fn pixel_errors(name: &str, got: &[f32], want: &[f32]) -> Vec<f64> {
+    let relative = name.starts_with('Z');
+    got.iter()
+        .zip(want)
+        .map(|(&g, &w)| {
+            let scale = if relative { w.abs().max(1e-3) } else { 1.0 };
+            let e = f64::from((g - w).abs() / scale);
+            if e.is_nan() {
+                f64::INFINITY
+            } else {
+                e
+            }
+        })
+        .collect()
+}
+
+fn compare(got: &ChannelImage, golden: &ChannelImage) -> Result<(), String> {
+    if (got.width, got.height) != (golden.width, golden.height) {
+        return Err(format!("size {}x{} vs golden {}x{}", got.width, got.height, golden.width, golden.height));
+    }
+    let pixels = (got.width * got.height) as usize;
+    let mut worst = vec![0.0f64; pixels];
+    let mut report = Vec::new();
+    for (name, values) in &got.channels {
+        let Some(want) = golden.channel(name) else {
+            return Err(format!("golden has no channel {name}"));
+        };
+        let errors = pixel_errors(name, values, want);
+        let max = errors.iter().fold(0.0f64, |m, &e| m.max(e));
+        let mean = errors.iter().sum::<f64>() / pixels.max(1) as f64;
+        report.push(format!("{name}: max {max:.3e} mean {mean:.3e}"));
+        for (w, e) in worst.iter_mut().zip(errors) {
+            *w = w.max(e);
+        }
+    }
+    let over = worst.iter().filter(|&&e| e > f64::from(TOLERANCE)).count();
+    let beyond = worst.iter().filter(|&&e| e > OUTLIER_BOUND).count();
+    let allowed = max_edge_pixels((got.width, got.height));
+    if over <= allowed && beyond == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "{over} pixels over {TOLERANCE:e} (at most {allowed} allowed), {beyond} over {OUTLIER_BOUND:e}; {}",
+            report.join(", ")
+        ))
+    }
+}
+
+/// Writes |got − golden| per channel (`dR`, `dG`, ...) and the new render under target/.
+fn write_diff(name: &str, (w, h): (u32, u32), got: &ChannelImage, golden: &ChannelImage) -> PathBuf {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/golden-diff");
+    let _ = std::fs::create_dir_all(&dir);
+    let mut channels = Vec::new();
+    for (cname, values) in &got.channels {
+        if let Some(want) = golden.channel(cname) {
+            channels.push((format!("d{cname}"), values.iter().zip(want).map(|(g, w)| (g - w).abs()).collect()));
+        }
+        channels.push((format!("new.{cname}"), values.clone()));
+    }
+    let path = dir.join(format!("{name}_{w}x{h}_diff.exr"));
+    if let Err(e) = save_exr(&path, &ChannelImage { width: w, height: h, channels }) {
+        eprintln!("could not write the diff EXR: {e}");
+    }
+    path
+}
+
+/// Regenerates the goldens (tools/regen_golden.sh sets VKSPLAT_REGEN_GOLDEN=1). Refuses to
+/// write a golden whose render differs from the f64 reference by more than 1e-4 on RGB.
+#[test]
+#[ignore = "writes tests/golden; run tools/regen_golden.sh"]
+fn regenerate_goldens() {
+    if std::env::var("VKSPLAT_REGEN_GOLDEN").as_deref() != Ok("1") {
+        eprintln!("set VKSPLAT_REGEN_GOLDEN=1 (tools/regen_golden.sh) to rewrite tests/golden");
+        return;
+    }
+    let ctx = common::ctx();
+    let mut r = Renderer::new(&ctx).unwrap();
+    let mut refused = Vec::new();
+    for (name, rel) in SCENES {
+        let scene = scene(rel);
+        for size in SIZES {
+            let cam = camera(&scene, size.0, size.1);
+            let out = render(&mut r, &scene, &cam);
+            let bg = BACKGROUND.map(f64::from);
+            let projected = reference::project(&scene, &cam, scene.sh_degree).unwrap();
+            let want = reference::rasterize(&projected, size.0, size.1, bg, 16);
+            let edges = common::knife_edges(&projected, size.0, size.1, KNIFE_EDGE);
+            let (max_rgb, max_edge, edge_pixels) = reference_errors(&out, &want, &edges);
+            let path = golden_path(name, size);
+            let allowed = max_edge_pixels(size);
+            eprintln!(
+                "{}: max |GPU − reference| on RGB {max_rgb:.3e} off knife edges; {edge_pixels} knife-edge pixels \
+                 over {REFERENCE_TOLERANCE:e} (allowed {allowed}, max {max_edge:.3e})",
+                path.display()
+            );
+            if max_rgb > REFERENCE_TOLERANCE || edge_pixels > allowed {
+                eprintln!("REFUSED {}", path.display());
+                refused.push(path);
+                continue;
+            }
+            save_exr(&path, &out.to_channel_image()).unwrap();
+            eprintln!("wrote {} ({} intersections)", path.display(), out.num_intersections);
+        }
+    }
+    assert!(refused.is_empty(), "goldens refused (render disagrees with the f64 reference): {refused:?}");
+    common::assert_validation_clean(&ctx);
+}
