@@ -1,9 +1,13 @@
 //! `vksplat`: the command-line front end. Thin: parses arguments, calls the library, prints.
+//! Every failure is printed as `error: ...` with exit status 1; nothing here panics on input.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use vksplat::camera::Camera;
+use vksplat::io::{load_cameras_json, load_ply};
+use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::vk::{Context, ContextOptions};
 
 #[derive(Parser)]
@@ -23,11 +27,48 @@ struct Cli {
 enum Command {
     /// Print the chosen device's name, driver, subgroup size and operations, limits, float atomics.
     Info,
+    /// Render a 3DGS PLY to an image: .exr (R, G, B, A, Z = expected depth, Zmed = median
+    /// depth; f32) or .png (8-bit RGB).
+    Render(RenderArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(clap::Args)]
+struct RenderArgs {
+    /// The scene: an Inria 3DGS PLY.
+    scene: PathBuf,
+    /// Output image (.exr or .png); written atomically.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Image width in pixels (default: the camera's, or 640 for the orbit view). With
+    /// --cameras, a different size rescales the focal lengths and principal point.
+    #[arg(long)]
+    width: Option<u32>,
+    /// Image height in pixels (default: the camera's, or width * 3/4 for the orbit view).
+    #[arg(long)]
+    height: Option<u32>,
+    /// A 3DGS cameras.json; without it the view orbits the scene's centre.
+    #[arg(long)]
+    cameras: Option<PathBuf>,
+    /// Which camera of --cameras to use (0-based position in the list).
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Orbit view: degrees around the up axis (world -y).
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
+    azimuth: f32,
+    /// Orbit view: degrees above the horizon.
+    #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
+    elevation: f32,
+    /// Background colour as r,g,b (0..1 each, e.g. 1,1,1 for white).
+    #[arg(long, default_value = "0,0,0")]
+    background: String,
+    /// SH degree to evaluate (0..=3; default and maximum: the scene's).
+    #[arg(long)]
+    sh_degree: Option<u32>,
 }
 
 #[derive(Subcommand)]
@@ -78,12 +119,104 @@ fn context(cli: &Cli) -> vksplat::Result<std::sync::Arc<Context>> {
     Context::with_options(&opts)
 }
 
+/// `r,g,b` with three finite numbers.
+fn parse_background(text: &str) -> Result<[f32; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let bad = || format!("--background {text:?}: expected three comma-separated numbers, e.g. 0.5,0.5,0.5");
+    if parts.len() != 3 {
+        return Err(bad());
+    }
+    let mut rgb = [0.0f32; 3];
+    for (v, p) in rgb.iter_mut().zip(&parts) {
+        *v = p.parse::<f32>().map_err(|_| bad())?;
+        if !v.is_finite() {
+            return Err(bad());
+        }
+    }
+    Ok(rgb)
+}
+
+/// The camera `args` asks for: entry `--view` of `--cameras` (optionally resized), or the
+/// orbit view of the scene.
+fn render_camera(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> Result<Camera, String> {
+    let size_ok = |v: Option<u32>, what: &str| match v {
+        Some(0) => Err(format!("--{what} must be at least 1")),
+        _ => Ok(()),
+    };
+    size_ok(args.width, "width")?;
+    size_ok(args.height, "height")?;
+    if let Some(path) = &args.cameras {
+        let cams = load_cameras_json(path).map_err(|e| e.to_string())?;
+        let n = cams.len();
+        let named = cams.into_iter().nth(args.view).ok_or_else(|| {
+            format!("--view {}: {} holds {n} cameras (0..{})", args.view, path.display(), n.saturating_sub(1))
+        })?;
+        let mut cam = named.camera;
+        let (w, h) = (args.width.unwrap_or(cam.width), args.height.unwrap_or(cam.height));
+        let (sx, sy) = (w as f32 / cam.width as f32, h as f32 / cam.height as f32);
+        cam.fx *= sx;
+        cam.cx *= sx;
+        cam.fy *= sy;
+        cam.cy *= sy;
+        cam.width = w;
+        cam.height = h;
+        println!("camera: {} view {} ({:?}), {w}x{h}", path.display(), args.view, named.name);
+        Ok(cam)
+    } else {
+        let w = args.width.unwrap_or(640);
+        let h = args.height.unwrap_or((w * 3 / 4).max(1));
+        if !(args.azimuth.is_finite() && args.elevation.is_finite()) {
+            return Err("--azimuth and --elevation must be finite".into());
+        }
+        println!(
+            "camera: orbit around the scene centre, azimuth {}°, elevation {}°, {w}x{h}",
+            args.azimuth, args.elevation
+        );
+        Ok(scene.orbit_camera(w, h, args.azimuth, args.elevation))
+    }
+}
+
+fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let background = parse_background(&args.background)?;
+    if let Some(d) = args.sh_degree {
+        if d > 3 {
+            return Err(format!("--sh-degree {d}: must be 0..=3").into());
+        }
+    }
+    match args.output.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("exr") | Some("png") => {}
+        _ => return Err(format!("{}: the output must end in .exr or .png", args.output.display()).into()),
+    }
+    let loaded = load_ply(&args.scene)?;
+    for w in &loaded.warnings {
+        eprintln!("warning: {}: {w}", args.scene.display());
+    }
+    let scene = loaded.scene;
+    println!("scene: {} ({} Gaussians, SH degree {})", args.scene.display(), scene.len(), scene.sh_degree);
+    let camera = render_camera(args, &scene)?;
+    let gpu_scene = GpuScene::upload(ctx, &scene)?;
+    let mut renderer = Renderer::new(ctx)?;
+    let options = RenderOptions { background, active_sh_degree: args.sh_degree, poison: false };
+    let out = renderer.render(&gpu_scene, &camera, &options)?;
+    out.save(&args.output)?;
+    println!(
+        "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",
+        out.width,
+        out.height,
+        out.num_intersections,
+        out.gpu_ms,
+        args.output.display()
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     let ctx = context(&cli)?;
     match &cli.command {
         Command::Info => {
             println!("{}", ctx.info());
         }
+        Command::Render(args) => render(&ctx, args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());
