@@ -169,6 +169,20 @@ struct ProjectionStats {
 /// Compares the GPU projection against the reference; panics with the first real mismatch.
 fn compare_projection(gpu: &GpuProjection, want: &[ProjectedGaussian], what: &str) -> ProjectionStats {
     assert_eq!(gpu.len(), want.len(), "{what}: record count");
+    // Every record is written, culled or not: no NaN poison may survive in any field.
+    for i in 0..gpu.len() {
+        let floats = [gpu.depths[i], gpu.means2d[i][0], gpu.means2d[i][1], gpu.opacities[i]]
+            .into_iter()
+            .chain(gpu.conics[i])
+            .chain(gpu.colors[i]);
+        let words = [gpu.radii[i], gpu.tiles_touched[i], gpu.clamped[i], gpu.cull_reasons[i], gpu.depth_keys_lo[i]]
+            .into_iter()
+            .chain(gpu.tile_rects[i]);
+        assert!(
+            floats.into_iter().all(f32::is_finite) && words.into_iter().all(|w| w != 0x7FC0_0000),
+            "{what}: Gaussian {i} has an unwritten (poisoned) field"
+        );
+    }
     let got = gpu.to_reference();
     let mut st = ProjectionStats::default();
     for (i, (g, r)) in got.iter().zip(want).enumerate() {
