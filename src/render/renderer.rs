@@ -100,8 +100,9 @@ impl RenderOutputs {
         }
     }
 
-    /// Writes the frame atomically: `.exr` with every channel of [`to_channel_image`]
-    /// (Self::to_channel_image), `.png` as 8-bit RGB (background composited).
+    /// Writes the frame atomically: `.exr` with every channel of
+    /// [`to_channel_image`](Self::to_channel_image), `.png` as 8-bit RGB (background
+    /// composited).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
@@ -177,8 +178,8 @@ impl GpuProjection {
     }
 
     /// The same projection as the reference's f64 records, so `reference::rasterize` can blend
-    /// exactly what the GPU blends (in the GPU's depth order: `depth` is [`sort_depth`]
-    /// (Self::sort_depth)). `cov2d` is recomputed as the inverse of the conic.
+    /// exactly what the GPU blends (in the GPU's depth order: `depth` is
+    /// [`sort_depth`](Self::sort_depth)). `cov2d` is recomputed as the inverse of the conic.
     pub fn to_reference(&self) -> Vec<ProjectedGaussian> {
         (0..self.len())
             .map(|i| {
