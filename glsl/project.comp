@@ -21,8 +21,8 @@
 // normalised after dividing by their largest component (no underflow or overflow). The 3D
 // covariance is still formed, only to cull exactly where the reference culls it (an entry above
 // f32 range).
-// The camera-space position is a compensated dot product (Dot2: error-free products with fma
-// and error-free sums), so it is the correctly rounded f32 of the exact value in all but
+// The camera-space position is a compensated dot product (Dot2: Dekker's error-free products
+// and TwoSum), so it is the correctly rounded f32 of the exact value in all but
 // astronomically rare cases: no cancellation error when the scene sits far from the world
 // origin, and depths that order exactly as the f64 reference's. Its residual (exact - rounded,
 // at most half an ulp) becomes depth_keys_lo, 16 bits of sub-ulp position, so sorting by
@@ -60,8 +60,8 @@ void cull(uint i, uint reason) {
     depth_keys_lo[i] = 0u;
 }
 
-// Error-free transformation a + b = s + e (Knuth's TwoSum); `precise` keeps the compiler from
-// simplifying it away.
+// Error-free transformation a + b = s + e (Knuth's TwoSum). `precise` (SPIR-V NoContraction)
+// keeps every rounding where it is written; SPIR-V never allows reassociation.
 float two_sum(float a, float b, out float e) {
     precise float s = a + b;
     precise float bv = s - a;
@@ -71,14 +71,41 @@ float two_sum(float a, float b, out float e) {
     return s;
 }
 
+// Veltkamp's split a = hi + lo, each half with at most 12 significant bits.
+void split(float a, out float hi, out float lo) {
+    precise float c = 4097.0 * a;
+    precise float h = c - (c - a);
+    precise float l = a - h;
+    hi = h;
+    lo = l;
+}
+
+// Error-free transformation a * b = p + e (Dekker's TwoProduct), without fma on purpose:
+// lavapipe lowers fma to a multiply and an add, which would make e zero. Factors above 1e30
+// (where the split could overflow) keep e = 0: such Gaussians are culled or far outside any
+// view anyway.
+float two_prod(float a, float b, out float e) {
+    precise float p = a * b;
+    float err = 0.0;
+    if (abs(a) < 1e30 && abs(b) < 1e30) {
+        float ah, al, bh, bl;
+        split(a, ah, al);
+        split(b, bh, bl);
+        precise float x = ((ah * bh - p) + ah * bl + al * bh) + al * bl;
+        err = x;
+    }
+    e = err;
+    return p;
+}
+
 // t + dot(r, m) as (rounded sum, residual), as accurate as if computed in twice the working
 // precision (Ogita, Rump and Oishi's Dot2).
 vec2 dot2(vec3 r, float t, vec3 m) {
     precise float s = t;
     precise float c = 0.0;
     for (int j = 0; j < 3; ++j) {
-        precise float prod = r[j] * m[j];
-        precise float prod_err = fma(r[j], m[j], -prod);
+        float prod_err;
+        const float prod = two_prod(r[j], m[j], prod_err);
         float sum_err;
         s = two_sum(s, prod, sum_err);
         c += sum_err + prod_err;

@@ -210,9 +210,16 @@ fn compare_projection(gpu: &GpuProjection, want: &[ProjectedGaussian], what: &st
             st.max_rel_conic = st.max_rel_conic.max(e);
             assert!(e <= 1e-4, "conic[{k}] rel error {e:e}: {}", ctx());
         }
-        let e = (g.depth - r.depth).abs() / r.depth.abs();
+        // `g.depth` is the GPU's sort depth: the f32 depth plus the 16-bit sub-ulp key. The
+        // f32 depth is the correctly rounded camera z (compensated dot product) and the key
+        // places the exact value within 1/65536 ulp, so the depth order is the reference's.
+        let z = gpu.depths[i];
+        let e = (f64::from(z) - r.depth).abs() / r.depth.abs();
         st.max_rel_depth = st.max_rel_depth.max(e);
-        assert!(e <= 1e-4, "depth rel error {e:e}: {}", ctx());
+        let ulp = f64::from(f32::from_bits(z.to_bits() & 0x7f80_0000)) * f64::from(f32::EPSILON);
+        assert!((f64::from(z) - r.depth).abs() <= 0.5 * ulp * (1.0 + 1e-6), "depth not correctly rounded: {}", ctx());
+        let sub_ulp = (g.depth - r.depth).abs() / ulp;
+        assert!(sub_ulp <= 2.0 / 65536.0, "sub-ulp depth key off by {sub_ulp:e} ulp: {}", ctx());
         for c in 0..3 {
             let e = (g.color[c] - r.color[c]).abs();
             st.max_abs_color = st.max_abs_color.max(e / r.color[c].abs().max(1.0));

@@ -268,6 +268,7 @@ struct GaussianBuffers {
     clamped_mask: Buffer,
     depth_keys: Buffer,
     depth_keys_lo: Buffer,
+    depth_keys_lo_sorted: Buffer,
     depth_keys_sorted: Buffer,
     depth_ids: Buffer,
     tiles_touched_sorted: Buffer,
@@ -296,6 +297,7 @@ impl GaussianBuffers {
             clamped_mask: b("clamped_mask", n)?,
             depth_keys: b("depth_keys", n)?,
             depth_keys_lo: b("depth_keys_lo", n)?,
+            depth_keys_lo_sorted: b("depth_keys_lo (sorted copy)", n)?,
             depth_keys_sorted: b("depth_keys in low-key order", n)?,
             depth_ids: b("depth_ids (gaussian_from_depth_rank)", n)?,
             tiles_touched_sorted: b("tiles_touched in depth order", n)?,
@@ -305,7 +307,7 @@ impl GaussianBuffers {
         })
     }
 
-    fn all(&self) -> [&Buffer; 15] {
+    fn all(&self) -> [&Buffer; 16] {
         [
             &self.depths,
             &self.means2d,
@@ -318,6 +320,7 @@ impl GaussianBuffers {
             &self.clamped_mask,
             &self.depth_keys,
             &self.depth_keys_lo,
+            &self.depth_keys_lo_sorted,
             &self.depth_keys_sorted,
             &self.depth_ids,
             &self.tiles_touched_sorted,
@@ -619,7 +622,10 @@ impl Renderer {
             )?;
             // Depth order by the 48-bit key (f32 depth bits, 16 sub-ulp bits): the documented
             // two-pass scheme, stable throughout so exact ties keep index order.
-            self.sort.record(&mut rec, &g.depth_keys_lo, Some(&g.depth_ids), n, 0, 16, &g.sort)?;
+            // The sorts permute their keys in place: sort a copy, so depth_keys_lo stays per
+            // Gaussian (download_projection reads it).
+            rec.copy(&g.depth_keys_lo, &g.depth_keys_lo_sorted, 4 * u64::from(n))?;
+            self.sort.record(&mut rec, &g.depth_keys_lo_sorted, Some(&g.depth_ids), n, 0, 16, &g.sort)?;
             self.gather.record(&mut rec, &g.depth_keys, &g.depth_ids, &g.depth_keys_sorted, n)?;
             self.sort.record(&mut rec, &g.depth_keys_sorted, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
             self.gather.record(&mut rec, &g.tiles_touched, &g.depth_ids, &g.tiles_touched_sorted, n)?;
