@@ -12,6 +12,7 @@ pub mod kernels;
 pub mod reference;
 pub mod render;
 pub mod scene;
+pub mod train;
 pub mod vk;
 
 pub use error::{Error, Result};

@@ -30,11 +30,41 @@ enum Command {
     /// Render a 3DGS PLY to an image: .exr (R, G, B, A, Z = expected depth, Zmed = median
     /// depth; f32) or .png (8-bit RGB).
     Render(RenderArgs),
+    /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean.
+    Eval(EvalArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// A 3DGS PLY, or a training output folder (its latest point_cloud/iteration_<N>/point_cloud.ply).
+    scene: PathBuf,
+    /// The dataset: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json.
+    dataset: PathBuf,
+    /// Image downscale factor (1, 2, 4, 8), as for training.
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
+    /// Which views: the held-out ones (every 8th, or the dataset's test split), the training
+    /// ones, or all.
+    #[arg(long, value_enum, default_value_t = Split::Eval)]
+    split: Split,
+    /// Composite RGBA images (NeRF-synthetic) over white instead of black.
+    #[arg(long)]
+    white_background: bool,
+    /// Load cameras with lens distortion as if they were pinhole (approximate).
+    #[arg(long)]
+    allow_distortion: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Split {
+    Eval,
+    Train,
+    All,
 }
 
 #[derive(clap::Args)]
@@ -210,6 +240,51 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
+fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let ply = vksplat::train::find_scene_ply(&args.scene)?;
+    let loaded = load_ply(&ply)?;
+    for w in &loaded.warnings {
+        eprintln!("warning: {}: {w}", ply.display());
+    }
+    let opts = vksplat::dataset::DatasetOptions {
+        downscale: args.downscale,
+        background: if args.white_background { [1.0; 3] } else { [0.0; 3] },
+        allow_distortion: args.allow_distortion,
+        ..Default::default()
+    };
+    let dataset = vksplat::dataset::load_dataset(&args.dataset, &opts)?;
+    for w in &dataset.warnings {
+        eprintln!("warning: {w}");
+    }
+    let views: Vec<&vksplat::dataset::DatasetView> = dataset
+        .cameras
+        .iter()
+        .filter(|v| match args.split {
+            Split::Eval => v.is_eval,
+            Split::Train => !v.is_eval,
+            Split::All => true,
+        })
+        .collect();
+    if views.is_empty() {
+        return Err("no views in the chosen split (try --split all)".into());
+    }
+    let scene = GpuScene::upload(ctx, &loaded.scene)?;
+    let mut renderer = Renderer::new(ctx)?;
+    let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views)?;
+    println!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1");
+    for v in &report.views {
+        println!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1);
+    }
+    println!(
+        "eval views={} psnr={:.3} ssim={:.4} l1={:.4}",
+        report.views.len(),
+        report.mean_psnr(),
+        report.mean_ssim(),
+        report.mean_l1()
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     let ctx = context(&cli)?;
     match &cli.command {
@@ -217,6 +292,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             println!("{}", ctx.info());
         }
         Command::Render(args) => render(&ctx, args)?,
+        Command::Eval(args) => eval(&ctx, args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

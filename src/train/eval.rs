@@ -1,0 +1,103 @@
+//! Evaluation of a scene on a dataset's views: render each view, compare with its image
+//! (PSNR on the render clamped to [0, 1], SSIM from the GPU loss pass), as the 3DGS
+//! trainer's `metrics.py` reports them.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::dataset::{load_image, Dataset, DatasetView};
+use crate::error::{Error, Result};
+use crate::kernels::PhotometricLoss;
+use crate::render::{GpuScene, RenderOptions, Renderer};
+use crate::vk::Context;
+
+use super::metrics::psnr;
+
+#[derive(Clone, Debug)]
+pub struct ViewMetrics {
+    pub name: String,
+    pub psnr: f64,
+    pub ssim: f64,
+    pub l1: f64,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct EvalReport {
+    pub views: Vec<ViewMetrics>,
+}
+
+impl EvalReport {
+    pub fn mean_psnr(&self) -> f64 {
+        mean(self.views.iter().map(|v| v.psnr))
+    }
+    pub fn mean_ssim(&self) -> f64 {
+        mean(self.views.iter().map(|v| v.ssim))
+    }
+    pub fn mean_l1(&self) -> f64 {
+        mean(self.views.iter().map(|v| v.l1))
+    }
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 {
+        f64::NAN
+    } else {
+        sum / n as f64
+    }
+}
+
+/// Renders `scene` from each of `views` over the dataset's background and scores it.
+pub fn evaluate<'v>(
+    ctx: &Arc<Context>,
+    renderer: &mut Renderer,
+    scene: &GpuScene,
+    dataset: &Dataset,
+    views: impl IntoIterator<Item = &'v DatasetView>,
+) -> Result<EvalReport> {
+    let loss = PhotometricLoss::new(ctx)?;
+    let options = RenderOptions { background: dataset.background, ..RenderOptions::default() };
+    let mut report = EvalReport::default();
+    for view in views {
+        let target = load_image(view, dataset.background)?;
+        let out = renderer.render(scene, &view.camera, &options)?;
+        if (out.width, out.height) != (target.width, target.height) {
+            return Err(Error::InvalidArgument(format!(
+                "view {}: rendered {}×{} but the image is {}×{}",
+                view.name, out.width, out.height, target.width, target.height
+            )));
+        }
+        let clamped: Vec<f32> = out.rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        let ([l1, ssim, _], _) = loss.run(ctx, &clamped, &target.rgb, out.width, out.height, 1.0)?;
+        report.views.push(ViewMetrics {
+            name: view.name.clone(),
+            psnr: psnr(&out.rgb, &target.rgb),
+            ssim: f64::from(ssim),
+            l1: f64::from(l1),
+        });
+    }
+    Ok(report)
+}
+
+/// The PLY to evaluate for `path`: the file itself, or for a training output folder the
+/// `point_cloud/iteration_<N>/point_cloud.ply` with the largest N (the 3DGS layout).
+pub fn find_scene_ply(path: &Path) -> Result<PathBuf> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    let root = path.join("point_cloud");
+    let entries = std::fs::read_dir(&root).map_err(|e| Error::Io { path: root.clone(), source: e })?;
+    let best = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let n: u64 = name.strip_prefix("iteration_")?.parse().ok()?;
+            let ply = e.path().join("point_cloud.ply");
+            ply.is_file().then_some((n, ply))
+        })
+        .max_by_key(|(n, _)| *n);
+    best.map(|(_, p)| p).ok_or_else(|| Error::Format {
+        path: root,
+        reason: "no iteration_<N>/point_cloud.ply inside (expected the 3DGS output layout)".into(),
+    })
+}

@@ -1,0 +1,12 @@
+//! Training and evaluation on top of the renderer: metrics, evaluation of a scene on a
+//! dataset's views, scene initialisation from points, learning-rate schedules.
+
+pub mod eval;
+pub mod init;
+pub mod metrics;
+pub mod schedule;
+
+pub use eval::{evaluate, find_scene_ply, EvalReport, ViewMetrics};
+pub use init::scene_from_points;
+pub use metrics::psnr;
+pub use schedule::ExponentialLr;
