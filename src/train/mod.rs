@@ -1,12 +1,16 @@
 //! Training and evaluation on top of the renderer: metrics, evaluation of a scene on a
 //! dataset's views, scene initialisation from points, learning-rate schedules.
 
+pub mod checkpoint;
 pub mod eval;
 pub mod init;
 pub mod metrics;
+pub mod output;
 pub mod schedule;
 
+pub use checkpoint::Checkpoint;
 pub use eval::{evaluate, find_scene_ply, EvalReport, ViewMetrics};
 pub use init::scene_from_points;
 pub use metrics::psnr;
+pub use output::{write_cameras, write_cfg_args, write_point_cloud};
 pub use schedule::ExponentialLr;
