@@ -68,6 +68,54 @@ impl GpuScene {
     }
 
     /// Number of Gaussians.
+    /// A scene of `len` Gaussians with every parameter 0 (the layout of Adam moments and
+    /// gradients, which mirror the parameters).
+    pub fn zeros(ctx: &Arc<Context>, len: u32, sh_degree: u32) -> Result<Self> {
+        let n = len as usize;
+        let k = ((sh_degree + 1) * (sh_degree + 1)) as usize;
+        let make = |name: &str, count: usize| -> Result<Buffer> {
+            check_storage_range(ctx, name, count as u64 * 4)?;
+            Buffer::from_slice(ctx, name, &vec![0.0f32; count])
+        };
+        Ok(Self {
+            means: make("means", 3 * n)?,
+            log_scales: make("log_scales", 3 * n)?,
+            quats: make("quats", 4 * n)?,
+            opacity_logits: make("opacity_logits", n)?,
+            sh: make("sh", k * 3 * n)?,
+            len,
+            sh_degree,
+        })
+    }
+
+    /// Wraps existing buffers (e.g. produced by densification) as a scene of `len` Gaussians;
+    /// each buffer must hold at least its share.
+    pub fn from_buffers(buffers: [Buffer; 5], len: u32, sh_degree: u32) -> Result<Self> {
+        let k = (sh_degree + 1) * (sh_degree + 1);
+        let [means, log_scales, quats, opacity_logits, sh] = buffers;
+        for (b, per) in [(&means, 3), (&log_scales, 3), (&quats, 4), (&opacity_logits, 1), (&sh, 3 * k)] {
+            if b.size() < u64::from(len) * u64::from(per) * 4 {
+                return Err(Error::InvalidArgument(format!(
+                    "buffer {:?} of {} bytes is too small for {len} Gaussians",
+                    b.name(),
+                    b.size()
+                )));
+            }
+        }
+        Ok(Self { means, log_scales, quats, opacity_logits, sh, len, sh_degree })
+    }
+
+    /// The five parameter buffers with their 32-bit words per Gaussian, in SoA order.
+    pub fn buffers(&self) -> [(&Buffer, u32); 5] {
+        [
+            (&self.means, 3),
+            (&self.log_scales, 3),
+            (&self.quats, 4),
+            (&self.opacity_logits, 1),
+            (&self.sh, 3 * self.sh_coeffs()),
+        ]
+    }
+
     pub fn len(&self) -> u32 {
         self.len
     }

@@ -2,6 +2,7 @@
 //! dataset's views, scene initialisation from points, learning-rate schedules.
 
 pub mod checkpoint;
+pub mod densify;
 pub mod eval;
 pub mod init;
 pub mod metrics;
@@ -9,6 +10,7 @@ pub mod output;
 pub mod schedule;
 
 pub use checkpoint::Checkpoint;
+pub use densify::{Densifier, DensifyParams, DensifyReport, DensifyStats};
 pub use eval::{evaluate, find_scene_ply, EvalReport, ViewMetrics};
 pub use init::scene_from_points;
 pub use metrics::psnr;

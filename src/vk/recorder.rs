@@ -416,6 +416,25 @@ impl<'a> Recorder<'a> {
         Ok(())
     }
 
+    /// Fills `bytes` bytes at `offset` (both multiples of 4) with the u32 `value`.
+    pub fn fill_region(&mut self, dst: &'a Buffer, offset: u64, bytes: u64, value: u32) -> Result<()> {
+        self.ensure_recording()?;
+        if !offset.is_multiple_of(4) || !bytes.is_multiple_of(4) || offset + bytes > dst.size() {
+            return Err(Error::InvalidArgument(format!(
+                "fill of {bytes} bytes at {offset} on buffer {:?} of {} bytes",
+                dst.name(),
+                dst.size()
+            )));
+        }
+        if bytes == 0 {
+            return Ok(());
+        }
+        self.barrier_before_command();
+        // SAFETY: recording; range checked; buffer borrowed for 'a.
+        unsafe { self.ctx.device.cmd_fill_buffer(self.cmd, dst.raw(), offset, bytes, value) };
+        Ok(())
+    }
+
     /// Writes a GPU timestamp after all previously recorded work has finished.
     pub fn timestamp(&mut self, label: &str) -> Result<()> {
         self.ensure_recording()?;

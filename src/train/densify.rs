@@ -1,0 +1,253 @@
+//! Adaptive density control on the GPU (Inria's `densify_and_prune`): per-Gaussian decisions
+//! (glsl/densify_decide.comp), stream compaction of the kept / cloned / split Gaussians, one
+//! gather per parameter and moment buffer (glsl/gather_rows.comp), and the split samples
+//! (glsl/densify_split.comp). The new scene is laid out `[kept | clones | split samples ×2]`;
+//! kept Gaussians keep their Adam moments, new ones start at zero as in 3DGS.
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::kernels::{groups_1d, Compact, Gather};
+use crate::render::GpuScene;
+use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+
+/// Thresholds of one densification step (defaults: the 3DGS paper's).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DensifyParams {
+    /// Mean view-space gradient norm that triggers densification (0.0002).
+    pub grad_threshold: f32,
+    /// Largest scale below which a Gaussian is cloned, above which it is split
+    /// (percent_dense 0.01 × scene extent).
+    pub dense_scale_limit: f32,
+    /// Opacity below which a Gaussian is pruned (0.005).
+    pub prune_opacity: f32,
+    /// Screen radius (pixels) above which a Gaussian is pruned; 0 = off (3DGS: 20 after the
+    /// first opacity reset).
+    pub prune_screen_radius: f32,
+    /// World scale above which a Gaussian is pruned; 0 = off (3DGS: 0.1 × extent, with the above).
+    pub prune_world_scale: f32,
+    /// Upper bound on the Gaussian count: clones, then splits, are dropped beyond it.
+    pub max_gaussians: u32,
+    /// Seed of the split samples.
+    pub seed: u32,
+}
+
+impl DensifyParams {
+    pub fn paper_defaults(scene_extent: f32) -> Self {
+        Self {
+            grad_threshold: 0.0002,
+            dense_scale_limit: 0.01 * scene_extent,
+            prune_opacity: 0.005,
+            prune_screen_radius: 0.0,
+            prune_world_scale: 0.0,
+            max_gaussians: u32::MAX,
+            seed: 0,
+        }
+    }
+}
+
+/// Per-Gaussian statistics gathered between densifications.
+pub struct DensifyStats {
+    /// Σ of view-space mean-gradient norms.
+    pub grad_accum: Buffer,
+    /// How many views each Gaussian was visible in.
+    pub grad_count: Buffer,
+    /// Largest screen radius seen.
+    pub max_radii: Buffer,
+}
+
+impl DensifyStats {
+    pub fn zeros(ctx: &Arc<Context>, n: u32) -> Result<Self> {
+        let z = vec![0.0f32; n as usize];
+        Ok(Self {
+            grad_accum: Buffer::from_slice(ctx, "grad_accum", &z)?,
+            grad_count: Buffer::from_slice(ctx, "grad_count", &z)?,
+            max_radii: Buffer::from_slice(ctx, "max_radii", &z)?,
+        })
+    }
+}
+
+/// What a densification step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DensifyReport {
+    pub before: u32,
+    pub kept: u32,
+    pub cloned: u32,
+    pub split: u32,
+    pub pruned: u32,
+    pub after: u32,
+}
+
+pub struct Densifier {
+    decide: ComputePipeline,
+    split: ComputePipeline,
+    compact: Compact,
+    gather: Gather,
+    wg: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct DecidePush {
+    n: u32,
+    grad_threshold: f32,
+    dense_scale_limit: f32,
+    prune_opacity: f32,
+    prune_screen_radius: f32,
+    prune_world_scale: f32,
+}
+
+impl Densifier {
+    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let wg = ctx.info().workgroup_size(128);
+        Ok(Self {
+            decide: ComputePipeline::embedded(ctx, "densify_decide", &[(0, wg)])?,
+            split: ComputePipeline::embedded(ctx, "densify_split", &[(0, wg)])?,
+            compact: Compact::new(ctx)?,
+            gather: Gather::new(ctx)?,
+            wg,
+        })
+    }
+
+    /// One densify-and-prune step. Returns the new scene, its moments, zeroed statistics and
+    /// a report. Reads back three counts (once per densification, not per frame).
+    pub fn run(
+        &self,
+        ctx: &Arc<Context>,
+        scene: &GpuScene,
+        exp_avg: &GpuScene,
+        exp_avg_sq: &GpuScene,
+        stats: &DensifyStats,
+        params: &DensifyParams,
+    ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyStats, DensifyReport)> {
+        let n = scene.len();
+        if exp_avg.len() != n || exp_avg_sq.len() != n || exp_avg.sh_degree() != scene.sh_degree() {
+            return Err(Error::InvalidArgument("densify: moments do not match the scene".into()));
+        }
+        let cap = n.max(1) as usize;
+        let flags: Vec<Buffer> = ["keep_flags", "clone_flags", "split_flags"]
+            .iter()
+            .map(|name| Buffer::with_len::<u32>(ctx, name, cap))
+            .collect::<Result<_>>()?;
+        let lists: Vec<Buffer> = ["kept_ids", "clone_ids", "split_ids"]
+            .iter()
+            .map(|name| Buffer::with_len::<u32>(ctx, name, cap))
+            .collect::<Result<_>>()?;
+        let counts: Vec<Buffer> = (0..3)
+            .map(|i| Buffer::new(ctx, &format!("densify count {i}"), 4, Memory::Device))
+            .collect::<Result<_>>()?;
+        let scratch = self.compact.scratch(ctx, cap)?;
+        {
+            let mut rec = Recorder::new(ctx)?;
+            let push = DecidePush {
+                n,
+                grad_threshold: params.grad_threshold,
+                dense_scale_limit: params.dense_scale_limit,
+                prune_opacity: params.prune_opacity,
+                prune_screen_radius: params.prune_screen_radius,
+                prune_world_scale: params.prune_world_scale,
+            };
+            if n > 0 {
+                let groups = groups_1d(ctx.info(), n.div_ceil(self.wg) as u64)?;
+                rec.dispatch(
+                    &self.decide,
+                    &[
+                        &scene.log_scales,
+                        &scene.opacity_logits,
+                        &stats.grad_accum,
+                        &stats.grad_count,
+                        &stats.max_radii,
+                        &flags[0],
+                        &flags[1],
+                        &flags[2],
+                    ],
+                    bytemuck::bytes_of(&push),
+                    groups,
+                )?;
+            }
+            for i in 0..3 {
+                self.compact.record(&mut rec, &flags[i], n, &lists[i], &counts[i], &scratch)?;
+            }
+            rec.submit_and_wait()?;
+        }
+        let read = |b: &Buffer| -> Result<u32> { Ok(b.download::<u32>(1)?[0]) };
+        let (kept_flagged, cloned_flagged, split_flagged) = (read(&counts[0])?, read(&counts[1])?, read(&counts[2])?);
+        // Respect the cap: drop clones first, then splits; a split that is dropped keeps its
+        // parent unchanged (each split adds one Gaussian net).
+        let cap_total = params.max_gaussians.max(kept_flagged + split_flagged);
+        let cloned = cloned_flagged.min(cap_total - kept_flagged - split_flagged);
+        let split = split_flagged.min(cap_total - kept_flagged - split_flagged - cloned);
+        let unsplit = split_flagged - split;
+        let kept = kept_flagged + unsplit;
+        let after = kept + cloned + 2 * split;
+        let report = DensifyReport { before: n, kept, cloned, split, pruned: n - kept_flagged - split_flagged, after };
+
+        // Source index of every new row: [kept | clones | splits | splits].
+        let source = Buffer::with_len::<u32>(ctx, "densify source ids", after.max(1) as usize)?;
+        let sh_degree = scene.sh_degree();
+        let make_set = |label: &str| -> Result<[Buffer; 5]> {
+            let k = (sh_degree + 1) * (sh_degree + 1);
+            let sizes = [3, 3, 4, 1, 3 * k];
+            let names = ["means", "log_scales", "quats", "opacity_logits", "sh"];
+            let mut v = Vec::with_capacity(5);
+            for (name, per) in names.iter().zip(sizes) {
+                v.push(Buffer::with_len::<f32>(ctx, &format!("{label} {name}"), (after * per).max(1) as usize)?);
+            }
+            v.try_into().map_err(|_| Error::InvalidArgument("internal: buffer set".into()))
+        };
+        let new_scene = make_set("scene")?;
+        let new_m = make_set("exp_avg")?;
+        let new_v = make_set("exp_avg_sq")?;
+        {
+            let mut rec = Recorder::new(ctx)?;
+            // Rows: [kept | unsplit parents | clones | split samples | split samples].
+            rec.copy_region(&lists[0], 0, &source, 0, u64::from(kept_flagged) * 4)?;
+            rec.no_barrier_next();
+            rec.copy_region(
+                &lists[2],
+                u64::from(split) * 4,
+                &source,
+                u64::from(kept_flagged) * 4,
+                u64::from(unsplit) * 4,
+            )?;
+            rec.no_barrier_next();
+            rec.copy_region(&lists[1], 0, &source, u64::from(kept) * 4, u64::from(cloned) * 4)?;
+            for rep in 0..2u64 {
+                rec.no_barrier_next();
+                let at = u64::from(kept + cloned) + rep * u64::from(split);
+                rec.copy_region(&lists[2], 0, &source, at * 4, u64::from(split) * 4)?;
+            }
+            for (old, new) in [(scene, &new_scene), (exp_avg, &new_m), (exp_avg_sq, &new_v)] {
+                for ((src, per), dst) in old.buffers().into_iter().zip(new.iter()) {
+                    self.gather.record_rows(&mut rec, src, per, &source, dst, after)?;
+                }
+            }
+            // New Gaussians start with zero moments.
+            for set in [&new_m, &new_v] {
+                for (dst, per) in set.iter().zip([3u32, 3, 4, 1, scene.sh_coeffs() * 3]) {
+                    let from = u64::from(kept) * u64::from(per) * 4;
+                    let bytes = u64::from(after - kept) * u64::from(per) * 4;
+                    rec.fill_region(dst, from, bytes, 0)?;
+                }
+            }
+            if split > 0 {
+                let push = [kept + cloned, 2 * split, params.seed];
+                let groups = groups_1d(ctx.info(), (2 * split).div_ceil(self.wg) as u64)?;
+                rec.dispatch(
+                    &self.split,
+                    &[&new_scene[0], &new_scene[1], &new_scene[2]],
+                    bytemuck::bytes_of(&push),
+                    groups,
+                )?;
+            }
+            rec.submit_and_wait()?;
+        }
+        Ok((
+            GpuScene::from_buffers(new_scene, after, sh_degree)?,
+            GpuScene::from_buffers(new_m, after, sh_degree)?,
+            GpuScene::from_buffers(new_v, after, sh_degree)?,
+            DensifyStats::zeros(ctx, after)?,
+            report,
+        ))
+    }
+}

@@ -1,0 +1,135 @@
+//! GPU densification against a plain CPU model of Inria's densify_and_prune rules.
+
+mod common;
+
+use vksplat::render::GpuScene;
+use vksplat::scene::GaussianScene;
+use vksplat::train::{Densifier, DensifyParams, DensifyStats};
+use vksplat::vk::Buffer;
+
+fn hash_u32(v: u32) -> u32 {
+    let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
+    (word >> 22) ^ word
+}
+
+fn uniform01(key: u32) -> f64 {
+    ((hash_u32(key) >> 8) as f64 + 1.0) / 16777216.0
+}
+
+/// The split offset z of new row `row` (same hash and Box-Muller as glsl/densify_split.comp).
+fn normal3(seed: u32, row: u32) -> [f64; 3] {
+    let key = hash_u32(seed ^ hash_u32(row));
+    let (u1, u2, u3, u4) = (uniform01(key), uniform01(key + 1), uniform01(key + 2), uniform01(key + 3));
+    let tau = std::f64::consts::TAU;
+    let (r1, r2) = ((-2.0 * u1.ln()).sqrt(), (-2.0 * u3.ln()).sqrt());
+    [r1 * (tau * u2).cos(), r1 * (tau * u2).sin(), r2 * (tau * u4).cos()]
+}
+
+fn random_scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
+    let f = |rng: &mut common::Rng, lo: f32, hi: f32| lo + (hi - lo) * (rng.below(1 << 20) as f32 / (1 << 20) as f32);
+    GaussianScene {
+        means: (0..n).map(|_| [f(rng, -1.0, 1.0), f(rng, -1.0, 1.0), f(rng, -1.0, 1.0)]).collect(),
+        // Largest scales well away from the clone/split limit exp(-3) (0.0498).
+        log_scales: (0..n)
+            .map(|i| if i % 2 == 0 { [f(rng, -6.0, -4.0); 3] } else { [f(rng, -2.5, -1.0), -5.0, -5.0] })
+            .collect(),
+        quats: (0..n).map(|_| [f(rng, 0.5, 1.0), f(rng, -0.5, 0.5), f(rng, -0.5, 0.5), f(rng, -0.5, 0.5)]).collect(),
+        // Opacities either clearly above or clearly below 0.005 (logit -5.29).
+        opacity_logits: (0..n).map(|i| if i % 7 == 3 { -8.0 } else { f(rng, -2.0, 3.0) }).collect(),
+        sh_degree: 1,
+        sh: (0..n * 12).map(|_| f(rng, -1.0, 1.0)).collect(),
+    }
+}
+
+#[test]
+fn densify_matches_cpu_rules() {
+    let ctx = common::ctx();
+    let dens = Densifier::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("densify");
+    for &(n, cap) in &[(1usize, u32::MAX), (300, u32::MAX), (300, 320)] {
+        let scene = random_scene(&mut rng, n);
+        // Mean gradient either clearly above or below the 2e-4 threshold.
+        let count: Vec<f32> = (0..n).map(|i| (i % 3) as f32).collect();
+        let accum: Vec<f32> = (0..n).map(|i| count[i] * if rng.below(2) == 0 { 5e-4 } else { 5e-5 }).collect();
+        let gpu = GpuScene::upload(&ctx, &scene).unwrap();
+        let m = GpuScene::upload(&ctx, &GaussianScene { ..scene.clone() }).unwrap(); // moments = params
+        let v = GpuScene::upload(&ctx, &scene).unwrap();
+        let stats = DensifyStats {
+            grad_accum: Buffer::from_slice(&ctx, "acc", &accum).unwrap(),
+            grad_count: Buffer::from_slice(&ctx, "cnt", &count).unwrap(),
+            max_radii: Buffer::from_slice(&ctx, "rad", &vec![0.0f32; n]).unwrap(),
+        };
+        let params = DensifyParams {
+            dense_scale_limit: (-3.0f32).exp(),
+            max_gaussians: cap,
+            seed: 99,
+            ..DensifyParams::paper_defaults(1.0)
+        };
+        let (out, out_m, _out_v, new_stats, report) = dens.run(&ctx, &gpu, &m, &v, &stats, &params).unwrap();
+
+        // CPU model.
+        let mut keep = vec![];
+        let mut clone = vec![];
+        let mut split = vec![];
+        for i in 0..n {
+            let g = if count[i] > 0.0 { f64::from(accum[i]) / f64::from(count[i]) } else { 0.0 };
+            let big = scene.log_scales[i].iter().fold(f32::MIN, |a, b| a.max(*b)).exp();
+            let opacity = 1.0 / (1.0 + (-f64::from(scene.opacity_logits[i])).exp());
+            let prune = opacity < 0.005;
+            let dense = g >= 2e-4;
+            let is_split = dense && big > params.dense_scale_limit;
+            if prune {
+                continue;
+            }
+            if is_split {
+                split.push(i);
+            } else {
+                keep.push(i);
+                if dense {
+                    clone.push(i);
+                }
+            }
+        }
+        let cap_total = (cap as usize).max(keep.len() + split.len());
+        let n_clone = clone.len().min(cap_total - keep.len() - split.len());
+        let n_split = split.len().min(cap_total - keep.len() - split.len() - n_clone);
+        let mut rows: Vec<usize> = keep.clone();
+        rows.extend(&split[n_split..]);
+        let kept_rows = rows.len();
+        rows.extend(&clone[..n_clone]);
+        rows.extend(&split[..n_split]);
+        rows.extend(&split[..n_split]);
+        assert_eq!(report.after as usize, rows.len(), "n={n} cap={cap}: {report:?}");
+        assert_eq!(out.len() as usize, rows.len());
+        let got = out.download().unwrap();
+        let got_m = out_m.download().unwrap();
+        let first_split = kept_rows + n_clone;
+        for (row, &src) in rows.iter().enumerate() {
+            assert_eq!(got.quats[row], scene.quats[src]);
+            assert_eq!(got.opacity_logits[row], scene.opacity_logits[src]);
+            assert_eq!(got.sh_of(row), scene.sh_of(src));
+            // Moments: carried for kept rows, zero for new ones.
+            let want_m = if row < kept_rows { scene.opacity_logits[src] } else { 0.0 };
+            assert_eq!(got_m.opacity_logits[row], want_m, "row {row}");
+            if row < first_split {
+                assert_eq!(got.means[row], scene.means[src]);
+                assert_eq!(got.log_scales[row], scene.log_scales[src]);
+            } else {
+                let z = normal3(params.seed, row as u32);
+                let s = scene.log_scales[src].map(|l| f64::from(l).exp());
+                let q = scene.quats[src].map(f64::from);
+                let r = vksplat::reference::render3dgs::rotation_from_quat(q).unwrap();
+                for a in 0..3 {
+                    let off: f64 = (0..3).map(|k| r[a][k] * s[k] * z[k]).sum();
+                    let want = f64::from(scene.means[src][a]) + off;
+                    assert!((f64::from(got.means[row][a]) - want).abs() < 1e-5, "row {row} axis {a}");
+                    let ls = f64::from(scene.log_scales[src][a]) - 1.6f64.ln();
+                    assert!((f64::from(got.log_scales[row][a]) - ls).abs() < 1e-5);
+                }
+            }
+        }
+        assert_eq!(new_stats.grad_accum.download::<f32>(rows.len()).unwrap(), vec![0.0; rows.len()]);
+    }
+    common::assert_validation_clean(&ctx);
+}
