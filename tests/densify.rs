@@ -120,8 +120,8 @@ fn densify_matches_cpu_rules() {
                 let s = scene.log_scales[src].map(|l| f64::from(l).exp());
                 let q = scene.quats[src].map(f64::from);
                 let r = vksplat::reference::render3dgs::rotation_from_quat(q).unwrap();
-                for a in 0..3 {
-                    let off: f64 = (0..3).map(|k| r[a][k] * s[k] * z[k]).sum();
+                for (a, r_row) in r.iter().enumerate() {
+                    let off: f64 = (0..3).map(|k| r_row[k] * s[k] * z[k]).sum();
                     let want = f64::from(scene.means[src][a]) + off;
                     assert!((f64::from(got.means[row][a]) - want).abs() < 1e-5, "row {row} axis {a}");
                     let ls = f64::from(scene.log_scales[src][a]) - 1.6f64.ln();
