@@ -1,7 +1,9 @@
 #version 460
-// adam: one Adam step over a flat parameter array (one dispatch per parameter group, each
+// adam: one Adam step over a flat parameter array (one dispatch per parameter buffer, each
 // with its own learning rate; params, grads and both moments share the SoA layout, so the
-// optimizer never needs to know what a parameter means).
+// optimizer never needs to know what a parameter means). Rows of row_len values may give
+// their first head_len values another rate, lr_head: the SH buffer [gaussian][coeff][rgb]
+// holds the DC terms (rate 2.5e-3) and the rest (rate / 20) interleaved.
 // Reads  params, grads, exp_avg (m), exp_avg_sq (v) [0..n).
 // Writes params, exp_avg, exp_avg_sq in place; grads are left for the caller to zero.
 // Bias correction as torch.optim.Adam: step_size = lr / (1 - beta1^t),
@@ -22,6 +24,9 @@ layout(push_constant) uniform Push {
     float eps;
     float bias_correction1; // 1 - beta1^t
     float bias_correction2_sqrt; // sqrt(1 - beta2^t)
+    uint row_len;  // 1 = one rate for everything
+    uint head_len; // values at the start of each row that use lr_head
+    float lr_head;
 } pc;
 
 void main() {
@@ -34,5 +39,6 @@ void main() {
     exp_avg[i] = m;
     exp_avg_sq[i] = v;
     float denom = sqrt(v) / pc.bias_correction2_sqrt + pc.eps;
-    params[i] -= (pc.lr / pc.bias_correction1) * m / denom;
+    float lr = (i % pc.row_len) < pc.head_len ? pc.lr_head : pc.lr;
+    params[i] -= (lr / pc.bias_correction1) * m / denom;
 }

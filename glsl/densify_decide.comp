@@ -1,7 +1,8 @@
 #version 460
 // densify_decide: 3DGS adaptive density control, the per-Gaussian decision.
-// Reads  log_scales[3N], opacity_logits[N], grad_accum[N] and grad_count[N] (sum and count of
-//        the view-space mean gradient norms since the last densification), max_radii[N].
+// Reads  log_scales[3N], opacity_logits[N], grad_accum[N] (f32) and grad_count[N] (u32): sum
+//        and count of the view-space mean gradient norms since the last densification (the
+//        backward's grad2d_accum / visible_count), max_radii[N].
 // Writes keep_flags[N] (survives unchanged), clone_flags[N] (kept and duplicated),
 //        split_flags[N] (replaced by two smaller samples), each 0/1, for stream compaction.
 // Rules (Inria's densify_and_prune): g = accum / count; g >= grad_threshold densifies: clone
@@ -14,7 +15,7 @@ layout(local_size_x_id = 0) in;
 layout(std430, set = 0, binding = 0) readonly buffer LogScales { float log_scales[]; };
 layout(std430, set = 0, binding = 1) readonly buffer OpacityLogits { float opacity_logits[]; };
 layout(std430, set = 0, binding = 2) readonly buffer GradAccum { float grad_accum[]; };
-layout(std430, set = 0, binding = 3) readonly buffer GradCount { float grad_count[]; };
+layout(std430, set = 0, binding = 3) readonly buffer GradCount { uint grad_count[]; };
 layout(std430, set = 0, binding = 4) readonly buffer MaxRadii { float max_radii[]; };
 layout(std430, set = 0, binding = 5) writeonly buffer KeepFlags { uint keep_flags[]; };
 layout(std430, set = 0, binding = 6) writeonly buffer CloneFlags { uint clone_flags[]; };
@@ -31,8 +32,8 @@ layout(push_constant) uniform Push {
 void main() {
     uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= pc.n) return;
-    float count = grad_count[i];
-    float g = count > 0.0 ? grad_accum[i] / count : 0.0;
+    uint count = grad_count[i];
+    float g = count > 0u ? grad_accum[i] / float(count) : 0.0;
     float biggest = exp(max(log_scales[3 * i], max(log_scales[3 * i + 1], log_scales[3 * i + 2])));
     float opacity = 1.0 / (1.0 + exp(-opacity_logits[i]));
     bool densify = g >= pc.grad_threshold;

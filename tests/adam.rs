@@ -19,6 +19,8 @@ fn adam_matches_f64_reference_over_several_steps() {
         let mb = Buffer::from_slice(&ctx, "m", &vec![0.0f32; n]).unwrap();
         let vb = Buffer::from_slice(&ctx, "v", &vec![0.0f32; n]).unwrap();
         let lr = 1e-2;
+        // Rows of 6 whose first 3 values (an "SH DC" head) use another rate.
+        let head = (6u32, 3u32, 3e-2f32);
         for step in 1..=5u32 {
             let mut g: Vec<f32> = (0..n).map(|_| rng.below(2000) as f32 / 1000.0 - 1.0).collect();
             if n > 3 {
@@ -26,7 +28,8 @@ fn adam_matches_f64_reference_over_several_steps() {
             }
             let gb = Buffer::from_slice(&ctx, "grads", &g).unwrap();
             let mut rec = Recorder::new(&ctx).unwrap();
-            adam.record(&mut rec, &pb, &gb, &mb, &vb, n as u32, AdamStep::new(lr, step)).unwrap();
+            let step_params = AdamStep { head: Some(head), ..AdamStep::new(lr, step) };
+            adam.record(&mut rec, &pb, &gb, &mb, &vb, n as u32, step_params).unwrap();
             rec.submit_and_wait().unwrap();
             let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-15f64);
             for i in 0..n {
@@ -38,7 +41,8 @@ fn adam_matches_f64_reference_over_several_steps() {
                 v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
                 let bc1 = 1.0 - b1.powi(step as i32);
                 let bc2 = 1.0 - b2.powi(step as i32);
-                p[i] -= f64::from(lr) / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + eps);
+                let rate = if (i as u32 % head.0) < head.1 { head.2 } else { lr };
+                p[i] -= f64::from(rate) / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + eps);
             }
         }
         let got = pb.download::<f32>(n).unwrap();

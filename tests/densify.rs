@@ -73,7 +73,7 @@ fn densify_matches_cpu_rules() {
         let mut clone = vec![];
         let mut split = vec![];
         for i in 0..n {
-            let g = if count[i] > 0.0 { f64::from(accum[i]) / f64::from(count[i]) } else { 0.0 };
+            let g = if count[i] > 0 { f64::from(accum[i]) / f64::from(count[i]) } else { 0.0 };
             let big = scene.log_scales[i].iter().fold(f32::MIN, |a, b| a.max(*b)).exp();
             let opacity = 1.0 / (1.0 + (-f64::from(scene.opacity_logits[i])).exp());
             let prune = opacity < 0.005;

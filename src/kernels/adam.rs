@@ -10,10 +10,12 @@ use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
 
 const WANTED_WG: u32 = 256;
 
-/// Hyper-parameters of one step. `step` counts from 1.
+/// Hyper-parameters of one step. `step` counts from 1. With `head = Some((row_len, head_len,
+/// lr_head))` the first `head_len` values of every row of `row_len` use `lr_head` instead.
 #[derive(Clone, Copy, Debug)]
 pub struct AdamStep {
     pub lr: f32,
+    pub head: Option<(u32, u32, f32)>,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
@@ -23,7 +25,7 @@ pub struct AdamStep {
 impl AdamStep {
     /// 3DGS's settings: betas (0.9, 0.999), eps 1e-15.
     pub fn new(lr: f32, step: u32) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-15, step }
+        Self { lr, head: None, beta1: 0.9, beta2: 0.999, eps: 1e-15, step }
     }
 }
 
@@ -37,6 +39,9 @@ struct Push {
     eps: f32,
     bias_correction1: f32,
     bias_correction2_sqrt: f32,
+    row_len: u32,
+    head_len: u32,
+    lr_head: f32,
 }
 
 pub struct Adam {
@@ -74,6 +79,10 @@ impl Adam {
         if n == 0 {
             return Ok(());
         }
+        let (row_len, head_len, lr_head) = step.head.unwrap_or((1, 0, step.lr));
+        if row_len == 0 || head_len > row_len || !(lr_head.is_finite() && lr_head >= 0.0) {
+            return Err(Error::InvalidArgument(format!("Adam head rate {:?}", step.head)));
+        }
         let t = step.step as f64;
         let push = Push {
             n,
@@ -83,6 +92,9 @@ impl Adam {
             eps: step.eps,
             bias_correction1: (1.0 - f64::from(step.beta1).powf(t)) as f32,
             bias_correction2_sqrt: (1.0 - f64::from(step.beta2).powf(t)).sqrt() as f32,
+            row_len,
+            head_len,
+            lr_head,
         };
         let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
         rec.dispatch(&self.pipeline, &[params, grads, exp_avg, exp_avg_sq], bytemuck::bytes_of(&push), groups)

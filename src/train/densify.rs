@@ -50,7 +50,7 @@ impl DensifyParams {
 pub struct DensifyStats {
     /// Σ of view-space mean-gradient norms.
     pub grad_accum: Buffer,
-    /// How many views each Gaussian was visible in.
+    /// How many views each Gaussian was visible in (u32).
     pub grad_count: Buffer,
     /// Largest screen radius seen.
     pub max_radii: Buffer,
@@ -61,7 +61,7 @@ impl DensifyStats {
         let z = vec![0.0f32; n as usize];
         Ok(Self {
             grad_accum: Buffer::from_slice(ctx, "grad_accum", &z)?,
-            grad_count: Buffer::from_slice(ctx, "grad_count", &z)?,
+            grad_count: Buffer::from_slice(ctx, "grad_count", &vec![0u32; n as usize])?,
             max_radii: Buffer::from_slice(ctx, "max_radii", &z)?,
         })
     }
