@@ -50,8 +50,8 @@ fn densify_matches_cpu_rules() {
     for &(n, cap) in &[(1usize, u32::MAX), (300, u32::MAX), (300, 320)] {
         let scene = random_scene(&mut rng, n);
         // Mean gradient either clearly above or below the 2e-4 threshold.
-        let count: Vec<f32> = (0..n).map(|i| (i % 3) as f32).collect();
-        let accum: Vec<f32> = (0..n).map(|i| count[i] * if rng.below(2) == 0 { 5e-4 } else { 5e-5 }).collect();
+        let count: Vec<u32> = (0..n).map(|i| (i % 3) as u32).collect();
+        let accum: Vec<f32> = (0..n).map(|i| count[i] as f32 * if rng.below(2) == 0 { 5e-4 } else { 5e-5 }).collect();
         let gpu = GpuScene::upload(&ctx, &scene).unwrap();
         let m = GpuScene::upload(&ctx, &GaussianScene { ..scene.clone() }).unwrap(); // moments = params
         let v = GpuScene::upload(&ctx, &scene).unwrap();
