@@ -55,18 +55,16 @@ fn densify_matches_cpu_rules() {
         let gpu = GpuScene::upload(&ctx, &scene).unwrap();
         let m = GpuScene::upload(&ctx, &GaussianScene { ..scene.clone() }).unwrap(); // moments = params
         let v = GpuScene::upload(&ctx, &scene).unwrap();
-        let stats = DensifyStats {
-            grad_accum: Buffer::from_slice(&ctx, "acc", &accum).unwrap(),
-            grad_count: Buffer::from_slice(&ctx, "cnt", &count).unwrap(),
-            max_radii: Buffer::from_slice(&ctx, "rad", &vec![0.0f32; n]).unwrap(),
-        };
+        let acc_buf = Buffer::from_slice(&ctx, "acc", &accum).unwrap();
+        let cnt_buf = Buffer::from_slice(&ctx, "cnt", &count).unwrap();
+        let stats = DensifyStats { grad_accum: &acc_buf, grad_count: &cnt_buf, max_radii: None };
         let params = DensifyParams {
             dense_scale_limit: (-3.0f32).exp(),
             max_gaussians: cap,
             seed: 99,
             ..DensifyParams::paper_defaults(1.0)
         };
-        let (out, out_m, _out_v, new_stats, report) = dens.run(&ctx, &gpu, &m, &v, &stats, &params).unwrap();
+        let (out, out_m, _out_v, report) = dens.run(&ctx, &gpu, &m, &v, &stats, &params).unwrap();
 
         // CPU model.
         let mut keep = vec![];
@@ -129,7 +127,6 @@ fn densify_matches_cpu_rules() {
                 }
             }
         }
-        assert_eq!(new_stats.grad_accum.download::<f32>(rows.len()).unwrap(), vec![0.0; rows.len()]);
     }
     common::assert_validation_clean(&ctx);
 }

@@ -46,25 +46,15 @@ impl DensifyParams {
     }
 }
 
-/// Per-Gaussian statistics gathered between densifications.
-pub struct DensifyStats {
-    /// Σ of view-space mean-gradient norms.
-    pub grad_accum: Buffer,
+/// Per-Gaussian statistics gathered between densifications (the backward's accumulators).
+#[derive(Clone, Copy)]
+pub struct DensifyStats<'a> {
+    /// Σ of view-space mean-gradient norms (f32, Inria's NDC units).
+    pub grad_accum: &'a Buffer,
     /// How many views each Gaussian was visible in (u32).
-    pub grad_count: Buffer,
-    /// Largest screen radius seen.
-    pub max_radii: Buffer,
-}
-
-impl DensifyStats {
-    pub fn zeros(ctx: &Arc<Context>, n: u32) -> Result<Self> {
-        let z = vec![0.0f32; n as usize];
-        Ok(Self {
-            grad_accum: Buffer::from_slice(ctx, "grad_accum", &z)?,
-            grad_count: Buffer::from_slice(ctx, "grad_count", &vec![0u32; n as usize])?,
-            max_radii: Buffer::from_slice(ctx, "max_radii", &z)?,
-        })
-    }
+    pub grad_count: &'a Buffer,
+    /// Largest screen radius seen (f32); `None` when not tracked (screen-size pruning off).
+    pub max_radii: Option<&'a Buffer>,
 }
 
 /// What a densification step did.
@@ -109,18 +99,26 @@ impl Densifier {
         })
     }
 
-    /// One densify-and-prune step. Returns the new scene, its moments, zeroed statistics and
-    /// a report. Reads back three counts (once per densification, not per frame).
+    /// One densify-and-prune step. Returns the new scene, its moments and a report (the
+    /// caller starts fresh statistics for the new scene). Reads back three counts (once per densification, not per frame).
     pub fn run(
         &self,
         ctx: &Arc<Context>,
         scene: &GpuScene,
         exp_avg: &GpuScene,
         exp_avg_sq: &GpuScene,
-        stats: &DensifyStats,
+        stats: &DensifyStats<'_>,
         params: &DensifyParams,
-    ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyStats, DensifyReport)> {
+    ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyReport)> {
         let n = scene.len();
+        let zero_radii;
+        let max_radii = match stats.max_radii {
+            Some(b) => b,
+            None => {
+                zero_radii = Buffer::from_slice(ctx, "max_radii (untracked)", &vec![0.0f32; n.max(1) as usize])?;
+                &zero_radii
+            }
+        };
         if exp_avg.len() != n || exp_avg_sq.len() != n || exp_avg.sh_degree() != scene.sh_degree() {
             return Err(Error::InvalidArgument("densify: moments do not match the scene".into()));
         }
@@ -154,9 +152,9 @@ impl Densifier {
                     &[
                         &scene.log_scales,
                         &scene.opacity_logits,
-                        &stats.grad_accum,
-                        &stats.grad_count,
-                        &stats.max_radii,
+                        stats.grad_accum,
+                        stats.grad_count,
+                        max_radii,
                         &flags[0],
                         &flags[1],
                         &flags[2],
@@ -246,7 +244,6 @@ impl Densifier {
             GpuScene::from_buffers(new_scene, after, sh_degree)?,
             GpuScene::from_buffers(new_m, after, sh_degree)?,
             GpuScene::from_buffers(new_v, after, sh_degree)?,
-            DensifyStats::zeros(ctx, after)?,
             report,
         ))
     }
