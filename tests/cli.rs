@@ -54,3 +54,93 @@ fn render_errors_are_clear() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn render_orbit_views_and_camera_flags() {
+    let ply = Path::new(DATA).join("3dgs-ply-pc-short-truncated/pc_short.ply");
+    let ply = ply.to_str().unwrap();
+    // --orbit 3 writes out_000.exr .. out_002.exr, the views differ.
+    let out_path = tmp("orbit.exr");
+    let out =
+        vksplat(&["render", ply, "-o", out_path.to_str().unwrap(), "--orbit", "3", "--width", "24", "--height", "16"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!out_path.exists(), "with --orbit 3 the -o path itself is not written");
+    let views: Vec<_> = (0..3).map(|k| vksplat::io::load_exr(tmp(&format!("orbit_{k:03}.exr"))).unwrap()).collect();
+    assert!(views.iter().all(|v| (v.width, v.height) == (24, 16)));
+    assert_ne!(views[0].channel("R"), views[1].channel("R"));
+    // --orbit 1 writes exactly the -o path.
+    let one = tmp("one.png");
+    let out = vksplat(&["render", ply, "-o", one.to_str().unwrap(), "--orbit", "1", "--width", "8", "--height", "8"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(one.exists() && !tmp("one_000.png").exists());
+    // --camera / --camera-index and the old spellings --cameras / --view agree.
+    let cams = tmp("cams.json");
+    let scene = vksplat::io::load_ply(Path::new(ply)).unwrap().scene;
+    let named = |k: usize| vksplat::io::NamedCamera {
+        id: k as u64,
+        name: format!("v{k}"),
+        camera: scene.orbit_camera(20, 12, 40.0 * k as f32, 10.0),
+    };
+    vksplat::io::save_cameras_json(&cams, &[named(0), named(1)]).unwrap();
+    let (a, b) = (tmp("cam_a.exr"), tmp("cam_b.exr"));
+    let cams = cams.to_str().unwrap();
+    let out = vksplat(&["render", ply, "-o", a.to_str().unwrap(), "--camera", cams, "--camera-index", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = vksplat(&["render", ply, "-o", b.to_str().unwrap(), "--cameras", cams, "--view", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (a, b) = (vksplat::io::load_exr(&a).unwrap(), vksplat::io::load_exr(&b).unwrap());
+    assert_eq!((a.width, a.height), (20, 12));
+    assert_eq!(a.channels, b.channels);
+    // Bad combinations are errors, not panics.
+    for (args, needle) in [
+        (vec!["render", ply, "-o", "x.exr", "--camera", cams, "--orbit", "2"], "--orbit"),
+        (vec!["render", ply, "-o", "x.exr", "--orbit", "0"], "--orbit"),
+        (vec!["render", ply, "-o", "x.exr", "--camera", cams, "--camera-index", "2"], "--camera-index"),
+    ] {
+        let out = vksplat(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("error") && err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn png_rgb_and_rgba() {
+    let ply = Path::new(DATA).join("3dgs-ply-pc-short-truncated/pc_short.ply");
+    let ply = ply.to_str().unwrap();
+    let (rgb, rgba) = (tmp("plain.png"), tmp("alpha.png"));
+    for (path, extra) in [(&rgb, None), (&rgba, Some("--png-alpha"))] {
+        let mut args = vec!["render", ply, "-o", path.to_str().unwrap(), "--width", "16", "--height", "12"];
+        args.extend(extra);
+        let out = vksplat(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (rgb, rgba) = (image_of(&rgb), image_of(&rgba));
+    assert_eq!(rgb.color(), image::ColorType::Rgb8);
+    assert_eq!(rgba.color(), image::ColorType::Rgba8);
+    let (rgb, rgba) = (rgb.to_rgb8(), rgba.to_rgba8());
+    assert!(rgb.pixels().zip(rgba.pixels()).all(|(a, b)| a.0 == [b.0[0], b.0[1], b.0[2]]));
+    assert!(rgba.pixels().any(|p| p.0[3] > 0), "some pixel has coverage");
+}
+
+fn image_of(path: &Path) -> image::DynamicImage {
+    image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn info_prints_scene_and_device() {
+    let ply = Path::new(DATA).join("3dgs-ply-donut-sh0/donut_fused.ply");
+    let out = vksplat(&["info", ply.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let scene = vksplat::io::load_ply(&ply).unwrap().scene;
+    assert!(text.contains(&format!("gaussians: {}", scene.len())), "{text}");
+    assert!(text.contains("sh degree: 0") && text.contains("bounds: min ["), "{text}");
+    let device = vksplat(&["info"]);
+    assert!(device.status.success());
+    let device = String::from_utf8_lossy(&device.stdout);
+    assert!(!device.is_empty() && text.contains(device.lines().next().unwrap()), "{text}\n---\n{device}");
+    let bad = vksplat(&["info", "/nonexistent/x.ply"]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/x.ply"));
+}

@@ -624,3 +624,63 @@ fn oversized_buffers_are_named_errors() {
     render_both(&one_gaussian([0.0, 0.0, 3.0], 0.3, 0.8, [0.9, 0.2, 0.1]), &cam, [0.0; 3], "after refusal");
     common::assert_validation_clean(&ctx);
 }
+
+/// The embedding path: `prepare_frame` + `record_frame` into a caller's `Recorder` and caller
+/// buffers gives bit for bit `Renderer::render`'s colour and depth, at the exact intersection
+/// capacity and at a larger one (sentinel keys behind every tile); a too small capacity is
+/// reported as an overflow after the submission, and bad buffers are errors.
+#[test]
+fn record_frame_into_caller_buffers_equals_render() {
+    use vksplat::vk::{Buffer, Recorder};
+    let mut rng = common::Rng::for_test("record_frame");
+    let mut g = Gen(&mut rng);
+    let mut r = renderer();
+    let ctx = r.context().clone();
+    let cam = random_camera(&mut g, 100, 70);
+    let scene = random_scene(&mut g, 3000, 1, &cam, true);
+    let gpu = GpuScene::upload(&ctx, &scene).unwrap();
+    let opts = poisoned([0.25, 0.5, 1.0], None);
+    let want = r.render(&gpu, &cam, &opts).unwrap();
+    let m = want.num_intersections;
+    assert!(m > 0, "the scene should cover some tiles");
+    let p = (cam.width * cam.height) as usize;
+    let color = Buffer::with_len::<f32>(&ctx, "caller color", 3 * p + 5).unwrap();
+    let depth = Buffer::with_len::<f32>(&ctx, "caller depth", p).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    for capacity in [m, 2 * m + 7, m / 2] {
+        let plan = r.prepare_frame(&gpu, &cam, &opts, capacity.max(1)).unwrap();
+        let mut rec = Recorder::new(&ctx).unwrap();
+        rec.fill(&color, 0x7FC0_0000, None).unwrap();
+        r.record_frame(&mut rec, &gpu, &plan, &color, Some(&depth)).unwrap();
+        rec.submit_and_wait().unwrap();
+        drop(rec);
+        let status = r.frame_status(&plan).unwrap();
+        assert_eq!(status.num_intersections, m, "capacity {capacity}");
+        assert_eq!(status.overflowed, capacity < m, "capacity {capacity}");
+        if !status.overflowed {
+            assert_eq!(bits(&color.download::<f32>(3 * p).unwrap()), bits(&want.rgb), "colour, capacity {capacity}");
+            assert_eq!(bits(&depth.download::<f32>(p).unwrap()), bits(&want.depth), "depth, capacity {capacity}");
+        }
+    }
+    // Colour only, no depth buffer.
+    let plan = r.prepare_frame(&gpu, &cam, &opts, m).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    r.record_frame(&mut rec, &gpu, &plan, &color, None).unwrap();
+    rec.submit_and_wait().unwrap();
+    drop(rec);
+    assert_eq!(bits(&color.download::<f32>(3 * p).unwrap()), bits(&want.rgb));
+    // Bad buffers and plans are errors.
+    let small = Buffer::with_len::<f32>(&ctx, "small", 3 * p - 1).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    let err = r.record_frame(&mut rec, &gpu, &plan, &small, None).unwrap_err().to_string();
+    assert!(err.contains("small") && err.contains("bytes"), "{err}");
+    let err = r.record_frame(&mut rec, &gpu, &plan, &color, Some(&small)).err();
+    assert!(err.is_none(), "a depth buffer of >= p floats is enough");
+    drop(rec);
+    let other = GpuScene::upload(&ctx, &one_gaussian([0.0, 0.0, 3.0], 0.1, 0.5, [1.0; 3])).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    assert!(r.record_frame(&mut rec, &other, &plan, &color, None).is_err());
+    drop(rec);
+    assert!(r.prepare_frame(&gpu, &cam, &opts, 0).is_err());
+    common::assert_validation_clean(&ctx);
+}

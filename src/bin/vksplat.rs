@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
-use vksplat::io::{load_cameras_json, load_ply};
+use vksplat::io::{load_cameras_json, load_ply, resized_camera};
 use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::vk::{Context, ContextOptions};
 
@@ -25,8 +25,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Print the chosen device's name, driver, subgroup size and operations, limits, float atomics.
-    Info,
+    /// Print the chosen device's name, driver, subgroup size and operations, limits, float
+    /// atomics; with a scene, first its Gaussian count, SH degree and bounds.
+    Info {
+        /// An Inria 3DGS PLY to describe.
+        scene: Option<PathBuf>,
+    },
     /// Render a 3DGS PLY to an image: .exr (R, G, B, A, Z = expected depth, Zmed = median
     /// depth; f32) or .png (8-bit RGB).
     Render(RenderArgs),
@@ -71,22 +75,26 @@ enum Split {
 struct RenderArgs {
     /// The scene: an Inria 3DGS PLY.
     scene: PathBuf,
-    /// Output image (.exr or .png); written atomically.
+    /// Output image (.exr or .png); written atomically. With --orbit N > 1, view k goes to
+    /// <stem>_<kkk>.<ext> next to it (out_000.exr, out_001.exr, ...).
     #[arg(short, long)]
     output: PathBuf,
     /// Image width in pixels (default: the camera's, or 640 for the orbit view). With
-    /// --cameras, a different size rescales the focal lengths and principal point.
+    /// --camera, a different size rescales the focal lengths and principal point.
     #[arg(long)]
     width: Option<u32>,
     /// Image height in pixels (default: the camera's, or width * 3/4 for the orbit view).
     #[arg(long)]
     height: Option<u32>,
     /// A 3DGS cameras.json; without it the view orbits the scene's centre.
-    #[arg(long)]
-    cameras: Option<PathBuf>,
-    /// Which camera of --cameras to use (0-based position in the list).
-    #[arg(long, default_value_t = 0)]
-    view: usize,
+    #[arg(long, visible_alias = "cameras", conflicts_with = "orbit")]
+    camera: Option<PathBuf>,
+    /// Which camera of --camera to use (0-based position in the list).
+    #[arg(long, visible_alias = "view", default_value_t = 0)]
+    camera_index: usize,
+    /// Render N orbit views, evenly spaced in azimuth starting at --azimuth.
+    #[arg(long, value_name = "N")]
+    orbit: Option<usize>,
     /// Orbit view: degrees around the up axis (world -y).
     #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
     azimuth: f32,
@@ -99,6 +107,9 @@ struct RenderArgs {
     /// SH degree to evaluate (0..=3; default and maximum: the scene's).
     #[arg(long)]
     sh_degree: Option<u32>,
+    /// PNG output: RGBA with alpha = 1 - final transmittance (default: RGB).
+    #[arg(long)]
+    png_alpha: bool,
 }
 
 #[derive(Subcommand)]
@@ -166,44 +177,57 @@ fn parse_background(text: &str) -> Result<[f32; 3], String> {
     Ok(rgb)
 }
 
-/// The camera `args` asks for: entry `--view` of `--cameras` (optionally resized), or the
-/// orbit view of the scene.
-fn render_camera(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> Result<Camera, String> {
+/// The cameras `args` asks for, with the file each goes to: entry `--camera-index` of
+/// `--camera` (optionally resized), or `--orbit N` (default 1) orbit views of the scene.
+fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> Result<Vec<(Camera, PathBuf)>, String> {
     let size_ok = |v: Option<u32>, what: &str| match v {
         Some(0) => Err(format!("--{what} must be at least 1")),
         _ => Ok(()),
     };
     size_ok(args.width, "width")?;
     size_ok(args.height, "height")?;
-    if let Some(path) = &args.cameras {
+    if let Some(path) = &args.camera {
         let cams = load_cameras_json(path).map_err(|e| e.to_string())?;
         let n = cams.len();
-        let named = cams.into_iter().nth(args.view).ok_or_else(|| {
-            format!("--view {}: {} holds {n} cameras (0..{})", args.view, path.display(), n.saturating_sub(1))
+        let named = cams.into_iter().nth(args.camera_index).ok_or_else(|| {
+            format!(
+                "--camera-index {}: {} holds {n} cameras (0..{})",
+                args.camera_index,
+                path.display(),
+                n.saturating_sub(1)
+            )
         })?;
-        let mut cam = named.camera;
+        let cam = named.camera;
         let (w, h) = (args.width.unwrap_or(cam.width), args.height.unwrap_or(cam.height));
-        let (sx, sy) = (w as f32 / cam.width as f32, h as f32 / cam.height as f32);
-        cam.fx *= sx;
-        cam.cx *= sx;
-        cam.fy *= sy;
-        cam.cy *= sy;
-        cam.width = w;
-        cam.height = h;
-        println!("camera: {} view {} ({:?}), {w}x{h}", path.display(), args.view, named.name);
-        Ok(cam)
-    } else {
-        let w = args.width.unwrap_or(640);
-        let h = args.height.unwrap_or((w * 3 / 4).max(1));
-        if !(args.azimuth.is_finite() && args.elevation.is_finite()) {
-            return Err("--azimuth and --elevation must be finite".into());
-        }
-        println!(
-            "camera: orbit around the scene centre, azimuth {}°, elevation {}°, {w}x{h}",
-            args.azimuth, args.elevation
-        );
-        Ok(scene.orbit_camera(w, h, args.azimuth, args.elevation))
+        println!("camera: {} index {} ({:?}), {w}x{h}", path.display(), args.camera_index, named.name);
+        return Ok(vec![(resized_camera(&cam, w, h), args.output.clone())]);
     }
+    let views = args.orbit.unwrap_or(1);
+    if views == 0 || views > 100_000 {
+        return Err(format!("--orbit {views}: must be 1..=100000"));
+    }
+    let w = args.width.unwrap_or(640);
+    let h = args.height.unwrap_or((w * 3 / 4).max(1));
+    if !(args.azimuth.is_finite() && args.elevation.is_finite()) {
+        return Err("--azimuth and --elevation must be finite".into());
+    }
+    println!(
+        "camera: {views} orbit view(s) around the scene centre from azimuth {}°, elevation {}°, {w}x{h}",
+        args.azimuth, args.elevation
+    );
+    let stem = args.output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = args.output.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    Ok((0..views)
+        .map(|k| {
+            let azimuth = args.azimuth + 360.0 * k as f32 / views as f32;
+            let path = if views == 1 {
+                args.output.clone()
+            } else {
+                args.output.with_file_name(format!("{stem}_{k:03}.{ext}"))
+            };
+            (scene.orbit_camera(w, h, azimuth, args.elevation), path)
+        })
+        .collect())
 }
 
 fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dyn std::error::Error>> {
@@ -213,30 +237,70 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             return Err(format!("--sh-degree {d}: must be 0..=3").into());
         }
     }
-    match args.output.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-        Some("exr") | Some("png") => {}
+    let png = match args.output.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("exr") => false,
+        Some("png") => true,
         _ => return Err(format!("{}: the output must end in .exr or .png", args.output.display()).into()),
-    }
+    };
     let loaded = load_ply(&args.scene)?;
     for w in &loaded.warnings {
         eprintln!("warning: {}: {w}", args.scene.display());
     }
     let scene = loaded.scene;
     println!("scene: {} ({} Gaussians, SH degree {})", args.scene.display(), scene.len(), scene.sh_degree);
-    let camera = render_camera(args, &scene)?;
+    let views = render_cameras(args, &scene)?;
     let gpu_scene = GpuScene::upload(ctx, &scene)?;
     let mut renderer = Renderer::new(ctx)?;
     let options = RenderOptions { background, active_sh_degree: args.sh_degree, poison: false };
-    let out = renderer.render(&gpu_scene, &camera, &options)?;
-    out.save(&args.output)?;
-    println!(
-        "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",
-        out.width,
-        out.height,
-        out.num_intersections,
-        out.gpu_ms,
-        args.output.display()
-    );
+    for (camera, path) in &views {
+        let out = renderer.render(&gpu_scene, camera, &options)?;
+        if png {
+            out.save_png(path, args.png_alpha)?;
+        } else {
+            out.save(path)?;
+        }
+        println!(
+            "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",
+            out.width,
+            out.height,
+            out.num_intersections,
+            out.gpu_ms,
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// `vksplat info SCENE.ply`: count, SH degree, bounds of the finite means, robust centre/radius.
+fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+    let loaded = load_ply(path)?;
+    for w in &loaded.warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    let s = &loaded.scene;
+    println!("scene: {}", path.display());
+    println!("  gaussians: {}", s.len());
+    println!("  sh degree: {} ({} coefficients per channel)", s.sh_degree, s.coeffs());
+    let finite: Vec<&[f32; 3]> = s.means.iter().filter(|m| m.iter().all(|v| v.is_finite())).collect();
+    if finite.len() < s.len() {
+        println!("  non-finite means: {}", s.len() - finite.len());
+    }
+    if let Some(first) = finite.first() {
+        let (mut lo, mut hi) = (**first, **first);
+        for m in &finite {
+            for a in 0..3 {
+                lo[a] = lo[a].min(m[a]);
+                hi[a] = hi[a].max(m[a]);
+            }
+        }
+        println!(
+            "  bounds: min [{:.4}, {:.4}, {:.4}] max [{:.4}, {:.4}, {:.4}]",
+            lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+        );
+    }
+    if let Some((c, r)) = s.robust_bounds() {
+        println!("  robust centre [{:.4}, {:.4}, {:.4}], 90th-percentile radius {r:.4}", c[0], c[1], c[2]);
+    }
     Ok(())
 }
 
@@ -286,9 +350,12 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
 }
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
+    if let Command::Info { scene: Some(path) } = &cli.command {
+        scene_info(path)?; // the scene first: it needs no device
+    }
     let ctx = context(&cli)?;
     match &cli.command {
-        Command::Info => {
+        Command::Info { .. } => {
             println!("{}", ctx.info());
         }
         Command::Render(args) => render(&ctx, args)?,

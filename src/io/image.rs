@@ -88,24 +88,28 @@ pub fn load_exr(path: impl AsRef<Path>) -> Result<ChannelImage> {
 /// Writes interleaved RGB floats as an 8-bit RGB PNG: each value clamped to [0, 1], scaled by
 /// 255 and rounded (no transfer curve: 3DGS colours are already display values).
 pub fn save_png_rgb(path: impl AsRef<Path>, width: u32, height: u32, rgb: &[f32]) -> Result<()> {
-    let path = path.as_ref();
-    let n = 3 * width as usize * height as usize;
-    if rgb.len() != n || n == 0 {
+    save_png(path.as_ref(), width, height, rgb, 3)
+}
+
+/// Writes interleaved RGBA floats as an 8-bit RGBA PNG, quantised like [`save_png_rgb`]
+/// (the colour is stored as given: no (un)premultiplication).
+pub fn save_png_rgba(path: impl AsRef<Path>, width: u32, height: u32, rgba: &[f32]) -> Result<()> {
+    save_png(path.as_ref(), width, height, rgba, 4)
+}
+
+fn save_png(path: &Path, width: u32, height: u32, values: &[f32], channels: usize) -> Result<()> {
+    let n = channels * width as usize * height as usize;
+    if values.len() != n || n == 0 {
         return Err(Error::InvalidArgument(format!(
-            "save_png_rgb {}: {} values for a {width}x{height} RGB image",
+            "save_png {}: {} values for a {width}x{height} image of {channels} channels",
             path.display(),
-            rgb.len()
+            values.len()
         )));
     }
-    let bytes: Vec<u8> = rgb.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    let bytes: Vec<u8> = values.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    let color = if channels == 4 { image::ExtendedColorType::Rgba8 } else { image::ExtendedColorType::Rgb8 };
     let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        &bytes,
-        width,
-        height,
-        image::ExtendedColorType::Rgb8,
-    )
-    .map_err(|e| Error::InvalidArgument(format!("save_png_rgb {}: encoding failed: {e}", path.display())))?;
+    image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut png), &bytes, width, height, color)
+        .map_err(|e| Error::InvalidArgument(format!("save_png {}: encoding failed: {e}", path.display())))?;
     write_atomic(path, |w| w.write_all(&png))
 }

@@ -24,4 +24,4 @@ mod gpu_scene;
 mod renderer;
 
 pub use gpu_scene::GpuScene;
-pub use renderer::{GpuProjection, RenderOptions, RenderOutputs, Renderer, TILE_SIZE};
+pub use renderer::{FramePlan, FrameStatus, GpuProjection, RenderOptions, RenderOutputs, Renderer, STAGES, TILE_SIZE};

@@ -8,10 +8,10 @@ use super::gpu_scene::check_storage_range;
 use super::GpuScene;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::io::{save_exr, save_png_rgb, ChannelImage};
+use crate::io::{save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, ScanScratch, SortScratch};
 use crate::reference::{CullReason, ProjectedGaussian, ReferenceOptions};
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder, Timings};
 
 /// Tile edge in pixels (Inria's BLOCK_X = BLOCK_Y = 16); the blend runs one workgroup per tile.
 pub const TILE_SIZE: u32 = 16;
@@ -26,6 +26,45 @@ const WANTED_WG: u32 = 128;
 const POISON: u32 = 0x7FC0_0000;
 /// Per-Gaussian buffers hold at most this many bytes per element (conic_opacity, tile_rects).
 const MAX_GAUSSIAN_ELEMENT: u64 = 16;
+
+/// The frame's stages in recording order, as timed in [`RenderOutputs::stage_ms`]: project,
+/// SH colour, depth sort (two radix sorts and a gather), scan (gather of tiles_touched into
+/// depth order and the exclusive scan: the binning count), emit (the binning itself), tile sort,
+/// tile ranges, blend.
+pub const STAGES: [&str; 8] =
+    ["project", "sh_color", "depth_sort", "scan", "emit", "tile_sort", "tile_ranges", "blend"];
+
+/// A frame prepared for recording into a caller's [`Recorder`] ([`Renderer::prepare_frame`]).
+#[derive(Clone, Copy, Debug)]
+pub struct FramePlan {
+    frame: Frame,
+    isect_capacity: u32,
+    poison: bool,
+}
+
+impl FramePlan {
+    pub fn width(&self) -> u32 {
+        self.frame.width
+    }
+    pub fn height(&self) -> u32 {
+        self.frame.height
+    }
+    /// Intersections the recorded frame has room for.
+    pub fn isect_capacity(&self) -> u32 {
+        self.isect_capacity
+    }
+}
+
+/// What a frame recorded with [`Renderer::record_frame`] found, read after its submission.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameStatus {
+    /// The frame's (tile, Gaussian) intersections (all of them, also past the capacity).
+    pub num_intersections: u32,
+    pub isect_capacity: u32,
+    /// `num_intersections > isect_capacity`: intersections were dropped, the image is
+    /// incomplete; prepare again with a capacity of at least `num_intersections`.
+    pub overflowed: bool,
+}
 
 /// How to render a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,6 +107,8 @@ pub struct RenderOutputs {
     pub num_intersections: u32,
     /// GPU time of the frame's two submissions in milliseconds (0 without timestamps).
     pub gpu_ms: f64,
+    /// GPU milliseconds of each of [`STAGES`] (0 without timestamps).
+    pub stage_ms: Vec<(&'static str, f64)>,
 }
 
 impl RenderOutputs {
@@ -114,6 +155,18 @@ impl RenderOutputs {
                 path.display()
             ))),
         }
+    }
+
+    /// Writes the frame as an 8-bit PNG (atomically): RGB, or with `alpha` RGBA with A =
+    /// 1 − T_final. The colour is the rendered one (background composited, clamped to [0, 1],
+    /// no gamma); over the default black background that is premultiplied colour.
+    pub fn save_png(&self, path: impl AsRef<Path>, alpha: bool) -> Result<()> {
+        if !alpha {
+            return save_png_rgb(path, self.width, self.height, &self.rgb);
+        }
+        let rgba: Vec<f32> =
+            self.rgb.chunks_exact(3).zip(&self.alpha).flat_map(|(c, &a)| [c[0], c[1], c[2], a]).collect();
+        save_png_rgba(path, self.width, self.height, &rgba)
     }
 
     fn empty(width: u32, height: u32) -> Self {
@@ -473,20 +526,138 @@ impl Renderer {
     }
 
     /// Renders `scene` from `camera`. Two submissions with one host readback between them (the
-    /// intersection count, which sizes the intersection buffers).
+    /// intersection count, which sizes the intersection buffers). `RenderOutputs::stage_ms`
+    /// holds the GPU time of every stage ([`STAGES`]).
     pub fn render(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<RenderOutputs> {
         let frame = self.prepare(scene, camera, options)?;
         if frame.pixels() == 0 {
             self.last_n = None;
             return Ok(RenderOutputs::empty(frame.width, frame.height));
         }
-        let (num_isect, project_ns) = self.run_projection(scene, &frame, options)?;
+        let (num_isect, t1) = self.run_projection(scene, &frame, options)?;
         self.ensure_isect(num_isect)?;
-        let raster_ns = self.run_raster(&frame, num_isect, options)?;
+        let t2 = self.run_raster(&frame, num_isect, options)?;
         let mut out = self.read_outputs(&frame)?;
         out.num_intersections = num_isect;
-        out.gpu_ms = (project_ns + raster_ns) / 1e6;
+        out.gpu_ms = (t1.between("start", "scan").unwrap_or(0.0) + t2.between("raster", "end").unwrap_or(0.0)) / 1e6;
+        for (i, stage) in STAGES.into_iter().enumerate() {
+            let (t, prev) = match i {
+                0 => (&t1, "start"),
+                1..=3 => (&t1, STAGES[i - 1]),
+                4 => (&t2, "raster"),
+                _ => (&t2, STAGES[i - 1]),
+            };
+            out.stage_ms.push((stage, t.between(prev, stage).unwrap_or(0.0) / 1e6));
+        }
         Ok(out)
+    }
+
+    /// Embedding, step 1 of 3: checks the camera, writes the frame parameters and makes sure
+    /// every buffer of the frame exists, with room for `isect_capacity` (tile, Gaussian)
+    /// intersections. Nothing is recorded or submitted. The plan stays valid until the next
+    /// `prepare_frame`, `render` or `project` on this renderer (they rewrite the parameters).
+    ///
+    /// A good capacity is the last frame's [`FrameStatus::num_intersections`] with some
+    /// headroom; [`Renderer::render`] of the same view also reports it.
+    pub fn prepare_frame(
+        &mut self,
+        scene: &GpuScene,
+        camera: &Camera,
+        options: &RenderOptions,
+        isect_capacity: u32,
+    ) -> Result<FramePlan> {
+        if isect_capacity == 0 {
+            return Err(Error::InvalidArgument("prepare_frame: isect_capacity must be at least 1".into()));
+        }
+        let frame = self.prepare(scene, camera, options)?;
+        if frame.pixels() == 0 {
+            return Err(Error::InvalidArgument(format!("prepare_frame: empty image {}x{}", frame.width, frame.height)));
+        }
+        if self.isect.as_ref().is_none_or(|b| b.capacity < isect_capacity) {
+            self.isect = None;
+            self.isect = Some(IsectBuffers::new(&self.ctx, &self.sort, isect_capacity)?);
+        }
+        self.last_n = Some(frame.n);
+        Ok(FramePlan { frame, isect_capacity, poison: options.poison })
+    }
+
+    /// Embedding, step 2 of 3: records the whole frame (projection, depth sort, scan, emit,
+    /// tile sort, tile ranges, blend) into the caller's `rec`, with no host readback: the
+    /// intersection list is `plan.isect_capacity()` long, entries past the real count are
+    /// sentinel keys that sort behind every tile and are ignored, and intersections past the
+    /// capacity are dropped on the GPU (then [`frame_status`](Self::frame_status) reports
+    /// `overflowed` after the submission and the caller re-plans with at least
+    /// `num_intersections`). The tile sort runs over the whole capacity, so a capacity far
+    /// above the need costs sort time.
+    ///
+    /// Writes interleaved RGB f32 (`3 · width · height`, background composited) into `color`
+    /// and, if given, the expected depth Σwz/Σw (`width · height` f32) into `depth`; both must
+    /// be storage buffers of this renderer's context, at least that large, and stay untouched
+    /// until the submission completes (the recorder borrows them). The caller submits `rec`
+    /// (and may record its own work before and after: every command is behind a full
+    /// compute/transfer barrier).
+    pub fn record_frame<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        scene: &'a GpuScene,
+        plan: &FramePlan,
+        color: &'a Buffer,
+        depth: Option<&'a Buffer>,
+    ) -> Result<()> {
+        let frame = &plan.frame;
+        if scene.len() != frame.n {
+            return Err(Error::InvalidArgument(format!(
+                "record_frame: the scene has {} Gaussians, the plan was made for {}",
+                scene.len(),
+                frame.n
+            )));
+        }
+        let missing = || Error::InvalidArgument("record_frame: call prepare_frame first".into());
+        let px = self.pixels.as_ref().ok_or_else(missing)?;
+        let is = self.isect.as_ref().ok_or_else(missing)?;
+        if is.capacity < plan.isect_capacity {
+            return Err(Error::InvalidArgument("record_frame: the plan is stale (call prepare_frame again)".into()));
+        }
+        let p = u64::from(frame.pixels()) * 4;
+        for (what, b, bytes) in [("color", Some(color), p * u64::from(CHANNELS)), ("depth", depth, p)] {
+            let Some(b) = b else { continue };
+            if !Arc::ptr_eq(b.context(), &self.ctx) {
+                return Err(Error::InvalidArgument(format!(
+                    "record_frame: {what} buffer {:?} belongs to another context",
+                    b.name()
+                )));
+            }
+            if b.size() < bytes {
+                return Err(Error::InvalidArgument(format!(
+                    "record_frame: {what} buffer {:?} has {} bytes, the {}x{} frame needs {bytes}",
+                    b.name(),
+                    b.size(),
+                    frame.width,
+                    frame.height
+                )));
+            }
+        }
+        let options = RenderOptions { poison: plan.poison, ..RenderOptions::default() };
+        self.record_projection(rec, scene, frame, &options, false)?;
+        let outputs = [color, &px.alpha, depth.unwrap_or(&px.depth), &px.median_depth, &px.n_contrib, &px.final_t];
+        self.record_raster(rec, frame, plan.isect_capacity, true, outputs, &options, false)
+    }
+
+    /// Embedding, step 3 of 3 (after the caller's submission has completed): the frame's
+    /// intersection count and whether it overflowed the plan's capacity (then the image is
+    /// incomplete: re-plan with a capacity of at least `num_intersections` and record again).
+    pub fn frame_status(&self, plan: &FramePlan) -> Result<FrameStatus> {
+        let num_intersections = self.read_count()?;
+        Ok(FrameStatus {
+            num_intersections,
+            isect_capacity: plan.isect_capacity,
+            overflowed: num_intersections > plan.isect_capacity,
+        })
+    }
+
+    fn read_count(&self) -> Result<u32> {
+        let count = self.count.mapped()?;
+        Ok(u32::from_ne_bytes([count[0], count[1], count[2], count[3]]))
     }
 
     /// Runs only the projection stage (project, sh_color, depth sort, scan) and downloads its
@@ -567,21 +738,42 @@ impl Renderer {
     }
 
     /// Submission 1: projection, colour, depth sort, tiles_touched in depth order, scan.
-    /// Returns the intersection count and the GPU time in ns.
-    fn run_projection(&mut self, scene: &GpuScene, frame: &Frame, options: &RenderOptions) -> Result<(u32, f64)> {
+    /// Returns the intersection count and the timestamps.
+    fn run_projection(&mut self, scene: &GpuScene, frame: &Frame, options: &RenderOptions) -> Result<(u32, Timings)> {
+        let mut rec = Recorder::new(&self.ctx)?;
+        self.record_projection(&mut rec, scene, frame, options, true)?;
+        let timings = rec.submit_and_wait()?;
+        drop(rec);
+        self.last_n = Some(frame.n);
+        // THE host readback of the frame: the number of (tile, Gaussian) intersections, which
+        // sizes the intersection buffers and the tile sort. Everything else stays on the GPU.
+        Ok((self.read_count()?, timings))
+    }
+
+    /// Records project, sh_color, the depth sorts, the gather and the scan (total into the
+    /// host-visible `count`). With `stamps`, timestamps "start" and one after each of the first
+    /// four [`STAGES`].
+    fn record_projection<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        scene: &'a GpuScene,
+        frame: &Frame,
+        options: &RenderOptions,
+        stamps: bool,
+    ) -> Result<()> {
         let g = self.gaussians.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
         let n = frame.n;
         let info = self.ctx.info();
-        let mut rec = Recorder::new(&self.ctx)?;
-        rec.timestamp("start")?;
+        let stamp = |rec: &mut Recorder<'a>, label: &str| if stamps { rec.timestamp(label) } else { Ok(()) };
         if options.poison {
             for b in g.all() {
                 rec.fill(b, POISON, None)?;
             }
             rec.fill(&self.count, POISON, None)?;
         }
+        stamp(rec, "start")?;
+        let groups = groups_1d(info, n.div_ceil(self.wg).max(1) as u64)?;
         if n > 0 {
-            let groups = groups_1d(info, n.div_ceil(self.wg) as u64)?;
             rec.dispatch(
                 &self.project,
                 &[
@@ -602,6 +794,9 @@ impl Renderer {
                 &[],
                 groups,
             )?;
+        }
+        stamp(rec, "project")?;
+        if n > 0 {
             rec.dispatch(
                 &self.sh_color,
                 &[
@@ -620,19 +815,25 @@ impl Renderer {
                 &[],
                 groups,
             )?;
+        }
+        stamp(rec, "sh_color")?;
+        if n > 0 {
             // Depth order by the 48-bit key (f32 depth bits, 16 sub-ulp bits): the documented
             // two-pass scheme, stable throughout so exact ties keep index order.
             // The sorts permute their keys in place: sort a copy, so depth_keys_lo stays per
             // Gaussian (download_projection reads it).
             rec.copy(&g.depth_keys_lo, &g.depth_keys_lo_sorted, 4 * u64::from(n))?;
-            self.sort.record(&mut rec, &g.depth_keys_lo_sorted, Some(&g.depth_ids), n, 0, 16, &g.sort)?;
-            self.gather.record(&mut rec, &g.depth_keys, &g.depth_ids, &g.depth_keys_sorted, n)?;
-            self.sort.record(&mut rec, &g.depth_keys_sorted, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
-            self.gather.record(&mut rec, &g.tiles_touched, &g.depth_ids, &g.tiles_touched_sorted, n)?;
+            self.sort.record(rec, &g.depth_keys_lo_sorted, Some(&g.depth_ids), n, 0, 16, &g.sort)?;
+            self.gather.record(rec, &g.depth_keys, &g.depth_ids, &g.depth_keys_sorted, n)?;
+            self.sort.record(rec, &g.depth_keys_sorted, Some(&g.depth_ids), n, 0, 32, &g.sort)?;
+        }
+        stamp(rec, "depth_sort")?;
+        if n > 0 {
+            self.gather.record(rec, &g.tiles_touched, &g.depth_ids, &g.tiles_touched_sorted, n)?;
         }
         // The scan's total lands in the host-visible `count` buffer.
         self.scan.record(
-            &mut rec,
+            rec,
             &g.tiles_touched_sorted,
             &g.isect_offsets,
             n,
@@ -640,35 +841,70 @@ impl Renderer {
             Some(&self.count),
             &g.scan,
         )?;
-        rec.timestamp("end")?;
-        let timings = rec.submit_and_wait()?;
-        drop(rec);
-        self.last_n = Some(n);
-        // THE host readback of the frame: the number of (tile, Gaussian) intersections, which
-        // sizes the intersection buffers and the tile sort. Everything else stays on the GPU.
-        let count = self.count.mapped()?;
-        let num_isect = u32::from_ne_bytes([count[0], count[1], count[2], count[3]]);
-        Ok((num_isect, timings.between("start", "end").unwrap_or(0.0)))
+        stamp(rec, "scan")
     }
 
     /// Submission 2: intersections, tile sort, tile ranges, blend, copy to the readback.
-    fn run_raster(&self, frame: &Frame, num_isect: u32, options: &RenderOptions) -> Result<f64> {
+    fn run_raster(&self, frame: &Frame, num_isect: u32, options: &RenderOptions) -> Result<Timings> {
+        let px = self.pixels.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
+        let mut rec = Recorder::new(&self.ctx)?;
+        let outputs = [&px.color, &px.alpha, &px.depth, &px.median_depth, &px.n_contrib, &px.final_t];
+        if options.poison {
+            rec.fill(&px.readback, POISON, None)?;
+        }
+        self.record_raster(&mut rec, frame, num_isect, false, outputs, options, true)?;
+        let p = u64::from(frame.pixels()) * 4;
+        let mut offset = 0;
+        for (i, b) in outputs.into_iter().enumerate() {
+            let bytes = if i == 0 { p * u64::from(CHANNELS) } else { p };
+            if i > 0 {
+                rec.no_barrier_next(); // the copies are independent of each other
+            }
+            rec.copy_region(b, 0, &px.readback, offset, bytes)?;
+            offset += bytes;
+        }
+        rec.timestamp("end")?;
+        rec.submit_and_wait()
+    }
+
+    /// Records emit, the tile sort, the tile ranges and the blend into `outputs` (colour,
+    /// alpha, depth, median depth, n_contrib, final T). `isect_len` intersections are sorted;
+    /// with `capacity_mode` the list is first filled with the sentinel key `num_tiles` (which
+    /// sorts behind every real tile and which tile_ranges ignores), so `isect_len` may exceed
+    /// the real count, and emit drops entries past it. With `stamps`, timestamps "raster" and
+    /// one after each of the last four [`STAGES`].
+    #[allow(clippy::too_many_arguments)]
+    fn record_raster<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        frame: &Frame,
+        isect_len: u32,
+        capacity_mode: bool,
+        outputs: [&'a Buffer; 6],
+        options: &RenderOptions,
+        stamps: bool,
+    ) -> Result<()> {
         let missing = || Error::InvalidArgument("buffers not prepared".into());
         let g = self.gaussians.as_ref().ok_or_else(missing)?;
         let is = self.isect.as_ref().ok_or_else(missing)?;
         let px = self.pixels.as_ref().ok_or_else(missing)?;
         let info = self.ctx.info();
         let num_tiles = frame.num_tiles();
-        let mut rec = Recorder::new(&self.ctx)?;
-        rec.timestamp("start")?;
-        let outputs = [&px.color, &px.alpha, &px.depth, &px.median_depth, &px.n_contrib, &px.final_t];
+        let stamp = |rec: &mut Recorder<'a>, label: &str| if stamps { rec.timestamp(label) } else { Ok(()) };
         if options.poison {
-            for b in [&is.tile_keys, &is.gaussian_ids, &px.readback].into_iter().chain(outputs) {
+            for b in [&is.tile_keys, &is.gaussian_ids].into_iter().chain(outputs) {
                 rec.fill(b, POISON, None)?;
             }
         }
-        if num_isect > 0 {
-            let push = EmitPush { n: frame.n, num_isect };
+        stamp(rec, "raster")?;
+        let bits = if capacity_mode {
+            rec.fill(&is.tile_keys, num_tiles, Some(4 * u64::from(isect_len)))?;
+            tile_bits(num_tiles + 1)
+        } else {
+            tile_bits(num_tiles)
+        };
+        if isect_len > 0 {
+            let push = EmitPush { n: frame.n, num_isect: isect_len };
             let groups = groups_1d(info, frame.n.div_ceil(self.wg) as u64)?;
             rec.dispatch(
                 &self.emit,
@@ -684,23 +920,21 @@ impl Renderer {
                 bytemuck::bytes_of(&push),
                 groups,
             )?;
-            // Stable: the depth order written by emit survives inside each tile.
-            self.sort.record(
-                &mut rec,
-                &is.tile_keys,
-                Some(&is.gaussian_ids),
-                num_isect,
-                0,
-                tile_bits(num_tiles),
-                &is.sort,
-            )?;
         }
+        stamp(rec, "emit")?;
+        if isect_len > 0 {
+            // Stable: the depth order written by emit survives inside each tile.
+            self.sort.record(rec, &is.tile_keys, Some(&is.gaussian_ids), isect_len, 0, bits, &is.sort)?;
+        }
+        stamp(rec, "tile_sort")?;
         rec.fill(&px.tile_ranges, 0, Some(8 * u64::from(num_tiles)))?;
-        if num_isect > 0 {
-            let push = RangesPush { num_isect, num_tiles };
-            let groups = groups_1d(info, num_isect.div_ceil(self.wg) as u64)?;
+        if isect_len > 0 {
+            let push = RangesPush { num_isect: isect_len, num_tiles };
+            let groups = groups_1d(info, isect_len.div_ceil(self.wg) as u64)?;
             rec.dispatch(&self.tile_ranges, &[&is.tile_keys, &px.tile_ranges], bytemuck::bytes_of(&push), groups)?;
         }
+        stamp(rec, "tile_ranges")?;
+        let [color, alpha, depth, median_depth, n_contrib, final_t] = outputs;
         rec.dispatch(
             &self.blend,
             &[
@@ -711,31 +945,18 @@ impl Renderer {
                 &g.conic_opacity,
                 &g.depths,
                 &g.features,
-                &px.color,
-                &px.alpha,
-                &px.depth,
-                &px.median_depth,
-                &px.n_contrib,
-                &px.final_t,
+                color,
+                alpha,
+                depth,
+                median_depth,
+                n_contrib,
+                final_t,
             ],
             &[],
             [frame.tiles[0], frame.tiles[1], 1],
         )?;
-        let p = u64::from(frame.pixels()) * 4;
-        let mut offset = 0;
-        for (i, b) in outputs.into_iter().enumerate() {
-            let bytes = if i == 0 { p * u64::from(CHANNELS) } else { p };
-            if i > 0 {
-                rec.no_barrier_next(); // the copies are independent of each other
-            }
-            rec.copy_region(b, 0, &px.readback, offset, bytes)?;
-            offset += bytes;
-        }
-        rec.timestamp("end")?;
-        let timings = rec.submit_and_wait()?;
-        Ok(timings.between("start", "end").unwrap_or(0.0))
+        stamp(rec, "blend")
     }
-
     fn read_outputs(&self, frame: &Frame) -> Result<RenderOutputs> {
         let px = self.pixels.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
         let bytes = px.readback.mapped()?;
