@@ -1,4 +1,6 @@
-//! Golden renders of the real scenes in ../shared/data: the GPU renderer must reproduce
+//! Golden renders of the real scenes in ../shared/data (three PLYs from an orbit view at 64×48
+//! and 160×120; gsplat's test garden, `io::gsplat_test_scene`, from its own cameras: view 0 at
+//! 648×420 and views 0, 1, 2 at 324×210): the GPU renderer must reproduce
 //! `tests/golden/*.exr` (channels R, G, B, A, Z = expected depth, Zmed = median depth).
 //!
 //! The goldens are written only by `tools/regen_golden.sh`, which runs the ignored test
@@ -23,7 +25,9 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use vksplat::camera::Camera;
-use vksplat::io::{load_exr, load_ply, save_exr, ChannelImage};
+use vksplat::io::{
+    gsplat_test_scene, load_exr, load_npz, load_ply, resized_camera, save_exr, ChannelImage, GsplatSceneOptions,
+};
 use vksplat::reference;
 use vksplat::render::{GpuScene, RenderOptions, RenderOutputs, Renderer};
 use vksplat::scene::GaussianScene;
@@ -38,6 +42,10 @@ const SCENES: [(&str, &str); 3] = [
     ("pc_short", "3dgs-ply-pc-short-truncated/pc_short.ply"),
 ];
 const SIZES: [(u32, u32); 2] = [(64, 48), (160, 120)];
+/// gsplat's test data: means, colours, 3 cameras (viewmats, Ks) at 648×420.
+const GARDEN: &str = "gsplat-test-garden/test_garden.npz";
+/// Garden goldens: (camera index, full size 648×420 or half size 324×210).
+const GARDEN_SIZES: [(usize, bool); 4] = [(0, true), (0, false), (1, false), (2, false)];
 /// Orbit angles of the golden views, degrees.
 const AZIMUTH: f32 = 30.0;
 const ELEVATION: f32 = 20.0;
@@ -93,6 +101,35 @@ fn golden_path(name: &str, (w, h): (u32, u32)) -> PathBuf {
     Path::new(GOLDEN).join(format!("{name}_{w}x{h}.exr"))
 }
 
+/// gsplat's test scene (`GARDEN`, built by `io::gsplat_test_scene` with the default options:
+/// 138,766 SfM points cropped to [-2, 2]³, point colours, isotropic scales U[1e-4, 0.02] and
+/// unit quaternions from a fixed splitmix64 seed, opacity 0.8) and its real cameras.
+fn garden() -> (GaussianScene, Vec<Camera>) {
+    let path = Path::new(DATA).join(GARDEN);
+    let npz = load_npz(&path).unwrap_or_else(|e| panic!("{e}"));
+    gsplat_test_scene(&path, &npz, &GsplatSceneOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Every golden: (scene name, scene, [(golden file, camera)]). The PLY scenes at `SIZES`
+/// from the orbit view; the garden from its `GARDEN_VIEWS` at 648×420 and 324×210.
+fn golden_set() -> Vec<(String, GaussianScene, Vec<(PathBuf, Camera)>)> {
+    let mut set = Vec::new();
+    for (name, rel) in SCENES {
+        let scene = scene(rel);
+        let views = SIZES.iter().map(|&size| (golden_path(name, size), camera(&scene, size.0, size.1))).collect();
+        set.push((name.to_string(), scene, views));
+    }
+    let (scene, cams) = garden();
+    let mut views = Vec::new();
+    for (k, full) in GARDEN_SIZES {
+        let cam = cams[k];
+        let cam = if full { cam } else { resized_camera(&cam, cam.width / 2, cam.height / 2) };
+        views.push((golden_path(&format!("garden_view{k}"), (cam.width, cam.height)), cam));
+    }
+    set.push(("garden".to_string(), scene, views));
+    set
+}
+
 fn render(r: &mut Renderer, scene: &GaussianScene, cam: &Camera) -> RenderOutputs {
     let gpu = GpuScene::upload(r.context(), scene).unwrap();
     let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true };
@@ -100,23 +137,40 @@ fn render(r: &mut Renderer, scene: &GaussianScene, cam: &Camera) -> RenderOutput
 }
 
 #[test]
+fn garden_npz_is_gsplats_test_data() {
+    let npz = load_npz(Path::new(DATA).join(GARDEN)).unwrap();
+    assert_eq!(npz.get("means3d").unwrap().shape, [138_766, 3]);
+    assert!(matches!(npz.get("colors").unwrap().data, vksplat::io::NpyData::U8(_)));
+    let (scene, cams) = garden();
+    scene.validate().unwrap();
+    assert!(scene.len() > 1000 && scene.len() <= 138_766, "{} after the crop", scene.len());
+    assert!(scene.means.iter().all(|m| m.iter().all(|v| (-2.0..=2.0).contains(v))));
+    assert_eq!(cams.len(), 3);
+    for c in &cams {
+        assert_eq!((c.width, c.height), (648, 420));
+        assert!((c.fx - 480.61).abs() < 0.01 && (c.fy - 481.54).abs() < 0.01, "{c:?}");
+        assert!((c.cx - 324.19).abs() < 0.01 && (c.cy - 210.06).abs() < 0.01, "{c:?}");
+    }
+    // Deterministic: the same options give the same scene.
+    assert_eq!(garden().0, scene);
+}
+
+#[test]
 fn renders_match_goldens() {
     let ctx = common::ctx();
     let mut r = Renderer::new(&ctx).unwrap();
     let mut failures = Vec::new();
-    for (name, rel) in SCENES {
-        let scene = scene(rel);
-        for size in SIZES {
-            let path = golden_path(name, size);
+    for (name, scene, views) in golden_set() {
+        for (path, cam) in views {
             let golden =
                 load_exr(&path).unwrap_or_else(|e| panic!("{e} (run tools/regen_golden.sh to create the goldens)"));
-            let out = render(&mut r, &scene, &camera(&scene, size.0, size.1));
+            let out = render(&mut r, &scene, &cam);
             let got = out.to_channel_image();
             if let Err(report) = compare(&got, &golden) {
-                let diff = write_diff(name, size, &got, &golden);
+                let diff = write_diff(&path, &got, &golden);
                 failures.push(format!("{}: {report}\n  diff EXR: {}", path.display(), diff.display()));
             } else {
-                eprintln!("{name} {}x{}: matches ({} intersections)", size.0, size.1, out.num_intersections);
+                eprintln!("{}: matches ({name}, {} intersections)", path.display(), out.num_intersections);
             }
         }
     }
@@ -175,7 +229,9 @@ fn compare(got: &ChannelImage, golden: &ChannelImage) -> Result<(), String> {
 }
 
 /// Writes |got − golden| per channel (`dR`, `dG`, ...) and the new render under target/.
-fn write_diff(name: &str, (w, h): (u32, u32), got: &ChannelImage, golden: &ChannelImage) -> PathBuf {
+fn write_diff(golden_path: &Path, got: &ChannelImage, golden: &ChannelImage) -> PathBuf {
+    let (w, h) = (got.width, got.height);
+    let name = golden_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/golden-diff");
     let _ = std::fs::create_dir_all(&dir);
     let mut channels = Vec::new();
@@ -185,7 +241,7 @@ fn write_diff(name: &str, (w, h): (u32, u32), got: &ChannelImage, golden: &Chann
         }
         channels.push((format!("new.{cname}"), values.clone()));
     }
-    let path = dir.join(format!("{name}_{w}x{h}_diff.exr"));
+    let path = dir.join(format!("{name}_diff.exr"));
     if let Err(e) = save_exr(&path, &ChannelImage { width: w, height: h, channels }) {
         eprintln!("could not write the diff EXR: {e}");
     }
@@ -204,17 +260,17 @@ fn regenerate_goldens() {
     let ctx = common::ctx();
     let mut r = Renderer::new(&ctx).unwrap();
     let mut refused = Vec::new();
-    for (name, rel) in SCENES {
-        let scene = scene(rel);
-        for size in SIZES {
-            let cam = camera(&scene, size.0, size.1);
+    for (_, scene, views) in golden_set() {
+        for (path, cam) in views {
+            let size = (cam.width, cam.height);
+            let t = std::time::Instant::now();
             let out = render(&mut r, &scene, &cam);
             let bg = BACKGROUND.map(f64::from);
             let projected = reference::project(&scene, &cam, scene.sh_degree).unwrap();
             let want = reference::rasterize(&projected, size.0, size.1, bg, 16);
             let edges = common::knife_edges(&projected, size.0, size.1, KNIFE_EDGE);
             let (max_rgb, max_edge, edge_pixels) = reference_errors(&out, &want, &edges);
-            let path = golden_path(name, size);
+            eprintln!("{}: GPU + f64 reference in {:.1} s", path.display(), t.elapsed().as_secs_f64());
             let allowed = max_edge_pixels(size);
             eprintln!(
                 "{}: max |GPU − reference| on RGB {max_rgb:.3e} off knife edges; {edge_pixels} knife-edge pixels \
