@@ -110,9 +110,12 @@ fn garden() -> (GaussianScene, Vec<Camera>) {
     gsplat_test_scene(&path, &npz, &GsplatSceneOptions::default()).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// One golden: its file and camera.
+type GoldenView = (PathBuf, Camera);
+
 /// Every golden: (scene name, scene, [(golden file, camera)]). The PLY scenes at `SIZES`
 /// from the orbit view; the garden from its `GARDEN_VIEWS` at 648×420 and 324×210.
-fn golden_set() -> Vec<(String, GaussianScene, Vec<(PathBuf, Camera)>)> {
+fn golden_set() -> Vec<(String, GaussianScene, Vec<GoldenView>)> {
     let mut set = Vec::new();
     for (name, rel) in SCENES {
         let scene = scene(rel);

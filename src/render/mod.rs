@@ -17,6 +17,11 @@
 //!               ─► fill 0 + tile_ranges ─► blend (one workgroup per 16×16 tile) ─► copy out
 //! ```
 //!
+//! Embedding: [`Renderer::prepare_frame`] + [`Renderer::record_frame`] record the same passes
+//! into a caller's [`Recorder`](crate::vk::Recorder), writing colour (and depth) into caller
+//! buffers, with a caller-chosen intersection capacity instead of the readback;
+//! [`Renderer::frame_status`] reports the true count and any overflow after the submission.
+//!
 //! The semantics are exactly those of [`crate::reference::render3dgs`] (Inria's
 //! diff-gaussian-rasterization); the tests compare every stage against it.
 
