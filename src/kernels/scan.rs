@@ -11,11 +11,11 @@ use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScanKind {
-    /// out[i] = sum of in[0..i)
+    /// `out[i] = sum of in[0..i)`
     Exclusive,
-    /// out[i] = sum of in[0..=i)
+    /// `out[i] = sum of in[0..=i)`
     Inclusive,
-    /// out[i] = number of nonzero in[0..i) (the offsets of stream compaction)
+    /// `out[i]` = number of nonzero `in[0..i)` (the offsets of stream compaction)
     ExclusiveFlags,
 }
 
