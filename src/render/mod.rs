@@ -24,4 +24,7 @@ mod gpu_scene;
 mod renderer;
 
 pub use gpu_scene::GpuScene;
-pub use renderer::{GpuProjection, RenderOptions, RenderOutputs, Renderer, TILE_SIZE};
+pub use renderer::{
+    BackwardMode, BackwardOptions, GpuGradients, GpuProjection, PixelGradients, RenderOptions, RenderOutputs, Renderer,
+    SCREEN_GRADIENT_LEN, TILE_SIZE,
+};

@@ -13,6 +13,10 @@ use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, Sc
 use crate::reference::{CullReason, ProjectedGaussian, ReferenceOptions};
 use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
 
+#[path = "backward.rs"]
+mod backward;
+pub use backward::{BackwardMode, BackwardOptions, GpuGradients, PixelGradients, SCREEN_GRADIENT_LEN};
+
 /// Tile edge in pixels (Inria's BLOCK_X = BLOCK_Y = 16); the blend runs one workgroup per tile.
 pub const TILE_SIZE: u32 = 16;
 /// Feature channels blended per Gaussian (RGB). The blend pass takes it as a specialisation
@@ -408,6 +412,10 @@ pub struct Renderer {
     pixels: Option<PixelBuffers>,
     /// Gaussians of the last frame (what `download_projection` reads).
     last_n: Option<u32>,
+    /// The last frame `render` completed and its intersection count (what `backward` reads).
+    last_raster: Option<(Frame, u32)>,
+    /// Backward pipelines and buffers, built on the first `backward` call.
+    backward: Option<backward::BackwardState>,
 }
 
 /// Capacity to allocate for `needed` elements: half again as many, capped so a buffer of
@@ -464,6 +472,8 @@ impl Renderer {
             isect: None,
             pixels: None,
             last_n: None,
+            last_raster: None,
+            backward: None,
             ctx: ctx.clone(),
         })
     }
@@ -484,6 +494,7 @@ impl Renderer {
         self.ensure_isect(num_isect)?;
         let raster_ns = self.run_raster(&frame, num_isect, options)?;
         let mut out = self.read_outputs(&frame)?;
+        self.last_raster = Some((frame, num_isect));
         out.num_intersections = num_isect;
         out.gpu_ms = (project_ns + raster_ns) / 1e6;
         Ok(out)
@@ -554,6 +565,7 @@ impl Renderer {
         }
         self.params.mapped_mut()?.copy_from_slice(bytemuck::bytes_of(&params));
         self.last_n = None;
+        self.last_raster = None;
         Ok(frame)
     }
 

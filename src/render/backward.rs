@@ -1,0 +1,472 @@
+//! The differentiable 3DGS backward: gradients of a loss w.r.t. the scene's raw SoA parameters,
+//! from the buffers the last [`Renderer::render`] left behind and the loss gradient w.r.t. the
+//! rendered image (and optionally its depth and alpha).
+//!
+//! One submission, each step a GLSL pass (see each file's header):
+//!
+//! ```text
+//! fill grad2d 0 ─► blend_backward (per tile, back to front; float atomics or a CAS loop)
+//!                  ── or, deterministic: blend_backward_cas (DETERMINISTIC, per-intersection
+//!                     partials) ─► stable sort of the intersections' Gaussian ids carrying
+//!                     intersection indices ─► backward_reduce (segmented, fixed order)
+//!              ─► sh_backward (colour → SH, → mean via the view direction)
+//!              ─► project_backward (mean2d, conic, depth → mean, log-scales, quaternion;
+//!                 opacity → logit; densification accumulators)
+//! ```
+
+use super::*;
+use crate::kernels::max_subgroups;
+use crate::scene::GaussianScene;
+
+/// Floats per Gaussian in the screen-space gradient record
+/// ([`Renderer::download_screen_gradients`]): mean2d x, y (pixels), conic a, b, c (of
+/// `power = −½(a dx² + c dy²) − b dx dy`), opacity, colour r, g, b, depth, absgrad x, y.
+pub const SCREEN_GRADIENT_LEN: usize = 12;
+
+/// How per-Gaussian gradients are accumulated across pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BackwardMode {
+    /// Float atomics where the device has `shaderBufferFloat32AtomicAdd`, else the CAS loop.
+    #[default]
+    Auto,
+    /// `GL_EXT_shader_atomic_float` adds (an error on a device without them).
+    FloatAtomic,
+    /// A compare-and-swap loop on the bits (any device).
+    CasLoop,
+    /// No atomics: per-intersection partials reduced per Gaussian in a fixed order, so two
+    /// runs on the same device give bit-identical gradients. Slower, and needs
+    /// 48 bytes per intersection.
+    Deterministic,
+}
+
+/// Options of [`Renderer::backward`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BackwardOptions {
+    pub mode: BackwardMode,
+}
+
+/// The loss gradient w.r.t. the rendered frame, row-major like [`RenderOutputs`]: `rgb` holds
+/// `3 · width · height` floats (interleaved), `depth` (w.r.t. the expected depth Σwz/Σw) and
+/// `alpha` (w.r.t. 1 − T_final) `width · height` each.
+#[derive(Clone, Copy)]
+pub struct PixelGradients<'a> {
+    pub rgb: &'a Buffer,
+    pub depth: Option<&'a Buffer>,
+    pub alpha: Option<&'a Buffer>,
+}
+
+/// Gradients in the [`GpuScene`] SoA layout (`means [N×3]`, `log_scales [N×3]`,
+/// `quats [N×4]`, `opacity_logits [N]`, `sh [N×K×3]`), overwritten by every
+/// [`Renderer::backward`], and the densification accumulators, which `backward` adds to until
+/// [`reset_accumulators`](Self::reset_accumulators): per Gaussian `grad2d_accum` (Σ over
+/// steps of ‖dL/dmean2d‖), `absgrad_accum` (Σ ‖Σ_pixels |dL/dmean2d|‖), both in Inria's NDC
+/// units (pixel gradient × (width/2, height/2)), and `visible_count` (u32, steps in which the
+/// Gaussian was visible).
+pub struct GpuGradients {
+    pub means: Buffer,
+    pub log_scales: Buffer,
+    pub quats: Buffer,
+    pub opacity_logits: Buffer,
+    pub sh: Buffer,
+    pub grad2d_accum: Buffer,
+    pub absgrad_accum: Buffer,
+    pub visible_count: Buffer,
+    len: u32,
+    sh_degree: u32,
+}
+
+impl GpuGradients {
+    /// Gradient buffers shaped like `scene`, accumulators zeroed.
+    pub fn new(ctx: &Arc<Context>, scene: &GpuScene) -> Result<Self> {
+        let n = scene.len() as usize;
+        let b = |name: &str, words: usize| -> Result<Buffer> {
+            check_storage_range(ctx, name, 4 * words as u64)?;
+            Buffer::with_len::<f32>(ctx, name, words.max(1))
+        };
+        let grads = Self {
+            means: b("grad_means", 3 * n)?,
+            log_scales: b("grad_log_scales", 3 * n)?,
+            quats: b("grad_quats", 4 * n)?,
+            opacity_logits: b("grad_opacity_logits", n)?,
+            sh: b("grad_sh", n * scene.sh_coeffs() as usize * 3)?,
+            grad2d_accum: b("grad2d_accum", n)?,
+            absgrad_accum: b("absgrad_accum", n)?,
+            visible_count: b("visible_count", n)?,
+            len: scene.len(),
+            sh_degree: scene.sh_degree(),
+        };
+        grads.reset_accumulators()?;
+        Ok(grads)
+    }
+
+    pub fn len(&self) -> u32 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Zeroes the densification accumulators.
+    pub fn reset_accumulators(&self) -> Result<()> {
+        let mut rec = Recorder::new(self.means.context())?;
+        for b in [&self.grad2d_accum, &self.absgrad_accum, &self.visible_count] {
+            rec.fill(b, 0, None)?;
+        }
+        rec.submit_and_wait()?;
+        Ok(())
+    }
+
+    /// The gradients, in a [`GaussianScene`]'s layout (each field holds dL/d that parameter).
+    pub fn download(&self) -> Result<GaussianScene> {
+        let n = self.len as usize;
+        let means: Vec<f32> = self.means.download(3 * n)?;
+        let log_scales: Vec<f32> = self.log_scales.download(3 * n)?;
+        let quats: Vec<f32> = self.quats.download(4 * n)?;
+        let k = ((self.sh_degree + 1) * (self.sh_degree + 1)) as usize;
+        Ok(GaussianScene {
+            means: means.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            log_scales: log_scales.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            quats: quats.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
+            opacity_logits: self.opacity_logits.download(n)?,
+            sh_degree: self.sh_degree,
+            sh: self.sh.download(n * k * 3)?,
+        })
+    }
+
+    /// `(grad2d_accum, absgrad_accum, visible_count)`.
+    pub fn download_accumulators(&self) -> Result<(Vec<f32>, Vec<f32>, Vec<u32>)> {
+        let n = self.len as usize;
+        Ok((self.grad2d_accum.download(n)?, self.absgrad_accum.download(n)?, self.visible_count.download(n)?))
+    }
+}
+
+/// Workgroup size of the per-Gaussian backward passes.
+const BACKWARD_WG: u32 = 128;
+/// Bytes of shared memory per staged Gaussian in blend_backward (xy, conic+opacity, rgb+depth).
+const STAGED_BYTES: u32 = 8 + 16 + 16;
+
+/// Pipelines and scratch of the backward, built on first use.
+pub(super) struct BackwardState {
+    blend_atomic: Option<ComputePipeline>,
+    blend_cas: ComputePipeline,
+    blend_det: ComputePipeline,
+    iota: ComputePipeline,
+    reduce: ComputePipeline,
+    sh_backward: ComputePipeline,
+    project_backward: ComputePipeline,
+    wg: u32,
+    grad2d: Option<(u32, Buffer)>,
+    /// Deterministic mode: capacity, sort keys, sort values, per-intersection partials.
+    det: Option<(u32, Buffer, Buffer, Buffer)>,
+    /// `backward_host` uploads: pixels, rgb, depth, alpha.
+    host: Option<(u32, Buffer, Buffer, Buffer)>,
+    dummy: Buffer,
+}
+
+impl BackwardState {
+    fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let info = ctx.info();
+        if !info.has_subgroup_ops(&["basic", "arithmetic", "vote"]) {
+            return Err(Error::NoDevice(format!(
+                "{} lacks subgroup arithmetic/vote, which the blend backward needs",
+                info.name
+            )));
+        }
+        let blend_wg = info.workgroup_size(TILE_SIZE * TILE_SIZE);
+        let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
+        let budget = info.max_shared_memory.saturating_sub(64);
+        let batch = BATCH.min(budget / STAGED_BYTES);
+        let subgroups = max_subgroups(info, blend_wg);
+        let part_row = subgroups * SCREEN_GRADIENT_LEN as u32 * 4;
+        let det_batch = BATCH.min(budget / (STAGED_BYTES + part_row));
+        if det_batch == 0 {
+            return Err(Error::NoDevice(format!(
+                "{}: {} bytes of shared memory are too few for the blend backward",
+                info.name, info.max_shared_memory
+            )));
+        }
+        let spec = |batch: u32, det: u32, part: u32| [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part)];
+        let wg = info.workgroup_size(BACKWARD_WG);
+        let per_item = [(0, wg)];
+        Ok(Self {
+            blend_atomic: if info.float32_atomic_add {
+                Some(ComputePipeline::embedded(ctx, "blend_backward", &spec(batch, 0, 1))?)
+            } else {
+                None
+            },
+            blend_cas: ComputePipeline::embedded(ctx, "blend_backward_cas", &spec(batch, 0, 1))?,
+            blend_det: ComputePipeline::embedded(
+                ctx,
+                "blend_backward_cas",
+                &spec(det_batch, 1, det_batch * subgroups * SCREEN_GRADIENT_LEN as u32),
+            )?,
+            iota: ComputePipeline::embedded(ctx, "iota_u32", &per_item)?,
+            reduce: ComputePipeline::embedded(ctx, "backward_reduce", &per_item)?,
+            sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &per_item)?,
+            project_backward: ComputePipeline::embedded(ctx, "project_backward", &per_item)?,
+            wg,
+            grad2d: None,
+            det: None,
+            host: None,
+            dummy: Buffer::with_len::<u32>(ctx, "backward dummy", 1)?,
+        })
+    }
+}
+
+fn check_words(what: &str, buffer: &Buffer, words: u64) -> Result<()> {
+    if buffer.size() / 4 < words {
+        return Err(Error::InvalidArgument(format!(
+            "{what}: buffer {:?} holds {} floats, the frame needs {words}",
+            buffer.name(),
+            buffer.size() / 4
+        )));
+    }
+    Ok(())
+}
+
+impl Renderer {
+    /// Gradients of the loss w.r.t. `scene`'s parameters for the frame the last
+    /// [`render`](Self::render) drew (of this same `scene`; any `render`/`project` in between
+    /// replaces that frame). `pixel_grads` is dL/d(outputs); `grads` is overwritten (its
+    /// accumulators are added to). Returns the GPU time in ms (0 without timestamps).
+    pub fn backward(
+        &mut self,
+        scene: &GpuScene,
+        pixel_grads: &PixelGradients,
+        grads: &GpuGradients,
+        options: &BackwardOptions,
+    ) -> Result<f64> {
+        let Some((frame, num_isect)) = self.last_raster else {
+            return Err(Error::InvalidArgument("backward: no rendered frame (call render first)".into()));
+        };
+        if scene.len() != frame.n || grads.len != frame.n || grads.sh_degree != scene.sh_degree() {
+            return Err(Error::InvalidArgument(format!(
+                "backward: scene of {} Gaussians (SH degree {}) and gradients of {} (degree {}), the frame \
+                 rendered {}",
+                scene.len(),
+                scene.sh_degree(),
+                grads.len,
+                grads.sh_degree,
+                frame.n
+            )));
+        }
+        let p = u64::from(frame.pixels());
+        check_words("backward rgb gradient", pixel_grads.rgb, 3 * p)?;
+        for (what, b) in [("depth", pixel_grads.depth), ("alpha", pixel_grads.alpha)] {
+            if let Some(b) = b {
+                check_words(&format!("backward {what} gradient"), b, p)?;
+            }
+        }
+        let info = self.ctx.info();
+        let mode = match options.mode {
+            BackwardMode::Auto if info.float32_atomic_add => BackwardMode::FloatAtomic,
+            BackwardMode::Auto => BackwardMode::CasLoop,
+            BackwardMode::FloatAtomic if !info.float32_atomic_add => {
+                return Err(Error::InvalidArgument(format!(
+                    "backward: {} has no float32 atomic add (use BackwardMode::CasLoop or Auto)",
+                    info.name
+                )))
+            }
+            m => m,
+        };
+        if self.backward.is_none() {
+            self.backward = Some(BackwardState::new(&self.ctx)?);
+        }
+        let max_range = u64::from(info.max_storage_buffer_range);
+        let kg = SCREEN_GRADIENT_LEN as u64;
+        let state = self.backward.as_mut().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
+        if state.grad2d.as_ref().is_none_or(|(cap, _)| *cap < frame.n) {
+            state.grad2d = None;
+            let cap = grown(frame.n, 4 * kg, max_range);
+            check_storage_range(&self.ctx, "grad2d", 4 * kg * u64::from(cap.max(1)))?;
+            state.grad2d =
+                Some((cap, Buffer::with_len::<f32>(&self.ctx, "grad2d", kg as usize * cap.max(1) as usize)?));
+        }
+        if mode == BackwardMode::Deterministic && state.det.as_ref().is_none_or(|d| d.0 < num_isect) {
+            state.det = None;
+            let cap = grown(num_isect, 4 * kg, max_range).max(1);
+            check_storage_range(&self.ctx, "isect_partials", 4 * kg * u64::from(cap))?;
+            state.det = Some((
+                cap,
+                Buffer::with_len::<u32>(&self.ctx, "backward sorted gaussian ids", cap as usize)?,
+                Buffer::with_len::<u32>(&self.ctx, "backward sorted intersections", cap as usize)?,
+                Buffer::with_len::<f32>(&self.ctx, "isect_partials", kg as usize * cap as usize)?,
+            ));
+        }
+
+        let missing = || Error::InvalidArgument("backward: frame buffers missing".into());
+        let state = self.backward.as_ref().ok_or_else(missing)?;
+        let g = self.gaussians.as_ref().ok_or_else(missing)?;
+        let px = self.pixels.as_ref().ok_or_else(missing)?;
+        let is = self.isect.as_ref();
+        let grad2d = &state.grad2d.as_ref().ok_or_else(missing)?.1;
+        let n = frame.n;
+        let mut rec = Recorder::new(&self.ctx)?;
+        rec.timestamp("start")?;
+        rec.fill(grad2d, 0, Some(4 * kg * u64::from(n.max(1))))?;
+        if num_isect > 0 {
+            let is = is.ok_or_else(missing)?;
+            let flags = u32::from(pixel_grads.depth.is_some()) | (u32::from(pixel_grads.alpha.is_some()) << 1);
+            let (pipeline, partials) = match mode {
+                BackwardMode::Deterministic => {
+                    let det = state.det.as_ref().ok_or_else(missing)?;
+                    rec.fill(&det.3, 0, Some(4 * kg * u64::from(num_isect)))?;
+                    (&state.blend_det, &det.3)
+                }
+                BackwardMode::FloatAtomic => (state.blend_atomic.as_ref().ok_or_else(missing)?, &state.dummy),
+                _ => (&state.blend_cas, &state.dummy),
+            };
+            rec.dispatch(
+                pipeline,
+                &[
+                    &self.params,
+                    &px.tile_ranges,
+                    &is.gaussian_ids,
+                    &g.means2d,
+                    &g.conic_opacity,
+                    &g.depths,
+                    &g.features,
+                    &px.n_contrib,
+                    &px.final_t,
+                    &px.depth,
+                    pixel_grads.rgb,
+                    pixel_grads.depth.unwrap_or(pixel_grads.rgb),
+                    pixel_grads.alpha.unwrap_or(pixel_grads.rgb),
+                    grad2d,
+                    partials,
+                ],
+                bytemuck::bytes_of(&flags),
+                [frame.tiles[0], frame.tiles[1], 1],
+            )?;
+            if mode == BackwardMode::Deterministic {
+                let det = state.det.as_ref().ok_or_else(missing)?;
+                let groups = groups_1d(info, num_isect.div_ceil(state.wg) as u64)?;
+                rec.copy(&is.gaussian_ids, &det.1, 4 * u64::from(num_isect))?;
+                rec.dispatch(&state.iota, &[&det.2], bytemuck::bytes_of(&num_isect), groups)?;
+                self.sort.record(&mut rec, &det.1, Some(&det.2), num_isect, 0, tile_bits(n).max(1), &is.sort)?;
+                rec.dispatch(&state.reduce, &[&det.1, &det.2, &det.3, grad2d], bytemuck::bytes_of(&num_isect), groups)?;
+            }
+        }
+        if n > 0 {
+            let groups = groups_1d(info, n.div_ceil(state.wg) as u64)?;
+            rec.dispatch(
+                &state.sh_backward,
+                &[
+                    &self.params,
+                    &scene.means,
+                    &scene.sh,
+                    &g.tiles_touched,
+                    &g.clamped_mask,
+                    grad2d,
+                    &grads.sh,
+                    &grads.means,
+                ],
+                &[],
+                groups,
+            )?;
+            rec.dispatch(
+                &state.project_backward,
+                &[
+                    &self.params,
+                    &scene.means,
+                    &scene.log_scales,
+                    &scene.quats,
+                    &g.conic_opacity,
+                    &g.tiles_touched,
+                    grad2d,
+                    &grads.means,
+                    &grads.log_scales,
+                    &grads.quats,
+                    &grads.opacity_logits,
+                    &grads.grad2d_accum,
+                    &grads.absgrad_accum,
+                    &grads.visible_count,
+                ],
+                &[],
+                groups,
+            )?;
+        }
+        rec.timestamp("end")?;
+        let timings = rec.submit_and_wait()?;
+        Ok(timings.between("start", "end").unwrap_or(0.0) / 1e6)
+    }
+
+    /// [`backward`](Self::backward) with the pixel gradients given on the host (`rgb`
+    /// interleaved, `3 · width · height`; `depth`, `alpha` `width · height`).
+    pub fn backward_host(
+        &mut self,
+        scene: &GpuScene,
+        rgb: &[f32],
+        depth: Option<&[f32]>,
+        alpha: Option<&[f32]>,
+        grads: &GpuGradients,
+        options: &BackwardOptions,
+    ) -> Result<f64> {
+        let Some((frame, _)) = self.last_raster else {
+            return Err(Error::InvalidArgument("backward: no rendered frame (call render first)".into()));
+        };
+        let p = frame.pixels() as usize;
+        let lens = [
+            ("rgb", Some(rgb.len()), 3 * p),
+            ("depth", depth.map(<[f32]>::len), p),
+            ("alpha", alpha.map(<[f32]>::len), p),
+        ];
+        for (what, len, want) in lens {
+            if let Some(len) = len.filter(|l| *l != want) {
+                return Err(Error::InvalidArgument(format!(
+                    "backward: {what} gradient has {len} values, the {}x{} frame needs {want}",
+                    frame.width, frame.height
+                )));
+            }
+        }
+        if self.backward.is_none() {
+            self.backward = Some(BackwardState::new(&self.ctx)?);
+        }
+        let state = self.backward.as_mut().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
+        if state.host.as_ref().is_none_or(|h| (h.0 as usize) < p) {
+            state.host = None;
+            let b = |name: &str, words: usize| -> Result<Buffer> {
+                check_storage_range(&self.ctx, name, 4 * words as u64)?;
+                Buffer::with_len::<f32>(&self.ctx, name, words.max(1))
+            };
+            state.host = Some((frame.pixels(), b("grad rgb", 3 * p)?, b("grad depth", p)?, b("grad alpha", p)?));
+        }
+        let host = state.host.as_ref().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
+        host.1.upload(rgb)?;
+        if let Some(d) = depth {
+            host.2.upload(d)?;
+        }
+        if let Some(a) = alpha {
+            host.3.upload(a)?;
+        }
+        // The buffers live in `self.backward`; take them out for the call.
+        let mut state = self.backward.take().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
+        let host = state.host.take();
+        self.backward = Some(state);
+        let result = match &host {
+            Some((_, r, d, a)) => {
+                let pg = PixelGradients { rgb: r, depth: depth.map(|_| d), alpha: alpha.map(|_| a) };
+                self.backward(scene, &pg, grads, options)
+            }
+            None => Err(Error::InvalidArgument("backward state".into())),
+        };
+        if let Some(state) = self.backward.as_mut() {
+            state.host = host;
+        }
+        result
+    }
+
+    /// The per-Gaussian screen-space gradients of the last backward, [`SCREEN_GRADIENT_LEN`]
+    /// floats each (tests, tools).
+    pub fn download_screen_gradients(&self) -> Result<Vec<[f32; SCREEN_GRADIENT_LEN]>> {
+        let (Some((frame, _)), Some(state)) = (self.last_raster, self.backward.as_ref()) else {
+            return Err(Error::InvalidArgument("download_screen_gradients: no backward has run".into()));
+        };
+        let Some((_, grad2d)) = state.grad2d.as_ref() else {
+            return Err(Error::InvalidArgument("download_screen_gradients: no backward has run".into()));
+        };
+        let flat: Vec<f32> = grad2d.download(SCREEN_GRADIENT_LEN * frame.n as usize)?;
+        Ok(flat.chunks_exact(SCREEN_GRADIENT_LEN).map(|c| std::array::from_fn(|i| c[i])).collect())
+    }
+}

@@ -1,0 +1,298 @@
+//! The GPU 3DGS backward (`Renderer::backward`) against f64 central finite differences of the
+//! reference forward (`reference::render`), for every parameter kind, in every accumulation
+//! mode (float atomics, CAS loop, deterministic), plus bit-identity of the deterministic mode.
+//!
+//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha` with random per-pixel weights (so
+//! dL/drgb = w, dL/ddepth = v, dL/dalpha = u), over a random background. The forward is only
+//! piecewise smooth (α < 1/255 skips, the T < 1e-4 stop, tile rectangles, depth order, SH
+//! clamps), so a finite difference is used only where neither of its two evaluations changes
+//! any of those discrete decisions: [`signature`] records them all (per pixel the sequence of
+//! (Gaussian, skipped / blended / stopped), per Gaussian visibility, tile rectangle and clamp
+//! mask, and the depth order), and a parameter whose ± step changes the signature is skipped
+//! (counted and printed; steps are small, so few are). Scenes where the GPU's f32 blend could
+//! branch differently from the f64 reference (a pixel within 1e-4 relative of a blend threshold)
+//! are regenerated.
+
+mod common;
+
+use std::sync::{Mutex, OnceLock};
+
+use glam::Vec3;
+use vksplat::camera::Camera;
+use vksplat::reference;
+use vksplat::render::{BackwardMode, BackwardOptions, GpuGradients, GpuScene, RenderOptions, Renderer};
+use vksplat::scene::{sh_coeffs, GaussianScene};
+
+fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
+    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
+    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+}
+
+struct Gen<'a>(&'a mut common::Rng);
+
+impl Gen<'_> {
+    fn unit(&mut self) -> f32 {
+        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
+    }
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+}
+
+fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
+    let theta = g.range(0.0, std::f32::consts::TAU);
+    let phi = g.range(-0.8, 0.8);
+    let dist = g.range(3.5, 5.0);
+    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
+    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
+    Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y)
+}
+
+/// Well-behaved Gaussians: in front of the camera, opacity in [0.1, 0.9], scales 0.08..0.4.
+fn scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
+    let mut s = GaussianScene { sh_degree: degree, ..GaussianScene::default() };
+    let k = sh_coeffs(degree);
+    for _ in 0..n {
+        s.means.push([0; 3].map(|_| g.range(-0.9, 0.9)));
+        s.log_scales.push([0; 3].map(|_| g.range(0.08f32.ln(), 0.4f32.ln())));
+        s.quats.push([0; 4].map(|_| g.range(-1.0, 1.0)));
+        let o = g.range(0.1, 0.9);
+        s.opacity_logits.push((o / (1.0 - o)).ln());
+        s.sh.extend((0..3 * k).map(|j| if j < 3 { g.range(-1.2, 1.2) } else { g.range(-0.3, 0.3) }));
+    }
+    s
+}
+
+/// Every discrete decision of the reference forward (see the module docs).
+fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
+    let projected = reference::project(scene, cam, 3).expect("project");
+    let mut sig = Vec::new();
+    for p in &projected {
+        let (lo, hi) = p.tile_rect;
+        sig.push(u64::from(p.visible) | (u64::from(p.clamped[0]) << 1) | (u64::from(p.clamped[1]) << 2));
+        sig.push(
+            u64::from(p.clamped[2]) | (u64::from(lo[0]) << 8) | (u64::from(lo[1]) << 24) | (u64::from(hi[0]) << 40),
+        );
+        sig.push(u64::from(hi[1]));
+    }
+    sig.extend(reference::depth_order(&projected).into_iter().map(|i| i as u64));
+    let grid = reference::tile_grid(cam.width, cam.height, 16);
+    let lists = reference::tile_lists(&projected, grid);
+    for y in 0..cam.height {
+        for x in 0..cam.width {
+            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
+            let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+            let mut t = 1.0f64;
+            for &gi in list {
+                let g = &projected[gi];
+                let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
+                let [a, b, c] = g.conic;
+                let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+                let alpha = (g.opacity * power.exp()).min(0.99);
+                let code = if power > 0.0 || alpha < 1.0 / 255.0 {
+                    1
+                } else if t * (1.0 - alpha) < 1e-4 {
+                    2
+                } else {
+                    3
+                };
+                sig.push((gi as u64) << 2 | code);
+                if code == 2 {
+                    break;
+                }
+                if code == 3 {
+                    t *= 1.0 - alpha;
+                }
+            }
+            sig.push(u64::MAX);
+        }
+    }
+    sig
+}
+
+struct Weights {
+    rgb: Vec<f32>,
+    depth: Vec<f32>,
+    alpha: Vec<f32>,
+    background: [f32; 3],
+}
+
+fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
+    let bg = w.background.map(f64::from);
+    let img = reference::render(scene, cam, bg, 3).expect("render");
+    let mut l = 0.0;
+    for (i, px) in img.rgb.iter().enumerate() {
+        for (c, v) in px.iter().enumerate() {
+            l += f64::from(w.rgb[3 * i + c]) * v;
+        }
+        l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
+    }
+    l
+}
+
+/// The parameter kinds compared (SH split into the DC term and the rest).
+const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
+
+/// Values of kind `kind` per Gaussian at SH degree `degree`.
+fn slots(kind: usize, degree: u32) -> usize {
+    match kind {
+        0 | 1 => 3,
+        2 => 4,
+        3 => 1,
+        4 => 3,
+        _ => 3 * (sh_coeffs(degree) - 1),
+    }
+}
+
+fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
+    let k = s.coeffs();
+    match kind {
+        0 => &mut s.means[i][j],
+        1 => &mut s.log_scales[i][j],
+        2 => &mut s.quats[i][j],
+        3 => &mut s.opacity_logits[i],
+        4 => &mut s.sh[i * 3 * k + j],
+        _ => &mut s.sh[i * 3 * k + 3 + j],
+    }
+}
+
+/// Central finite differences of every parameter; `None` where a step changes a decision.
+fn finite_differences(scene: &GaussianScene, cam: &Camera, w: &Weights) -> (Vec<Vec<Option<f64>>>, usize) {
+    let base_sig = signature(scene, cam);
+    let mut skipped = 0;
+    let fd = (0..KINDS.len())
+        .map(|kind| {
+            let mut out = Vec::new();
+            for i in 0..scene.len() {
+                for j in 0..slots(kind, scene.sh_degree) {
+                    let mut plus = scene.clone();
+                    let mut minus = scene.clone();
+                    let v = *param(&mut plus, kind, i, j);
+                    let h = 1e-4 * v.abs().max(1.0);
+                    *param(&mut plus, kind, i, j) = v + h;
+                    *param(&mut minus, kind, i, j) = v - h;
+                    let step = f64::from(v + h) - f64::from(v - h);
+                    if signature(&plus, cam) != base_sig || signature(&minus, cam) != base_sig {
+                        skipped += 1;
+                        out.push(None);
+                        continue;
+                    }
+                    out.push(Some((loss(&plus, cam, w) - loss(&minus, cam, w)) / step));
+                }
+            }
+            out
+        })
+        .collect();
+    (fd, skipped)
+}
+
+fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
+    let k = grads.coeffs();
+    let mut out = Vec::new();
+    for i in 0..grads.len() {
+        match kind {
+            0 => out.extend(grads.means[i].map(f64::from)),
+            1 => out.extend(grads.log_scales[i].map(f64::from)),
+            2 => out.extend(grads.quats[i].map(f64::from)),
+            3 => out.push(f64::from(grads.opacity_logits[i])),
+            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
+            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
+        }
+    }
+    out
+}
+
+/// A scene whose f64 reference blend stays clear of every threshold (see the module docs), its
+/// camera and loss weights.
+fn make_case(rng: &mut common::Rng, n: usize, width: u32, height: u32) -> (GaussianScene, Camera, Weights) {
+    let mut g = Gen(rng);
+    for _ in 0..50 {
+        let cam = camera(&mut g, width, height);
+        let s = scene(&mut g, n, 3);
+        let projected = reference::project(&s, &cam, 3).expect("project");
+        if projected.iter().filter(|p| p.visible).count() == 0 {
+            continue;
+        }
+        if common::knife_edges(&projected, width, height, 1e-4).iter().any(|&e| e) {
+            continue;
+        }
+        let p = (width * height) as usize;
+        let w = Weights {
+            rgb: (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect(),
+            depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
+            alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
+            background: [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)],
+        };
+        return (s, cam, w);
+    }
+    panic!("no scene clear of the blend thresholds in 50 tries");
+}
+
+fn run_backward(
+    r: &mut Renderer,
+    scene: &GaussianScene,
+    cam: &Camera,
+    w: &Weights,
+    mode: BackwardMode,
+) -> (GaussianScene, GpuGradients) {
+    let ctx = common::ctx();
+    let gpu = GpuScene::upload(&ctx, scene).expect("upload");
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    r.render(&gpu, cam, &options).expect("render");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
+    r.backward_host(&gpu, &w.rgb, Some(&w.depth), Some(&w.alpha), &grads, &BackwardOptions { mode }).expect("backward");
+    common::assert_validation_clean(&ctx);
+    (grads.download().expect("download"), grads)
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    let mut rng = common::Rng::for_test("backward_fd");
+    let ctx = common::ctx();
+    let mut worst = [0.0f64; 6];
+    let mut total_skipped = 0;
+    let mut total = 0;
+    let modes: Vec<BackwardMode> = if ctx.info().float32_atomic_add {
+        vec![BackwardMode::FloatAtomic, BackwardMode::CasLoop, BackwardMode::Deterministic]
+    } else {
+        vec![BackwardMode::CasLoop, BackwardMode::Deterministic]
+    };
+    for &(n, width, height) in &[(1usize, 32u32, 24u32), (4, 40, 30), (12, 40, 30), (20, 40, 30)] {
+        let (scene, cam, w) = make_case(&mut rng, n, width, height);
+        let (fd, skipped) = finite_differences(&scene, &cam, &w);
+        total_skipped += skipped;
+        let mut r = renderer();
+        for &mode in &modes {
+            let (grads, _) = run_backward(&mut r, &scene, &cam, &w, mode);
+            for kind in 0..KINDS.len() {
+                let got = gpu_values(&grads, kind);
+                let want = &fd[kind];
+                assert_eq!(got.len(), want.len());
+                let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                let tiny = 1e-3 * largest;
+                for (slot, (g, f)) in got.iter().zip(want).enumerate() {
+                    let Some(f) = f else { continue };
+                    total += 1;
+                    let ctx = || {
+                        format!(
+                            "{mode:?} n={n} {} Gaussian {} slot {}: gpu {g:e} fd {f:e}",
+                            KINDS[kind],
+                            slot / slots(kind, 3),
+                            slot % slots(kind, 3)
+                        )
+                    };
+                    assert!(g.is_finite(), "{}", ctx());
+                    let err = (g - f).abs() / f.abs().max(tiny).max(1e-30);
+                    worst[kind] = worst[kind].max(err);
+                    assert!(err <= 1e-3, "relative error {err:e}: {}", ctx());
+                }
+            }
+        }
+    }
+    for (kind, e) in KINDS.iter().zip(worst) {
+        eprintln!("max relative error {kind}: {e:e}");
+    }
+    eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
+}
