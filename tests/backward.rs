@@ -296,3 +296,197 @@ fn gradients_match_finite_differences() {
     }
     eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
 }
+
+/// Gaussians beyond the 1.3·tan(half-FoV) clamp of the EWA Jacobian (large enough to reach
+/// into the image) next to ordinary ones: the clamped branch of project_backward.
+#[test]
+fn clamped_jacobian_gradients_match_finite_differences() {
+    let mut rng = common::Rng::for_test("backward_fd_clamped");
+    let mut worst = [0.0f64; 6];
+    let mut compared = 0;
+    let mut tries = 0;
+    while compared == 0 || tries < 3 {
+        tries += 1;
+        assert!(tries < 40, "no usable clamped scene");
+        let (mut scene, cam, w) = make_case(&mut rng, 3, 40, 30);
+        let mut g = Gen(&mut rng);
+        let (tan_x, tan_y) = cam.tan_half_fov();
+        let c2w = cam.world_to_camera.inverse();
+        for k in 0..3 {
+            let z = g.range(3.0, 5.0);
+            let side = if g.unit() < 0.5 { -1.0 } else { 1.0 };
+            let over = g.range(1.35, 1.6);
+            let p = if k == 1 {
+                Vec3::new(g.range(-0.3, 0.3) * tan_x * z, side * over * tan_y * z, z)
+            } else {
+                Vec3::new(side * over * tan_x * z, g.range(-0.3, 0.3) * tan_y * z, z)
+            };
+            scene.means.push(c2w.transform_point3(p).to_array());
+            scene.log_scales.push([0; 3].map(|_| g.range(0.6f32.ln(), 1.0f32.ln())));
+            scene.quats.push([0; 4].map(|_| g.range(-1.0, 1.0)));
+            scene.opacity_logits.push(g.range(-1.0, 1.5));
+            scene.sh.extend((0..48).map(|j| if j < 3 { g.range(-1.0, 1.0) } else { g.range(-0.3, 0.3) }));
+        }
+        let projected = reference::project(&scene, &cam, 3).expect("project");
+        let visible_clamped = projected[3..].iter().filter(|p| p.visible).count();
+        if visible_clamped == 0 || common::knife_edges(&projected, 40, 30, 1e-4).iter().any(|&e| e) {
+            continue;
+        }
+        let (fd, _) = finite_differences(&scene, &cam, &w);
+        let (grads, _) = run_backward(&mut renderer(), &scene, &cam, &w, BackwardMode::Auto);
+        for kind in 0..KINDS.len() {
+            let got = gpu_values(&grads, kind);
+            let largest = fd[kind].iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (slot, (gv, f)) in got.iter().zip(&fd[kind]).enumerate() {
+                let Some(f) = f else { continue };
+                let err = (gv - f).abs() / f.abs().max(1e-3 * largest).max(1e-30);
+                worst[kind] = worst[kind].max(err);
+                assert!(err <= 1e-3, "{} slot {slot}: gpu {gv:e} fd {f:e} (relative error {err:e})", KINDS[kind]);
+                compared += usize::from(slot / slots(kind, 3) >= 3);
+            }
+        }
+    }
+    for (kind, e) in KINDS.iter().zip(worst) {
+        eprintln!("clamped scenes: max relative error {kind}: {e:e}");
+    }
+}
+
+/// Deterministic mode gives the same bits on every run (a scene with many overlapping
+/// Gaussians, so atomics would add in varying orders), and agrees with the atomic modes.
+#[test]
+fn deterministic_mode_is_bit_identical() {
+    let mut rng = common::Rng::for_test("backward_deterministic");
+    let mut g = Gen(&mut rng);
+    let (width, height) = (96, 64);
+    let cam = camera(&mut g, width, height);
+    let scene = scene(&mut g, 400, 3);
+    let p = (width * height) as usize;
+    let w = Weights {
+        rgb: (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect(),
+        depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
+        alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
+        background: [0.3, 0.6, 0.9],
+    };
+    let mut r = renderer();
+    let bits = |s: &GaussianScene| -> Vec<u32> {
+        let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
+        v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
+        v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
+        v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
+        v.extend(s.sh.iter().map(|x| x.to_bits()));
+        v
+    };
+    let (first, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
+    let screen_first = r.download_screen_gradients().expect("screen gradients");
+    for run in 1..4 {
+        let (again, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
+        assert!(bits(&first) == bits(&again), "deterministic run {run} differs from run 0");
+        let screen = r.download_screen_gradients().expect("screen gradients");
+        assert!(
+            screen.iter().flatten().map(|v| v.to_bits()).eq(screen_first.iter().flatten().map(|v| v.to_bits())),
+            "deterministic screen gradients of run {run} differ"
+        );
+    }
+    let (atomic, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Auto);
+    let a = bits(&atomic);
+    let d = bits(&first);
+    let (mut differ, mut worst) = (0, 0.0f64);
+    let largest = d.iter().map(|&b| f64::from(f32::from_bits(b)).abs()).fold(0.0, f64::max);
+    for (x, y) in a.iter().zip(&d) {
+        let (x, y) = (f64::from(f32::from_bits(*x)), f64::from(f32::from_bits(*y)));
+        differ += usize::from(x != y);
+        worst = worst.max((x - y).abs() / largest);
+    }
+    eprintln!(
+        "atomic vs deterministic: {differ} of {} values differ, max difference {worst:e} of the largest",
+        a.len()
+    );
+    assert!(worst < 1e-5, "atomic and deterministic gradients disagree: {worst:e}");
+}
+
+/// Densification accumulators: one backward adds ‖dL/dmean2d‖ (NDC units) and the absgrad
+/// norm per visible Gaussian and counts it; a second adds again; culled Gaussians get nothing.
+#[test]
+fn accumulators_and_culled_gaussians() {
+    let mut rng = common::Rng::for_test("backward_accumulators");
+    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30);
+    // One behind the camera and one with a NaN: culled, so every gradient of theirs is 0.
+    let behind = cam.world_to_camera.inverse().transform_point3(Vec3::new(0.0, 0.0, -2.0));
+    for mean in [behind.to_array(), [f32::NAN, 0.0, 0.0]] {
+        scene.means.push(mean);
+        scene.log_scales.push([-1.0; 3]);
+        scene.quats.push([1.0, 0.0, 0.0, 0.0]);
+        scene.opacity_logits.push(0.0);
+        scene.sh.extend(std::iter::repeat_n(0.1, 48));
+    }
+    let ctx = common::ctx();
+    let gpu = GpuScene::upload(&ctx, &scene).expect("upload");
+    let mut r = renderer();
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    r.render(&gpu, &cam, &options).expect("render");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    let opts = BackwardOptions::default();
+    for step in 1..=2u32 {
+        r.backward_host(&gpu, &w.rgb, None, None, &grads, &opts).expect("backward");
+        let screen = r.download_screen_gradients().expect("screen");
+        let (acc, abs_acc, count) = grads.download_accumulators().expect("accumulators");
+        let projection = r.download_projection().expect("projection");
+        let g = grads.download().expect("gradients");
+        for i in 0..scene.len() {
+            if !projection.visible(i) {
+                assert_eq!((acc[i], abs_acc[i], count[i]), (0.0, 0.0, 0), "culled Gaussian {i}");
+                assert!(g.means[i].iter().chain(&g.log_scales[i]).chain(&g.quats[i]).all(|&v| v == 0.0));
+                assert_eq!(g.opacity_logits[i], 0.0);
+                assert!(g.sh[i * 48..(i + 1) * 48].iter().all(|&v| v == 0.0));
+                continue;
+            }
+            assert_eq!(count[i], step, "Gaussian {i}");
+            let s = screen[i];
+            let norm = (f64::from(s[0]) * 20.0).hypot(f64::from(s[1]) * 15.0);
+            let abs_norm = (f64::from(s[10]) * 20.0).hypot(f64::from(s[11]) * 15.0);
+            assert!((f64::from(acc[i]) - f64::from(step) * norm).abs() <= 1e-5 * norm.max(1e-12) * 4.0, "{i}");
+            assert!((f64::from(abs_acc[i]) - f64::from(step) * abs_norm).abs() <= 1e-5 * abs_norm.max(1e-12) * 4.0);
+            assert!(abs_norm + 1e-12 >= norm, "absgrad is at least the gradient norm");
+        }
+    }
+    grads.reset_accumulators().expect("reset");
+    assert!(grads.download_accumulators().expect("acc").2.iter().all(|&c| c == 0));
+    common::assert_validation_clean(&ctx);
+}
+
+/// No Gaussians, nothing visible, and misuse: errors, not panics.
+#[test]
+fn empty_frames_and_errors() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("backward_errors");
+    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24);
+    let mut r = renderer();
+    let gpu = GpuScene::upload(&ctx, &scene).expect("upload");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    let opts = BackwardOptions::default();
+    // A projection-only call leaves no rendered frame.
+    r.project(&gpu, &cam, &RenderOptions::default()).expect("project");
+    assert!(r.backward_host(&gpu, &w.rgb, None, None, &grads, &opts).is_err());
+    r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+    assert!(r.backward_host(&gpu, &w.rgb[1..], None, None, &grads, &opts).is_err(), "short rgb");
+    assert!(r.backward_host(&gpu, &w.rgb, Some(&w.depth[1..]), None, &grads, &opts).is_err(), "short depth");
+    let other = GpuScene::upload(&ctx, &GaussianScene { sh_degree: 3, ..GaussianScene::default() }).expect("empty");
+    assert!(r.backward_host(&other, &w.rgb, None, None, &grads, &opts).is_err(), "scene mismatch");
+    // Empty scene and everything culled: zero gradients.
+    for s in [GaussianScene { sh_degree: 3, ..GaussianScene::default() }, {
+        let mut s = scene.clone();
+        s.means.iter_mut().for_each(|m| *m = [f32::NAN; 3]);
+        s
+    }] {
+        let gpu = GpuScene::upload(&ctx, &s).expect("upload");
+        let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+        r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+        for mode in [BackwardMode::Auto, BackwardMode::CasLoop, BackwardMode::Deterministic] {
+            r.backward_host(&gpu, &w.rgb, Some(&w.depth), Some(&w.alpha), &grads, &BackwardOptions { mode })
+                .expect("backward");
+            let g = grads.download().expect("download");
+            assert!(g.means.iter().flatten().chain(&g.sh).all(|&v| v == 0.0));
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
