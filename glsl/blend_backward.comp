@@ -5,7 +5,7 @@
 // loop for devices without shaderBufferFloat32AtomicAdd, and hosts the deterministic mode).
 // Reads  params (image size, tiles_x, background), tile_ranges[2T], isect_gaussian_ids[M],
 //        means2d[2N], conic_opacity[4N], depths[N], features[3N] (forward outputs), per pixel
-//        n_contrib, final_t and the forward's depth, and the pixel gradients grad_rgb[3P],
+//        n_contrib and final_t, and the pixel gradients grad_rgb[3P],
 //        grad_depth[P], grad_alpha[P] (push flags say which of the last two are given).
 // Writes grad2d[N * 12] += per Gaussian (mean2d.xy, conic a b c, opacity, rgb, depth,
 //        absgrad.xy); must be zeroed first. isect_partials is bound but unused here.

@@ -22,8 +22,13 @@
 // expressions), with T recovered from the saved final T by T_i = T_{i+1} / (1 - alpha_i)
 // (Inria's renderCUDA backward). Channels: the CHANNELS colours, the depth z and a constant 1
 // (the weight sum W = sum w = 1 - T_final). The forward's depth is the normalised
-// D = sum(w z) / W; it is differentiated exactly: dL/d(sum w z) = gD / W and
-// dL/dW = -gD D / W, and a given dL/d(alpha output) adds to dL/dW. Then
+// D = sum(w z) / W; it is differentiated exactly, relative to a per-pixel reference depth z_r
+// (that of the pixel's last contributor): D = z_r + S / W with S = sum w (z - z_r), so
+// dL/dS = gD / W on the channel z - z_r and dL/dW = -gD S / W^2 on the channel 1 (a given
+// dL/d(alpha output) adds to dL/dW). S and W come from a first back-to-front pass over the
+// pixel's Gaussians (run only when a depth gradient is given): computing z - D from the
+// forward's rounded D instead leaves an ulp of D that the 1 / W factor blows up where W is
+// small (faint pixels), while S is exactly 0 where one Gaussian covers the pixel. Then
 //   dL/dc_i   = alpha_i T_i g_c,   dL/dz_i = alpha_i T_i gD / W,
 //   dL/dalpha = T_i sum_ch (f_i,ch - acc_ch) g_ch - T_final / (1 - alpha_i) sum_c bg_c g_c,
 // where acc_ch is the blend of what lies behind i. alpha = min(0.99, o G) is differentiated as
@@ -58,16 +63,15 @@ layout(std430, set = 0, binding = 5) readonly buffer Depths { float depths[]; };
 layout(std430, set = 0, binding = 6) readonly buffer Features { float features[]; };
 layout(std430, set = 0, binding = 7) readonly buffer NContrib { uint n_contrib[]; };
 layout(std430, set = 0, binding = 8) readonly buffer FinalT { float final_t[]; };
-layout(std430, set = 0, binding = 9) readonly buffer OutDepth { float out_depth[]; };
-layout(std430, set = 0, binding = 10) readonly buffer GradRgb { float grad_rgb[]; };
-layout(std430, set = 0, binding = 11) readonly buffer GradDepth { float grad_depth[]; };
-layout(std430, set = 0, binding = 12) readonly buffer GradAlpha { float grad_alpha[]; };
+layout(std430, set = 0, binding = 9) readonly buffer GradRgb { float grad_rgb[]; };
+layout(std430, set = 0, binding = 10) readonly buffer GradDepth { float grad_depth[]; };
+layout(std430, set = 0, binding = 11) readonly buffer GradAlpha { float grad_alpha[]; };
 #ifdef ATOMIC_FLOAT
-layout(std430, set = 0, binding = 13) buffer Grad2d { float grad2d[]; };
+layout(std430, set = 0, binding = 12) buffer Grad2d { float grad2d[]; };
 #else
-layout(std430, set = 0, binding = 13) buffer Grad2d { uint grad2d[]; };
+layout(std430, set = 0, binding = 12) buffer Grad2d { uint grad2d[]; };
 #endif
-layout(std430, set = 0, binding = 14) writeonly buffer IsectPartials { float isect_partials[]; };
+layout(std430, set = 0, binding = 13) writeonly buffer IsectPartials { float isect_partials[]; };
 layout(push_constant) uniform Push {
     uint flags; // bit 0: grad_depth given, bit 1: grad_alpha given
 } pc;
@@ -115,6 +119,11 @@ void main() {
     float prev_f[PIXELS * CH];
     float prev_alpha[PIXELS];
     float bg_dot[PIXELS];
+    float g_depth[PIXELS];
+    float z_ref[PIXELS];
+    float s_rel[PIXELS]; // sum w (z - z_ref), first pass
+    float w_sum[PIXELS]; // sum w, first pass
+    bool have_ref[PIXELS];
     uint my_max = 0u;
     for (uint k = 0; k < PIXELS; ++k) {
         const uint p = lid + k * wg;
@@ -127,6 +136,11 @@ void main() {
         T[k] = T_final[k];
         prev_alpha[k] = 0.0;
         bg_dot[k] = 0.0;
+        g_depth[k] = 0.0;
+        z_ref[k] = 0.0;
+        s_rel[k] = 0.0;
+        w_sum[k] = 0.0;
+        have_ref[k] = false;
         for (uint c = 0; c < CH; ++c) {
             g[k * CH + c] = 0.0;
             acc[k * CH + c] = 0.0;
@@ -137,15 +151,8 @@ void main() {
             g[k * CH + c] = grad_rgb[idx * CHANNELS + c];
             bg_dot[k] += bg[c] * g[k * CH + c];
         }
-        // D = sum(w z) / W with W = sum(w) = 1 - T_final.
-        const float W = 1.0 - T_final[k];
-        float g_w = has_alpha ? grad_alpha[idx] : 0.0;
-        if (has_depth && W > 0.0) {
-            const float gd = grad_depth[idx];
-            g[k * CH + CHANNELS] = gd / W;
-            g_w -= gd * out_depth[idx] / W;
-        }
-        g[k * CH + CHANNELS + 1u] = g_w;
+        if (has_depth) g_depth[k] = grad_depth[idx];
+        if (has_alpha) g[k * CH + CHANNELS + 1u] = grad_alpha[idx];
         my_max = max(my_max, last[k]);
     }
     if (lid == 0) s_max_last = 0u;
@@ -156,6 +163,17 @@ void main() {
     const uint max_last = s_max_last; // uniform
 
     const uint rounds = (max_last + BATCH - 1) / BATCH;
+    // Pass 0 (only with a depth gradient): S and W per pixel. Pass 1: the gradients.
+    for (uint pass = has_depth ? 0u : 1u; pass < 2u; ++pass) {
+    if (pass == 1u && has_depth) {
+        for (uint k = 0; k < PIXELS; ++k) {
+            T[k] = T_final[k];
+            if (w_sum[k] > 0.0) {
+                g[k * CH + CHANNELS] = g_depth[k] / w_sum[k];
+                g[k * CH + CHANNELS + 1u] -= g_depth[k] * (s_rel[k] / w_sum[k]) / w_sum[k];
+            }
+        }
+    }
     for (uint rr = rounds; rr > 0u; --rr) {
         const uint r = rr - 1u;
         const uint base = start + r * BATCH;
@@ -190,12 +208,20 @@ void main() {
                 touched = true;
                 T[k] = T[k] / (1.0 - alpha);
                 const float w = alpha * T[k];
+                if (pass == 0u) {
+                    if (!have_ref[k]) z_ref[k] = f[CHANNELS];
+                    have_ref[k] = true;
+                    s_rel[k] += w * (f[CHANNELS] - z_ref[k]);
+                    w_sum[k] += w;
+                    continue;
+                }
                 float dl_dalpha = 0.0;
                 for (uint c = 0; c < CH; ++c) {
                     const uint o = k * CH + c;
+                    const float fc = c == CHANNELS ? f[c] - z_ref[k] : f[c];
                     acc[o] = prev_alpha[k] * prev_f[o] + (1.0 - prev_alpha[k]) * acc[o];
-                    prev_f[o] = f[c];
-                    dl_dalpha += (f[c] - acc[o]) * g[o];
+                    prev_f[o] = fc;
+                    dl_dalpha += (fc - acc[o]) * g[o];
                 }
                 dl_dalpha *= T[k];
                 dl_dalpha -= T_final[k] / (1.0 - alpha) * bg_dot[k];
@@ -215,7 +241,9 @@ void main() {
                 sums[10] += abs(gmx);
                 sums[11] += abs(gmy);
             }
-            if (DETERMINISTIC != 0u) {
+            if (pass == 0u) {
+                // S and W only.
+            } else if (DETERMINISTIC != 0u) {
                 // Every subgroup writes its row (zeros if untouched): the fixed-order sum below
                 // reads all of them.
                 for (uint q = 0; q < KG; ++q) {
@@ -230,7 +258,7 @@ void main() {
                 }
             }
         }
-        if (DETERMINISTIC != 0u) {
+        if (DETERMINISTIC != 0u && pass == 1u) {
             barrier();
             for (uint l = lid; l < count * KG; l += wg) {
                 const uint j = l / KG, q = l % KG;
@@ -240,5 +268,6 @@ void main() {
             }
         }
         barrier();
+    }
     }
 }

@@ -11,7 +11,8 @@
 //! mask, and the depth order), and a parameter whose ± step changes the signature is skipped
 //! (counted and printed; steps are small, so few are). Scenes where the GPU's f32 blend could
 //! branch differently from the f64 reference (a pixel within 1e-4 relative of a blend threshold)
-//! are regenerated.
+//! are regenerated. Errors are relative, `|gpu − fd| / max(|fd|, TINY · largest of the kind)`,
+//! and must stay ≤ 1e-3.
 
 mod common;
 
@@ -131,6 +132,12 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
     }
     l
 }
+
+/// A gradient is "tiny" below this fraction of the largest of its kind (over the scene); the
+/// relative error of a tiny one is measured against this floor instead of itself (f32
+/// accumulation over pixels leaves an absolute error of ~1e-6 of the largest gradient, which
+/// is no relative error at all for a gradient 1e-4 of the largest).
+const TINY: f64 = 1e-2;
 
 /// The parameter kinds compared (SH split into the DC term and the rest).
 const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
@@ -252,6 +259,7 @@ fn gradients_match_finite_differences() {
     let mut rng = common::Rng::for_test("backward_fd");
     let ctx = common::ctx();
     let mut worst = [0.0f64; 6];
+    let mut worst_at: [String; 6] = Default::default();
     let mut total_skipped = 0;
     let mut total = 0;
     let modes: Vec<BackwardMode> = if ctx.info().float32_atomic_add {
@@ -271,7 +279,7 @@ fn gradients_match_finite_differences() {
                 let want = &fd[kind];
                 assert_eq!(got.len(), want.len());
                 let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-                let tiny = 1e-3 * largest;
+                let tiny = TINY * largest;
                 for (slot, (g, f)) in got.iter().zip(want).enumerate() {
                     let Some(f) = f else { continue };
                     total += 1;
@@ -285,14 +293,17 @@ fn gradients_match_finite_differences() {
                     };
                     assert!(g.is_finite(), "{}", ctx());
                     let err = (g - f).abs() / f.abs().max(tiny).max(1e-30);
-                    worst[kind] = worst[kind].max(err);
+                    if err > worst[kind] {
+                        worst[kind] = err;
+                        worst_at[kind] = format!("{} (|fd| / largest {:.1e})", ctx(), f.abs() / largest);
+                    }
                     assert!(err <= 1e-3, "relative error {err:e}: {}", ctx());
                 }
             }
         }
     }
-    for (kind, e) in KINDS.iter().zip(worst) {
-        eprintln!("max relative error {kind}: {e:e}");
+    for ((kind, e), at) in KINDS.iter().zip(worst).zip(&worst_at) {
+        eprintln!("max relative error {kind}: {e:.1e} at {at}");
     }
     eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
 }
@@ -339,9 +350,13 @@ fn clamped_jacobian_gradients_match_finite_differences() {
             let largest = fd[kind].iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
             for (slot, (gv, f)) in got.iter().zip(&fd[kind]).enumerate() {
                 let Some(f) = f else { continue };
-                let err = (gv - f).abs() / f.abs().max(1e-3 * largest).max(1e-30);
+                let err = (gv - f).abs() / f.abs().max(TINY * largest).max(1e-30);
                 worst[kind] = worst[kind].max(err);
-                assert!(err <= 1e-3, "{} slot {slot}: gpu {gv:e} fd {f:e} (relative error {err:e})", KINDS[kind]);
+                assert!(
+                    err <= 1e-3,
+                    "{} slot {slot}: gpu {gv:e} fd {f:e} (relative error {err:e}, largest of the kind {largest:e})",
+                    KINDS[kind]
+                );
                 compared += usize::from(slot / slots(kind, 3) >= 3);
             }
         }

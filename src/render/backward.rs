@@ -329,7 +329,6 @@ impl Renderer {
                     &g.features,
                     &px.n_contrib,
                     &px.final_t,
-                    &px.depth,
                     pixel_grads.rgb,
                     pixel_grads.depth.unwrap_or(pixel_grads.rgb),
                     pixel_grads.alpha.unwrap_or(pixel_grads.rgb),
