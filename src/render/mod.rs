@@ -1,4 +1,4 @@
-//! The GPU 3DGS forward renderer.
+//! The GPU 3DGS renderer: forward and backward.
 //!
 //! - [`GpuScene`]: a [`GaussianScene`](crate::scene::GaussianScene) uploaded into the raw SoA
 //!   buffers of DESIGN (`means`, `log_scales`, `quats`, `opacity_logits`, `sh`).
@@ -16,6 +16,9 @@
 //! submission 2: emit_intersections ─► stable radix sort by tile id (ceil(log2 tiles) bits)
 //!               ─► fill 0 + tile_ranges ─► blend (one workgroup per 16×16 tile) ─► copy out
 //! ```
+//!
+//! [`Renderer::backward`] (render/backward.rs) differentiates the last rendered frame: it
+//! turns dL/d(rgb, depth, alpha) into [`GpuGradients`] in the [`GpuScene`] layout.
 //!
 //! The semantics are exactly those of [`crate::reference::render3dgs`] (Inria's
 //! diff-gaussian-rasterization); the tests compare every stage against it.
