@@ -68,9 +68,12 @@ fn scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
 
 /// Every discrete decision of the reference forward (see the module docs).
 fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
-    let projected = reference::project(scene, cam, 3).expect("project");
+    signature_of(&reference::project(scene, cam, 3).expect("project"), cam)
+}
+
+fn signature_of(projected: &[reference::ProjectedGaussian], cam: &Camera) -> Vec<u64> {
     let mut sig = Vec::new();
-    for p in &projected {
+    for p in projected {
         let (lo, hi) = p.tile_rect;
         sig.push(u64::from(p.visible) | (u64::from(p.clamped[0]) << 1) | (u64::from(p.clamped[1]) << 2));
         sig.push(
@@ -78,9 +81,9 @@ fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
         );
         sig.push(u64::from(hi[1]));
     }
-    sig.extend(reference::depth_order(&projected).into_iter().map(|i| i as u64));
+    sig.extend(reference::depth_order(projected).into_iter().map(|i| i as u64));
     let grid = reference::tile_grid(cam.width, cam.height, 16);
-    let lists = reference::tile_lists(&projected, grid);
+    let lists = reference::tile_lists(projected, grid);
     for y in 0..cam.height {
         for x in 0..cam.width {
             let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
@@ -504,4 +507,105 @@ fn empty_frames_and_errors() {
         }
     }
     common::assert_validation_clean(&ctx);
+}
+
+/// Stage check: the blend backward alone (the screen-space gradient records) against finite
+/// differences of `reference::rasterize` over the GPU's own projection (mean2d, conic,
+/// opacity, colour and depth of each record perturbed in f64).
+#[test]
+fn blend_backward_matches_rasterize_finite_differences() {
+    let mut rng = common::Rng::for_test("backward_blend_stage");
+    let (scene, cam, w) = make_case(&mut rng, 12, 40, 30);
+    let mut r = renderer();
+    let (_, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Auto);
+    let screen = r.download_screen_gradients().expect("screen gradients");
+    let projected = r.download_projection().expect("projection").to_reference();
+    let bg = w.background.map(f64::from);
+    let loss_of = |p: &[reference::ProjectedGaussian]| -> f64 {
+        let img = reference::rasterize(p, cam.width, cam.height, bg, 16);
+        let mut l = 0.0;
+        for (i, px) in img.rgb.iter().enumerate() {
+            for (c, v) in px.iter().enumerate() {
+                l += f64::from(w.rgb[3 * i + c]) * v;
+            }
+            l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
+        }
+        l
+    };
+    let base_sig = signature_of(&projected, &cam);
+    // (name, index in the screen record, accessor)
+    type Field = fn(&mut reference::ProjectedGaussian) -> &mut f64;
+    let fields: [(&str, usize, Field); 10] = [
+        ("mean2d.x", 0, |p| &mut p.mean2d[0]),
+        ("mean2d.y", 1, |p| &mut p.mean2d[1]),
+        ("conic.a", 2, |p| &mut p.conic[0]),
+        ("conic.b", 3, |p| &mut p.conic[1]),
+        ("conic.c", 4, |p| &mut p.conic[2]),
+        ("opacity", 5, |p| &mut p.opacity),
+        ("r", 6, |p| &mut p.color[0]),
+        ("g", 7, |p| &mut p.color[1]),
+        ("b", 8, |p| &mut p.color[2]),
+        ("depth", 9, |p| &mut p.depth),
+    ];
+    let mut worst = [0.0f64; 10];
+    for (f, (name, q, field)) in fields.iter().enumerate() {
+        let mut fd = vec![None; projected.len()];
+        for i in (0..projected.len()).filter(|&i| projected[i].visible) {
+            let mut plus = projected.clone();
+            let mut minus = projected.clone();
+            let h = 1e-6 * field(&mut plus[i]).abs().max(1.0);
+            *field(&mut plus[i]) += h;
+            *field(&mut minus[i]) -= h;
+            if signature_of(&plus, &cam) != base_sig || signature_of(&minus, &cam) != base_sig {
+                continue;
+            }
+            fd[i] = Some((loss_of(&plus) - loss_of(&minus)) / (2.0 * h));
+        }
+        let largest = fd.iter().flatten().fold(0.0f64, |m, v: &f64| m.max(v.abs()));
+        for (i, want) in fd.iter().enumerate() {
+            let Some(want) = want else { continue };
+            let got = f64::from(screen[i][*q]);
+            let err = (got - want).abs() / want.abs().max(TINY * largest).max(1e-30);
+            worst[f] = worst[f].max(err);
+            assert!(err <= 1e-3, "{name} of Gaussian {i}: gpu {got:e} fd {want:e} (relative error {err:e})");
+        }
+    }
+    for ((name, _, _), e) in fields.iter().zip(worst) {
+        eprintln!("blend stage: max relative error {name}: {e:.1e}");
+    }
+}
+
+/// Timing on the test device (not a benchmark: run with `--ignored --nocapture`): forward and
+/// backward in each mode on 5000 Gaussians at 160×120.
+#[test]
+#[ignore]
+fn backward_timing() {
+    let mut rng = common::Rng::for_test("backward_timing");
+    let mut g = Gen(&mut rng);
+    let (width, height) = (160, 120);
+    let cam = camera(&mut g, width, height);
+    let s = scene(&mut g, 5000, 3);
+    let p = (width * height) as usize;
+    let rgb: Vec<f32> = (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect();
+    let depth: Vec<f32> = (0..p).map(|_| g.range(-0.1, 0.1)).collect();
+    let ctx = common::ctx();
+    let gpu = GpuScene::upload(&ctx, &s).expect("upload");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    let mut r = renderer();
+    let out = r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+    eprintln!("forward: {:.2} ms GPU, {} intersections", out.gpu_ms, out.num_intersections);
+    let mut modes = vec![BackwardMode::CasLoop, BackwardMode::Deterministic];
+    if ctx.info().float32_atomic_add {
+        modes.push(BackwardMode::FloatAtomic);
+    }
+    for mode in modes {
+        for with_depth in [false, true] {
+            let d = with_depth.then_some(depth.as_slice());
+            let mut times: Vec<f64> = (0..5)
+                .map(|_| r.backward_host(&gpu, &rgb, d, None, &grads, &BackwardOptions { mode }).expect("backward"))
+                .collect();
+            times.sort_by(f64::total_cmp);
+            eprintln!("backward {mode:?} depth={with_depth}: median {:.2} ms GPU", times[2]);
+        }
+    }
 }

@@ -26,7 +26,8 @@ pub const SCREEN_GRADIENT_LEN: usize = 12;
 /// How per-Gaussian gradients are accumulated across pixels.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum BackwardMode {
-    /// Float atomics where the device has `shaderBufferFloat32AtomicAdd`, else the CAS loop.
+    /// Float atomics on a GPU with `shaderBufferFloat32AtomicAdd`, else the CAS loop (also on
+    /// CPU devices: on lavapipe the CAS loop measured ~25% faster than its float atomics).
     #[default]
     Auto,
     /// `GL_EXT_shader_atomic_float` adds (an error on a device without them).
@@ -260,7 +261,7 @@ impl Renderer {
         }
         let info = self.ctx.info();
         let mode = match options.mode {
-            BackwardMode::Auto if info.float32_atomic_add => BackwardMode::FloatAtomic,
+            BackwardMode::Auto if info.float32_atomic_add && info.device_type != "CPU" => BackwardMode::FloatAtomic,
             BackwardMode::Auto => BackwardMode::CasLoop,
             BackwardMode::FloatAtomic if !info.float32_atomic_add => {
                 return Err(Error::InvalidArgument(format!(
