@@ -121,6 +121,9 @@ struct Weights {
     depth: Vec<f32>,
     alpha: Vec<f32>,
     background: [f32; 3],
+    /// Whether the depth / alpha terms are in the loss (and their gradients given).
+    use_depth: bool,
+    use_alpha: bool,
 }
 
 fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
@@ -131,7 +134,12 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
         for (c, v) in px.iter().enumerate() {
             l += f64::from(w.rgb[3 * i + c]) * v;
         }
-        l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
+        if w.use_depth {
+            l += f64::from(w.depth[i]) * img.depth[i];
+        }
+        if w.use_alpha {
+            l += f64::from(w.alpha[i]) * img.alpha[i];
+        }
     }
     l
 }
@@ -234,6 +242,8 @@ fn make_case(rng: &mut common::Rng, n: usize, width: u32, height: u32) -> (Gauss
             depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
             alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
             background: [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)],
+            use_depth: true,
+            use_alpha: true,
         };
         return (s, cam, w);
     }
@@ -252,7 +262,9 @@ fn run_backward(
     let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
     r.render(&gpu, cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
-    r.backward_host(&gpu, &w.rgb, Some(&w.depth), Some(&w.alpha), &grads, &BackwardOptions { mode }).expect("backward");
+    let depth = w.use_depth.then_some(w.depth.as_slice());
+    let alpha = w.use_alpha.then_some(w.alpha.as_slice());
+    r.backward_host(&gpu, &w.rgb, depth, alpha, &grads, &BackwardOptions { mode }).expect("backward");
     common::assert_validation_clean(&ctx);
     (grads.download().expect("download"), grads)
 }
@@ -270,8 +282,16 @@ fn gradients_match_finite_differences() {
     } else {
         vec![BackwardMode::CasLoop, BackwardMode::Deterministic]
     };
-    for &(n, width, height) in &[(1usize, 32u32, 24u32), (4, 40, 30), (12, 40, 30), (20, 40, 30)] {
-        let (scene, cam, w) = make_case(&mut rng, n, width, height);
+    // (Gaussians, width, height, depth term, alpha term)
+    let cases = [
+        (1usize, 32u32, 24u32, false, false),
+        (4, 40, 30, true, false),
+        (12, 40, 30, false, true),
+        (20, 40, 30, true, true),
+    ];
+    for &(n, width, height, use_depth, use_alpha) in &cases {
+        let (scene, cam, mut w) = make_case(&mut rng, n, width, height);
+        (w.use_depth, w.use_alpha) = (use_depth, use_alpha);
         let (fd, skipped) = finite_differences(&scene, &cam, &w);
         total_skipped += skipped;
         let mut r = renderer();
@@ -384,6 +404,8 @@ fn deterministic_mode_is_bit_identical() {
         depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
         alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
         background: [0.3, 0.6, 0.9],
+        use_depth: true,
+        use_alpha: true,
     };
     let mut r = renderer();
     let bits = |s: &GaussianScene| -> Vec<u32> {
@@ -532,6 +554,7 @@ fn blend_backward_matches_rasterize_finite_differences() {
         }
         l
     };
+    assert!(w.use_depth && w.use_alpha);
     let base_sig = signature_of(&projected, &cam);
     // (name, index in the screen record, accessor)
     type Field = fn(&mut reference::ProjectedGaussian) -> &mut f64;
