@@ -1,4 +1,4 @@
-//! The GPU 3DGS forward renderer.
+//! The GPU 3DGS renderer: forward and backward.
 //!
 //! - [`GpuScene`]: a [`GaussianScene`](crate::scene::GaussianScene) uploaded into the raw SoA
 //!   buffers of DESIGN (`means`, `log_scales`, `quats`, `opacity_logits`, `sh`).
@@ -22,6 +22,9 @@
 //! buffers, with a caller-chosen intersection capacity instead of the readback;
 //! [`Renderer::frame_status`] reports the true count and any overflow after the submission.
 //!
+//! [`Renderer::backward`] (render/backward.rs) differentiates the last rendered frame: it
+//! turns dL/d(rgb, depth, alpha) into [`GpuGradients`] in the [`GpuScene`] layout.
+//!
 //! The semantics are exactly those of [`crate::reference::render3dgs`] (Inria's
 //! diff-gaussian-rasterization); the tests compare every stage against it.
 
@@ -29,4 +32,7 @@ mod gpu_scene;
 mod renderer;
 
 pub use gpu_scene::GpuScene;
-pub use renderer::{FramePlan, FrameStatus, GpuProjection, RenderOptions, RenderOutputs, Renderer, STAGES, TILE_SIZE};
+pub use renderer::{
+    BackwardMode, BackwardOptions, FramePlan, FrameStatus, GpuGradients, GpuProjection, PixelGradients, RenderOptions,
+    RenderOutputs, Renderer, SCREEN_GRADIENT_LEN, STAGES, TILE_SIZE,
+};
