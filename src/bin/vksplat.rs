@@ -34,6 +34,8 @@ enum Command {
     /// Render a 3DGS PLY to an image: .exr (R, G, B, A, Z = expected depth, Zmed = median
     /// depth; f32) or .png (8-bit RGB).
     Render(RenderArgs),
+    /// Train a 3DGS scene on a dataset; writes the original trainer's output layout.
+    Train(TrainArgs),
     /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean.
     Eval(EvalArgs),
     /// Benchmark one pass with GPU timestamps.
@@ -41,6 +43,60 @@ enum Command {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// The dataset: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json.
+    dataset: PathBuf,
+    /// Output folder: point_cloud/iteration_<N>/point_cloud.ply, cameras.json, cfg_args, ckpt.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Training iterations.
+    #[arg(long, default_value_t = 30_000)]
+    iters: u32,
+    /// Maximum SH degree (raised by one every 1000 iterations).
+    #[arg(long, default_value_t = 3)]
+    sh_degree: u32,
+    /// Image downscale factor (1, 2, 4, 8).
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
+    /// Evaluate on the held-out views every K iterations (0 = at the end only).
+    #[arg(long, default_value_t = 0)]
+    eval_every: u32,
+    /// Save a PLY and a checkpoint every K iterations (0 = at the end only).
+    #[arg(long, default_value_t = 0)]
+    save_every: u32,
+    /// Upper bound on the Gaussian count.
+    #[arg(long, default_value_t = 3_000_000)]
+    max_gaussians: u32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue from a checkpoint (OUTDIR/ckpt).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Bit-identical runs for the same seed and data (fixed-order gradient reduction).
+    #[arg(long)]
+    deterministic: bool,
+    /// Hold out no views (train on all of them).
+    #[arg(long)]
+    no_eval_split: bool,
+    /// Composite RGBA images over white and render on white.
+    #[arg(long)]
+    white_background: bool,
+    /// Load cameras with lens distortion as if they were pinhole (approximate).
+    #[arg(long)]
+    allow_distortion: bool,
+    /// Densify every K iterations (3DGS: 100), from --densify-from to --densify-until.
+    #[arg(long, default_value_t = 100)]
+    densify_every: u32,
+    #[arg(long, default_value_t = 500)]
+    densify_from: u32,
+    #[arg(long, default_value_t = 15_000)]
+    densify_until: u32,
+    /// Number of random initial points when the dataset has no SfM points.
+    #[arg(long, default_value_t = 100_000)]
+    init_points: usize,
 }
 
 #[derive(clap::Args)]
@@ -304,6 +360,111 @@ fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> 
     Ok(())
 }
 
+struct ProgressObserver {
+    bar: indicatif::ProgressBar,
+}
+
+impl ProgressObserver {
+    /// Through the bar on a terminal; plain lines on stderr otherwise (CI logs, pipes).
+    fn line(&self, text: &str) {
+        if self.bar.is_hidden() {
+            eprintln!("{text}");
+        } else {
+            self.bar.println(text);
+        }
+    }
+}
+
+impl vksplat::train::TrainObserver for ProgressObserver {
+    fn step(&mut self, info: &vksplat::train::StepInfo) {
+        self.bar.set_position(u64::from(info.iteration));
+        let status = format!("loss {:.4} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
+        if info.iteration % 10 == 0 || info.iteration == 1 {
+            self.bar.set_message(status.clone());
+        }
+        if self.bar.is_hidden() && (info.iteration % 100 == 0 || info.iteration == 1) {
+            eprintln!("iteration {}: {status}", info.iteration);
+        }
+    }
+    fn message(&mut self, text: &str) {
+        self.line(text);
+    }
+    fn eval(&mut self, iteration: u32, report: &vksplat::train::EvalReport) {
+        self.line(&format!(
+            "[eval {iteration}] {} views: PSNR {:.3} SSIM {:.4} L1 {:.4}",
+            report.views.len(),
+            report.mean_psnr(),
+            report.mean_ssim(),
+            report.mean_l1()
+        ));
+    }
+}
+
+fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let opts = vksplat::dataset::DatasetOptions {
+        downscale: args.downscale,
+        eval_every: if args.no_eval_split { 0 } else { 8 },
+        background: if args.white_background { [1.0; 3] } else { [0.0; 3] },
+        allow_distortion: args.allow_distortion,
+        ..Default::default()
+    };
+    let dataset = vksplat::dataset::load_dataset(&args.dataset, &opts)?;
+    for w in &dataset.warnings {
+        eprintln!("warning: {w}");
+    }
+    let config = vksplat::train::TrainConfig {
+        iterations: args.iters,
+        sh_degree: args.sh_degree,
+        eval_every: args.eval_every,
+        save_every: args.save_every,
+        max_gaussians: args.max_gaussians,
+        seed: args.seed,
+        deterministic: args.deterministic,
+        white_background: args.white_background,
+        densify_every: args.densify_every,
+        densify_from: args.densify_from,
+        densify_until: args.densify_until,
+        random_init_points: args.init_points,
+        ..Default::default()
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    // Ctrl-C: finish the step, save a checkpoint, exit cleanly. A second Ctrl-C kills.
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    let bar = indicatif::ProgressBar::new(u64::from(args.iters));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} ETA {eta} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut observer = ProgressObserver { bar };
+    let summary =
+        vksplat::train::train(ctx, &dataset, &args.output, &config, args.resume.as_deref(), &stop, &mut observer)?;
+    observer.bar.finish_and_clear();
+    println!(
+        "trained {} iterations in {:.1} s ({:.2} it/s), {} Gaussians -> {}{}",
+        summary.iterations,
+        summary.seconds,
+        f64::from(summary.iterations) / summary.seconds.max(1e-9),
+        summary.gaussians,
+        summary.final_ply.display(),
+        if summary.interrupted { " (interrupted; resume with --resume OUTDIR/ckpt)" } else { "" }
+    );
+    if let Some(r) = &summary.eval {
+        println!(
+            "eval views={} psnr={:.3} ssim={:.4} l1={:.4}",
+            r.views.len(),
+            r.mean_psnr(),
+            r.mean_ssim(),
+            r.mean_l1()
+        );
+    }
+    Ok(())
+}
+
 fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
     let loaded = load_ply(&ply)?;
@@ -360,6 +521,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         }
         Command::Render(args) => render(&ctx, args)?,
         Command::Eval(args) => eval(&ctx, args)?,
+        Command::Train(args) => train(&ctx, args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

@@ -8,6 +8,7 @@ pub mod init;
 pub mod metrics;
 pub mod output;
 pub mod schedule;
+pub mod trainer;
 
 pub use checkpoint::Checkpoint;
 pub use densify::{Densifier, DensifyParams, DensifyReport, DensifyStats};
@@ -16,3 +17,4 @@ pub use init::scene_from_points;
 pub use metrics::psnr;
 pub use output::{write_cameras, write_cfg_args, write_point_cloud};
 pub use schedule::ExponentialLr;
+pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainSummary};

@@ -1,0 +1,478 @@
+//! The 3DGS training loop: per step a training view is rendered, the photometric loss and its
+//! image gradient are computed on the GPU, the backward passes give parameter gradients, Adam
+//! steps every parameter group; on schedule the SH degree is raised, Gaussians are densified
+//! and pruned, opacities are reset, and the scene is evaluated, saved and checkpointed.
+//! Defaults are the 3DGS paper's.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use crate::dataset::{load_image, random_points_in_frusta, Dataset};
+use crate::error::{Error, Result};
+use crate::kernels::{Adam, AdamStep, PhotometricLoss};
+use crate::render::{BackwardMode, BackwardOptions, GpuGradients, GpuScene, PixelGradients, RenderOptions, Renderer};
+use crate::scene::GaussianScene;
+use crate::vk::{Buffer, Context, Recorder};
+
+use super::checkpoint::Checkpoint;
+use super::densify::{Densifier, DensifyParams, DensifyStats};
+use super::eval::{evaluate, EvalReport};
+use super::init::scene_from_points;
+use super::output::{write_cameras, write_cfg_args, write_point_cloud};
+use super::schedule::ExponentialLr;
+
+/// Everything that shapes a run. `Default` is the 3DGS paper's schedule for 30k iterations.
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    pub iterations: u32,
+    pub sh_degree: u32,
+    /// Raise the active SH degree by one every this many iterations.
+    pub sh_increase_every: u32,
+    pub ssim_lambda: f32,
+    pub lr_position_init: f64,
+    pub lr_position_final: f64,
+    pub lr_position_max_steps: u32,
+    pub lr_scale: f32,
+    pub lr_rotation: f32,
+    pub lr_opacity: f32,
+    pub lr_sh_dc: f32,
+    pub lr_sh_rest: f32,
+    pub densify_from: u32,
+    pub densify_until: u32,
+    pub densify_every: u32,
+    pub densify_grad_threshold: f32,
+    pub percent_dense: f32,
+    pub opacity_reset_every: u32,
+    pub prune_opacity: f32,
+    pub max_gaussians: u32,
+    /// Random initial points when the dataset has none.
+    pub random_init_points: usize,
+    pub seed: u64,
+    /// Evaluate on the held-out views every this many iterations (0 = only at the end).
+    pub eval_every: u32,
+    /// Save a PLY and a checkpoint every this many iterations (0 = only at the end).
+    pub save_every: u32,
+    /// Bit-identical runs: fixed-order gradient reduction instead of float atomics.
+    pub deterministic: bool,
+    pub white_background: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 30_000,
+            sh_degree: 3,
+            sh_increase_every: 1000,
+            ssim_lambda: 0.2,
+            lr_position_init: 1.6e-4,
+            lr_position_final: 1.6e-6,
+            lr_position_max_steps: 30_000,
+            lr_scale: 5e-3,
+            lr_rotation: 1e-3,
+            lr_opacity: 2.5e-2,
+            lr_sh_dc: 2.5e-3,
+            lr_sh_rest: 2.5e-3 / 20.0,
+            densify_from: 500,
+            densify_until: 15_000,
+            densify_every: 100,
+            densify_grad_threshold: 2e-4,
+            percent_dense: 0.01,
+            opacity_reset_every: 3000,
+            prune_opacity: 0.005,
+            max_gaussians: 3_000_000,
+            random_init_points: 100_000,
+            seed: 0,
+            eval_every: 0,
+            save_every: 0,
+            deterministic: false,
+            white_background: false,
+        }
+    }
+}
+
+/// Progress of one iteration, for the caller's progress display.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepInfo {
+    pub iteration: u32,
+    pub loss: f32,
+    pub l1: f32,
+    pub psnr: f64,
+    pub gaussians: u32,
+}
+
+/// What the caller hears about while training.
+pub trait TrainObserver {
+    fn step(&mut self, _info: &StepInfo) {}
+    fn message(&mut self, _text: &str) {}
+    fn eval(&mut self, _iteration: u32, _report: &EvalReport) {}
+}
+
+/// An observer that prints nothing.
+pub struct Quiet;
+impl TrainObserver for Quiet {}
+
+/// Outcome of [`train`].
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub iterations: u32,
+    pub gaussians: u32,
+    pub final_ply: PathBuf,
+    pub eval: Option<EvalReport>,
+    pub interrupted: bool,
+    pub seconds: f64,
+}
+
+/// splitmix64, the trainer's only randomness (view order), kept in checkpoints.
+#[derive(Clone, Copy, Debug)]
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+}
+
+struct ViewData {
+    index: usize,
+    target: Buffer,
+    target_host: Vec<f32>,
+    width: u32,
+    height: u32,
+}
+
+fn inverse_sigmoid(x: f32) -> f32 {
+    (x / (1.0 - x)).ln()
+}
+
+/// Trains on `dataset`, writing the 3DGS output layout into `out_dir`. `resume`: a checkpoint
+/// to continue from. `stop`: set it (e.g. from Ctrl-C) to save a checkpoint and return early.
+pub fn train(
+    ctx: &Arc<Context>,
+    dataset: &Dataset,
+    out_dir: &Path,
+    config: &TrainConfig,
+    resume: Option<&Path>,
+    stop: &AtomicBool,
+    observer: &mut dyn TrainObserver,
+) -> Result<TrainSummary> {
+    let started = std::time::Instant::now();
+    if config.iterations == 0 {
+        return Err(Error::InvalidArgument("--iters must be at least 1".into()));
+    }
+    let train_views: Vec<usize> =
+        dataset.cameras.iter().enumerate().filter(|(_, v)| !v.is_eval).map(|(i, _)| i).collect();
+    if train_views.is_empty() {
+        return Err(Error::InvalidArgument("the dataset has no training views".into()));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::Io { path: out_dir.to_path_buf(), source: e })?;
+    let background = if config.white_background { [1.0; 3] } else { [0.0; 3] };
+    let extent = dataset.normalization.radius;
+
+    // Targets live on the GPU for the whole run (every image is read up front, so a broken
+    // one fails before training starts).
+    observer.message(&format!("loading {} training images", train_views.len()));
+    let mut views = Vec::with_capacity(train_views.len());
+    for &index in &train_views {
+        let view = &dataset.cameras[index];
+        let image = load_image(view, background)?;
+        views.push(ViewData {
+            index,
+            target: Buffer::from_slice(ctx, "target", &image.rgb)?,
+            target_host: image.rgb.clone(),
+            width: image.width,
+            height: image.height,
+        });
+    }
+
+    // Scene, moments, step: from a checkpoint or from the dataset's points.
+    let mut order: Vec<usize> = Vec::new();
+    let (mut host_scene, mut step, m_host, v_host, mut rng) = match resume {
+        Some(path) => {
+            let c = Checkpoint::load(path)?;
+            let rng = c.extra.get("rng").and_then(|v| v.as_u64()).unwrap_or(config.seed);
+            // The rest of the current pass over the views, so a resumed run sees the same views.
+            if let Some(saved) = c.extra.get("order").and_then(|v| v.as_array()) {
+                order =
+                    saved.iter().filter_map(|v| v.as_u64()).map(|v| v as usize).filter(|&v| v < views.len()).collect();
+            }
+            observer.message(&format!(
+                "resuming {} at iteration {} ({} Gaussians)",
+                path.display(),
+                c.step,
+                c.scene.len()
+            ));
+            (c.scene, c.step, Some(c.exp_avg), Some(c.exp_avg_sq), Rng(rng))
+        }
+        None => {
+            let points = match &dataset.points {
+                Some(p) if !p.is_empty() => p.clone(),
+                _ => {
+                    observer.message(&format!(
+                        "no SfM points: {} random points in the camera frusta",
+                        config.random_init_points
+                    ));
+                    random_points_in_frusta(dataset, config.random_init_points, config.seed)
+                }
+            };
+            (scene_from_points(&points, config.sh_degree)?, 0, None, None, Rng(config.seed ^ 0x5EED))
+        }
+    };
+    if host_scene.sh_degree != config.sh_degree {
+        return Err(Error::InvalidArgument(format!(
+            "checkpoint has SH degree {}, --sh-degree is {}",
+            host_scene.sh_degree, config.sh_degree
+        )));
+    }
+    let mut scene = GpuScene::upload(ctx, &host_scene)?;
+    let mut exp_avg = match &m_host {
+        Some(m) => GpuScene::upload(ctx, m)?,
+        None => GpuScene::zeros(ctx, scene.len(), config.sh_degree)?,
+    };
+    let mut exp_avg_sq = match &v_host {
+        Some(v) => GpuScene::upload(ctx, v)?,
+        None => GpuScene::zeros(ctx, scene.len(), config.sh_degree)?,
+    };
+    write_cameras(out_dir, dataset)?;
+    write_cfg_args(out_dir, dataset, config.sh_degree, config.white_background)?;
+
+    let mut renderer = Renderer::new(ctx)?;
+    let loss = PhotometricLoss::new(ctx)?;
+    let adam = Adam::new(ctx)?;
+    let densifier = Densifier::new(ctx)?;
+    let mut grads = GpuGradients::new(ctx, &scene)?;
+    let backward =
+        BackwardOptions { mode: if config.deterministic { BackwardMode::Deterministic } else { BackwardMode::Auto } };
+    let max_pixels = views.iter().map(|v| v.width as usize * v.height as usize).max().unwrap_or(1);
+    let rendered = Buffer::with_len::<f32>(ctx, "rendered rgb", 3 * max_pixels)?;
+    let pixel_grad = Buffer::with_len::<f32>(ctx, "dL/drgb", 3 * max_pixels)?;
+    let loss_out = Buffer::with_len::<f32>(ctx, "loss", 3)?;
+    let mut loss_scratch: Option<(u32, u32, crate::kernels::LossScratch)> = None;
+    let position_lr = ExponentialLr::new(
+        config.lr_position_init * f64::from(extent),
+        config.lr_position_final * f64::from(extent),
+        config.lr_position_max_steps,
+    );
+    let mut interrupted = false;
+
+    while step < config.iterations {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        let iteration = step + 1;
+        let active_sh = (step / config.sh_increase_every.max(1)).min(config.sh_degree);
+        if order.is_empty() {
+            order = (0..views.len()).collect();
+            for i in (1..order.len()).rev() {
+                let j = (rng.next() % (i as u64 + 1)) as usize;
+                order.swap(i, j);
+            }
+        }
+        let view = &views[order.pop().unwrap_or(0)];
+        let camera = &dataset.cameras[view.index].camera;
+
+        // Forward, loss, backward.
+        let options = RenderOptions { background, active_sh_degree: Some(active_sh), ..RenderOptions::default() };
+        let out = renderer.render(&scene, camera, &options)?;
+        rendered.upload(&out.rgb)?;
+        if loss_scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (view.width, view.height)) {
+            loss_scratch = Some((view.width, view.height, loss.scratch(ctx, view.width, view.height)?));
+        }
+        let scratch = &loss_scratch.as_ref().ok_or_else(|| Error::InvalidArgument("loss scratch".into()))?.2;
+        {
+            let mut rec = Recorder::new(ctx)?;
+            loss.record(
+                &mut rec,
+                &rendered,
+                &view.target,
+                view.width,
+                view.height,
+                config.ssim_lambda,
+                &pixel_grad,
+                &loss_out,
+                scratch,
+            )?;
+            rec.submit_and_wait()?;
+        }
+        let [l1, _ssim, total] = {
+            let v = loss_out.download::<f32>(3)?;
+            [v[0], v[1], v[2]]
+        };
+        if !total.is_finite() {
+            return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
+        }
+        renderer.backward(&scene, &PixelGradients { rgb: &pixel_grad, depth: None, alpha: None }, &grads, &backward)?;
+
+        // Adam over every parameter group.
+        {
+            let n = scene.len();
+            let k3 = scene.sh_coeffs() * 3;
+            let mut rec = Recorder::new(ctx)?;
+            let groups: [(&Buffer, &Buffer, &Buffer, &Buffer, u32, AdamStep); 5] = [
+                (
+                    &scene.means,
+                    &grads.means,
+                    &exp_avg.means,
+                    &exp_avg_sq.means,
+                    3 * n,
+                    AdamStep::new(position_lr.at(step) as f32, iteration),
+                ),
+                (
+                    &scene.log_scales,
+                    &grads.log_scales,
+                    &exp_avg.log_scales,
+                    &exp_avg_sq.log_scales,
+                    3 * n,
+                    AdamStep::new(config.lr_scale, iteration),
+                ),
+                (
+                    &scene.quats,
+                    &grads.quats,
+                    &exp_avg.quats,
+                    &exp_avg_sq.quats,
+                    4 * n,
+                    AdamStep::new(config.lr_rotation, iteration),
+                ),
+                (
+                    &scene.opacity_logits,
+                    &grads.opacity_logits,
+                    &exp_avg.opacity_logits,
+                    &exp_avg_sq.opacity_logits,
+                    n,
+                    AdamStep::new(config.lr_opacity, iteration),
+                ),
+                (
+                    &scene.sh,
+                    &grads.sh,
+                    &exp_avg.sh,
+                    &exp_avg_sq.sh,
+                    k3 * n,
+                    AdamStep { head: Some((k3, 3, config.lr_sh_dc)), ..AdamStep::new(config.lr_sh_rest, iteration) },
+                ),
+            ];
+            for (p, g, m, v, count, s) in groups {
+                rec.no_barrier_next();
+                adam.record(&mut rec, p, g, m, v, count, s)?;
+            }
+            rec.submit_and_wait()?;
+        }
+        step = iteration;
+        observer.step(&StepInfo {
+            iteration,
+            loss: total,
+            l1,
+            psnr: super::metrics::psnr(&out.rgb, &view.target_host),
+            gaussians: scene.len(),
+        });
+
+        // Densify and prune; reset opacities.
+        let densify_until = config.densify_until.min(config.iterations);
+        if iteration >= config.densify_from
+            && iteration <= densify_until
+            && iteration % config.densify_every.max(1) == 0
+        {
+            let after_reset = iteration > config.opacity_reset_every;
+            let params = DensifyParams {
+                grad_threshold: config.densify_grad_threshold,
+                dense_scale_limit: config.percent_dense * extent,
+                prune_opacity: config.prune_opacity,
+                prune_screen_radius: 0.0,
+                prune_world_scale: if after_reset { 0.1 * extent } else { 0.0 },
+                max_gaussians: config.max_gaussians,
+                seed: (config.seed as u32) ^ iteration,
+            };
+            let stats =
+                DensifyStats { grad_accum: &grads.grad2d_accum, grad_count: &grads.visible_count, max_radii: None };
+            let (s, m, v, report) = densifier.run(ctx, &scene, &exp_avg, &exp_avg_sq, &stats, &params)?;
+            scene = s;
+            exp_avg = m;
+            exp_avg_sq = v;
+            grads = GpuGradients::new(ctx, &scene)?;
+            observer.message(&format!(
+                "iteration {iteration}: densified {} -> {} (cloned {}, split {}, pruned {})",
+                report.before, report.after, report.cloned, report.split, report.pruned
+            ));
+        }
+        if config.opacity_reset_every > 0 && iteration % config.opacity_reset_every == 0 && iteration <= densify_until {
+            let mut logits = scene.opacity_logits.download::<f32>(scene.len() as usize)?;
+            let cap = inverse_sigmoid(0.01);
+            for l in &mut logits {
+                *l = l.min(cap);
+            }
+            scene.opacity_logits.upload(&logits)?;
+            let mut rec = Recorder::new(ctx)?;
+            rec.fill(&exp_avg.opacity_logits, 0, None)?;
+            rec.fill(&exp_avg_sq.opacity_logits, 0, None)?;
+            rec.submit_and_wait()?;
+        }
+
+        let last = iteration == config.iterations;
+        if config.eval_every > 0 && iteration % config.eval_every == 0 && !last {
+            if let Some(report) = eval_views(ctx, &mut renderer, &scene, dataset)? {
+                observer.eval(iteration, &report);
+            }
+        }
+        if config.save_every > 0 && iteration % config.save_every == 0 && !last {
+            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order)?;
+            observer.message(&format!("iteration {iteration}: saved"));
+        }
+    }
+
+    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order)?;
+    host_scene = scene.download()?;
+    let eval = if interrupted { None } else { eval_views(ctx, &mut renderer, &scene, dataset)? };
+    if let Some(r) = &eval {
+        observer.eval(step, r);
+    }
+    Ok(TrainSummary {
+        iterations: step,
+        gaussians: host_scene.len() as u32,
+        final_ply,
+        eval,
+        interrupted,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn eval_views(
+    ctx: &Arc<Context>,
+    renderer: &mut Renderer,
+    scene: &GpuScene,
+    dataset: &Dataset,
+) -> Result<Option<EvalReport>> {
+    if dataset.eval_views().next().is_none() {
+        return Ok(None);
+    }
+    Ok(Some(evaluate(ctx, renderer, scene, dataset, dataset.eval_views())?))
+}
+
+/// Writes the PLY of `iteration` and `out_dir/ckpt` (the checkpoint `--resume` reads). The
+/// densification accumulators are not saved: a resumed run continues bit-compatibly when the
+/// checkpoint was taken at a densification step or outside the densification window (saves
+/// every multiple of `densify_every` are), otherwise the statistics restart from zero.
+fn save(
+    out_dir: &Path,
+    iteration: u32,
+    scene: &GpuScene,
+    exp_avg: &GpuScene,
+    exp_avg_sq: &GpuScene,
+    rng: Rng,
+    order: &[usize],
+) -> Result<PathBuf> {
+    let host: GaussianScene = scene.download()?;
+    let ply = write_point_cloud(out_dir, iteration, &host)?;
+    Checkpoint {
+        step: iteration,
+        scene: host,
+        exp_avg: exp_avg.download()?,
+        exp_avg_sq: exp_avg_sq.download()?,
+        extra: serde_json::json!({ "rng": rng.0, "order": order }),
+    }
+    .save(out_dir.join("ckpt"))?;
+    Ok(ply)
+}

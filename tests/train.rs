@@ -1,0 +1,128 @@
+//! Short training runs on the real lego subset (100×100 views): the loss goes down, the
+//! output is the 3DGS layout, `--deterministic` runs are bit-identical, a resumed run equals
+//! an uninterrupted one, and a stop request saves a checkpoint.
+
+mod common;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use vksplat::dataset::{load_dataset, Dataset, DatasetOptions};
+use vksplat::train::{train, StepInfo, TrainConfig, TrainObserver};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
+
+fn lego() -> Dataset {
+    let opts = DatasetOptions { downscale: 8, ..Default::default() };
+    load_dataset(format!("{DATA}/nerf-synthetic-lego-subset"), &opts).unwrap()
+}
+
+fn small_config(iterations: u32) -> TrainConfig {
+    TrainConfig {
+        iterations,
+        random_init_points: 1500,
+        densify_from: 10,
+        densify_every: 10,
+        densify_until: 25,
+        opacity_reset_every: 20,
+        seed: 3,
+        ..TrainConfig::default()
+    }
+}
+
+fn out_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("vksplat-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[derive(Default)]
+struct Record {
+    steps: Vec<StepInfo>,
+    stop_at: Option<(u32, Arc<AtomicBool>)>,
+}
+
+impl TrainObserver for Record {
+    fn step(&mut self, info: &StepInfo) {
+        self.steps.push(*info);
+        if let Some((at, flag)) = &self.stop_at {
+            if info.iteration == *at {
+                flag.store(true, Ordering::SeqCst);
+            }
+        }
+    }
+}
+
+#[test]
+fn training_reduces_the_loss_and_writes_the_3dgs_layout() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let out = out_dir("basic");
+    let mut rec = Record::default();
+    let summary = train(&ctx, &dataset, &out, &small_config(40), None, &AtomicBool::new(false), &mut rec).unwrap();
+    assert_eq!(summary.iterations, 40);
+    assert!(!summary.interrupted);
+    let first: f32 = rec.steps[..5].iter().map(|s| s.loss).sum::<f32>() / 5.0;
+    let last: f32 = rec.steps[35..].iter().map(|s| s.loss).sum::<f32>() / 5.0;
+    assert!(last < 0.9 * first, "loss {first} -> {last}");
+    assert!(rec.steps.iter().all(|s| s.loss.is_finite()));
+    assert!(summary.final_ply.ends_with("point_cloud/iteration_40/point_cloud.ply"));
+    let scene = vksplat::io::load_ply(&summary.final_ply).unwrap().scene;
+    assert_eq!(scene.len() as u32, summary.gaussians);
+    assert_eq!(vksplat::io::load_cameras_json(out.join("cameras.json")).unwrap().len(), dataset.cameras.len());
+    assert!(out.join("cfg_args").is_file() && out.join("ckpt").is_file());
+    let eval = summary.eval.expect("lego has held-out views");
+    assert!(eval.mean_psnr().is_finite() && eval.views.len() == dataset.eval_views().count());
+    let _ = std::fs::remove_dir_all(&out);
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn deterministic_runs_are_bit_identical_and_resume_continues_exactly() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let config = TrainConfig { deterministic: true, save_every: 20, ..small_config(30) };
+    let a = out_dir("det-a");
+    let b = out_dir("det-b");
+    let never = AtomicBool::new(false);
+    let ra = train(&ctx, &dataset, &a, &config, None, &never, &mut Record::default()).unwrap();
+    let rb = train(&ctx, &dataset, &b, &config, None, &never, &mut Record::default()).unwrap();
+    let pa = std::fs::read(&ra.final_ply).unwrap();
+    assert_eq!(pa, std::fs::read(&rb.final_ply).unwrap(), "two deterministic runs differ");
+
+    // Resume b from its iteration-20 checkpoint... the checkpoint holds the last save, so
+    // re-run the first 20 iterations into c, then resume to 30.
+    let c = out_dir("det-c");
+    let first = TrainConfig { iterations: 20, ..config.clone() };
+    train(&ctx, &dataset, &c, &first, None, &never, &mut Record::default()).unwrap();
+    let resumed = train(&ctx, &dataset, &c, &config, Some(&c.join("ckpt")), &never, &mut Record::default()).unwrap();
+    assert_eq!(resumed.iterations, 30);
+    assert_eq!(pa, std::fs::read(&resumed.final_ply).unwrap(), "resumed run differs from the uninterrupted one");
+
+    // A stop request ends the run early with a checkpoint that resumes.
+    let d = out_dir("stop");
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut rec = Record { stop_at: Some((7, flag.clone())), ..Record::default() };
+    let stopped = train(&ctx, &dataset, &d, &config, None, &flag, &mut rec).unwrap();
+    assert!(stopped.interrupted);
+    assert_eq!(stopped.iterations, 7);
+    let ckpt = vksplat::train::Checkpoint::load(d.join("ckpt")).unwrap();
+    assert_eq!(ckpt.step, 7);
+    for dir in [a, b, c, d] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn bad_training_input_is_an_error() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let out = out_dir("bad");
+    let never = AtomicBool::new(false);
+    let zero = TrainConfig { iterations: 0, ..small_config(1) };
+    assert!(train(&ctx, &dataset, &out, &zero, None, &never, &mut Record::default()).is_err());
+    let missing = out.join("no-such-ckpt");
+    assert!(train(&ctx, &dataset, &out, &small_config(2), Some(&missing), &never, &mut Record::default()).is_err());
+    let _ = std::fs::remove_dir_all(&out);
+}
