@@ -379,10 +379,10 @@ impl vksplat::train::TrainObserver for ProgressObserver {
     fn step(&mut self, info: &vksplat::train::StepInfo) {
         self.bar.set_position(u64::from(info.iteration));
         let status = format!("loss {:.4} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
-        if info.iteration % 10 == 0 || info.iteration == 1 {
+        if info.iteration.is_multiple_of(10) || info.iteration == 1 {
             self.bar.set_message(status.clone());
         }
-        if self.bar.is_hidden() && (info.iteration % 100 == 0 || info.iteration == 1) {
+        if self.bar.is_hidden() && (info.iteration.is_multiple_of(100) || info.iteration == 1) {
             eprintln!("iteration {}: {status}", info.iteration);
         }
     }
