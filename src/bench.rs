@@ -25,17 +25,9 @@ pub fn median(samples: &mut [f64]) -> f64 {
 
 /// Deterministic pseudo-random keys (splitmix64), limited to `bits` low bits.
 pub fn random_keys(n: usize, bits: u32, seed: u64) -> Vec<u32> {
-    let mut s = seed;
+    let mut rng = crate::rng::SplitMix64(seed);
     let mask = if bits >= 32 { u32::MAX } else { (1u32 << bits) - 1 };
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 32) as u32 & mask
-        })
-        .collect()
+    (0..n).map(|_| rng.next_u32() & mask).collect()
 }
 
 /// Host memcpy bandwidth in bytes/s, read + write counted (median of `runs` copies of 256 MiB).

@@ -11,6 +11,7 @@ pub mod io;
 pub mod kernels;
 pub mod reference;
 pub mod render;
+pub mod rng;
 pub mod scene;
 pub mod train;
 pub mod vk;

@@ -27,6 +27,26 @@ pub struct GaussianScene {
 }
 
 impl GaussianScene {
+    /// A scene from flat SoA arrays (means and log-scales 3 per Gaussian, quats 4, opacity 1,
+    /// SH `coeffs × 3`), as buffers and files store them. Lengths are checked by `validate`.
+    pub fn from_flat(
+        means: &[f32],
+        log_scales: &[f32],
+        quats: &[f32],
+        opacity_logits: Vec<f32>,
+        sh: Vec<f32>,
+        sh_degree: u32,
+    ) -> Self {
+        Self {
+            means: means.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            log_scales: log_scales.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            quats: quats.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
+            opacity_logits,
+            sh_degree,
+            sh,
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.means.len()
     }

@@ -15,16 +15,12 @@ use glam::Vec3;
 use super::{Dataset, PointCloud};
 use crate::camera::Camera;
 
-/// SplitMix64: small, seedable, good enough for initial positions.
-struct Rng(u64);
+/// Initial positions come from the engine's SplitMix64.
+struct Rng(crate::rng::SplitMix64);
 
 impl Rng {
     fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [-1, 1).
@@ -61,7 +57,7 @@ pub fn random_points_in_frusta(dataset: &Dataset, n: usize, seed: u64) -> PointC
         cams = dataset.cameras.iter().map(|v| &v.camera).collect();
     }
     let Dataset { normalization: norm, .. } = dataset;
-    let mut rng = Rng(seed ^ 0x5EED_F1A1_u64);
+    let mut rng = Rng(crate::rng::SplitMix64(seed ^ 0x5EED_F1A1_u64));
     let mut positions = Vec::with_capacity(n);
     let max_tries = n.saturating_mul(64);
     let mut tries = 0usize;

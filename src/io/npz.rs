@@ -339,14 +339,8 @@ pub fn gsplat_test_scene(path: &Path, npz: &Npz, options: &GsplatSceneOptions) -
     let (width, height) = (scalar("width")?, scalar("height")?);
     let colors_f = colors.to_f64();
     let colour_scale = if matches!(colors.data, NpyData::U8(_)) { 255.0 } else { 1.0 };
-    let mut rng = options.seed;
-    let mut next = move || {
-        rng = rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = rng;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 // U[0, 1)
-    };
+    let mut rng = crate::rng::SplitMix64(options.seed);
+    let mut next = move || rng.next_f64(); // U[0, 1)
     let mut scene = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
     let logit = (f64::from(options.opacity) / (1.0 - f64::from(options.opacity))).ln() as f32;
     for (i, m) in means.to_f64().chunks_exact(3).enumerate() {

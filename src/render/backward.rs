@@ -125,14 +125,14 @@ impl GpuGradients {
         let log_scales: Vec<f32> = self.log_scales.download(3 * n)?;
         let quats: Vec<f32> = self.quats.download(4 * n)?;
         let k = ((self.sh_degree + 1) * (self.sh_degree + 1)) as usize;
-        Ok(GaussianScene {
-            means: means.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            log_scales: log_scales.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            quats: quats.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
-            opacity_logits: self.opacity_logits.download(n)?,
-            sh_degree: self.sh_degree,
-            sh: self.sh.download(n * k * 3)?,
-        })
+        Ok(GaussianScene::from_flat(
+            &means,
+            &log_scales,
+            &quats,
+            self.opacity_logits.download(n)?,
+            self.sh.download(n * k * 3)?,
+            self.sh_degree,
+        ))
     }
 
     /// `(grad2d_accum, absgrad_accum, visible_count)`.

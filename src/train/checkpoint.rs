@@ -132,14 +132,7 @@ impl Checkpoint {
             let quats = take(4 * n);
             let opacity_logits = take(n);
             let sh = take(sh_coeffs(sh_degree) * 3 * n);
-            GaussianScene {
-                means: means.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-                log_scales: log_scales.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-                quats: quats.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
-                opacity_logits,
-                sh_degree,
-                sh,
-            }
+            GaussianScene::from_flat(&means, &log_scales, &quats, opacity_logits, sh, sh_degree)
         };
         let scene = read_scene();
         let exp_avg = read_scene();

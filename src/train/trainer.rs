@@ -12,6 +12,8 @@ use crate::dataset::{load_image, random_points_in_frusta, Dataset};
 use crate::error::{Error, Result};
 use crate::kernels::{Adam, AdamStep, PhotometricLoss};
 use crate::render::{BackwardMode, BackwardOptions, GpuGradients, GpuScene, PixelGradients, RenderOptions, Renderer};
+/// The trainer's only randomness (view order), kept in checkpoints.
+use crate::rng::SplitMix64 as Rng;
 use crate::scene::GaussianScene;
 use crate::vk::{Buffer, Context, Recorder};
 
@@ -121,20 +123,6 @@ pub struct TrainSummary {
     pub eval: Option<EvalReport>,
     pub interrupted: bool,
     pub seconds: f64,
-}
-
-/// splitmix64, the trainer's only randomness (view order), kept in checkpoints.
-#[derive(Clone, Copy, Debug)]
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
 }
 
 struct ViewData {
@@ -269,7 +257,7 @@ pub fn train(
         if order.is_empty() {
             order = (0..views.len()).collect();
             for i in (1..order.len()).rev() {
-                let j = (rng.next() % (i as u64 + 1)) as usize;
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
                 order.swap(i, j);
             }
         }
