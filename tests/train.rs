@@ -90,11 +90,13 @@ fn deterministic_runs_are_bit_identical_and_resume_continues_exactly() {
     let pa = std::fs::read(&ra.final_ply).unwrap();
     assert_eq!(pa, std::fs::read(&rb.final_ply).unwrap(), "two deterministic runs differ");
 
-    // Resume b from its iteration-20 checkpoint... the checkpoint holds the last save, so
-    // re-run the first 20 iterations into c, then resume to 30.
+    // Interrupt a third run with the same configuration at iteration 20 (after that step's
+    // densification), then resume it to 30: it must equal the uninterrupted run.
     let c = out_dir("det-c");
-    let first = TrainConfig { iterations: 20, ..config.clone() };
-    train(&ctx, &dataset, &c, &first, None, &never, &mut Record::default()).unwrap();
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut rec = Record { stop_at: Some((20, flag.clone())), ..Record::default() };
+    let part = train(&ctx, &dataset, &c, &config, None, &flag, &mut rec).unwrap();
+    assert!(part.interrupted && part.iterations == 20);
     let resumed = train(&ctx, &dataset, &c, &config, Some(&c.join("ckpt")), &never, &mut Record::default()).unwrap();
     assert_eq!(resumed.iterations, 30);
     assert_eq!(pa, std::fs::read(&resumed.final_ply).unwrap(), "resumed run differs from the uninterrupted one");

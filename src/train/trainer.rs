@@ -386,7 +386,12 @@ pub fn train(
                 report.before, report.after, report.cloned, report.split, report.pruned
             ));
         }
-        if config.opacity_reset_every > 0 && iteration % config.opacity_reset_every == 0 && iteration <= densify_until {
+        // Never on the last iteration: a run that ends on a reset would save washed-out opacities.
+        if config.opacity_reset_every > 0
+            && iteration % config.opacity_reset_every == 0
+            && iteration <= densify_until
+            && iteration < config.iterations
+        {
             let mut logits = scene.opacity_logits.download::<f32>(scene.len() as usize)?;
             let cap = inverse_sigmoid(0.01);
             for l in &mut logits {
