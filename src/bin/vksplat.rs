@@ -400,18 +400,32 @@ impl vksplat::train::TrainObserver for ProgressObserver {
     }
 }
 
-fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
+/// Loads a dataset for `train` / `eval`, printing its warnings.
+fn open_dataset(
+    path: &std::path::Path,
+    downscale: u32,
+    eval_every: u32,
+    white_background: bool,
+    allow_distortion: bool,
+) -> vksplat::Result<vksplat::dataset::Dataset> {
     let opts = vksplat::dataset::DatasetOptions {
-        downscale: args.downscale,
-        eval_every: if args.no_eval_split { 0 } else { 8 },
-        background: if args.white_background { [1.0; 3] } else { [0.0; 3] },
-        allow_distortion: args.allow_distortion,
+        downscale,
+        eval_every,
+        background: if white_background { [1.0; 3] } else { [0.0; 3] },
+        allow_distortion,
         ..Default::default()
     };
-    let dataset = vksplat::dataset::load_dataset(&args.dataset, &opts)?;
+    let dataset = vksplat::dataset::load_dataset(path, &opts)?;
     for w in &dataset.warnings {
         eprintln!("warning: {w}");
     }
+    Ok(dataset)
+}
+
+fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let eval_every = if args.no_eval_split { 0 } else { 8 };
+    let dataset =
+        open_dataset(&args.dataset, args.downscale, eval_every, args.white_background, args.allow_distortion)?;
     let config = vksplat::train::TrainConfig {
         iterations: args.iters,
         sh_degree: args.sh_degree,
@@ -471,16 +485,7 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     for w in &loaded.warnings {
         eprintln!("warning: {}: {w}", ply.display());
     }
-    let opts = vksplat::dataset::DatasetOptions {
-        downscale: args.downscale,
-        background: if args.white_background { [1.0; 3] } else { [0.0; 3] },
-        allow_distortion: args.allow_distortion,
-        ..Default::default()
-    };
-    let dataset = vksplat::dataset::load_dataset(&args.dataset, &opts)?;
-    for w in &dataset.warnings {
-        eprintln!("warning: {w}");
-    }
+    let dataset = open_dataset(&args.dataset, args.downscale, 8, args.white_background, args.allow_distortion)?;
     let views: Vec<&vksplat::dataset::DatasetView> = dataset
         .cameras
         .iter()
