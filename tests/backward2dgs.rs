@@ -1,0 +1,698 @@
+//! The GPU 2DGS (surfel) backward (`Renderer::backward` on a `SplatKind::Surfel2d` scene)
+//! against f64 central finite differences of the surfel reference forward
+//! (`reference::render2dgs`), for every parameter kind (centre, log scales, quaternion,
+//! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal and distortion
+//! separately and all together, in every accumulation mode; bit-identity of the deterministic
+//! mode; the densification accumulators; misuse.
+//!
+//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion` with random
+//! per-pixel weights (the pixel gradients given to the backward), over a random background.
+//! The forward is piecewise smooth (skips, the T < 1e-4 stop, the ray-splat vs low-pass branch,
+//! tile rectangles, depth order, SH clamps, the normal's facing flip), so a finite difference
+//! is used only where neither evaluation changes any of those decisions ([`signature`]), and
+//! scenes where the GPU's f32 blend could branch differently from the f64 reference (a pixel
+//! near a threshold) are regenerated. Errors are relative,
+//! `|gpu − fd| / max(|fd|, TINY · largest of the kind)`, and must stay ≤ 1e-3.
+
+mod common;
+
+use std::sync::{Mutex, OnceLock};
+
+use glam::Vec3;
+use vksplat::camera::Camera;
+use vksplat::reference::render2dgs::{self, ProjectedSurfel};
+use vksplat::render::{
+    BackwardMode, BackwardOptions, GpuGradients, GpuScene, HostPixelGradients, PixelGradients, RenderOptions, Renderer,
+    SURFEL_SCREEN_GRADIENT_LEN,
+};
+use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
+use vksplat::vk::Buffer;
+
+fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
+    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
+    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+}
+
+struct Gen<'a>(&'a mut common::Rng);
+
+impl Gen<'_> {
+    fn unit(&mut self) -> f32 {
+        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
+    }
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+}
+
+fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
+    let theta = g.range(0.0, std::f32::consts::TAU);
+    let phi = g.range(-0.8, 0.8);
+    let dist = g.range(3.5, 5.0);
+    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
+    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
+    let mut cam = Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y);
+    cam.cx += g.range(-2.0, 2.0);
+    cam.cy += g.range(-2.0, 2.0);
+    cam
+}
+
+/// Well-behaved surfels: opacity in [0.1, 0.9], tangent scales 0.06..0.5, the ignored third
+/// log-scale random too (its gradient must be 0).
+fn scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
+    let mut s = GaussianScene { sh_degree: degree, ..GaussianScene::default() };
+    let k = sh_coeffs(degree);
+    for _ in 0..n {
+        s.means.push([0; 3].map(|_| g.range(-0.9, 0.9)));
+        s.log_scales.push([0; 3].map(|_| g.range(0.06f32.ln(), 0.5f32.ln())));
+        s.quats.push([0; 4].map(|_| g.range(-1.0, 1.0)));
+        let o = g.range(0.1, 0.9);
+        s.opacity_logits.push((o / (1.0 - o)).ln());
+        s.sh.extend((0..3 * k).map(|j| if j < 3 { g.range(-1.2, 1.2) } else { g.range(-0.3, 0.3) }));
+    }
+    s
+}
+
+fn project(scene: &GaussianScene, cam: &Camera) -> Vec<ProjectedSurfel> {
+    render2dgs::project_surfels(scene, cam, 3).expect("project")
+}
+
+/// Every discrete decision of the reference forward, and (second) whether some pixel passes
+/// within `rel` of a threshold where f32 and f64 may decide differently.
+fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u64>, bool) {
+    let mut sig = Vec::new();
+    let mut edge = false;
+    let near_t = |v: f64, t: f64| (v - t).abs() <= rel * t.abs();
+    for p in projected {
+        let (lo, hi) = p.tile_rect;
+        let c = p.clamped.map(u64::from);
+        sig.push(u64::from(p.visible) | c[0] << 1 | c[1] << 2 | c[2] << 3);
+        sig.push(u64::from(lo[0]) | u64::from(lo[1]) << 16 | u64::from(hi[0]) << 32 | u64::from(hi[1]) << 48);
+    }
+    sig.extend(render2dgs::surfel_depth_order(projected).into_iter().map(|i| i as u64));
+    let grid = vksplat::reference::tile_grid(cam.width, cam.height, 16);
+    let lists = render2dgs::surfel_tile_lists(projected, grid);
+    let near = f64::from(cam.near);
+    for y in 0..cam.height {
+        for x in 0..cam.width {
+            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
+            let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
+            let mut t = 1.0f64;
+            for &gi in list {
+                let s = &projected[gi];
+                let code = match render2dgs::evaluate(s, centre, near) {
+                    None => 1,
+                    Some(hit) => {
+                        edge |= (hit.rho3d - hit.rho2d).abs() <= 1e-3 * hit.rho3d.max(hit.rho2d);
+                        edge |= near_t(hit.raw_alpha, render2dgs::ALPHA_MIN) || near_t(hit.raw_alpha, 0.99);
+                        let alpha = hit.raw_alpha.min(render2dgs::ALPHA_MAX);
+                        if alpha < render2dgs::ALPHA_MIN {
+                            1
+                        } else {
+                            let test_t = t * (1.0 - alpha);
+                            edge |= near_t(test_t, render2dgs::TRANSMITTANCE_MIN);
+                            if test_t < render2dgs::TRANSMITTANCE_MIN {
+                                2
+                            } else {
+                                t = test_t;
+                                3 | u64::from(hit.rho3d <= hit.rho2d) << 2
+                            }
+                        }
+                    }
+                };
+                sig.push((gi as u64) << 3 | code);
+                if code == 2 {
+                    break;
+                }
+            }
+            sig.push(u64::MAX);
+        }
+    }
+    (sig, edge)
+}
+
+fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
+    let projected = project(scene, cam);
+    let mut sig = signature_of(&projected, cam, 0.0).0;
+    // The facing flip of each surfel's normal (n = W R[:,2] or its negation).
+    for (i, p) in projected.iter().enumerate() {
+        if !p.visible {
+            continue;
+        }
+        let q = scene.quats[i].map(f64::from);
+        let r = vksplat::reference::render3dgs::rotation_from_quat(q).expect("rotation");
+        let w = cam.world_to_camera.to_cols_array_2d();
+        let n: [f64; 3] = [0, 1, 2].map(|row| (0..3).map(|c| f64::from(w[c][row]) * r[c][2]).sum());
+        let same = (0..3).map(|a| n[a] * p.normal[a]).sum::<f64>() > 0.0;
+        sig.push(u64::from(same));
+    }
+    sig
+}
+
+/// Which terms are in the loss: rgb, depth, alpha, normal, distortion.
+#[derive(Clone, Copy, Debug)]
+struct Terms([bool; 5]);
+
+const TERM_NAMES: [&str; 5] = ["rgb", "depth", "alpha", "normal", "distortion"];
+
+struct Weights {
+    rgb: Vec<f32>,
+    depth: Vec<f32>,
+    alpha: Vec<f32>,
+    normal: Vec<f32>,
+    distortion: Vec<f32>,
+    background: [f32; 3],
+    terms: Terms,
+}
+
+impl Weights {
+    fn random(g: &mut Gen, pixels: usize, terms: Terms) -> Self {
+        let mut v = |n: usize, scale: f32, on: bool| -> Vec<f32> {
+            (0..n).map(|_| if on { g.range(-scale, scale) } else { 0.0 }).collect()
+        };
+        let [rgb, depth, alpha, normal, distortion] = terms.0;
+        let w = Self {
+            rgb: v(3 * pixels, 1.0, rgb),
+            depth: v(pixels, 0.2, depth),
+            alpha: v(pixels, 1.0, alpha),
+            normal: v(3 * pixels, 1.0, normal),
+            distortion: v(pixels, 100.0, distortion),
+            background: [0.0; 3],
+            terms,
+        };
+        Self { background: [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)], ..w }
+    }
+}
+
+fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
+    let bg = w.background.map(f64::from);
+    let img = render2dgs::render_surfels(scene, cam, bg, 3).expect("render");
+    let [use_rgb, use_depth, use_alpha, use_normal, use_dist] = w.terms.0;
+    let mut l = 0.0;
+    for i in 0..img.rgb.len() {
+        for c in 0..3 {
+            if use_rgb {
+                l += f64::from(w.rgb[3 * i + c]) * img.rgb[i][c];
+            }
+            if use_normal {
+                l += f64::from(w.normal[3 * i + c]) * img.normal[i][c];
+            }
+        }
+        if use_depth {
+            l += f64::from(w.depth[i]) * img.depth[i];
+        }
+        if use_alpha {
+            l += f64::from(w.alpha[i]) * img.alpha[i];
+        }
+        if use_dist {
+            l += f64::from(w.distortion[i]) * img.distortion[i];
+        }
+    }
+    l
+}
+
+/// See tests/backward.rs: the relative-error floor, as a fraction of the largest of a kind.
+const TINY: f64 = 1e-2;
+
+const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
+
+fn slots(kind: usize, degree: u32) -> usize {
+    match kind {
+        0 | 1 => 3,
+        2 => 4,
+        3 => 1,
+        4 => 3,
+        _ => 3 * (sh_coeffs(degree) - 1),
+    }
+}
+
+fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
+    let k = s.coeffs();
+    match kind {
+        0 => &mut s.means[i][j],
+        1 => &mut s.log_scales[i][j],
+        2 => &mut s.quats[i][j],
+        3 => &mut s.opacity_logits[i],
+        4 => &mut s.sh[i * 3 * k + j],
+        _ => &mut s.sh[i * 3 * k + 3 + j],
+    }
+}
+
+fn finite_differences(scene: &GaussianScene, cam: &Camera, w: &Weights) -> (Vec<Vec<Option<f64>>>, usize) {
+    let base_sig = signature(scene, cam);
+    let mut skipped = 0;
+    let fd = (0..KINDS.len())
+        .map(|kind| {
+            let mut out = Vec::new();
+            for i in 0..scene.len() {
+                for j in 0..slots(kind, scene.sh_degree) {
+                    let v = *param(&mut scene.clone(), kind, i, j);
+                    // Central differences at h and h/2, Richardson-extrapolated (error O(h^4)):
+                    // nearly edge-on surfels make the ray-splat intersection strongly curved
+                    // (measured: a plain 1e-4 step left a 1% truncation error on one centre
+                    // gradient).
+                    let h = 1e-4 * v.abs().max(1.0);
+                    let central = |h: f32| -> Option<f64> {
+                        let mut plus = scene.clone();
+                        let mut minus = scene.clone();
+                        *param(&mut plus, kind, i, j) = v + h;
+                        *param(&mut minus, kind, i, j) = v - h;
+                        if signature(&plus, cam) != base_sig || signature(&minus, cam) != base_sig {
+                            return None;
+                        }
+                        let step = f64::from(v + h) - f64::from(v - h);
+                        Some((loss(&plus, cam, w) - loss(&minus, cam, w)) / step)
+                    };
+                    match (central(h), central(0.5 * h)) {
+                        (Some(d1), Some(d2)) => out.push(Some((4.0 * d2 - d1) / 3.0)),
+                        _ => {
+                            skipped += 1;
+                            out.push(None);
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    (fd, skipped)
+}
+
+fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
+    let k = grads.coeffs();
+    let mut out = Vec::new();
+    for i in 0..grads.len() {
+        match kind {
+            0 => out.extend(grads.means[i].map(f64::from)),
+            1 => out.extend(grads.log_scales[i].map(f64::from)),
+            2 => out.extend(grads.quats[i].map(f64::from)),
+            3 => out.push(f64::from(grads.opacity_logits[i])),
+            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
+            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
+        }
+    }
+    out
+}
+
+/// Surfels closer to edge-on than this (|cos| of the normal and the view ray) are left out of
+/// the FD scenes: there the f32 ray-splat intersection is ill-conditioned (`k = x Tw - Tu`
+/// cancels, and the per-pixel transform gradients cancel across pixels), and the GPU's
+/// transform gradients were measured 1e-3 to 1.4e-2 off the f64 ones at a cosine of 0.26.
+const MIN_FACING: f64 = 0.4;
+
+fn facing_cosine(p: &ProjectedSurfel, cam: &Camera) -> f64 {
+    let ray = [
+        (p.mean2d[0] - f64::from(cam.cx)) / f64::from(cam.fx),
+        (p.mean2d[1] - f64::from(cam.cy)) / f64::from(cam.fy),
+        1.0,
+    ];
+    let len = ray.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (0..3).map(|a| ray[a] * p.normal[a]).sum::<f64>().abs() / len
+}
+
+/// A scene with some visible surfels, some pixels on the splat and some under the low-pass
+/// fallback, clear of every threshold; its camera and loss weights.
+fn make_case(
+    rng: &mut common::Rng,
+    n: usize,
+    width: u32,
+    height: u32,
+    terms: Terms,
+) -> (GaussianScene, Camera, Weights) {
+    let mut g = Gen(rng);
+    for _ in 0..100 {
+        let cam = camera(&mut g, width, height);
+        let mut s = scene(&mut g, n, 3);
+        // Redraw the rotation of a surfel too close to edge-on.
+        let eye = cam.world_to_camera.inverse().transform_point3(Vec3::ZERO);
+        for i in 0..n {
+            for _ in 0..100 {
+                let r = vksplat::reference::render3dgs::rotation_from_quat(s.quats[i].map(f64::from));
+                let normal = r.map_or(Vec3::ZERO, |r| Vec3::new(r[0][2] as f32, r[1][2] as f32, r[2][2] as f32));
+                let ray = (Vec3::from(s.means[i]) - eye).normalize();
+                if f64::from(normal.dot(ray).abs()) >= MIN_FACING + 0.05 {
+                    break;
+                }
+                s.quats[i] = [0; 4].map(|_| g.range(-1.0, 1.0));
+            }
+        }
+        let projected = project(&s, &cam);
+        if projected.iter().filter(|p| p.visible).count() == 0 {
+            continue;
+        }
+        if projected.iter().any(|p| p.visible && facing_cosine(p, &cam) < MIN_FACING) {
+            continue;
+        }
+        let (sig, mut edge) = signature_of(&projected, &cam, 1e-4);
+        // The f32 error bound of the ray-splat intersection (tests/common).
+        edge |= common::surfel_knife_edges(&projected, width, height, f64::from(cam.near), 1e-4).iter().any(|&e| e);
+        let blended = |on: u64| sig.iter().any(|&c| c != u64::MAX && c & 7 == 3 | on << 2);
+        if edge || !blended(1) || (n > 1 && !blended(0)) {
+            continue;
+        }
+        return (s, cam, Weights::random(&mut g, (width * height) as usize, terms));
+    }
+    panic!("no surfel scene clear of the blend thresholds in 100 tries");
+}
+
+fn poison(buffer: &Buffer) {
+    let words = (buffer.size() / 4) as usize;
+    buffer.upload(&vec![f32::NAN; words]).expect("poison");
+}
+
+fn run_backward(
+    r: &mut Renderer,
+    scene: &GaussianScene,
+    cam: &Camera,
+    w: &Weights,
+    mode: BackwardMode,
+) -> (GaussianScene, GpuGradients) {
+    let ctx = common::ctx();
+    let gpu = GpuScene::upload_as(&ctx, scene, SplatKind::Surfel2d).expect("upload");
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    r.render(&gpu, cam, &options).expect("render");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
+    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+        poison(b);
+    }
+    let [_, depth, alpha, normal, dist] = w.terms.0;
+    let host = HostPixelGradients {
+        rgb: &w.rgb,
+        depth: depth.then_some(w.depth.as_slice()),
+        alpha: alpha.then_some(w.alpha.as_slice()),
+        normal: normal.then_some(w.normal.as_slice()),
+        distortion: dist.then_some(w.distortion.as_slice()),
+    };
+    r.backward_host_with(&gpu, &host, &grads, &BackwardOptions { mode }).expect("backward");
+    common::assert_validation_clean(&ctx);
+    (grads.download().expect("download"), grads)
+}
+
+fn modes() -> Vec<BackwardMode> {
+    if common::ctx().info().float32_atomic_add {
+        vec![BackwardMode::FloatAtomic, BackwardMode::CasLoop, BackwardMode::Deterministic]
+    } else {
+        vec![BackwardMode::CasLoop, BackwardMode::Deterministic]
+    }
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    let mut rng = common::Rng::for_test("backward2dgs_fd");
+    let mut worst = [[0.0f64; 6]; 6];
+    let mut worst_at: [[String; 6]; 6] = Default::default();
+    let (mut total_skipped, mut total) = (0, 0);
+    let only = |t: usize| Terms(std::array::from_fn(|i| i == t));
+    // (surfels, width, height, terms)
+    let cases = [
+        (1usize, 32u32, 24u32, only(0)),
+        (6, 40, 30, only(0)),
+        (6, 40, 30, only(1)),
+        (6, 40, 30, only(2)),
+        (6, 40, 30, only(3)),
+        (6, 40, 30, only(4)),
+        (12, 40, 30, Terms([true; 5])),
+    ];
+    for (case, &(n, width, height, terms)) in cases.iter().enumerate() {
+        let (scene, cam, w) = make_case(&mut rng, n, width, height, terms);
+        let (fd, skipped) = finite_differences(&scene, &cam, &w);
+        total_skipped += skipped;
+        let row = if terms.0.iter().all(|&t| t) { 5 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };
+        let mut r = renderer();
+        for mode in modes() {
+            let (grads, _) = run_backward(&mut r, &scene, &cam, &w, mode);
+            for kind in 0..KINDS.len() {
+                let got = gpu_values(&grads, kind);
+                let want = &fd[kind];
+                assert_eq!(got.len(), want.len());
+                let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                let tiny = TINY * largest;
+                for (slot, (g, f)) in got.iter().zip(want).enumerate() {
+                    let Some(f) = f else { continue };
+                    total += 1;
+                    let ctx = || {
+                        format!(
+                            "case {case} ({terms:?}) {mode:?} n={n} {} surfel {} slot {}: gpu {g:e} fd {f:e}",
+                            KINDS[kind],
+                            slot / slots(kind, 3),
+                            slot % slots(kind, 3)
+                        )
+                    };
+                    assert!(g.is_finite(), "{}", ctx());
+                    let err = (g - f).abs() / f.abs().max(tiny).max(1e-30);
+                    if err > worst[row][kind] {
+                        worst[row][kind] = err;
+                        worst_at[row][kind] = format!("{} (|fd| / largest {:.1e})", ctx(), f.abs() / largest);
+                    }
+                    assert!(err <= 1e-3, "relative error {err:e}: {}", ctx());
+                }
+            }
+        }
+    }
+    for (row, name) in TERM_NAMES.iter().chain(&["all"]).enumerate() {
+        for (kind, k) in KINDS.iter().enumerate() {
+            eprintln!("loss on {name}: max relative error {k}: {:.1e} at {}", worst[row][kind], worst_at[row][kind]);
+        }
+    }
+    eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
+}
+
+/// Stage check: the blend backward alone (the screen-space gradient records) against finite
+/// differences of `rasterize_surfels` over the GPU's own projection (mean2d, normal, opacity,
+/// colour and the nine transform entries of each record perturbed in f64), all five terms.
+#[test]
+fn blend_backward_matches_rasterize_finite_differences() {
+    let mut rng = common::Rng::for_test("backward2dgs_blend_stage");
+    let (scene, cam, w) = make_case(&mut rng, 10, 40, 30, Terms([true; 5]));
+    stage_check(&scene, &cam, &w);
+}
+
+fn stage_check(scene: &GaussianScene, cam: &Camera, w: &Weights) {
+    let mut r = renderer();
+    let _ = run_backward(&mut r, scene, cam, w, BackwardMode::CasLoop);
+    let screen = r.download_surfel_screen_gradients().expect("screen gradients");
+    let projected = r.download_projection().expect("projection").to_reference_surfels();
+    let bg = w.background.map(f64::from);
+    let near = f64::from(cam.near);
+    let loss_of = |p: &[ProjectedSurfel]| -> f64 {
+        let img = render2dgs::rasterize_surfels(p, cam.width, cam.height, bg, near, 16);
+        let mut l = 0.0;
+        for i in 0..img.rgb.len() {
+            for c in 0..3 {
+                l += f64::from(w.rgb[3 * i + c]) * img.rgb[i][c] + f64::from(w.normal[3 * i + c]) * img.normal[i][c];
+            }
+            l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
+            l += f64::from(w.distortion[i]) * img.distortion[i];
+        }
+        l
+    };
+    let base_sig = signature_of(&projected, cam, 0.0).0;
+    type Field = fn(&mut ProjectedSurfel, usize) -> &mut f64;
+    // (name, first index in the record, entries, accessor)
+    let fields: [(&str, usize, usize, Field); 6] = [
+        ("mean2d", 0, 2, |p, j| &mut p.mean2d[j]),
+        ("normal", 2, 3, |p, j| &mut p.normal[j]),
+        ("opacity", 5, 1, |p, _| &mut p.opacity),
+        ("colour", 6, 3, |p, j| &mut p.color[j]),
+        ("transform", 9, 9, |p, j| &mut p.transform[j / 3][j % 3]),
+        ("(unused)", 0, 0, |p, _| &mut p.opacity),
+    ];
+    let mut worst = [0.0f64; 6];
+    for (f, &(name, first, entries, field)) in fields.iter().enumerate() {
+        for j in 0..entries {
+            let mut fd = vec![None; projected.len()];
+            for i in (0..projected.len()).filter(|&i| projected[i].visible) {
+                let mut plus = projected.clone();
+                let mut minus = projected.clone();
+                let h = 1e-6 * field(&mut plus[i], j).abs().max(1.0);
+                *field(&mut plus[i], j) += h;
+                *field(&mut minus[i], j) -= h;
+                if signature_of(&plus, cam, 0.0).0 != base_sig || signature_of(&minus, cam, 0.0).0 != base_sig {
+                    continue;
+                }
+                fd[i] = Some((loss_of(&plus) - loss_of(&minus)) / (2.0 * h));
+            }
+            let largest = fd.iter().flatten().fold(0.0f64, |m, v: &f64| m.max(v.abs()));
+            for (i, want) in fd.iter().enumerate() {
+                let Some(want) = want else { continue };
+                let got = f64::from(screen[i][first + j]);
+                let err = (got - want).abs() / want.abs().max(TINY * largest).max(1e-30);
+                worst[f] = worst[f].max(err);
+                assert!(err <= 1e-3, "{name}[{j}] of surfel {i}: gpu {got:e} fd {want:e} (relative error {err:e})");
+            }
+        }
+    }
+    for ((name, _, _, _), e) in fields.iter().zip(worst).take(5) {
+        eprintln!("blend stage: max relative error {name}: {e:.1e}");
+    }
+    assert_eq!(screen[0].len(), SURFEL_SCREEN_GRADIENT_LEN);
+}
+
+fn scene_bits(s: &GaussianScene) -> Vec<u32> {
+    let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
+    v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
+    v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
+    v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
+    v.extend(s.sh.iter().map(|x| x.to_bits()));
+    v
+}
+
+/// Deterministic mode gives the same bits on every run (many overlapping surfels, every loss
+/// term), and every mode agrees with it.
+#[test]
+fn deterministic_mode_is_bit_identical() {
+    let mut rng = common::Rng::for_test("backward2dgs_deterministic");
+    let mut g = Gen(&mut rng);
+    let (width, height) = (97, 63);
+    let cam = camera(&mut g, width, height);
+    let scene = scene(&mut g, 300, 3);
+    let w = Weights::random(&mut g, (width * height) as usize, Terms([true; 5]));
+    let mut r = renderer();
+    let (first, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
+    let screen_first = r.download_surfel_screen_gradients().expect("screen gradients");
+    assert!(scene_bits(&first).iter().all(|&b| f32::from_bits(b).is_finite()), "non-finite gradient");
+    for run in 1..3 {
+        let (again, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
+        assert!(scene_bits(&first) == scene_bits(&again), "deterministic run {run} differs from run 0");
+        let screen = r.download_surfel_screen_gradients().expect("screen gradients");
+        assert!(
+            screen.iter().flatten().map(|v| v.to_bits()).eq(screen_first.iter().flatten().map(|v| v.to_bits())),
+            "deterministic screen gradients of run {run} differ"
+        );
+    }
+    let d = scene_bits(&first);
+    let largest = d.iter().map(|&b| f64::from(f32::from_bits(b)).abs()).fold(0.0, f64::max);
+    assert!(largest > 0.0);
+    for mode in modes().into_iter().filter(|&m| m != BackwardMode::Deterministic) {
+        let (other, _) = run_backward(&mut r, &scene, &cam, &w, mode);
+        let a = scene_bits(&other);
+        let (mut differ, mut worst) = (0, 0.0f64);
+        for (x, y) in a.iter().zip(&d) {
+            let (x, y) = (f64::from(f32::from_bits(*x)), f64::from(f32::from_bits(*y)));
+            differ += usize::from(x != y);
+            worst = worst.max((x - y).abs() / largest);
+        }
+        eprintln!(
+            "{mode:?} vs deterministic: {differ} of {} values differ, max difference {worst:e} of the largest",
+            a.len()
+        );
+        assert!(worst < 1e-5, "{mode:?} and deterministic gradients disagree: {worst:e}");
+    }
+}
+
+/// Densification accumulators (2DGS units: pixels, from the low-pass gradient) and culled
+/// surfels (behind the camera, NaN): every gradient of theirs 0 over poisoned buffers.
+#[test]
+fn accumulators_and_culled_surfels() {
+    let mut rng = common::Rng::for_test("backward2dgs_accumulators");
+    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 5]));
+    let behind = cam.world_to_camera.inverse().transform_point3(Vec3::new(0.0, 0.0, -2.0));
+    for mean in [behind.to_array(), [f32::NAN, 0.0, 0.0]] {
+        scene.means.push(mean);
+        scene.log_scales.push([-1.0; 3]);
+        scene.quats.push([1.0, 0.0, 0.0, 0.0]);
+        scene.opacity_logits.push(0.0);
+        scene.sh.extend(std::iter::repeat_n(0.1, 48));
+    }
+    let ctx = common::ctx();
+    let gpu = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
+    let mut r = renderer();
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    r.render(&gpu, &cam, &options).expect("render");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+        poison(b);
+    }
+    let host = HostPixelGradients {
+        rgb: &w.rgb,
+        depth: Some(&w.depth),
+        alpha: Some(&w.alpha),
+        normal: Some(&w.normal),
+        distortion: Some(&w.distortion),
+    };
+    let mut some_lowpass = false;
+    for step in 1..=2u32 {
+        r.backward_host_with(&gpu, &host, &grads, &BackwardOptions::default()).expect("backward");
+        let screen = r.download_surfel_screen_gradients().expect("screen");
+        assert!(r.download_screen_gradients().is_err(), "3DGS records of a surfel frame");
+        let (acc, abs_acc, count) = grads.download_accumulators().expect("accumulators");
+        let projection = r.download_projection().expect("projection");
+        let g = grads.download().expect("gradients");
+        for i in 0..scene.len() {
+            if !projection.visible(i) {
+                assert_eq!((acc[i], abs_acc[i], count[i]), (0.0, 0.0, 0), "culled surfel {i}");
+                assert!(g.means[i].iter().chain(&g.log_scales[i]).chain(&g.quats[i]).all(|&v| v == 0.0));
+                assert_eq!(g.opacity_logits[i], 0.0);
+                assert!(g.sh[i * 48..(i + 1) * 48].iter().all(|&v| v == 0.0));
+                continue;
+            }
+            assert_eq!(count[i], step, "surfel {i}");
+            assert_eq!(g.log_scales[i][2], 0.0, "the ignored third log-scale");
+            let s = screen[i];
+            let norm = f64::from(s[0]).hypot(f64::from(s[1]));
+            let abs_norm = f64::from(s[18]).hypot(f64::from(s[19]));
+            some_lowpass |= norm > 0.0;
+            assert!((f64::from(acc[i]) - f64::from(step) * norm).abs() <= 4e-5 * norm.max(1e-12), "{i}");
+            assert!((f64::from(abs_acc[i]) - f64::from(step) * abs_norm).abs() <= 4e-5 * abs_norm.max(1e-12));
+            assert!(abs_norm + 1e-12 >= norm, "absgrad is at least the gradient norm");
+        }
+        assert!(scene_bits(&g).iter().all(|&b| f32::from_bits(b).is_finite()));
+    }
+    assert!(some_lowpass, "no surfel had a low-pass pixel");
+    common::assert_validation_clean(&ctx);
+}
+
+/// Empty and all-culled surfel frames (zero gradients in every mode), and misuse: errors, not
+/// panics.
+#[test]
+fn empty_frames_and_errors() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("backward2dgs_errors");
+    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24, Terms([true; 5]));
+    let mut r = renderer();
+    let surfels = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
+    let gaussians = GpuScene::upload(&ctx, &scene).expect("upload");
+    let grads = GpuGradients::new(&ctx, &surfels).expect("gradients");
+    let opts = BackwardOptions::default();
+    let host = |normal: Option<&'static [f32]>| HostPixelGradients { rgb: &w.rgb, normal, ..Default::default() };
+    // Normal / distortion gradients on a 3DGS frame.
+    r.render(&gaussians, &cam, &RenderOptions::default()).expect("render");
+    let normal: &'static [f32] = Box::leak(w.normal.clone().into_boxed_slice());
+    let err = r.backward_host_with(&gaussians, &host(Some(normal)), &grads, &opts).unwrap_err().to_string();
+    assert!(err.contains("surfel"), "{err}");
+    // A surfel frame: short normal / distortion, a 3DGS scene.
+    r.render(&surfels, &cam, &RenderOptions::default()).expect("render");
+    assert!(r.backward_host_with(&surfels, &host(Some(&normal[1..])), &grads, &opts).is_err(), "short normal");
+    let short = HostPixelGradients { rgb: &w.rgb, distortion: Some(&w.distortion[1..]), ..Default::default() };
+    assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short distortion");
+    assert!(r.backward_host_with(&gaussians, &host(None), &grads, &opts).is_err(), "kind mismatch");
+    let pg = PixelGradients::rgb(&grads.means);
+    assert!(r.backward(&surfels, &pg, &grads, &opts).is_err(), "rgb buffer too small");
+    // Empty scene and everything culled: zero gradients over poisoned buffers.
+    for s in [GaussianScene { sh_degree: 3, ..GaussianScene::default() }, {
+        let mut s = scene.clone();
+        s.means.iter_mut().for_each(|m| *m = [f32::NAN; 3]);
+        s
+    }] {
+        let gpu = GpuScene::upload_as(&ctx, &s, SplatKind::Surfel2d).expect("upload");
+        let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+        r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+        for mode in modes() {
+            for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+                poison(b);
+            }
+            let all = HostPixelGradients {
+                rgb: &w.rgb,
+                depth: Some(&w.depth),
+                alpha: Some(&w.alpha),
+                normal: Some(&w.normal),
+                distortion: Some(&w.distortion),
+            };
+            r.backward_host_with(&gpu, &all, &grads, &BackwardOptions { mode }).expect("backward");
+            let g = grads.download().expect("download");
+            assert!(scene_bits(&g).iter().all(|&b| b == 0), "{mode:?}");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
