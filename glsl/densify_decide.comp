@@ -9,6 +9,8 @@
 // when the largest scale <= dense_scale_limit, split otherwise; prune when opacity <
 // prune_opacity, or max screen radius > prune_screen_radius (if > 0), or largest scale >
 // prune_world_scale (if > 0). A pruned Gaussian is neither kept, cloned nor split.
+// axes: 3 for 3D Gaussians, 2 for 2DGS surfels (the largest scale over the two tangent axes;
+// the ignored third log-scale is not read).
 #include "common.glsl"
 
 layout(local_size_x_id = 0) in;
@@ -27,6 +29,7 @@ layout(push_constant) uniform Push {
     float prune_opacity;
     float prune_screen_radius;
     float prune_world_scale;
+    uint axes;
 } pc;
 
 void main() {
@@ -34,7 +37,9 @@ void main() {
     if (i >= pc.n) return;
     uint count = grad_count[i];
     float g = count > 0u ? grad_accum[i] / float(count) : 0.0;
-    float biggest = exp(max(log_scales[3 * i], max(log_scales[3 * i + 1], log_scales[3 * i + 2])));
+    float biggest_log = max(log_scales[3 * i], log_scales[3 * i + 1]);
+    if (pc.axes == 3u) biggest_log = max(biggest_log, log_scales[3 * i + 2]);
+    float biggest = exp(biggest_log);
     float opacity = 1.0 / (1.0 + exp(-opacity_logits[i]));
     bool densify = g >= pc.grad_threshold;
     bool prune = !(opacity >= pc.prune_opacity) // also prunes NaN opacity

@@ -4,6 +4,8 @@
 // (already gathered from the parents), reads quats[4N'].
 // Each row gets mean += R(q) (s * z) with z ~ N(0, I) from a counter-based hash of (seed,
 // row), and log_scale -= log(1.6) (Inria: scale / (0.8 * 2)). Deterministic for a seed.
+// axes 2 (2DGS surfels): z.z = 0 (the sample stays in the tangent plane, as 2DGS samples
+// with std 0 along the normal) and the ignored third log-scale is left untouched.
 #include "common.glsl"
 
 layout(local_size_x_id = 0) in;
@@ -14,6 +16,7 @@ layout(push_constant) uniform Push {
     uint first;
     uint count;
     uint seed;
+    uint axes;
 } pc;
 
 // PCG-style integer hash (Jarzynski & Olano 2020), one step.
@@ -37,8 +40,8 @@ void main() {
     float u1 = uniform01(key), u2 = uniform01(key + 1u), u3 = uniform01(key + 2u), u4 = uniform01(key + 3u);
     const float TAU = 6.28318530718;
     float r1 = sqrt(-2.0 * log(u1)), r2 = sqrt(-2.0 * log(u3));
-    vec3 z = vec3(r1 * cos(TAU * u2), r1 * sin(TAU * u2), r2 * cos(TAU * u4));
-    vec3 s = exp(vec3(log_scales[3 * row], log_scales[3 * row + 1], log_scales[3 * row + 2]));
+    vec3 z = vec3(r1 * cos(TAU * u2), r1 * sin(TAU * u2), pc.axes == 3u ? r2 * cos(TAU * u4) : 0.0);
+    vec3 s = exp(vec3(log_scales[3 * row], log_scales[3 * row + 1], pc.axes == 3u ? log_scales[3 * row + 2] : 0.0));
     vec4 q = quats[row];
     q = q / max(length(q), 1e-30);
     float w = q.x, x = q.y, y = q.z, zq = q.w;
@@ -49,6 +52,6 @@ void main() {
     vec3 offset = R * (s * z);
     for (uint a = 0; a < 3; ++a) {
         means[3 * row + a] += offset[a];
-        log_scales[3 * row + a] -= log(1.6);
+        if (a < pc.axes) log_scales[3 * row + a] -= log(1.6);
     }
 }

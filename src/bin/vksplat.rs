@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
-use vksplat::io::{load_cameras_json, load_ply, load_ply_as, load_ply_detect, resized_camera};
+use vksplat::io::{load_cameras_json, load_ply_as, load_ply_detect, resized_camera};
 use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::scene::SplatKind;
 use vksplat::vk::{Context, ContextOptions};
@@ -131,6 +131,28 @@ struct TrainArgs {
     no_eval_images: bool,
     #[command(flatten)]
     masks: MaskArgs,
+    /// Train 3D Gaussians (3dgs) or 2DGS surfels (2dgs: hbb1/2d-gaussian-splatting's train.py
+    /// with its defaults: opacity lr 0.05, opacity pruning below 0.05, the surface losses
+    /// below; the output PLY has scale_0, scale_1 and no scale_2).
+    #[arg(long, value_enum, default_value = "3dgs")]
+    mode: Mode,
+    /// 2DGS: weight of the normal-consistency loss (default 0.05).
+    #[arg(long, value_name = "λ")]
+    lambda_normal: Option<f32>,
+    /// 2DGS: weight of the depth-distortion loss (default 0, for unbounded scenes; 2DGS uses
+    /// 100 to 1000 for objects such as DTU).
+    #[arg(long, value_name = "λ")]
+    lambda_dist: Option<f32>,
+    /// 2DGS: the normal loss is on after this iteration (default 7000).
+    #[arg(long, value_name = "ITER")]
+    normal_from: Option<u32>,
+    /// 2DGS: the distortion loss is on after this iteration (default 3000).
+    #[arg(long, value_name = "ITER")]
+    dist_from: Option<u32>,
+    /// 2DGS: surface depth for the normal from depth, (1 − r)·expected + r·median (default 0 =
+    /// expected depth, for unbounded scenes; 1 = median depth, for objects).
+    #[arg(long, value_name = "r")]
+    depth_ratio: Option<f32>,
 }
 
 /// Loss masks (train) / metric masks (eval).
@@ -149,7 +171,8 @@ struct MaskArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// A 3DGS PLY, or a training output folder (its latest point_cloud/iteration_<N>/point_cloud.ply).
+    /// A 3DGS or 2DGS PLY (the kind is read from the file), or a training output folder (its
+    /// latest point_cloud/iteration_<N>/point_cloud.ply).
     scene: PathBuf,
     /// The dataset: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json.
     dataset: PathBuf,
@@ -577,7 +600,28 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         args.allow_distortion,
         &args.masks,
     )?;
+    let surfel_only = [
+        ("--lambda-normal", args.lambda_normal.is_some()),
+        ("--lambda-dist", args.lambda_dist.is_some()),
+        ("--normal-from", args.normal_from.is_some()),
+        ("--dist-from", args.dist_from.is_some()),
+        ("--depth-ratio", args.depth_ratio.is_some()),
+    ];
+    let base = match args.mode {
+        Mode::Gaussian3d => {
+            if let Some((flag, _)) = surfel_only.iter().find(|(_, given)| *given) {
+                return Err(format!("{flag} is a 2DGS surface-loss option; it needs --mode 2dgs").into());
+            }
+            vksplat::train::TrainConfig::default()
+        }
+        Mode::Surfel2d => vksplat::train::TrainConfig::surfels(),
+    };
     let config = vksplat::train::TrainConfig {
+        lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
+        lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
+        normal_from: args.normal_from.unwrap_or(base.normal_from),
+        dist_from: args.dist_from.unwrap_or(base.dist_from),
+        depth_ratio: args.depth_ratio.unwrap_or(base.depth_ratio),
         iterations: args.iters,
         sh_degree: args.sh_degree,
         eval_every: args.eval_every,
@@ -598,7 +642,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lr_position_final: args.position_lr_final,
         lr_position_max_steps: args.position_lr_max_steps,
         eval_images: !args.no_eval_images,
-        ..Default::default()
+        ..base
     };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = stop.clone();
@@ -667,7 +711,8 @@ fn print_profile(p: &vksplat::train::TrainProfile, seconds: f64) {
 
 fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
-    let loaded = load_ply(&ply)?;
+    // The kind comes from the file: a 2DGS PLY (no scale_2) is evaluated as surfels.
+    let loaded = load_ply_detect(&ply)?;
     for w in &loaded.warnings {
         eprintln!("warning: {}: {w}", ply.display());
     }
@@ -685,7 +730,7 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     if views.is_empty() {
         return Err("no views in the chosen split (try --split all)".into());
     }
-    let scene = GpuScene::upload(ctx, &loaded.scene)?;
+    let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views)?;
     println!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1");

@@ -11,6 +11,7 @@ mod loss;
 mod radix_sort;
 mod scan;
 mod surface;
+mod surfel_maps;
 
 pub use adam::{Adam, AdamStep};
 pub use compact::{Compact, CompactScratch};
@@ -23,6 +24,7 @@ pub use surface::{
     SurfaceGrads, SurfaceHostMaps, SurfaceIntrinsics, SurfaceLoss, SurfaceLossOutput, SurfaceMaps, SurfaceScratch,
     SurfaceWeights,
 };
+pub use surfel_maps::{SplitMaps, SurfelFrameMaps, SurfelMaps};
 
 use crate::error::{Error, Result};
 use crate::vk::DeviceInfo;

@@ -138,6 +138,11 @@ impl SurfaceScratch {
         &self.depth_normal
     }
 
+    /// Device bytes held.
+    pub fn bytes(&self) -> u64 {
+        [&self.depth_normal, &self.grad_depth_normal, &self.grad_ab, &self.partials].iter().map(|b| b.size()).sum()
+    }
+
     /// Records filling every scratch buffer with NaN (tests: whatever a pass fails to write
     /// shows downstream).
     pub fn poison<'a>(&'a self, rec: &mut Recorder<'a>) -> Result<()> {

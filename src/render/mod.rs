@@ -43,6 +43,6 @@ pub use gpu_scene::GpuScene;
 pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use renderer::{
     BackwardMode, BackwardOptions, FramePlan, FrameStatus, GpuGradients, GpuProjection, HostPixelGradients,
-    PixelGradients, RenderOptions, RenderOutputs, Renderer, SCREEN_GRADIENT_LEN, STAGES, SURFEL_SCREEN_GRADIENT_LEN,
-    TILE_SIZE,
+    PixelGradients, RenderOptions, RenderOutputs, Renderer, SurfelFrameBuffers, SCREEN_GRADIENT_LEN, STAGES,
+    SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
 };

@@ -553,6 +553,15 @@ impl PixelBuffers {
 /// The GPU forward renderer. Owns the pipelines, the sort/scan/gather kernels and every
 /// per-frame buffer; buffers are sized from capacities, reused across frames and grown (by
 /// half again, within the device's storage-buffer range) when a frame needs more.
+/// [`Renderer::surfel_frame_buffers`].
+#[derive(Clone, Copy)]
+pub struct SurfelFrameBuffers<'a> {
+    pub normal_distortion: &'a Buffer,
+    pub depth: &'a Buffer,
+    pub median_depth: &'a Buffer,
+    pub alpha: &'a Buffer,
+}
+
 pub struct Renderer {
     ctx: Arc<Context>,
     project: ComputePipeline,
@@ -732,6 +741,24 @@ impl Renderer {
         match (&self.last_raster, &self.pixels) {
             (Some(_), Some(px)) => Ok(&px.color),
             _ => Err(Error::InvalidArgument("color_buffer: no rendered frame".into())),
+        }
+    }
+
+    /// The last surfel frame's maps on the GPU, for losses that read them without a download
+    /// (the 2DGS training step): `[P×4]` Σwn + distortion, expected depth, median depth and
+    /// alpha (`[P]` each), `P = width · height` of that frame.
+    pub fn surfel_frame_buffers(&self) -> Result<SurfelFrameBuffers<'_>> {
+        match (&self.last_raster, &self.pixels, self.last_kind) {
+            (Some(_), Some(px), SplatKind::Surfel2d) => match &px.surfel {
+                Some(sp) => Ok(SurfelFrameBuffers {
+                    normal_distortion: &sp.normal_distortion,
+                    depth: &px.depth,
+                    median_depth: &px.median_depth,
+                    alpha: &px.alpha,
+                }),
+                None => Err(Error::InvalidArgument("surfel_frame_buffers: no surfel outputs".into())),
+            },
+            _ => Err(Error::InvalidArgument("surfel_frame_buffers: no rendered surfel frame".into())),
         }
     }
 

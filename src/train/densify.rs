@@ -87,6 +87,8 @@ struct DecidePush {
     prune_opacity: f32,
     prune_screen_radius: f32,
     prune_world_scale: f32,
+    /// Scale axes: 3 for 3D Gaussians, 2 for surfels (the third log-scale is ignored).
+    axes: u32,
 }
 
 impl Densifier {
@@ -119,6 +121,13 @@ impl Densifier {
         params: &DensifyParams,
     ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyReport)> {
         let n = scene.len();
+        // Surfels (2DGS): the largest scale, the split samples and their shrink use the two
+        // tangent axes only (the reference samples the split with std 0 along the normal), so
+        // the ignored third log-scale is never read nor changed.
+        let axes: u32 = match scene.kind() {
+            crate::scene::SplatKind::Surfel2d => 2,
+            crate::scene::SplatKind::Gaussian3d => 3,
+        };
         let zero_radii;
         let max_radii = match stats.max_radii {
             Some(b) => b,
@@ -154,6 +163,7 @@ impl Densifier {
                 prune_opacity: params.prune_opacity,
                 prune_screen_radius: params.prune_screen_radius,
                 prune_world_scale: params.prune_world_scale,
+                axes,
             };
             if n > 0 {
                 let groups = groups_1d(ctx.info(), n.div_ceil(self.wg) as u64)?;
@@ -241,7 +251,7 @@ impl Densifier {
                 }
             }
             if split > 0 {
-                let push = [kept + cloned, 2 * split, params.seed];
+                let push = [kept + cloned, 2 * split, params.seed, axes];
                 let groups = groups_1d(ctx.info(), (2 * split).div_ceil(self.wg) as u64)?;
                 rec.dispatch(
                     &self.split,
@@ -255,7 +265,7 @@ impl Densifier {
         }
         self.last_gpu_ms.set(gpu_ns / 1e6);
         Ok((
-            GpuScene::from_buffers(new_scene, after, sh_degree)?,
+            GpuScene::from_buffers(new_scene, after, sh_degree)?.with_kind(scene.kind()),
             GpuScene::from_buffers(new_m, after, sh_degree)?,
             GpuScene::from_buffers(new_v, after, sh_degree)?,
             report,

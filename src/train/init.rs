@@ -41,6 +41,24 @@ pub fn scene_from_points(points: &PointCloud, sh_degree: u32) -> Result<Gaussian
     })
 }
 
+/// 2DGS initial surfels from points (2DGS `create_from_pcd`): as [`scene_from_points`] but
+/// the kNN scale on the two tangent axes only (`log_scales[i][2]` = 0, ignored, as
+/// `io::load_ply_as` sets it) and a random rotation: a quaternion with components uniform in
+/// [0, 1) (normalised where it is used), from `seed`.
+pub fn surfels_from_points(points: &PointCloud, sh_degree: u32, seed: u64) -> Result<GaussianScene> {
+    let mut scene = scene_from_points(points, sh_degree)?;
+    let mut rng = crate::rng::SplitMix64(seed ^ 0x2D65_u64);
+    for (s, q) in scene.log_scales.iter_mut().zip(scene.quats.iter_mut()) {
+        s[2] = 0.0;
+        *q = [0; 4].map(|_| rng.next_f64() as f32);
+        // A degenerate (all-zero) draw would have no rotation: fall back to the identity.
+        if q.iter().all(|&v| v < 1e-6) {
+            *q = [1.0, 0.0, 0.0, 0.0];
+        }
+    }
+    Ok(scene)
+}
+
 /// For each point, the mean squared distance to its 3 nearest other points (fewer when the
 /// cloud has fewer than 4 points; 0 for a single point), by a uniform grid search.
 pub fn mean_sq_dist_to_3_nearest(points: &[[f32; 3]]) -> Vec<f64> {

@@ -6,15 +6,24 @@ use std::path::{Path, PathBuf};
 
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
-use crate::io::{save_cameras_json, save_ply, NamedCamera};
-use crate::scene::GaussianScene;
+use crate::io::{save_cameras_json, save_ply, save_surfel_ply, NamedCamera};
+use crate::scene::{GaussianScene, SplatKind};
 
 /// Writes the scene of iteration `iteration`; returns the PLY's path.
 pub fn write_point_cloud(out_dir: &Path, iteration: u32, scene: &GaussianScene) -> Result<PathBuf> {
+    write_point_cloud_as(out_dir, iteration, scene, SplatKind::Gaussian3d)
+}
+
+/// [`write_point_cloud`] for splats of `kind`: a surfel scene is written as a 2DGS PLY
+/// (`io::save_surfel_ply`: `scale_0`, `scale_1`, no `scale_2`), as the 2DGS trainer does.
+pub fn write_point_cloud_as(out_dir: &Path, iteration: u32, scene: &GaussianScene, kind: SplatKind) -> Result<PathBuf> {
     let dir = out_dir.join("point_cloud").join(format!("iteration_{iteration}"));
     std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
     let path = dir.join("point_cloud.ply");
-    save_ply(&path, scene, None)?;
+    match kind {
+        SplatKind::Gaussian3d => save_ply(&path, scene, None)?,
+        SplatKind::Surfel2d => save_surfel_ply(&path, scene, None)?,
+    }
     Ok(path)
 }
 

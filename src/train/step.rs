@@ -13,11 +13,15 @@ use std::sync::Arc;
 
 use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::kernels::{Adam, AdamStep, LossMask, LossScratch, PhotometricLoss};
+use crate::kernels::{
+    Adam, AdamStep, LossMask, LossScratch, PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps,
+    SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps,
+};
 use crate::render::{
     BackwardMode, BackwardOptions, GpuGradients, GpuScene, MemoryReport, MemoryScale, PixelGradients, RenderOptions,
     Renderer,
 };
+use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, Recorder, Timings};
 
 /// Learning rates of one Adam step, per parameter group.
@@ -40,12 +44,65 @@ pub struct StepView<'a> {
     pub mask: Option<LossMask<'a>>,
 }
 
+/// The 2DGS surface regularizers of a step (surfel scenes only; see `kernels::SurfaceLoss`):
+/// weights of the normal-consistency and distortion terms (0 = off: nothing recorded) and the
+/// surface depth the normal from depth is computed on, `(1 − depth_ratio)·expected +
+/// depth_ratio·median` (2DGS `depth_ratio`: 0 for unbounded scenes, 1 for objects).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SurfaceStep {
+    pub lambda_normal: f32,
+    pub lambda_dist: f32,
+    pub depth_ratio: f32,
+}
+
+/// The surface-loss state of a surfel step: the maps it reads (split out of the renderer's
+/// buffers), the gradients it writes (the backward's pixel gradients), its output.
+struct SurfaceState {
+    loss: SurfaceLoss,
+    maps: SurfelMaps,
+    normal: Buffer,
+    distortion: Buffer,
+    surf_depth: Buffer,
+    grad_depth: Buffer,
+    grad_normal: Buffer,
+    grad_distortion: Buffer,
+    out: Buffer,
+    scratch: Option<(u32, u32, SurfaceScratch)>,
+}
+
+impl SurfaceState {
+    fn new(ctx: &Arc<Context>, max_pixels: usize) -> Result<Self> {
+        let b = |name: &str, per: usize| Buffer::with_len::<f32>(ctx, name, per * max_pixels);
+        Ok(Self {
+            loss: SurfaceLoss::new(ctx)?,
+            maps: SurfelMaps::new(ctx)?,
+            normal: b("surface: normal", 3)?,
+            distortion: b("surface: distortion", 1)?,
+            surf_depth: b("surface: surface depth", 1)?,
+            grad_depth: b("surface: dL/ddepth", 1)?,
+            grad_normal: b("surface: dL/dnormal", 3)?,
+            grad_distortion: b("surface: dL/ddistortion", 1)?,
+            out: Buffer::with_len::<f32>(ctx, "surface: loss", 3)?,
+            scratch: None,
+        })
+    }
+
+    fn per_pixel(&self) -> [&Buffer; 6] {
+        [&self.normal, &self.distortion, &self.surf_depth, &self.grad_depth, &self.grad_normal, &self.grad_distortion]
+    }
+}
+
 /// What one step measured.
 #[derive(Clone, Debug, Default)]
 pub struct StepResult {
     pub l1: f32,
     pub ssim: f32,
+    /// The photometric loss plus, for surfels, the weighted surface terms.
     pub total: f32,
+    /// Surfel scenes: the unweighted normal-consistency and distortion losses of the step (0
+    /// when that term is off).
+    pub normal_loss: f32,
+    pub dist_loss: f32,
     /// MSE of the render clamped to [0, 1] against the target (kept pixels): the PSNR is
     /// `10 log10(1 / mse)`.
     pub mse: f32,
@@ -74,6 +131,10 @@ pub struct TrainStep {
     loss_scratch: Option<(u32, u32, LossScratch)>,
     backward: BackwardOptions,
     profile: bool,
+    /// Surfel scenes: the surface losses (built in `new` for a surfel scene).
+    surface: Option<SurfaceState>,
+    /// The surface terms of the next steps (surfel scenes; ignored for 3DGS).
+    pub surface_step: SurfaceStep,
 }
 
 fn ms_between(t: &Timings, from: &str, to: &str) -> f64 {
@@ -115,6 +176,11 @@ impl TrainStep {
                 mode: if deterministic { BackwardMode::Deterministic } else { BackwardMode::Auto },
             },
             profile: false,
+            surface: match scene.kind() {
+                SplatKind::Surfel2d => Some(SurfaceState::new(ctx, max_pixels)?),
+                SplatKind::Gaussian3d => None,
+            },
+            surface_step: SurfaceStep::default(),
         })
     }
 
@@ -177,6 +243,31 @@ impl TrainStep {
             self.loss_scratch = None;
             self.loss_scratch = Some((width, height, self.loss.scratch(&ctx, width, height)?));
         }
+        let ss = self.surface_step;
+        let surface_on = scene.kind() == SplatKind::Surfel2d && (ss.lambda_normal > 0.0 || ss.lambda_dist > 0.0);
+        if scene.kind() == SplatKind::Surfel2d {
+            for (what, v) in [("lambda_normal", ss.lambda_normal), ("lambda_dist", ss.lambda_dist)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(Error::InvalidArgument(format!("training step: {what} {v} must be finite and ≥ 0")));
+                }
+            }
+            if !(0.0..=1.0).contains(&ss.depth_ratio) {
+                return Err(Error::InvalidArgument(format!(
+                    "training step: depth ratio {} must be in [0, 1]",
+                    ss.depth_ratio
+                )));
+            }
+        }
+        if surface_on {
+            let st = match self.surface.as_mut() {
+                Some(st) => st,
+                None => return Err(Error::InvalidArgument("training step: built for 3DGS, given surfels".into())),
+            };
+            if st.scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (width, height)) {
+                st.scratch = None;
+                st.scratch = Some((width, height, st.loss.scratch(&ctx, width, height)?));
+            }
+        }
         let scratch = &self.loss_scratch.as_ref().ok_or_else(|| Error::InvalidArgument("loss scratch".into()))?.2;
         {
             let mut rec = Recorder::new(&ctx)?;
@@ -200,6 +291,60 @@ impl TrainStep {
                 scratch,
                 view.mask,
             )?;
+            if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
+                // Renderer maps -> surface losses -> pixel gradients, all in this submission.
+                let fb = self.renderer.surfel_frame_buffers()?;
+                let pixels = width * height;
+                let frame_maps = SurfelFrameMaps {
+                    normal_distortion: fb.normal_distortion,
+                    depth: fb.depth,
+                    median_depth: fb.median_depth,
+                };
+                st.maps.record_split(
+                    &mut rec,
+                    &frame_maps,
+                    pixels,
+                    ss.depth_ratio,
+                    &st.normal,
+                    &st.distortion,
+                    &st.surf_depth,
+                )?;
+                let surface_scratch =
+                    &st.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("surface scratch".into()))?.2;
+                let weights =
+                    SurfaceWeights { normal: ss.lambda_normal, distortion: ss.lambda_dist, depth_gradient: true };
+                let maps = SurfaceMaps {
+                    depth: &st.surf_depth,
+                    normal: &st.normal,
+                    alpha: fb.alpha,
+                    distortion: Some(&st.distortion),
+                };
+                let grads = SurfaceGrads {
+                    depth: &st.grad_depth,
+                    normal: &st.grad_normal,
+                    distortion: Some(&st.grad_distortion),
+                };
+                st.loss.record(
+                    &mut rec,
+                    &maps,
+                    width,
+                    height,
+                    &SurfaceIntrinsics::from_camera(view.camera),
+                    &weights,
+                    &grads,
+                    &st.out,
+                    surface_scratch,
+                )?;
+                if ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0 && ss.depth_ratio < 1.0 {
+                    st.maps.record_scale_depth_gradient(
+                        &mut rec,
+                        &st.grad_depth,
+                        pixels,
+                        ss.depth_ratio,
+                        &st.normal,
+                    )?;
+                }
+            }
             rec.timestamp("end")?;
             let t = rec.submit_and_wait()?;
             if self.profile {
@@ -212,10 +357,26 @@ impl TrainStep {
             let v = self.loss_out.download::<f32>(4)?;
             [v[0], v[1], v[2], v[3]]
         };
+        let (normal_loss, dist_loss, total) = match (surface_on, self.surface.as_ref()) {
+            (true, Some(st)) => {
+                let v = st.out.download::<f32>(3)?;
+                (v[0], v[1], total + v[2])
+            }
+            _ => (0.0, 0.0, total),
+        };
         if !total.is_finite() {
             return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
         }
-        let pixel_grads = PixelGradients::rgb(&self.pixel_grad);
+        let pixel_grads = match (surface_on, self.surface.as_ref()) {
+            (true, Some(st)) => PixelGradients {
+                rgb: &self.pixel_grad,
+                depth: (ss.lambda_normal > 0.0 && ss.depth_ratio < 1.0).then_some(&st.grad_depth),
+                alpha: None,
+                normal: (ss.lambda_normal > 0.0).then_some(&st.grad_normal),
+                distortion: (ss.lambda_dist > 0.0).then_some(&st.grad_distortion),
+            },
+            _ => PixelGradients::rgb(&self.pixel_grad),
+        };
         let backward_ms = self.renderer.backward(scene, &pixel_grads, &self.grads, &self.backward)?;
         if self.profile {
             passes.extend(self.renderer.last_backward_passes().iter().map(|(k, v)| (format!("backward: {k}"), *v)));
@@ -223,7 +384,7 @@ impl TrainStep {
             passes.push(("backward".into(), backward_ms));
         }
         passes.push(("adam".into(), self.adam_step(scene, exp_avg, exp_avg_sq, lrs, iteration)?));
-        Ok(StepResult { l1, ssim, total, mse, rgb: out.rgb, passes })
+        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, rgb: out.rgb, passes })
     }
 
     /// Adam over every parameter group; returns the GPU milliseconds.
@@ -304,6 +465,15 @@ impl TrainStep {
             r.add(MemoryScale::Pixel, "loss: SSIM maps", s.bytes(), u64::from(*w) * u64::from(*h));
         }
         r.add(MemoryScale::Fixed, "loss: output", self.loss_out.size(), 0);
+        if let Some(st) = &self.surface {
+            for b in st.per_pixel() {
+                r.add(MemoryScale::Pixel, b.name().to_string(), b.size(), px);
+            }
+            if let Some((w, h, s)) = &st.scratch {
+                r.add(MemoryScale::Pixel, "surface: scratch", s.bytes(), u64::from(*w) * u64::from(*h));
+            }
+            r.add(MemoryScale::Fixed, "surface: output", st.out.size(), 0);
+        }
         r
     }
 }

@@ -1,4 +1,4 @@
-//! The 3DGS training loop: per step a training view is rendered, the photometric loss and its
+//! The 3DGS / 2DGS training loop: per step a training view is rendered, the photometric loss and its
 //! image gradient are computed on the GPU, the backward passes give parameter gradients, Adam
 //! steps every parameter group; on schedule the SH degree is raised, Gaussians are densified
 //! and pruned, opacities are reset, and the scene is evaluated, saved and checkpointed.
@@ -14,16 +14,16 @@ use crate::kernels::{mask_values, LossMask};
 use crate::render::{GpuScene, MemoryReport, MemoryScale, RenderOptions, Renderer};
 /// The trainer's only randomness (view order), kept in checkpoints.
 use crate::rng::SplitMix64 as Rng;
-use crate::scene::GaussianScene;
+use crate::scene::{GaussianScene, SplatKind};
 use crate::vk::{Buffer, Context, Recorder};
 
-use super::step::{StepLrs, StepView, TrainStep};
+use super::step::{StepLrs, StepView, SurfaceStep, TrainStep};
 
 use super::checkpoint::Checkpoint;
 use super::densify::{Densifier, DensifyParams, DensifyStats};
 use super::eval::{evaluate_with_images, EvalReport};
-use super::init::scene_from_points;
-use super::output::{write_cameras, write_cfg_args, write_point_cloud};
+use super::init::{scene_from_points, surfels_from_points};
+use super::output::{write_cameras, write_cfg_args, write_point_cloud_as};
 use super::schedule::ExponentialLr;
 
 /// Everything that shapes a run. `Default` is the 3DGS paper's schedule for 30k iterations.
@@ -72,6 +72,31 @@ pub struct TrainConfig {
     /// Per-pass GPU timestamps (every loss and backward dispatch) and memory accounting,
     /// returned in `TrainSummary::profile`. Results are the same with it on.
     pub profile: bool,
+    /// What is trained: 3D Gaussians (3DGS) or 2DGS surfels ([`TrainConfig::surfels`]).
+    pub mode: SplatKind,
+    /// 2DGS: weight of the normal-consistency loss, on after iteration `normal_from` (0.05).
+    pub lambda_normal: f32,
+    /// 2DGS: weight of the depth-distortion loss, on after iteration `dist_from` (0: the
+    /// reference's default for unbounded scenes; its scripts use 100 to 1000 for objects).
+    pub lambda_dist: f32,
+    /// 2DGS: the normal loss is on for iterations > this (7000), as `train.py`'s
+    /// `iteration > 7000`.
+    pub normal_from: u32,
+    /// 2DGS: the distortion loss is on for iterations > this (3000).
+    pub dist_from: u32,
+    /// 2DGS `depth_ratio`: the surface depth the normal from depth is computed on is
+    /// `(1 − r)·expected + r·median` (0: expected, for unbounded scenes, the default; 1:
+    /// median, for objects). The median depth gets no gradient.
+    pub depth_ratio: f32,
+}
+
+impl TrainConfig {
+    /// hbb1/2d-gaussian-splatting's defaults: the 3DGS schedule with surfels, opacity
+    /// learning rate 0.05, opacity pruning below 0.05 (`opacity_cull`), λ_normal 0.05 after
+    /// 7000, λ_dist 0 after 3000, depth ratio 0.
+    pub fn surfels() -> Self {
+        Self { mode: SplatKind::Surfel2d, lr_opacity: 0.05, prune_opacity: 0.05, ..Self::default() }
+    }
 }
 
 impl Default for TrainConfig {
@@ -106,6 +131,12 @@ impl Default for TrainConfig {
             deterministic: false,
             white_background: false,
             profile: false,
+            mode: SplatKind::Gaussian3d,
+            lambda_normal: 0.05,
+            lambda_dist: 0.0,
+            normal_from: 7000,
+            dist_from: 3000,
+            depth_ratio: 0.0,
         }
     }
 }
@@ -118,6 +149,9 @@ pub struct StepInfo {
     pub l1: f32,
     pub psnr: f64,
     pub gaussians: u32,
+    /// 2DGS: the unweighted normal-consistency and distortion losses (0 while off).
+    pub normal_loss: f32,
+    pub dist_loss: f32,
 }
 
 /// What the caller hears about while training.
@@ -237,6 +271,23 @@ pub fn train(
             config.max_screen_size
         )));
     }
+    if config.mode == SplatKind::Surfel2d {
+        for (what, v) in [("--lambda-normal", config.lambda_normal), ("--lambda-dist", config.lambda_dist)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidArgument(format!("{what} {v}: must be a finite number ≥ 0")));
+            }
+        }
+        if !(0.0..=1.0).contains(&config.depth_ratio) {
+            return Err(Error::InvalidArgument(format!(
+                "--depth-ratio {}: must be in [0, 1] (0 = expected depth, 1 = median depth)",
+                config.depth_ratio
+            )));
+        }
+    }
+    let kind_name = |k: SplatKind| match k {
+        SplatKind::Gaussian3d => "3dgs",
+        SplatKind::Surfel2d => "2dgs",
+    };
     let train_views: Vec<usize> =
         dataset.cameras.iter().enumerate().filter(|(_, v)| !v.is_eval).map(|(i, _)| i).collect();
     if train_views.is_empty() {
@@ -274,6 +325,13 @@ pub fn train(
     let (mut host_scene, mut step, m_host, v_host, mut rng) = match resume {
         Some(path) => {
             let c = Checkpoint::load(path)?;
+            let saved_kind = c.extra.get("kind").and_then(|v| v.as_str()).unwrap_or("3dgs");
+            if saved_kind != kind_name(config.mode) {
+                return Err(Error::InvalidArgument(format!(
+                    "{}: the checkpoint holds a {saved_kind} scene; resume it with --mode {saved_kind}",
+                    path.display()
+                )));
+            }
             let rng = c.extra.get("rng").and_then(|v| v.as_u64()).unwrap_or(config.seed);
             // The rest of the current pass over the views, so a resumed run sees the same views.
             if let Some(saved) = c.extra.get("order").and_then(|v| v.as_array()) {
@@ -299,7 +357,11 @@ pub fn train(
                     random_points_in_frusta(dataset, config.random_init_points, config.seed)
                 }
             };
-            (scene_from_points(&points, config.sh_degree)?, 0, None, None, Rng(config.seed ^ 0x5EED))
+            let scene = match config.mode {
+                SplatKind::Gaussian3d => scene_from_points(&points, config.sh_degree)?,
+                SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
+            };
+            (scene, 0, None, None, Rng(config.seed ^ 0x5EED))
         }
     };
     if host_scene.sh_degree != config.sh_degree {
@@ -308,7 +370,7 @@ pub fn train(
             host_scene.sh_degree, config.sh_degree
         )));
     }
-    let mut scene = GpuScene::upload(ctx, &host_scene)?;
+    let mut scene = GpuScene::upload_as(ctx, &host_scene, config.mode)?;
     let mut exp_avg = match &m_host {
         Some(m) => GpuScene::upload(ctx, m)?,
         None => GpuScene::zeros(ctx, scene.len(), config.sh_degree)?,
@@ -370,6 +432,13 @@ pub fn train(
             sh_dc: config.lr_sh_dc,
             sh_rest: config.lr_sh_rest,
         };
+        if config.mode == SplatKind::Surfel2d {
+            stepper.surface_step = SurfaceStep {
+                lambda_normal: if iteration > config.normal_from { config.lambda_normal } else { 0.0 },
+                lambda_dist: if iteration > config.dist_from { config.lambda_dist } else { 0.0 },
+                depth_ratio: config.depth_ratio,
+            };
+        }
         let step_view = StepView {
             camera,
             target: &view.target,
@@ -394,6 +463,8 @@ pub fn train(
             l1,
             psnr: if result.mse > 0.0 { 10.0 * (1.0 / f64::from(result.mse)).log10() } else { f64::INFINITY },
             gaussians: scene.len(),
+            normal_loss: result.normal_loss,
+            dist_loss: result.dist_loss,
         });
 
         // Densify and prune; reset opacities.
@@ -457,12 +528,12 @@ pub fn train(
             }
         }
         if config.save_every > 0 && iteration % config.save_every == 0 && !last {
-            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order)?;
+            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode))?;
             observer.message(&format!("iteration {iteration}: saved"));
         }
     }
 
-    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order)?;
+    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode))?;
     host_scene = scene.download()?;
     let eval = if interrupted {
         None
@@ -505,6 +576,7 @@ fn eval_views(
 /// densification accumulators are not saved: a resumed run continues bit-compatibly when the
 /// checkpoint was taken at a densification step or outside the densification window (saves
 /// every multiple of `densify_every` are), otherwise the statistics restart from zero.
+#[allow(clippy::too_many_arguments)]
 fn save(
     out_dir: &Path,
     iteration: u32,
@@ -513,15 +585,16 @@ fn save(
     exp_avg_sq: &GpuScene,
     rng: Rng,
     order: &[usize],
+    kind: &str,
 ) -> Result<PathBuf> {
     let host: GaussianScene = scene.download()?;
-    let ply = write_point_cloud(out_dir, iteration, &host)?;
+    let ply = write_point_cloud_as(out_dir, iteration, &host, scene.kind())?;
     Checkpoint {
         step: iteration,
         scene: host,
         exp_avg: exp_avg.download()?,
         exp_avg_sq: exp_avg_sq.download()?,
-        extra: serde_json::json!({ "rng": rng.0, "order": order }),
+        extra: serde_json::json!({ "rng": rng.0, "order": order, "kind": kind }),
     }
     .save(out_dir.join("ckpt"))?;
     Ok(ply)

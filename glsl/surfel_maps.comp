@@ -1,0 +1,40 @@
+#version 460
+// surfel_maps: the 2DGS training step's glue between the renderer and the surface losses,
+// one invocation per pixel, no shared memory (pure per-element maps).
+// mode 0 reads normal_distortion[4P] (the renderer's vec4 per pixel: Σwn camera frame, then
+//        the distortion), depth[P] (expected depth Σwz/Σw) and median[P]; writes normal[3P]
+//        (interleaved xyz, the layout SurfaceLoss and PixelGradients use), distortion[P] and
+//        surf_depth[P] = (1 − r)·depth + r·median (2DGS `depth_ratio` r).
+// mode 1 scales grad[P] in place by (1 − r): d L / d expected depth from d L / d surf_depth
+//        (the median depth has no gradient, as the renderer's backward defines it).
+#include "common.glsl"
+
+layout(local_size_x_id = 0) in;
+layout(std430, set = 0, binding = 0) readonly buffer NormalDistortion { vec4 normal_distortion[]; };
+layout(std430, set = 0, binding = 1) readonly buffer Depth { float depth[]; };
+layout(std430, set = 0, binding = 2) readonly buffer Median { float median[]; };
+layout(std430, set = 0, binding = 3) writeonly buffer Normal { float normal[]; };
+layout(std430, set = 0, binding = 4) writeonly buffer Distortion { float distortion[]; };
+layout(std430, set = 0, binding = 5) buffer SurfDepth { float surf_depth[]; };
+layout(push_constant) uniform Push {
+    uint n;
+    uint mode;
+    float ratio;
+} pc;
+
+void main() {
+    uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (i >= pc.n) return;
+    if (pc.mode == 1u) {
+        surf_depth[i] *= 1.0 - pc.ratio;
+        return;
+    }
+    vec4 nd = normal_distortion[i];
+    normal[3 * i] = nd.x;
+    normal[3 * i + 1] = nd.y;
+    normal[3 * i + 2] = nd.z;
+    distortion[i] = nd.w;
+    // Exactly the expected (r = 0) or the median (r = 1) depth at the ends.
+    float r = pc.ratio;
+    surf_depth[i] = r == 0.0 ? depth[i] : (r == 1.0 ? median[i] : (1.0 - r) * depth[i] + r * median[i]);
+}
