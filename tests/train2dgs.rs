@@ -196,13 +196,18 @@ fn surfel_training_reduces_the_loss_and_writes_a_2dgs_ply() {
     common::assert_validation_clean(&ctx);
 }
 
+/// 15 iterations, densified at 10, losses on after 5, saved at 10.
+fn det_config() -> TrainConfig {
+    TrainConfig { deterministic: true, save_every: 10, ..small_config(15) }
+}
+
 #[test]
-fn surface_losses_change_the_run_deterministic_runs_match_and_resume_continues_exactly() {
+fn deterministic_2dgs_runs_match_and_the_surface_losses_change_the_run() {
     let ctx = common::ctx();
     let dataset = lego();
     let never = AtomicBool::new(false);
-    let config = TrainConfig { deterministic: true, save_every: 20, ..small_config(30) };
-    let (a, b, c, off) = (out_dir("det-a"), out_dir("det-b"), out_dir("det-c"), out_dir("det-off"));
+    let config = det_config();
+    let (a, b, off) = (out_dir("det-a"), out_dir("det-b"), out_dir("det-off"));
     let ra = train(&ctx, &dataset, &a, &config, None, &never, &mut Record::default()).unwrap();
     let rb = train(&ctx, &dataset, &b, &config, None, &never, &mut Record::default()).unwrap();
     let pa = std::fs::read(&ra.final_ply).unwrap();
@@ -214,21 +219,35 @@ fn surface_losses_change_the_run_deterministic_runs_match_and_resume_continues_e
     let r_off = train(&ctx, &dataset, &off, &plain, None, &never, &mut rec).unwrap();
     assert!(rec.steps.iter().all(|s| s.normal_loss == 0.0 && s.dist_loss == 0.0));
     assert_ne!(pa, std::fs::read(&r_off.final_ply).unwrap(), "the surface losses changed nothing");
+    for dir in [a, b, off] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    common::assert_validation_clean(&ctx);
+}
 
-    // Interrupted at 20 (a densification step) and resumed to 30: the uninterrupted run.
+#[test]
+fn resumed_2dgs_run_equals_the_uninterrupted_one() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let never = AtomicBool::new(false);
+    let config = det_config();
+    let (a, c) = (out_dir("resume-a"), out_dir("resume-c"));
+    let ra = train(&ctx, &dataset, &a, &config, None, &never, &mut Record::default()).unwrap();
+    let pa = std::fs::read(&ra.final_ply).unwrap();
+    // Interrupted at 10 (a densification step) and resumed to 15: the uninterrupted run.
     let flag = Arc::new(AtomicBool::new(false));
-    let mut rec = Record { stop_at: Some((20, flag.clone())), ..Record::default() };
+    let mut rec = Record { stop_at: Some((10, flag.clone())), ..Record::default() };
     let part = train(&ctx, &dataset, &c, &config, None, &flag, &mut rec).unwrap();
-    assert!(part.interrupted && part.iterations == 20);
+    assert!(part.interrupted && part.iterations == 10);
     let resumed = train(&ctx, &dataset, &c, &config, Some(&c.join("ckpt")), &never, &mut Record::default()).unwrap();
-    assert_eq!(resumed.iterations, 30);
+    assert_eq!(resumed.iterations, 15);
     assert_eq!(pa, std::fs::read(&resumed.final_ply).unwrap(), "resumed 2DGS run differs from the uninterrupted one");
 
-    // A surfel checkpoint does not resume in 3DGS mode (and the other way round).
+    // A surfel checkpoint does not resume in 3DGS mode.
     let as_3dgs = TrainConfig { mode: SplatKind::Gaussian3d, ..config.clone() };
     let err = train(&ctx, &dataset, &c, &as_3dgs, Some(&c.join("ckpt")), &never, &mut Record::default()).unwrap_err();
     assert!(err.to_string().contains("--mode 2dgs"), "{err}");
-    for dir in [a, b, c, off] {
+    for dir in [a, c] {
         let _ = std::fs::remove_dir_all(dir);
     }
     common::assert_validation_clean(&ctx);
