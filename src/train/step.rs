@@ -1,4 +1,4 @@
-//! `TrainStep`: one 3DGS training iteration on the GPU — render the view, the photometric loss
+//! `TrainStep`: one 3DGS or 2DGS training iteration on the GPU — render the view, the photometric loss
 //! and its image gradient, the backward passes, Adam over every parameter group — shared by the
 //! trainer (`train::train`) and `cargo bench --bench train`. Every step reports GPU times per
 //! pass (forward stages, loss, backward, Adam; with profiling on, every backward and loss
@@ -8,6 +8,12 @@
 //! (`Renderer::render_on_gpu`), and the only readbacks per step are the frame's intersection
 //! count and the four loss values (L1, SSIM, total, MSE for the PSNR). `set_host_roundtrip`
 //! restores the old path (image downloaded, uploaded again as the loss input) for comparison.
+//!
+//! A surfel (2DGS) scene adds the surface regularizers ([`SurfaceStep`]) in the loss
+//! submission, GPU-resident too: `kernels::SurfelMaps` splits the renderer's normal/distortion
+//! buffer and mixes the surface depth, `kernels::SurfaceLoss` writes the depth, normal and
+//! distortion gradients, and those buffers are the backward's `PixelGradients`; one more
+//! readback (the three surface-loss values).
 
 use std::sync::Arc;
 

@@ -1,8 +1,9 @@
-//! The 3DGS / 2DGS training loop: per step a training view is rendered, the photometric loss and its
-//! image gradient are computed on the GPU, the backward passes give parameter gradients, Adam
-//! steps every parameter group; on schedule the SH degree is raised, Gaussians are densified
-//! and pruned, opacities are reset, and the scene is evaluated, saved and checkpointed.
-//! Defaults are the 3DGS paper's.
+//! The 3DGS / 2DGS training loop: per step a training view is rendered, the photometric loss
+//! (for surfels also the 2DGS surface losses) and its image gradient are computed on the GPU,
+//! the backward passes give parameter gradients, Adam steps every parameter group; on schedule
+//! the SH degree is raised, Gaussians are densified and pruned, opacities are reset, and the
+//! scene is evaluated, saved and checkpointed. Defaults are the 3DGS paper's
+//! ([`TrainConfig::surfels`]: hbb1/2d-gaussian-splatting's).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
