@@ -57,10 +57,11 @@
 // same in exact arithmetic but goes through k.z = x Tw.z - Tu.z and l.z, which cancel in f32:
 // 1.4e-2 off on a tilted surfel where this form is 2e-4 off.)
 // With rho = rho2 (low-pass fallback): rho2 = 2 |mean2d - x|^2 gives dL/dmean2d (pixels; the
-// reference's dL_dmean2D, its densification signal, so it is nonzero only there) and the
-// centre depth z = Tw.z gets gz. absgrad sums |dL/dmean2d| per pixel and component.
+// reference's dL_dmean2D, nonzero only there) and the centre depth z = Tw.z gets gz. absgrad
+// sums the on-splat |dL/dTu.z|, |dL/dTv.z| per pixel (the densification signal is built from
+// dL/dTu.z, dL/dTv.z as diff-surfel-rasterization does, in project_2dgs_backward).
 // Surfel record (KG = 20): mean2d.xy, normal xyz, opacity, colour rgb, dL/dTu, dL/dTv, dL/dTw,
-// absgrad.xy.
+// absgrad.xy (of dL/dTu.z, dL/dTv.z).
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_arithmetic : require
 #extension GL_KHR_shader_subgroup_vote : require
@@ -383,13 +384,15 @@ void main() {
                         sums[12u + c] += a.y * P[c];
                         sums[15u + c] += gtw[c];
                     }
+                    // absgrad: per-pixel |dL/dTu.z|, |dL/dTv.z| (P.z = 1), the densification
+                    // signal's components (project_2dgs_backward).
+                    sums[18] += abs(a.x);
+                    sums[19] += abs(a.y);
                 } else {
                     const vec2 gm = 2.0 * FILTER_INV_SQUARE * dl_drho * d;
                     sums[0] += gm.x;
                     sums[1] += gm.y;
                     sums[17] += gz;
-                    sums[18] += abs(gm.x);
-                    sums[19] += abs(gm.y);
                 }
 #else
                 sums[9] += w * g[k * CH + CHANNELS];

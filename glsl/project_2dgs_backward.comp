@@ -9,9 +9,10 @@
 //        blend_2dgs_backward), grad_means[3N].
 // Writes grad_means[3N] += the projection terms, grad_log_scales[3N] (the third, ignored by the
 //        forward, is 0), grad_quats[4N], grad_opacity_logits[N] (all 0 for culled surfels:
-//        overwritten, no zeroing needed); for visible ones grad2d_accum[N] += |dL/dmean2d| and
-//        absgrad_accum[N] += |absgrad|, in PIXELS (the 2DGS reference's dL_dmean2D is not scaled
-//        to NDC, and 2DGS applies its 2e-4 threshold to it as is), visible_count[N] += 1.
+//        overwritten, no zeroing needed); for visible ones grad2d_accum[N] +=
+//        |(dL/dTu.z, dL/dTv.z) Tw.z (W, H) / 2| (diff-surfel-rasterization's densification
+//        gradient, Inria's NDC units) and absgrad_accum[N] += the same of the per-pixel absolute
+//        sums (absgrad.xy), visible_count[N] += 1.
 // Chain (the forward of project_2dgs.comp): mean2d is the 3 sigma box centre
 // c = (sum t Tu Tw, sum t Tv Tw) / d, d = sum t Tw^2, t = (9, 9, -1) (diff-surfel-rasterization's
 // computeCenter, with this forward's t): dL/dTu += gx t Tw / d, dL/dTv += gy t Tw / d,
@@ -119,7 +120,12 @@ void main() {
     for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = gq[c];
     grad_opacity_logits[i] = gr[5] * no.w * (1.0 - no.w);
 
-    grad2d_accum[i] += length(gm);
-    absgrad_accum[i] += length(vec2(gr[18], gr[19]));
+    // Densification signal (diff-surfel-rasterization's "hack ... to ndc"): the blend's
+    // dL/dTu.z, dL/dTv.z times the depth Tw.z is dL/d(centre pixel) for the splat moved parallel
+    // to the image plane (Tu.z = x z); times (W/2, H/2) as Inria's NDC units, so 2DGS's 2e-4
+    // threshold applies as in 3DGS. The low-pass gradient gm is not part of it (as there).
+    const vec2 ndc = 0.5 * vec2(params.image.xy) * Tw.z;
+    grad2d_accum[i] += length(vec2(gr[11], gr[14]) * ndc);
+    absgrad_accum[i] += length(vec2(gr[18], gr[19]) * ndc);
     visible_count[i] += 1u;
 }

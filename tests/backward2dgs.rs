@@ -569,7 +569,7 @@ fn deterministic_mode_is_bit_identical() {
     }
 }
 
-/// Densification accumulators (2DGS units: pixels, from the low-pass gradient) and culled
+/// Densification accumulators (diff-surfel-rasterization's dL/dTu.z, dL/dTv.z signal) and culled
 /// surfels (behind the camera, NaN): every gradient of theirs 0 over poisoned buffers.
 #[test]
 fn accumulators_and_culled_surfels() {
@@ -600,6 +600,7 @@ fn accumulators_and_culled_surfels() {
         distortion: Some(&w.distortion),
     };
     let mut some_lowpass = false;
+    let mut some_signal = false;
     for step in 1..=2u32 {
         r.backward_host_with(&gpu, &host, &grads, &BackwardOptions::default()).expect("backward");
         let screen = r.download_surfel_screen_gradients().expect("screen");
@@ -618,9 +619,14 @@ fn accumulators_and_culled_surfels() {
             assert_eq!(count[i], step, "surfel {i}");
             assert_eq!(g.log_scales[i][2], 0.0, "the ignored third log-scale");
             let s = screen[i];
-            let norm = f64::from(s[0]).hypot(f64::from(s[1]));
-            let abs_norm = f64::from(s[18]).hypot(f64::from(s[19]));
-            some_lowpass |= norm > 0.0;
+            // diff-surfel-rasterization's densification gradient: (dL/dTu.z, dL/dTv.z) times
+            // the depth Tw.z, in NDC units (W/2, H/2).
+            let z = f64::from(projection.transforms[i][8]);
+            let (hw, hh) = (f64::from(cam.width) / 2.0, f64::from(cam.height) / 2.0);
+            let norm = (f64::from(s[11]) * z * hw).hypot(f64::from(s[14]) * z * hh);
+            let abs_norm = (f64::from(s[18]) * z * hw).hypot(f64::from(s[19]) * z * hh);
+            some_lowpass |= s[0] != 0.0 || s[1] != 0.0;
+            some_signal |= norm > 0.0;
             assert!((f64::from(acc[i]) - f64::from(step) * norm).abs() <= 4e-5 * norm.max(1e-12), "{i}");
             assert!((f64::from(abs_acc[i]) - f64::from(step) * abs_norm).abs() <= 4e-5 * abs_norm.max(1e-12));
             assert!(abs_norm + 1e-12 >= norm, "absgrad is at least the gradient norm");
@@ -628,6 +634,7 @@ fn accumulators_and_culled_surfels() {
         assert!(scene_bits(&g).iter().all(|&b| f32::from_bits(b).is_finite()));
     }
     assert!(some_lowpass, "no surfel had a low-pass pixel");
+    assert!(some_signal, "no surfel had a densification gradient");
     common::assert_validation_clean(&ctx);
 }
 
