@@ -11,6 +11,11 @@
 //! with its host time per step (wall − GPU), and the ratio
 //! against OpenSplat's numbers — QUOTED from the issue (0.134 s and 0.400 s per iteration,
 //! 1.3 GB peak at 256×192), not measured here.
+//! Same-run before/after: a second `TrainStep` built with the variables of
+//! `VKSPLAT_BENCH_BASELINE` set (default `ALPHA_BOUNDS=0`: the blends without their alpha boxes,
+//! `Renderer::set_alpha_bounds`, i.e. every pixel evaluating every Gaussian of its tile, forward
+//! and backward, as before; `none` skips it)
+//! runs in alternating steps with the default one, and the ratio of the medians is printed.
 //! `VKSPLAT_BENCH_RUNS=R` sets the steps, `VKSPLAT_BENCH_QUICK=1` runs 128×96 only.
 //! Writes target/bench/train.json.
 
@@ -89,6 +94,28 @@ fn medians(acc: &mut [(String, Vec<f64>)]) -> Vec<(String, f64)> {
     acc.iter_mut().map(|(k, v)| (k.clone(), median(v))).collect()
 }
 
+/// `(NAME, value)` pairs of `VKSPLAT_BENCH_BASELINE` (`NAME=value,...`, set as `VKSPLAT_NAME`;
+/// default `ALPHA_BOUNDS=0`, `none` for no baseline).
+fn baseline_variables() -> Vec<(String, String)> {
+    let spec = std::env::var("VKSPLAT_BENCH_BASELINE").unwrap_or_else(|_| "ALPHA_BOUNDS=0".into());
+    spec.split(',')
+        .filter_map(|kv| kv.split_once('='))
+        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        .collect()
+}
+
+/// Runs `f` with the `VKSPLAT_*` variables of `vars` set, then removes them.
+fn with_vars<T>(vars: &[(String, String)], f: impl FnOnce() -> T) -> T {
+    for (k, v) in vars {
+        std::env::set_var(format!("VKSPLAT_{k}"), v);
+    }
+    let out = f();
+    for (k, _) in vars {
+        std::env::remove_var(format!("VKSPLAT_{k}"));
+    }
+    out
+}
+
 fn run() -> vksplat::Result<()> {
     let ctx = Context::new()?;
     let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
@@ -117,6 +144,15 @@ fn run() -> vksplat::Result<()> {
         let v = GpuScene::zeros(&ctx, scene.len(), 3)?;
         let target = Buffer::from_slice(&ctx, "bench target", &target_image(width, height))?;
         let mut step = TrainStep::new(&ctx, &scene, (width * height) as usize, false)?;
+        // The same-run baseline step: its renderer's pipelines are built with the baseline's
+        // variables set (the backward's at its first call, in the warm-ups below).
+        let baseline_vars = baseline_variables();
+        let mut base = match baseline_vars.is_empty() {
+            true => None,
+            false => {
+                Some(with_vars(&baseline_vars, || TrainStep::new(&ctx, &scene, (width * height) as usize, false))?)
+            }
+        };
         let options = RenderOptions::default();
         let lrs =
             StepLrs { position: 1.6e-4, scale: 5e-3, rotation: 1e-3, opacity: 2.5e-2, sh_dc: 2.5e-3, sh_rest: 1.25e-4 };
@@ -128,13 +164,25 @@ fn run() -> vksplat::Result<()> {
         };
         for _ in 0..2 {
             one_step(&mut step)?;
+            if let Some(b) = base.as_mut() {
+                with_vars(&baseline_vars, || one_step(b))?;
+            }
         }
         // Steps alternate between the GPU-resident path and the previous one (the image
         // downloaded and uploaded again as the loss input), so both see the same machine load.
         let (mut wall, mut gpu) = (Vec::new(), Vec::new());
         let (mut rt_wall, mut rt_gpu) = (Vec::new(), Vec::new());
         let mut passes: Vec<(String, Vec<f64>)> = Vec::new();
+        let (mut base_wall, mut base_passes): (Vec<f64>, Vec<(String, Vec<f64>)>) = (Vec::new(), Vec::new());
         for _ in 0..runs {
+            if let Some(b) = base.as_mut() {
+                let t = Instant::now();
+                let r = one_step(b)?;
+                base_wall.push(t.elapsed().as_secs_f64() * 1e3);
+                for (k, ms) in &r.passes {
+                    push_pass(&mut base_passes, k, *ms);
+                }
+            }
             for roundtrip in [false, true] {
                 step.set_host_roundtrip(roundtrip)?;
                 let t = Instant::now();
@@ -192,6 +240,8 @@ fn run() -> vksplat::Result<()> {
         let (rt_wall_ms, rt_gpu_ms) = (median(&mut rt_wall), median(&mut rt_gpu));
         let passes = medians(&mut passes);
         let fine = medians(&mut fine);
+        let base_passes = medians(&mut base_passes);
+        let base_wall_ms = (!base_wall.is_empty()).then(|| median(&mut base_wall));
         let per_gaussian = memory.bytes_per_element(MemoryScale::Gaussian);
         println!();
         println!(
@@ -209,6 +259,13 @@ fn run() -> vksplat::Result<()> {
              wall, {rt_gpu_ms:.3} ms GPU; host time per step (wall - GPU, median) {overhead_ms:.3} ms now vs \
              {rt_overhead_ms:.3} ms before"
         );
+        if let Some(bw) = base_wall_ms {
+            println!(
+                "  same-run baseline step ({}; alternating steps): {bw:.3} ms wall -> this step is {:.2}x faster",
+                baseline_vars.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(","),
+                bw / wall_ms
+            );
+        }
         let ratio = wall_ms / 1e3 / opensplat_s;
         println!(
             "  vs OpenSplat's CPU trainer (QUOTED {opensplat_s:.3} s/iteration, not measured here): {ratio:.2}x its \
@@ -217,7 +274,8 @@ fn run() -> vksplat::Result<()> {
         );
         println!("  GPU ms per pass (median):");
         for (k, ms) in &passes {
-            println!("    {k:<32} {ms:>9.3} ms {:>5.1}%", 100.0 * ms / gpu_ms.max(1e-12));
+            let before = base_passes.iter().find(|(b, _)| b == k).map(|(_, b)| format!("  baseline {b:>9.3} ms"));
+            println!("    {k:<32} {ms:>9.3} ms {:>5.1}%{}", 100.0 * ms / gpu_ms.max(1e-12), before.unwrap_or_default());
         }
         println!("  profiled loss and backward dispatches (median of {} steps):", runs.min(3));
         for (k, ms) in fine.iter().filter(|(k, _)| k.starts_with("loss:") || k.starts_with("backward:")) {
@@ -249,6 +307,9 @@ fn run() -> vksplat::Result<()> {
             "runs": runs,
             "step_wall_median_ms": wall_ms,
             "step_gpu_median_ms": gpu_ms,
+            "baseline_variables": baseline_vars.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
+            "baseline_step_wall_median_ms": base_wall_ms,
+            "baseline_pass_median_ms": to_map(&base_passes),
             "host_roundtrip_step_wall_median_ms": rt_wall_ms,
             "host_roundtrip_step_gpu_median_ms": rt_gpu_ms,
             "host_overhead_median_ms": overhead_ms,

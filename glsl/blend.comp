@@ -24,11 +24,15 @@
 // every invocation reads the same total; the other counter is cleared for the next batch
 // between the two barriers. Keeping barriers few matters on lavapipe, where a workgroup's
 // subgroups run as coroutines that switch at every barrier.
+// With many pixels per invocation (the CPU shape) each pixel walks only the Gaussians whose
+// alpha_half_extent box touches its slot (LISTS, see blend_skeleton.glsl): the same image bit
+// for bit, fewer evaluations.
 // CHANNELS is a specialisation constant (3 for RGB): the blend does not assume colour.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
 #include "common.glsl"
 #include "render_params.glsl"
+#include "alpha_bound.glsl"
 
 layout(local_size_x_id = 0) in;
 layout(constant_id = 1) const uint PIXELS = 1;
@@ -102,5 +106,8 @@ shared float s_features[BATCH * CHANNELS];
 #define BLEND_WRITE(k, idx) \
     out_depth[idx] = weight_sum[k] > 0.0 ? weighted_depth[k] / weight_sum[k] : 0.0; \
     out_median_depth[idx] = median[k];
+
+// The alpha box of alpha_bound.glsl (the slot lists of blend_skeleton.glsl).
+#define BLEND_HALF(l) alpha_half_extent(s_conic_opacity[l])
 
 #include "blend_skeleton.glsl"

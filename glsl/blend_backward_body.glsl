@@ -16,6 +16,11 @@
 // subgroup adds the KG sums to grad2d with KG global atomics (float atomics or a CAS loop: a
 // lock-free retry that always lets some invocation progress, not a spin-wait on another
 // invocation). A subgroup where no lane touches the Gaussian skips the atomics (subgroupAny).
+// 3DGS with BOUNDS (the CPU shape, several pixels per invocation): each Gaussian visits only
+// the pixel slots k in [lo, hi] that hold a pixel of its alpha box (alpha_bound.glsl; slot k of
+// the workgroup is tile pixels [k wg, (k + 1) wg)): the pixels left out would skip it (alpha <
+// 1/255), so the gradients are the same bits; the loop bound is uniform, which is what saves
+// time on lavapipe (a skipped branch costs both sides there).
 // DETERMINISTIC: instead of atomics, each subgroup writes its sums to s_part[j][subgroup]; after
 // the batch one barrier, then the workgroup sums the subgroup rows in subgroup order and writes
 // isect_partials[intersection][KG] (no atomics anywhere; backward_reduce sums them per
@@ -67,6 +72,7 @@
 #extension GL_KHR_shader_subgroup_vote : require
 #include "common.glsl"
 #include "render_params.glsl"
+#include "alpha_bound.glsl"
 
 layout(local_size_x_id = 0) in;
 layout(constant_id = 1) const uint PIXELS = 1;
@@ -74,6 +80,8 @@ layout(constant_id = 2) const uint BATCH = 256;
 layout(constant_id = 3) const uint DETERMINISTIC = 0;
 // DETERMINISTIC ? BATCH * (most subgroups per workgroup) * KG : 1 floats.
 layout(constant_id = 4) const uint PART_SIZE = 1;
+// 1: per-Gaussian slot ranges (3DGS only; see the header).
+layout(constant_id = 5) const uint BOUNDS = 0;
 
 const uint CHANNELS = 3u;
 #ifdef SURFEL
@@ -148,6 +156,9 @@ shared vec3 s_tv[BATCH];
 shared vec3 s_tw[BATCH];
 #endif
 shared float s_part[PART_SIZE];
+#ifndef SURFEL
+shared uint s_slots[BATCH]; // BOUNDS: the Gaussian's slot range, lo | (hi + 1) << 16
+#endif
 shared uint s_max_last;
 
 void add_grad(uint idx, float v) {
@@ -286,6 +297,19 @@ void main() {
             for (uint c = 0; c < 3u; ++c) s_feat[l * FEAT + CHANNELS + c] = conic_opacity[gid][c];
 #else
             s_feat[l * FEAT + CHANNELS] = depths[gid];
+            uint slots = PIXELS << 16;
+            if (BOUNDS != 0u) {
+                const vec2 h = alpha_half_extent(s_conic_opacity[l]);
+                const vec2 o = s_xy[l] - vec2(tile_xy * TILE);
+                const ivec2 cols = centre_span(o.x - h.x, o.x + h.x), rows = centre_span(o.y - h.y, o.y + h.y);
+                slots = 0u;
+                if (cols.x <= cols.y && rows.x <= rows.y) {
+                    const uint lo = (uint(rows.x) * TILE + uint(cols.x)) / wg;
+                    const uint hi = (uint(rows.y) * TILE + uint(cols.y)) / wg;
+                    slots = lo | (min(hi + 1u, PIXELS) << 16);
+                }
+            }
+            s_slots[l] = slots;
 #endif
         }
         barrier();
@@ -308,7 +332,12 @@ void main() {
             float sums[KG];
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
             bool touched = false;
-            for (uint k = 0; k < PIXELS; ++k) {
+#ifdef SURFEL
+            const uint k_lo = 0u, k_end = PIXELS;
+#else
+            const uint k_lo = s_slots[j] & 0xffffu, k_end = s_slots[j] >> 16;
+#endif
+            for (uint k = k_lo; k < k_end; ++k) {
                 if (position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL

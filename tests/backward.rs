@@ -658,3 +658,62 @@ fn backward_timing() {
         }
     }
 }
+
+/// The blend backward's alpha boxes (`Renderer::set_alpha_bounds`: on the CPU shape a Gaussian
+/// visits only the pixel slots its box, outside which alpha < 1/255, touches) change no bit of
+/// the deterministic gradients: screen-space records and parameter gradients with the boxes on
+/// and off, depth and alpha gradients given (both passes of the blend backward), on a scene of
+/// large and small, opaque and faint Gaussians; in the device's shape and the GPU's.
+#[test]
+fn alpha_bounds_give_identical_gradients() {
+    let mut rng = common::Rng::for_test("alpha_bounds_gradients");
+    let mut g = Gen(&mut rng);
+    let (width, height) = (90, 70);
+    let cam = camera(&mut g, width, height);
+    let mut s = scene(&mut g, 600, 2);
+    for i in 0..s.opacity_logits.len() {
+        if g.range(0.0, 1.0) < 0.6 {
+            s.log_scales[i] = [0; 3].map(|_| g.range(0.004f32.ln(), 0.05f32.ln()));
+        }
+        s.opacity_logits[i] = g.range(-6.5, 5.0);
+    }
+    let p = (width * height) as usize;
+    let w = Weights {
+        rgb: (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect(),
+        depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
+        alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
+        background: [0.3, 0.6, 0.9],
+        use_depth: true,
+        use_alpha: true,
+    };
+    let mut r = renderer();
+    let bits = |s: &GaussianScene| -> Vec<u32> {
+        let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
+        v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
+        v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
+        v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
+        v.extend(s.sh.iter().map(|x| x.to_bits()));
+        v
+    };
+    for shape in SHAPES {
+        set_shape(&mut r, shape);
+        let mut runs = Vec::new();
+        for on in [true, false] {
+            r.set_alpha_bounds(on).expect("pipelines");
+            let (grads, _) = run_backward(&mut r, &s, &cam, &w, BackwardMode::Deterministic);
+            let screen: Vec<u32> = r
+                .download_screen_gradients()
+                .expect("screen gradients")
+                .iter()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect();
+            assert!(grads.means.iter().flatten().all(|v| v.is_finite()), "{shape:?}: non-finite gradients");
+            runs.push((bits(&grads), screen));
+        }
+        r.set_alpha_bounds(true).expect("pipelines");
+        assert!(runs[0].1 == runs[1].1, "workgroup {shape:?}: the alpha boxes change the screen gradients");
+        assert!(runs[0].0 == runs[1].0, "workgroup {shape:?}: the alpha boxes change the gradients");
+    }
+    set_shape(&mut r, None);
+}

@@ -718,3 +718,50 @@ fn blend_workgroup_shapes_give_identical_images() {
     }
     common::assert_validation_clean(&ctx);
 }
+
+/// The 3DGS blend's alpha boxes (`Renderer::set_alpha_bounds`: on the CPU shape each pixel walks
+/// only the Gaussians whose box, outside which alpha < 1/255, touches its slot) leave out only
+/// Gaussians the blend would skip: every output is the same bits with them off. Scenes: the
+/// awkward mix (tiny to huge, degenerate, non-finite, on tile borders) and a dense one of small,
+/// faint (opacities from below 1/255 up) and needle-like Gaussians, where most (pixel, Gaussian)
+/// pairs are left out; in the device's shape and two more with several pixels per invocation.
+#[test]
+fn alpha_bounds_give_identical_images() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("alpha_bounds_images");
+    let mut g = Gen(&mut rng);
+    let bits = |o: &RenderOutputs| -> Vec<u32> {
+        [&o.rgb, &o.alpha, &o.depth, &o.median_depth, &o.final_t]
+            .into_iter()
+            .flat_map(|v| v.iter().map(|x| x.to_bits()))
+            .chain(o.n_contrib.iter().copied())
+            .collect()
+    };
+    let cam = random_camera(&mut g, 83, 61);
+    let awkward = random_scene(&mut g, 3000, 2, &cam, true);
+    let dense_cam = random_camera(&mut g, 100, 75);
+    let mut dense = random_scene(&mut g, 4000, 1, &dense_cam, false);
+    for i in 0..dense.len() {
+        dense.log_scales[i] = [0; 3].map(|_| g.range(0.002f32.ln(), 0.04f32.ln()));
+        if g.below(4) == 0 {
+            dense.log_scales[i][g.below(3) as usize] += 3.0; // a needle or a thin disc
+        }
+        dense.opacity_logits[i] = g.range(-6.5, 6.0); // opacity 0.0015 .. 0.9975
+    }
+    let mut r = Renderer::new(&ctx).unwrap();
+    for (what, scene, cam) in [("awkward", &awkward, &cam), ("dense", &dense, &dense_cam)] {
+        let gpu_scene = GpuScene::upload(&ctx, scene).unwrap();
+        for wg in [None, Some(32), Some(64)] {
+            r.set_blend_workgroup(wg).unwrap();
+            let mut images = Vec::new();
+            for on in [true, false] {
+                r.set_alpha_bounds(on).unwrap();
+                let out = r.render(&gpu_scene, cam, &poisoned([0.2, 0.3, 0.4], None)).unwrap();
+                assert!(out.rgb.iter().all(|v| v.is_finite()), "{what} wg {wg:?}: non-finite colour");
+                images.push(bits(&out));
+            }
+            assert!(images[0] == images[1], "{what}, blend workgroup {wg:?}: the alpha boxes change the image");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}

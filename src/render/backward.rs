@@ -192,8 +192,9 @@ impl GpuGradients {
 const CPU_BLEND_WG: u32 = 8;
 /// Workgroup size of the per-Gaussian backward passes.
 const BACKWARD_WG: u32 = 128;
-/// Bytes of shared memory per staged Gaussian in blend_backward (xy, conic+opacity, rgb+depth).
-const STAGED_BYTES: u32 = 8 + 16 + 16;
+/// Bytes of shared memory per staged Gaussian in blend_backward (xy, conic+opacity, rgb+depth,
+/// slot range).
+const STAGED_BYTES: u32 = 8 + 16 + 16 + 4;
 /// Bytes per staged surfel in blend_2dgs_backward (xy, normal+opacity, rgb+normal, three
 /// transform rows counted at 16 bytes each).
 const SURFEL_STAGED_BYTES: u32 = 8 + 16 + 24 + 48;
@@ -212,8 +213,15 @@ impl SurfelBackward {
     fn new(ctx: &Arc<Context>, blend_wg: Option<u32>) -> Result<Self> {
         let info = ctx.info();
         let kg = SURFEL_SCREEN_GRADIENT_LEN as u32;
-        let (blend_atomic, blend_cas, blend_det) =
-            blend_pipelines(ctx, "blend_2dgs_backward", "blend_2dgs_backward_cas", SURFEL_STAGED_BYTES, kg, blend_wg)?;
+        let (blend_atomic, blend_cas, blend_det) = blend_pipelines(
+            ctx,
+            "blend_2dgs_backward",
+            "blend_2dgs_backward_cas",
+            SURFEL_STAGED_BYTES,
+            kg,
+            blend_wg,
+            false,
+        )?;
         let wg = info.workgroup_size(BACKWARD_WG);
         Ok(Self {
             blend_atomic,
@@ -264,9 +272,14 @@ fn blend_pipelines(
     staged: u32,
     kg: u32,
     blend_wg: Option<u32>,
+    bounds: bool,
 ) -> Result<(Option<ComputePipeline>, ComputePipeline, ComputePipeline)> {
     let (blend_wg, pixels, batch, det_batch, subgroups) = blend_shape(ctx, staged, kg, blend_wg)?;
-    let spec = |batch: u32, det: u32, part: u32| [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part)];
+    // Slot ranges (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the
+    // CPU shape; the 2DGS passes ignore the constant).
+    let bounds = u32::from(bounds && pixels > 1);
+    let spec =
+        |batch: u32, det: u32, part: u32| [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part), (5, bounds)];
     let atomic = if ctx.info().float32_atomic_add {
         Some(ComputePipeline::embedded(ctx, atomic, &spec(batch, 0, 1))?)
     } else {
@@ -299,7 +312,7 @@ pub(super) struct BackwardState {
     stage_ms: Vec<(&'static str, f64)>,
     /// The blend backward's workgroup size as asked for (`None`: the device's default); the
     /// surfel passes, built later, take the same.
-    blend_wg_override: Option<u32>,
+    pub(super) blend_wg_override: Option<u32>,
 }
 
 /// The host-side pixel gradients' upload buffers (capacity in pixels).
@@ -320,8 +333,9 @@ pub const BACKWARD_STAGES: [&str; 6] =
     ["zero", "blend_backward", "det_sort", "det_reduce", "sh_backward", "project_backward"];
 
 impl BackwardState {
-    /// `blend_wg`: the blend backward's workgroup size (`None`: the device's default shape).
-    fn new(ctx: &Arc<Context>, blend_wg: Option<u32>) -> Result<Self> {
+    /// `blend_wg`: the blend backward's workgroup size (`None`: the device's default shape);
+    /// `bounds`: the 3DGS blend backward's slot ranges (`Renderer::set_alpha_bounds`).
+    fn new(ctx: &Arc<Context>, blend_wg: Option<u32>, bounds: bool) -> Result<Self> {
         let blend_wg_override = blend_wg;
         let info = ctx.info();
         if !info.has_subgroup_ops(&["basic", "arithmetic", "vote"]) {
@@ -337,6 +351,7 @@ impl BackwardState {
             STAGED_BYTES,
             SCREEN_GRADIENT_LEN as u32,
             blend_wg,
+            bounds,
         )?;
         let wg = info.workgroup_size(BACKWARD_WG);
         let per_item = [(0, wg)];
@@ -475,7 +490,7 @@ impl Renderer {
             m => m,
         };
         if self.backward.is_none() {
-            self.backward = Some(BackwardState::new(&self.ctx, None)?);
+            self.backward = Some(BackwardState::new(&self.ctx, None, self.alpha_bounds)?);
         }
         let max_range = u64::from(info.max_storage_buffer_range);
         let kg = if surfel { SURFEL_SCREEN_GRADIENT_LEN } else { SCREEN_GRADIENT_LEN } as u64;
@@ -698,7 +713,7 @@ impl Renderer {
     /// check both shapes on one device.
     pub fn set_blend_backward_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         self.backward = None;
-        self.backward = Some(BackwardState::new(&self.ctx, wg)?);
+        self.backward = Some(BackwardState::new(&self.ctx, wg, self.alpha_bounds)?);
         Ok(())
     }
 
@@ -752,7 +767,7 @@ impl Renderer {
             }
         }
         if self.backward.is_none() {
-            self.backward = Some(BackwardState::new(&self.ctx, None)?);
+            self.backward = Some(BackwardState::new(&self.ctx, None, self.alpha_bounds)?);
         }
         let state = self.backward.as_mut().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
         if state.host.as_ref().is_none_or(|h| (h.pixels as usize) < p) {

@@ -573,6 +573,8 @@ pub struct Renderer {
     surfel_passes: Option<SurfelPasses>,
     /// The forward blends' workgroup size when set by [`Renderer::set_blend_workgroup`].
     blend_wg_override: Option<u32>,
+    /// [`Renderer::set_alpha_bounds`]: the 3DGS blends' alpha boxes (slot lists and ranges).
+    alpha_bounds: bool,
     sort: RadixSort,
     scan: Scan,
     gather: Gather,
@@ -627,6 +629,27 @@ fn blend_workgroup(info: &crate::vk::DeviceInfo, wanted: Option<u32>) -> u32 {
 /// Forward blend workgroup on a CPU device (see [`blend_workgroup`]).
 const CPU_BLEND_WG: u32 = 8;
 
+/// Specialisation constants of a forward blend with workgroup size `wg`: workgroup, pixels per
+/// invocation, channels, batch, and the slot lists of `glsl/blend_skeleton.glsl` (on where the
+/// pass has a bound (`lists_possible`, 3DGS) and an invocation blends several pixels, the CPU
+/// shape; off with [`Renderer::set_alpha_bounds`]): LISTS, their words, the staged half
+/// extents.
+fn blend_specialisation(wg: u32, lists_possible: bool) -> [(u32, u32); 7] {
+    let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(wg);
+    // Byte-sized batch positions, four to a word.
+    const _: () = assert!(BATCH <= 256 && BATCH.is_multiple_of(4));
+    let lists = lists_possible && pixels > 1;
+    let (words, half) = if lists { (pixels * BATCH / 4, BATCH) } else { (1, 1) };
+    [(0, wg), (1, pixels), (2, CHANNELS), (3, BATCH), (4, u32::from(lists)), (5, words), (6, half)]
+}
+
+/// Shared-memory bytes of the slot lists of a blend specialised with `spec`
+/// ([`blend_specialisation`]): list words, lengths, half extents.
+fn blend_list_bytes(spec: &[(u32, u32); 7]) -> u32 {
+    let lists = spec[4].1 != 0;
+    4 * spec[5].1 + 4 * if lists { spec[1].1 } else { 1 } + 8 * spec[6].1
+}
+
 /// Bits needed to hold every tile id below `num_tiles` (ceil(log2(num_tiles)), 0 for one tile).
 pub(crate) fn tile_bits(num_tiles: u32) -> u32 {
     if num_tiles <= 1 {
@@ -644,8 +667,10 @@ impl Renderer {
         }
         let wg = info.workgroup_size(WANTED_WG);
         let blend_wg = blend_workgroup(info, None);
-        let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
-        let shared = BATCH * (2 + 4 + 1 + CHANNELS) * 4 + 8;
+        // `VKSPLAT_ALPHA_BOUNDS=0`: off (for same-run comparisons in the benches).
+        let alpha_bounds = std::env::var("VKSPLAT_ALPHA_BOUNDS").map_or(true, |v| v != "0");
+        let blend_spec = blend_specialisation(blend_wg, alpha_bounds);
+        let shared = BATCH * (2 + 4 + 1 + CHANNELS) * 4 + 8 + blend_list_bytes(&blend_spec);
         if shared > info.max_shared_memory {
             return Err(Error::NoDevice(format!(
                 "{}: the blend needs {shared} bytes of shared memory, the device has {}",
@@ -658,13 +683,10 @@ impl Renderer {
             sh_color: ComputePipeline::embedded(ctx, "sh_color", &per_item)?,
             emit: ComputePipeline::embedded(ctx, "emit_intersections", &per_item)?,
             tile_ranges: ComputePipeline::embedded(ctx, "tile_ranges", &per_item)?,
-            blend: ComputePipeline::embedded(
-                ctx,
-                "blend",
-                &[(0, blend_wg), (1, pixels_per_invocation), (2, CHANNELS), (3, BATCH)],
-            )?,
+            blend: ComputePipeline::embedded(ctx, "blend", &blend_spec)?,
             surfel_passes: None,
             blend_wg_override: None,
+            alpha_bounds,
             sort: RadixSort::new(ctx)?,
             scan: Scan::new(ctx)?,
             gather: Gather::new(ctx)?,
@@ -695,14 +717,25 @@ impl Renderer {
     pub fn set_blend_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         let info = self.ctx.info();
         let blend_wg = blend_workgroup(info, wg);
-        let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
-        self.blend = ComputePipeline::embedded(
-            &self.ctx,
-            "blend",
-            &[(0, blend_wg), (1, pixels_per_invocation), (2, CHANNELS), (3, BATCH)],
-        )?;
+        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &blend_specialisation(blend_wg, self.alpha_bounds))?;
         self.blend_wg_override = wg;
         self.surfel_passes = None; // rebuilt with the new shape on the next surfel frame
+        Ok(())
+    }
+
+    /// Turns the 3DGS blends' alpha boxes on (the default) or off and rebuilds those pipelines.
+    /// With several pixels per invocation (the CPU shape), the forward blend walks, per pixel,
+    /// only the Gaussians whose box (`glsl/alpha_bound.glsl`: outside it alpha < 1/255) touches
+    /// the pixel's slot, and the blend backward visits only the slots in a Gaussian's box. The
+    /// Gaussians left out would be skipped anyway: images and gradients are the same bits
+    /// (tests compare both settings); off is for tests and same-run comparisons.
+    pub fn set_alpha_bounds(&mut self, on: bool) -> Result<()> {
+        self.alpha_bounds = on;
+        let blend_wg = blend_workgroup(self.ctx.info(), self.blend_wg_override);
+        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &blend_specialisation(blend_wg, on))?;
+        if let Some(wg) = self.backward.as_ref().map(|b| b.blend_wg_override) {
+            self.set_blend_backward_workgroup(wg)?;
+        }
         Ok(())
     }
 
@@ -1030,8 +1063,8 @@ impl Renderer {
         if self.surfel_passes.is_none() {
             let info = self.ctx.info();
             let blend_wg = blend_workgroup(info, self.blend_wg_override);
-            let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
-            let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8;
+            let spec = blend_specialisation(blend_wg, false);
+            let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8 + blend_list_bytes(&spec);
             if shared > info.max_shared_memory {
                 return Err(Error::NoDevice(format!(
                     "{}: the 2DGS blend needs {shared} bytes of shared memory, the device has {}",
@@ -1040,11 +1073,7 @@ impl Renderer {
             }
             self.surfel_passes = Some(SurfelPasses {
                 project: ComputePipeline::embedded(&self.ctx, "project_2dgs", &[(0, self.wg)])?,
-                blend: ComputePipeline::embedded(
-                    &self.ctx,
-                    "blend_2dgs",
-                    &[(0, blend_wg), (1, pixels_per_invocation), (2, CHANNELS), (3, BATCH)],
-                )?,
+                blend: ComputePipeline::embedded(&self.ctx, "blend_2dgs", &spec)?,
             });
         }
         let missing = || Error::InvalidArgument("buffers not prepared".into());
