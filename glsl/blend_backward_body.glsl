@@ -17,9 +17,10 @@
 // lock-free retry that always lets some invocation progress, not a spin-wait on another
 // invocation). A subgroup where no lane touches the Gaussian skips the atomics (subgroupAny).
 // 3DGS with BOUNDS (the CPU shape, several pixels per invocation): each Gaussian visits only
-// the pixel slots k in [lo, hi] that hold a pixel of its alpha box (alpha_bound.glsl; slot k of
-// the workgroup is tile pixels [k wg, (k + 1) wg)): the pixels left out would skip it (alpha <
-// 1/255), so the gradients are the same bits; the loop bound is uniform, which is what saves
+// the pixel slots that hold a pixel of its alpha box (alpha_bound.glsl; slot k of the workgroup
+// is tile pixels [k wg, (k + 1) wg): with wg < 16 a row segment, SPR = 16 / wg to a row, so the
+// box's slots are rows r0..r1 times segments s0..s1): the pixels left out would skip it (alpha <
+// 1/255), so the gradients are the same bits; the slot walk is uniform, which is what saves
 // time on lavapipe (a skipped branch costs both sides there).
 // DETERMINISTIC: instead of atomics, each subgroup writes its sums to s_part[j][subgroup]; after
 // the batch one barrier, then the workgroup sums the subgroup rows in subgroup order and writes
@@ -82,6 +83,8 @@ layout(constant_id = 3) const uint DETERMINISTIC = 0;
 layout(constant_id = 4) const uint PART_SIZE = 1;
 // 1: per-Gaussian slot ranges (3DGS only; see the header).
 layout(constant_id = 5) const uint BOUNDS = 0;
+// BOUNDS: pixel slots per tile row where a slot is a row segment (wg < 16 dividing 16), else 1.
+layout(constant_id = 6) const uint SPR = 1;
 
 const uint CHANNELS = 3u;
 #ifdef SURFEL
@@ -157,7 +160,8 @@ shared vec3 s_tw[BATCH];
 #endif
 shared float s_part[PART_SIZE];
 #ifndef SURFEL
-shared uint s_slots[BATCH]; // BOUNDS: the Gaussian's slot range, lo | (hi + 1) << 16
+// BOUNDS: the Gaussian's slots, bytes (first slot, end, first segment s0, last segment s1).
+shared uint s_slots[BATCH];
 #endif
 shared uint s_max_last;
 
@@ -297,16 +301,22 @@ void main() {
             for (uint c = 0; c < 3u; ++c) s_feat[l * FEAT + CHANNELS + c] = conic_opacity[gid][c];
 #else
             s_feat[l * FEAT + CHANNELS] = depths[gid];
-            uint slots = PIXELS << 16;
+            uint slots = PIXELS << 8; // all slots, one segment per row
             if (BOUNDS != 0u) {
                 const vec2 h = alpha_half_extent(s_conic_opacity[l]);
                 const vec2 o = s_xy[l] - vec2(tile_xy * TILE);
                 const ivec2 cols = centre_span(o.x - h.x, o.x + h.x), rows = centre_span(o.y - h.y, o.y + h.y);
                 slots = 0u;
                 if (cols.x <= cols.y && rows.x <= rows.y) {
-                    const uint lo = (uint(rows.x) * TILE + uint(cols.x)) / wg;
-                    const uint hi = (uint(rows.y) * TILE + uint(cols.y)) / wg;
-                    slots = lo | (min(hi + 1u, PIXELS) << 16);
+                    if (SPR > 1u) {
+                        const uint s0 = uint(cols.x) / wg, s1 = uint(cols.y) / wg;
+                        const uint lo = uint(rows.x) * SPR + s0, hi = uint(rows.y) * SPR + s1;
+                        slots = lo | (min(hi + 1u, PIXELS) << 8) | (s0 << 16) | (s1 << 24);
+                    } else {
+                        const uint lo = (uint(rows.x) * TILE + uint(cols.x)) / wg;
+                        const uint hi = (uint(rows.y) * TILE + uint(cols.y)) / wg;
+                        slots = lo | (min(hi + 1u, PIXELS) << 8);
+                    }
                 }
             }
             s_slots[l] = slots;
@@ -333,11 +343,14 @@ void main() {
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
             bool touched = false;
 #ifdef SURFEL
-            const uint k_lo = 0u, k_end = PIXELS;
+            const uint k_lo = 0u, k_end = PIXELS, s0 = 0u, s1 = 0u, spr = 1u;
 #else
-            const uint k_lo = s_slots[j] & 0xffffu, k_end = s_slots[j] >> 16;
+            const uint slots = s_slots[j];
+            const uint k_lo = slots & 0xffu, k_end = (slots >> 8) & 0xffu;
+            const uint s0 = (slots >> 16) & 0xffu, s1 = slots >> 24, spr = SPR;
 #endif
-            for (uint k = k_lo; k < k_end; ++k) {
+            // Slots k_lo..k_end - 1, segments s0..s1 of each row (uniform).
+            for (uint k = k_lo; k < k_end; k += k % spr == s1 ? spr - s1 + s0 : 1u) {
                 if (position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL
