@@ -1,7 +1,7 @@
 // alpha_bound.glsl: a conservative pixel box around a 3DGS Gaussian outside which the blends'
 // f32 test alpha = min(0.99, opacity exp(power)) < 1/255 always skips it, so the blend
-// (blend.comp's slot lists) and the blend backward (its slot ranges) may leave those pixels out
-// and still compute the same bits. opacity exp(power) >= 1/255 needs q = a dx^2 + 2 b dx dy +
+// and the blend backward may leave those pixels out (their slot walks, alpha_slots) and still
+// compute the same bits. opacity exp(power) >= 1/255 needs q = a dx^2 + 2 b dx dy +
 // c dy^2 <= 2 ln(255 opacity); the box bounds the ellipse q <= R = 2 (ln(255 opacity) + 1): the
 // extra 1 (a factor e in alpha, at least 8% more radius) covers the f32 rounding of power, exp
 // and of this box many times over. The half extents of q <= R are sqrt(R c / det),
@@ -27,6 +27,34 @@ ivec2 centre_span(float lo, float hi) {
     const float a = clamp(ceil(lo - 0.5), -1.0, float(TILE));
     const float b = clamp(floor(hi - 0.5), -1.0, float(TILE));
     return ivec2(max(int(a), 0), min(int(b), int(TILE) - 1));
+}
+
+
+// The pixel slots of a workgroup of `wg` invocations with `pixels` slots each (slot k: tile
+// pixels [k wg, (k + 1) wg)) that hold a pixel whose centre lies in the box `half` around `xy`,
+// the tile's origin at `origin` (pixels), packed as bytes (first slot, end, first segment s0,
+// last segment s1): with `spr` > 1 slots per tile row (wg < 16 dividing 16) the slots are rows
+// r0..r1 times segments s0..s1 of each row (walk k = r0 spr + s0 .. r1 spr + s1, jumping from
+// segment s1 to s0 of the next row); with spr = 1 every slot in the range. Empty: end 0.
+uint alpha_slots(vec2 xy, vec2 half_extent, vec2 origin, uint wg, uint spr, uint pixels) {
+    const vec2 o = xy - origin;
+    const ivec2 cols = centre_span(o.x - half_extent.x, o.x + half_extent.x);
+    const ivec2 rows = centre_span(o.y - half_extent.y, o.y + half_extent.y);
+    if (cols.x > cols.y || rows.x > rows.y) return 0u;
+    if (spr > 1u) {
+        const uint s0 = uint(cols.x) / wg, s1 = uint(cols.y) / wg;
+        const uint lo = uint(rows.x) * spr + s0, hi = uint(rows.y) * spr + s1;
+        return lo | (min(hi + 1u, pixels) << 8) | (s0 << 16) | (s1 << 24);
+    }
+    const uint lo = (uint(rows.x) * TILE + uint(cols.x)) / wg;
+    const uint hi = (uint(rows.y) * TILE + uint(cols.y)) / wg;
+    return lo | (min(hi + 1u, pixels) << 8);
+}
+
+// The next slot of the walk over `slots` (alpha_slots) after slot k.
+uint next_slot(uint k, uint slots, uint spr) {
+    const uint s0 = (slots >> 16) & 0xffu, s1 = slots >> 24;
+    return k % spr == s1 ? k + spr - s1 + s0 : k + 1u;
 }
 
 #endif

@@ -24,9 +24,9 @@
 // every invocation reads the same total; the other counter is cleared for the next batch
 // between the two barriers. Keeping barriers few matters on lavapipe, where a workgroup's
 // subgroups run as coroutines that switch at every barrier.
-// With many pixels per invocation (the CPU shape) each pixel walks only the Gaussians whose
-// alpha_half_extent box touches its slot (LISTS, see blend_skeleton.glsl): the same image bit
-// for bit, fewer evaluations.
+// With many pixels per invocation (the CPU shape) each Gaussian visits only the pixel slots its
+// alpha_half_extent box touches (BOUNDS, see blend_skeleton.glsl): the same image bit for bit,
+// fewer evaluations.
 // CHANNELS is a specialisation constant (3 for RGB): the blend does not assume colour.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
@@ -107,7 +107,7 @@ shared float s_features[BATCH * CHANNELS];
     out_depth[idx] = weight_sum[k] > 0.0 ? weighted_depth[k] / weight_sum[k] : 0.0; \
     out_median_depth[idx] = median[k];
 
-// The alpha box of alpha_bound.glsl (the slot lists of blend_skeleton.glsl).
+// The alpha box of alpha_bound.glsl (the slot walks of blend_skeleton.glsl).
 #define BLEND_HALF(l) alpha_half_extent(s_conic_opacity[l])
 
 #include "blend_skeleton.glsl"

@@ -160,7 +160,7 @@ shared vec3 s_tw[BATCH];
 #endif
 shared float s_part[PART_SIZE];
 #ifndef SURFEL
-// BOUNDS: the Gaussian's slots, bytes (first slot, end, first segment s0, last segment s1).
+// BOUNDS: the Gaussian's slots (alpha_slots).
 shared uint s_slots[BATCH];
 #endif
 shared uint s_max_last;
@@ -304,20 +304,7 @@ void main() {
             uint slots = PIXELS << 8; // all slots, one segment per row
             if (BOUNDS != 0u) {
                 const vec2 h = alpha_half_extent(s_conic_opacity[l]);
-                const vec2 o = s_xy[l] - vec2(tile_xy * TILE);
-                const ivec2 cols = centre_span(o.x - h.x, o.x + h.x), rows = centre_span(o.y - h.y, o.y + h.y);
-                slots = 0u;
-                if (cols.x <= cols.y && rows.x <= rows.y) {
-                    if (SPR > 1u) {
-                        const uint s0 = uint(cols.x) / wg, s1 = uint(cols.y) / wg;
-                        const uint lo = uint(rows.x) * SPR + s0, hi = uint(rows.y) * SPR + s1;
-                        slots = lo | (min(hi + 1u, PIXELS) << 8) | (s0 << 16) | (s1 << 24);
-                    } else {
-                        const uint lo = (uint(rows.x) * TILE + uint(cols.x)) / wg;
-                        const uint hi = (uint(rows.y) * TILE + uint(cols.y)) / wg;
-                        slots = lo | (min(hi + 1u, PIXELS) << 8);
-                    }
-                }
+                slots = alpha_slots(s_xy[l], h, vec2(tile_xy * TILE), wg, SPR, PIXELS);
             }
             s_slots[l] = slots;
 #endif
@@ -343,14 +330,13 @@ void main() {
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
             bool touched = false;
 #ifdef SURFEL
-            const uint k_lo = 0u, k_end = PIXELS, s0 = 0u, s1 = 0u, spr = 1u;
+            const uint slots = 0u, k_lo = 0u, k_end = PIXELS, spr = 1u;
 #else
             const uint slots = s_slots[j];
-            const uint k_lo = slots & 0xffu, k_end = (slots >> 8) & 0xffu;
-            const uint s0 = (slots >> 16) & 0xffu, s1 = slots >> 24, spr = SPR;
+            const uint k_lo = slots & 0xffu, k_end = (slots >> 8) & 0xffu, spr = SPR;
 #endif
-            // Slots k_lo..k_end - 1, segments s0..s1 of each row (uniform).
-            for (uint k = k_lo; k < k_end; k += k % spr == s1 ? spr - s1 + s0 : 1u) {
+            // The Gaussian's slots (uniform).
+            for (uint k = k_lo; k < k_end; k = next_slot(k, slots, spr)) {
                 if (position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL

@@ -12,32 +12,31 @@
 //                        (clearing thread_done while the pixel is still active), set done[k]
 //                        to stop before it, else accumulate and update T[k], last[k]
 //   BLEND_WRITE(k, idx)  the extra outputs of pixel slot k at pixel index idx
-//   BLEND_HALF(l)        (only where the pass sets LISTS) the half extents (x, y) in pixels of
-//                        a box around staged splat l outside which it cannot reach alpha 1/255
-//                        (conservative; +inf where no such bound is known)
+//   BLEND_HALF(l)        (optional; used where the pass sets BOUNDS) the half extents (x, y) in
+//                        pixels of a box around staged splat l outside which it cannot reach
+//                        alpha 1/255 (alpha_bound.glsl; +inf or NaN where no bound is known)
 //
-// Slot lists (LISTS = 1, the CPU shape: few invocations with many pixels each): pixel slot k of
+// Slot walks (BOUNDS = 1, the CPU shape: few invocations with many pixels each): pixel slot k of
 // every invocation together covers tile pixels [k wg, (k + 1) wg), a row segment or a few rows.
-// After staging, invocation k % wg writes the batch positions of the splats whose BLEND_HALF box
-// touches slot k's pixel centres (in order, one byte each) into s_lists, and each pixel then
-// walks only its slot's list. A splat left out could only have been skipped (alpha < 1/255),
-// so every pixel blends the same splats in the same order and the image is the same bit for bit
-// as without lists; on lavapipe, where a branch costs both sides, the walk length is what is
-// saved (most splats of a tile touch a few rows of it). One more barrier per batch.
+// At staging each splat gets the slots that hold a pixel of its BLEND_HALF box (alpha_slots), and
+// each splat visits only those. A pixel left out could only have skipped it (alpha < 1/255), so
+// every pixel blends the same splats in the same order and the image is the same bit for bit
+// as without; on lavapipe, where a branch costs both sides, the shorter uniform walk is what is
+// saved (most splats of a tile touch a few rows of it). Each invocation counts its pixels still
+// active for the early exit.
 // Macros, not functions, so the per-pixel arrays stay function-local (and blend.comp's SPIR-V is
 // what it was before the split).
 #ifndef VKSPLAT_BLEND_SKELETON_GLSL
 #define VKSPLAT_BLEND_SKELETON_GLSL
 
-layout(constant_id = 4) const uint LISTS = 0;
-// LISTS ? PIXELS * BATCH / 4 : 1 words (four byte-sized batch positions each), LISTS ? BATCH : 1.
-layout(constant_id = 5) const uint LIST_WORDS = 1;
-layout(constant_id = 6) const uint HALF_SIZE = 1;
+layout(constant_id = 4) const uint BOUNDS = 0;
+// BOUNDS: pixel slots per tile row where a slot is a row segment (wg < 16 dividing 16), else 1.
+layout(constant_id = 5) const uint SPR = 1;
 
 shared uint s_done[2];
-shared uint s_lists[LIST_WORDS];
-shared uint s_list_len[LISTS != 0u ? PIXELS : 1u];
-shared vec2 s_half[HALF_SIZE];
+#ifdef BLEND_HALF
+shared uint s_slots[BATCH]; // BOUNDS: the splat's slots (alpha_slots)
+#endif
 
 void main() {
     const uint wg = gl_WorkGroupSize.x;
@@ -56,12 +55,14 @@ void main() {
     BLEND_STATE
     uint last[PIXELS];
     bool thread_done = true;
+    uint n_active = 0u; // pixels not done (BOUNDS)
     for (uint k = 0; k < PIXELS; ++k) {
         const uint p = lid + k * wg;
         const uvec2 px = tile_xy * TILE + uvec2(p % TILE, p / TILE);
         inside[k] = p < TILE_PIXELS && px.x < width && px.y < height;
         done[k] = !inside[k];
         thread_done = thread_done && done[k];
+        n_active += done[k] ? 0u : 1u;
         centre[k] = vec2(px) + 0.5;
         T[k] = 1.0;
         for (uint c = 0; c < CHANNELS; ++c) acc[k * CHANNELS + c] = 0.0;
@@ -84,7 +85,7 @@ void main() {
                 const uint g = isect_gaussian_ids[base + l];
                 BLEND_STAGE(l, g)
 #ifdef BLEND_HALF
-                if (LISTS != 0u) s_half[l] = BLEND_HALF(l);
+                if (BOUNDS != 0u) s_slots[l] = alpha_slots(s_xy[l], BLEND_HALF(l), vec2(tile_xy * TILE), wg, SPR, PIXELS);
 #endif
             }
         }
@@ -94,42 +95,21 @@ void main() {
 
         const uint count = min(BATCH, end - base);
 #ifdef BLEND_HALF
-        if (LISTS != 0u) {
-            // This invocation's slots: the batch positions whose box touches the slot's
-            // pixel centres (bounding box of tile pixels [k wg, (k + 1) wg) clipped to the tile).
-            for (uint k = lid; k < PIXELS; k += wg) {
-                const uint p0 = k * wg, p1 = min(p0 + wg, TILE_PIXELS) - 1u;
-                const uint r0 = p0 / TILE, r1 = p1 / TILE;
-                const uint c0 = r0 == r1 ? p0 % TILE : 0u, c1 = r0 == r1 ? p1 % TILE : TILE - 1u;
-                const vec2 lo = vec2(tile_xy * TILE + uvec2(c0, r0)) + 0.5;
-                const vec2 hi = vec2(tile_xy * TILE + uvec2(c1, r1)) + 0.5;
-                uint n = 0u, word = 0u;
-                for (uint j = 0; j < count; ++j) {
-                    const vec2 xy = s_xy[j], h = s_half[j];
-                    // Written as "not outside", so a NaN anywhere keeps the splat.
-                    if (xy.x + h.x < lo.x || xy.x - h.x > hi.x || xy.y + h.y < lo.y || xy.y - h.y > hi.y) continue;
-                    word |= j << (8u * (n & 3u));
-                    if ((n & 3u) == 3u) {
-                        s_lists[k * (BATCH / 4u) + n / 4u] = word;
-                        word = 0u;
-                    }
-                    ++n;
-                }
-                if ((n & 3u) != 0u) s_lists[k * (BATCH / 4u) + n / 4u] = word;
-                s_list_len[k] = n;
-            }
-            barrier();
-            for (uint k = 0; k < PIXELS; ++k) {
-                if (done[k]) continue;
-                const uint len = s_list_len[k];
-                for (uint i = 0; i < len && !done[k]; ++i) {
-                    const uint j = (s_lists[k * (BATCH / 4u) + i / 4u] >> (8u * (i & 3u))) & 0xffu;
-                    BLEND_LOAD(j)
-                    BLEND_PIXEL(j, k)
+        if (BOUNDS != 0u) {
+            for (uint j = 0; j < count && n_active != 0u; ++j) {
+                BLEND_LOAD(j)
+                const uint slots = s_slots[j];
+                const uint k_end = (slots >> 8) & 0xffu;
+                for (uint k = slots & 0xffu; k < k_end; k = next_slot(k, slots, SPR)) {
+                    if (done[k]) continue;
+                    // The pixel step's `continue`s leave the do-while, then the count follows.
+                    do {
+                        BLEND_PIXEL(j, k)
+                    } while (false);
+                    if (done[k]) --n_active;
                 }
             }
-            thread_done = true;
-            for (uint k = 0; k < PIXELS; ++k) thread_done = thread_done && done[k];
+            thread_done = n_active == 0u;
         } else
 #endif
         for (uint j = 0; j < count && !thread_done; ++j) {

@@ -719,9 +719,9 @@ fn blend_workgroup_shapes_give_identical_images() {
     common::assert_validation_clean(&ctx);
 }
 
-/// The 3DGS blend's alpha boxes (`Renderer::set_alpha_bounds`: on the CPU shape each pixel walks
-/// only the Gaussians whose box, outside which alpha < 1/255, touches its slot) leave out only
-/// Gaussians the blend would skip: every output is the same bits with them off. Scenes: the
+/// The 3DGS blend's alpha boxes (`Renderer::set_alpha_bounds`: on the CPU shape each Gaussian
+/// visits only the pixel slots its box, outside which alpha < 1/255, touches) leave out only
+/// pixels that would skip it: every output is the same bits with them off. Scenes: the
 /// awkward mix (tiny to huge, degenerate, non-finite, on tile borders) and a dense one of small,
 /// faint (opacities from below 1/255 up) and needle-like Gaussians, where most (pixel, Gaussian)
 /// pairs are left out; in the device's shape and two more with several pixels per invocation.

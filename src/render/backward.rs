@@ -278,12 +278,7 @@ fn blend_pipelines(
     // Slot ranges (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the
     // CPU shape; the 2DGS passes ignore the constant).
     let bounds = u32::from(bounds && pixels > 1);
-    // Slots per tile row where a slot is a row segment.
-    let spr = if bounds == 1 && blend_wg < TILE_SIZE && TILE_SIZE.is_multiple_of(blend_wg) {
-        TILE_SIZE / blend_wg
-    } else {
-        1
-    };
+    let spr = super::slots_per_row(blend_wg, bounds == 1);
     let spec = |batch: u32, det: u32, part: u32| {
         [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part), (5, bounds), (6, spr)]
     };

@@ -573,7 +573,7 @@ pub struct Renderer {
     surfel_passes: Option<SurfelPasses>,
     /// The forward blends' workgroup size when set by [`Renderer::set_blend_workgroup`].
     blend_wg_override: Option<u32>,
-    /// [`Renderer::set_alpha_bounds`]: the 3DGS blends' alpha boxes (slot lists and ranges).
+    /// [`Renderer::set_alpha_bounds`]: the 3DGS blends' alpha boxes (slot walks).
     alpha_bounds: bool,
     sort: RadixSort,
     scan: Scan,
@@ -630,24 +630,33 @@ fn blend_workgroup(info: &crate::vk::DeviceInfo, wanted: Option<u32>) -> u32 {
 const CPU_BLEND_WG: u32 = 8;
 
 /// Specialisation constants of a forward blend with workgroup size `wg`: workgroup, pixels per
-/// invocation, channels, batch, and the slot lists of `glsl/blend_skeleton.glsl` (on where the
-/// pass has a bound (`lists_possible`, 3DGS) and an invocation blends several pixels, the CPU
-/// shape; off with [`Renderer::set_alpha_bounds`]): LISTS, their words, the staged half
-/// extents.
-fn blend_specialisation(wg: u32, lists_possible: bool) -> [(u32, u32); 7] {
+/// invocation, channels, batch, and the slot walks of `glsl/blend_skeleton.glsl` (on where the
+/// pass has a bound (`bounds`: 3DGS, unless [`Renderer::set_alpha_bounds`] turned them off) and
+/// an invocation blends several pixels, the CPU shape): BOUNDS and the slots per tile row.
+fn blend_specialisation(wg: u32, bounds: bool) -> [(u32, u32); 6] {
     let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(wg);
-    // Byte-sized batch positions, four to a word.
-    const _: () = assert!(BATCH <= 256 && BATCH.is_multiple_of(4));
-    let lists = lists_possible && pixels > 1;
-    let (words, half) = if lists { (pixels * BATCH / 4, BATCH) } else { (1, 1) };
-    [(0, wg), (1, pixels), (2, CHANNELS), (3, BATCH), (4, u32::from(lists)), (5, words), (6, half)]
+    let bounds = bounds && pixels > 1;
+    [(0, wg), (1, pixels), (2, CHANNELS), (3, BATCH), (4, u32::from(bounds)), (5, slots_per_row(wg, bounds))]
 }
 
-/// Shared-memory bytes of the slot lists of a blend specialised with `spec`
-/// ([`blend_specialisation`]): list words, lengths, half extents.
-fn blend_list_bytes(spec: &[(u32, u32); 7]) -> u32 {
-    let lists = spec[4].1 != 0;
-    4 * spec[5].1 + 4 * if lists { spec[1].1 } else { 1 } + 8 * spec[6].1
+/// Pixel slots per tile row of a blend (forward or backward) with workgroup size `wg` and
+/// alpha-box slot walks on (`bounds`): 16 / `wg` where a slot is a row segment, else 1.
+pub(crate) fn slots_per_row(wg: u32, bounds: bool) -> u32 {
+    if bounds && wg < TILE_SIZE && TILE_SIZE.is_multiple_of(wg) {
+        TILE_SIZE / wg
+    } else {
+        1
+    }
+}
+
+/// Shared-memory bytes of the slot walks of a blend specialised with `spec`
+/// ([`blend_specialisation`]): one word per staged splat.
+fn blend_list_bytes(spec: &[(u32, u32); 6]) -> u32 {
+    if spec[4].1 != 0 {
+        4 * BATCH
+    } else {
+        0
+    }
 }
 
 /// Bits needed to hold every tile id below `num_tiles` (ceil(log2(num_tiles)), 0 for one tile).
@@ -724,11 +733,11 @@ impl Renderer {
     }
 
     /// Turns the 3DGS blends' alpha boxes on (the default) or off and rebuilds those pipelines.
-    /// With several pixels per invocation (the CPU shape), the forward blend walks, per pixel,
-    /// only the Gaussians whose box (`glsl/alpha_bound.glsl`: outside it alpha < 1/255) touches
-    /// the pixel's slot, and the blend backward visits only the slots in a Gaussian's box. The
-    /// Gaussians left out would be skipped anyway: images and gradients are the same bits
-    /// (tests compare both settings); off is for tests and same-run comparisons.
+    /// With several pixels per invocation (the CPU shape), the forward blend and the blend
+    /// backward visit, per Gaussian, only the pixel slots its box (`glsl/alpha_bound.glsl`:
+    /// outside it alpha < 1/255) touches. The pixels left out would skip it anyway: images and
+    /// gradients are the same bits (tests compare both settings); off is for tests and same-run
+    /// comparisons (`VKSPLAT_ALPHA_BOUNDS=0` at `Renderer::new`).
     pub fn set_alpha_bounds(&mut self, on: bool) -> Result<()> {
         self.alpha_bounds = on;
         let blend_wg = blend_workgroup(self.ctx.info(), self.blend_wg_override);
