@@ -301,12 +301,10 @@ void main() {
             for (uint c = 0; c < 3u; ++c) s_feat[l * FEAT + CHANNELS + c] = conic_opacity[gid][c];
 #else
             s_feat[l * FEAT + CHANNELS] = depths[gid];
-            uint slots = PIXELS << 8; // all slots, one segment per row
             if (BOUNDS != 0u) {
                 const vec2 h = alpha_half_extent(s_conic_opacity[l]);
-                slots = alpha_slots(s_xy[l], h, vec2(tile_xy * TILE), wg, SPR, PIXELS);
+                s_slots[l] = alpha_slots(s_xy[l], h, vec2(tile_xy * TILE), wg, SPR, PIXELS);
             }
-            s_slots[l] = slots;
 #endif
         }
         barrier();
@@ -329,14 +327,14 @@ void main() {
             float sums[KG];
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
             bool touched = false;
+            // The Gaussian's slots (uniform); without BOUNDS every slot, constant bounds (SPR 1).
 #ifdef SURFEL
-            const uint slots = 0u, k_lo = 0u, k_end = PIXELS, spr = 1u;
+            const uint slots = 0u, k_lo = 0u, k_end = PIXELS;
 #else
-            const uint slots = s_slots[j];
-            const uint k_lo = slots & 0xffu, k_end = (slots >> 8) & 0xffu, spr = SPR;
+            const uint slots = BOUNDS != 0u ? s_slots[j] : 0u;
+            const uint k_lo = slots & 0xffu, k_end = BOUNDS != 0u ? (slots >> 8) & 0xffu : PIXELS;
 #endif
-            // The Gaussian's slots (uniform).
-            for (uint k = k_lo; k < k_end; k = next_slot(k, slots, spr)) {
+            for (uint k = k_lo; k < k_end; k = BOUNDS != 0u ? next_slot(k, slots, SPR) : k + 1u) {
                 if (position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL
