@@ -278,3 +278,41 @@ fn surfel_ply_round_trip_and_mode_errors() {
     assert_eq!(load_ply_as(&path3, SplatKind::Gaussian3d, false).unwrap().kind, SplatKind::Gaussian3d);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A surfel whose tangent scale underflows (zero area) is refused by name, in a 2DGS file and
+/// after converting a 3DGS file; the smallest normal scale itself is accepted.
+#[test]
+fn zero_area_surfels_are_refused() {
+    let dir = tmp_dir("zero_area");
+    let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
+    for i in 0..4 {
+        s.means.push([i as f32, 0.0, 2.0]);
+        s.log_scales.push([-1.0, -1.0, 0.0]);
+        s.quats.push([1.0, 0.0, 0.0, 0.0]);
+        s.opacity_logits.push(0.0);
+        s.sh.extend([0.5; 3]);
+    }
+    let path = dir.join("ok.ply");
+    s.log_scales[1][0] = f32::MIN_POSITIVE.ln() + 1e-3;
+    save_surfel_ply(&path, &s, None).unwrap();
+    assert_eq!(load_ply_as(&path, SplatKind::Surfel2d, false).unwrap().scene.len(), 4);
+    for axis in 0..2 {
+        let mut z = s.clone();
+        z.log_scales[2][axis] = -200.0;
+        let path = dir.join(format!("zero{axis}.ply"));
+        save_surfel_ply(&path, &z, None).unwrap();
+        let err = load_ply_as(&path, SplatKind::Surfel2d, false).unwrap_err().to_string();
+        assert!(err.contains("vertex 2") && err.contains("zero-area") && err.contains("-200"), "{err}");
+        assert!(err.contains(&path.display().to_string()), "{err}");
+    }
+    // 3DGS -> surfels drops the smallest axis; two underflowing axes leave a zero-area disk.
+    let mut g = s.clone();
+    g.log_scales[3] = [-150.0, -1.0, -160.0];
+    let path3 = dir.join("gaussians.ply");
+    save_ply(&path3, &g, None).unwrap();
+    let err = load_ply_as(&path3, SplatKind::Surfel2d, true).unwrap_err().to_string();
+    assert!(err.contains("vertex 3") && err.contains("zero-area"), "{err}");
+    // As 3DGS the same file is fine (the low-pass filter covers a vanishing axis).
+    assert_eq!(load_ply(&path3).unwrap().scene.len(), 4);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -37,7 +37,7 @@ enum Command {
     /// A, Z = expected depth, Zmed = median depth; with --mode 2dgs also N.x, N.y, N.z =
     /// camera-frame rendered normal and distortion; f32) or .png (8-bit RGB).
     Render(RenderArgs),
-    /// Train a 3DGS scene on a dataset; writes the original trainer's output layout.
+    /// Train a 3DGS scene (or, with --mode 2dgs, 2DGS surfels) on a dataset; writes the original trainer's output layout.
     Train(TrainArgs),
     /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean.
     Eval(EvalArgs),

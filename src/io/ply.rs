@@ -450,9 +450,39 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
 ///   0 and ignored). A 3DGS PLY is an error unless `from_3dgs`, which converts it with
 ///   [`crate::reference::surfels_from_3dgs`] (the smallest axis becomes the normal; a warning
 ///   says so).
+///
+/// A surfel whose tangent scale `exp(scale_0)` or `exp(scale_1)` is not a normal positive f32
+/// (log-scale below ≈ −87.3) has zero area: no ray hits it, its normal and scale gradients
+/// vanish, and it can never recover in training. Such a file is refused, naming the vertex.
 pub fn load_ply_as(path: impl AsRef<Path>, kind: SplatKind, from_3dgs: bool) -> Result<LoadedPly> {
-    let mut loaded = load_ply_detect(path.as_ref())?;
-    let path = path.as_ref();
+    let loaded = load_ply_kind(path.as_ref(), kind, from_3dgs)?;
+    if loaded.kind == SplatKind::Surfel2d {
+        check_surfel_area(path.as_ref(), &loaded.scene)?;
+    }
+    Ok(loaded)
+}
+
+/// The first surfel of `scene` with a zero-area disk (a tangent scale that underflows), as an
+/// error naming it.
+fn check_surfel_area(path: &Path, scene: &GaussianScene) -> Result<()> {
+    for (i, ls) in scene.log_scales.iter().enumerate() {
+        for (axis, &l) in ls[..2].iter().enumerate() {
+            let s = l.exp();
+            if s.is_nan() || s < f32::MIN_POSITIVE {
+                return Err(format_err(
+                    path,
+                    format!(
+                        "vertex {i}: zero-area surfel: tangent log-scale {axis} is {l} (exp = {s:e} is below the                          smallest normal f32); a surfel needs two positive tangent scales"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn load_ply_kind(path: &Path, kind: SplatKind, from_3dgs: bool) -> Result<LoadedPly> {
+    let mut loaded = load_ply_detect(path)?;
     match (kind, loaded.kind) {
         (SplatKind::Gaussian3d, SplatKind::Surfel2d) => Err(format_err(
             path,

@@ -87,7 +87,6 @@ impl GpuScene {
         self.kind
     }
 
-    /// Number of Gaussians.
     /// A scene of `len` Gaussians with every parameter 0 (the layout of Adam moments and
     /// gradients, which mirror the parameters).
     pub fn zeros(ctx: &Arc<Context>, len: u32, sh_degree: u32) -> Result<Self> {
@@ -137,6 +136,7 @@ impl GpuScene {
         ]
     }
 
+    /// Number of Gaussians.
     pub fn len(&self) -> u32 {
         self.len
     }
