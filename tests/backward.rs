@@ -16,20 +16,13 @@
 
 mod common;
 
-use std::sync::{Mutex, OnceLock};
+use common::{renderer, Gen};
 
 use glam::Vec3;
 use vksplat::camera::Camera;
 use vksplat::reference;
 use vksplat::render::{BackwardMode, BackwardOptions, GpuGradients, GpuScene, RenderOptions, Renderer};
 use vksplat::scene::{sh_coeffs, GaussianScene};
-
-fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-}
 
 /// The blend backward's workgroup shapes checked on every device: the device's default (on
 /// lavapipe a subgroup or 8 invocations with many pixels each) and the GPU's (256 invocations,
@@ -38,17 +31,6 @@ const SHAPES: [Option<u32>; 2] = [None, Some(256)];
 
 fn set_shape(r: &mut Renderer, shape: Option<u32>) {
     r.set_blend_backward_workgroup(shape).expect("backward pipelines");
-}
-
-struct Gen<'a>(&'a mut common::Rng);
-
-impl Gen<'_> {
-    fn unit(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.unit()
-    }
 }
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {

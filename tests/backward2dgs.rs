@@ -16,7 +16,7 @@
 
 mod common;
 
-use std::sync::{Mutex, OnceLock};
+use common::{renderer, Gen};
 
 use glam::Vec3;
 use vksplat::camera::Camera;
@@ -27,24 +27,6 @@ use vksplat::render::{
 };
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 use vksplat::vk::Buffer;
-
-fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-}
-
-struct Gen<'a>(&'a mut common::Rng);
-
-impl Gen<'_> {
-    fn unit(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.unit()
-    }
-}
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     let theta = g.range(0.0, std::f32::consts::TAU);

@@ -6,7 +6,7 @@
 
 mod common;
 
-use std::sync::{Mutex, OnceLock};
+use common::{renderer, Gen};
 
 use glam::{Mat4, Vec3};
 use vksplat::camera::Camera;
@@ -15,33 +15,12 @@ use vksplat::render::{GpuProjection, GpuScene, RenderOptions, RenderOutputs, Ren
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 
 /// One renderer per test binary (pipelines are built once); tests take turns.
-fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-}
-
 fn poisoned(background: [f32; 3], degree: Option<u32>) -> RenderOptions {
     RenderOptions { background, active_sh_degree: degree, poison: true }
 }
 
 // ---------------------------------------------------------------------------------------------
 // Random scenes and cameras.
-
-struct Gen<'a>(&'a mut common::Rng);
-
-impl Gen<'_> {
-    fn unit(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.unit()
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        self.0.below(n)
-    }
-}
 
 /// What kind of Gaussian to make.
 #[derive(Clone, Copy, Debug, PartialEq)]

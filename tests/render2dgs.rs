@@ -8,21 +8,14 @@
 
 mod common;
 
-use std::sync::{Mutex, OnceLock};
+use common::{renderer, Gen};
 
 use glam::{Mat4, Quat, Vec3};
 use vksplat::camera::Camera;
 use vksplat::reference::render2dgs::{project_surfels, rasterize_surfels, ProjectedSurfel, SurfelImage};
 use vksplat::reference::CullReason;
-use vksplat::render::{GpuProjection, GpuScene, RenderOptions, RenderOutputs, Renderer};
+use vksplat::render::{GpuProjection, GpuScene, RenderOptions, RenderOutputs};
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
-
-fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-}
 
 fn poisoned(background: [f32; 3]) -> RenderOptions {
     RenderOptions { background, active_sh_degree: None, poison: true }
@@ -30,20 +23,6 @@ fn poisoned(background: [f32; 3]) -> RenderOptions {
 
 fn upload(scene: &GaussianScene) -> GpuScene {
     GpuScene::upload_as(&common::ctx(), scene, SplatKind::Surfel2d).unwrap()
-}
-
-struct Gen<'a>(&'a mut common::Rng);
-
-impl Gen<'_> {
-    fn unit(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.unit()
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        self.0.below(n)
-    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

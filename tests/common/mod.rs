@@ -2,10 +2,11 @@
 //! (fresh seed per run, printed so a failure can be replayed with VKSPLAT_TEST_SEED).
 #![allow(dead_code)]
 
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
 use vksplat::reference::render2dgs::{evaluate, surfel_tile_lists, ProjectedSurfel};
 use vksplat::reference::{self, ProjectedGaussian};
+use vksplat::render::Renderer;
 use vksplat::vk::{Context, ContextOptions};
 
 /// The shared context. Validation is always on in tests (VKSPLAT_VALIDATION is forced).
@@ -19,6 +20,31 @@ pub fn ctx() -> Arc<Context> {
         ctx
     })
     .clone()
+}
+
+/// One renderer per test binary (pipelines are built once), locked for the caller: tests of a
+/// binary run in parallel threads and a frame's buffers live in the renderer.
+pub fn renderer() -> MutexGuard<'static, Renderer> {
+    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
+    R.get_or_init(|| Mutex::new(Renderer::new(&ctx()).expect("renderer pipelines")))
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+}
+
+/// Uniform f32 draws from an [`Rng`] (scene and camera generators).
+pub struct Gen<'a>(pub &'a mut Rng);
+
+impl Gen<'_> {
+    /// In [0, 1), 24 random bits.
+    pub fn unit(&mut self) -> f32 {
+        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
+    }
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+    pub fn below(&mut self, n: u32) -> u32 {
+        self.0.below(n)
+    }
 }
 
 /// Fails the test if validation reported anything on this thread.
