@@ -4,18 +4,13 @@
 
 mod common;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use common::train::{lego, out_dir, Record, DATA};
+
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use vksplat::dataset::{load_dataset, Dataset, DatasetOptions};
-use vksplat::train::{train, StepInfo, TrainConfig, TrainObserver};
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
-
-fn lego() -> Dataset {
-    let opts = DatasetOptions { downscale: 8, ..Default::default() };
-    load_dataset(format!("{DATA}/nerf-synthetic-lego-subset"), &opts).unwrap()
-}
+use vksplat::dataset::{load_dataset, DatasetOptions};
+use vksplat::train::{train, TrainConfig};
 
 fn small_config(iterations: u32) -> TrainConfig {
     TrainConfig {
@@ -27,29 +22,6 @@ fn small_config(iterations: u32) -> TrainConfig {
         opacity_reset_every: 20,
         seed: 3,
         ..TrainConfig::default()
-    }
-}
-
-fn out_dir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("vksplat-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-#[derive(Default)]
-struct Record {
-    steps: Vec<StepInfo>,
-    stop_at: Option<(u32, Arc<AtomicBool>)>,
-}
-
-impl TrainObserver for Record {
-    fn step(&mut self, info: &StepInfo) {
-        self.steps.push(*info);
-        if let Some((at, flag)) = &self.stop_at {
-            if info.iteration == *at {
-                flag.store(true, Ordering::SeqCst);
-            }
-        }
     }
 }
 

@@ -6,22 +6,16 @@
 
 mod common;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use common::train::{lego, out_dir, Record, DATA};
+
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use vksplat::dataset::{load_dataset, Dataset, DatasetOptions};
 use vksplat::kernels::SurfelMaps;
 use vksplat::render::GpuScene;
 use vksplat::scene::{GaussianScene, SplatKind};
-use vksplat::train::{train, Densifier, DensifyParams, DensifyStats, StepInfo, TrainConfig, TrainObserver};
+use vksplat::train::{train, Densifier, DensifyParams, DensifyStats, StepInfo, TrainConfig};
 use vksplat::vk::Buffer;
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
-
-fn lego() -> Dataset {
-    let opts = DatasetOptions { downscale: 8, ..Default::default() };
-    load_dataset(format!("{DATA}/nerf-synthetic-lego-subset"), &opts).unwrap()
-}
 
 /// A short 2DGS schedule: densification at 10 and 20, an opacity reset at 20, both surface
 /// losses on after iteration 5 (λ_dist 100: lego is an object).
@@ -38,29 +32,6 @@ fn small_config(iterations: u32) -> TrainConfig {
         dist_from: 5,
         lambda_dist: 100.0,
         ..TrainConfig::surfels()
-    }
-}
-
-fn out_dir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("vksplat-train2dgs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-#[derive(Default)]
-struct Record {
-    steps: Vec<StepInfo>,
-    stop_at: Option<(u32, Arc<AtomicBool>)>,
-}
-
-impl TrainObserver for Record {
-    fn step(&mut self, info: &StepInfo) {
-        self.steps.push(*info);
-        if let Some((at, flag)) = &self.stop_at {
-            if info.iteration == *at {
-                flag.store(true, Ordering::SeqCst);
-            }
-        }
     }
 }
 

@@ -2,6 +2,8 @@
 //! (fresh seed per run, printed so a failure can be replayed with VKSPLAT_TEST_SEED).
 #![allow(dead_code)]
 
+pub mod train;
+
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
 use vksplat::reference::render2dgs::{evaluate, surfel_tile_lists, ProjectedSurfel};
