@@ -333,13 +333,34 @@ fn write_diff(golden_path: &Path, got: &ChannelImage, golden: &ChannelImage) -> 
     path
 }
 
+/// Whether tools/regen_golden.sh asked for regeneration (VKSPLAT_REGEN_GOLDEN=1); says how
+/// when not.
+fn regeneration_requested() -> bool {
+    let asked = std::env::var("VKSPLAT_REGEN_GOLDEN").as_deref() == Ok("1");
+    if !asked {
+        eprintln!("set VKSPLAT_REGEN_GOLDEN=1 (tools/regen_golden.sh) to rewrite tests/golden");
+    }
+    asked
+}
+
+/// Writes `out` as the golden at `path` if the reference check `accepted` it, else records
+/// the refusal.
+fn keep_or_refuse(path: PathBuf, out: &RenderOutputs, accepted: bool, refused: &mut Vec<PathBuf>) {
+    if !accepted {
+        eprintln!("REFUSED {}", path.display());
+        refused.push(path);
+        return;
+    }
+    save_exr(&path, &out.to_channel_image()).unwrap();
+    eprintln!("wrote {} ({} intersections)", path.display(), out.num_intersections);
+}
+
 /// Regenerates the goldens (tools/regen_golden.sh sets VKSPLAT_REGEN_GOLDEN=1). Refuses to
 /// write a golden whose render differs from the f64 reference by more than 1e-4 on RGB.
 #[test]
 #[ignore = "writes tests/golden; run tools/regen_golden.sh"]
 fn regenerate_goldens() {
-    if std::env::var("VKSPLAT_REGEN_GOLDEN").as_deref() != Ok("1") {
-        eprintln!("set VKSPLAT_REGEN_GOLDEN=1 (tools/regen_golden.sh) to rewrite tests/golden");
+    if !regeneration_requested() {
         return;
     }
     let ctx = common::ctx();
@@ -362,13 +383,7 @@ fn regenerate_goldens() {
                  over {REFERENCE_TOLERANCE:e} (allowed {allowed}, max {max_edge:.3e})",
                 path.display()
             );
-            if max_rgb > REFERENCE_TOLERANCE || edge_pixels > allowed {
-                eprintln!("REFUSED {}", path.display());
-                refused.push(path);
-                continue;
-            }
-            save_exr(&path, &out.to_channel_image()).unwrap();
-            eprintln!("wrote {} ({} intersections)", path.display(), out.num_intersections);
+            keep_or_refuse(path, &out, max_rgb <= REFERENCE_TOLERANCE && edge_pixels <= allowed, &mut refused);
         }
     }
     assert!(refused.is_empty(), "goldens refused (render disagrees with the f64 reference): {refused:?}");
@@ -382,8 +397,7 @@ fn regenerate_goldens() {
 #[test]
 #[ignore = "writes tests/golden; run tools/regen_golden.sh"]
 fn regenerate_surfel_goldens() {
-    if std::env::var("VKSPLAT_REGEN_GOLDEN").as_deref() != Ok("1") {
-        eprintln!("set VKSPLAT_REGEN_GOLDEN=1 (tools/regen_golden.sh) to rewrite tests/golden");
+    if !regeneration_requested() {
         return;
     }
     let ctx = common::ctx();
@@ -430,13 +444,7 @@ fn regenerate_surfel_goldens() {
                  pixels over {REFERENCE_TOLERANCE:e} (allowed {allowed}, max {max_on:.3e})",
                 path.display()
             );
-            if max_off > REFERENCE_TOLERANCE || over > allowed {
-                eprintln!("REFUSED {}", path.display());
-                refused.push(path);
-                continue;
-            }
-            save_exr(&path, &out.to_channel_image()).unwrap();
-            eprintln!("wrote {} ({} intersections)", path.display(), out.num_intersections);
+            keep_or_refuse(path, &out, max_off <= REFERENCE_TOLERANCE && over <= allowed, &mut refused);
         }
     }
     assert!(refused.is_empty(), "goldens refused (render disagrees with the f64 reference): {refused:?}");
