@@ -16,7 +16,7 @@ fn small_config(iterations: u32) -> TrainConfig {
     TrainConfig {
         iterations,
         random_init_points: 1500,
-        densify_from: 10,
+        densify_from: 9,
         densify_every: 10,
         densify_until: 25,
         opacity_reset_every: 20,

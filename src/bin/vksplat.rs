@@ -93,11 +93,15 @@ struct TrainArgs {
     /// Load cameras with lens distortion as if they were pinhole (approximate).
     #[arg(long)]
     allow_distortion: bool,
-    /// Densify every K iterations (3DGS: 100), from --densify-from to --densify-until.
+    /// Densify every K iterations (3DGS: 100), at iterations strictly between --densify-from and
+    /// --densify-until (Inria's window: 600 .. 14900 by default).
     #[arg(long, default_value_t = 100)]
     densify_every: u32,
+    /// Densification starts after this iteration (with --white-background, opacities are also
+    /// reset at it, as Inria's trainer does).
     #[arg(long, default_value_t = 500)]
     densify_from: u32,
+    /// Densification and opacity resets stop before this iteration.
     #[arg(long, default_value_t = 15_000)]
     densify_until: u32,
     /// Number of random initial points when the dataset has no SfM points.

@@ -43,6 +43,8 @@ pub struct TrainConfig {
     pub lr_opacity: f32,
     pub lr_sh_dc: f32,
     pub lr_sh_rest: f32,
+    /// Densify at multiples of `densify_every` strictly between `densify_from` and
+    /// `densify_until` (Inria's `>` / `<`); opacity resets also stop before `densify_until`.
     pub densify_from: u32,
     pub densify_until: u32,
     pub densify_every: u32,
@@ -469,10 +471,10 @@ pub fn train(
         });
 
         // Densify and prune; reset opacities.
+        // Inria's window (train.py): `iteration < densify_until_iter` and
+        // `iteration > densify_from_iter`, both strict (from 500: first at 600, last at 14900).
         let densify_until = config.densify_until.min(config.iterations);
-        if iteration >= config.densify_from
-            && iteration <= densify_until
-            && iteration % config.densify_every.max(1) == 0
+        if iteration > config.densify_from && iteration < densify_until && iteration % config.densify_every.max(1) == 0
         {
             let after_reset = iteration > config.opacity_reset_every;
             let params = DensifyParams {
@@ -504,11 +506,11 @@ pub fn train(
             ));
         }
         // Never on the last iteration: a run that ends on a reset would save washed-out opacities.
-        if config.opacity_reset_every > 0
-            && iteration % config.opacity_reset_every == 0
-            && iteration <= densify_until
-            && iteration < config.iterations
-        {
+        // As Inria's train.py: every `opacity_reset_every` while densifying, and once at
+        // `densify_from` over a white background.
+        let periodic = config.opacity_reset_every > 0 && iteration % config.opacity_reset_every == 0;
+        let white_start = config.white_background && iteration == config.densify_from;
+        if (periodic || white_start) && iteration < densify_until && iteration < config.iterations {
             let mut logits = scene.opacity_logits.download::<f32>(scene.len() as usize)?;
             let cap = inverse_sigmoid(0.01);
             for l in &mut logits {
