@@ -186,24 +186,37 @@ fn render_2dgs_mode_writes_normal_and_distortion_channels() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("--from-3dgs") && !err.contains("panicked"), "{err}");
+    let out =
+        vksplat(&[&["render", ply, "-o", exr.to_str().unwrap(), "--mode", "3dgs", "--from-3dgs"][..], &size].concat());
+    assert_eq!(out.status.code(), Some(1), "--from-3dgs with --mode 3dgs");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--from-3dgs"));
+    // --from-3dgs alone implies 2DGS; the same image as with --mode 2dgs.
     let out = vksplat(&[&["render", ply, "-o", exr.to_str().unwrap(), "--from-3dgs"][..], &size].concat());
-    assert_eq!(out.status.code(), Some(1), "--from-3dgs without --mode 2dgs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let implied = vksplat::io::load_exr(&exr).unwrap();
     let out =
         vksplat(&[&["render", ply, "-o", exr.to_str().unwrap(), "--mode", "2dgs", "--from-3dgs"][..], &size].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let img = vksplat::io::load_exr(&exr).unwrap();
     for c in ["R", "G", "B", "A", "Z", "Zmed", "N.x", "N.y", "N.z", "distortion"] {
         assert!(img.channel(c).is_some_and(|v| v.iter().all(|x| x.is_finite())), "channel {c}");
+        assert_eq!(img.channel(c), implied.channel(c), "channel {c}: --from-3dgs alone vs with --mode 2dgs");
     }
     // The converted scene saved as a 2DGS PLY renders in 2DGS mode without the flag, and
-    // `info` names its kind; the 3DGS mode refuses it.
+    // without --mode at all (the file's kind), the same image; `info` names its kind; the 3DGS
+    // mode refuses it.
     let scene = vksplat::io::load_ply_as(ply, vksplat::scene::SplatKind::Surfel2d, true).unwrap().scene;
     let surfels = tmp("pc_surfels.ply");
     vksplat::io::save_surfel_ply(&surfels, &scene, None).unwrap();
     let s = surfels.to_str().unwrap();
     let out = vksplat(&[&["render", s, "-o", exr.to_str().unwrap(), "--mode", "2dgs"][..], &size].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let explicit = vksplat::io::load_exr(&exr).unwrap();
     let out = vksplat(&[&["render", s, "-o", exr.to_str().unwrap()][..], &size].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("surfels"), "{}", String::from_utf8_lossy(&out.stdout));
+    assert_eq!(vksplat::io::load_exr(&exr).unwrap().channel("N.x"), explicit.channel("N.x"), "detected kind");
+    let out = vksplat(&[&["render", s, "-o", exr.to_str().unwrap(), "--mode", "3dgs"][..], &size].concat());
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--mode 2dgs"));
     let out = vksplat(&["info", s]);

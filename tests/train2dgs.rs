@@ -274,5 +274,13 @@ fn cli_trains_and_evaluates_2dgs_and_refuses_bad_options() {
     let r = vksplat(&["eval", o, &lego, "--downscale", "8"]);
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success() && stdout.contains("eval views="), "{stdout}{}", String::from_utf8_lossy(&r.stderr));
+    // So does mesh: the training output folder meshes as surfels without --mode.
+    let mesh = out.join("mesh.ply");
+    let args = ["mesh", o, &lego, "-o", mesh.to_str().unwrap(), "--downscale", "8", "--min-alpha", "0"];
+    let r = vksplat(&[&args[..], &["--max-voxels", "200000"]].concat());
+    let stdout = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{stdout}{}", String::from_utf8_lossy(&r.stderr));
+    assert!(stdout.contains("surfels"), "{stdout}");
+    assert!(!vksplat::io::load_mesh_ply(&mesh).unwrap().triangles.is_empty());
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
-use vksplat::io::{load_cameras_json, load_ply_as, load_ply_detect, resized_camera};
+use vksplat::io::{load_cameras_json, load_ply_as, load_ply_auto, load_ply_detect, resized_camera, LoadedPly};
 use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::scene::SplatKind;
 use vksplat::vk::{Context, ContextOptions};
@@ -33,9 +33,9 @@ enum Command {
         /// A 3DGS (Inria) or 2DGS (surfel) PLY to describe.
         scene: Option<PathBuf>,
     },
-    /// Render a 3DGS PLY (or, with --mode 2dgs, a 2DGS surfel PLY) to an image: .exr (R, G, B,
-    /// A, Z = expected depth, Zmed = median depth; with --mode 2dgs also N.x, N.y, N.z =
-    /// camera-frame rendered normal and distortion; f32) or .png (8-bit RGB).
+    /// Render a 3DGS or 2DGS (surfel) PLY to an image: .exr (R, G, B, A, Z = expected depth,
+    /// Zmed = median depth; for surfels also N.x, N.y, N.z = camera-frame rendered normal and
+    /// distortion; f32) or .png (8-bit RGB).
     Render(RenderArgs),
     /// Train a 3DGS scene (or, with --mode 2dgs, 2DGS surfels) on a dataset; writes the original trainer's output layout.
     Train(TrainArgs),
@@ -199,14 +199,16 @@ struct EvalArgs {
 
 #[derive(clap::Args)]
 struct MeshArgs {
-    /// A 3DGS PLY (or with --mode 2dgs a 2DGS PLY), or a training output folder (its latest
+    /// A 3DGS or 2DGS PLY, or a training output folder (its latest
     /// point_cloud/iteration_<N>/point_cloud.ply).
     scene: PathBuf,
     /// Depth from 3D Gaussians (3dgs) or from 2DGS surfels (2dgs: the median depth at the
-    /// ray-splat intersections, what 2DGS meshes from).
-    #[arg(long, value_enum, default_value = "3dgs")]
-    mode: Mode,
-    /// With --mode 2dgs: accept a 3DGS PLY and convert it to surfels.
+    /// ray-splat intersections, what 2DGS meshes from). Default: what the PLY holds (2DGS PLYs
+    /// have no scale_2).
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// Mesh a 3DGS PLY as surfels (implies --mode 2dgs): each Gaussian's smallest axis is
+    /// dropped and becomes the surfel normal.
     #[arg(long)]
     from_3dgs: bool,
     /// The views: a dataset (COLMAP model folder, NeRF-synthetic folder, transforms.json) or a
@@ -271,14 +273,14 @@ enum Mode {
 
 #[derive(clap::Args)]
 struct RenderArgs {
-    /// The scene: an Inria 3DGS PLY, or with --mode 2dgs a 2DGS PLY (no scale_2).
+    /// The scene: an Inria 3DGS PLY or a 2DGS PLY (no scale_2).
     scene: PathBuf,
-    /// Render as 3D Gaussians (3dgs) or as 2DGS surfels (2dgs).
-    #[arg(long, value_enum, default_value = "3dgs")]
-    mode: Mode,
-    /// With --mode 2dgs: accept a 3DGS PLY and convert it to surfels (each Gaussian's smallest
-    /// axis is dropped and becomes the surfel normal). Without it a 3DGS PLY in 2DGS mode is
-    /// an error.
+    /// Render as 3D Gaussians (3dgs) or as 2DGS surfels (2dgs). Default: what the PLY holds.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// Render a 3DGS PLY as surfels (implies --mode 2dgs): each Gaussian's smallest axis is
+    /// dropped and becomes the surfel normal. Without it a 3DGS PLY with --mode 2dgs is an
+    /// error.
     #[arg(long)]
     from_3dgs: bool,
     /// Output image (.exr or .png); written atomically. With --orbit N > 1, view k goes to
@@ -436,6 +438,28 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
         .collect())
 }
 
+/// Loads `path` as `mode` (None: whatever the file holds; `--from-3dgs` implies 2dgs) and
+/// prints the loader's warnings.
+fn load_scene(path: &std::path::Path, mode: Option<Mode>, from_3dgs: bool) -> Result<LoadedPly, String> {
+    let kind = match (mode, from_3dgs) {
+        (Some(Mode::Gaussian3d), true) => {
+            return Err("--from-3dgs converts a 3DGS PLY to surfels; it cannot go with --mode 3dgs".into())
+        }
+        (Some(Mode::Gaussian3d), false) => Some(SplatKind::Gaussian3d),
+        (Some(Mode::Surfel2d), _) | (None, true) => Some(SplatKind::Surfel2d),
+        (None, false) => None,
+    };
+    let loaded = match kind {
+        Some(kind) => load_ply_as(path, kind, from_3dgs),
+        None => load_ply_auto(path),
+    }
+    .map_err(|e| e.to_string())?;
+    for w in &loaded.warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok(loaded)
+}
+
 fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dyn std::error::Error>> {
     let background = parse_background(&args.background)?;
     if let Some(d) = args.sh_degree {
@@ -448,17 +472,8 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
         Some("png") => true,
         _ => return Err(format!("{}: the output must end in .exr or .png", args.output.display()).into()),
     };
-    let kind = match args.mode {
-        Mode::Gaussian3d => SplatKind::Gaussian3d,
-        Mode::Surfel2d => SplatKind::Surfel2d,
-    };
-    if args.from_3dgs && kind != SplatKind::Surfel2d {
-        return Err("--from-3dgs converts a 3DGS PLY for --mode 2dgs; it needs --mode 2dgs".into());
-    }
-    let loaded = load_ply_as(&args.scene, kind, args.from_3dgs)?;
-    for w in &loaded.warnings {
-        eprintln!("warning: {}: {w}", args.scene.display());
-    }
+    let loaded = load_scene(&args.scene, args.mode, args.from_3dgs)?;
+    let kind = loaded.kind;
     let scene = loaded.scene;
     println!(
         "scene: {} ({} {}, SH degree {})",
@@ -716,7 +731,7 @@ fn print_profile(p: &vksplat::train::TrainProfile, seconds: f64) {
 fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
     // The kind comes from the file: a 2DGS PLY (no scale_2) is evaluated as surfels.
-    let loaded = load_ply_detect(&ply)?;
+    let loaded = load_ply_auto(&ply)?;
     for w in &loaded.warnings {
         eprintln!("warning: {}: {w}", ply.display());
     }
@@ -786,18 +801,9 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
     if !(0.0..=1.0).contains(&args.min_alpha) {
         return Err(format!("--min-alpha {}: must be in [0, 1]", args.min_alpha).into());
     }
-    let kind = match args.mode {
-        Mode::Gaussian3d => SplatKind::Gaussian3d,
-        Mode::Surfel2d => SplatKind::Surfel2d,
-    };
-    if args.from_3dgs && kind != SplatKind::Surfel2d {
-        return Err("--from-3dgs converts a 3DGS PLY for --mode 2dgs; it needs --mode 2dgs".into());
-    }
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
-    let loaded = load_ply_as(&ply, kind, args.from_3dgs)?;
-    for w in &loaded.warnings {
-        eprintln!("warning: {}: {w}", ply.display());
-    }
+    let loaded = load_scene(&ply, args.mode, args.from_3dgs)?;
+    let kind = loaded.kind;
     let what = if kind == SplatKind::Surfel2d { "surfels" } else { "Gaussians" };
     println!("scene: {} ({} {what})", ply.display(), loaded.scene.len());
     let cameras = mesh_cameras(args)?;

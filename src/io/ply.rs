@@ -508,6 +508,17 @@ fn load_ply_kind(path: &Path, kind: SplatKind, from_3dgs: bool) -> Result<Loaded
     }
 }
 
+/// Loads either layout as it is, `kind` saying which it was (3DGS with `scale_2`, 2DGS
+/// without), with [`load_ply_as`]'s checks for that kind (a zero-area surfel is an error). For
+/// tools that take whichever the file holds (`vksplat render`/`mesh` without `--mode`, `eval`).
+pub fn load_ply_auto(path: impl AsRef<Path>) -> Result<LoadedPly> {
+    let loaded = load_ply_detect(path.as_ref())?;
+    if loaded.kind == SplatKind::Surfel2d {
+        check_surfel_area(path.as_ref(), &loaded.scene)?;
+    }
+    Ok(loaded)
+}
+
 /// Loads either layout as it is (no conversion); `kind` says which it was (3DGS with
 /// `scale_2`, 2DGS without). For tools that describe a file (`vksplat info`).
 pub fn load_ply_detect(path: &Path) -> Result<LoadedPly> {
