@@ -1,4 +1,4 @@
-//! `cargo bench --bench backward`: one 3DGS training step's render work, forward
+//! `cargo bench --bench backward`: one training step's render work (3DGS and 2DGS), forward
 //! (`Renderer::render`) then backward (`Renderer::backward`), on fixed scenes:
 //! - `random`: 11,452 seeded random Gaussians inside the frustum of a 60° camera (depths 2..8,
 //!   kNN-like scales about 0.13 jittered per axis, random rotations, opacity 0.1..0.6, SH degree
@@ -17,7 +17,18 @@
 //! picks modes, `VKSPLAT_BENCH_VARIANTS="default;BLEND_BACKWARD_WG=64"` compares tuning variants
 //! in the same run (one renderer per variant, built with those `VKSPLAT_*` variables set; the
 //! backward's pipelines are built at its first call, also with them set).
-//! Writes target/bench/backward.json.
+//!
+//! 2DGS: every case also runs the same splats as surfels (`reference::surfels_from_3dgs`, the
+//! smallest axis dropped, as benches/render.rs does), twice: with the rgb-only gradient the
+//! 3DGS row gets, and with rgb + depth + normal + distortion gradients (the 2DGS trainer's
+//! surface losses; seeded random, the distortion one non-negative). The three rows alternate
+//! within each run, so their medians come from the same repetitions; a table gives the blend
+//! backward, project backward, backward and forward + backward medians side by side with the
+//! ratio 2DGS / 3DGS (> 1: surfels slower), plus the median of the per-run forward + backward
+//! ratios. Each case also prints the blend backward's launch shape of both kinds
+//! (`Renderer::blend_backward_shape`: workgroup, pixels per invocation, batch).
+//! Writes target/bench/backward.json (one row per scene, size, mode, variant and kind; plus a
+//! `backward_2dgs_over_3dgs` row with the ratios).
 
 use std::path::Path;
 
@@ -25,12 +36,13 @@ use glam::Mat4;
 use vksplat::bench::median;
 use vksplat::camera::Camera;
 use vksplat::io::load_ply;
+use vksplat::reference::surfels_from_3dgs;
 use vksplat::render::{
-    BackwardMode, BackwardOptions, GpuGradients, GpuScene, PixelGradients, RenderOptions, Renderer, BACKWARD_STAGES,
-    STAGES,
+    BackwardMode, BackwardOptions, BlendBackwardShape, GpuGradients, GpuScene, PixelGradients, RenderOptions, Renderer,
+    BACKWARD_STAGES, STAGES,
 };
 use vksplat::rng::SplitMix64;
-use vksplat::scene::{sh_coeffs, GaussianScene};
+use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 use vksplat::vk::{Buffer, Context};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
@@ -91,6 +103,105 @@ fn cases(quick: bool) -> vksplat::Result<Vec<Case>> {
     Ok(cases)
 }
 
+/// One row of a case: a scene kind and the loss terms its backward gets.
+struct Config<'a> {
+    label: &'static str,
+    kind: SplatKind,
+    loss: &'static str,
+    gpu: &'a GpuScene,
+    grads: &'a GpuGradients,
+    pixel_grads: PixelGradients<'a>,
+}
+
+/// Per-run samples of one config: forward stages, backward stages, totals.
+struct Samples {
+    fwd_stage: Vec<Vec<f64>>,
+    bwd_stage: Vec<Vec<f64>>,
+    fwd: Vec<f64>,
+    bwd: Vec<f64>,
+    step: Vec<f64>,
+    isects: u32,
+}
+
+impl Samples {
+    fn new() -> Self {
+        Self {
+            fwd_stage: vec![Vec::new(); STAGES.len()],
+            bwd_stage: vec![Vec::new(); BACKWARD_STAGES.len()],
+            fwd: Vec::new(),
+            bwd: Vec::new(),
+            step: Vec::new(),
+            isects: 0,
+        }
+    }
+}
+
+/// Medians of one config.
+struct Medians {
+    fwd_stage: Vec<f64>,
+    bwd_stage: Vec<f64>,
+    fwd: f64,
+    bwd: f64,
+    step: f64,
+}
+
+impl Medians {
+    fn of(s: &mut Samples) -> Self {
+        Self {
+            fwd_stage: s.fwd_stage.iter_mut().map(|v| median(v)).collect(),
+            bwd_stage: s.bwd_stage.iter_mut().map(|v| median(v)).collect(),
+            fwd: median(&mut s.fwd),
+            bwd: median(&mut s.bwd),
+            step: median(&mut s.step),
+        }
+    }
+    fn bwd_stage(&self, name: &str) -> f64 {
+        BACKWARD_STAGES.iter().position(|s| *s == name).map_or(f64::NAN, |k| self.bwd_stage[k])
+    }
+}
+
+fn shape_text(s: Option<BlendBackwardShape>) -> String {
+    match s {
+        Some(s) => format!(
+            "wg {} x {} px/invocation, batch {} (det {})",
+            s.workgroup, s.pixels_per_invocation, s.batch, s.det_batch
+        ),
+        None => "not built".into(),
+    }
+}
+
+fn shape_json(s: Option<BlendBackwardShape>) -> serde_json::Value {
+    match s {
+        Some(s) => serde_json::json!({
+            "workgroup": s.workgroup,
+            "pixels_per_invocation": s.pixels_per_invocation,
+            "batch": s.batch,
+            "det_batch": s.det_batch,
+            "subgroups": s.subgroups,
+        }),
+        None => serde_json::Value::Null,
+    }
+}
+
+/// A seeded random buffer of `len` values in ±`scale` (absolute values with `abs`).
+fn random_buffer(
+    ctx: &std::sync::Arc<Context>,
+    name: &str,
+    len: usize,
+    seed: u64,
+    scale: f64,
+    abs: bool,
+) -> vksplat::Result<Buffer> {
+    let mut rng = SplitMix64(seed);
+    let v: Vec<f32> = (0..len)
+        .map(|_| {
+            let x = (2.0 * rng.next_f64() - 1.0) * scale;
+            (if abs { x.abs() } else { x }) as f32
+        })
+        .collect();
+    Buffer::from_slice(ctx, name, &v)
+}
+
 fn run() -> vksplat::Result<()> {
     let ctx = Context::new()?;
     let info = ctx.info();
@@ -109,7 +220,11 @@ fn run() -> vksplat::Result<()> {
             }
         }
     }
-    println!("device: {} (subgroup {}), median of {runs} runs after 2 warm-ups", info.name, info.subgroup_size);
+    println!(
+        "device: {} ({}, subgroup {}), median of {runs} runs after 2 warm-ups; the 3DGS and 2DGS rows of a \
+         case alternate within each run",
+        info.name, info.device_type, info.subgroup_size
+    );
     let variants: Vec<String> = std::env::var("VKSPLAT_BENCH_VARIANTS")
         .unwrap_or_else(|_| "default".into())
         .split(';')
@@ -120,13 +235,49 @@ fn run() -> vksplat::Result<()> {
     let mut json = Vec::new();
     for case in cases(quick)? {
         let (w, h) = (case.camera.width, case.camera.height);
-        let gpu = GpuScene::upload(&ctx, &case.scene)?;
-        let grads = GpuGradients::new(&ctx, &gpu)?;
+        let gpu3 = GpuScene::upload(&ctx, &case.scene)?;
+        let grads3 = GpuGradients::new(&ctx, &gpu3)?;
+        // The same splats as surfels, the smallest axis dropped (as benches/render.rs does).
+        let gpu2 = GpuScene::upload_as(&ctx, &surfels_from_3dgs(&case.scene), SplatKind::Surfel2d)?;
+        let grads2 = GpuGradients::new(&ctx, &gpu2)?;
         let p = (w * h) as usize;
-        let mut rng = SplitMix64(0x9AD ^ u64::from(w));
-        let g: Vec<f32> = (0..3 * p).map(|_| ((2.0 * rng.next_f64() - 1.0) / (3.0 * p as f64)) as f32).collect();
-        let rgb = Buffer::from_slice(&ctx, "bench dL/drgb", &g)?;
-        let pixel_grads = PixelGradients::rgb(&rgb);
+        let seed = 0x9AD ^ u64::from(w);
+        let l1 = 1.0 / (3.0 * p as f64);
+        let rgb = random_buffer(&ctx, "bench dL/drgb", 3 * p, seed, l1, false)?;
+        // The 2DGS trainer's surface terms: dL/d(depth) (through the depth-normal loss),
+        // dL/d(normal) and a non-negative dL/d(distortion) (λ / pixels).
+        let depth = random_buffer(&ctx, "bench dL/ddepth", p, seed ^ 1, l1, false)?;
+        let normal = random_buffer(&ctx, "bench dL/dnormal", 3 * p, seed ^ 2, l1, false)?;
+        let distortion = random_buffer(&ctx, "bench dL/ddistortion", p, seed ^ 3, 100.0 / p as f64, true)?;
+        let rgb_only = PixelGradients::rgb(&rgb);
+        let surface =
+            PixelGradients { depth: Some(&depth), normal: Some(&normal), distortion: Some(&distortion), ..rgb_only };
+        let configs = [
+            Config {
+                label: "3dgs",
+                kind: SplatKind::Gaussian3d,
+                loss: "rgb",
+                gpu: &gpu3,
+                grads: &grads3,
+                pixel_grads: rgb_only,
+            },
+            Config {
+                label: "2dgs",
+                kind: SplatKind::Surfel2d,
+                loss: "rgb",
+                gpu: &gpu2,
+                grads: &grads2,
+                pixel_grads: rgb_only,
+            },
+            Config {
+                label: "2dgs+surface",
+                kind: SplatKind::Surfel2d,
+                loss: "rgb+depth+normal+distortion",
+                gpu: &gpu2,
+                grads: &grads2,
+                pixel_grads: surface,
+            },
+        ];
         let options = RenderOptions::default();
         for (variant, renderer) in variants.iter().zip(renderers.iter_mut()) {
             for &(mode_name, mode) in &modes {
@@ -145,71 +296,145 @@ fn run() -> vksplat::Result<()> {
                     None => renderer.insert(Renderer::new(&ctx)?),
                 };
                 let backward = BackwardOptions { mode };
-                let mut fwd_stage: Vec<Vec<f64>> = vec![Vec::new(); STAGES.len()];
-                let mut bwd_stage: Vec<Vec<f64>> = vec![Vec::new(); BACKWARD_STAGES.len()];
-                let (mut fwd, mut bwd, mut step) = (Vec::new(), Vec::new(), Vec::new());
-                let mut isects = 0;
+                let mut samples: Vec<Samples> = configs.iter().map(|_| Samples::new()).collect();
+                // Paired per-run ratios 2DGS / 3DGS of forward + backward (config 1.. over 0).
+                let mut paired: Vec<Vec<f64>> = configs.iter().map(|_| Vec::new()).collect();
                 for i in 0..runs + 2 {
-                    let out = renderer.render(&gpu, &case.camera, &options)?;
-                    let b = renderer.backward(&gpu, &pixel_grads, &grads, &backward)?;
-                    if i < 2 {
-                        continue;
+                    let mut step0 = f64::NAN;
+                    for (k, c) in configs.iter().enumerate() {
+                        let out = renderer.render(c.gpu, &case.camera, &options)?;
+                        let b = renderer.backward(c.gpu, &c.pixel_grads, c.grads, &backward)?;
+                        if i < 2 {
+                            continue;
+                        }
+                        let s = &mut samples[k];
+                        s.isects = out.num_intersections;
+                        for (j, (_, ms)) in out.stage_ms.iter().enumerate() {
+                            s.fwd_stage[j].push(*ms);
+                        }
+                        for (j, (_, ms)) in renderer.backward_stage_ms().iter().enumerate() {
+                            s.bwd_stage[j].push(*ms);
+                        }
+                        s.fwd.push(out.gpu_ms);
+                        s.bwd.push(b);
+                        s.step.push(out.gpu_ms + b);
+                        if k == 0 {
+                            step0 = out.gpu_ms + b;
+                        }
+                        paired[k].push((out.gpu_ms + b) / step0);
                     }
-                    isects = out.num_intersections;
-                    for (k, (_, ms)) in out.stage_ms.iter().enumerate() {
-                        fwd_stage[k].push(*ms);
-                    }
-                    for (k, (_, ms)) in renderer.backward_stage_ms().iter().enumerate() {
-                        bwd_stage[k].push(*ms);
-                    }
-                    fwd.push(out.gpu_ms);
-                    bwd.push(b);
-                    step.push(out.gpu_ms + b);
                 }
-                let fwd_ms: Vec<f64> = fwd_stage.iter_mut().map(|v| median(v)).collect();
-                let bwd_ms: Vec<f64> = bwd_stage.iter_mut().map(|v| median(v)).collect();
-                let (fwd_total, bwd_total, step_total) = (median(&mut fwd), median(&mut bwd), median(&mut step));
-                let ratio = bwd_total / fwd_total;
-                let opensplat = OPENSPLAT_S.iter().find(|(ow, _)| *ow == w && case.name == "random").map(|o| o.1);
+                let shapes = [SplatKind::Gaussian3d, SplatKind::Surfel2d].map(|k| renderer.blend_backward_shape(k));
                 println!(
-                    "{} {}x{} {} Gaussians, {isects} intersections, mode {mode_name}, variant {variant}:",
+                    "{} {}x{} {} splats, mode {mode_name}, variant {variant}; blend backward shape: 3DGS {}, 2DGS {}",
                     case.name,
                     w,
                     h,
-                    case.scene.len()
+                    case.scene.len(),
+                    shape_text(shapes[0]),
+                    shape_text(shapes[1])
                 );
+                let medians: Vec<Medians> = samples.iter_mut().map(Medians::of).collect();
                 let cells = |names: &[&str], ms: &[f64]| {
                     names.iter().zip(ms).map(|(n, m)| format!("{n} {m:.3}")).collect::<Vec<_>>()
                 };
-                println!("  forward  {:>9.3} ms: {}", fwd_total, cells(&STAGES, &fwd_ms).join(", "));
-                println!("  backward {:>9.3} ms: {}", bwd_total, cells(&BACKWARD_STAGES, &bwd_ms).join(", "));
-                print!("  backward/forward {ratio:.2}, forward+backward {step_total:.3} ms");
-                match opensplat {
-                    Some(s) => println!(", OpenSplat iteration {:.0} ms = {:.2}x this", s * 1e3, s * 1e3 / step_total),
-                    None => println!(),
-                }
                 let obj = |names: &[&str], ms: &[f64]| -> serde_json::Map<String, serde_json::Value> {
                     names.iter().zip(ms).map(|(n, m)| (n.to_string(), serde_json::json!(m))).collect()
                 };
+                for (k, (c, m)) in configs.iter().zip(&medians).enumerate() {
+                    let isects = samples[k].isects;
+                    let ratio = m.bwd / m.fwd;
+                    let opensplat = OPENSPLAT_S
+                        .iter()
+                        .find(|(ow, _)| *ow == w && case.name == "random" && c.kind == SplatKind::Gaussian3d)
+                        .map(|o| o.1);
+                    println!("  {} (loss {}), {isects} intersections:", c.label, c.loss);
+                    println!("    forward  {:>9.3} ms: {}", m.fwd, cells(&STAGES, &m.fwd_stage).join(", "));
+                    println!("    backward {:>9.3} ms: {}", m.bwd, cells(&BACKWARD_STAGES, &m.bwd_stage).join(", "));
+                    print!("    backward/forward {ratio:.2}, forward+backward {:.3} ms", m.step);
+                    match opensplat {
+                        Some(s) => {
+                            println!(", OpenSplat iteration {:.0} ms = {:.2}x this", s * 1e3, s * 1e3 / m.step)
+                        }
+                        None => println!(),
+                    }
+                    let shape = shapes[usize::from(c.kind == SplatKind::Surfel2d)];
+                    json.push(serde_json::json!({
+                        "bench": "backward",
+                        "device": info.name,
+                        "subgroup_size": info.subgroup_size,
+                        "scene": case.name,
+                        "kind": c.kind.name(),
+                        "loss": c.loss,
+                        "width": w,
+                        "height": h,
+                        "gaussians": case.scene.len(),
+                        "intersections": isects,
+                        "mode": mode_name,
+                        "variant": variant,
+                        "runs": runs,
+                        "blend_backward_shape": shape_json(shape),
+                        "forward_stage_median_ms": obj(&STAGES, &m.fwd_stage),
+                        "backward_stage_median_ms": obj(&BACKWARD_STAGES, &m.bwd_stage),
+                        "forward_median_ms": m.fwd,
+                        "backward_median_ms": m.bwd,
+                        "step_median_ms": m.step,
+                        "backward_over_forward": ratio,
+                        "opensplat_iteration_ms": opensplat.map(|s| s * 1e3),
+                    }));
+                }
+                // Side by side: medians of the same runs, ratio 2DGS / 3DGS.
+                let rows = [
+                    ("blend_backward", medians.iter().map(|m| m.bwd_stage("blend_backward")).collect::<Vec<_>>()),
+                    ("project_backward", medians.iter().map(|m| m.bwd_stage("project_backward")).collect()),
+                    ("backward", medians.iter().map(|m| m.bwd).collect()),
+                    ("forward+backward", medians.iter().map(|m| m.step).collect()),
+                ];
+                println!(
+                    "  {:<17} {:>10} {:>10} {:>8} {:>14} {:>8}",
+                    "median ms", "3dgs", "2dgs", "ratio", "2dgs+surface", "ratio"
+                );
+                let mut ratios = serde_json::Map::new();
+                for (name, ms) in &rows {
+                    println!(
+                        "  {name:<17} {:>10.3} {:>10.3} {:>8.2} {:>14.3} {:>8.2}",
+                        ms[0],
+                        ms[1],
+                        ms[1] / ms[0],
+                        ms[2],
+                        ms[2] / ms[0]
+                    );
+                    ratios.insert(
+                        name.to_string(),
+                        serde_json::json!({
+                            "3dgs_median_ms": ms[0],
+                            "2dgs_median_ms": ms[1],
+                            "2dgs_surface_median_ms": ms[2],
+                            "2dgs_over_3dgs": ms[1] / ms[0],
+                            "2dgs_surface_over_3dgs": ms[2] / ms[0],
+                        }),
+                    );
+                }
+                let paired: Vec<f64> = paired.iter_mut().map(|v| median(v)).collect();
+                println!(
+                    "  forward+backward, median of the per-run ratios: 2dgs {:.2}, 2dgs+surface {:.2}",
+                    paired[1], paired[2]
+                );
                 json.push(serde_json::json!({
-                    "bench": "backward",
+                    "bench": "backward_2dgs_over_3dgs",
                     "device": info.name,
-                    "subgroup_size": info.subgroup_size,
                     "scene": case.name,
                     "width": w,
                     "height": h,
-                    "gaussians": case.scene.len(),
-                    "intersections": isects,
                     "mode": mode_name,
                     "variant": variant,
                     "runs": runs,
-                    "forward_stage_median_ms": obj(&STAGES, &fwd_ms),
-                    "backward_stage_median_ms": obj(&BACKWARD_STAGES, &bwd_ms),
-                    "forward_median_ms": fwd_total,
-                    "backward_median_ms": bwd_total,
-                    "step_median_ms": step_total,
-                    "backward_over_forward": ratio,
-                    "opensplat_iteration_ms": opensplat.map(|s| s * 1e3),
+                    "intersections": samples.iter().map(|s| s.isects).collect::<Vec<_>>(),
+                    "blend_backward_shape_3dgs": shape_json(shapes[0]),
+                    "blend_backward_shape_2dgs": shape_json(shapes[1]),
+                    "medians": ratios,
+                    "step_paired_ratio_median_2dgs": paired[1],
+                    "step_paired_ratio_median_2dgs_surface": paired[2],
                 }));
             }
         }

@@ -692,6 +692,46 @@ fn empty_frames_and_errors() {
     common::assert_validation_clean(&ctx);
 }
 
+/// `Renderer::blend_backward_shape`: what each kind's blend backward pipelines were built with.
+/// Nothing before a backward; the 3DGS shape after `set_blend_backward_workgroup`, the surfel one
+/// only after a surfel backward; both follow the requested workgroup (rounded to whole
+/// subgroups) and cover a 16×16 tile, and the surfel batch fits its larger staged record.
+#[test]
+fn blend_backward_shapes() {
+    let ctx = common::ctx();
+    let info = ctx.info();
+    let mut rng = common::Rng::for_test("backward2dgs_shapes");
+    let (scene, cam, w) = make_case(&mut rng, 7, 19, 13, Terms([true; 5]));
+    assert_eq!(Renderer::new(&ctx).expect("renderer").blend_backward_shape(SplatKind::Gaussian3d), None);
+    let mut r = renderer();
+    let gpu = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    let host = HostPixelGradients { rgb: &w.rgb, normal: Some(&w.normal), ..Default::default() };
+    let s = info.subgroup_size.max(1);
+    let default_wg = if info.device_type == "CPU" { 8.max(s) } else { 256 };
+    for (asked, want) in [(None, info.workgroup_size(default_wg)), (Some(2 * s + 1), info.workgroup_size(2 * s + 1))] {
+        r.set_blend_backward_workgroup(asked).expect("backward pipelines");
+        let g = r.blend_backward_shape(SplatKind::Gaussian3d).expect("3DGS shape after set_blend_backward_workgroup");
+        assert_eq!(r.blend_backward_shape(SplatKind::Surfel2d), None, "surfel pipelines before a surfel backward");
+        r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+        r.backward_host_with(&gpu, &host, &grads, &BackwardOptions::default()).expect("backward");
+        let sf = r.blend_backward_shape(SplatKind::Surfel2d).expect("surfel shape after a surfel backward");
+        eprintln!("asked {asked:?}: 3DGS {g:?}, 2DGS {sf:?}");
+        for shape in [g, sf] {
+            assert_eq!(shape.workgroup, want, "{asked:?}");
+            assert_eq!(shape.pixels_per_invocation, 256u32.div_ceil(shape.workgroup), "{shape:?}");
+            // Counted with the smallest subgroup size the device may pick.
+            assert!(shape.subgroups >= shape.workgroup.div_ceil(s).max(1), "{shape:?}");
+            assert!(shape.batch >= 1 && shape.det_batch >= 1 && shape.det_batch <= shape.batch, "{shape:?}");
+        }
+        // Same tile walk, more shared memory per surfel: never a larger batch.
+        assert_eq!((sf.workgroup, sf.pixels_per_invocation), (g.workgroup, g.pixels_per_invocation));
+        assert!(sf.batch <= g.batch && sf.det_batch <= g.det_batch, "3DGS {g:?}, 2DGS {sf:?}");
+    }
+    r.set_blend_backward_workgroup(None).expect("backward pipelines");
+    common::assert_validation_clean(&ctx);
+}
+
 /// Timing on the test device (not a benchmark: run with `--ignored --nocapture`): the 2DGS
 /// backward of 5000 surfels at 160×120 in each mode, beside the 3DGS backward of the same
 /// scene (same run, same device).

@@ -200,9 +200,7 @@ const SURFEL_STAGED_BYTES: u32 = 8 + 16 + 24 + 48;
 
 /// The 2DGS backward's pipelines, built on the first surfel backward.
 struct SurfelBackward {
-    blend_atomic: Option<ComputePipeline>,
-    blend_cas: ComputePipeline,
-    blend_det: ComputePipeline,
+    blend: BlendPipelines,
     reduce: ComputePipeline,
     sh_backward: ComputePipeline,
     project_backward: ComputePipeline,
@@ -212,13 +210,11 @@ impl SurfelBackward {
     fn new(ctx: &Arc<Context>, blend_wg: Option<u32>) -> Result<Self> {
         let info = ctx.info();
         let kg = SURFEL_SCREEN_GRADIENT_LEN as u32;
-        let (blend_atomic, blend_cas, blend_det) =
+        let blend =
             blend_pipelines(ctx, "blend_2dgs_backward", "blend_2dgs_backward_cas", SURFEL_STAGED_BYTES, kg, blend_wg)?;
         let wg = info.workgroup_size(BACKWARD_WG);
         Ok(Self {
-            blend_atomic,
-            blend_cas,
-            blend_det,
+            blend,
             reduce: ComputePipeline::embedded(ctx, "backward_reduce", &[(0, wg), (1, kg)])?,
             sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &[(0, wg), (1, kg)])?,
             project_backward: ComputePipeline::embedded(ctx, "project_2dgs_backward", &[(0, wg)])?,
@@ -226,23 +222,39 @@ impl SurfelBackward {
     }
 }
 
-/// Workgroup size, pixels per invocation, batch, deterministic batch and most subgroups per
-/// workgroup of a blend backward staging `staged` bytes per splat with `kg`-float records.
+/// The launch shape of a blend backward pipeline ([`Renderer::blend_backward_shape`]): one
+/// workgroup per 16×16 tile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlendBackwardShape {
+    /// Invocations per workgroup (whole subgroups).
+    pub workgroup: u32,
+    /// Pixels each invocation walks (`256 / workgroup`, rounded up).
+    pub pixels_per_invocation: u32,
+    /// Splats staged in shared memory per batch (atomic and CAS pipelines).
+    pub batch: u32,
+    /// Splats per batch of the deterministic pipeline (which also keeps per-subgroup partials
+    /// in shared memory).
+    pub det_batch: u32,
+    /// Most subgroups per workgroup (the deterministic partials' rows).
+    pub subgroups: u32,
+}
+
+/// The shape of a blend backward staging `staged` bytes per splat with `kg`-float records.
 ///
 /// A GPU runs one pixel per invocation. A CPU device (lavapipe) runs a workgroup's subgroups one
 /// after another on one thread, so the per-Gaussian cost of the pass (KG subgroup reductions and
 /// the atomics, per subgroup) is paid once per subgroup: few invocations with many pixels each
 /// pay it once or twice per tile instead of 256 / subgroup size times (5-7x faster there;
 /// `blend_wg` or `VKSPLAT_BLEND_BACKWARD_WG` overrides).
-fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) -> Result<(u32, u32, u32, u32, u32)> {
+fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) -> Result<BlendBackwardShape> {
     let info = ctx.info();
     let wanted = if info.device_type == "CPU" { CPU_BLEND_WG.max(info.subgroup_size) } else { TILE_SIZE * TILE_SIZE };
     let wanted = blend_wg.unwrap_or_else(|| crate::kernels::tuning("BLEND_BACKWARD_WG", wanted));
-    let blend_wg = info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE));
-    let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
+    let workgroup = info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE));
+    let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(workgroup);
     let budget = info.max_shared_memory.saturating_sub(64);
     let batch = BATCH.min(budget / staged);
-    let subgroups = max_subgroups(info, blend_wg);
+    let subgroups = max_subgroups(info, workgroup);
     let part_row = subgroups * kg * 4;
     let det_batch = BATCH.min(budget / (staged + part_row));
     if det_batch == 0 {
@@ -251,12 +263,19 @@ fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) 
             info.name, info.max_shared_memory
         )));
     }
-    Ok((blend_wg, pixels, batch, det_batch, subgroups))
+    Ok(BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups })
 }
 
-/// The three blend backward pipelines of one splat kind: float atomics (when the device has
-/// them), the CAS loop, and the deterministic variant (the CAS shader with per-intersection
-/// partials), all in the shape [`blend_shape`] picks.
+/// One splat kind's blend backward pipelines: float atomics (when the device has them), the
+/// CAS loop, and the deterministic variant (the CAS shader with per-intersection partials), all
+/// in the shape [`blend_shape`] picks.
+struct BlendPipelines {
+    atomic: Option<ComputePipeline>,
+    cas: ComputePipeline,
+    det: ComputePipeline,
+    shape: BlendBackwardShape,
+}
+
 fn blend_pipelines(
     ctx: &Arc<Context>,
     atomic: &str,
@@ -264,9 +283,11 @@ fn blend_pipelines(
     staged: u32,
     kg: u32,
     blend_wg: Option<u32>,
-) -> Result<(Option<ComputePipeline>, ComputePipeline, ComputePipeline)> {
-    let (blend_wg, pixels, batch, det_batch, subgroups) = blend_shape(ctx, staged, kg, blend_wg)?;
-    let spec = |batch: u32, det: u32, part: u32| [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part)];
+) -> Result<BlendPipelines> {
+    let shape = blend_shape(ctx, staged, kg, blend_wg)?;
+    let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
+    let spec =
+        |batch: u32, det: u32, part: u32| [(0, workgroup), (1, pixels_per_invocation), (2, batch), (3, det), (4, part)];
     let atomic = if ctx.info().float32_atomic_add {
         Some(ComputePipeline::embedded(ctx, atomic, &spec(batch, 0, 1))?)
     } else {
@@ -274,14 +295,12 @@ fn blend_pipelines(
     };
     let cas_pipeline = ComputePipeline::embedded(ctx, cas, &spec(batch, 0, 1))?;
     let det = ComputePipeline::embedded(ctx, cas, &spec(det_batch, 1, det_batch * subgroups * kg))?;
-    Ok((atomic, cas_pipeline, det))
+    Ok(BlendPipelines { atomic, cas: cas_pipeline, det, shape })
 }
 
 /// Pipelines and scratch of the backward, built on first use.
 pub(super) struct BackwardState {
-    blend_atomic: Option<ComputePipeline>,
-    blend_cas: ComputePipeline,
-    blend_det: ComputePipeline,
+    blend: BlendPipelines,
     iota: ComputePipeline,
     reduce: ComputePipeline,
     sh_backward: ComputePipeline,
@@ -330,7 +349,7 @@ impl BackwardState {
                 info.name
             )));
         }
-        let (blend_atomic, blend_cas, blend_det) = blend_pipelines(
+        let blend = blend_pipelines(
             ctx,
             "blend_backward",
             "blend_backward_cas",
@@ -341,9 +360,7 @@ impl BackwardState {
         let wg = info.workgroup_size(BACKWARD_WG);
         let per_item = [(0, wg)];
         Ok(Self {
-            blend_atomic,
-            blend_cas,
-            blend_det,
+            blend,
             iota: ComputePipeline::embedded(ctx, "iota_u32", &per_item)?,
             reduce: ComputePipeline::embedded(ctx, "backward_reduce", &per_item)?,
             sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &per_item)?,
@@ -541,8 +558,8 @@ impl Renderer {
                 | (u32::from(pixel_grads.normal.is_some()) << 2)
                 | (u32::from(pixel_grads.distortion.is_some()) << 3);
             let (atomic, cas, det_pipeline) = match surfel_parts {
-                Some((sb, _, _)) => (sb.blend_atomic.as_ref(), &sb.blend_cas, &sb.blend_det),
-                None => (state.blend_atomic.as_ref(), &state.blend_cas, &state.blend_det),
+                Some((sb, _, _)) => (sb.blend.atomic.as_ref(), &sb.blend.cas, &sb.blend.det),
+                None => (state.blend.atomic.as_ref(), &state.blend.cas, &state.blend.det),
             };
             let (pipeline, partials) = match mode {
                 BackwardMode::Deterministic => (det_pipeline, &state.det.as_ref().ok_or_else(missing)?.3),
@@ -700,6 +717,17 @@ impl Renderer {
         self.backward = None;
         self.backward = Some(BackwardState::new(&self.ctx, wg)?);
         Ok(())
+    }
+
+    /// The launch shape of `kind`'s blend backward pipelines (`None` until they are built: the
+    /// 3DGS ones at the first backward or [`set_blend_backward_workgroup`](Self::set_blend_backward_workgroup),
+    /// the surfel ones at the first surfel backward after that). Benchmarks print it.
+    pub fn blend_backward_shape(&self, kind: SplatKind) -> Option<BlendBackwardShape> {
+        let state = self.backward.as_ref()?;
+        match kind {
+            SplatKind::Gaussian3d => Some(state.blend.shape),
+            SplatKind::Surfel2d => state.surfel.as_ref().map(|s| s.blend.shape),
+        }
     }
 
     /// GPU milliseconds of each of [`BACKWARD_STAGES`] in the last [`backward`](Self::backward)

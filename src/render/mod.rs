@@ -42,8 +42,7 @@ mod renderer;
 pub use gpu_scene::GpuScene;
 pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use renderer::{
-    BackwardMode, BackwardOptions, FramePlan, FrameStatus, GpuGradients, GpuProjection, HostPixelGradients,
-    PixelGradients, RenderOptions, RenderOutputs, Renderer, SurfelFrameBuffers, BACKWARD_STAGES, SCREEN_GRADIENT_LEN,
-    STAGES,
-    SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
+    BackwardMode, BackwardOptions, BlendBackwardShape, FramePlan, FrameStatus, GpuGradients, GpuProjection,
+    HostPixelGradients, PixelGradients, RenderOptions, RenderOutputs, Renderer, SurfelFrameBuffers, BACKWARD_STAGES,
+    SCREEN_GRADIENT_LEN, STAGES, SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
 };

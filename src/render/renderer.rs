@@ -17,8 +17,8 @@ use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder, Timings};
 #[path = "backward.rs"]
 mod backward;
 pub use backward::{
-    BackwardMode, BackwardOptions, GpuGradients, HostPixelGradients, PixelGradients, BACKWARD_STAGES,
-    SCREEN_GRADIENT_LEN, SURFEL_SCREEN_GRADIENT_LEN,
+    BackwardMode, BackwardOptions, BlendBackwardShape, GpuGradients, HostPixelGradients, PixelGradients,
+    BACKWARD_STAGES, SCREEN_GRADIENT_LEN, SURFEL_SCREEN_GRADIENT_LEN,
 };
 
 /// Tile edge in pixels (Inria's BLOCK_X = BLOCK_Y = 16); the blend runs one workgroup per tile.
