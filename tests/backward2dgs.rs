@@ -695,21 +695,29 @@ fn empty_frames_and_errors() {
 /// `Renderer::blend_backward_shape`: what each kind's blend backward pipelines were built with.
 /// Nothing before a backward; the 3DGS shape after `set_blend_backward_workgroup`, the surfel one
 /// only after a surfel backward; both follow the requested workgroup (rounded to whole
-/// subgroups) and cover a 16×16 tile, and the surfel batch fits its larger staged record.
+/// subgroups) and cover a 16×16 tile, and the surfel batch fits its larger staged record. The
+/// surfel gradients (all five loss terms) agree across the two shapes up to summation order.
 #[test]
 fn blend_backward_shapes() {
     let ctx = common::ctx();
     let info = ctx.info();
     let mut rng = common::Rng::for_test("backward2dgs_shapes");
-    let (scene, cam, w) = make_case(&mut rng, 7, 19, 13, Terms([true; 5]));
+    let (scene, cam, w) = make_case(&mut rng, 7, 37, 29, Terms([true; 5]));
     assert_eq!(Renderer::new(&ctx).expect("renderer").blend_backward_shape(SplatKind::Gaussian3d), None);
     let mut r = renderer();
     let gpu = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
-    let host = HostPixelGradients { rgb: &w.rgb, normal: Some(&w.normal), ..Default::default() };
+    let host = HostPixelGradients {
+        rgb: &w.rgb,
+        depth: Some(&w.depth),
+        alpha: Some(&w.alpha),
+        normal: Some(&w.normal),
+        distortion: Some(&w.distortion),
+    };
     let s = info.subgroup_size.max(1);
     let default_wg = if info.device_type == "CPU" { 8.max(s) } else { 256 };
-    for (asked, want) in [(None, info.workgroup_size(default_wg)), (Some(2 * s + 1), info.workgroup_size(2 * s + 1))] {
+    let mut results = Vec::new();
+    for (asked, want) in [(None, info.workgroup_size(default_wg)), (Some(4 * s + 1), info.workgroup_size(4 * s + 1))] {
         r.set_blend_backward_workgroup(asked).expect("backward pipelines");
         let g = r.blend_backward_shape(SplatKind::Gaussian3d).expect("3DGS shape after set_blend_backward_workgroup");
         assert_eq!(r.blend_backward_shape(SplatKind::Surfel2d), None, "surfel pipelines before a surfel backward");
@@ -727,8 +735,29 @@ fn blend_backward_shapes() {
         // Same tile walk, more shared memory per surfel: never a larger batch.
         assert_eq!((sf.workgroup, sf.pixels_per_invocation), (g.workgroup, g.pixels_per_invocation));
         assert!(sf.batch <= g.batch && sf.det_batch <= g.det_batch, "3DGS {g:?}, 2DGS {sf:?}");
+        results.push(grads.download().expect("download"));
     }
     r.set_blend_backward_workgroup(None).expect("backward pipelines");
+    assert_ne!(info.workgroup_size(default_wg), info.workgroup_size(4 * s + 1), "two different shapes");
+    let fields = |g: &GaussianScene| -> Vec<Vec<f32>> {
+        vec![
+            g.means.concat(),
+            g.log_scales.iter().map(|l| [l[0], l[1]]).collect::<Vec<_>>().concat(),
+            g.quats.concat(),
+            g.opacity_logits.clone(),
+            g.sh.clone(),
+        ]
+    };
+    for (k, (a, b)) in fields(&results[0]).iter().zip(&fields(&results[1])).enumerate() {
+        let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0 && scale.is_finite(), "field {k}: largest gradient {scale}");
+        let worst = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        eprintln!("field {k}: largest difference across the shapes {:.2e} of the largest gradient", worst / scale);
+        for (x, y) in a.iter().zip(b) {
+            assert!(x.is_finite() && y.is_finite(), "field {k}: {x} vs {y}");
+            assert!((x - y).abs() <= 1e-4 * scale, "field {k}: {x} vs {y} (largest {scale})");
+        }
+    }
     common::assert_validation_clean(&ctx);
 }
 

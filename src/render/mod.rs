@@ -33,7 +33,8 @@
 //! `project_2dgs` (ray-splat transform into `transforms [N×9]`, camera-facing normal + opacity in
 //! `conic_opacity`, the 3σ screen box) in place of `project`, and `blend_2dgs` (ray-splat
 //! intersection; extra outputs normal, distortion, median contributor, final prefix sums) in
-//! place of `blend`; semantics of [`crate::reference::render2dgs`]. The backward is 3DGS only.
+//! place of `blend`; semantics of [`crate::reference::render2dgs`]. The backward
+//! covers both (`blend_2dgs_backward`, `project_2dgs_backward`).
 
 mod gpu_scene;
 mod memory;
