@@ -10,10 +10,12 @@
 //        final_t and surfel_state[4P] (blend_2dgs's final distortion sums and m0), and the
 //        pixel gradients grad_rgb[3P], grad_depth[P] (w.r.t. the expected depth), grad_alpha[P],
 //        grad_normal[3P] (w.r.t. the rendered normal sum w n, interleaved xyz),
-//        grad_distortion[P] (push flags say which of the last four are given).
+//        grad_distortion[P], median_contrib[P] (blend_2dgs's list position + 1 of the median
+//        contributor) and grad_median_depth[P] (push flags say which of the gradients after
+//        rgb are given).
 // Writes grad2d[N * 20] += per surfel (mean2d.xy, normal xyz, opacity, rgb, dL/dTu, dL/dTv,
 //        dL/dTw, absgrad.xy); must be zeroed first. (The 3DGS pass's isect_partials binding
-//        is folded into grad2d's: 16 bindings at most.)
+//        is folded into grad2d's: 18 bindings, one fewer; the recorder allows 24.)
 // The shape and the maths are documented in blend_backward_body.glsl.
 #extension GL_EXT_shader_atomic_float : require
 #define ATOMIC_FLOAT 1

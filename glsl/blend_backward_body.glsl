@@ -57,7 +57,13 @@
 // same in exact arithmetic but goes through k.z = x Tw.z - Tu.z and l.z, which cancel in f32:
 // 1.4e-2 off on a tilted surfel where this form is 2e-4 off.)
 // With rho = rho2 (low-pass fallback): rho2 = 2 |mean2d - x|^2 gives dL/dmean2d (pixels; the
-// reference's dL_dmean2D, nonzero only there) and the centre depth z = Tw.z gets gz. absgrad
+// reference's dL_dmean2D, nonzero only there) and the centre depth z = Tw.z gets gz. The median
+// depth (blend_2dgs: the depth of the last contributor that saw T > 0.5 before its own
+// contribution, or the last contributor if T never got there) is that one surfel's depth at
+// the pixel: the forward's median contributor (its list position + 1, median_contrib[P]; read,
+// not re-derived from the recovered T, which may round across 0.5) adds g = dL/d(median depth)
+// to its gz, through the same (u, v) or Tw.z chain (diff-surfel-rasterization's
+// dL_dmedian_depth). Piecewise constant elsewhere: no alpha term. absgrad
 // sums the on-splat |dL/dTu.z|, |dL/dTv.z| per pixel (the densification signal is built from
 // dL/dTu.z, dL/dTv.z as diff-surfel-rasterization does, in project_2dgs_backward).
 // Surfel record (KG = 20): mean2d.xy, normal xyz, opacity, colour rgb, dL/dTu, dL/dTv, dL/dTw,
@@ -114,18 +120,20 @@ layout(std430, set = 0, binding = 12) buffer Grad2d { float grad2d[]; };
 layout(std430, set = 0, binding = 12) buffer Grad2d { uint grad2d[]; };
 #endif
 #ifdef SURFEL
-// 16 bindings at most: the deterministic mode writes its per-intersection partials through
+// One binding fewer: the deterministic mode writes its per-intersection partials through
 // binding 12 (the host binds isect_partials there instead of grad2d, which that mode never
 // touches).
 layout(std430, set = 0, binding = 13) readonly buffer SurfelState { vec4 surfel_state[]; };
 layout(std430, set = 0, binding = 14) readonly buffer GradNormal { float grad_normal[]; };
 layout(std430, set = 0, binding = 15) readonly buffer GradDistortion { float grad_distortion[]; };
+layout(std430, set = 0, binding = 16) readonly buffer MedianContrib { uint median_contrib[]; };
+layout(std430, set = 0, binding = 17) readonly buffer GradMedianDepth { float grad_median_depth[]; };
 #else
 layout(std430, set = 0, binding = 13) writeonly buffer IsectPartials { float isect_partials[]; };
 #endif
 layout(push_constant) uniform Push {
     uint flags; // bit 0: grad_depth given, bit 1: grad_alpha given (SURFEL: bit 2 grad_normal,
-                // bit 3 grad_distortion)
+                // bit 3 grad_distortion, bit 4 grad_median_depth)
 } pc;
 
 const float ALPHA_MAX = 0.99;
@@ -187,9 +195,12 @@ void main() {
 #ifdef SURFEL
     const bool has_normal = (pc.flags & 4u) != 0u;
     const bool has_dist = (pc.flags & 8u) != 0u;
+    const bool has_median = (pc.flags & 16u) != 0u;
     const float near = params.clip.x;
     vec4 dstate[PIXELS]; // final A, M1, M2 (of m - m0), m0
     float g_dist[PIXELS];
+    uint median_at[PIXELS]; // list position + 1 of the median contributor (0: none / no gradient)
+    float g_median[PIXELS];
 #endif
 
     vec2 centre[PIXELS];
@@ -231,6 +242,8 @@ void main() {
 #ifdef SURFEL
         dstate[k] = vec4(0.0);
         g_dist[k] = 0.0;
+        median_at[k] = 0u;
+        g_median[k] = 0.0;
 #endif
         if (last[k] == 0u) continue;
         for (uint c = 0; c < CHANNELS; ++c) {
@@ -247,6 +260,10 @@ void main() {
             g_dist[k] = grad_distortion[idx];
             g[k * CH + CH_DIST] = g_dist[k];
             dstate[k] = surfel_state[idx];
+        }
+        if (has_median) {
+            median_at[k] = median_contrib[idx];
+            g_median[k] = grad_median_depth[idx];
         }
 #endif
         my_max = max(my_max, last[k]);
@@ -368,6 +385,7 @@ void main() {
                 float gz = w * g[k * CH + CHANNELS];
                 gz += g_dist[k] * 2.0 * w * (m * dstate[k].x - dstate[k].y) * M_SCALE * DISTORTION_NEAR /
                       (depth * depth);
+                if (position + 1u == median_at[k]) gz += g_median[k];
                 const float dl_drho = -0.5 * G * dl_dg;
                 if (on_splat) {
                     const float gu = 2.0 * uv.x * dl_drho + gz * tw.x;

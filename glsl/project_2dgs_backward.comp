@@ -3,7 +3,8 @@
 // opacity logit, and the densification accumulators. One invocation per surfel; runs after
 // sh_backward (KG = 20), which wrote the view-direction term of grad_means.
 // Reads  params, means[3N], log_scales[3N], quats[4N], normal_opacity[4N] (the forward's
-//        camera-facing normal and sigmoid opacity), tiles_touched[N] (0 = culled),
+//        camera-facing normal and sigmoid opacity), radii[N] (project_2dgs's screen radius,
+//        ceil(max(box half extent, 3 sqrt(1/2))); 0 = culled, as tiles_touched),
 //        transforms[9N] (rows Tu, Tv, Tw, for the box centre), grad2d[N * 20] (mean2d.xy in
 //        pixels, normal xyz, opacity, rgb, dL/dTu, dL/dTv, dL/dTw, absgrad.xy; the record of
 //        blend_2dgs_backward), grad_means[3N].
@@ -12,7 +13,8 @@
 //        overwritten, no zeroing needed); for visible ones grad2d_accum[N] +=
 //        |(dL/dTu.z, dL/dTv.z) Tw.z (W, H) / 2| (diff-surfel-rasterization's densification
 //        gradient, Inria's NDC units) and absgrad_accum[N] += the same of the per-pixel absolute
-//        sums (absgrad.xy), visible_count[N] += 1.
+//        sums (absgrad.xy), visible_count[N] += 1, max_radii[N] = max(max_radii, radii)
+//        (Inria's max_radii2D, as project_backward, for the max-screen-size pruning).
 // Chain (the forward of project_2dgs.comp): mean2d is the 3 sigma box centre
 // c = (sum t Tu Tw, sum t Tv Tw) / d, d = sum t Tw^2, t = (9, 9, -1) (diff-surfel-rasterization's
 // computeCenter, with this forward's t): dL/dTu += gx t Tw / d, dL/dTv += gy t Tw / d,
@@ -31,7 +33,7 @@ layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
 layout(std430, set = 0, binding = 2) readonly buffer LogScales { float log_scales[]; };
 layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
-layout(std430, set = 0, binding = 5) readonly buffer TilesTouched { uint tiles_touched[]; };
+layout(std430, set = 0, binding = 5) readonly buffer Radii { uint radii[]; };
 layout(std430, set = 0, binding = 6) readonly buffer Transforms { float transforms[]; };
 layout(std430, set = 0, binding = 7) readonly buffer Grad2d { float grad2d[]; };
 layout(std430, set = 0, binding = 8) buffer GradMeans { float grad_means[]; };
@@ -41,6 +43,7 @@ layout(std430, set = 0, binding = 11) writeonly buffer GradOpacityLogits { float
 layout(std430, set = 0, binding = 12) buffer Grad2dAccum { float grad2d_accum[]; };
 layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[]; };
 layout(std430, set = 0, binding = 14) buffer VisibleCount { uint visible_count[]; };
+layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
 
 const uint KG = 20u;
 const vec3 TT = vec3(9.0, 9.0, -1.0); // (cutoff^2, cutoff^2, -1)
@@ -48,7 +51,7 @@ const vec3 TT = vec3(9.0, 9.0, -1.0); // (cutoff^2, cutoff^2, -1)
 void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= params.counts.x) return;
-    if (tiles_touched[i] == 0u) {
+    if (radii[i] == 0u) {
         for (uint c = 0; c < 3; ++c) grad_log_scales[3 * i + c] = 0.0;
         for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = 0.0;
         grad_opacity_logits[i] = 0.0;
@@ -128,4 +131,5 @@ void main() {
     grad2d_accum[i] += length(vec2(gr[11], gr[14]) * ndc);
     absgrad_accum[i] += length(vec2(gr[18], gr[19]) * ndc);
     visible_count[i] += 1u;
+    max_radii[i] = max(max_radii[i], float(radii[i]));
 }

@@ -5,8 +5,9 @@
 //        the distortion), depth[P] (expected depth Σwz/Σw) and median[P]; writes normal[3P]
 //        (interleaved xyz, the layout SurfaceLoss and PixelGradients use), distortion[P] and
 //        surf_depth[P] = (1 − r)·depth + r·median (2DGS `depth_ratio` r).
-// mode 1 scales grad[P] in place by (1 − r): d L / d expected depth from d L / d surf_depth
-//        (the median depth has no gradient, as the renderer's backward defines it).
+// mode 1 splits grad[P] = d L / d surf_depth (binding 5, in place) into d L / d expected depth
+//        (1 − r)·grad there and d L / d median depth r·grad into median_grad[P] (binding 4;
+//        the renderer's backward takes both).
 #include "common.glsl"
 
 layout(local_size_x_id = 0) in;
@@ -14,6 +15,7 @@ layout(std430, set = 0, binding = 0) readonly buffer NormalDistortion { vec4 nor
 layout(std430, set = 0, binding = 1) readonly buffer Depth { float depth[]; };
 layout(std430, set = 0, binding = 2) readonly buffer Median { float median[]; };
 layout(std430, set = 0, binding = 3) writeonly buffer Normal { float normal[]; };
+// Mode 0: the distortion map; mode 1: the median depth's gradient.
 layout(std430, set = 0, binding = 4) writeonly buffer Distortion { float distortion[]; };
 layout(std430, set = 0, binding = 5) buffer SurfDepth { float surf_depth[]; };
 layout(push_constant) uniform Push {
@@ -26,7 +28,9 @@ void main() {
     uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= pc.n) return;
     if (pc.mode == 1u) {
-        surf_depth[i] *= 1.0 - pc.ratio;
+        const float g = surf_depth[i];
+        surf_depth[i] = (1.0 - pc.ratio) * g;
+        distortion[i] = pc.ratio * g;
         return;
     }
     vec4 nd = normal_distortion[i];

@@ -1,14 +1,15 @@
 //! The GPU 2DGS (surfel) backward (`Renderer::backward` on a `SplatKind::Surfel2d` scene)
 //! against f64 central finite differences of the surfel reference forward
 //! (`reference::render2dgs`), for every parameter kind (centre, log scales, quaternion,
-//! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal and distortion
-//! separately and all together, in every accumulation mode; bit-identity of the deterministic
-//! mode; the densification accumulators; misuse.
+//! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal, distortion and
+//! median depth separately and all together, in every accumulation mode; bit-identity of the
+//! deterministic mode; the densification accumulators; misuse.
 //!
-//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion` with random
-//! per-pixel weights (the pixel gradients given to the backward), over a random background.
-//! The forward is piecewise smooth (skips, the T < 1e-4 stop, the ray-splat vs low-pass branch,
-//! tile rectangles, depth order, SH clamps, the normal's facing flip), so a finite difference
+//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion + Σ c·median`
+//! with random per-pixel weights (the pixel gradients given to the backward), over a random
+//! background. The forward is piecewise smooth (skips, the T < 1e-4 stop, the ray-splat vs
+//! low-pass branch, tile rectangles, depth order, SH clamps, the normal's facing flip, which
+//! contributor is the median one), so a finite difference
 //! is used only where neither evaluation changes any of those decisions ([`signature`]), and
 //! scenes where the GPU's f32 blend could branch differently from the f64 reference (a pixel
 //! near a threshold) are regenerated. Errors are relative,
@@ -99,7 +100,8 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
             let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
             let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
             let mut t = 1.0f64;
-            for &gi in list {
+            let mut median = 0u64; // list position + 1 << 1 | on the splat
+            for (position, &gi) in list.iter().enumerate() {
                 let s = &projected[gi];
                 let code = match render2dgs::evaluate(s, centre, near) {
                     None => 1,
@@ -115,6 +117,11 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
                             if test_t < render2dgs::TRANSMITTANCE_MIN {
                                 2
                             } else {
+                                // The median contributor: the last that saw T > 0.5.
+                                edge |= near_t(t, render2dgs::MEDIAN_TRANSMITTANCE);
+                                if t > render2dgs::MEDIAN_TRANSMITTANCE {
+                                    median = (position as u64 + 1) << 1 | u64::from(hit.rho3d <= hit.rho2d);
+                                }
                                 t = test_t;
                                 3 | u64::from(hit.rho3d <= hit.rho2d) << 2
                             }
@@ -126,6 +133,9 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
                     break;
                 }
             }
+            // Code 4 (no splat decision has it): the median contributor's list position + 1
+            // and whether it is on the splat (0: no contributor).
+            sig.push(median << 3 | 4);
             sig.push(u64::MAX);
         }
     }
@@ -150,11 +160,11 @@ fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
     sig
 }
 
-/// Which terms are in the loss: rgb, depth, alpha, normal, distortion.
+/// Which terms are in the loss: rgb, depth, alpha, normal, distortion, median depth.
 #[derive(Clone, Copy, Debug)]
-struct Terms([bool; 5]);
+struct Terms([bool; 6]);
 
-const TERM_NAMES: [&str; 5] = ["rgb", "depth", "alpha", "normal", "distortion"];
+const TERM_NAMES: [&str; 6] = ["rgb", "depth", "alpha", "normal", "distortion", "median"];
 
 struct Weights {
     rgb: Vec<f32>,
@@ -162,6 +172,7 @@ struct Weights {
     alpha: Vec<f32>,
     normal: Vec<f32>,
     distortion: Vec<f32>,
+    median: Vec<f32>,
     background: [f32; 3],
     terms: Terms,
 }
@@ -171,7 +182,7 @@ impl Weights {
         let mut v = |n: usize, scale: f32, on: bool| -> Vec<f32> {
             (0..n).map(|_| if on { g.range(-scale, scale) } else { 0.0 }).collect()
         };
-        let [rgb, depth, alpha, normal, distortion] = terms.0;
+        let [rgb, depth, alpha, normal, distortion, median] = terms.0;
         let w = Self {
             rgb: v(3 * pixels, 1.0, rgb),
             depth: v(pixels, 0.2, depth),
@@ -181,6 +192,7 @@ impl Weights {
             // signs would cancel the per-pixel terms and amplify the f32 rounding of the
             // forward's NDC depth (see TINY).
             distortion: v(pixels, 100.0, distortion).into_iter().map(f32::abs).collect(),
+            median: v(pixels, 0.2, median),
             background: [0.0; 3],
             terms,
         };
@@ -191,7 +203,7 @@ impl Weights {
 fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
     let bg = w.background.map(f64::from);
     let img = render2dgs::render_surfels(scene, cam, bg, 3).expect("render");
-    let [use_rgb, use_depth, use_alpha, use_normal, use_dist] = w.terms.0;
+    let [use_rgb, use_depth, use_alpha, use_normal, use_dist, use_median] = w.terms.0;
     let mut l = 0.0;
     for i in 0..img.rgb.len() {
         for c in 0..3 {
@@ -210,6 +222,9 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
         }
         if use_dist {
             l += f64::from(w.distortion[i]) * img.distortion[i];
+        }
+        if use_median {
+            l += f64::from(w.median[i]) * img.median_depth[i];
         }
     }
     l
@@ -329,6 +344,12 @@ fn make_case(
         if edge || !blended(1) || (n > 1 && !blended(0)) {
             continue;
         }
+        // With a median-depth loss: median contributors on the splat (the (u, v) chain) and,
+        // with several surfels, under the low-pass fallback (Tw.z).
+        let median = |on: u64| sig.iter().any(|&c| c != u64::MAX && c & 7 == 4 && c >> 3 > 0 && (c >> 3) & 1 == on);
+        if terms.0[5] && (!median(1) || (n > 1 && !median(0))) {
+            continue;
+        }
         return (s, cam, Weights::random(&mut g, (width * height) as usize, terms));
     }
     panic!("no surfel scene clear of the blend thresholds in 400 tries");
@@ -354,13 +375,14 @@ fn run_backward(
     for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
         poison(b);
     }
-    let [_, depth, alpha, normal, dist] = w.terms.0;
+    let [_, depth, alpha, normal, dist, median] = w.terms.0;
     let host = HostPixelGradients {
         rgb: &w.rgb,
         depth: depth.then_some(w.depth.as_slice()),
         alpha: alpha.then_some(w.alpha.as_slice()),
         normal: normal.then_some(w.normal.as_slice()),
         distortion: dist.then_some(w.distortion.as_slice()),
+        median_depth: median.then_some(w.median.as_slice()),
     };
     r.backward_host_with(&gpu, &host, &grads, &BackwardOptions { mode }).expect("backward");
     common::assert_validation_clean(&ctx);
@@ -378,9 +400,10 @@ fn modes() -> Vec<BackwardMode> {
 #[test]
 fn gradients_match_finite_differences() {
     let mut rng = common::Rng::for_test("backward2dgs_fd");
-    let mut worst = [[0.0f64; 6]; 6];
+    let mut worst = [[0.0f64; 6]; 7];
     let mut worst_abs = [0.0f64; 6];
-    let mut worst_at: [[String; 6]; 6] = Default::default();
+    let mut worst_independent = [0.0f64; 6];
+    let mut worst_at: [[String; 6]; 7] = Default::default();
     let (mut total_skipped, mut total) = (0, 0);
     let only = |t: usize| Terms(std::array::from_fn(|i| i == t));
     // (surfels, width, height, terms)
@@ -391,21 +414,41 @@ fn gradients_match_finite_differences() {
         (6, 40, 30, only(2)),
         (6, 40, 30, only(3)),
         (6, 40, 30, only(4)),
-        (12, 40, 30, Terms([true; 5])),
+        (6, 40, 30, only(5)),
+        (12, 40, 30, Terms([true; 6])),
     ];
     for (case, &(n, width, height, terms)) in cases.iter().enumerate() {
         let (scene, cam, w) = make_case(&mut rng, n, width, height, terms);
         let (fd, skipped) = finite_differences(&scene, &cam, &w);
         total_skipped += skipped;
-        let row = if terms.0.iter().all(|&t| t) { 5 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };
+        let row = if terms.0.iter().all(|&t| t) { 6 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };
         let mut r = renderer();
+        let largest_of = |v: &[Option<f64>]| v.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        let largest_all = fd.iter().map(|v| largest_of(v)).fold(0.0, f64::max);
         for mode in modes() {
             let (grads, _) = run_backward(&mut r, &scene, &cam, &w, mode);
             for kind in 0..KINDS.len() {
                 let got = gpu_values(&grads, kind);
                 let want = &fd[kind];
                 assert_eq!(got.len(), want.len());
-                let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                let largest = largest_of(want);
+                if largest <= 1e-6 * largest_all {
+                    // A kind the loss does not depend on (the median depth, a ray-plane
+                    // intersection, has no tangent-scale, opacity or colour gradient; its
+                    // finite differences are f64 rounding): the GPU's must be rounding too.
+                    for (slot, (g, _)) in got.iter().zip(want).enumerate().filter(|(_, (_, f))| f.is_some()) {
+                        total += 1;
+                        let rel = g.abs() / largest_all.max(1e-30);
+                        worst_independent[kind] = worst_independent[kind].max(rel);
+                        assert!(
+                            rel <= 1e-6,
+                            "case {case} ({terms:?}) {mode:?} {} slot {slot}: gpu {g:e}, the loss does not depend \
+                             on it (largest gradient of any kind {largest_all:e})",
+                            KINDS[kind]
+                        );
+                    }
+                    continue;
+                }
                 let tiny = TINY * largest;
                 for (slot, (g, f)) in got.iter().zip(want).enumerate() {
                     let Some(f) = f else { continue };
@@ -441,18 +484,22 @@ fn gradients_match_finite_differences() {
         }
     }
     for (kind, k) in KINDS.iter().enumerate() {
-        eprintln!("max |gpu - fd| / largest of the kind, {k}: {:.1e}", worst_abs[kind]);
+        eprintln!(
+            "max |gpu - fd| / largest of the kind, {k}: {:.1e}; where the loss does not depend on it, max |gpu| / \
+             largest of any kind {:.1e}",
+            worst_abs[kind], worst_independent[kind]
+        );
     }
     eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
 }
 
 /// Stage check: the blend backward alone (the screen-space gradient records) against finite
 /// differences of `rasterize_surfels` over the GPU's own projection (mean2d, normal, opacity,
-/// colour and the nine transform entries of each record perturbed in f64), all five terms.
+/// colour and the nine transform entries of each record perturbed in f64), all six terms.
 #[test]
 fn blend_backward_matches_rasterize_finite_differences() {
     let mut rng = common::Rng::for_test("backward2dgs_blend_stage");
-    let (scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 5]));
+    let (scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 6]));
     stage_check(&scene, &cam, &w);
 }
 
@@ -471,7 +518,7 @@ fn stage_check(scene: &GaussianScene, cam: &Camera, w: &Weights) {
                 l += f64::from(w.rgb[3 * i + c]) * img.rgb[i][c] + f64::from(w.normal[3 * i + c]) * img.normal[i][c];
             }
             l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
-            l += f64::from(w.distortion[i]) * img.distortion[i];
+            l += f64::from(w.distortion[i]) * img.distortion[i] + f64::from(w.median[i]) * img.median_depth[i];
         }
         l
     };
@@ -535,7 +582,7 @@ fn deterministic_mode_is_bit_identical() {
     let (width, height) = (97, 63);
     let cam = camera(&mut g, width, height);
     let scene = scene(&mut g, 300, 3);
-    let w = Weights::random(&mut g, (width * height) as usize, Terms([true; 5]));
+    let w = Weights::random(&mut g, (width * height) as usize, Terms([true; 6]));
     let mut r = renderer();
     let (first, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
     let screen_first = r.download_surfel_screen_gradients().expect("screen gradients");
@@ -574,7 +621,7 @@ fn deterministic_mode_is_bit_identical() {
 #[test]
 fn accumulators_and_culled_surfels() {
     let mut rng = common::Rng::for_test("backward2dgs_accumulators");
-    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 5]));
+    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 6]));
     let behind = cam.world_to_camera.inverse().transform_point3(Vec3::new(0.0, 0.0, -2.0));
     for mean in [behind.to_array(), [f32::NAN, 0.0, 0.0]] {
         scene.means.push(mean);
@@ -598,6 +645,7 @@ fn accumulators_and_culled_surfels() {
         alpha: Some(&w.alpha),
         normal: Some(&w.normal),
         distortion: Some(&w.distortion),
+        median_depth: Some(&w.median),
     };
     let mut some_lowpass = false;
     let mut some_signal = false;
@@ -644,7 +692,7 @@ fn accumulators_and_culled_surfels() {
 fn empty_frames_and_errors() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("backward2dgs_errors");
-    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24, Terms([true; 5]));
+    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24, Terms([true; 6]));
     let mut r = renderer();
     let surfels = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
     let gaussians = GpuScene::upload(&ctx, &scene).expect("upload");
@@ -656,11 +704,16 @@ fn empty_frames_and_errors() {
     let normal: &'static [f32] = Box::leak(w.normal.clone().into_boxed_slice());
     let err = r.backward_host_with(&gaussians, &host(Some(normal)), &grads, &opts).unwrap_err().to_string();
     assert!(err.contains("surfel"), "{err}");
+    let median = HostPixelGradients { rgb: &w.rgb, median_depth: Some(&w.median), ..Default::default() };
+    let err = r.backward_host_with(&gaussians, &median, &grads, &opts).unwrap_err().to_string();
+    assert!(err.contains("surfel"), "median depth gradient on a 3DGS frame: {err}");
     // A surfel frame: short normal / distortion, a 3DGS scene.
     r.render(&surfels, &cam, &RenderOptions::default()).expect("render");
     assert!(r.backward_host_with(&surfels, &host(Some(&normal[1..])), &grads, &opts).is_err(), "short normal");
     let short = HostPixelGradients { rgb: &w.rgb, distortion: Some(&w.distortion[1..]), ..Default::default() };
     assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short distortion");
+    let short = HostPixelGradients { rgb: &w.rgb, median_depth: Some(&w.median[1..]), ..Default::default() };
+    assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short median depth");
     assert!(r.backward_host_with(&gaussians, &host(None), &grads, &opts).is_err(), "kind mismatch");
     let pg = PixelGradients::rgb(&grads.means);
     assert!(r.backward(&surfels, &pg, &grads, &opts).is_err(), "rgb buffer too small");
@@ -683,6 +736,7 @@ fn empty_frames_and_errors() {
                 alpha: Some(&w.alpha),
                 normal: Some(&w.normal),
                 distortion: Some(&w.distortion),
+                median_depth: Some(&w.median),
             };
             r.backward_host_with(&gpu, &all, &grads, &BackwardOptions { mode }).expect("backward");
             let g = grads.download().expect("download");
@@ -704,7 +758,7 @@ fn backward_timing() {
     let cam = camera(&mut g, width, height);
     let s = scene(&mut g, 5000, 3);
     let p = (width * height) as usize;
-    let w = Weights::random(&mut g, p, Terms([true; 5]));
+    let w = Weights::random(&mut g, p, Terms([true; 6]));
     let ctx = common::ctx();
     let mut r = renderer();
     let mut modes = vec![BackwardMode::CasLoop, BackwardMode::Deterministic];
@@ -723,6 +777,7 @@ fn backward_timing() {
             alpha: None,
             normal: surfel.then_some(w.normal.as_slice()),
             distortion: surfel.then_some(w.distortion.as_slice()),
+            median_depth: surfel.then_some(w.median.as_slice()),
         };
         for &mode in &modes {
             let mut times: Vec<f64> = (0..5)

@@ -5,7 +5,7 @@ mod common;
 use glam::Vec3;
 use vksplat::camera::Camera;
 use vksplat::render::{BackwardOptions, GpuGradients, GpuScene, RenderOptions, Renderer};
-use vksplat::scene::GaussianScene;
+use vksplat::scene::{GaussianScene, SplatKind};
 use vksplat::train::{Densifier, DensifyParams, DensifyStats};
 use vksplat::vk::Buffer;
 
@@ -166,8 +166,20 @@ fn densify_matches_cpu_rules() {
 /// (`GpuGradients::max_radii`); checked against the projection's radii of every frame.
 #[test]
 fn max_radii_accumulate_over_frames_and_prune() {
+    max_radii_case(SplatKind::Gaussian3d, "densify_max_radii");
+}
+
+/// The same for 2DGS surfels: project_2dgs_backward keeps the surfel's screen radius (its 3σ
+/// box, at least the low-pass footprint: what project_2dgs reports), so `--max-screen-size`
+/// prunes surfels too; the projection's radii are also checked against the f64 reference's.
+#[test]
+fn surfel_max_radii_accumulate_over_frames_and_prune() {
+    max_radii_case(SplatKind::Surfel2d, "densify_surfel_max_radii");
+}
+
+fn max_radii_case(kind: SplatKind, seed_name: &str) {
     let ctx = common::ctx();
-    let mut rng = common::Rng::for_test("densify_max_radii");
+    let mut rng = common::Rng::for_test(seed_name);
     let f = |rng: &mut common::Rng, lo: f32, hi: f32| lo + (hi - lo) * (rng.below(1 << 20) as f32 / (1 << 20) as f32);
     let n = 157;
     let mut scene = GaussianScene {
@@ -182,9 +194,13 @@ fn max_radii_accumulate_over_frames_and_prune() {
     };
     // The last one sits high above every camera's view: never visible.
     scene.means[n - 1] = [0.0, 100.0, 0.0];
-    let gpu = GpuScene::upload(&ctx, &scene).unwrap();
+    let gpu = GpuScene::upload_as(&ctx, &scene, kind).unwrap();
     let mut renderer = Renderer::new(&ctx).unwrap();
     let grads = GpuGradients::new(&ctx, &gpu).unwrap();
+    // The gradient outputs poisoned (every backward overwrites them); the statistics start at 0.
+    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+        b.upload(&vec![f32::NAN; (b.size() / 4) as usize]).unwrap();
+    }
     let (w, h) = (61u32, 47u32);
     let mut want = vec![0.0f32; n];
     let mut frames_seen = vec![0u32; n];
@@ -197,8 +213,28 @@ fn max_radii_accumulate_over_frames_and_prune() {
         let cam = Camera::look_at(w, h, 50.0, 50.0, eye, Vec3::ZERO, Vec3::Y);
         renderer.render(&gpu, &cam, &RenderOptions { poison: true, ..RenderOptions::default() }).unwrap();
         let projection = renderer.download_projection().unwrap();
+        if kind == SplatKind::Surfel2d {
+            // The GPU radius is the reference's (a ceil: equal unless the f32 box edge sits on
+            // an integer).
+            let reference = vksplat::reference::render2dgs::project_surfels(&scene, &cam, 0).unwrap();
+            for i in 0..n {
+                assert_eq!(projection.visible(i), reference[i].visible, "surfel {i} visibility");
+                if reference[i].visible {
+                    let e = reference[i].extent[0].max(reference[i].extent[1]);
+                    let near_integer = (e - e.round()).abs() < 1e-4 * e.max(1.0);
+                    assert!(
+                        projection.radii[i] == reference[i].radius || near_integer,
+                        "surfel {i}: radius {} vs reference {}",
+                        projection.radii[i],
+                        reference[i].radius
+                    );
+                }
+            }
+        }
         let pixel_grad: Vec<f32> = (0..3 * w * h).map(|_| f(&mut rng, -1.0, 1.0)).collect();
         renderer.backward_host(&gpu, &pixel_grad, None, None, &grads, &BackwardOptions::default()).unwrap();
+        let g = grads.download().unwrap();
+        assert!(g.means.iter().flatten().chain(g.quats.iter().flatten()).all(|v| v.is_finite()), "frame {frame}");
         for i in 0..n {
             if projection.visible(i) {
                 assert!(projection.radii[i] > 0);

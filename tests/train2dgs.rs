@@ -92,10 +92,13 @@ fn surfel_maps_split_and_mix_as_the_cpu_reference() {
                 }
             }
             let g: Vec<f32> = (0..p).map(|_| uniform(&mut rng, -1.0, 1.0)).collect();
-            let scaled = maps.run_scale(&ctx, &g, ratio).unwrap();
+            let (expected, median) = maps.run_split_gradient(&ctx, &g, ratio).unwrap();
+            assert_eq!((expected.len(), median.len()), (p, p));
             for i in 0..p {
                 let want = (1.0 - f64::from(ratio)) * f64::from(g[i]);
-                assert!((f64::from(scaled[i]) - want).abs() <= 1e-6, "scaled {} vs {want}", scaled[i]);
+                assert!((f64::from(expected[i]) - want).abs() <= 1e-6, "scaled {} vs {want}", expected[i]);
+                let want = f64::from(ratio) * f64::from(g[i]);
+                assert!((f64::from(median[i]) - want).abs() <= 1e-6, "median part {} vs {want}", median[i]);
             }
         }
         for bad in [-0.1f32, 1.5, f32::NAN] {

@@ -2,8 +2,9 @@
 //! and [`super::SurfaceLoss`], all on the GPU. `record_split` turns the renderer's per-pixel
 //! vec4 (rendered normal Σwn, distortion) into the interleaved normal map and the distortion
 //! map, and mixes the surface depth `(1 − r)·expected + r·median` (2DGS `depth_ratio` r);
-//! `record_scale_depth_gradient` turns d L / d surface depth into d L / d expected depth
-//! (× (1 − r): the median depth has no gradient in the renderer's backward).
+//! `record_split_depth_gradient` splits d L / d surface depth into d L / d expected depth
+//! (× (1 − r)) and d L / d median depth (× r), the renderer's backward's `depth` and
+//! `median_depth` pixel gradients.
 
 use std::sync::Arc;
 
@@ -94,11 +95,13 @@ impl SurfelMaps {
         )
     }
 
-    /// Records `grad[0..n) *= 1 − ratio` in place (`scratch`: any buffer, bound but unused).
-    pub fn record_scale_depth_gradient<'a>(
+    /// Records, for `i < n`, `median_grad[i] = ratio · grad[i]` and `grad[i] *= 1 − ratio` in
+    /// place (`scratch`: any buffer, bound but unused).
+    pub fn record_split_depth_gradient<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         grad: &'a Buffer,
+        median_grad: &'a Buffer,
         n: u32,
         ratio: f32,
         scratch: &'a Buffer,
@@ -108,11 +111,11 @@ impl SurfelMaps {
             return Ok(());
         }
         check_capacity("surfel_maps depth gradient", grad, n)?;
+        check_capacity("surfel_maps median depth gradient", median_grad, n)?;
         let push = Push { n, mode: 1, ratio };
-        let unused = [scratch, scratch, scratch, scratch, scratch];
         rec.dispatch(
             &self.pipeline,
-            &[unused[0], unused[1], unused[2], unused[3], unused[4], grad],
+            &[scratch, scratch, scratch, scratch, median_grad, grad],
             bytemuck::bytes_of(&push),
             self.groups(n)?,
         )
@@ -166,18 +169,21 @@ impl SurfelMaps {
         })
     }
 
-    /// Uploads `grad`, scales it on the GPU by `1 − ratio` and downloads it (tests).
-    pub fn run_scale(&self, ctx: &Arc<Context>, grad: &[f32], ratio: f32) -> Result<Vec<f32>> {
+    /// Uploads `grad`, splits it on the GPU ([`record_split_depth_gradient`](Self::record_split_depth_gradient),
+    /// over a NaN-poisoned median output) and downloads `(expected, median)` (tests).
+    pub fn run_split_gradient(&self, ctx: &Arc<Context>, grad: &[f32], ratio: f32) -> Result<(Vec<f32>, Vec<f32>)> {
         let n = super::check_len("surfel_maps gradient", grad.len())?;
         if n == 0 {
             check_ratio(ratio)?;
-            return Ok(Vec::new());
+            return Ok((Vec::new(), Vec::new()));
         }
         let g = Buffer::from_slice(ctx, "surfel_maps grad", grad)?;
+        let median = Buffer::with_len::<f32>(ctx, "surfel_maps median grad", grad.len())?;
         let scratch = Buffer::with_len::<f32>(ctx, "surfel_maps scratch", 4)?;
         let mut rec = Recorder::new(ctx)?;
-        self.record_scale_depth_gradient(&mut rec, &g, n, ratio, &scratch)?;
+        rec.fill(&median, 0x7FC0_0000, None)?;
+        self.record_split_depth_gradient(&mut rec, &g, &median, n, ratio, &scratch)?;
         rec.submit_and_wait()?;
-        g.download(grad.len())
+        Ok((g.download(grad.len())?, median.download(grad.len())?))
     }
 }

@@ -65,8 +65,9 @@ pub struct BackwardOptions {
 /// `3 · width · height` floats (interleaved), `depth` (w.r.t. the expected depth Σwz/Σw) and
 /// `alpha` (w.r.t. 1 − T_final) `width · height` each. Surfel (2DGS) frames only: `normal`
 /// (w.r.t. the rendered camera-frame normal Σwn, `3 · width · height` interleaved, the layout
-/// of `kernels::SurfaceLoss`'s normal gradient) and `distortion` (`width · height`). The median
-/// depth has no gradient.
+/// of `kernels::SurfaceLoss`'s normal gradient), `distortion` and `median_depth` (w.r.t. the
+/// median depth, `width · height` each: it flows to the median contributor's intersection
+/// depth at that pixel; the choice of contributor is piecewise constant and has none).
 #[derive(Clone, Copy)]
 pub struct PixelGradients<'a> {
     pub rgb: &'a Buffer,
@@ -74,12 +75,13 @@ pub struct PixelGradients<'a> {
     pub alpha: Option<&'a Buffer>,
     pub normal: Option<&'a Buffer>,
     pub distortion: Option<&'a Buffer>,
+    pub median_depth: Option<&'a Buffer>,
 }
 
 impl<'a> PixelGradients<'a> {
     /// Only an RGB gradient.
     pub fn rgb(rgb: &'a Buffer) -> Self {
-        Self { rgb, depth: None, alpha: None, normal: None, distortion: None }
+        Self { rgb, depth: None, alpha: None, normal: None, distortion: None, median_depth: None }
     }
 }
 
@@ -91,6 +93,7 @@ pub struct HostPixelGradients<'a> {
     pub alpha: Option<&'a [f32]>,
     pub normal: Option<&'a [f32]>,
     pub distortion: Option<&'a [f32]>,
+    pub median_depth: Option<&'a [f32]>,
 }
 
 /// Gradients in the [`GpuScene`] SoA layout (`means [N×3]`, `log_scales [N×3]`,
@@ -310,6 +313,7 @@ struct HostUploads {
     alpha: Buffer,
     normal: Buffer,
     distortion: Buffer,
+    median_depth: Buffer,
 }
 
 /// The backward's stages in recording order, as timed by [`Renderer::backward_stage_ms`]:
@@ -371,7 +375,7 @@ impl BackwardState {
             }
         }
         if let Some(h) = &self.host {
-            for b in [&h.rgb, &h.depth, &h.alpha, &h.normal, &h.distortion] {
+            for b in [&h.rgb, &h.depth, &h.alpha, &h.normal, &h.distortion, &h.median_depth] {
                 r.add(
                     MemoryScale::Pixel,
                     format!("backward: {} (host uploads)", b.name()),
@@ -414,8 +418,8 @@ impl Renderer {
     /// Gradients of the loss w.r.t. `scene`'s parameters for the frame the last
     /// [`render`](Self::render) drew (of this same `scene`; any `render`/`project` in between
     /// replaces that frame). `pixel_grads` is dL/d(outputs); `grads` is overwritten (its
-    /// accumulators are added to). 3DGS and 2DGS (surfel) frames; `normal` and `distortion`
-    /// gradients only for surfel frames. Returns the GPU time in ms (0 without timestamps).
+    /// accumulators are added to). 3DGS and 2DGS (surfel) frames; `normal`, `distortion` and
+    /// `median_depth` gradients only for surfel frames. Returns the GPU time in ms (0 without timestamps).
     pub fn backward(
         &mut self,
         scene: &GpuScene,
@@ -434,9 +438,11 @@ impl Renderer {
             )));
         }
         let surfel = frame.kind == SplatKind::Surfel2d;
-        if !surfel && (pixel_grads.normal.is_some() || pixel_grads.distortion.is_some()) {
+        if !surfel
+            && (pixel_grads.normal.is_some() || pixel_grads.distortion.is_some() || pixel_grads.median_depth.is_some())
+        {
             return Err(Error::InvalidArgument(
-                "backward: normal and distortion gradients apply to 2DGS (surfel) frames only".into(),
+                "backward: normal, distortion and median depth gradients apply to 2DGS (surfel) frames only".into(),
             ));
         }
         if scene.len() != frame.n || grads.len != frame.n || grads.sh_degree != scene.sh_degree() {
@@ -457,6 +463,7 @@ impl Renderer {
             ("alpha", pixel_grads.alpha, p),
             ("normal", pixel_grads.normal, 3 * p),
             ("distortion", pixel_grads.distortion, p),
+            ("median depth", pixel_grads.median_depth, p),
         ] {
             if let Some(b) = b {
                 check_words(&format!("backward {what} gradient"), b, words)?;
@@ -516,7 +523,7 @@ impl Renderer {
             Some((
                 state.surfel.as_ref().ok_or_else(missing)?,
                 g.transforms.as_ref().ok_or_else(missing)?,
-                &px.surfel.as_ref().ok_or_else(missing)?.state,
+                px.surfel.as_ref().ok_or_else(missing)?,
             ))
         } else {
             None
@@ -539,7 +546,8 @@ impl Renderer {
             let flags = u32::from(pixel_grads.depth.is_some())
                 | (u32::from(pixel_grads.alpha.is_some()) << 1)
                 | (u32::from(pixel_grads.normal.is_some()) << 2)
-                | (u32::from(pixel_grads.distortion.is_some()) << 3);
+                | (u32::from(pixel_grads.distortion.is_some()) << 3)
+                | (u32::from(pixel_grads.median_depth.is_some()) << 4);
             let (atomic, cas, det_pipeline) = match surfel_parts {
                 Some((sb, _, _)) => (sb.blend_atomic.as_ref(), &sb.blend_cas, &sb.blend_det),
                 None => (state.blend_atomic.as_ref(), &state.blend_cas, &state.blend_det),
@@ -568,13 +576,15 @@ impl Renderer {
                 pixel_grads.alpha.unwrap_or(rgb),
             ];
             match surfel_parts {
-                // 16 bindings at most: the surfel pass writes its deterministic partials
-                // through grad2d's binding.
-                Some((_, _, surfel_state)) => bindings.extend([
+                // The surfel pass writes its deterministic partials through grad2d's binding
+                // (one binding fewer).
+                Some((_, _, sp)) => bindings.extend([
                     if mode == BackwardMode::Deterministic { partials } else { grad2d },
-                    surfel_state,
+                    &sp.state,
                     pixel_grads.normal.unwrap_or(rgb),
                     pixel_grads.distortion.unwrap_or(rgb),
+                    &sp.median_contrib,
+                    pixel_grads.median_depth.unwrap_or(rgb),
                 ]),
                 None => bindings.extend([grad2d, partials]),
             }
@@ -622,7 +632,7 @@ impl Renderer {
                         &scene.log_scales,
                         &scene.quats,
                         &g.conic_opacity,
-                        &g.tiles_touched,
+                        &g.radii,
                         transforms,
                         grad2d,
                         &grads.means,
@@ -632,6 +642,7 @@ impl Renderer {
                         &grads.grad2d_accum,
                         &grads.absgrad_accum,
                         &grads.visible_count,
+                        &grads.max_radii,
                     ],
                     &[],
                     groups,
@@ -719,7 +730,7 @@ impl Renderer {
         grads: &GpuGradients,
         options: &BackwardOptions,
     ) -> Result<f64> {
-        let host = HostPixelGradients { rgb, depth, alpha, normal: None, distortion: None };
+        let host = HostPixelGradients { rgb, depth, alpha, ..Default::default() };
         self.backward_host_with(scene, &host, grads, options)
     }
 
@@ -742,6 +753,7 @@ impl Renderer {
             ("alpha", host.alpha.map(<[f32]>::len), p),
             ("normal", host.normal.map(<[f32]>::len), 3 * p),
             ("distortion", host.distortion.map(<[f32]>::len), p),
+            ("median depth", host.median_depth.map(<[f32]>::len), p),
         ];
         for (what, len, want) in lens {
             if let Some(len) = len.filter(|l| *l != want) {
@@ -768,6 +780,7 @@ impl Renderer {
                 alpha: b("grad alpha", p)?,
                 normal: b("grad normal", 3 * p)?,
                 distortion: b("grad distortion", p)?,
+                median_depth: b("grad median depth", p)?,
             });
         }
         let up = state.host.as_ref().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
@@ -777,6 +790,7 @@ impl Renderer {
             (host.alpha, &up.alpha),
             (host.normal, &up.normal),
             (host.distortion, &up.distortion),
+            (host.median_depth, &up.median_depth),
         ] {
             if let Some(d) = data {
                 buffer.upload(d)?;
@@ -794,6 +808,7 @@ impl Renderer {
                     alpha: host.alpha.map(|_| &up.alpha),
                     normal: host.normal.map(|_| &up.normal),
                     distortion: host.distortion.map(|_| &up.distortion),
+                    median_depth: host.median_depth.map(|_| &up.median_depth),
                 };
                 self.backward(scene, &pg, grads, options)
             }

@@ -44,6 +44,5 @@ pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use renderer::{
     BackwardMode, BackwardOptions, FramePlan, FrameStatus, GpuGradients, GpuProjection, HostPixelGradients,
     PixelGradients, RenderOptions, RenderOutputs, Renderer, SurfelFrameBuffers, BACKWARD_STAGES, SCREEN_GRADIENT_LEN,
-    STAGES,
-    SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
+    STAGES, SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
 };

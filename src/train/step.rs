@@ -70,6 +70,9 @@ struct SurfaceState {
     distortion: Buffer,
     surf_depth: Buffer,
     grad_depth: Buffer,
+    /// d L / d median depth: `depth_ratio` × d L / d surface depth (only for 0 < r < 1; at r = 1
+    /// `grad_depth` itself is the median's gradient).
+    grad_median: Buffer,
     grad_normal: Buffer,
     grad_distortion: Buffer,
     out: Buffer,
@@ -86,6 +89,7 @@ impl SurfaceState {
             distortion: b("surface: distortion", 1)?,
             surf_depth: b("surface: surface depth", 1)?,
             grad_depth: b("surface: dL/ddepth", 1)?,
+            grad_median: b("surface: dL/dmedian depth", 1)?,
             grad_normal: b("surface: dL/dnormal", 3)?,
             grad_distortion: b("surface: dL/ddistortion", 1)?,
             out: Buffer::with_len::<f32>(ctx, "surface: loss", 3)?,
@@ -93,8 +97,16 @@ impl SurfaceState {
         })
     }
 
-    fn per_pixel(&self) -> [&Buffer; 6] {
-        [&self.normal, &self.distortion, &self.surf_depth, &self.grad_depth, &self.grad_normal, &self.grad_distortion]
+    fn per_pixel(&self) -> [&Buffer; 7] {
+        [
+            &self.normal,
+            &self.distortion,
+            &self.surf_depth,
+            &self.grad_depth,
+            &self.grad_median,
+            &self.grad_normal,
+            &self.grad_distortion,
+        ]
     }
 }
 
@@ -342,9 +354,11 @@ impl TrainStep {
                     surface_scratch,
                 )?;
                 if ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0 && ss.depth_ratio < 1.0 {
-                    st.maps.record_scale_depth_gradient(
+                    // d L / d surface depth -> (1 - r) to the expected depth, r to the median.
+                    st.maps.record_split_depth_gradient(
                         &mut rec,
                         &st.grad_depth,
+                        &st.grad_median,
                         pixels,
                         ss.depth_ratio,
                         &st.normal,
@@ -380,6 +394,12 @@ impl TrainStep {
                 alpha: None,
                 normal: (ss.lambda_normal > 0.0).then_some(&st.grad_normal),
                 distortion: (ss.lambda_dist > 0.0).then_some(&st.grad_distortion),
+                // r = 1: the surface depth is the median depth, its gradient unsplit.
+                median_depth: (ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0).then_some(if ss.depth_ratio < 1.0 {
+                    &st.grad_median
+                } else {
+                    &st.grad_depth
+                }),
             },
             _ => PixelGradients::rgb(&self.pixel_grad),
         };

@@ -87,7 +87,8 @@ pub struct TrainConfig {
     pub dist_from: u32,
     /// 2DGS `depth_ratio`: the surface depth the normal from depth is computed on is
     /// `(1 − r)·expected + r·median` (0: expected, for unbounded scenes, the default; 1:
-    /// median, for objects). The median depth gets no gradient.
+    /// median, for objects). Both parts get their share of the gradient (the median's goes to
+    /// the median contributor).
     pub depth_ratio: f32,
 }
 

@@ -76,6 +76,8 @@ pub struct DeviceInfo {
     pub max_workgroup_subgroups: u32,
     pub max_workgroup_count: [u32; 3],
     pub max_push_constants: u32,
+    /// `maxPerStageDescriptorStorageBuffers`: a pass with more bindings is refused.
+    pub max_storage_buffers_per_stage: u32,
     pub float32_atomic_add: bool,
     pub timestamp_period_ns: f32,
     pub timestamp_valid_bits: u32,
@@ -498,6 +500,7 @@ impl Context {
                 max_workgroup_subgroups: if is13 { size_control.max_compute_workgroup_subgroups } else { u32::MAX },
                 max_workgroup_count: props.limits.max_compute_work_group_count,
                 max_push_constants: props.limits.max_push_constants_size,
+                max_storage_buffers_per_stage: props.limits.max_per_stage_descriptor_storage_buffers,
                 float32_atomic_add: has_atomic_float && chain.atomic_float.shader_buffer_float32_atomic_add == vk::TRUE,
                 timestamp_period_ns: props.limits.timestamp_period,
                 timestamp_valid_bits,

@@ -169,6 +169,14 @@ impl ComputePipeline {
                 ctx.info().max_push_constants
             )));
         }
+        let buffers =
+            refl.bindings.iter().filter(|b| b.descriptor_type == vk::DescriptorType::STORAGE_BUFFER).count() as u32;
+        if buffers > ctx.info().max_storage_buffers_per_stage {
+            return Err(shader_err(format!(
+                "{buffers} storage buffers exceed the device's {} per stage",
+                ctx.info().max_storage_buffers_per_stage
+            )));
+        }
         let device = &ctx.device;
         let layout_bindings: Vec<vk::DescriptorSetLayoutBinding> = refl
             .bindings

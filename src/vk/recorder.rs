@@ -17,6 +17,10 @@ use crate::error::{Error, Result, VkResultExt};
 
 const MAX_TIMESTAMPS: u32 = 512;
 const SETS_PER_POOL: u32 = 256;
+/// Most storage-buffer bindings one pass may have (the 2DGS blend backward has 18). Pipelines
+/// over the device's `maxPerStageDescriptorStorageBuffers` are refused when built (lavapipe
+/// allows 32, desktop drivers far more; Vulkan's guaranteed floor is only 4).
+pub const MAX_BINDINGS: u32 = 24;
 
 /// GPU timestamps of one submission, in nanoseconds since the first stamp.
 #[derive(Clone, Debug, Default)]
@@ -203,7 +207,7 @@ impl<'a> Recorder<'a> {
             let sizes = [
                 vk::DescriptorPoolSize::default()
                     .ty(vk::DescriptorType::STORAGE_BUFFER)
-                    .descriptor_count(SETS_PER_POOL * 16),
+                    .descriptor_count(SETS_PER_POOL * MAX_BINDINGS),
                 vk::DescriptorPoolSize::default()
                     .ty(vk::DescriptorType::UNIFORM_BUFFER)
                     .descriptor_count(SETS_PER_POOL),
@@ -219,8 +223,10 @@ impl<'a> Recorder<'a> {
             self.descriptor_pools.push(pool);
             self.sets_in_last_pool = 0;
         }
-        if n_bindings > 16 {
-            return Err(Error::InvalidArgument(format!("{n_bindings} bindings in one pass; at most 16 are supported")));
+        if n_bindings > MAX_BINDINGS {
+            return Err(Error::InvalidArgument(format!(
+                "{n_bindings} bindings in one pass; at most {MAX_BINDINGS} are supported"
+            )));
         }
         let pool = *self.descriptor_pools.last().expect("pool was just ensured");
         let layouts = [layout];
