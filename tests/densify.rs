@@ -217,16 +217,16 @@ fn max_radii_case(kind: SplatKind, seed_name: &str) {
             // The GPU radius is the reference's (a ceil: equal unless the f32 box edge sits on
             // an integer).
             let reference = vksplat::reference::render2dgs::project_surfels(&scene, &cam, 0).unwrap();
-            for i in 0..n {
-                assert_eq!(projection.visible(i), reference[i].visible, "surfel {i} visibility");
-                if reference[i].visible {
-                    let e = reference[i].extent[0].max(reference[i].extent[1]);
+            for (i, refp) in reference.iter().enumerate() {
+                assert_eq!(projection.visible(i), refp.visible, "surfel {i} visibility");
+                if refp.visible {
+                    let e = refp.extent[0].max(refp.extent[1]);
                     let near_integer = (e - e.round()).abs() < 1e-4 * e.max(1.0);
                     assert!(
-                        projection.radii[i] == reference[i].radius || near_integer,
+                        projection.radii[i] == refp.radius || near_integer,
                         "surfel {i}: radius {} vs reference {}",
                         projection.radii[i],
-                        reference[i].radius
+                        refp.radius
                     );
                 }
             }
