@@ -435,13 +435,14 @@ fn gradients_match_finite_differences() {
                 if largest <= 1e-6 * largest_all {
                     // A kind the loss does not depend on (the median depth, a ray-plane
                     // intersection, has no tangent-scale, opacity or colour gradient; its
-                    // finite differences are f64 rounding): the GPU's must be rounding too.
+                    // finite differences are f64 rounding): the GPU's must be rounding too,
+                    // within the absolute error the other kinds may have (1e-3 of the floor).
                     for (slot, (g, _)) in got.iter().zip(want).enumerate().filter(|(_, (_, f))| f.is_some()) {
                         total += 1;
                         let rel = g.abs() / largest_all.max(1e-30);
                         worst_independent[kind] = worst_independent[kind].max(rel);
                         assert!(
-                            rel <= 1e-6,
+                            rel <= 1e-3 * TINY,
                             "case {case} ({terms:?}) {mode:?} {} slot {slot}: gpu {g:e}, the loss does not depend \
                              on it (largest gradient of any kind {largest_all:e})",
                             KINDS[kind]
