@@ -16,10 +16,12 @@
 //!
 //! A 2DGS (surfel) frame runs the same chain with the surfel passes: blend_2dgs_backward
 //! (or its `_cas` twin; the same body, glsl/blend_backward_body.glsl with `SURFEL`) writes
-//! [`SURFEL_SCREEN_GRADIENT_LEN`]-float records (also from dL/d(normal) and dL/d(distortion)),
+//! [`SURFEL_SCREEN_GRADIENT_LEN`]-float records (also from dL/d(normal), dL/d(distortion) and
+//! dL/d(median depth)),
 //! backward_reduce and sh_backward run with that record length, and project_2dgs_backward
 //! maps the ray-splat transform, box-centre and normal gradients to centre, log scales and
-//! quaternion.
+//! quaternion (and adds the densification statistics, `max_radii` included, as
+//! project_backward).
 
 use super::*;
 use crate::kernels::max_subgroups;
