@@ -13,7 +13,9 @@
 //! is used only where neither evaluation changes any of those decisions ([`signature`]), and
 //! scenes where the GPU's f32 blend could branch differently from the f64 reference (a pixel
 //! near a threshold) are regenerated. Errors are relative,
-//! `|gpu − fd| / max(|fd|, TINY · largest of the kind)`, and must stay ≤ 1e-3.
+//! `|gpu − fd| / max(|fd|, TINY · largest of the kind)`, and must stay ≤ 1e-3; a kind the loss
+//! does not depend on (the median depth's log scales, opacity, colour) must read within that
+//! absolute floor, 1e-3 · TINY of the largest gradient of any kind.
 
 mod common;
 
