@@ -16,6 +16,7 @@
 
 mod common;
 
+use common::fd::{self, gpu_values, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
 use glam::Vec3;
@@ -141,76 +142,11 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
 /// is no relative error at all for a gradient 1e-4 of the largest).
 const TINY: f64 = 1e-2;
 
-/// The parameter kinds compared (SH split into the DC term and the rest).
-const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
-
-/// Values of kind `kind` per Gaussian at SH degree `degree`.
-fn slots(kind: usize, degree: u32) -> usize {
-    match kind {
-        0 | 1 => 3,
-        2 => 4,
-        3 => 1,
-        4 => 3,
-        _ => 3 * (sh_coeffs(degree) - 1),
-    }
-}
-
-fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
-    let k = s.coeffs();
-    match kind {
-        0 => &mut s.means[i][j],
-        1 => &mut s.log_scales[i][j],
-        2 => &mut s.quats[i][j],
-        3 => &mut s.opacity_logits[i],
-        4 => &mut s.sh[i * 3 * k + j],
-        _ => &mut s.sh[i * 3 * k + 3 + j],
-    }
-}
-
-/// Central finite differences of every parameter; `None` where a step changes a decision.
+/// Finite differences of [`loss`] over every parameter (common::fd), skipped where a step
+/// changes a pixel's decisions ([`signature`]).
 fn finite_differences(scene: &GaussianScene, cam: &Camera, w: &Weights) -> (Vec<Vec<Option<f64>>>, usize) {
     let base_sig = signature(scene, cam);
-    let mut skipped = 0;
-    let fd = (0..KINDS.len())
-        .map(|kind| {
-            let mut out = Vec::new();
-            for i in 0..scene.len() {
-                for j in 0..slots(kind, scene.sh_degree) {
-                    let mut plus = scene.clone();
-                    let mut minus = scene.clone();
-                    let v = *param(&mut plus, kind, i, j);
-                    let h = 1e-4 * v.abs().max(1.0);
-                    *param(&mut plus, kind, i, j) = v + h;
-                    *param(&mut minus, kind, i, j) = v - h;
-                    let step = f64::from(v + h) - f64::from(v - h);
-                    if signature(&plus, cam) != base_sig || signature(&minus, cam) != base_sig {
-                        skipped += 1;
-                        out.push(None);
-                        continue;
-                    }
-                    out.push(Some((loss(&plus, cam, w) - loss(&minus, cam, w)) / step));
-                }
-            }
-            out
-        })
-        .collect();
-    (fd, skipped)
-}
-
-fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
-    let k = grads.coeffs();
-    let mut out = Vec::new();
-    for i in 0..grads.len() {
-        match kind {
-            0 => out.extend(grads.means[i].map(f64::from)),
-            1 => out.extend(grads.log_scales[i].map(f64::from)),
-            2 => out.extend(grads.quats[i].map(f64::from)),
-            3 => out.push(f64::from(grads.opacity_logits[i])),
-            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
-            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
-        }
-    }
-    out
+    fd::finite_differences(scene, Difference::Central, |s| loss(s, cam, w), |s| signature(s, cam) == base_sig)
 }
 
 /// A scene whose f64 reference blend stays clear of every threshold (see the module docs), its

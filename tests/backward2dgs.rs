@@ -19,6 +19,7 @@
 
 mod common;
 
+use common::fd::{self, gpu_values, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
 use glam::Vec3;
@@ -224,84 +225,13 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
 /// gradient 3e-3 of the largest, distortion loss) where the 3DGS backward stays near 1e-6.
 const TINY: f64 = 5e-2;
 
-const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
-
-fn slots(kind: usize, degree: u32) -> usize {
-    match kind {
-        0 | 1 => 3,
-        2 => 4,
-        3 => 1,
-        4 => 3,
-        _ => 3 * (sh_coeffs(degree) - 1),
-    }
-}
-
-fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
-    let k = s.coeffs();
-    match kind {
-        0 => &mut s.means[i][j],
-        1 => &mut s.log_scales[i][j],
-        2 => &mut s.quats[i][j],
-        3 => &mut s.opacity_logits[i],
-        4 => &mut s.sh[i * 3 * k + j],
-        _ => &mut s.sh[i * 3 * k + 3 + j],
-    }
-}
-
+/// Finite differences of [`loss`] over every parameter (common::fd), skipped where a step
+/// changes a pixel's decisions ([`signature`]). Richardson-extrapolated: nearly edge-on
+/// surfels make the ray-splat intersection strongly curved (measured: a plain 1e-4 central
+/// step left a 1% truncation error on one centre gradient).
 fn finite_differences(scene: &GaussianScene, cam: &Camera, w: &Weights) -> (Vec<Vec<Option<f64>>>, usize) {
     let base_sig = signature(scene, cam);
-    let mut skipped = 0;
-    let fd = (0..KINDS.len())
-        .map(|kind| {
-            let mut out = Vec::new();
-            for i in 0..scene.len() {
-                for j in 0..slots(kind, scene.sh_degree) {
-                    let v = *param(&mut scene.clone(), kind, i, j);
-                    // Central differences at h and h/2, Richardson-extrapolated (error O(h^4)):
-                    // nearly edge-on surfels make the ray-splat intersection strongly curved
-                    // (measured: a plain 1e-4 step left a 1% truncation error on one centre
-                    // gradient).
-                    let h = 1e-4 * v.abs().max(1.0);
-                    let central = |h: f32| -> Option<f64> {
-                        let mut plus = scene.clone();
-                        let mut minus = scene.clone();
-                        *param(&mut plus, kind, i, j) = v + h;
-                        *param(&mut minus, kind, i, j) = v - h;
-                        if signature(&plus, cam) != base_sig || signature(&minus, cam) != base_sig {
-                            return None;
-                        }
-                        let step = f64::from(v + h) - f64::from(v - h);
-                        Some((loss(&plus, cam, w) - loss(&minus, cam, w)) / step)
-                    };
-                    match (central(h), central(0.5 * h)) {
-                        (Some(d1), Some(d2)) => out.push(Some((4.0 * d2 - d1) / 3.0)),
-                        _ => {
-                            skipped += 1;
-                            out.push(None);
-                        }
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    (fd, skipped)
-}
-
-fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
-    let k = grads.coeffs();
-    let mut out = Vec::new();
-    for i in 0..grads.len() {
-        match kind {
-            0 => out.extend(grads.means[i].map(f64::from)),
-            1 => out.extend(grads.log_scales[i].map(f64::from)),
-            2 => out.extend(grads.quats[i].map(f64::from)),
-            3 => out.push(f64::from(grads.opacity_logits[i])),
-            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
-            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
-        }
-    }
-    out
+    fd::finite_differences(scene, Difference::Richardson, |s| loss(s, cam, w), |s| signature(s, cam) == base_sig)
 }
 
 /// A scene with some visible surfels, some pixels on the splat and some under the low-pass

@@ -2,6 +2,7 @@
 //! (fresh seed per run, printed so a failure can be replayed with VKSPLAT_TEST_SEED).
 #![allow(dead_code)]
 
+pub mod fd;
 pub mod train;
 
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};

@@ -1,0 +1,103 @@
+//! Finite-difference scaffolding shared by the 3DGS and 2DGS backward tests: the parameter
+//! kinds compared (SH split into the DC term and the rest), access to one parameter value,
+//! the GPU gradients flattened per kind, and central differences of a loss over every
+//! parameter, skipped where a step changes a discrete decision.
+
+use vksplat::scene::{sh_coeffs, GaussianScene};
+
+/// The parameter kinds compared.
+pub const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
+
+/// Values of kind `kind` per Gaussian at SH degree `degree`.
+pub fn slots(kind: usize, degree: u32) -> usize {
+    match kind {
+        0 | 1 => 3,
+        2 => 4,
+        3 => 1,
+        4 => 3,
+        _ => 3 * (sh_coeffs(degree) - 1),
+    }
+}
+
+/// Value `j` of kind `kind` of Gaussian `i`.
+pub fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
+    let k = s.coeffs();
+    match kind {
+        0 => &mut s.means[i][j],
+        1 => &mut s.log_scales[i][j],
+        2 => &mut s.quats[i][j],
+        3 => &mut s.opacity_logits[i],
+        4 => &mut s.sh[i * 3 * k + j],
+        _ => &mut s.sh[i * 3 * k + 3 + j],
+    }
+}
+
+/// The gradients (in a scene's layout) of kind `kind`, Gaussian-major, as f64.
+pub fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
+    let k = grads.coeffs();
+    let mut out = Vec::new();
+    for i in 0..grads.len() {
+        match kind {
+            0 => out.extend(grads.means[i].map(f64::from)),
+            1 => out.extend(grads.log_scales[i].map(f64::from)),
+            2 => out.extend(grads.quats[i].map(f64::from)),
+            3 => out.push(f64::from(grads.opacity_logits[i])),
+            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
+            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
+        }
+    }
+    out
+}
+
+/// How [`finite_differences`] differentiates.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Difference {
+    /// `(L(v + h) − L(v − h)) / 2h`, h = 1e-4·max(|v|, 1).
+    Central,
+    /// Central differences at h and h/2, Richardson-extrapolated (`(4 d(h/2) − d(h)) / 3`,
+    /// error O(h⁴)): for strongly curved losses (nearly edge-on surfels).
+    Richardson,
+}
+
+/// Per kind, per (Gaussian, slot): dL/dparameter by finite differences of `loss`, `None` where
+/// a step makes `same_decisions(stepped scene)` false; and how many were skipped.
+pub fn finite_differences(
+    scene: &GaussianScene,
+    how: Difference,
+    loss: impl Fn(&GaussianScene) -> f64,
+    same_decisions: impl Fn(&GaussianScene) -> bool,
+) -> (Vec<Vec<Option<f64>>>, usize) {
+    let mut skipped = 0;
+    let fd = (0..KINDS.len())
+        .map(|kind| {
+            let mut out = Vec::new();
+            for i in 0..scene.len() {
+                for j in 0..slots(kind, scene.sh_degree) {
+                    let v = *param(&mut scene.clone(), kind, i, j);
+                    let central = |h: f32| -> Option<f64> {
+                        let mut plus = scene.clone();
+                        let mut minus = scene.clone();
+                        *param(&mut plus, kind, i, j) = v + h;
+                        *param(&mut minus, kind, i, j) = v - h;
+                        if !same_decisions(&plus) || !same_decisions(&minus) {
+                            return None;
+                        }
+                        let step = f64::from(v + h) - f64::from(v - h);
+                        Some((loss(&plus) - loss(&minus)) / step)
+                    };
+                    let h = 1e-4 * v.abs().max(1.0);
+                    let d = match how {
+                        Difference::Central => central(h),
+                        Difference::Richardson => {
+                            central(h).and_then(|d1| central(0.5 * h).map(|d2| (4.0 * d2 - d1) / 3.0))
+                        }
+                    };
+                    skipped += usize::from(d.is_none());
+                    out.push(d);
+                }
+            }
+            out
+        })
+        .collect();
+    (fd, skipped)
+}
