@@ -1,22 +1,26 @@
 //! The GPU 2DGS (surfel) backward (`Renderer::backward` on a `SplatKind::Surfel2d` scene)
 //! against f64 central finite differences of the surfel reference forward
 //! (`reference::render2dgs`), for every parameter kind (centre, log scales, quaternion,
-//! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal and distortion
-//! separately and all together, in every accumulation mode; bit-identity of the deterministic
-//! mode; the densification accumulators; misuse.
+//! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal, distortion and
+//! median depth separately and all together, in every accumulation mode; bit-identity of the
+//! deterministic mode; the densification accumulators; misuse.
 //!
-//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion` with random
-//! per-pixel weights (the pixel gradients given to the backward), over a random background.
-//! The forward is piecewise smooth (skips, the T < 1e-4 stop, the ray-splat vs low-pass branch,
-//! tile rectangles, depth order, SH clamps, the normal's facing flip), so a finite difference
+//! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion + Σ c·median`
+//! with random per-pixel weights (the pixel gradients given to the backward), over a random
+//! background. The forward is piecewise smooth (skips, the T < 1e-4 stop, the ray-splat vs
+//! low-pass branch, tile rectangles, depth order, SH clamps, the normal's facing flip, which
+//! contributor is the median one), so a finite difference
 //! is used only where neither evaluation changes any of those decisions ([`signature`]), and
 //! scenes where the GPU's f32 blend could branch differently from the f64 reference (a pixel
 //! near a threshold) are regenerated. Errors are relative,
-//! `|gpu − fd| / max(|fd|, TINY · largest of the kind)`, and must stay ≤ 1e-3.
+//! `|gpu − fd| / max(|fd|, TINY · largest of the kind)`, and must stay ≤ 1e-3; a kind the loss
+//! does not depend on (the median depth's log scales, opacity, colour) must read within that
+//! absolute floor, 1e-3 · TINY of the largest gradient of any kind.
 
 mod common;
 
-use std::sync::{Mutex, OnceLock};
+use common::fd::{self, gpu_values, slots, Difference, KINDS};
+use common::{renderer, Gen};
 
 use glam::Vec3;
 use vksplat::camera::Camera;
@@ -27,24 +31,6 @@ use vksplat::render::{
 };
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 use vksplat::vk::Buffer;
-
-fn renderer() -> std::sync::MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&common::ctx()).expect("renderer pipelines")))
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-}
-
-struct Gen<'a>(&'a mut common::Rng);
-
-impl Gen<'_> {
-    fn unit(&mut self) -> f32 {
-        (self.0.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-    fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.unit()
-    }
-}
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     let theta = g.range(0.0, std::f32::consts::TAU);
@@ -99,7 +85,8 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
             let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
             let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
             let mut t = 1.0f64;
-            for &gi in list {
+            let mut median = 0u64; // list position + 1 << 1 | on the splat
+            for (position, &gi) in list.iter().enumerate() {
                 let s = &projected[gi];
                 let code = match render2dgs::evaluate(s, centre, near) {
                     None => 1,
@@ -115,6 +102,11 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
                             if test_t < render2dgs::TRANSMITTANCE_MIN {
                                 2
                             } else {
+                                // The median contributor: the last that saw T > 0.5.
+                                edge |= near_t(t, render2dgs::MEDIAN_TRANSMITTANCE);
+                                if t > render2dgs::MEDIAN_TRANSMITTANCE {
+                                    median = (position as u64 + 1) << 1 | u64::from(hit.rho3d <= hit.rho2d);
+                                }
                                 t = test_t;
                                 3 | u64::from(hit.rho3d <= hit.rho2d) << 2
                             }
@@ -126,6 +118,9 @@ fn signature_of(projected: &[ProjectedSurfel], cam: &Camera, rel: f64) -> (Vec<u
                     break;
                 }
             }
+            // Code 4 (no splat decision has it): the median contributor's list position + 1
+            // and whether it is on the splat (0: no contributor).
+            sig.push(median << 3 | 4);
             sig.push(u64::MAX);
         }
     }
@@ -150,11 +145,11 @@ fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
     sig
 }
 
-/// Which terms are in the loss: rgb, depth, alpha, normal, distortion.
+/// Which terms are in the loss: rgb, depth, alpha, normal, distortion, median depth.
 #[derive(Clone, Copy, Debug)]
-struct Terms([bool; 5]);
+struct Terms([bool; 6]);
 
-const TERM_NAMES: [&str; 5] = ["rgb", "depth", "alpha", "normal", "distortion"];
+const TERM_NAMES: [&str; 6] = ["rgb", "depth", "alpha", "normal", "distortion", "median"];
 
 struct Weights {
     rgb: Vec<f32>,
@@ -162,6 +157,7 @@ struct Weights {
     alpha: Vec<f32>,
     normal: Vec<f32>,
     distortion: Vec<f32>,
+    median: Vec<f32>,
     background: [f32; 3],
     terms: Terms,
 }
@@ -171,7 +167,7 @@ impl Weights {
         let mut v = |n: usize, scale: f32, on: bool| -> Vec<f32> {
             (0..n).map(|_| if on { g.range(-scale, scale) } else { 0.0 }).collect()
         };
-        let [rgb, depth, alpha, normal, distortion] = terms.0;
+        let [rgb, depth, alpha, normal, distortion, median] = terms.0;
         let w = Self {
             rgb: v(3 * pixels, 1.0, rgb),
             depth: v(pixels, 0.2, depth),
@@ -181,6 +177,7 @@ impl Weights {
             // signs would cancel the per-pixel terms and amplify the f32 rounding of the
             // forward's NDC depth (see TINY).
             distortion: v(pixels, 100.0, distortion).into_iter().map(f32::abs).collect(),
+            median: v(pixels, 0.2, median),
             background: [0.0; 3],
             terms,
         };
@@ -191,7 +188,7 @@ impl Weights {
 fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
     let bg = w.background.map(f64::from);
     let img = render2dgs::render_surfels(scene, cam, bg, 3).expect("render");
-    let [use_rgb, use_depth, use_alpha, use_normal, use_dist] = w.terms.0;
+    let [use_rgb, use_depth, use_alpha, use_normal, use_dist, use_median] = w.terms.0;
     let mut l = 0.0;
     for i in 0..img.rgb.len() {
         for c in 0..3 {
@@ -211,6 +208,9 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
         if use_dist {
             l += f64::from(w.distortion[i]) * img.distortion[i];
         }
+        if use_median {
+            l += f64::from(w.median[i]) * img.median_depth[i];
+        }
     }
     l
 }
@@ -225,84 +225,13 @@ fn loss(scene: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
 /// gradient 3e-3 of the largest, distortion loss) where the 3DGS backward stays near 1e-6.
 const TINY: f64 = 5e-2;
 
-const KINDS: [&str; 6] = ["means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest"];
-
-fn slots(kind: usize, degree: u32) -> usize {
-    match kind {
-        0 | 1 => 3,
-        2 => 4,
-        3 => 1,
-        4 => 3,
-        _ => 3 * (sh_coeffs(degree) - 1),
-    }
-}
-
-fn param(s: &mut GaussianScene, kind: usize, i: usize, j: usize) -> &mut f32 {
-    let k = s.coeffs();
-    match kind {
-        0 => &mut s.means[i][j],
-        1 => &mut s.log_scales[i][j],
-        2 => &mut s.quats[i][j],
-        3 => &mut s.opacity_logits[i],
-        4 => &mut s.sh[i * 3 * k + j],
-        _ => &mut s.sh[i * 3 * k + 3 + j],
-    }
-}
-
+/// Finite differences of [`loss`] over every parameter (common::fd), skipped where a step
+/// changes a pixel's decisions ([`signature`]). Richardson-extrapolated: nearly edge-on
+/// surfels make the ray-splat intersection strongly curved (measured: a plain 1e-4 central
+/// step left a 1% truncation error on one centre gradient).
 fn finite_differences(scene: &GaussianScene, cam: &Camera, w: &Weights) -> (Vec<Vec<Option<f64>>>, usize) {
     let base_sig = signature(scene, cam);
-    let mut skipped = 0;
-    let fd = (0..KINDS.len())
-        .map(|kind| {
-            let mut out = Vec::new();
-            for i in 0..scene.len() {
-                for j in 0..slots(kind, scene.sh_degree) {
-                    let v = *param(&mut scene.clone(), kind, i, j);
-                    // Central differences at h and h/2, Richardson-extrapolated (error O(h^4)):
-                    // nearly edge-on surfels make the ray-splat intersection strongly curved
-                    // (measured: a plain 1e-4 step left a 1% truncation error on one centre
-                    // gradient).
-                    let h = 1e-4 * v.abs().max(1.0);
-                    let central = |h: f32| -> Option<f64> {
-                        let mut plus = scene.clone();
-                        let mut minus = scene.clone();
-                        *param(&mut plus, kind, i, j) = v + h;
-                        *param(&mut minus, kind, i, j) = v - h;
-                        if signature(&plus, cam) != base_sig || signature(&minus, cam) != base_sig {
-                            return None;
-                        }
-                        let step = f64::from(v + h) - f64::from(v - h);
-                        Some((loss(&plus, cam, w) - loss(&minus, cam, w)) / step)
-                    };
-                    match (central(h), central(0.5 * h)) {
-                        (Some(d1), Some(d2)) => out.push(Some((4.0 * d2 - d1) / 3.0)),
-                        _ => {
-                            skipped += 1;
-                            out.push(None);
-                        }
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    (fd, skipped)
-}
-
-fn gpu_values(grads: &GaussianScene, kind: usize) -> Vec<f64> {
-    let k = grads.coeffs();
-    let mut out = Vec::new();
-    for i in 0..grads.len() {
-        match kind {
-            0 => out.extend(grads.means[i].map(f64::from)),
-            1 => out.extend(grads.log_scales[i].map(f64::from)),
-            2 => out.extend(grads.quats[i].map(f64::from)),
-            3 => out.push(f64::from(grads.opacity_logits[i])),
-            4 => out.extend(grads.sh[i * 3 * k..i * 3 * k + 3].iter().map(|&v| f64::from(v))),
-            _ => out.extend(grads.sh[i * 3 * k + 3..(i + 1) * 3 * k].iter().map(|&v| f64::from(v))),
-        }
-    }
-    out
+    fd::finite_differences(scene, Difference::Richardson, |s| loss(s, cam, w), |s| signature(s, cam) == base_sig)
 }
 
 /// A scene with some visible surfels, some pixels on the splat and some under the low-pass
@@ -327,6 +256,12 @@ fn make_case(
         edge |= common::surfel_knife_edges(&projected, width, height, f64::from(cam.near), 1e-4).iter().any(|&e| e);
         let blended = |on: u64| sig.iter().any(|&c| c != u64::MAX && c & 7 == 3 | on << 2);
         if edge || !blended(1) || (n > 1 && !blended(0)) {
+            continue;
+        }
+        // With a median-depth loss: median contributors on the splat (the (u, v) chain) and,
+        // with several surfels, under the low-pass fallback (Tw.z).
+        let median = |on: u64| sig.iter().any(|&c| c != u64::MAX && c & 7 == 4 && c >> 3 > 0 && (c >> 3) & 1 == on);
+        if terms.0[5] && (!median(1) || (n > 1 && !median(0))) {
             continue;
         }
         return (s, cam, Weights::random(&mut g, (width * height) as usize, terms));
@@ -354,13 +289,14 @@ fn run_backward(
     for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
         poison(b);
     }
-    let [_, depth, alpha, normal, dist] = w.terms.0;
+    let [_, depth, alpha, normal, dist, median] = w.terms.0;
     let host = HostPixelGradients {
         rgb: &w.rgb,
         depth: depth.then_some(w.depth.as_slice()),
         alpha: alpha.then_some(w.alpha.as_slice()),
         normal: normal.then_some(w.normal.as_slice()),
         distortion: dist.then_some(w.distortion.as_slice()),
+        median_depth: median.then_some(w.median.as_slice()),
     };
     r.backward_host_with(&gpu, &host, &grads, &BackwardOptions { mode }).expect("backward");
     common::assert_validation_clean(&ctx);
@@ -378,9 +314,10 @@ fn modes() -> Vec<BackwardMode> {
 #[test]
 fn gradients_match_finite_differences() {
     let mut rng = common::Rng::for_test("backward2dgs_fd");
-    let mut worst = [[0.0f64; 6]; 6];
+    let mut worst = [[0.0f64; 6]; 7];
     let mut worst_abs = [0.0f64; 6];
-    let mut worst_at: [[String; 6]; 6] = Default::default();
+    let mut worst_independent = [0.0f64; 6];
+    let mut worst_at: [[String; 6]; 7] = Default::default();
     let (mut total_skipped, mut total) = (0, 0);
     let only = |t: usize| Terms(std::array::from_fn(|i| i == t));
     // (surfels, width, height, terms)
@@ -391,21 +328,42 @@ fn gradients_match_finite_differences() {
         (6, 40, 30, only(2)),
         (6, 40, 30, only(3)),
         (6, 40, 30, only(4)),
-        (12, 40, 30, Terms([true; 5])),
+        (6, 40, 30, only(5)),
+        (12, 40, 30, Terms([true; 6])),
     ];
     for (case, &(n, width, height, terms)) in cases.iter().enumerate() {
         let (scene, cam, w) = make_case(&mut rng, n, width, height, terms);
         let (fd, skipped) = finite_differences(&scene, &cam, &w);
         total_skipped += skipped;
-        let row = if terms.0.iter().all(|&t| t) { 5 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };
+        let row = if terms.0.iter().all(|&t| t) { 6 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };
         let mut r = renderer();
+        let largest_of = |v: &[Option<f64>]| v.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        let largest_all = fd.iter().map(|v| largest_of(v)).fold(0.0, f64::max);
         for mode in modes() {
             let (grads, _) = run_backward(&mut r, &scene, &cam, &w, mode);
             for kind in 0..KINDS.len() {
                 let got = gpu_values(&grads, kind);
                 let want = &fd[kind];
                 assert_eq!(got.len(), want.len());
-                let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                let largest = largest_of(want);
+                if largest <= 1e-6 * largest_all {
+                    // A kind the loss does not depend on (the median depth, a ray-plane
+                    // intersection, has no tangent-scale, opacity or colour gradient; its
+                    // finite differences are f64 rounding): the GPU's must be rounding too,
+                    // within the absolute error the other kinds may have (1e-3 of the floor).
+                    for (slot, (g, _)) in got.iter().zip(want).enumerate().filter(|(_, (_, f))| f.is_some()) {
+                        total += 1;
+                        let rel = g.abs() / largest_all.max(1e-30);
+                        worst_independent[kind] = worst_independent[kind].max(rel);
+                        assert!(
+                            rel <= 1e-3 * TINY,
+                            "case {case} ({terms:?}) {mode:?} {} slot {slot}: gpu {g:e}, the loss does not depend \
+                             on it (largest gradient of any kind {largest_all:e})",
+                            KINDS[kind]
+                        );
+                    }
+                    continue;
+                }
                 let tiny = TINY * largest;
                 for (slot, (g, f)) in got.iter().zip(want).enumerate() {
                     let Some(f) = f else { continue };
@@ -441,18 +399,22 @@ fn gradients_match_finite_differences() {
         }
     }
     for (kind, k) in KINDS.iter().enumerate() {
-        eprintln!("max |gpu - fd| / largest of the kind, {k}: {:.1e}", worst_abs[kind]);
+        eprintln!(
+            "max |gpu - fd| / largest of the kind, {k}: {:.1e}; where the loss does not depend on it, max |gpu| / \
+             largest of any kind {:.1e}",
+            worst_abs[kind], worst_independent[kind]
+        );
     }
     eprintln!("finite differences skipped (a step changed a discrete decision): {total_skipped}, compared {total}");
 }
 
 /// Stage check: the blend backward alone (the screen-space gradient records) against finite
 /// differences of `rasterize_surfels` over the GPU's own projection (mean2d, normal, opacity,
-/// colour and the nine transform entries of each record perturbed in f64), all five terms.
+/// colour and the nine transform entries of each record perturbed in f64), all six terms.
 #[test]
 fn blend_backward_matches_rasterize_finite_differences() {
     let mut rng = common::Rng::for_test("backward2dgs_blend_stage");
-    let (scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 5]));
+    let (scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 6]));
     stage_check(&scene, &cam, &w);
 }
 
@@ -471,7 +433,7 @@ fn stage_check(scene: &GaussianScene, cam: &Camera, w: &Weights) {
                 l += f64::from(w.rgb[3 * i + c]) * img.rgb[i][c] + f64::from(w.normal[3 * i + c]) * img.normal[i][c];
             }
             l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
-            l += f64::from(w.distortion[i]) * img.distortion[i];
+            l += f64::from(w.distortion[i]) * img.distortion[i] + f64::from(w.median[i]) * img.median_depth[i];
         }
         l
     };
@@ -535,7 +497,7 @@ fn deterministic_mode_is_bit_identical() {
     let (width, height) = (97, 63);
     let cam = camera(&mut g, width, height);
     let scene = scene(&mut g, 300, 3);
-    let w = Weights::random(&mut g, (width * height) as usize, Terms([true; 5]));
+    let w = Weights::random(&mut g, (width * height) as usize, Terms([true; 6]));
     let mut r = renderer();
     let (first, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
     let screen_first = r.download_surfel_screen_gradients().expect("screen gradients");
@@ -574,7 +536,7 @@ fn deterministic_mode_is_bit_identical() {
 #[test]
 fn accumulators_and_culled_surfels() {
     let mut rng = common::Rng::for_test("backward2dgs_accumulators");
-    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 5]));
+    let (mut scene, cam, w) = make_case(&mut rng, 8, 40, 30, Terms([true; 6]));
     let behind = cam.world_to_camera.inverse().transform_point3(Vec3::new(0.0, 0.0, -2.0));
     for mean in [behind.to_array(), [f32::NAN, 0.0, 0.0]] {
         scene.means.push(mean);
@@ -598,6 +560,7 @@ fn accumulators_and_culled_surfels() {
         alpha: Some(&w.alpha),
         normal: Some(&w.normal),
         distortion: Some(&w.distortion),
+        median_depth: Some(&w.median),
     };
     let mut some_lowpass = false;
     let mut some_signal = false;
@@ -644,7 +607,7 @@ fn accumulators_and_culled_surfels() {
 fn empty_frames_and_errors() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("backward2dgs_errors");
-    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24, Terms([true; 5]));
+    let (scene, cam, w) = make_case(&mut rng, 2, 32, 24, Terms([true; 6]));
     let mut r = renderer();
     let surfels = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
     let gaussians = GpuScene::upload(&ctx, &scene).expect("upload");
@@ -656,11 +619,16 @@ fn empty_frames_and_errors() {
     let normal: &'static [f32] = Box::leak(w.normal.clone().into_boxed_slice());
     let err = r.backward_host_with(&gaussians, &host(Some(normal)), &grads, &opts).unwrap_err().to_string();
     assert!(err.contains("surfel"), "{err}");
+    let median = HostPixelGradients { rgb: &w.rgb, median_depth: Some(&w.median), ..Default::default() };
+    let err = r.backward_host_with(&gaussians, &median, &grads, &opts).unwrap_err().to_string();
+    assert!(err.contains("surfel"), "median depth gradient on a 3DGS frame: {err}");
     // A surfel frame: short normal / distortion, a 3DGS scene.
     r.render(&surfels, &cam, &RenderOptions::default()).expect("render");
     assert!(r.backward_host_with(&surfels, &host(Some(&normal[1..])), &grads, &opts).is_err(), "short normal");
     let short = HostPixelGradients { rgb: &w.rgb, distortion: Some(&w.distortion[1..]), ..Default::default() };
     assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short distortion");
+    let short = HostPixelGradients { rgb: &w.rgb, median_depth: Some(&w.median[1..]), ..Default::default() };
+    assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short median depth");
     assert!(r.backward_host_with(&gaussians, &host(None), &grads, &opts).is_err(), "kind mismatch");
     let pg = PixelGradients::rgb(&grads.means);
     assert!(r.backward(&surfels, &pg, &grads, &opts).is_err(), "rgb buffer too small");
@@ -683,10 +651,81 @@ fn empty_frames_and_errors() {
                 alpha: Some(&w.alpha),
                 normal: Some(&w.normal),
                 distortion: Some(&w.distortion),
+                median_depth: Some(&w.median),
             };
             r.backward_host_with(&gpu, &all, &grads, &BackwardOptions { mode }).expect("backward");
             let g = grads.download().expect("download");
             assert!(scene_bits(&g).iter().all(|&b| b == 0), "{mode:?}");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// `Renderer::blend_backward_shape`: what each kind's blend backward pipelines were built with.
+/// Nothing before a backward; the 3DGS shape after `set_blend_backward_workgroup`, the surfel one
+/// only after a surfel backward; both follow the requested workgroup (rounded to whole
+/// subgroups) and cover a 16×16 tile, and the surfel batch fits its larger staged record. The
+/// surfel gradients (all five loss terms) agree across the two shapes up to summation order.
+#[test]
+fn blend_backward_shapes() {
+    let ctx = common::ctx();
+    let info = ctx.info();
+    let mut rng = common::Rng::for_test("backward2dgs_shapes");
+    let (scene, cam, w) = make_case(&mut rng, 7, 37, 29, Terms([true; 6]));
+    assert_eq!(Renderer::new(&ctx).expect("renderer").blend_backward_shape(SplatKind::Gaussian3d), None);
+    let mut r = renderer();
+    let gpu = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
+    let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+    let host = HostPixelGradients {
+        rgb: &w.rgb,
+        depth: Some(&w.depth),
+        alpha: Some(&w.alpha),
+        normal: Some(&w.normal),
+        distortion: Some(&w.distortion),
+        median_depth: Some(&w.median),
+    };
+    let s = info.subgroup_size.max(1);
+    let default_wg = if info.device_type == "CPU" { 8.max(s) } else { 256 };
+    let mut results = Vec::new();
+    for (asked, want) in [(None, info.workgroup_size(default_wg)), (Some(4 * s + 1), info.workgroup_size(4 * s + 1))] {
+        r.set_blend_backward_workgroup(asked).expect("backward pipelines");
+        let g = r.blend_backward_shape(SplatKind::Gaussian3d).expect("3DGS shape after set_blend_backward_workgroup");
+        assert_eq!(r.blend_backward_shape(SplatKind::Surfel2d), None, "surfel pipelines before a surfel backward");
+        r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
+        r.backward_host_with(&gpu, &host, &grads, &BackwardOptions::default()).expect("backward");
+        let sf = r.blend_backward_shape(SplatKind::Surfel2d).expect("surfel shape after a surfel backward");
+        eprintln!("asked {asked:?}: 3DGS {g:?}, 2DGS {sf:?}");
+        for shape in [g, sf] {
+            assert_eq!(shape.workgroup, want, "{asked:?}");
+            assert_eq!(shape.pixels_per_invocation, 256u32.div_ceil(shape.workgroup), "{shape:?}");
+            // Counted with the smallest subgroup size the device may pick.
+            assert!(shape.subgroups >= shape.workgroup.div_ceil(s).max(1), "{shape:?}");
+            assert!(shape.batch >= 1 && shape.det_batch >= 1 && shape.det_batch <= shape.batch, "{shape:?}");
+        }
+        // Same tile walk, more shared memory per surfel: never a larger batch.
+        assert_eq!((sf.workgroup, sf.pixels_per_invocation), (g.workgroup, g.pixels_per_invocation));
+        assert!(sf.batch <= g.batch && sf.det_batch <= g.det_batch, "3DGS {g:?}, 2DGS {sf:?}");
+        results.push(grads.download().expect("download"));
+    }
+    r.set_blend_backward_workgroup(None).expect("backward pipelines");
+    assert_ne!(info.workgroup_size(default_wg), info.workgroup_size(4 * s + 1), "two different shapes");
+    let fields = |g: &GaussianScene| -> Vec<Vec<f32>> {
+        vec![
+            g.means.concat(),
+            g.log_scales.iter().map(|l| [l[0], l[1]]).collect::<Vec<_>>().concat(),
+            g.quats.concat(),
+            g.opacity_logits.clone(),
+            g.sh.clone(),
+        ]
+    };
+    for (k, (a, b)) in fields(&results[0]).iter().zip(&fields(&results[1])).enumerate() {
+        let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0 && scale.is_finite(), "field {k}: largest gradient {scale}");
+        let worst = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        eprintln!("field {k}: largest difference across the shapes {:.2e} of the largest gradient", worst / scale);
+        for (x, y) in a.iter().zip(b) {
+            assert!(x.is_finite() && y.is_finite(), "field {k}: {x} vs {y}");
+            assert!((x - y).abs() <= 1e-4 * scale, "field {k}: {x} vs {y} (largest {scale})");
         }
     }
     common::assert_validation_clean(&ctx);
@@ -704,7 +743,7 @@ fn backward_timing() {
     let cam = camera(&mut g, width, height);
     let s = scene(&mut g, 5000, 3);
     let p = (width * height) as usize;
-    let w = Weights::random(&mut g, p, Terms([true; 5]));
+    let w = Weights::random(&mut g, p, Terms([true; 6]));
     let ctx = common::ctx();
     let mut r = renderer();
     let mut modes = vec![BackwardMode::CasLoop, BackwardMode::Deterministic];
@@ -723,6 +762,7 @@ fn backward_timing() {
             alpha: None,
             normal: surfel.then_some(w.normal.as_slice()),
             distortion: surfel.then_some(w.distortion.as_slice()),
+            median_depth: surfel.then_some(w.median.as_slice()),
         };
         for &mode in &modes {
             let mut times: Vec<f64> = (0..5)

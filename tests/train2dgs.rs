@@ -6,22 +6,16 @@
 
 mod common;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use common::train::{lego, out_dir, Record, DATA};
+
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use vksplat::dataset::{load_dataset, Dataset, DatasetOptions};
 use vksplat::kernels::SurfelMaps;
 use vksplat::render::GpuScene;
 use vksplat::scene::{GaussianScene, SplatKind};
-use vksplat::train::{train, Densifier, DensifyParams, DensifyStats, StepInfo, TrainConfig, TrainObserver};
+use vksplat::train::{train, Densifier, DensifyParams, DensifyStats, StepInfo, TrainConfig};
 use vksplat::vk::Buffer;
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
-
-fn lego() -> Dataset {
-    let opts = DatasetOptions { downscale: 8, ..Default::default() };
-    load_dataset(format!("{DATA}/nerf-synthetic-lego-subset"), &opts).unwrap()
-}
 
 /// A short 2DGS schedule: densification at 10 and 20, an opacity reset at 20, both surface
 /// losses on after iteration 5 (λ_dist 100: lego is an object).
@@ -29,7 +23,7 @@ fn small_config(iterations: u32) -> TrainConfig {
     TrainConfig {
         iterations,
         random_init_points: 1500,
-        densify_from: 10,
+        densify_from: 9,
         densify_every: 10,
         densify_until: 25,
         opacity_reset_every: 20,
@@ -38,29 +32,6 @@ fn small_config(iterations: u32) -> TrainConfig {
         dist_from: 5,
         lambda_dist: 100.0,
         ..TrainConfig::surfels()
-    }
-}
-
-fn out_dir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("vksplat-train2dgs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-#[derive(Default)]
-struct Record {
-    steps: Vec<StepInfo>,
-    stop_at: Option<(u32, Arc<AtomicBool>)>,
-}
-
-impl TrainObserver for Record {
-    fn step(&mut self, info: &StepInfo) {
-        self.steps.push(*info);
-        if let Some((at, flag)) = &self.stop_at {
-            if info.iteration == *at {
-                flag.store(true, Ordering::SeqCst);
-            }
-        }
     }
 }
 
@@ -92,10 +63,13 @@ fn surfel_maps_split_and_mix_as_the_cpu_reference() {
                 }
             }
             let g: Vec<f32> = (0..p).map(|_| uniform(&mut rng, -1.0, 1.0)).collect();
-            let scaled = maps.run_scale(&ctx, &g, ratio).unwrap();
+            let (expected, median) = maps.run_split_gradient(&ctx, &g, ratio).unwrap();
+            assert_eq!((expected.len(), median.len()), (p, p));
             for i in 0..p {
                 let want = (1.0 - f64::from(ratio)) * f64::from(g[i]);
-                assert!((f64::from(scaled[i]) - want).abs() <= 1e-6, "scaled {} vs {want}", scaled[i]);
+                assert!((f64::from(expected[i]) - want).abs() <= 1e-6, "scaled {} vs {want}", expected[i]);
+                let want = f64::from(ratio) * f64::from(g[i]);
+                assert!((f64::from(median[i]) - want).abs() <= 1e-6, "median part {} vs {want}", median[i]);
             }
         }
         for bad in [-0.1f32, 1.5, f32::NAN] {
@@ -303,5 +277,13 @@ fn cli_trains_and_evaluates_2dgs_and_refuses_bad_options() {
     let r = vksplat(&["eval", o, &lego, "--downscale", "8"]);
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success() && stdout.contains("eval views="), "{stdout}{}", String::from_utf8_lossy(&r.stderr));
+    // So does mesh: the training output folder meshes as surfels without --mode.
+    let mesh = out.join("mesh.ply");
+    let args = ["mesh", o, &lego, "-o", mesh.to_str().unwrap(), "--downscale", "8", "--min-alpha", "0"];
+    let r = vksplat(&[&args[..], &["--max-voxels", "200000"]].concat());
+    let stdout = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{stdout}{}", String::from_utf8_lossy(&r.stderr));
+    assert!(stdout.contains("surfels"), "{stdout}");
+    assert!(!vksplat::io::load_mesh_ply(&mesh).unwrap().triangles.is_empty());
     let _ = std::fs::remove_dir_all(&out);
 }

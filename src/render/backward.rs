@@ -16,10 +16,12 @@
 //!
 //! A 2DGS (surfel) frame runs the same chain with the surfel passes: blend_2dgs_backward
 //! (or its `_cas` twin; the same body, glsl/blend_backward_body.glsl with `SURFEL`) writes
-//! [`SURFEL_SCREEN_GRADIENT_LEN`]-float records (also from dL/d(normal) and dL/d(distortion)),
+//! [`SURFEL_SCREEN_GRADIENT_LEN`]-float records (also from dL/d(normal), dL/d(distortion) and
+//! dL/d(median depth)),
 //! backward_reduce and sh_backward run with that record length, and project_2dgs_backward
 //! maps the ray-splat transform, box-centre and normal gradients to centre, log scales and
-//! quaternion.
+//! quaternion (and adds the densification statistics, `max_radii` included, as
+//! project_backward).
 
 use super::*;
 use crate::kernels::max_subgroups;
@@ -65,8 +67,9 @@ pub struct BackwardOptions {
 /// `3 · width · height` floats (interleaved), `depth` (w.r.t. the expected depth Σwz/Σw) and
 /// `alpha` (w.r.t. 1 − T_final) `width · height` each. Surfel (2DGS) frames only: `normal`
 /// (w.r.t. the rendered camera-frame normal Σwn, `3 · width · height` interleaved, the layout
-/// of `kernels::SurfaceLoss`'s normal gradient) and `distortion` (`width · height`). The median
-/// depth has no gradient.
+/// of `kernels::SurfaceLoss`'s normal gradient), `distortion` and `median_depth` (w.r.t. the
+/// median depth, `width · height` each: it flows to the median contributor's intersection
+/// depth at that pixel; the choice of contributor is piecewise constant and has none).
 #[derive(Clone, Copy)]
 pub struct PixelGradients<'a> {
     pub rgb: &'a Buffer,
@@ -74,12 +77,13 @@ pub struct PixelGradients<'a> {
     pub alpha: Option<&'a Buffer>,
     pub normal: Option<&'a Buffer>,
     pub distortion: Option<&'a Buffer>,
+    pub median_depth: Option<&'a Buffer>,
 }
 
 impl<'a> PixelGradients<'a> {
     /// Only an RGB gradient.
     pub fn rgb(rgb: &'a Buffer) -> Self {
-        Self { rgb, depth: None, alpha: None, normal: None, distortion: None }
+        Self { rgb, depth: None, alpha: None, normal: None, distortion: None, median_depth: None }
     }
 }
 
@@ -91,6 +95,7 @@ pub struct HostPixelGradients<'a> {
     pub alpha: Option<&'a [f32]>,
     pub normal: Option<&'a [f32]>,
     pub distortion: Option<&'a [f32]>,
+    pub median_depth: Option<&'a [f32]>,
 }
 
 /// Gradients in the [`GpuScene`] SoA layout (`means [N×3]`, `log_scales [N×3]`,
@@ -201,9 +206,7 @@ const SURFEL_STAGED_BYTES: u32 = 8 + 16 + 24 + 48;
 
 /// The 2DGS backward's pipelines, built on the first surfel backward.
 struct SurfelBackward {
-    blend_atomic: Option<ComputePipeline>,
-    blend_cas: ComputePipeline,
-    blend_det: ComputePipeline,
+    blend: BlendPipelines,
     reduce: ComputePipeline,
     sh_backward: ComputePipeline,
     project_backward: ComputePipeline,
@@ -213,7 +216,7 @@ impl SurfelBackward {
     fn new(ctx: &Arc<Context>, blend_wg: Option<u32>) -> Result<Self> {
         let info = ctx.info();
         let kg = SURFEL_SCREEN_GRADIENT_LEN as u32;
-        let (blend_atomic, blend_cas, blend_det) = blend_pipelines(
+        let blend = blend_pipelines(
             ctx,
             "blend_2dgs_backward",
             "blend_2dgs_backward_cas",
@@ -224,9 +227,7 @@ impl SurfelBackward {
         )?;
         let wg = info.workgroup_size(BACKWARD_WG);
         Ok(Self {
-            blend_atomic,
-            blend_cas,
-            blend_det,
+            blend,
             reduce: ComputePipeline::embedded(ctx, "backward_reduce", &[(0, wg), (1, kg)])?,
             sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &[(0, wg), (1, kg)])?,
             project_backward: ComputePipeline::embedded(ctx, "project_2dgs_backward", &[(0, wg)])?,
@@ -234,23 +235,39 @@ impl SurfelBackward {
     }
 }
 
-/// Workgroup size, pixels per invocation, batch, deterministic batch and most subgroups per
-/// workgroup of a blend backward staging `staged` bytes per splat with `kg`-float records.
+/// The launch shape of a blend backward pipeline ([`Renderer::blend_backward_shape`]): one
+/// workgroup per 16×16 tile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlendBackwardShape {
+    /// Invocations per workgroup (whole subgroups).
+    pub workgroup: u32,
+    /// Pixels each invocation walks (`256 / workgroup`, rounded up).
+    pub pixels_per_invocation: u32,
+    /// Splats staged in shared memory per batch (atomic and CAS pipelines).
+    pub batch: u32,
+    /// Splats per batch of the deterministic pipeline (which also keeps per-subgroup partials
+    /// in shared memory).
+    pub det_batch: u32,
+    /// Most subgroups per workgroup (the deterministic partials' rows).
+    pub subgroups: u32,
+}
+
+/// The shape of a blend backward staging `staged` bytes per splat with `kg`-float records.
 ///
 /// A GPU runs one pixel per invocation. A CPU device (lavapipe) runs a workgroup's subgroups one
 /// after another on one thread, so the per-Gaussian cost of the pass (KG subgroup reductions and
 /// the atomics, per subgroup) is paid once per subgroup: few invocations with many pixels each
 /// pay it once or twice per tile instead of 256 / subgroup size times (5-7x faster there;
 /// `blend_wg` or `VKSPLAT_BLEND_BACKWARD_WG` overrides).
-fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) -> Result<(u32, u32, u32, u32, u32)> {
+fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) -> Result<BlendBackwardShape> {
     let info = ctx.info();
     let wanted = if info.device_type == "CPU" { CPU_BLEND_WG.max(info.subgroup_size) } else { TILE_SIZE * TILE_SIZE };
     let wanted = blend_wg.unwrap_or_else(|| crate::kernels::tuning("BLEND_BACKWARD_WG", wanted));
-    let blend_wg = info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE));
-    let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(blend_wg);
+    let workgroup = info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE));
+    let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(workgroup);
     let budget = info.max_shared_memory.saturating_sub(64);
     let batch = BATCH.min(budget / staged);
-    let subgroups = max_subgroups(info, blend_wg);
+    let subgroups = max_subgroups(info, workgroup);
     let part_row = subgroups * kg * 4;
     let det_batch = BATCH.min(budget / (staged + part_row));
     if det_batch == 0 {
@@ -259,12 +276,19 @@ fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) 
             info.name, info.max_shared_memory
         )));
     }
-    Ok((blend_wg, pixels, batch, det_batch, subgroups))
+    Ok(BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups })
 }
 
-/// The three blend backward pipelines of one splat kind: float atomics (when the device has
-/// them), the CAS loop, and the deterministic variant (the CAS shader with per-intersection
-/// partials), all in the shape [`blend_shape`] picks.
+/// One splat kind's blend backward pipelines: float atomics (when the device has them), the
+/// CAS loop, and the deterministic variant (the CAS shader with per-intersection partials), all
+/// in the shape [`blend_shape`] picks.
+struct BlendPipelines {
+    atomic: Option<ComputePipeline>,
+    cas: ComputePipeline,
+    det: ComputePipeline,
+    shape: BlendBackwardShape,
+}
+
 fn blend_pipelines(
     ctx: &Arc<Context>,
     atomic: &str,
@@ -273,14 +297,15 @@ fn blend_pipelines(
     kg: u32,
     blend_wg: Option<u32>,
     bounds: bool,
-) -> Result<(Option<ComputePipeline>, ComputePipeline, ComputePipeline)> {
-    let (blend_wg, pixels, batch, det_batch, subgroups) = blend_shape(ctx, staged, kg, blend_wg)?;
-    // Slot ranges (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the
-    // CPU shape; the 2DGS passes ignore the constant).
-    let bounds = u32::from(bounds && pixels > 1);
-    let spr = super::slots_per_row(blend_wg, bounds == 1);
+) -> Result<BlendPipelines> {
+    let shape = blend_shape(ctx, staged, kg, blend_wg)?;
+    let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
+    // Slot walks (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the CPU
+    // shape; the 2DGS passes ignore the constants).
+    let bounds = u32::from(bounds && pixels_per_invocation > 1);
+    let spr = super::slots_per_row(workgroup, bounds == 1);
     let spec = |batch: u32, det: u32, part: u32| {
-        [(0, blend_wg), (1, pixels), (2, batch), (3, det), (4, part), (5, bounds), (6, spr)]
+        [(0, workgroup), (1, pixels_per_invocation), (2, batch), (3, det), (4, part), (5, bounds), (6, spr)]
     };
     let atomic = if ctx.info().float32_atomic_add {
         Some(ComputePipeline::embedded(ctx, atomic, &spec(batch, 0, 1))?)
@@ -289,14 +314,12 @@ fn blend_pipelines(
     };
     let cas_pipeline = ComputePipeline::embedded(ctx, cas, &spec(batch, 0, 1))?;
     let det = ComputePipeline::embedded(ctx, cas, &spec(det_batch, 1, det_batch * subgroups * kg))?;
-    Ok((atomic, cas_pipeline, det))
+    Ok(BlendPipelines { atomic, cas: cas_pipeline, det, shape })
 }
 
 /// Pipelines and scratch of the backward, built on first use.
 pub(super) struct BackwardState {
-    blend_atomic: Option<ComputePipeline>,
-    blend_cas: ComputePipeline,
-    blend_det: ComputePipeline,
+    blend: BlendPipelines,
     iota: ComputePipeline,
     reduce: ComputePipeline,
     sh_backward: ComputePipeline,
@@ -325,6 +348,7 @@ struct HostUploads {
     alpha: Buffer,
     normal: Buffer,
     distortion: Buffer,
+    median_depth: Buffer,
 }
 
 /// The backward's stages in recording order, as timed by [`Renderer::backward_stage_ms`]:
@@ -346,7 +370,7 @@ impl BackwardState {
                 info.name
             )));
         }
-        let (blend_atomic, blend_cas, blend_det) = blend_pipelines(
+        let blend = blend_pipelines(
             ctx,
             "blend_backward",
             "blend_backward_cas",
@@ -358,9 +382,7 @@ impl BackwardState {
         let wg = info.workgroup_size(BACKWARD_WG);
         let per_item = [(0, wg)];
         Ok(Self {
-            blend_atomic,
-            blend_cas,
-            blend_det,
+            blend,
             iota: ComputePipeline::embedded(ctx, "iota_u32", &per_item)?,
             reduce: ComputePipeline::embedded(ctx, "backward_reduce", &per_item)?,
             sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &per_item)?,
@@ -388,7 +410,7 @@ impl BackwardState {
             }
         }
         if let Some(h) = &self.host {
-            for b in [&h.rgb, &h.depth, &h.alpha, &h.normal, &h.distortion] {
+            for b in [&h.rgb, &h.depth, &h.alpha, &h.normal, &h.distortion, &h.median_depth] {
                 r.add(
                     MemoryScale::Pixel,
                     format!("backward: {} (host uploads)", b.name()),
@@ -431,8 +453,8 @@ impl Renderer {
     /// Gradients of the loss w.r.t. `scene`'s parameters for the frame the last
     /// [`render`](Self::render) drew (of this same `scene`; any `render`/`project` in between
     /// replaces that frame). `pixel_grads` is dL/d(outputs); `grads` is overwritten (its
-    /// accumulators are added to). 3DGS and 2DGS (surfel) frames; `normal` and `distortion`
-    /// gradients only for surfel frames. Returns the GPU time in ms (0 without timestamps).
+    /// accumulators are added to). 3DGS and 2DGS (surfel) frames; `normal`, `distortion` and
+    /// `median_depth` gradients only for surfel frames. Returns the GPU time in ms (0 without timestamps).
     pub fn backward(
         &mut self,
         scene: &GpuScene,
@@ -451,9 +473,11 @@ impl Renderer {
             )));
         }
         let surfel = frame.kind == SplatKind::Surfel2d;
-        if !surfel && (pixel_grads.normal.is_some() || pixel_grads.distortion.is_some()) {
+        if !surfel
+            && (pixel_grads.normal.is_some() || pixel_grads.distortion.is_some() || pixel_grads.median_depth.is_some())
+        {
             return Err(Error::InvalidArgument(
-                "backward: normal and distortion gradients apply to 2DGS (surfel) frames only".into(),
+                "backward: normal, distortion and median depth gradients apply to 2DGS (surfel) frames only".into(),
             ));
         }
         if scene.len() != frame.n || grads.len != frame.n || grads.sh_degree != scene.sh_degree() {
@@ -474,6 +498,7 @@ impl Renderer {
             ("alpha", pixel_grads.alpha, p),
             ("normal", pixel_grads.normal, 3 * p),
             ("distortion", pixel_grads.distortion, p),
+            ("median depth", pixel_grads.median_depth, p),
         ] {
             if let Some(b) = b {
                 check_words(&format!("backward {what} gradient"), b, words)?;
@@ -533,7 +558,7 @@ impl Renderer {
             Some((
                 state.surfel.as_ref().ok_or_else(missing)?,
                 g.transforms.as_ref().ok_or_else(missing)?,
-                &px.surfel.as_ref().ok_or_else(missing)?.state,
+                px.surfel.as_ref().ok_or_else(missing)?,
             ))
         } else {
             None
@@ -556,10 +581,11 @@ impl Renderer {
             let flags = u32::from(pixel_grads.depth.is_some())
                 | (u32::from(pixel_grads.alpha.is_some()) << 1)
                 | (u32::from(pixel_grads.normal.is_some()) << 2)
-                | (u32::from(pixel_grads.distortion.is_some()) << 3);
+                | (u32::from(pixel_grads.distortion.is_some()) << 3)
+                | (u32::from(pixel_grads.median_depth.is_some()) << 4);
             let (atomic, cas, det_pipeline) = match surfel_parts {
-                Some((sb, _, _)) => (sb.blend_atomic.as_ref(), &sb.blend_cas, &sb.blend_det),
-                None => (state.blend_atomic.as_ref(), &state.blend_cas, &state.blend_det),
+                Some((sb, _, _)) => (sb.blend.atomic.as_ref(), &sb.blend.cas, &sb.blend.det),
+                None => (state.blend.atomic.as_ref(), &state.blend.cas, &state.blend.det),
             };
             let (pipeline, partials) = match mode {
                 BackwardMode::Deterministic => (det_pipeline, &state.det.as_ref().ok_or_else(missing)?.3),
@@ -585,13 +611,15 @@ impl Renderer {
                 pixel_grads.alpha.unwrap_or(rgb),
             ];
             match surfel_parts {
-                // 16 bindings at most: the surfel pass writes its deterministic partials
-                // through grad2d's binding.
-                Some((_, _, surfel_state)) => bindings.extend([
+                // The surfel pass writes its deterministic partials through grad2d's binding
+                // (one binding fewer).
+                Some((_, _, sp)) => bindings.extend([
                     if mode == BackwardMode::Deterministic { partials } else { grad2d },
-                    surfel_state,
+                    &sp.state,
                     pixel_grads.normal.unwrap_or(rgb),
                     pixel_grads.distortion.unwrap_or(rgb),
+                    &sp.median_contrib,
+                    pixel_grads.median_depth.unwrap_or(rgb),
                 ]),
                 None => bindings.extend([grad2d, partials]),
             }
@@ -639,7 +667,7 @@ impl Renderer {
                         &scene.log_scales,
                         &scene.quats,
                         &g.conic_opacity,
-                        &g.tiles_touched,
+                        &g.radii,
                         transforms,
                         grad2d,
                         &grads.means,
@@ -649,6 +677,7 @@ impl Renderer {
                         &grads.grad2d_accum,
                         &grads.absgrad_accum,
                         &grads.visible_count,
+                        &grads.max_radii,
                     ],
                     &[],
                     groups,
@@ -719,6 +748,17 @@ impl Renderer {
         Ok(())
     }
 
+    /// The launch shape of `kind`'s blend backward pipelines (`None` until they are built: the
+    /// 3DGS ones at the first backward or [`set_blend_backward_workgroup`](Self::set_blend_backward_workgroup),
+    /// the surfel ones at the first surfel backward after that). Benchmarks print it.
+    pub fn blend_backward_shape(&self, kind: SplatKind) -> Option<BlendBackwardShape> {
+        let state = self.backward.as_ref()?;
+        match kind {
+            SplatKind::Gaussian3d => Some(state.blend.shape),
+            SplatKind::Surfel2d => state.surfel.as_ref().map(|s| s.blend.shape),
+        }
+    }
+
     /// GPU milliseconds of each of [`BACKWARD_STAGES`] in the last [`backward`](Self::backward)
     /// (empty before the first; 0 for a stage that did not run or without timestamps).
     pub fn backward_stage_ms(&self) -> &[(&'static str, f64)] {
@@ -736,7 +776,7 @@ impl Renderer {
         grads: &GpuGradients,
         options: &BackwardOptions,
     ) -> Result<f64> {
-        let host = HostPixelGradients { rgb, depth, alpha, normal: None, distortion: None };
+        let host = HostPixelGradients { rgb, depth, alpha, ..Default::default() };
         self.backward_host_with(scene, &host, grads, options)
     }
 
@@ -759,6 +799,7 @@ impl Renderer {
             ("alpha", host.alpha.map(<[f32]>::len), p),
             ("normal", host.normal.map(<[f32]>::len), 3 * p),
             ("distortion", host.distortion.map(<[f32]>::len), p),
+            ("median depth", host.median_depth.map(<[f32]>::len), p),
         ];
         for (what, len, want) in lens {
             if let Some(len) = len.filter(|l| *l != want) {
@@ -785,6 +826,7 @@ impl Renderer {
                 alpha: b("grad alpha", p)?,
                 normal: b("grad normal", 3 * p)?,
                 distortion: b("grad distortion", p)?,
+                median_depth: b("grad median depth", p)?,
             });
         }
         let up = state.host.as_ref().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
@@ -794,6 +836,7 @@ impl Renderer {
             (host.alpha, &up.alpha),
             (host.normal, &up.normal),
             (host.distortion, &up.distortion),
+            (host.median_depth, &up.median_depth),
         ] {
             if let Some(d) = data {
                 buffer.upload(d)?;
@@ -811,6 +854,7 @@ impl Renderer {
                     alpha: host.alpha.map(|_| &up.alpha),
                     normal: host.normal.map(|_| &up.normal),
                     distortion: host.distortion.map(|_| &up.distortion),
+                    median_depth: host.median_depth.map(|_| &up.median_depth),
                 };
                 self.backward(scene, &pg, grads, options)
             }
