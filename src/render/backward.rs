@@ -301,8 +301,9 @@ fn blend_pipelines(
     let shape = blend_shape(ctx, staged, kg, blend_wg)?;
     let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
     // Slot walks (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the CPU
-    // shape; the 2DGS passes ignore the constants).
-    let bounds = u32::from(bounds && pixels_per_invocation > 1);
+    // shape; the 2DGS passes ignore the constants), in workgroups of one subgroup (see
+    // renderer.rs `blend_specialisation`: lavapipe got several subgroups wrong in the forward).
+    let bounds = u32::from(bounds && pixels_per_invocation > 1 && subgroups == 1);
     let spr = super::slots_per_row(workgroup, bounds == 1);
     let spec = |batch: u32, det: u32, part: u32| {
         [(0, workgroup), (1, pixels_per_invocation), (2, batch), (3, det), (4, part), (5, bounds), (6, spr)]

@@ -633,9 +633,14 @@ const CPU_BLEND_WG: u32 = 8;
 /// invocation, channels, batch, and the slot walks of `glsl/blend_skeleton.glsl` (on where the
 /// pass has a bound (`bounds`: 3DGS, unless [`Renderer::set_alpha_bounds`] turned them off) and
 /// an invocation blends several pixels, the CPU shape): BOUNDS and the slots per tile row.
-fn blend_specialisation(wg: u32, bounds: bool) -> [(u32, u32); 6] {
+/// The walks are also kept to workgroups of one subgroup (`subgroup_size` ≥ `wg`): on lavapipe
+/// (Mesa 22.3, measured) a workgroup of several subgroups, which it runs as coroutines switching
+/// at barriers, came out with the second subgroup's pixels NaN on one golden tile (donut 64×48
+/// at wg 8 / subgroup 4 and wg 16 / subgroup 8) while one subgroup per workgroup is right at
+/// every width; the walk's dynamically indexed per-pixel arrays are the suspect.
+fn blend_specialisation(wg: u32, bounds: bool, subgroup_size: u32) -> [(u32, u32); 6] {
     let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(wg);
-    let bounds = bounds && pixels > 1;
+    let bounds = bounds && pixels > 1 && wg <= subgroup_size;
     [(0, wg), (1, pixels), (2, CHANNELS), (3, BATCH), (4, u32::from(bounds)), (5, slots_per_row(wg, bounds))]
 }
 
@@ -678,7 +683,7 @@ impl Renderer {
         let blend_wg = blend_workgroup(info, None);
         // `VKSPLAT_ALPHA_BOUNDS=0`: off (for same-run comparisons in the benches).
         let alpha_bounds = std::env::var("VKSPLAT_ALPHA_BOUNDS").map_or(true, |v| v != "0");
-        let blend_spec = blend_specialisation(blend_wg, alpha_bounds);
+        let blend_spec = blend_specialisation(blend_wg, alpha_bounds, info.subgroup_size);
         let shared = BATCH * (2 + 4 + 1 + CHANNELS) * 4 + 8 + blend_list_bytes(&blend_spec);
         if shared > info.max_shared_memory {
             return Err(Error::NoDevice(format!(
@@ -726,7 +731,8 @@ impl Renderer {
     pub fn set_blend_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         let info = self.ctx.info();
         let blend_wg = blend_workgroup(info, wg);
-        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &blend_specialisation(blend_wg, self.alpha_bounds))?;
+        let spec = blend_specialisation(blend_wg, self.alpha_bounds, self.ctx.info().subgroup_size);
+        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &spec)?;
         self.blend_wg_override = wg;
         self.surfel_passes = None; // rebuilt with the new shape on the next surfel frame
         Ok(())
@@ -741,7 +747,8 @@ impl Renderer {
     pub fn set_alpha_bounds(&mut self, on: bool) -> Result<()> {
         self.alpha_bounds = on;
         let blend_wg = blend_workgroup(self.ctx.info(), self.blend_wg_override);
-        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &blend_specialisation(blend_wg, on))?;
+        let spec = blend_specialisation(blend_wg, on, self.ctx.info().subgroup_size);
+        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &spec)?;
         if let Some(wg) = self.backward.as_ref().map(|b| b.blend_wg_override) {
             self.set_blend_backward_workgroup(wg)?;
         }
@@ -1072,7 +1079,7 @@ impl Renderer {
         if self.surfel_passes.is_none() {
             let info = self.ctx.info();
             let blend_wg = blend_workgroup(info, self.blend_wg_override);
-            let spec = blend_specialisation(blend_wg, false);
+            let spec = blend_specialisation(blend_wg, false, 0);
             let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8 + blend_list_bytes(&spec);
             if shared > info.max_shared_memory {
                 return Err(Error::NoDevice(format!(
