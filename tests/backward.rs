@@ -16,7 +16,7 @@
 
 mod common;
 
-use common::fd::{self, gpu_values, slots, Difference, KINDS};
+use common::fd::{self, gpu_values, scene_bits, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
 use glam::Vec3;
@@ -337,14 +337,6 @@ fn deterministic_mode_is_bit_identical() {
         use_alpha: true,
     };
     let mut r = renderer();
-    let bits = |s: &GaussianScene| -> Vec<u32> {
-        let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
-        v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
-        v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
-        v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
-        v.extend(s.sh.iter().map(|x| x.to_bits()));
-        v
-    };
     let compare = |what: &str, a: &[u32], d: &[u32]| {
         let (mut differ, mut worst) = (0, 0.0f64);
         let largest = d.iter().map(|&b| f64::from(f32::from_bits(b)).abs()).fold(0.0, f64::max);
@@ -363,7 +355,10 @@ fn deterministic_mode_is_bit_identical() {
         let screen_first = r.download_screen_gradients().expect("screen gradients");
         for run in 1..4 {
             let (again, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Deterministic);
-            assert!(bits(&first) == bits(&again), "workgroup {shape:?}: deterministic run {run} differs from run 0");
+            assert!(
+                scene_bits(&first) == scene_bits(&again),
+                "workgroup {shape:?}: deterministic run {run} differs from run 0"
+            );
             let screen = r.download_screen_gradients().expect("screen gradients");
             assert!(
                 screen.iter().flatten().map(|v| v.to_bits()).eq(screen_first.iter().flatten().map(|v| v.to_bits())),
@@ -371,8 +366,8 @@ fn deterministic_mode_is_bit_identical() {
             );
         }
         let (atomic, _) = run_backward(&mut r, &scene, &cam, &w, BackwardMode::Auto);
-        compare(&format!("workgroup {shape:?}: atomic vs deterministic"), &bits(&atomic), &bits(&first));
-        per_shape.push(bits(&first));
+        compare(&format!("workgroup {shape:?}: atomic vs deterministic"), &scene_bits(&atomic), &scene_bits(&first));
+        per_shape.push(scene_bits(&first));
     }
     set_shape(&mut r, None);
     compare("deterministic, device shape vs 256 per tile", &per_shape[0], &per_shape[1]);
@@ -605,14 +600,6 @@ fn alpha_bounds_give_identical_gradients() {
         use_alpha: true,
     };
     let mut r = renderer();
-    let bits = |s: &GaussianScene| -> Vec<u32> {
-        let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
-        v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
-        v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
-        v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
-        v.extend(s.sh.iter().map(|x| x.to_bits()));
-        v
-    };
     for shape in SHAPES {
         set_shape(&mut r, shape);
         let mut runs = Vec::new();
@@ -627,7 +614,7 @@ fn alpha_bounds_give_identical_gradients() {
                 .map(|v| v.to_bits())
                 .collect();
             assert!(grads.means.iter().flatten().all(|v| v.is_finite()), "{shape:?}: non-finite gradients");
-            runs.push((bits(&grads), screen));
+            runs.push((scene_bits(&grads), screen));
         }
         r.set_alpha_bounds(true).expect("pipelines");
         assert!(runs[0].1 == runs[1].1, "workgroup {shape:?}: the alpha boxes change the screen gradients");

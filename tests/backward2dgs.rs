@@ -19,7 +19,7 @@
 
 mod common;
 
-use common::fd::{self, gpu_values, slots, Difference, KINDS};
+use common::fd::{self, gpu_values, scene_bits, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
 use glam::Vec3;
@@ -477,15 +477,6 @@ fn stage_check(scene: &GaussianScene, cam: &Camera, w: &Weights) {
         eprintln!("blend stage: max relative error {name}: {e:.1e}");
     }
     assert_eq!(screen[0].len(), SURFEL_SCREEN_GRADIENT_LEN);
-}
-
-fn scene_bits(s: &GaussianScene) -> Vec<u32> {
-    let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
-    v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
-    v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
-    v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
-    v.extend(s.sh.iter().map(|x| x.to_bits()));
-    v
 }
 
 /// Deterministic mode gives the same bits on every run (many overlapping surfels, every loss

@@ -101,3 +101,14 @@ pub fn finite_differences(
         .collect();
     (fd, skipped)
 }
+
+/// Every parameter (or gradient) of a scene as raw f32 bits, in buffer order: for bit-identity
+/// checks (deterministic mode, shape and alpha-box on/off comparisons).
+pub fn scene_bits(s: &GaussianScene) -> Vec<u32> {
+    let mut v: Vec<u32> = s.means.iter().flatten().map(|x| x.to_bits()).collect();
+    v.extend(s.log_scales.iter().flatten().map(|x| x.to_bits()));
+    v.extend(s.quats.iter().flatten().map(|x| x.to_bits()));
+    v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
+    v.extend(s.sh.iter().map(|x| x.to_bits()));
+    v
+}
