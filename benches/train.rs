@@ -23,12 +23,13 @@ use std::path::Path;
 use std::time::Instant;
 
 use glam::Vec3;
+use vksplat::attributes::LearningRates;
 use vksplat::bench::median;
 use vksplat::camera::Camera;
 use vksplat::render::{GpuScene, MemoryScale, RenderOptions, Renderer};
 use vksplat::rng::SplitMix64;
 use vksplat::scene::GaussianScene;
-use vksplat::train::{StepLrs, StepView, TrainStep};
+use vksplat::train::{StepView, TrainStep};
 use vksplat::vk::{Buffer, Context};
 
 /// Gaussians of the quoted OpenSplat runs.
@@ -68,7 +69,7 @@ fn bench_scene(n: usize, seed: u64) -> GaussianScene {
             }
         }
     }
-    GaussianScene { means, log_scales, quats, opacity_logits, sh_degree: 3, sh }
+    GaussianScene { means, log_scales, quats, opacity_logits, sh_degree: 3, sh, extra: Vec::new() }
 }
 
 /// A smooth target image (colour ramps) of `width × height`.
@@ -154,8 +155,8 @@ fn run() -> vksplat::Result<()> {
             }
         };
         let options = RenderOptions::default();
-        let lrs =
-            StepLrs { position: 1.6e-4, scale: 5e-3, rotation: 1e-3, opacity: 2.5e-2, sh_dc: 2.5e-3, sh_rest: 1.25e-4 };
+        // The paper's rates: every attribute's declared default.
+        let lrs = LearningRates::new();
         let view = StepView { camera: &camera, target: &target, mask: None };
         let mut iteration = 0u32;
         let mut one_step = |step: &mut TrainStep| {

@@ -3,6 +3,7 @@
 //! Layers (each talks only to the one below): `kernels` (one typed wrapper per GLSL pass)
 //! over `vk` (the only place raw `ash` lives). See README.md for the picture.
 
+pub mod attributes;
 pub mod bench;
 pub mod camera;
 pub mod dataset;

@@ -1,6 +1,7 @@
 //! `GaussianScene`: a 3DGS scene on the host, in the engine's raw (pre-activation) SoA layout,
 //! the same layout the GPU buffers, gradients and Adam moments use (see DESIGN in README).
 
+use crate::attributes::{AttributeData, AttributeSpec, Schema};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 
@@ -37,6 +38,8 @@ pub fn sh_coeffs(degree: u32) -> usize {
 /// - `opacity_logits`: opacity = sigmoid(logit).
 /// - `sh`: `len() * sh_coeffs(sh_degree) * 3` floats, laid out `[gaussian][coefficient][rgb]`;
 ///   coefficient 0 is the DC term (colour = SH · basis + 0.5, clamped at 0).
+/// - `extra`: the scene's extra attributes ([`crate::attributes`]: feature vectors, identity
+///   codes, ...), each `len() · width` floats, in schema order after the five above.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct GaussianScene {
     pub means: Vec<[f32; 3]>,
@@ -45,6 +48,7 @@ pub struct GaussianScene {
     pub opacity_logits: Vec<f32>,
     pub sh_degree: u32,
     pub sh: Vec<f32>,
+    pub extra: Vec<AttributeData>,
 }
 
 impl GaussianScene {
@@ -65,7 +69,102 @@ impl GaussianScene {
             opacity_logits,
             sh_degree,
             sh,
+            extra: Vec::new(),
         }
+    }
+
+    /// A scene from one flat array per attribute of `schema`, in schema order (what
+    /// [`attribute_values`](Self::attribute_values) gives back). Lengths are checked.
+    pub fn from_attribute_values(schema: &Schema, mut values: Vec<Vec<f32>>) -> Result<Self> {
+        if values.len() != schema.len() {
+            return Err(Error::InvalidArgument(format!(
+                "scene: {} attribute arrays for a schema of {}",
+                values.len(),
+                schema.len()
+            )));
+        }
+        let extra: Vec<Vec<f32>> = values.split_off(crate::attributes::CORE.len());
+        let [means, log_scales, quats, opacity, sh]: [Vec<f32>; 5] =
+            values.try_into().map_err(|_| Error::InvalidArgument("scene: core attributes".into()))?;
+        let n = means.len() / 3;
+        for (v, spec) in [&means, &log_scales, &quats, &opacity, &sh].into_iter().zip(schema.attributes()) {
+            if v.len() != n * spec.width as usize {
+                return Err(Error::InvalidArgument(format!(
+                    "scene: attribute {:?} has {} values, {} expected for {n} Gaussians",
+                    spec.name,
+                    v.len(),
+                    n * spec.width as usize
+                )));
+            }
+        }
+        let mut scene = Self::from_flat(&means, &log_scales, &quats, opacity, sh, schema.sh_degree());
+        for (spec, values) in schema.extra().iter().zip(extra) {
+            scene.add_attribute(spec.clone(), values)?;
+        }
+        Ok(scene)
+    }
+
+    /// Adds an extra attribute with its values (`len() · spec.width` floats).
+    pub fn add_attribute(&mut self, spec: AttributeSpec, values: Vec<f32>) -> Result<()> {
+        self.schema().with(spec.clone())?;
+        let want = self.len() * spec.width as usize;
+        if values.len() != want {
+            return Err(Error::InvalidArgument(format!(
+                "attribute {:?}: {} values, {want} expected for {} Gaussians",
+                spec.name,
+                values.len(),
+                self.len()
+            )));
+        }
+        self.extra.push(AttributeData { spec, values });
+        Ok(())
+    }
+
+    /// The scene's attributes: the core five of its SH degree, then its extra ones.
+    pub fn schema(&self) -> Schema {
+        Schema::from_parts(self.sh_degree.min(3), self.extra.iter().map(|a| a.spec.clone()))
+    }
+
+    /// Every attribute's values as one flat array, in schema order.
+    pub fn attribute_values(&self) -> Vec<&[f32]> {
+        let mut v: Vec<&[f32]> = vec![
+            bytemuck::cast_slice(&self.means),
+            bytemuck::cast_slice(&self.log_scales),
+            bytemuck::cast_slice(&self.quats),
+            &self.opacity_logits,
+            &self.sh,
+        ];
+        v.extend(self.extra.iter().map(|a| a.values.as_slice()));
+        v
+    }
+
+    /// The values of attribute `name` (core or extra).
+    pub fn attribute(&self, name: &str) -> Option<&[f32]> {
+        let i = self.schema().index(name)?;
+        Some(self.attribute_values()[i])
+    }
+
+    /// The rows of the Gaussians `keep` (in that order): every attribute, core and extra.
+    pub fn select(&self, keep: &[usize]) -> Self {
+        let mut s = Self { sh_degree: self.sh_degree, ..Self::default() };
+        let k3 = self.coeffs() * 3;
+        for &i in keep {
+            s.means.push(self.means[i]);
+            s.log_scales.push(self.log_scales[i]);
+            s.quats.push(self.quats[i]);
+            s.opacity_logits.push(self.opacity_logits[i]);
+            s.sh.extend_from_slice(&self.sh[i * k3..(i + 1) * k3]);
+        }
+        s.extra = self
+            .extra
+            .iter()
+            .map(|a| {
+                let w = a.spec.width as usize;
+                let values = keep.iter().flat_map(|&i| a.values[i * w..(i + 1) * w].iter().copied()).collect();
+                AttributeData { spec: a.spec.clone(), values }
+            })
+            .collect();
+        s
     }
 
     pub fn len(&self) -> usize {
@@ -107,6 +206,17 @@ impl GaussianScene {
                 )));
             }
         }
+        for a in &self.extra {
+            let want = n * a.spec.width as usize;
+            if a.values.len() != want {
+                return Err(Error::InvalidArgument(format!(
+                    "scene: attribute {:?} has {} values, {want} expected for {n} Gaussians",
+                    a.spec.name,
+                    a.values.len()
+                )));
+            }
+        }
+        Schema::validated(self.schema().attributes().to_vec())?;
         Ok(())
     }
 

@@ -286,7 +286,7 @@ fn run_backward(
     let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
     r.render(&gpu, cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
-    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+    for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {
         poison(b);
     }
     let [_, depth, alpha, normal, dist, median] = w.terms.0;
@@ -542,7 +542,7 @@ fn accumulators_and_culled_surfels() {
     let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
     r.render(&gpu, &cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
-    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+    for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {
         poison(b);
     }
     let host = HostPixelGradients {
@@ -621,7 +621,7 @@ fn empty_frames_and_errors() {
     let short = HostPixelGradients { rgb: &w.rgb, median_depth: Some(&w.median[1..]), ..Default::default() };
     assert!(r.backward_host_with(&surfels, &short, &grads, &opts).is_err(), "short median depth");
     assert!(r.backward_host_with(&gaussians, &host(None), &grads, &opts).is_err(), "kind mismatch");
-    let pg = PixelGradients::rgb(&grads.means);
+    let pg = PixelGradients::rgb(grads.means());
     assert!(r.backward(&surfels, &pg, &grads, &opts).is_err(), "rgb buffer too small");
     // Empty scene and everything culled: zero gradients over poisoned buffers.
     for s in [GaussianScene { sh_degree: 3, ..GaussianScene::default() }, {
@@ -633,7 +633,7 @@ fn empty_frames_and_errors() {
         let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
         r.render(&gpu, &cam, &RenderOptions::default()).expect("render");
         for mode in modes() {
-            for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+            for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {
                 poison(b);
             }
             let all = HostPixelGradients {

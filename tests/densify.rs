@@ -41,6 +41,7 @@ fn random_scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
         opacity_logits: (0..n).map(|i| if i % 7 == 3 { -8.0 } else { f(rng, -2.0, 3.0) }).collect(),
         sh_degree: 1,
         sh: (0..n * 12).map(|_| f(rng, -1.0, 1.0)).collect(),
+        extra: Vec::new(),
     }
 }
 
@@ -191,6 +192,7 @@ fn max_radii_case(kind: SplatKind, seed_name: &str) {
         opacity_logits: (0..n).map(|_| f(&mut rng, -1.0, 2.0)).collect(),
         sh_degree: 0,
         sh: (0..n * 3).map(|_| f(&mut rng, -1.0, 1.0)).collect(),
+        extra: Vec::new(),
     };
     // The last one sits high above every camera's view: never visible.
     scene.means[n - 1] = [0.0, 100.0, 0.0];
@@ -198,7 +200,7 @@ fn max_radii_case(kind: SplatKind, seed_name: &str) {
     let mut renderer = Renderer::new(&ctx).unwrap();
     let grads = GpuGradients::new(&ctx, &gpu).unwrap();
     // The gradient outputs poisoned (every backward overwrites them); the statistics start at 0.
-    for b in [&grads.means, &grads.log_scales, &grads.quats, &grads.opacity_logits, &grads.sh] {
+    for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {
         b.upload(&vec![f32::NAN; (b.size() / 4) as usize]).unwrap();
     }
     let (w, h) = (61u32, 47u32);

@@ -66,6 +66,7 @@ fn scene(degree: u32, gaussians: &[G]) -> GaussianScene {
         opacity_logits: gaussians.iter().map(|g| g.logit).collect(),
         sh_degree: degree,
         sh,
+        extra: Vec::new(),
     }
 }
 

@@ -444,6 +444,7 @@ fn one_gaussian(mean: [f32; 3], sigma: f32, opacity: f32, rgb: [f32; 3]) -> Gaus
         opacity_logits: vec![(opacity / (1.0 - opacity)).ln()],
         sh_degree: 0,
         sh: rgb.map(|c| (c - 0.5) / c0).to_vec(),
+        extra: Vec::new(),
     }
 }
 

@@ -95,6 +95,7 @@ fn surfel_densification_ignores_the_third_scale_and_splits_in_the_tangent_plane(
         opacity_logits: vec![2.0; n],
         sh_degree: 0,
         sh: vec![0.5; 3 * n],
+        extra: Vec::new(),
     };
     // Even rows: small (clone); odd rows: large (split). Third log-scale: 5 (e^5 ≫ the limit).
     scene.log_scales = (0..n).map(|i| if i % 2 == 0 { [-6.0, -5.0, 5.0] } else { [-1.0, -1.5, 5.0] }).collect();

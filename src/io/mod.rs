@@ -12,7 +12,9 @@ pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
 pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 pub use mesh_ply::{load_mesh_ply, save_mesh_ply};
 pub use npz::{gsplat_test_scene, load_npz, resized_camera, GsplatSceneOptions, NpyArray, NpyData, Npz};
-pub use ply::{load_ply, load_ply_as, load_ply_auto, load_ply_detect, save_ply, save_surfel_ply, LoadedPly};
+pub use ply::{
+    load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,
+};
 
 use std::fs::File;
 use std::io::{BufWriter, Write};

@@ -10,7 +10,11 @@
 //! (`reference::surfels_from_3dgs`: drop the smallest axis).
 //!
 //! On disk, per vertex: `x y z [nx ny nz] f_dc_0..2 f_rest_0..M-1 opacity scale_0..2
-//! rot_0..3`, in any order and with any extra scalar properties (skipped). `f_rest` is
+//! rot_0..3`, in any order and with any extra scalar properties (skipped), except the extra
+//! attributes of [`crate::attributes`]: property families the engine knows (`feat_0 …
+//! feat_{C-1}`: feature vectors) and those a caller expects ([`load_ply_expecting`]) are read
+//! into [`GaussianScene::extra`], and every saver writes a scene's extra attributes after
+//! `rot_3`. `f_rest` is
 //! channel-major: `f_rest_{c*(K-1) + (k-1)}` is coefficient `k` (1..K) of channel `c`; the
 //! scene stores `[gaussian][coefficient][rgb]`. M = 0, 9, 24 or 45 gives SH degree 0..3.
 //!
@@ -28,6 +32,7 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
 
 use super::{format_err, io_err, write_atomic};
+use crate::attributes::{known_ply_family, AttributeData, AttributeSpec};
 use crate::error::{Error, Result};
 use crate::scene::{sh_coeffs, GaussianScene, SplatKind};
 
@@ -281,12 +286,80 @@ fn degree_for_rest(rest: usize) -> Option<u32> {
     (0..=3).find(|&d| 3 * (sh_coeffs(d) - 1) == rest)
 }
 
+/// `<prefix>_<n>` → (prefix, n) (strict decimal after the last underscore).
+fn indexed_property(name: &str) -> Option<(&str, usize)> {
+    let (prefix, digits) = name.rsplit_once('_')?;
+    if prefix.is_empty() || digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((prefix, digits.parse().ok()?))
+}
+
+/// The extra attributes of a vertex element: the `expected` ones (each of their properties
+/// must be present), then every property family `<prefix>_0 … <prefix>_{C-1}` of a prefix the
+/// engine knows ([`crate::attributes::known_ply_family`]) that is not expected, in order of first
+/// appearance. A family with a gap is an error naming the missing property.
+fn extra_attributes(vertex: &Element, path: &Path, expected: &[AttributeSpec]) -> Result<Vec<AttributeSpec>> {
+    let mut out = Vec::new();
+    for spec in expected {
+        let names = spec.ply_names();
+        if names.is_empty() {
+            return Err(format_err(path, format!("attribute {:?} is not stored in PLY files", spec.name)));
+        }
+        let missing: Vec<&String> = names.iter().filter(|n| !vertex.props.iter().any(|p| &p.name == *n)).collect();
+        if !missing.is_empty() {
+            let list: Vec<&str> = missing.iter().map(|s| s.as_str()).collect();
+            return Err(format_err(
+                path,
+                format!("attribute {:?}: missing vertex properties {}", spec.name, list.join(", ")),
+            ));
+        }
+        out.push(spec.clone());
+    }
+    let expected_prefix = |prefix: &str| {
+        expected.iter().any(|s| matches!(&s.ply, crate::attributes::PlyNames::Indexed(p) if p == prefix))
+    };
+    let mut families: Vec<(String, Vec<usize>)> = Vec::new();
+    for p in &vertex.props {
+        let Some((prefix, i)) = indexed_property(&p.name) else { continue };
+        if known_ply_family(prefix, 1).is_none() || expected_prefix(prefix) {
+            continue;
+        }
+        match families.iter_mut().find(|(f, _)| f == prefix) {
+            Some((_, seen)) => seen.push(i),
+            None => families.push((prefix.to_string(), vec![i])),
+        }
+    }
+    let known: Vec<AttributeSpec> = families
+        .into_iter()
+        .map(|(prefix, mut seen)| {
+            seen.sort_unstable();
+            seen.dedup();
+            if let Some((pos, _)) = seen.iter().enumerate().find(|&(pos, &i)| pos != i) {
+                return Err(format_err(
+                    path,
+                    format!(
+                        "the {prefix}_* properties are not {prefix}_0..{prefix}_{}: {prefix}_{pos} is missing",
+                        seen.len() - 1
+                    ),
+                ));
+            }
+            let width = u32::try_from(seen.len()).map_err(|_| format_err(path, "too many properties"))?;
+            known_ply_family(&prefix, width).ok_or_else(|| format_err(path, "internal: unknown family"))
+        })
+        .collect::<Result<_>>()?;
+    out.extend(known);
+    Ok(out)
+}
+
 /// How to read one vertex: per file property (in file order) its type and, if it is a
-/// Gaussian parameter, its slot.
+/// Gaussian parameter, its slot (the core slots first, then the extra attributes' floats).
 struct Layout {
     props: Vec<(Scalar, Option<usize>)>,
     slots: Slots,
     slot_names: Vec<String>,
+    /// Extra attributes read after the core slots, in slot order.
+    extras: Vec<AttributeSpec>,
     degree: u32,
     has_normals: bool,
     /// `scale_2` is absent: a 2DGS (surfel) file.
@@ -294,7 +367,7 @@ struct Layout {
     record_size: usize,
 }
 
-fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
+fn vertex_layout(vertex: &Element, path: &Path, expected: &[AttributeSpec]) -> Result<Layout> {
     // Count the f_rest properties first: the slots of the fields after them depend on it.
     let mut rest_seen = Vec::new();
     for p in &vertex.props {
@@ -314,8 +387,10 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
         ));
     }
     let slots = Slots { rest };
-    let slot_names = slots.names();
-    let mut seen = vec![false; slots.count()];
+    let extras = extra_attributes(vertex, path, expected)?;
+    let mut slot_names = slots.names();
+    slot_names.extend(extras.iter().flat_map(|a| a.ply_names()));
+    let mut seen = vec![false; slot_names.len()];
     let mut props = Vec::with_capacity(vertex.props.len());
     let mut record_size = 0usize;
     for p in &vertex.props {
@@ -359,7 +434,7 @@ fn vertex_layout(vertex: &Element, path: &Path) -> Result<Layout> {
     if !missing.is_empty() {
         return Err(format_err(path, format!("missing required vertex properties: {}", missing.join(", "))));
     }
-    Ok(Layout { props, slots, slot_names, degree, has_normals: normals_present == 3, surfel, record_size })
+    Ok(Layout { props, slots, slot_names, extras, degree, has_normals: normals_present == 3, surfel, record_size })
 }
 
 /// Collects decoded records into the scene.
@@ -382,6 +457,14 @@ impl Builder {
                 opacity_logits: Vec::with_capacity(count),
                 sh_degree: layout.degree,
                 sh: Vec::with_capacity(count * k * 3),
+                extra: layout
+                    .extras
+                    .iter()
+                    .map(|spec| AttributeData {
+                        spec: spec.clone(),
+                        values: Vec::with_capacity(count * spec.width as usize),
+                    })
+                    .collect(),
             },
             normals: layout.has_normals.then(|| Vec::with_capacity(count)),
             rest: layout.slots.rest,
@@ -429,6 +512,12 @@ impl Builder {
         s.opacity_logits.push(v[o]);
         s.log_scales.push([v[o + 1], v[o + 2], v[o + 3]]);
         s.quats.push([v[o + 4], v[o + 5], v[o + 6], v[o + 7]]);
+        let mut at = o + 8;
+        for a in &mut s.extra {
+            let w = a.spec.width as usize;
+            a.values.extend_from_slice(&v[at..at + w]);
+            at += w;
+        }
     }
 }
 
@@ -519,9 +608,24 @@ pub fn load_ply_auto(path: impl AsRef<Path>) -> Result<LoadedPly> {
     Ok(loaded)
 }
 
+/// [`load_ply_auto`] that also reads the extra attributes `expected` (each of their PLY
+/// properties must be present; an error names the missing ones). Known families (`feat_*`) are
+/// read either way.
+pub fn load_ply_expecting(path: impl AsRef<Path>, expected: &[AttributeSpec]) -> Result<LoadedPly> {
+    let loaded = load_ply_detect_expecting(path.as_ref(), expected)?;
+    if loaded.kind == SplatKind::Surfel2d {
+        check_surfel_area(path.as_ref(), &loaded.scene)?;
+    }
+    Ok(loaded)
+}
+
 /// Loads either layout as it is (no conversion); `kind` says which it was (3DGS with
 /// `scale_2`, 2DGS without). For tools that describe a file (`vksplat info`).
 pub fn load_ply_detect(path: &Path) -> Result<LoadedPly> {
+    load_ply_detect_expecting(path, &[])
+}
+
+fn load_ply_detect_expecting(path: &Path, expected: &[AttributeSpec]) -> Result<LoadedPly> {
     let file = File::open(path).map_err(|e| io_err(path, e))?;
     let file_len = file.metadata().map_err(|e| io_err(path, e))?.len();
     let mut reader = BufReader::with_capacity(1 << 20, file);
@@ -537,7 +641,7 @@ pub fn load_ply_detect(path: &Path) -> Result<LoadedPly> {
     if vertex.count == 0 {
         return Err(format_err(path, "PLY declares 0 vertices"));
     }
-    let layout = vertex_layout(vertex, path)?;
+    let layout = vertex_layout(vertex, path, expected)?;
     let mut warnings = Vec::new();
     let after: Vec<&str> = header.elements[vi + 1..].iter().map(|e| e.name.as_str()).collect();
     if !after.is_empty() {
@@ -627,7 +731,7 @@ fn read_binary<R: Read>(reader: &mut R, path: &Path, count: u64, layout: &Layout
     }
     let rs = layout.record_size;
     let mut buf = vec![0u8; rs * CHUNK_RECORDS.min(count as usize)];
-    let mut values = vec![0f32; layout.slots.count()];
+    let mut values = vec![0f32; layout.slot_names.len()];
     let mut index = 0u64;
     while index < count {
         let n = CHUNK_RECORDS.min((count - index) as usize);
@@ -705,7 +809,7 @@ fn read_ascii<R: BufRead>(
     }
     // Count fits: the caller checked count * values * 2 against the file size.
     let mut builder = Builder::new(layout, count as usize);
-    let mut values = vec![0f32; layout.slots.count()];
+    let mut values = vec![0f32; layout.slot_names.len()];
     let nprops = layout.props.len();
     let max = 64 + 64 * nprops as u64;
     for index in 0..count {
@@ -766,10 +870,11 @@ fn has_non_whitespace<R: BufRead>(reader: &mut R, path: &Path) -> Result<bool> {
     }
 }
 
-/// The header `plyfile` writes for the Inria layout with `count` vertices and SH `degree`.
-fn inria_header(count: usize, degree: u32, surfel: bool) -> String {
+/// The header `plyfile` writes for the Inria layout with `count` vertices and SH `degree`,
+/// then the properties of the scene's extra attributes.
+fn inria_header(count: usize, scene: &GaussianScene, surfel: bool) -> String {
     let mut h = format!("ply\nformat binary_little_endian 1.0\nelement vertex {count}\n");
-    for name in written_names(degree, surfel) {
+    for name in written_names(scene, surfel) {
         h.push_str("property float ");
         h.push_str(&name);
         h.push('\n');
@@ -778,12 +883,14 @@ fn inria_header(count: usize, degree: u32, surfel: bool) -> String {
     h
 }
 
-/// The properties written, in order: the Inria layout, without `scale_2` for surfels.
-fn written_names(degree: u32, surfel: bool) -> Vec<String> {
-    let mut names = Slots { rest: 3 * (sh_coeffs(degree) - 1) }.names();
+/// The properties written, in order: the Inria layout, without `scale_2` for surfels, then
+/// each extra attribute's properties (`feat_0 …`) in schema order.
+fn written_names(scene: &GaussianScene, surfel: bool) -> Vec<String> {
+    let mut names = Slots { rest: 3 * (sh_coeffs(scene.sh_degree) - 1) }.names();
     if surfel {
         names.retain(|n| n != "scale_2");
     }
+    names.extend(scene.extra.iter().flat_map(|a| a.spec.ply_names()));
     names
 }
 
@@ -823,7 +930,7 @@ fn save_ply_layout(path: &Path, scene: &GaussianScene, normals: Option<&[[f32; 3
         }
     }
     let k = scene.coeffs();
-    let names = written_names(scene.sh_degree, surfel);
+    let names = written_names(scene, surfel);
     let record = |i: usize, v: &mut Vec<f32>| {
         v.clear();
         v.extend_from_slice(&scene.means[i]);
@@ -838,6 +945,10 @@ fn save_ply_layout(path: &Path, scene: &GaussianScene, normals: Option<&[[f32; 3
         v.push(scene.opacity_logits[i]);
         v.extend_from_slice(&scene.log_scales[i][..if surfel { 2 } else { 3 }]);
         v.extend_from_slice(&scene.quats[i]);
+        for a in scene.extra.iter().filter(|a| !a.spec.ply_names().is_empty()) {
+            let w = a.spec.width as usize;
+            v.extend_from_slice(&a.values[i * w..(i + 1) * w]);
+        }
     };
     let mut values = Vec::with_capacity(names.len());
     for i in 0..n {
@@ -851,7 +962,7 @@ fn save_ply_layout(path: &Path, scene: &GaussianScene, normals: Option<&[[f32; 3
             )));
         }
     }
-    let header = inria_header(n, scene.sh_degree, surfel);
+    let header = inria_header(n, scene, surfel);
     write_atomic(path, |w| {
         w.write_all(header.as_bytes())?;
         let mut bytes = Vec::with_capacity(names.len() * 4);

@@ -98,30 +98,26 @@ pub struct HostPixelGradients<'a> {
     pub median_depth: Option<&'a [f32]>,
 }
 
-/// Gradients in the [`GpuScene`] SoA layout (`means [N×3]`, `log_scales [N×3]`,
-/// `quats [N×4]`, `opacity_logits [N]`, `sh [N×K×3]`), overwritten by every
-/// [`Renderer::backward`], and the densification accumulators, which `backward` adds to until
-/// [`reset_accumulators`](Self::reset_accumulators): per Gaussian `grad2d_accum` (Σ over
+/// Gradients in the [`GpuScene`] layout (one buffer per attribute of the scene's schema:
+/// `means [N×3]`, `log_scales [N×3]`, `quats [N×4]`, `opacity_logits [N]`, `sh [N×K×3]`, then
+/// the extra attributes), overwritten by every [`Renderer::backward`] (an extra attribute no
+/// backward pass writes stays 0), and the densification accumulators, which `backward` adds to
+/// until [`reset_accumulators`](Self::reset_accumulators): per Gaussian `grad2d_accum` (Σ over
 /// steps of ‖dL/dmean2d‖), `absgrad_accum` (Σ ‖Σ_pixels |dL/dmean2d|‖), both in Inria's NDC
 /// units (pixel gradient × (width/2, height/2)), `visible_count` (u32, steps in which the
 /// Gaussian was visible) and `max_radii` (f32, the largest screen radius in pixels of those
 /// steps: Inria's `max_radii2D`, for the max-screen-size pruning).
 pub struct GpuGradients {
-    pub means: Buffer,
-    pub log_scales: Buffer,
-    pub quats: Buffer,
-    pub opacity_logits: Buffer,
-    pub sh: Buffer,
+    /// dL/d(each attribute), shaped like the scene.
+    pub params: GpuScene,
     pub grad2d_accum: Buffer,
     pub absgrad_accum: Buffer,
     pub visible_count: Buffer,
     pub max_radii: Buffer,
-    len: u32,
-    sh_degree: u32,
 }
 
 impl GpuGradients {
-    /// Gradient buffers shaped like `scene`, accumulators zeroed.
+    /// Gradient buffers shaped like `scene` (zero), accumulators zeroed.
     pub fn new(ctx: &Arc<Context>, scene: &GpuScene) -> Result<Self> {
         let n = scene.len() as usize;
         let b = |name: &str, words: usize| -> Result<Buffer> {
@@ -129,33 +125,52 @@ impl GpuGradients {
             Buffer::with_len::<f32>(ctx, name, words.max(1))
         };
         let grads = Self {
-            means: b("grad_means", 3 * n)?,
-            log_scales: b("grad_log_scales", 3 * n)?,
-            quats: b("grad_quats", 4 * n)?,
-            opacity_logits: b("grad_opacity_logits", n)?,
-            sh: b("grad_sh", n * scene.sh_coeffs() as usize * 3)?,
+            params: GpuScene::zeros_like(ctx, scene)?,
             grad2d_accum: b("grad2d_accum", n)?,
             absgrad_accum: b("absgrad_accum", n)?,
             visible_count: b("visible_count", n)?,
             max_radii: b("max_radii2d", n)?,
-            len: scene.len(),
-            sh_degree: scene.sh_degree(),
         };
         grads.reset_accumulators()?;
         Ok(grads)
     }
 
     pub fn len(&self) -> u32 {
-        self.len
+        self.params.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.params.is_empty()
+    }
+
+    /// dL/dmeans.
+    pub fn means(&self) -> &Buffer {
+        self.params.means()
+    }
+    /// dL/dlog_scales.
+    pub fn log_scales(&self) -> &Buffer {
+        self.params.log_scales()
+    }
+    /// dL/dquats.
+    pub fn quats(&self) -> &Buffer {
+        self.params.quats()
+    }
+    /// dL/dopacity_logits.
+    pub fn opacity_logits(&self) -> &Buffer {
+        self.params.opacity_logits()
+    }
+    /// dL/dsh.
+    pub fn sh(&self) -> &Buffer {
+        self.params.sh()
+    }
+    /// dL/d(attribute `name`).
+    pub fn attribute(&self, name: &str) -> Option<&Buffer> {
+        self.params.attribute(name)
     }
 
     /// Zeroes the densification accumulators.
     pub fn reset_accumulators(&self) -> Result<()> {
-        let mut rec = Recorder::new(self.means.context())?;
+        let mut rec = Recorder::new(self.grad2d_accum.context())?;
         for b in [&self.grad2d_accum, &self.absgrad_accum, &self.visible_count, &self.max_radii] {
             rec.fill(b, 0, None)?;
         }
@@ -163,32 +178,20 @@ impl GpuGradients {
         Ok(())
     }
 
-    /// The gradients, in a [`GaussianScene`]'s layout (each field holds dL/d that parameter).
+    /// The gradients, in a [`GaussianScene`]'s layout (each attribute holds dL/d that attribute).
     pub fn download(&self) -> Result<GaussianScene> {
-        let n = self.len as usize;
-        let means: Vec<f32> = self.means.download(3 * n)?;
-        let log_scales: Vec<f32> = self.log_scales.download(3 * n)?;
-        let quats: Vec<f32> = self.quats.download(4 * n)?;
-        let k = ((self.sh_degree + 1) * (self.sh_degree + 1)) as usize;
-        Ok(GaussianScene::from_flat(
-            &means,
-            &log_scales,
-            &quats,
-            self.opacity_logits.download(n)?,
-            self.sh.download(n * k * 3)?,
-            self.sh_degree,
-        ))
+        self.params.download()
     }
 
     /// `(grad2d_accum, absgrad_accum, visible_count)`.
     pub fn download_accumulators(&self) -> Result<(Vec<f32>, Vec<f32>, Vec<u32>)> {
-        let n = self.len as usize;
+        let n = self.len() as usize;
         Ok((self.grad2d_accum.download(n)?, self.absgrad_accum.download(n)?, self.visible_count.download(n)?))
     }
 
     /// `max_radii`: per Gaussian the largest screen radius (pixels) since the last reset.
     pub fn download_max_radii(&self) -> Result<Vec<f32>> {
-        self.max_radii.download(self.len as usize)
+        self.max_radii.download(self.len() as usize)
     }
 }
 
@@ -427,11 +430,8 @@ impl BackwardState {
 impl GpuGradients {
     /// The gradient and densification-statistic buffers, from their sizes.
     pub fn memory_report(&self) -> MemoryReport {
-        let mut r = MemoryReport::default();
-        let cap = u64::from(self.len.max(1));
-        for b in [&self.means, &self.log_scales, &self.quats, &self.opacity_logits, &self.sh] {
-            r.add(MemoryScale::Gaussian, format!("gradients: {}", b.name()), b.size(), cap);
-        }
+        let mut r = self.params.memory_report("gradients");
+        let cap = u64::from(self.len().max(1));
         for b in [&self.grad2d_accum, &self.absgrad_accum, &self.visible_count, &self.max_radii] {
             r.add(MemoryScale::Gaussian, format!("densification stats: {}", b.name()), b.size(), cap);
         }
@@ -481,14 +481,16 @@ impl Renderer {
                 "backward: normal, distortion and median depth gradients apply to 2DGS (surfel) frames only".into(),
             ));
         }
-        if scene.len() != frame.n || grads.len != frame.n || grads.sh_degree != scene.sh_degree() {
+        if scene.len() != frame.n || grads.len() != frame.n || grads.params.schema() != scene.schema() {
             return Err(Error::InvalidArgument(format!(
-                "backward: scene of {} Gaussians (SH degree {}) and gradients of {} (degree {}), the frame \
-                 rendered {}",
+                "backward: scene of {} Gaussians (SH degree {}, {} attributes) and gradients of {} (degree {}, {} \
+                 attributes), the frame rendered {}",
                 scene.len(),
                 scene.sh_degree(),
-                grads.len,
-                grads.sh_degree,
+                scene.schema().len(),
+                grads.len(),
+                grads.params.sh_degree(),
+                grads.params.schema().len(),
                 frame.n
             )));
         }
@@ -647,13 +649,13 @@ impl Renderer {
                 sh_backward,
                 &[
                     &self.params,
-                    &scene.means,
-                    &scene.sh,
+                    scene.means(),
+                    scene.sh(),
                     &g.tiles_touched,
                     &g.clamped_mask,
                     grad2d,
-                    &grads.sh,
-                    &grads.means,
+                    grads.sh(),
+                    grads.means(),
                 ],
                 &[],
                 groups,
@@ -664,17 +666,17 @@ impl Renderer {
                     &sb.project_backward,
                     &[
                         &self.params,
-                        &scene.means,
-                        &scene.log_scales,
-                        &scene.quats,
+                        scene.means(),
+                        scene.log_scales(),
+                        scene.quats(),
                         &g.conic_opacity,
                         &g.radii,
                         transforms,
                         grad2d,
-                        &grads.means,
-                        &grads.log_scales,
-                        &grads.quats,
-                        &grads.opacity_logits,
+                        grads.means(),
+                        grads.log_scales(),
+                        grads.quats(),
+                        grads.opacity_logits(),
                         &grads.grad2d_accum,
                         &grads.absgrad_accum,
                         &grads.visible_count,
@@ -687,16 +689,16 @@ impl Renderer {
                     &state.project_backward,
                     &[
                         &self.params,
-                        &scene.means,
-                        &scene.log_scales,
-                        &scene.quats,
+                        scene.means(),
+                        scene.log_scales(),
+                        scene.quats(),
                         &g.conic_opacity,
                         &g.tiles_touched,
                         grad2d,
-                        &grads.means,
-                        &grads.log_scales,
-                        &grads.quats,
-                        &grads.opacity_logits,
+                        grads.means(),
+                        grads.log_scales(),
+                        grads.quats(),
+                        grads.opacity_logits(),
                         &grads.grad2d_accum,
                         &grads.absgrad_accum,
                         &grads.visible_count,

@@ -3,24 +3,23 @@
 
 use std::sync::Arc;
 
+use crate::attributes::{AttributeSpec, Schema};
 use crate::error::{Error, Result};
 use crate::kernels::check_len;
 use crate::scene::{GaussianScene, SplatKind};
 use crate::vk::{Buffer, Context};
 
-/// The Gaussians of a [`GaussianScene`] on the GPU:
-/// `means [N×3]`, `log_scales [N×3]`, `quats [N×4]` (w, x, y, z), `opacity_logits [N]`,
-/// `sh [N×K×3]` (`[gaussian][coefficient][rgb]`, K = (sh_degree + 1)²), all f32.
+/// The Gaussians of a [`GaussianScene`] on the GPU: one f32 buffer per attribute of its
+/// [`Schema`] (DESIGN's SoA layout), in schema order: `means [N×3]`, `log_scales [N×3]`,
+/// `quats [N×4]` (w, x, y, z), `opacity_logits [N]`, `sh [N×K×3]` (`[gaussian][coefficient][rgb]`,
+/// K = (sh_degree + 1)²), then the extra attributes (`[N×width]` each).
 /// [`kind`](Self::kind) says whether they are 3D Gaussians or 2DGS surfels (same buffers; a
 /// surfel ignores the third log-scale); the renderer picks its project and blend passes by it.
+/// Gradients and Adam moments use the same type and layout ([`zeros_like`](Self::zeros_like)).
 pub struct GpuScene {
-    pub means: Buffer,
-    pub log_scales: Buffer,
-    pub quats: Buffer,
-    pub opacity_logits: Buffer,
-    pub sh: Buffer,
+    schema: Schema,
+    buffers: Vec<Buffer>,
     len: u32,
-    sh_degree: u32,
     kind: SplatKind,
 }
 
@@ -39,36 +38,23 @@ pub(crate) fn check_storage_range(ctx: &Context, name: &str, bytes: u64) -> Resu
 }
 
 impl GpuScene {
-    /// Validates `scene` (array lengths, SH degree) and uploads it. Values are not checked:
-    /// non-finite Gaussians are culled by the renderer, as by the reference.
+    /// Validates `scene` (array lengths, SH degree, extra attributes) and uploads it. Values
+    /// are not checked: non-finite Gaussians are culled by the renderer, as by the reference.
     pub fn upload(ctx: &Arc<Context>, scene: &GaussianScene) -> Result<Self> {
         scene.validate()?;
         let len = check_len("scene", scene.len())?;
-        let flat3: &[f32] = bytemuck::cast_slice(&scene.means);
-        let scales: &[f32] = bytemuck::cast_slice(&scene.log_scales);
-        let quats: &[f32] = bytemuck::cast_slice(&scene.quats);
-        let parts: [(&str, &[f32]); 5] = [
-            ("means", flat3),
-            ("log_scales", scales),
-            ("quats", quats),
-            ("opacity_logits", &scene.opacity_logits),
-            ("sh", &scene.sh),
-        ];
-        for (name, data) in &parts {
-            check_storage_range(ctx, name, std::mem::size_of_val(*data) as u64)?;
+        let schema = scene.schema();
+        let values = scene.attribute_values();
+        for (spec, data) in schema.attributes().iter().zip(&values) {
+            check_storage_range(ctx, &spec.name, std::mem::size_of_val(*data) as u64)?;
         }
-        let [means, log_scales, quats, opacity_logits, sh] =
-            parts.map(|(name, data)| Buffer::from_slice(ctx, name, data));
-        Ok(Self {
-            means: means?,
-            log_scales: log_scales?,
-            quats: quats?,
-            opacity_logits: opacity_logits?,
-            sh: sh?,
-            len,
-            sh_degree: scene.sh_degree,
-            kind: SplatKind::Gaussian3d,
-        })
+        let buffers = schema
+            .attributes()
+            .iter()
+            .zip(values)
+            .map(|(spec, data)| Buffer::from_slice(ctx, &spec.name, data))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { schema, buffers, len, kind: SplatKind::Gaussian3d })
     }
 
     /// [`upload`](Self::upload) as splats of `kind` (`Surfel2d`: 2DGS surfels).
@@ -87,53 +73,90 @@ impl GpuScene {
         self.kind
     }
 
-    /// A scene of `len` Gaussians with every parameter 0 (the layout of Adam moments and
-    /// gradients, which mirror the parameters).
-    pub fn zeros(ctx: &Arc<Context>, len: u32, sh_degree: u32) -> Result<Self> {
-        let n = len as usize;
-        let k = ((sh_degree + 1) * (sh_degree + 1)) as usize;
-        let make = |name: &str, count: usize| -> Result<Buffer> {
-            check_storage_range(ctx, name, count as u64 * 4)?;
-            Buffer::from_slice(ctx, name, &vec![0.0f32; count])
-        };
-        Ok(Self {
-            means: make("means", 3 * n)?,
-            log_scales: make("log_scales", 3 * n)?,
-            quats: make("quats", 4 * n)?,
-            opacity_logits: make("opacity_logits", n)?,
-            sh: make("sh", k * 3 * n)?,
-            len,
-            sh_degree,
-            kind: SplatKind::Gaussian3d,
-        })
+    /// A scene of `len` Gaussians of `schema` with every float 0 (the layout of Adam moments
+    /// and gradients, which mirror the parameters).
+    pub fn zeros_with(ctx: &Arc<Context>, schema: &Schema, len: u32) -> Result<Self> {
+        let buffers = schema
+            .attributes()
+            .iter()
+            .map(|spec| {
+                let count = u64::from(len) * u64::from(spec.width);
+                check_storage_range(ctx, &spec.name, count * 4)?;
+                let b = Buffer::with_len::<f32>(ctx, &spec.name, count.max(1) as usize)?;
+                zero_buffer(&b)?;
+                Ok(b)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { schema: schema.clone(), buffers, len, kind: SplatKind::Gaussian3d })
     }
 
-    /// Wraps existing buffers (e.g. produced by densification) as a scene of `len` Gaussians;
-    /// each buffer must hold at least its share.
-    pub fn from_buffers(buffers: [Buffer; 5], len: u32, sh_degree: u32) -> Result<Self> {
-        let k = (sh_degree + 1) * (sh_degree + 1);
-        let [means, log_scales, quats, opacity_logits, sh] = buffers;
-        for (b, per) in [(&means, 3), (&log_scales, 3), (&quats, 4), (&opacity_logits, 1), (&sh, 3 * k)] {
-            if b.size() < u64::from(len) * u64::from(per) * 4 {
+    /// Zeros shaped like `scene` (its schema and count): Adam moments, gradients.
+    pub fn zeros_like(ctx: &Arc<Context>, scene: &GpuScene) -> Result<Self> {
+        Self::zeros_with(ctx, &scene.schema, scene.len)
+    }
+
+    /// A scene of `len` Gaussians of the core schema of `sh_degree`, every float 0.
+    pub fn zeros(ctx: &Arc<Context>, len: u32, sh_degree: u32) -> Result<Self> {
+        Self::zeros_with(ctx, &Schema::core(sh_degree), len)
+    }
+
+    /// Wraps existing buffers (e.g. produced by densification), one per attribute of `schema`
+    /// in its order, as a scene of `len` Gaussians; each buffer must hold at least its share.
+    pub fn from_buffers(schema: &Schema, buffers: Vec<Buffer>, len: u32) -> Result<Self> {
+        if buffers.len() != schema.len() {
+            return Err(Error::InvalidArgument(format!(
+                "{} buffers for a schema of {} attributes",
+                buffers.len(),
+                schema.len()
+            )));
+        }
+        for (b, spec) in buffers.iter().zip(schema.attributes()) {
+            if b.size() < u64::from(len) * u64::from(spec.width) * 4 {
                 return Err(Error::InvalidArgument(format!(
-                    "buffer {:?} of {} bytes is too small for {len} Gaussians",
+                    "buffer {:?} of {} bytes is too small for {len} Gaussians of attribute {:?}",
                     b.name(),
-                    b.size()
+                    b.size(),
+                    spec.name
                 )));
             }
         }
-        Ok(Self { means, log_scales, quats, opacity_logits, sh, len, sh_degree, kind: SplatKind::Gaussian3d })
+        Ok(Self { schema: schema.clone(), buffers, len, kind: SplatKind::Gaussian3d })
     }
 
-    /// The five parameter buffers with their 32-bit words per Gaussian, in SoA order.
-    pub fn buffers(&self) -> [(&Buffer, u32); 5] {
-        [
-            (&self.means, 3),
-            (&self.log_scales, 3),
-            (&self.quats, 4),
-            (&self.opacity_logits, 1),
-            (&self.sh, 3 * self.sh_coeffs()),
-        ]
+    /// The attributes the buffers hold, in buffer order.
+    pub fn schema(&self) -> &Schema {
+        &self.schema
+    }
+
+    /// Every attribute with its buffer, in schema order.
+    pub fn attributes(&self) -> impl Iterator<Item = (&AttributeSpec, &Buffer)> {
+        self.schema.attributes().iter().zip(&self.buffers)
+    }
+
+    /// The buffer of attribute `name`, if the scene has it.
+    pub fn attribute(&self, name: &str) -> Option<&Buffer> {
+        self.schema.index(name).map(|i| &self.buffers[i])
+    }
+
+    /// `means [N×3]`.
+    pub fn means(&self) -> &Buffer {
+        &self.buffers[0]
+    }
+    /// `log_scales [N×3]`.
+    pub fn log_scales(&self) -> &Buffer {
+        &self.buffers[1]
+    }
+    /// `quats [N×4]` (w, x, y, z).
+    pub fn quats(&self) -> &Buffer {
+        &self.buffers[2]
+    }
+    /// `opacity_logits [N]`.
+    pub fn opacity_logits(&self) -> &Buffer {
+        &self.buffers[3]
+    }
+    /// `sh [N×K×3]`.
+    pub fn sh(&self) -> &Buffer {
+        &self.buffers[4]
     }
 
     /// Number of Gaussians.
@@ -141,10 +164,10 @@ impl GpuScene {
         self.len
     }
 
-    /// Its five buffers as per-Gaussian memory, labelled `label` (e.g. "parameters", "Adam m").
+    /// Its buffers as per-Gaussian memory, labelled `label` (e.g. "parameters", "Adam m").
     pub fn memory_report(&self, label: &str) -> super::MemoryReport {
         let mut r = super::MemoryReport::default();
-        for (b, _) in self.buffers() {
+        for b in &self.buffers {
             r.add(super::MemoryScale::Gaussian, format!("{label}: {}", b.name()), b.size(), u64::from(self.len.max(1)));
         }
         r
@@ -156,27 +179,30 @@ impl GpuScene {
 
     /// SH degree the coefficients were stored for (0..=3).
     pub fn sh_degree(&self) -> u32 {
-        self.sh_degree
+        self.schema.sh_degree()
     }
 
     /// SH coefficients per channel and Gaussian, (sh_degree + 1)².
     pub fn sh_coeffs(&self) -> u32 {
-        (self.sh_degree + 1) * (self.sh_degree + 1)
+        let d = self.sh_degree();
+        (d + 1) * (d + 1)
     }
 
-    /// Reads the scene back (tests, checkpoints).
+    /// Reads the scene back, every attribute (tests, checkpoints).
     pub fn download(&self) -> Result<GaussianScene> {
         let n = self.len as usize;
-        let means: Vec<f32> = self.means.download(3 * n)?;
-        let log_scales: Vec<f32> = self.log_scales.download(3 * n)?;
-        let quats: Vec<f32> = self.quats.download(4 * n)?;
-        Ok(GaussianScene::from_flat(
-            &means,
-            &log_scales,
-            &quats,
-            self.opacity_logits.download(n)?,
-            self.sh.download(n * self.sh_coeffs() as usize * 3)?,
-            self.sh_degree,
-        ))
+        let values = self
+            .attributes()
+            .map(|(spec, b)| b.download::<f32>(n * spec.width as usize))
+            .collect::<Result<Vec<_>>>()?;
+        GaussianScene::from_attribute_values(&self.schema, values)
     }
+}
+
+/// Fills `b` with zero bits (one small submission).
+fn zero_buffer(b: &Buffer) -> Result<()> {
+    let mut rec = crate::vk::Recorder::new(b.context())?;
+    rec.fill(b, 0, None)?;
+    rec.submit_and_wait()?;
+    Ok(())
 }

@@ -1162,10 +1162,10 @@ impl Renderer {
             // submission is shared.
             let mut bindings: Vec<&Buffer> = vec![
                 &self.params,
-                &scene.means,
-                &scene.log_scales,
-                &scene.quats,
-                &scene.opacity_logits,
+                scene.means(),
+                scene.log_scales(),
+                scene.quats(),
+                scene.opacity_logits(),
                 &g.depths,
                 &g.means2d,
                 &g.conic_opacity,
@@ -1189,8 +1189,8 @@ impl Renderer {
                 &self.sh_color,
                 &[
                     &self.params,
-                    &scene.means,
-                    &scene.sh,
+                    scene.means(),
+                    scene.sh(),
                     &g.depths,
                     &g.tiles_touched,
                     &g.radii,

@@ -3,15 +3,19 @@
 //! trainer needs to continue bit-compatibly (RNG state, schedule, densification state).
 //!
 //! File layout (little endian): 16-byte magic `VKSPLAT-CKPT\0\0\0\x01`, u64 header length,
-//! the UTF-8 JSON header, then for the scene, exp_avg and exp_avg_sq in turn: means, log_scales,
-//! quats, opacity_logits, sh as raw f32. Written atomically (temp file + rename); a file whose
-//! sizes disagree with its header is refused before anything large is allocated.
+//! the UTF-8 JSON header, then for the scene, exp_avg and exp_avg_sq in turn, every attribute
+//! of the scene's schema ([`crate::attributes`]) that is checkpointed, in schema order, as raw
+//! f32. Version 2 headers carry the schema (every attribute's spec); an attribute that is not
+//! checkpointed comes back filled with its `init` value (moments 0). Version 1 files (the five
+//! core attributes, no schema) still load. Written atomically (temp file + rename); a file
+//! whose sizes disagree with its header is refused before anything large is allocated.
 
 use std::io::Write;
 use std::path::Path;
 
+use crate::attributes::Schema;
 use crate::error::{Error, Result};
-use crate::scene::{sh_coeffs, GaussianScene};
+use crate::scene::GaussianScene;
 
 const MAGIC: &[u8; 16] = b"VKSPLAT-CKPT\0\0\0\x01";
 
@@ -28,14 +32,10 @@ pub struct Checkpoint {
     pub extra: serde_json::Value,
 }
 
-fn arrays(s: &GaussianScene) -> [&[f32]; 5] {
-    [
-        bytemuck::cast_slice(&s.means),
-        bytemuck::cast_slice(&s.log_scales),
-        bytemuck::cast_slice(&s.quats),
-        &s.opacity_logits,
-        &s.sh,
-    ]
+/// The checkpointed attributes' values of `s`, in schema order.
+fn arrays(s: &GaussianScene) -> Vec<&[f32]> {
+    let schema = s.schema();
+    s.attribute_values().into_iter().zip(schema.attributes()).filter(|(_, a)| a.checkpoint).map(|(v, _)| v).collect()
 }
 
 impl Checkpoint {
@@ -43,7 +43,7 @@ impl Checkpoint {
         self.scene.validate()?;
         for (what, m) in [("exp_avg", &self.exp_avg), ("exp_avg_sq", &self.exp_avg_sq)] {
             m.validate()?;
-            if m.len() != self.scene.len() || m.sh_degree != self.scene.sh_degree {
+            if m.len() != self.scene.len() || m.schema() != self.scene.schema() {
                 return Err(Error::InvalidArgument(format!("checkpoint: {what} does not match the scene's shape")));
             }
         }
@@ -58,10 +58,11 @@ impl Checkpoint {
         let path = path.as_ref();
         self.check_shapes()?;
         let header = serde_json::json!({
-            "version": 1,
+            "version": 2,
             "step": self.step,
             "gaussians": self.scene.len(),
             "sh_degree": self.scene.sh_degree,
+            "schema": self.scene.schema(),
             "extra": self.extra,
         })
         .to_string();
@@ -106,8 +107,9 @@ impl Checkpoint {
         let header: serde_json::Value =
             serde_json::from_slice(&bytes[24..header_end]).map_err(|e| bad(format!("header JSON: {e}")))?;
         let field = |k: &str| header.get(k).and_then(|v| v.as_u64()).ok_or_else(|| bad(format!("header lacks {k}")));
-        if field("version")? != 1 {
-            return Err(bad(format!("unsupported checkpoint version {}", field("version")?)));
+        let version = field("version")?;
+        if version != 1 && version != 2 {
+            return Err(bad(format!("unsupported checkpoint version {version} (this build reads 1 and 2)")));
         }
         let n = field("gaussians")? as usize;
         let sh_degree = field("sh_degree")? as u32;
@@ -115,28 +117,58 @@ impl Checkpoint {
         if sh_degree > 3 {
             return Err(bad(format!("SH degree {sh_degree}")));
         }
-        let per_gaussian = 3 + 3 + 4 + 1 + sh_coeffs(sh_degree) * 3;
-        let expected = n.checked_mul(per_gaussian * 3 * 4).ok_or_else(|| bad("size overflows".into()))?;
+        let schema = match header.get("schema") {
+            Some(v) if version >= 2 => {
+                let schema: Schema =
+                    serde_json::from_value(v.clone()).map_err(|e| bad(format!("header schema: {e}")))?;
+                let schema = Schema::validated(schema.attributes().to_vec()).map_err(|e| bad(e.to_string()))?;
+                if schema.sh_degree() != sh_degree {
+                    return Err(bad(format!(
+                        "header says SH degree {sh_degree}, its schema degree {}",
+                        schema.sh_degree()
+                    )));
+                }
+                schema
+            }
+            None if version == 1 => Schema::core(sh_degree),
+            _ => {
+                return Err(bad(format!(
+                    "a version {version} header {} a schema",
+                    if version == 1 { "with" } else { "without" }
+                )))
+            }
+        };
+        let stored: u64 = schema.attributes().iter().filter(|a| a.checkpoint).map(|a| u64::from(a.width)).sum();
+        let expected = (n as u64)
+            .checked_mul(stored * 3 * 4)
+            .and_then(|e| usize::try_from(e).ok())
+            .ok_or_else(|| bad("size overflows".into()))?;
         let body = &bytes[header_end..];
         if body.len() != expected {
             return Err(bad(format!(
-                "{} bytes of arrays, {expected} expected for {n} Gaussians at SH degree {sh_degree} (truncated?)",
+                "{} bytes of arrays, {expected} expected for {n} Gaussians of {stored} stored floats (truncated?)",
                 body.len()
             )));
         }
         let mut floats = body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
-        let mut take = |count: usize| -> Vec<f32> { floats.by_ref().take(count).collect() };
-        let mut read_scene = || -> GaussianScene {
-            let means = take(3 * n);
-            let log_scales = take(3 * n);
-            let quats = take(4 * n);
-            let opacity_logits = take(n);
-            let sh = take(sh_coeffs(sh_degree) * 3 * n);
-            GaussianScene::from_flat(&means, &log_scales, &quats, opacity_logits, sh, sh_degree)
+        let mut read_scene = |moment: bool| -> Result<GaussianScene> {
+            let values = schema
+                .attributes()
+                .iter()
+                .map(|a| {
+                    let count = n * a.width as usize;
+                    if a.checkpoint {
+                        floats.by_ref().take(count).collect()
+                    } else {
+                        vec![if moment { 0.0 } else { a.init }; count]
+                    }
+                })
+                .collect();
+            GaussianScene::from_attribute_values(&schema, values).map_err(|e| bad(e.to_string()))
         };
-        let scene = read_scene();
-        let exp_avg = read_scene();
-        let exp_avg_sq = read_scene();
+        let scene = read_scene(false)?;
+        let exp_avg = read_scene(true)?;
+        let exp_avg_sq = read_scene(true)?;
         let extra = header.get("extra").cloned().unwrap_or_else(|| serde_json::json!({}));
         let ckpt = Checkpoint { step, scene, exp_avg, exp_avg_sq, extra };
         ckpt.check_shapes().map_err(|e| bad(e.to_string()))?;
@@ -149,7 +181,7 @@ mod tests {
     use super::*;
 
     fn scene(n: usize, degree: u32, base: f32) -> GaussianScene {
-        let k = sh_coeffs(degree) * 3;
+        let k = crate::scene::sh_coeffs(degree) * 3;
         GaussianScene {
             means: (0..n).map(|i| [base + i as f32, 1.0, -2.5]).collect(),
             log_scales: vec![[-3.0, -2.0, -1.0]; n],
@@ -157,6 +189,7 @@ mod tests {
             opacity_logits: (0..n).map(|i| i as f32 * 0.5).collect(),
             sh_degree: degree,
             sh: (0..n * k).map(|i| i as f32 * 1e-3 + base).collect(),
+            extra: Vec::new(),
         }
     }
 
@@ -186,6 +219,39 @@ mod tests {
         lying[16..24].copy_from_slice(&u64::MAX.to_le_bytes());
         std::fs::write(&path, &lying).unwrap();
         assert!(Checkpoint::load(&path).is_err());
+        // Extra attributes: a checkpointed one round-trips, one that is not comes back at its init.
+        let mut with_extra = c.clone();
+        let tag = crate::attributes::AttributeSpec::trained("tag", 2, 1e-3, "tag");
+        let mut skipped = crate::attributes::AttributeSpec::trained("cache", 1, 1e-3, "cache");
+        skipped.checkpoint = false;
+        skipped.init = 0.25;
+        for (s, base) in
+            [(&mut with_extra.scene, 0.0), (&mut with_extra.exp_avg, 1.0), (&mut with_extra.exp_avg_sq, 2.0)]
+        {
+            s.add_attribute(tag.clone(), (0..14).map(|i| base + i as f32).collect()).unwrap();
+            s.add_attribute(skipped.clone(), vec![base + 7.0; 7]).unwrap();
+        }
+        with_extra.save(&path).unwrap();
+        let back = Checkpoint::load(&path).unwrap();
+        assert_eq!(back.scene.attribute("tag"), with_extra.scene.attribute("tag"));
+        assert_eq!(back.exp_avg_sq.attribute("tag"), with_extra.exp_avg_sq.attribute("tag"));
+        assert_eq!(back.scene.attribute("cache"), Some(&[0.25f32; 7][..]));
+        assert_eq!(back.exp_avg.attribute("cache"), Some(&[0.0f32; 7][..]));
+        assert_eq!(back.scene.means, c.scene.means);
+        // A version 1 file (no schema: the core five) still loads.
+        let v1_header =
+            serde_json::json!({ "version": 1, "step": 3, "gaussians": 7, "sh_degree": 3, "extra": {} }).to_string();
+        let mut v1 = MAGIC.to_vec();
+        v1.extend_from_slice(&(v1_header.len() as u64).to_le_bytes());
+        v1.extend_from_slice(v1_header.as_bytes());
+        for s in [&c.scene, &c.exp_avg, &c.exp_avg_sq] {
+            for a in arrays(s) {
+                v1.extend(a.iter().flat_map(|v| v.to_le_bytes()));
+            }
+        }
+        std::fs::write(&path, &v1).unwrap();
+        let old = Checkpoint::load(&path).unwrap();
+        assert_eq!((old.step, &old.scene, &old.exp_avg_sq), (3, &c.scene, &c.exp_avg_sq));
         // Mismatched moments are refused on save.
         let wrong = Checkpoint { exp_avg: scene(6, 3, 1.0), ..c.clone() };
         assert!(wrong.save(&path).is_err());

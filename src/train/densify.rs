@@ -3,9 +3,15 @@
 //! gather per parameter and moment buffer (glsl/gather_rows.comp), and the split samples
 //! (glsl/densify_split.comp). The new scene is laid out `[kept | clones | split samples ×2]`;
 //! kept Gaussians keep their Adam moments, new ones start at zero as in 3DGS.
+//!
+//! Every attribute of the scene's [`Schema`](crate::attributes::Schema) is gathered the same
+//! way; its [`DensifyRule`] says what the new rows get: a copy of the parent (`Copy`), the split
+//! pass's samples (`SplitSample`: centres) and shrunk scales (`SplitShrink`: log-scales), or a
+//! fixed value (`Fill`).
 
 use std::sync::Arc;
 
+use crate::attributes::DensifyRule;
 use crate::error::{Error, Result};
 use crate::kernels::{groups_1d, Compact, Gather};
 use crate::render::GpuScene;
@@ -136,7 +142,8 @@ impl Densifier {
                 &zero_radii
             }
         };
-        if exp_avg.len() != n || exp_avg_sq.len() != n || exp_avg.sh_degree() != scene.sh_degree() {
+        let schema = scene.schema();
+        if exp_avg.len() != n || exp_avg_sq.len() != n || exp_avg.schema() != schema || exp_avg_sq.schema() != schema {
             return Err(Error::InvalidArgument("densify: moments do not match the scene".into()));
         }
         let cap = n.max(1) as usize;
@@ -170,8 +177,8 @@ impl Densifier {
                 rec.dispatch(
                     &self.decide,
                     &[
-                        &scene.log_scales,
-                        &scene.opacity_logits,
+                        scene.log_scales(),
+                        scene.opacity_logits(),
                         stats.grad_accum,
                         stats.grad_count,
                         max_radii,
@@ -203,16 +210,15 @@ impl Densifier {
 
         // Source index of every new row: [kept | clones | splits | splits].
         let source = Buffer::with_len::<u32>(ctx, "densify source ids", after.max(1) as usize)?;
-        let sh_degree = scene.sh_degree();
-        let make_set = |label: &str| -> Result<[Buffer; 5]> {
-            let k = (sh_degree + 1) * (sh_degree + 1);
-            let sizes = [3, 3, 4, 1, 3 * k];
-            let names = ["means", "log_scales", "quats", "opacity_logits", "sh"];
-            let mut v = Vec::with_capacity(5);
-            for (name, per) in names.iter().zip(sizes) {
-                v.push(Buffer::with_len::<f32>(ctx, &format!("{label} {name}"), (after * per).max(1) as usize)?);
-            }
-            v.try_into().map_err(|_| Error::InvalidArgument("internal: buffer set".into()))
+        let make_set = |label: &str| -> Result<Vec<Buffer>> {
+            schema
+                .attributes()
+                .iter()
+                .map(|spec| {
+                    let len = (u64::from(after) * u64::from(spec.width)).max(1) as usize;
+                    Buffer::with_len::<f32>(ctx, &format!("{label} {}", spec.name), len)
+                })
+                .collect()
         };
         let new_scene = make_set("scene")?;
         let new_m = make_set("exp_avg")?;
@@ -238,16 +244,23 @@ impl Densifier {
                 rec.copy_region(&lists[2], 0, &source, at * 4, u64::from(split) * 4)?;
             }
             for (old, new) in [(scene, &new_scene), (exp_avg, &new_m), (exp_avg_sq, &new_v)] {
-                for ((src, per), dst) in old.buffers().into_iter().zip(new.iter()) {
-                    self.gather.record_rows(&mut rec, src, per, &source, dst, after)?;
+                for ((spec, src), dst) in old.attributes().zip(new.iter()) {
+                    self.gather.record_rows(&mut rec, src, spec.width, &source, dst, after)?;
                 }
             }
-            // New Gaussians start with zero moments.
+            // New Gaussians start with zero moments, and at their value where the rule fills.
+            let new_rows =
+                |width: u32| (u64::from(kept) * u64::from(width) * 4, u64::from(after - kept) * u64::from(width) * 4);
             for set in [&new_m, &new_v] {
-                for (dst, per) in set.iter().zip([3u32, 3, 4, 1, scene.sh_coeffs() * 3]) {
-                    let from = u64::from(kept) * u64::from(per) * 4;
-                    let bytes = u64::from(after - kept) * u64::from(per) * 4;
+                for (dst, spec) in set.iter().zip(schema.attributes()) {
+                    let (from, bytes) = new_rows(spec.width);
                     rec.fill_region(dst, from, bytes, 0)?;
+                }
+            }
+            for (dst, spec) in new_scene.iter().zip(schema.attributes()) {
+                if let DensifyRule::Fill(value) = spec.densify {
+                    let (from, bytes) = new_rows(spec.width);
+                    rec.fill_region(dst, from, bytes, value.to_bits())?;
                 }
             }
             if split > 0 {
@@ -265,9 +278,9 @@ impl Densifier {
         }
         self.last_gpu_ms.set(gpu_ns / 1e6);
         Ok((
-            GpuScene::from_buffers(new_scene, after, sh_degree)?.with_kind(scene.kind()),
-            GpuScene::from_buffers(new_m, after, sh_degree)?,
-            GpuScene::from_buffers(new_v, after, sh_degree)?,
+            GpuScene::from_buffers(schema, new_scene, after)?.with_kind(scene.kind()),
+            GpuScene::from_buffers(schema, new_m, after)?,
+            GpuScene::from_buffers(schema, new_v, after)?,
             report,
         ))
     }

@@ -38,6 +38,7 @@ pub fn scene_from_points(points: &PointCloud, sh_degree: u32) -> Result<Gaussian
         opacity_logits: vec![opacity_logit; n],
         sh_degree,
         sh,
+        extra: Vec::new(),
     })
 }
 

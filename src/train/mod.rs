@@ -18,5 +18,5 @@ pub use init::{scene_from_points, surfels_from_points};
 pub use metrics::{psnr, psnr_masked};
 pub use output::{write_cameras, write_cfg_args, write_point_cloud, write_point_cloud_as};
 pub use schedule::ExponentialLr;
-pub use step::{StepLrs, StepResult, StepView, SurfaceStep, TrainStep};
+pub use step::{StepResult, StepView, SurfaceStep, TrainStep};
 pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainProfile, TrainSummary};

@@ -17,6 +17,7 @@
 
 use std::sync::Arc;
 
+use crate::attributes::{LearningRates, Optimizer};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::kernels::{
@@ -29,17 +30,6 @@ use crate::render::{
 };
 use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, Recorder, Timings};
-
-/// Learning rates of one Adam step, per parameter group.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StepLrs {
-    pub position: f32,
-    pub scale: f32,
-    pub rotation: f32,
-    pub opacity: f32,
-    pub sh_dc: f32,
-    pub sh_rest: f32,
-}
 
 /// The view one step trains on: its camera, its target image (interleaved RGB f32 on the GPU,
 /// `width × height` of the camera) and optional loss mask.
@@ -236,7 +226,7 @@ impl TrainStep {
         view: &StepView<'_>,
         options: &RenderOptions,
         lambda: f32,
-        lrs: &StepLrs,
+        lrs: &LearningRates,
         iteration: u32,
     ) -> Result<StepResult> {
         let (width, height) = (view.camera.width, view.camera.height);
@@ -413,65 +403,38 @@ impl TrainStep {
         Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, rgb: out.rgb, passes })
     }
 
-    /// Adam over every parameter group; returns the GPU milliseconds.
+    /// Adam over every trained attribute of the scene's schema, each with its group's rate
+    /// from `lrs` (or the rate the attribute declares); returns the GPU milliseconds.
     fn adam_step(
         &self,
         scene: &GpuScene,
         exp_avg: &GpuScene,
         exp_avg_sq: &GpuScene,
-        lrs: &StepLrs,
+        lrs: &LearningRates,
         iteration: u32,
     ) -> Result<f64> {
-        let grads = &self.grads;
         let n = scene.len();
-        let k3 = scene.sh_coeffs() * 3;
+        if exp_avg.schema() != scene.schema() || exp_avg_sq.schema() != scene.schema() {
+            return Err(Error::InvalidArgument(
+                "training step: Adam moments do not match the scene's attributes".into(),
+            ));
+        }
         let mut rec = Recorder::new(&self.ctx)?;
         rec.timestamp("start")?;
-        let groups: [(&Buffer, &Buffer, &Buffer, &Buffer, u32, AdamStep); 5] = [
-            (
-                &scene.means,
-                &grads.means,
-                &exp_avg.means,
-                &exp_avg_sq.means,
-                3 * n,
-                AdamStep::new(lrs.position, iteration),
-            ),
-            (
-                &scene.log_scales,
-                &grads.log_scales,
-                &exp_avg.log_scales,
-                &exp_avg_sq.log_scales,
-                3 * n,
-                AdamStep::new(lrs.scale, iteration),
-            ),
-            (
-                &scene.quats,
-                &grads.quats,
-                &exp_avg.quats,
-                &exp_avg_sq.quats,
-                4 * n,
-                AdamStep::new(lrs.rotation, iteration),
-            ),
-            (
-                &scene.opacity_logits,
-                &grads.opacity_logits,
-                &exp_avg.opacity_logits,
-                &exp_avg_sq.opacity_logits,
-                n,
-                AdamStep::new(lrs.opacity, iteration),
-            ),
-            (
-                &scene.sh,
-                &grads.sh,
-                &exp_avg.sh,
-                &exp_avg_sq.sh,
-                k3 * n,
-                AdamStep { head: Some((k3, 3, lrs.sh_dc)), ..AdamStep::new(lrs.sh_rest, iteration) },
-            ),
-        ];
-        for (p, g, m, v, count, s) in groups {
+        let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
+        for (((spec, p), (_, g)), ((_, m), (_, v))) in
+            scene.attributes().zip(self.grads.params.attributes()).zip(moments)
+        {
+            let step = match &spec.optimizer {
+                Optimizer::Frozen => continue,
+                Optimizer::Adam { group, lr } => AdamStep::new(lrs.get(group, *lr), iteration),
+                Optimizer::AdamHead { head, head_group, head_lr, group, lr } => AdamStep {
+                    head: Some((spec.width, *head, lrs.get(head_group, *head_lr))),
+                    ..AdamStep::new(lrs.get(group, *lr), iteration)
+                },
+            };
             rec.no_barrier_next();
-            self.adam.record(&mut rec, p, g, m, v, count, s)?;
+            self.adam.record(&mut rec, p, g, m, v, spec.width * n, step)?;
         }
         rec.timestamp("end")?;
         let t = rec.submit_and_wait()?;

@@ -18,7 +18,8 @@ use crate::rng::SplitMix64 as Rng;
 use crate::scene::{GaussianScene, SplatKind};
 use crate::vk::{Buffer, Context, Recorder};
 
-use super::step::{StepLrs, StepView, SurfaceStep, TrainStep};
+use super::step::{StepView, SurfaceStep, TrainStep};
+use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer};
 
 use super::checkpoint::Checkpoint;
 use super::densify::{Densifier, DensifyParams, DensifyStats};
@@ -92,6 +93,10 @@ pub struct TrainConfig {
     /// median, for objects). Both parts get their share of the gradient (the median's goes to
     /// the median contributor).
     pub depth_ratio: f32,
+    /// Extra per-Gaussian attributes ([`crate::attributes`]) the scene carries beside the core
+    /// five: a new run starts them at their `init` value; a resumed run must find the same
+    /// names and widths in the checkpoint. Each trains with its spec's Adam group and rate.
+    pub extra_attributes: Vec<AttributeSpec>,
 }
 
 impl TrainConfig {
@@ -141,6 +146,7 @@ impl Default for TrainConfig {
             normal_from: 7000,
             dist_from: 3000,
             depth_ratio: 0.0,
+            extra_attributes: Vec::new(),
         }
     }
 }
@@ -361,13 +367,26 @@ pub fn train(
                     random_points_in_frusta(dataset, config.random_init_points, config.seed)
                 }
             };
-            let scene = match config.mode {
+            let mut scene = match config.mode {
                 SplatKind::Gaussian3d => scene_from_points(&points, config.sh_degree)?,
                 SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
             };
+            for spec in &config.extra_attributes {
+                let values = vec![spec.init; scene.len() * spec.width as usize];
+                scene.add_attribute(spec.clone(), values)?;
+            }
             (scene, 0, None, None, Rng(config.seed ^ 0x5EED))
         }
     };
+    let shape = |specs: &[AttributeSpec]| specs.iter().map(|a| format!("{} ({})", a.name, a.width)).collect::<Vec<_>>();
+    let (have, want) = (shape(host_scene.schema().extra()), shape(&config.extra_attributes));
+    if have != want {
+        return Err(Error::InvalidArgument(format!(
+            "the checkpoint's extra attributes are [{}], this run asks for [{}]",
+            have.join(", "),
+            want.join(", ")
+        )));
+    }
     if host_scene.sh_degree != config.sh_degree {
         return Err(Error::InvalidArgument(format!(
             "checkpoint has SH degree {}, --sh-degree is {}",
@@ -377,11 +396,11 @@ pub fn train(
     let mut scene = GpuScene::upload_as(ctx, &host_scene, config.mode)?;
     let mut exp_avg = match &m_host {
         Some(m) => GpuScene::upload(ctx, m)?,
-        None => GpuScene::zeros(ctx, scene.len(), config.sh_degree)?,
+        None => GpuScene::zeros_like(ctx, &scene)?,
     };
     let mut exp_avg_sq = match &v_host {
         Some(v) => GpuScene::upload(ctx, v)?,
-        None => GpuScene::zeros(ctx, scene.len(), config.sh_degree)?,
+        None => GpuScene::zeros_like(ctx, &scene)?,
     };
     write_cameras(out_dir, dataset)?;
     write_cfg_args(out_dir, dataset, config.sh_degree, config.white_background)?;
@@ -428,14 +447,24 @@ pub fn train(
 
         // Forward, loss, backward, Adam.
         let options = RenderOptions { background, active_sh_degree: Some(active_sh), ..RenderOptions::default() };
-        let lrs = StepLrs {
-            position: position_lr.at(step) as f32,
-            scale: config.lr_scale,
-            rotation: config.lr_rotation,
-            opacity: config.lr_opacity,
-            sh_dc: config.lr_sh_dc,
-            sh_rest: config.lr_sh_rest,
-        };
+        let mut lrs = LearningRates::new();
+        lrs.set(groups::POSITION, position_lr.at(step) as f32)
+            .set(groups::SCALE, config.lr_scale)
+            .set(groups::ROTATION, config.lr_rotation)
+            .set(groups::OPACITY, config.lr_opacity)
+            .set(groups::SH_DC, config.lr_sh_dc)
+            .set(groups::SH_REST, config.lr_sh_rest);
+        for spec in &config.extra_attributes {
+            match &spec.optimizer {
+                Optimizer::Frozen => {}
+                Optimizer::Adam { group, lr } => {
+                    lrs.set(group, *lr);
+                }
+                Optimizer::AdamHead { head_group, head_lr, group, lr, .. } => {
+                    lrs.set(head_group, *head_lr).set(group, *lr);
+                }
+            }
+        }
         if config.mode == SplatKind::Surfel2d {
             stepper.surface_step = SurfaceStep {
                 lambda_normal: if iteration > config.normal_from { config.lambda_normal } else { 0.0 },
@@ -512,15 +541,15 @@ pub fn train(
         let periodic = config.opacity_reset_every > 0 && iteration % config.opacity_reset_every == 0;
         let white_start = config.white_background && iteration == config.densify_from;
         if (periodic || white_start) && iteration < densify_until && iteration < config.iterations {
-            let mut logits = scene.opacity_logits.download::<f32>(scene.len() as usize)?;
+            let mut logits = scene.opacity_logits().download::<f32>(scene.len() as usize)?;
             let cap = inverse_sigmoid(0.01);
             for l in &mut logits {
                 *l = l.min(cap);
             }
-            scene.opacity_logits.upload(&logits)?;
+            scene.opacity_logits().upload(&logits)?;
             let mut rec = Recorder::new(ctx)?;
-            rec.fill(&exp_avg.opacity_logits, 0, None)?;
-            rec.fill(&exp_avg_sq.opacity_logits, 0, None)?;
+            rec.fill(exp_avg.opacity_logits(), 0, None)?;
+            rec.fill(exp_avg_sq.opacity_logits(), 0, None)?;
             rec.submit_and_wait()?;
         }
 
