@@ -1,13 +1,40 @@
 #!/usr/bin/env bash
-# The whole test suite: every test binary at lavapipe subgroup sizes 8 (default), 4 and 16
-# (LP_NATIVE_VECTOR_WIDTH=256/128/512), with the validation layer on (tests force it).
-# Mesa 22.3's shader cache ignores the vector width in its key, so it is disabled here.
-# On a real GPU the width variable is ignored and the three runs are the same run.
+# The whole test suite, validation layer on (tests force it): every test binary at lavapipe
+# subgroup size 8 (LP_NATIVE_VECTOR_WIDTH=256), then the binaries whose kernels depend on the
+# subgroup size (subgroup reductions, scans, sorts, blend shapes) again at sizes 4 and 16
+# (widths 128 and 512). Arguments are passed to every `cargo test` (e.g. a test-name filter).
+#
+# Shader cache: lavapipe spends most of a short test compiling shaders (a 2-iteration training
+# run: ~11 s of LLVM compilation, ~1 s of work), so Mesa's on-disk cache is on, but with one
+# cache directory per vector width: Mesa 22.3 leaves the width out of its cache key and would
+# hand code compiled for one width to another. VKSPLAT_TEST_NO_SHADER_CACHE=1 turns it off.
+# On a real GPU the width variable is ignored and the extra runs repeat the first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export VKSPLAT_VALIDATION=1 MESA_SHADER_CACHE_DISABLE=true
-cargo build --tests --quiet
-for width in 256 128 512; do
+export VKSPLAT_VALIDATION=1
+cache_root="${VKSPLAT_TEST_SHADER_CACHE:-$PWD/target/mesa-shader-cache}"
+
+# The binaries run at every width: what a subgroup size can change.
+subgroup_sensitive=(sort scan render render2dgs golden embed backward backward2dgs loss surface_loss densify errors)
+
+run_width() {
+  local width=$1
+  shift
   echo "=== LP_NATIVE_VECTOR_WIDTH=$width"
-  LP_NATIVE_VECTOR_WIDTH=$width cargo test --quiet "$@"
+  if [ "${VKSPLAT_TEST_NO_SHADER_CACHE:-0}" = 1 ]; then
+    MESA_SHADER_CACHE_DISABLE=true LP_NATIVE_VECTOR_WIDTH=$width cargo test --quiet "$@"
+  else
+    MESA_SHADER_CACHE_DISABLE=false MESA_SHADER_CACHE_DIR="$cache_root/width-$width" \
+      LP_NATIVE_VECTOR_WIDTH=$width cargo test --quiet "$@"
+  fi
+}
+
+cargo build --tests --quiet
+start=$(date +%s)
+run_width 256 "$@"
+tests=()
+for t in "${subgroup_sensitive[@]}"; do tests+=(--test "$t"); done
+for width in 128 512; do
+  run_width "$width" "${tests[@]}" "$@"
 done
+echo "=== test suite passed in $(( $(date +%s) - start )) s"
