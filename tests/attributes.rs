@@ -172,9 +172,8 @@ fn adam_trains_each_attribute_with_its_own_group() {
         assert!((t1[i] - want).abs() <= 1e-5 * want.abs().max(1.0), "tag[{i}]: {} -> {} (want {want})", t0[i], t1[i]);
     }
     let (m_after, v_after) = (m.download().unwrap(), v.download().unwrap());
-    for i in 0..3 * n {
-        let got = m_after.attribute("tag").unwrap()[i];
-        assert!((got - 0.1 * g_tag[i]).abs() <= 1e-6, "exp_avg tag[{i}] = {got}, (1 - β1) g = {}", 0.1 * g_tag[i]);
+    for (i, (&got, &g)) in m_after.attribute("tag").unwrap().iter().zip(&g_tag).enumerate() {
+        assert!((got - 0.1 * g).abs() <= 1e-6, "exp_avg tag[{i}] = {got}, (1 - β1) g = {}", 0.1 * g);
     }
     // Frozen: untouched, moments stay 0; untouched features (zero gradient) do not move.
     assert_eq!(after.attribute("marker"), s.attribute("marker"));

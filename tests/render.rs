@@ -425,8 +425,11 @@ fn blend_matches_reference_rasterize_of_gpu_projection() {
         let want = reference::rasterize(&projected, w, h, f64s(bg), 16);
         // Same projection on both sides: only the blend's f32 arithmetic differs, so a pixel
         // may differ only where its walk passes within 1e-5 of a threshold.
+        // At most 1 in 2000 pixels (at least 2) on a knife edge may differ: 10,000 Gaussians
+        // at 160x120 gave 3 on seed 1797484760831887527, every one within 1e-5 of a threshold.
         let edges = common::knife_edges(&projected, w, h, 1e-5);
-        let st = compare_images(&out, &want, 1e-4, Some(&edges), 2, &format!("n={n} {w}x{h}"));
+        let max_edge = (w * h / 2000).max(2) as usize;
+        let st = compare_images(&out, &want, 1e-4, Some(&edges), max_edge, &format!("n={n} {w}x{h}"));
         eprintln!("n={n} {w}x{h} isect {}: {st:?}", out.num_intersections);
     }
     common::assert_validation_clean(&ctx);
