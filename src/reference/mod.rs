@@ -9,11 +9,16 @@
 //! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
 //! - [`render2dgs`]: 2DGS (surfel) forward: ray-splat transform, ray-splat intersection,
 //!   normals, median depth and depth distortion.
+//! - [`features`]: N-channel feature rendering (Feature 3DGS) for both splat kinds, with the
+//!   colour blend's weights.
+//! - [`feature_loss`]: feature-map loss (bilinear resize, L1 / cosine) and the 1×1 decoder.
 //! - [`loss`]: L1 + SSIM photometric loss and its gradient.
 //! - [`surface`]: 2DGS surface regularizers (normal from depth, normal consistency, depth
 //!   distortion) and their gradients.
 //! - [`tsdf`]: TSDF fusion of depth frames (Open3D semantics).
 
+pub mod feature_loss;
+pub mod features;
 pub mod loss;
 pub mod render2dgs;
 pub mod render3dgs;
@@ -21,6 +26,10 @@ pub mod sh;
 pub mod surface;
 pub mod tsdf;
 
+pub use features::{
+    rasterize_features, rasterize_surfel_features, render_features, render_surfel_features, scene_features,
+    FeatureImage,
+};
 pub use render2dgs::{
     project_surfels, rasterize_surfels, render_surfels, surfels_from_3dgs, ProjectedSurfel, SurfelImage,
 };

@@ -76,7 +76,9 @@
 //! Non-finite inputs or intermediates beyond f32 range cull the surfel, as in
 //! [`super::render3dgs`] ([`CullReason::NonFinite`]).
 
-use super::render3dgs::{check, check_all, rotation_from_quat, sigmoid, tile_grid, tile_rect, validate_options, View};
+use super::render3dgs::{
+    check, check_all, rotation_from_quat, sigmoid, tile_grid, tile_rect, validate_options, View, WalkEnd,
+};
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use super::{CullReason, ReferenceOptions};
 use crate::camera::Camera;
@@ -326,6 +328,62 @@ struct PixelState {
     n_contrib: u32,
 }
 
+/// One surfel's contribution to one pixel in the front-to-back blend ([`walk_surfel_pixel`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfelStep {
+    /// Position in the tile list (0-based; skipped entries count).
+    pub position: usize,
+    /// Index of the surfel in the projection.
+    pub surfel: usize,
+    /// The ray-splat evaluation at this pixel.
+    pub hit: SurfelHit,
+    /// `min(0.99, raw_alpha)`, at least 1/255.
+    pub alpha: f64,
+    /// Transmittance before this surfel, `Tᵢ`.
+    pub transmittance: f64,
+    /// Transmittance after it, `Tᵢ·(1 − αᵢ)`.
+    pub next_transmittance: f64,
+    /// The blend weight `wᵢ = αᵢ·Tᵢ`.
+    pub weight: f64,
+}
+
+/// The per-pixel weight walk of the surfel blend, shared by every quantity the reference
+/// renders (colour, depths, normal, distortion, feature channels): front to back over `list`
+/// at pixel centre `x`, skipping what [`evaluate`] skips and α < 1/255, stopping before the
+/// surfel that would take T below 1e-4, calling `visit` once per contributor in blend order.
+pub fn walk_surfel_pixel(
+    projected: &[ProjectedSurfel],
+    list: &[usize],
+    x: [f64; 2],
+    near: f64,
+    mut visit: impl FnMut(&SurfelStep),
+) -> WalkEnd {
+    let mut end = WalkEnd { transmittance: 1.0, n_contrib: 0 };
+    for (position, &g) in list.iter().enumerate() {
+        let Some(hit) = evaluate(&projected[g], x, near) else { continue };
+        let alpha = ALPHA_MAX.min(hit.raw_alpha);
+        if alpha < ALPHA_MIN {
+            continue;
+        }
+        let test_t = end.transmittance * (1.0 - alpha);
+        if test_t < TRANSMITTANCE_MIN {
+            break;
+        }
+        visit(&SurfelStep {
+            position,
+            surfel: g,
+            hit,
+            alpha,
+            transmittance: end.transmittance,
+            next_transmittance: test_t,
+            weight: alpha * end.transmittance,
+        });
+        end.transmittance = test_t;
+        end.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
+    }
+    end
+}
+
 fn blend_pixel(projected: &[ProjectedSurfel], list: &[usize], x: [f64; 2], near: f64) -> PixelState {
     let mut px = PixelState {
         color: [0.0; 3],
@@ -337,37 +395,28 @@ fn blend_pixel(projected: &[ProjectedSurfel], list: &[usize], x: [f64; 2], near:
         median_contrib: 0,
         n_contrib: 0,
     };
-    for (position, &g) in list.iter().enumerate() {
-        let s = &projected[g];
-        let Some(hit) = evaluate(s, x, near) else { continue };
-        let alpha = ALPHA_MAX.min(hit.raw_alpha);
-        if alpha < ALPHA_MIN {
-            continue;
-        }
-        let test_t = px.t * (1.0 - alpha);
-        if test_t < TRANSMITTANCE_MIN {
-            break;
-        }
-        let w = alpha * px.t;
-        let m = distortion_depth(hit.depth);
+    let end = walk_surfel_pixel(projected, list, x, near, |step| {
+        let s = &projected[step.surfel];
+        let w = step.weight;
+        let depth = step.hit.depth;
+        let m = distortion_depth(depth);
         let [a, m1, m2, _] = px.sums;
         px.distortion += w * (m * m * a + m2 - 2.0 * m * m1);
         px.sums[0] += w;
         px.sums[1] += w * m;
         px.sums[2] += w * m * m;
-        px.sums[3] += w * hit.depth;
+        px.sums[3] += w * depth;
         for c in 0..3 {
             px.color[c] += s.color[c] * w;
             px.normal[c] += s.normal[c] * w;
         }
-        let contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
-        if px.t > MEDIAN_TRANSMITTANCE {
-            px.median_depth = hit.depth;
-            px.median_contrib = contrib;
+        if step.transmittance > MEDIAN_TRANSMITTANCE {
+            px.median_depth = depth;
+            px.median_contrib = u32::try_from(step.position + 1).unwrap_or(u32::MAX);
         }
-        px.t = test_t;
-        px.n_contrib = contrib;
-    }
+    });
+    px.t = end.transmittance;
+    px.n_contrib = end.n_contrib;
     px
 }
 

@@ -278,27 +278,44 @@ pub fn tile_lists(projected: &[ProjectedGaussian], grid: [u32; 2]) -> Vec<Vec<us
     lists
 }
 
-/// Accumulated state of one pixel after blending its tile's list.
-struct PixelState {
-    color: [f64; 3],
-    transmittance: f64,
-    weighted_depth: f64,
-    weight_sum: f64,
-    median_depth: f64,
-    n_contrib: u32,
+/// One Gaussian's contribution to one pixel in the front-to-back blend ([`walk_pixel`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BlendStep {
+    /// Position in the tile list (0-based; skipped entries count).
+    pub position: usize,
+    /// Index of the Gaussian in the projection.
+    pub gaussian: usize,
+    /// `min(0.99, o·exp(power))`, at least 1/255.
+    pub alpha: f64,
+    /// Transmittance before this Gaussian, `Tᵢ`.
+    pub transmittance: f64,
+    /// Transmittance after it, `Tᵢ·(1 − αᵢ)`.
+    pub next_transmittance: f64,
+    /// The blend weight `wᵢ = αᵢ·Tᵢ`.
+    pub weight: f64,
 }
 
-/// Front-to-back blending of pixel `(x, y)` over `list` (Gaussian indices in depth order).
-fn blend_pixel(projected: &[ProjectedGaussian], list: &[usize], x: u32, y: u32) -> PixelState {
+/// What [`walk_pixel`] leaves behind: the final transmittance and Inria's `n_contrib`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WalkEnd {
+    pub transmittance: f64,
+    pub n_contrib: u32,
+}
+
+/// The per-pixel weight walk of the blend, shared by every quantity the reference renders
+/// (colour, depth, median depth, feature channels): front to back over `list` (Gaussian
+/// indices in depth order) at pixel `(x, y)`, with Inria's skip rules (power > 0, α < 1/255)
+/// and early stop (before the Gaussian that would take T below 1e-4), calling `visit` once per
+/// contributing Gaussian in blend order.
+pub fn walk_pixel(
+    projected: &[ProjectedGaussian],
+    list: &[usize],
+    x: u32,
+    y: u32,
+    mut visit: impl FnMut(&BlendStep),
+) -> WalkEnd {
     let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
-    let mut px = PixelState {
-        color: [0.0; 3],
-        transmittance: 1.0,
-        weighted_depth: 0.0,
-        weight_sum: 0.0,
-        median_depth: 0.0,
-        n_contrib: 0,
-    };
+    let mut end = WalkEnd { transmittance: 1.0, n_contrib: 0 };
     for (position, &g) in list.iter().enumerate() {
         let gaussian = &projected[g];
         let dx = gaussian.mean2d[0] - centre[0];
@@ -312,24 +329,60 @@ fn blend_pixel(projected: &[ProjectedGaussian], list: &[usize], x: u32, y: u32) 
         if alpha < ALPHA_MIN {
             continue;
         }
-        let test_t = px.transmittance * (1.0 - alpha);
+        let test_t = end.transmittance * (1.0 - alpha);
         if test_t < TRANSMITTANCE_MIN {
             // Stop *before* this Gaussian: it is not added and n_contrib does not move.
             break;
         }
-        let weight = alpha * px.transmittance;
-        for c in 0..3 {
-            px.color[c] += gaussian.color[c] * weight;
-        }
-        px.weighted_depth += gaussian.depth * weight;
-        px.weight_sum += weight;
-        if px.transmittance >= MEDIAN_TRANSMITTANCE && test_t < MEDIAN_TRANSMITTANCE {
-            px.median_depth = gaussian.depth;
-        }
-        px.transmittance = test_t;
-        px.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
+        visit(&BlendStep {
+            position,
+            gaussian: g,
+            alpha,
+            transmittance: end.transmittance,
+            next_transmittance: test_t,
+            weight: alpha * end.transmittance,
+        });
+        end.transmittance = test_t;
+        end.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
     }
-    px
+    end
+}
+
+/// Accumulated state of one pixel after blending its tile's list.
+struct PixelState {
+    color: [f64; 3],
+    transmittance: f64,
+    weighted_depth: f64,
+    weight_sum: f64,
+    median_depth: f64,
+    n_contrib: u32,
+}
+
+/// Front-to-back blending of pixel `(x, y)` over `list` (Gaussian indices in depth order).
+fn blend_pixel(projected: &[ProjectedGaussian], list: &[usize], x: u32, y: u32) -> PixelState {
+    let mut color = [0.0; 3];
+    let mut weighted_depth = 0.0;
+    let mut weight_sum = 0.0;
+    let mut median_depth = 0.0;
+    let end = walk_pixel(projected, list, x, y, |step| {
+        let gaussian = &projected[step.gaussian];
+        for (c, value) in color.iter_mut().enumerate() {
+            *value += gaussian.color[c] * step.weight;
+        }
+        weighted_depth += gaussian.depth * step.weight;
+        weight_sum += step.weight;
+        if step.transmittance >= MEDIAN_TRANSMITTANCE && step.next_transmittance < MEDIAN_TRANSMITTANCE {
+            median_depth = gaussian.depth;
+        }
+    });
+    PixelState {
+        color,
+        transmittance: end.transmittance,
+        weighted_depth,
+        weight_sum,
+        median_depth,
+        n_contrib: end.n_contrib,
+    }
 }
 
 /// The camera in f64, with what the projection needs precomputed.
