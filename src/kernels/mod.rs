@@ -5,6 +5,8 @@
 
 mod adam;
 mod compact;
+mod feature_decoder;
+mod feature_loss;
 mod fill;
 mod gather;
 mod loss;
@@ -15,6 +17,11 @@ mod surfel_maps;
 
 pub use adam::{Adam, AdamStep};
 pub use compact::{Compact, CompactScratch};
+pub use feature_decoder::{DecoderScratch, FeatureDecoder, FeatureDecoderParams, GpuFeatureDecoder, DECODER_LR};
+pub use feature_loss::{
+    finite_loss, resize_taps_f32, FeatureLoss, FeatureLossConfig, FeatureLossKind, FeatureLossOutput,
+    FeatureLossScratch, FeatureLossShape, FEATURE_COSINE_EPS,
+};
 pub use fill::Fill;
 pub use gather::Gather;
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
