@@ -1,16 +1,21 @@
 //! File formats on the host: the Inria 3DGS PLY (`ply`), the original trainer's
-//! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), NumPy `.npz` (`npz`, and gsplat's test scene), triangle-mesh PLY (`mesh_ply`), plus the atomic-write helper
+//! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), NumPy `.npz` (`npz`, and gsplat's test scene), feature maps as `.npy` and their PCA pictures (`npy`), triangle-mesh PLY (`mesh_ply`), plus the atomic-write helper
 //! every saver uses.
 
 pub mod cameras_json;
 pub mod image;
 pub mod mesh_ply;
+pub mod npy;
 pub mod npz;
 pub mod ply;
 
 pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
 pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 pub use mesh_ply::{load_mesh_ply, save_mesh_ply};
+pub use npy::{
+    feature_npy_path, feature_pca, feature_pca_rgb, load_feature_npy, save_feature_npy, save_feature_pca_png,
+    FeatureMap, FeaturePca,
+};
 pub use npz::{gsplat_test_scene, load_npz, resized_camera, GsplatSceneOptions, NpyArray, NpyData, Npz};
 pub use ply::{
     load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,

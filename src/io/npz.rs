@@ -224,14 +224,14 @@ pub fn parse_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
 }
 
 #[derive(Clone, Debug, PartialEq)]
-enum HeaderValue {
+pub(super) enum HeaderValue {
     Str(String),
     Bool(bool),
     Tuple(Vec<usize>),
 }
 
 /// The header dict literal, e.g. `{'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }`.
-fn parse_header(text: &str) -> std::result::Result<Vec<(String, HeaderValue)>, String> {
+pub(super) fn parse_header(text: &str) -> std::result::Result<Vec<(String, HeaderValue)>, String> {
     let err = |what: &str| format!(".npy header {:?}: {what}", text.trim_end());
     let mut s = text.trim();
     s = s.strip_prefix('{').ok_or_else(|| err("expected '{'"))?;
