@@ -14,12 +14,8 @@ pub mod reference;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod shaders;
 pub mod train;
 pub mod vk;
 
 pub use error::{Error, Result};
-
-/// SPIR-V of every `glsl/*.comp`, compiled by build.rs.
-pub mod shaders {
-    include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
-}

@@ -3,8 +3,16 @@
 mod common;
 
 use vksplat::kernels::{RadixSort, Scan, ScanKind};
-use vksplat::vk::{Buffer, ComputePipeline, Recorder};
+use vksplat::shaders::{self, spec};
+use vksplat::vk::{Buffer, ComputePipeline, Pass, Recorder};
 use vksplat::Error;
+
+vksplat::bindings! {
+    /// glsl/primitives/fill_u32.comp's one binding.
+    struct FillBindings {
+        dst: "Dst",
+    }
+}
 
 #[test]
 fn garbage_spirv_is_a_shader_error() {
@@ -21,7 +29,7 @@ fn garbage_spirv_is_a_shader_error() {
         }
     }
     // Truncated real SPIR-V: cut a valid module in half.
-    let (_, spv) = vksplat::shaders::ALL.iter().find(|(n, _)| *n == "fill_u32").unwrap();
+    let spv = shaders::FILL_U32.spirv;
     let half = &spv[..(spv.len() / 2) & !3];
     assert!(matches!(ComputePipeline::new(&ctx, "half", half, &[(0, 64)]), Err(Error::Shader { .. })));
     // Every prefix of a real module is refused before it reaches the driver.
@@ -30,23 +38,20 @@ fn garbage_spirv_is_a_shader_error() {
         assert!(r.is_err(), "prefix of {cut} of {} bytes accepted", spv.len());
     }
     vksplat::vk::check_spirv_structure("whole", spv).unwrap();
-    assert!(matches!(ComputePipeline::embedded(&ctx, "no_such_pass", &[]), Err(Error::Shader { .. })));
     let _ = ctx.take_validation_messages();
 }
 
 #[test]
 fn dispatch_checks_bindings_and_push_constants() {
     let ctx = common::ctx();
-    let p = ComputePipeline::embedded(&ctx, "fill_u32", &[(0, 64)]).unwrap();
-    assert_eq!(p.bindings().len(), 1, "reflected from the SPIR-V");
-    assert_eq!(p.push_constant_size(), 8);
+    let p = Pass::<FillBindings>::new(&ctx, shaders::FILL_U32, &[(spec::WORKGROUP, 64)]).unwrap();
+    assert_eq!(p.pipeline().bindings().len(), 1, "reflected from the SPIR-V");
+    assert_eq!(p.pipeline().push_constant_size(), 8);
     let a = Buffer::with_len::<u32>(&ctx, "a", 16).unwrap();
     let mut rec = Recorder::new(&ctx).unwrap();
-    let err = rec.dispatch(&p, &[&a, &a], &[0u8; 8], [1, 1, 1]).unwrap_err();
-    assert!(err.to_string().contains("1 bindings"), "{err}");
-    let err = rec.dispatch(&p, &[&a], &[0u8; 4], [1, 1, 1]).unwrap_err();
+    let err = rec.dispatch(&p, &FillBindings { dst: &a }, &[0u8; 4], [1, 1, 1]).unwrap_err();
     assert!(err.to_string().contains("8 bytes of push constants"), "{err}");
-    let err = rec.dispatch(&p, &[&a], &[0u8; 8], [u32::MAX, 1, 1]).unwrap_err();
+    let err = rec.dispatch(&p, &FillBindings { dst: &a }, &[0u8; 8], [u32::MAX, 1, 1]).unwrap_err();
     assert!(err.to_string().contains("workgroups"), "{err}");
     rec.submit_and_wait().unwrap();
     // A submitted recorder refuses more commands until reset.

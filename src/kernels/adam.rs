@@ -6,7 +6,8 @@ use std::sync::Arc;
 
 use super::{check_capacity, groups_1d};
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 256;
 
@@ -44,15 +45,25 @@ struct Push {
     lr_head: f32,
 }
 
+crate::bindings! {
+    /// glsl/train/adam.comp.
+    struct AdamBindings {
+        params: "Params",
+        grads: "Grads",
+        exp_avg: "ExpAvg",
+        exp_avg_sq: "ExpAvgSq",
+    }
+}
+
 pub struct Adam {
-    pipeline: ComputePipeline,
+    pipeline: Pass<AdamBindings<'static>>,
     wg: u32,
 }
 
 impl Adam {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "adam", &[(0, wg)])?, wg })
+        Ok(Self { pipeline: Pass::new(ctx, shaders::ADAM, &[(spec::WORKGROUP, wg)])?, wg })
     }
 
     /// Records one step over `params[0..n)` with `grads`, updating the moments in place.
@@ -97,6 +108,7 @@ impl Adam {
             lr_head,
         };
         let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
-        rec.dispatch(&self.pipeline, &[params, grads, exp_avg, exp_avg_sq], bytemuck::bytes_of(&push), groups)
+        let bindings = AdamBindings { params, grads, exp_avg, exp_avg_sq };
+        rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&push), groups)
     }
 }

@@ -5,12 +5,22 @@ use std::sync::Arc;
 
 use super::{check_capacity, check_len, groups_1d, Scan, ScanKind, ScanScratch};
 use crate::error::Result;
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 
+crate::bindings! {
+    /// glsl/primitives/compact.comp.
+    struct CompactBindings {
+        flags: "Flags",
+        offsets: "Offsets",
+        kept_indices: "KeptIndices",
+    }
+}
+
 pub struct Compact {
-    scatter: ComputePipeline,
+    scatter: Pass<CompactBindings<'static>>,
     scan: Scan,
     wg: u32,
 }
@@ -24,7 +34,7 @@ pub struct CompactScratch {
 impl Compact {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        Ok(Self { scatter: ComputePipeline::embedded(ctx, "compact", &[(0, wg)])?, scan: Scan::new(ctx)?, wg })
+        Ok(Self { scatter: Pass::new(ctx, shaders::COMPACT, &[(spec::WORKGROUP, wg)])?, scan: Scan::new(ctx)?, wg })
     }
 
     pub fn scratch(&self, ctx: &Arc<Context>, capacity: usize) -> Result<CompactScratch> {
@@ -51,7 +61,8 @@ impl Compact {
             return Ok(());
         }
         let groups = groups_1d(self.scatter.context().info(), n.div_ceil(self.wg) as u64)?;
-        rec.dispatch(&self.scatter, &[flags, &scratch.offsets, kept_indices], bytemuck::bytes_of(&n), groups)
+        let bindings = CompactBindings { flags, offsets: &scratch.offsets, kept_indices };
+        rec.dispatch(&self.scatter, &bindings, bytemuck::bytes_of(&n), groups)
     }
 
     /// Uploads `flags`, compacts on the GPU and returns the kept indices. For tests and tools.

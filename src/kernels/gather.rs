@@ -5,13 +5,32 @@ use std::sync::Arc;
 
 use super::{check_capacity, groups_1d};
 use crate::error::Result;
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 
+crate::bindings! {
+    /// glsl/primitives/gather_u32.comp.
+    struct GatherBindings {
+        values: "Values",
+        indices: "Indices",
+        out_values: "OutValues",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/gather_rows.comp.
+    struct GatherRowsBindings {
+        rows: "Rows",
+        indices: "Indices",
+        out_rows: "OutRows",
+    }
+}
+
 pub struct Gather {
-    pipeline: ComputePipeline,
-    rows: ComputePipeline,
+    pipeline: Pass<GatherBindings<'static>>,
+    rows: Pass<GatherRowsBindings<'static>>,
     wg: u32,
 }
 
@@ -26,8 +45,8 @@ impl Gather {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
         Ok(Self {
-            pipeline: ComputePipeline::embedded(ctx, "gather_u32", &[(0, wg)])?,
-            rows: ComputePipeline::embedded(ctx, "gather_rows", &[(0, wg)])?,
+            pipeline: Pass::new(ctx, shaders::GATHER_U32, &[(spec::WORKGROUP, wg)])?,
+            rows: Pass::new(ctx, shaders::GATHER_ROWS, &[(spec::WORKGROUP, wg)])?,
             wg,
         })
     }
@@ -48,7 +67,8 @@ impl Gather {
         }
         let values_len = (values.size() / 4).min(u32::MAX as u64) as u32;
         let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
-        rec.dispatch(&self.pipeline, &[values, indices, out], bytemuck::bytes_of(&Push { n, values_len }), groups)
+        let bindings = GatherBindings { values, indices, out_values: out };
+        rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&Push { n, values_len }), groups)
     }
 
     /// Records `out[i][..] = rows[indices[i]][..]` for `i < n` over rows of `row_len` 32-bit
@@ -76,6 +96,11 @@ impl Gather {
         let src_rows = ((rows.size() / 4) / row_len as u64).min(u32::MAX as u64) as u32;
         let groups = groups_1d(self.pipeline.context().info(), words.div_ceil(self.wg) as u64)?;
         let push = [n, row_len, src_rows];
-        rec.dispatch(&self.rows, &[rows, indices, out], bytemuck::bytes_of(&push), groups)
+        rec.dispatch(
+            &self.rows,
+            &GatherRowsBindings { rows, indices, out_rows: out },
+            bytemuck::bytes_of(&push),
+            groups,
+        )
     }
 }

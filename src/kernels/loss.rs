@@ -9,7 +9,8 @@ use std::sync::Arc;
 
 use super::{check_capacity, groups_1d, max_subgroups};
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 
@@ -43,12 +44,61 @@ struct ReducePush {
     num_partials: u32,
 }
 
+crate::bindings! {
+    /// glsl/train/loss_ssim_h.comp.
+    struct SsimHBindings {
+        rendered: "Rendered",
+        target: "Target",
+        h_stats: "HStats",
+        mask: "Mask",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/loss_ssim_v.comp.
+    struct SsimVBindings {
+        h_stats: "HStats",
+        rendered: "Rendered",
+        target: "Target",
+        ssim_grads: "SsimGrads",
+        partials: "Partials",
+        mask: "Mask",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/loss_ssim_back_h.comp.
+    struct BackHBindings {
+        ssim_grads: "SsimGrads",
+        h_grads: "HGrads",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/loss_ssim_back_v.comp.
+    struct BackVBindings {
+        h_grads: "HGrads",
+        rendered: "Rendered",
+        target: "Target",
+        grad_rendered: "GradRendered",
+        mask: "Mask",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/loss_reduce.comp.
+    struct LossReduceBindings {
+        partials: "Partials",
+        loss_out: "LossOut",
+    }
+}
+
 pub struct PhotometricLoss {
-    ssim_h: ComputePipeline,
-    ssim_v: ComputePipeline,
-    back_h: ComputePipeline,
-    back_v: ComputePipeline,
-    reduce: ComputePipeline,
+    ssim_h: Pass<SsimHBindings<'static>>,
+    ssim_v: Pass<SsimVBindings<'static>>,
+    back_h: Pass<BackHBindings<'static>>,
+    back_v: Pass<BackVBindings<'static>>,
+    reduce: Pass<LossReduceBindings<'static>>,
     wg: u32,
     /// Bound in place of the mask when there is none (never read).
     no_mask: Buffer,
@@ -73,13 +123,14 @@ impl LossScratch {
 impl PhotometricLoss {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let spec = [(0, wg)];
+        let per_item = [(spec::WORKGROUP, wg)];
+        let ssim_v_spec = [(spec::WORKGROUP, wg), (spec::MAX_SUBGROUPS, max_subgroups(ctx.info(), wg))];
         Ok(Self {
-            ssim_h: ComputePipeline::embedded(ctx, "loss_ssim_h", &spec)?,
-            ssim_v: ComputePipeline::embedded(ctx, "loss_ssim_v", &[(0, wg), (1, max_subgroups(ctx.info(), wg))])?,
-            back_h: ComputePipeline::embedded(ctx, "loss_ssim_back_h", &spec)?,
-            back_v: ComputePipeline::embedded(ctx, "loss_ssim_back_v", &spec)?,
-            reduce: ComputePipeline::embedded(ctx, "loss_reduce", &[(0, ctx.info().workgroup_size(1))])?,
+            ssim_h: Pass::new(ctx, shaders::LOSS_SSIM_H, &per_item)?,
+            ssim_v: Pass::new(ctx, shaders::LOSS_SSIM_V, &ssim_v_spec)?,
+            back_h: Pass::new(ctx, shaders::LOSS_SSIM_BACK_H, &per_item)?,
+            back_v: Pass::new(ctx, shaders::LOSS_SSIM_BACK_V, &per_item)?,
+            reduce: Pass::new(ctx, shaders::LOSS_REDUCE, &[(spec::WORKGROUP, ctx.info().workgroup_size(1))])?,
             wg,
             no_mask: Buffer::with_len::<f32>(ctx, "loss no mask", 1)?,
         })
@@ -157,19 +208,19 @@ impl PhotometricLoss {
         let groups_n = count.div_ceil(self.wg);
         let groups = groups_1d(info, groups_n as u64)?;
         let push = bytemuck::bytes_of(&params);
-        rec.dispatch(&self.ssim_h, &[rendered, target, &scratch.h_stats, mask_buffer], push, groups)?;
-        rec.dispatch(
-            &self.ssim_v,
-            &[&scratch.h_stats, rendered, target, &scratch.ssim_grads, &scratch.partials, mask_buffer],
-            push,
-            groups,
-        )?;
-        rec.dispatch(&self.back_h, &[&scratch.ssim_grads, &scratch.h_grads], push, groups)?;
-        rec.dispatch(&self.back_v, &[&scratch.h_grads, rendered, target, grad_rendered, mask_buffer], push, groups)?;
+        let (h_stats, ssim_grads, h_grads, partials) =
+            (&scratch.h_stats, &scratch.ssim_grads, &scratch.h_grads, &scratch.partials);
+        let mask = mask_buffer;
+        rec.dispatch(&self.ssim_h, &SsimHBindings { rendered, target, h_stats, mask }, push, groups)?;
+        let bindings = SsimVBindings { h_stats, rendered, target, ssim_grads, partials, mask };
+        rec.dispatch(&self.ssim_v, &bindings, push, groups)?;
+        rec.dispatch(&self.back_h, &BackHBindings { ssim_grads, h_grads }, push, groups)?;
+        let bindings = BackVBindings { h_grads, rendered, target, grad_rendered, mask };
+        rec.dispatch(&self.back_v, &bindings, push, groups)?;
         // The grid may round up past groups_n; extra groups wrote nothing, so reduce only groups_n.
         let reduce = ReducePush { params, num_partials: groups_n };
         rec.no_barrier_next(); // the reduction only reads partials, written two passes ago
-        rec.dispatch(&self.reduce, &[&scratch.partials, loss_out], bytemuck::bytes_of(&reduce), [1, 1, 1])
+        rec.dispatch(&self.reduce, &LossReduceBindings { partials, loss_out }, bytemuck::bytes_of(&reduce), [1, 1, 1])
     }
 
     /// Uploads both images, computes on the GPU, returns ([L1, SSIM, total], gradient).

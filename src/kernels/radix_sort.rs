@@ -11,7 +11,8 @@ use std::sync::Arc;
 
 use super::{check_capacity, check_len, groups_1d, max_subgroups, Scan, ScanKind, ScanScratch};
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 /// Bits sorted per pass (256 buckets).
 pub const DIGIT_BITS: u32 = 8;
@@ -38,10 +39,59 @@ impl SortVariant {
     }
 }
 
+crate::bindings! {
+    /// glsl/primitives/radix_upsweep.comp.
+    struct UpsweepBindings {
+        keys: "Keys",
+        block_hist: "BlockHist",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/radix_upsweep_serial.comp: `keys` read as u32 and as uvec4.
+    struct UpsweepSerialBindings {
+        keys: "Keys",
+        keys4: "Keys4",
+        block_hist: "BlockHist",
+        lane_counts: "LaneCounts",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/radix_scatter.comp.
+    struct ScatterBindings {
+        keys_in: "KeysIn",
+        values_in: "ValuesIn",
+        block_offsets: "BlockOffsets",
+        keys_out: "KeysOut",
+        values_out: "ValuesOut",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/radix_scatter_serial.comp: the inputs also as uvec4, and the upsweep's
+    /// per-invocation counts.
+    struct ScatterSerialBindings {
+        keys_in: "KeysIn",
+        keys_in4: "KeysIn4",
+        values_in: "ValuesIn",
+        values_in4: "ValuesIn4",
+        block_offsets: "BlockOffsets",
+        keys_out: "KeysOut",
+        values_out: "ValuesOut",
+        lane_counts: "LaneCounts",
+    }
+}
+
+/// The two passes of one kernel shape.
+enum SortPasses {
+    Ballot { upsweep: Pass<UpsweepBindings<'static>>, scatter: Pass<ScatterBindings<'static>> },
+    Serial { upsweep: Pass<UpsweepSerialBindings<'static>>, scatter: Pass<ScatterSerialBindings<'static>> },
+}
+
 pub struct RadixSort {
     variant: SortVariant,
-    upsweep: ComputePipeline,
-    scatter: ComputePipeline,
+    passes: SortPasses,
     scan: Scan,
     wg: u32,
     items: u32,
@@ -118,11 +168,13 @@ impl RadixSort {
         if wg * 256 * 4 > info.max_shared_memory {
             return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
         }
-        let spec = [(0, wg), (1, items)];
+        let spec = [(spec::WORKGROUP, wg), (spec::ITEMS, items)];
         Ok(Self {
             variant: SortVariant::SerialRuns,
-            upsweep: ComputePipeline::embedded(ctx, "radix_upsweep_serial", &spec)?,
-            scatter: ComputePipeline::embedded(ctx, "radix_scatter_serial", &spec)?,
+            passes: SortPasses::Serial {
+                upsweep: Pass::new(ctx, shaders::RADIX_UPSWEEP_SERIAL, &spec)?,
+                scatter: Pass::new(ctx, shaders::RADIX_SCATTER_SERIAL, &spec)?,
+            },
             scan: Scan::new(ctx)?,
             wg,
             items,
@@ -147,11 +199,13 @@ impl RadixSort {
         if max_sg * 256 * 4 > info.max_shared_memory {
             return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
         }
-        let spec = [(0, wg), (1, items), (2, max_sg)];
+        let spec = [(spec::WORKGROUP, wg), (spec::ITEMS, items), (spec::MAX_SUBGROUPS, max_sg)];
         Ok(Self {
             variant: SortVariant::Ballot,
-            upsweep: ComputePipeline::embedded(ctx, "radix_upsweep", &spec[..2])?,
-            scatter: ComputePipeline::embedded(ctx, "radix_scatter", &spec)?,
+            passes: SortPasses::Ballot {
+                upsweep: Pass::new(ctx, shaders::RADIX_UPSWEEP, &spec[..2])?,
+                scatter: Pass::new(ctx, shaders::RADIX_SCATTER, &spec)?,
+            },
             scan: Scan::new(ctx)?,
             wg,
             items,
@@ -213,7 +267,7 @@ impl RadixSort {
         if n <= 1 || bit_count == 0 {
             return Ok(());
         }
-        let info = self.scatter.context().info();
+        let info = self.dummy.context().info();
         let num_blocks = n.div_ceil(self.tile());
         let groups = groups_1d(info, num_blocks as u64)?;
         let passes = bit_count.div_ceil(DIGIT_BITS);
@@ -228,16 +282,16 @@ impl RadixSort {
                 (&scratch.keys_tmp, vals_tmp, keys, vals)
             };
             let up = UpsweepPush { n, shift, bits, num_blocks };
-            match self.variant {
-                SortVariant::Ballot => {
-                    rec.dispatch(&self.upsweep, &[src_k, &scratch.block_hist], bytemuck::bytes_of(&up), groups)?
+            let (block_hist, lane_counts) = (&scratch.block_hist, &scratch.lane_counts);
+            match &self.passes {
+                SortPasses::Ballot { upsweep, .. } => {
+                    let bindings = UpsweepBindings { keys: src_k, block_hist };
+                    rec.dispatch(upsweep, &bindings, bytemuck::bytes_of(&up), groups)?
                 }
-                SortVariant::SerialRuns => rec.dispatch(
-                    &self.upsweep,
-                    &[src_k, src_k, &scratch.block_hist, &scratch.lane_counts],
-                    bytemuck::bytes_of(&up),
-                    groups,
-                )?,
+                SortPasses::Serial { upsweep, .. } => {
+                    let bindings = UpsweepSerialBindings { keys: src_k, keys4: src_k, block_hist, lane_counts };
+                    rec.dispatch(upsweep, &bindings, bytemuck::bytes_of(&up), groups)?
+                }
             }
             let hist_len = num_blocks << bits;
             self.scan.record(
@@ -250,19 +304,31 @@ impl RadixSort {
                 &scratch.scan,
             )?;
             let sc = ScatterPush { n, shift, bits, num_blocks, has_values: u32::from(values.is_some()) };
-            match self.variant {
-                SortVariant::Ballot => rec.dispatch(
-                    &self.scatter,
-                    &[src_k, src_v, &scratch.block_offsets, dst_k, dst_v],
-                    bytemuck::bytes_of(&sc),
-                    groups,
-                )?,
-                SortVariant::SerialRuns => rec.dispatch(
-                    &self.scatter,
-                    &[src_k, src_k, src_v, src_v, &scratch.block_offsets, dst_k, dst_v, &scratch.lane_counts],
-                    bytemuck::bytes_of(&sc),
-                    groups,
-                )?,
+            let block_offsets = &scratch.block_offsets;
+            match &self.passes {
+                SortPasses::Ballot { scatter, .. } => {
+                    let bindings = ScatterBindings {
+                        keys_in: src_k,
+                        values_in: src_v,
+                        block_offsets,
+                        keys_out: dst_k,
+                        values_out: dst_v,
+                    };
+                    rec.dispatch(scatter, &bindings, bytemuck::bytes_of(&sc), groups)?
+                }
+                SortPasses::Serial { scatter, .. } => {
+                    let bindings = ScatterSerialBindings {
+                        keys_in: src_k,
+                        keys_in4: src_k,
+                        values_in: src_v,
+                        values_in4: src_v,
+                        block_offsets,
+                        keys_out: dst_k,
+                        values_out: dst_v,
+                        lane_counts,
+                    };
+                    rec.dispatch(scatter, &bindings, bytemuck::bytes_of(&sc), groups)?
+                }
             }
         }
         if passes % 2 == 1 {

@@ -6,7 +6,8 @@ use std::sync::Arc;
 use super::{check_capacity, check_len, groups_1d, max_subgroups};
 
 use crate::error::Result;
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,10 +58,53 @@ impl ScanVariant {
     }
 }
 
+crate::bindings! {
+    /// glsl/primitives/scan_reduce.comp.
+    struct ReduceBindings {
+        values: "Values",
+        block_sums: "BlockSums",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/scan_reduce_serial.comp: `values` read as u32 and as uvec4.
+    struct ReduceSerialBindings {
+        values: "Values",
+        values4: "Values4",
+        block_sums: "BlockSums",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/scan_downsweep.comp.
+    struct DownsweepBindings {
+        values: "Values",
+        out_values: "OutValues",
+        block_offsets: "BlockOffsets",
+        total: "Total",
+    }
+}
+
+crate::bindings! {
+    /// glsl/primitives/scan_downsweep_serial.comp: `values` and `out_values` also as uvec4.
+    struct DownsweepSerialBindings {
+        values: "Values",
+        values4: "Values4",
+        out_values: "OutValues",
+        out_values4: "OutValues4",
+        block_offsets: "BlockOffsets",
+        total: "Total",
+    }
+}
+
+/// The two passes of one kernel shape.
+enum ScanPasses {
+    Tiled { reduce: Pass<ReduceBindings<'static>>, downsweep: Pass<DownsweepBindings<'static>> },
+    Serial { reduce: Pass<ReduceSerialBindings<'static>>, downsweep: Pass<DownsweepSerialBindings<'static>> },
+}
+
 pub struct Scan {
-    variant: ScanVariant,
-    reduce: ComputePipeline,
-    downsweep: ComputePipeline,
+    passes: ScanPasses,
     wg: u32,
     items: u32,
     dummy: Buffer,
@@ -90,31 +134,32 @@ impl Scan {
 
     pub fn with_variant(ctx: &Arc<Context>, variant: ScanVariant) -> Result<Self> {
         let info = ctx.info();
-        let (wg, items, names) = match variant {
-            ScanVariant::Tiled => (
-                info.workgroup_size(super::tuning("SCAN_WG", 256)),
-                super::tuning("SCAN_ITEMS", 8),
-                ["scan_reduce", "scan_downsweep"],
-            ),
+        let (wg, items) = match variant {
+            ScanVariant::Tiled => (info.workgroup_size(super::tuning("SCAN_WG", 256)), super::tuning("SCAN_ITEMS", 8)),
             ScanVariant::SerialRuns => (
                 info.workgroup_size(super::tuning("SCAN_WG", info.subgroup_size)),
                 super::tuning("SCAN_ITEMS", 256).div_ceil(4) * 4,
-                ["scan_reduce_serial", "scan_downsweep_serial"],
             ),
         };
-        let spec = [(0, wg), (1, items), (2, max_subgroups(info, wg))];
-        Ok(Self {
-            variant,
-            reduce: ComputePipeline::embedded(ctx, names[0], &spec)?,
-            downsweep: ComputePipeline::embedded(ctx, names[1], &spec)?,
-            wg,
-            items,
-            dummy: Buffer::new(ctx, "scan dummy", 16, Memory::Device)?,
-        })
+        let spec = [(spec::WORKGROUP, wg), (spec::ITEMS, items), (spec::MAX_SUBGROUPS, max_subgroups(info, wg))];
+        let passes = match variant {
+            ScanVariant::Tiled => ScanPasses::Tiled {
+                reduce: Pass::new(ctx, shaders::SCAN_REDUCE, &spec)?,
+                downsweep: Pass::new(ctx, shaders::SCAN_DOWNSWEEP, &spec)?,
+            },
+            ScanVariant::SerialRuns => ScanPasses::Serial {
+                reduce: Pass::new(ctx, shaders::SCAN_REDUCE_SERIAL, &spec)?,
+                downsweep: Pass::new(ctx, shaders::SCAN_DOWNSWEEP_SERIAL, &spec)?,
+            },
+        };
+        Ok(Self { passes, wg, items, dummy: Buffer::new(ctx, "scan dummy", 16, Memory::Device)? })
     }
 
     pub fn variant(&self) -> ScanVariant {
-        self.variant
+        match self.passes {
+            ScanPasses::Tiled { .. } => ScanVariant::Tiled,
+            ScanPasses::Serial { .. } => ScanVariant::SerialRuns,
+        }
     }
 
     /// Elements handled by one workgroup.
@@ -173,7 +218,7 @@ impl Scan {
             }
             return Ok(());
         }
-        let info = self.reduce.context().info();
+        let info = self.dummy.context().info();
         let sizes = self.level_sizes(n);
         let top = sizes.len() - 1;
         let flags = u32::from(kind == ScanKind::ExclusiveFlags);
@@ -197,17 +242,15 @@ impl Scan {
         for i in 0..top {
             let push = ReducePush { n: sizes[i], transform_flags: if i == 0 { flags } else { 0 } };
             let groups = groups_1d(info, sizes[i + 1] as u64)?;
-            let input = level_in(i);
-            match self.variant {
-                ScanVariant::Tiled => {
-                    rec.dispatch(&self.reduce, &[input, &scratch.level_sums[i]], bytemuck::bytes_of(&push), groups)?
+            let (values, block_sums, push) = (level_in(i), &scratch.level_sums[i], bytemuck::bytes_of(&push));
+            match &self.passes {
+                ScanPasses::Tiled { reduce, .. } => {
+                    rec.dispatch(reduce, &ReduceBindings { values, block_sums }, push, groups)?
                 }
-                ScanVariant::SerialRuns => rec.dispatch(
-                    &self.reduce,
-                    &[input, input, &scratch.level_sums[i]],
-                    bytemuck::bytes_of(&push),
-                    groups,
-                )?,
+                ScanPasses::Serial { reduce, .. } => {
+                    let bindings = ReduceSerialBindings { values, values4: values, block_sums };
+                    rec.dispatch(reduce, &bindings, push, groups)?
+                }
             }
         }
         let top_push = DownsweepPush {
@@ -245,18 +288,29 @@ impl Scan {
     fn dispatch_downsweep<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
-        input: &'a Buffer,
-        output: &'a Buffer,
-        offsets: &'a Buffer,
+        values: &'a Buffer,
+        out_values: &'a Buffer,
+        block_offsets: &'a Buffer,
         total: &'a Buffer,
         push: &DownsweepPush,
         groups: [u32; 3],
     ) -> Result<()> {
         let push = bytemuck::bytes_of(push);
-        match self.variant {
-            ScanVariant::Tiled => rec.dispatch(&self.downsweep, &[input, output, offsets, total], push, groups),
-            ScanVariant::SerialRuns => {
-                rec.dispatch(&self.downsweep, &[input, input, output, output, offsets, total], push, groups)
+        match &self.passes {
+            ScanPasses::Tiled { downsweep, .. } => {
+                let bindings = DownsweepBindings { values, out_values, block_offsets, total };
+                rec.dispatch(downsweep, &bindings, push, groups)
+            }
+            ScanPasses::Serial { downsweep, .. } => {
+                let bindings = DownsweepSerialBindings {
+                    values,
+                    values4: values,
+                    out_values,
+                    out_values4: out_values,
+                    block_offsets,
+                    total,
+                };
+                rec.dispatch(downsweep, &bindings, push, groups)
             }
         }
     }

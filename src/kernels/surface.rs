@@ -21,7 +21,8 @@ use std::sync::Arc;
 use super::{check_capacity, check_len, groups_1d, max_subgroups, tuning};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 /// Pixels per invocation of the loss pass (`VKSPLAT_SURFACE_PIXELS` overrides).
@@ -112,12 +113,59 @@ struct ReducePush {
     num_partials: u32,
 }
 
+crate::bindings! {
+    /// glsl/train/depth_to_normal.comp.
+    struct ToNormalBindings {
+        depth: "Depth",
+        depth_normal: "DepthNormal",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/depth_to_normal_backward.comp.
+    struct ToNormalBackwardBindings {
+        depth: "Depth",
+        grad_depth_normal: "GradDepthNormal",
+        grad_ab: "GradAb",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/depth_to_normal_gather.comp.
+    struct ToNormalGatherBindings {
+        grad_ab: "GradAb",
+        grad_depth: "GradDepth",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/surface_loss.comp.
+    struct SurfaceLossBindings {
+        normal: "Normal",
+        depth_normal: "DepthNormal",
+        alpha: "Alpha",
+        distortion: "Distortion",
+        grad_normal: "GradNormal",
+        grad_depth_normal: "GradDepthNormal",
+        grad_distortion: "GradDistortion",
+        partials: "Partials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/surface_reduce.comp.
+    struct SurfaceReduceBindings {
+        partials: "Partials",
+        loss_out: "LossOut",
+    }
+}
+
 pub struct SurfaceLoss {
-    to_normal: ComputePipeline,
-    to_normal_backward: ComputePipeline,
-    to_normal_gather: ComputePipeline,
-    loss: ComputePipeline,
-    reduce: ComputePipeline,
+    to_normal: Pass<ToNormalBindings<'static>>,
+    to_normal_backward: Pass<ToNormalBackwardBindings<'static>>,
+    to_normal_gather: Pass<ToNormalGatherBindings<'static>>,
+    loss: Pass<SurfaceLossBindings<'static>>,
+    reduce: Pass<SurfaceReduceBindings<'static>>,
     wg: u32,
     /// Pixels one loss-pass workgroup covers.
     loss_block: u32,
@@ -178,15 +226,16 @@ pub struct SurfaceHostMaps<'a> {
 impl SurfaceLoss {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let spec = [(0, wg)];
+        let per_item = [(spec::WORKGROUP, wg)];
         let per = tuning("SURFACE_PIXELS", PIXELS_PER_INVOCATION);
-        let loss_spec = [(0, wg), (1, max_subgroups(ctx.info(), wg)), (2, per)];
+        let loss_spec =
+            [(spec::WORKGROUP, wg), (spec::MAX_SUBGROUPS, max_subgroups(ctx.info(), wg)), (spec::PIXELS, per)];
         Ok(Self {
-            to_normal: ComputePipeline::embedded(ctx, "depth_to_normal", &spec)?,
-            to_normal_backward: ComputePipeline::embedded(ctx, "depth_to_normal_backward", &spec)?,
-            to_normal_gather: ComputePipeline::embedded(ctx, "depth_to_normal_gather", &spec)?,
-            loss: ComputePipeline::embedded(ctx, "surface_loss", &loss_spec)?,
-            reduce: ComputePipeline::embedded(ctx, "surface_reduce", &[(0, ctx.info().workgroup_size(1))])?,
+            to_normal: Pass::new(ctx, shaders::DEPTH_TO_NORMAL, &per_item)?,
+            to_normal_backward: Pass::new(ctx, shaders::DEPTH_TO_NORMAL_BACKWARD, &per_item)?,
+            to_normal_gather: Pass::new(ctx, shaders::DEPTH_TO_NORMAL_GATHER, &per_item)?,
+            loss: Pass::new(ctx, shaders::SURFACE_LOSS, &loss_spec)?,
+            reduce: Pass::new(ctx, shaders::SURFACE_REDUCE, &[(spec::WORKGROUP, ctx.info().workgroup_size(1))])?,
             wg,
             loss_block: wg * per,
         })
@@ -262,7 +311,7 @@ impl SurfaceLoss {
         check_capacity("depth_to_normal depth", depth, pixels)?;
         check_capacity("depth_to_normal output", depth_normal, 3 * pixels)?;
         let (_, groups) = self.groups(pixels, self.wg)?;
-        rec.dispatch(&self.to_normal, &[depth, depth_normal], bytemuck::bytes_of(&params), groups)
+        rec.dispatch(&self.to_normal, &ToNormalBindings { depth, depth_normal }, bytemuck::bytes_of(&params), groups)
     }
 
     /// Records `grad_depth` (1 per pixel, overwritten) = d L / d depth from `grad_depth_normal`
@@ -299,8 +348,10 @@ impl SurfaceLoss {
     ) -> Result<()> {
         let (_, groups) = self.groups(params.width * params.height, self.wg)?;
         let push = bytemuck::bytes_of(params);
-        rec.dispatch(&self.to_normal_backward, &[depth, grad_depth_normal, &scratch.grad_ab], push, groups)?;
-        rec.dispatch(&self.to_normal_gather, &[&scratch.grad_ab, grad_depth], push, groups)
+        let grad_ab = &scratch.grad_ab;
+        let bindings = ToNormalBackwardBindings { depth, grad_depth_normal, grad_ab };
+        rec.dispatch(&self.to_normal_backward, &bindings, push, groups)?;
+        rec.dispatch(&self.to_normal_gather, &ToNormalGatherBindings { grad_ab, grad_depth }, push, groups)
     }
 
     fn check_scratch(&self, width: u32, height: u32, scratch: &SurfaceScratch) -> Result<()> {
@@ -368,34 +419,32 @@ impl SurfaceLoss {
         let (_, groups) = self.groups(pixels, self.wg)?;
         let (loss_groups_n, loss_groups) = self.groups(pixels, self.loss_block)?;
         if normal_on {
-            rec.dispatch(&self.to_normal, &[maps.depth, &scratch.depth_normal], push, groups)?;
+            let bindings = ToNormalBindings { depth: maps.depth, depth_normal: &scratch.depth_normal };
+            rec.dispatch(&self.to_normal, &bindings, push, groups)?;
         }
         // Unused bindings (a term that is off) get a buffer of the right kind that is not read
         // or written by that pass.
         let distortion = maps.distortion.unwrap_or(maps.alpha);
         let grad_distortion = grads.distortion.unwrap_or(&scratch.grad_depth_normal);
-        rec.dispatch(
-            &self.loss,
-            &[
-                maps.normal,
-                &scratch.depth_normal,
-                maps.alpha,
-                distortion,
-                grads.normal,
-                &scratch.grad_depth_normal,
-                grad_distortion,
-                &scratch.partials,
-            ],
-            push,
-            loss_groups,
-        )?;
+        let bindings = SurfaceLossBindings {
+            normal: maps.normal,
+            depth_normal: &scratch.depth_normal,
+            alpha: maps.alpha,
+            distortion,
+            grad_normal: grads.normal,
+            grad_depth_normal: &scratch.grad_depth_normal,
+            grad_distortion,
+            partials: &scratch.partials,
+        };
+        rec.dispatch(&self.loss, &bindings, push, loss_groups)?;
         if depth_grad_on {
             self.dispatch_backward(rec, &params, maps.depth, &scratch.grad_depth_normal, grads.depth, scratch)?;
             rec.no_barrier_next(); // the reduction reads only the partials, from passes before
         }
         // The grid may round up past the group count; extra groups wrote nothing: not reduced.
         let reduce = ReducePush { params, num_partials: loss_groups_n };
-        rec.dispatch(&self.reduce, &[&scratch.partials, loss_out], bytemuck::bytes_of(&reduce), [1, 1, 1])
+        let bindings = SurfaceReduceBindings { partials: &scratch.partials, loss_out };
+        rec.dispatch(&self.reduce, &bindings, bytemuck::bytes_of(&reduce), [1, 1, 1])
     }
 
     /// Uploads the maps, computes on the GPU with every output and scratch buffer poisoned

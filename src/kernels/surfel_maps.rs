@@ -10,7 +10,8 @@ use std::sync::Arc;
 
 use super::{check_capacity, groups_1d};
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 
@@ -22,8 +23,22 @@ struct Push {
     ratio: f32,
 }
 
+crate::bindings! {
+    /// glsl/train/surfel_maps.comp: mode 0 uses the first six, mode 1 the last two.
+    struct SurfelMapsBindings {
+        normal_distortion: "NormalDistortion",
+        depth: "Depth",
+        median: "Median",
+        normal: "Normal",
+        distortion: "Distortion",
+        surf_depth: "SurfDepth",
+        grad_surf_depth: "GradSurfDepth",
+        grad_median_depth: "GradMedianDepth",
+    }
+}
+
 pub struct SurfelMaps {
-    pipeline: ComputePipeline,
+    pipeline: Pass<SurfelMapsBindings<'static>>,
     wg: u32,
 }
 
@@ -56,7 +71,7 @@ fn check_ratio(ratio: f32) -> Result<()> {
 impl SurfelMaps {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        Ok(Self { pipeline: ComputePipeline::embedded(ctx, "surfel_maps", &[(0, wg)])?, wg })
+        Ok(Self { pipeline: Pass::new(ctx, shaders::SURFEL_MAPS, &[(spec::WORKGROUP, wg)])?, wg })
     }
 
     fn groups(&self, n: u32) -> Result<[u32; 3]> {
@@ -87,16 +102,22 @@ impl SurfelMaps {
         check_capacity("surfel_maps distortion", distortion, pixels)?;
         check_capacity("surfel_maps surface depth", surf_depth, pixels)?;
         let push = Push { n: pixels, mode: 0, ratio };
-        rec.dispatch(
-            &self.pipeline,
-            &[maps.normal_distortion, maps.depth, maps.median_depth, normal, distortion, surf_depth],
-            bytemuck::bytes_of(&push),
-            self.groups(pixels)?,
-        )
+        let bindings = SurfelMapsBindings {
+            normal_distortion: maps.normal_distortion,
+            depth: maps.depth,
+            median: maps.median_depth,
+            normal,
+            distortion,
+            surf_depth,
+            // Not touched in mode 0.
+            grad_surf_depth: surf_depth,
+            grad_median_depth: distortion,
+        };
+        rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&push), self.groups(pixels)?)
     }
 
     /// Records, for `i < n`, `median_grad[i] = ratio · grad[i]` and `grad[i] *= 1 − ratio` in
-    /// place (`scratch`: any buffer, bound but unused).
+    /// place (`scratch`: any buffer, bound to mode 0's bindings, which this mode does not touch).
     pub fn record_split_depth_gradient<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -113,12 +134,17 @@ impl SurfelMaps {
         check_capacity("surfel_maps depth gradient", grad, n)?;
         check_capacity("surfel_maps median depth gradient", median_grad, n)?;
         let push = Push { n, mode: 1, ratio };
-        rec.dispatch(
-            &self.pipeline,
-            &[scratch, scratch, scratch, scratch, median_grad, grad],
-            bytemuck::bytes_of(&push),
-            self.groups(n)?,
-        )
+        let bindings = SurfelMapsBindings {
+            normal_distortion: scratch,
+            depth: scratch,
+            median: scratch,
+            normal: scratch,
+            distortion: scratch,
+            surf_depth: scratch,
+            grad_surf_depth: grad,
+            grad_median_depth: median_grad,
+        };
+        rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&push), self.groups(n)?)
     }
 
     /// Uploads the maps, records [`record_split`](Self::record_split) over NaN-poisoned outputs

@@ -11,7 +11,8 @@ use std::sync::Arc;
 use super::{DepthFrame, TsdfGrid, TsdfParams, VoxelGrid};
 use crate::error::{Error, Result};
 use crate::kernels::groups_1d;
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 const WANTED_WG: u32 = 64;
 /// Voxels per invocation (`VKSPLAT_TSDF_VOXELS` overrides): see glsl/tsdf_integrate.comp.
@@ -21,17 +22,33 @@ pub const BYTES_PER_VOXEL: u64 = 20;
 /// The largest per-voxel array is the colour (12 bytes).
 const LARGEST_ELEMENT: u64 = 12;
 
-/// `glsl/tsdf_integrate.comp`'s `View`, std430.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-struct ViewParams {
-    rows: [[f32; 4]; 3],
-    intrinsics: [f32; 4],
-    size: [u32; 2],
-    depth_trunc: f32,
-    sdf_trunc: f32,
-    min_alpha: f32,
-    pad: [f32; 3],
+crate::gpu_struct! {
+    /// `glsl/mesh/tsdf_integrate.comp`'s `View` block, std430 (the unit test below holds it
+    /// against the SPIR-V).
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ViewParams as "View" {
+        rows: [[f32; 4]; 3],
+        intrinsics: [f32; 4],
+        size: [u32; 2],
+        depth_trunc: f32,
+        sdf_trunc: f32,
+        min_alpha: f32,
+        pad0: f32,
+        pad1: f32,
+        pad2: f32,
+    }
+}
+
+crate::bindings! {
+    /// glsl/mesh/tsdf_integrate.comp.
+    struct TsdfBindings {
+        view: "View",
+        depth: "Depth",
+        rgb: "Rgb",
+        alpha: "Alpha",
+        tsdf_weight: "TsdfWeight",
+        color: "Color",
+    }
 }
 
 #[repr(C)]
@@ -76,7 +93,7 @@ impl FrameBuffers {
 
 pub struct TsdfVolume {
     ctx: Arc<Context>,
-    pipeline: ComputePipeline,
+    pipeline: Pass<TsdfBindings<'static>>,
     wg: u32,
     per_invocation: u32,
     grid: VoxelGrid,
@@ -122,7 +139,7 @@ impl TsdfVolume {
         }
         let wg = ctx.info().workgroup_size(WANTED_WG);
         let per_invocation = crate::kernels::tuning("TSDF_VOXELS", VOXELS_PER_INVOCATION);
-        let pipeline = ComputePipeline::embedded(ctx, "tsdf_integrate", &[(0, wg)])?;
+        let pipeline = Pass::new(ctx, shaders::TSDF_INTEGRATE, &[(spec::WORKGROUP, wg)])?;
         let mut chunks = Vec::new();
         let mut z0 = 0u32;
         while z0 < nz {
@@ -219,12 +236,15 @@ impl TsdfVolume {
             if i > 0 {
                 rec.no_barrier_next();
             }
-            rec.dispatch(
-                &self.pipeline,
-                &[&self.view, &fb.depth, &fb.rgb, &fb.alpha, &c.tsdf_weight, &c.color],
-                bytemuck::bytes_of(&push),
-                groups,
-            )?;
+            let bindings = TsdfBindings {
+                view: &self.view,
+                depth: &fb.depth,
+                rgb: &fb.rgb,
+                alpha: &fb.alpha,
+                tsdf_weight: &c.tsdf_weight,
+                color: &c.color,
+            };
+            rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&push), groups)?;
         }
         rec.submit_and_wait()?;
         self.frames_fused += 1;
@@ -271,6 +291,19 @@ fn view_params(grid: &VoxelGrid, params: &TsdfParams, cam: &crate::camera::Camer
         depth_trunc: params.depth_trunc,
         sdf_trunc: params.sdf_trunc,
         min_alpha: params.min_alpha,
-        pad: [0.0; 3],
+        pad0: 0.0,
+        pad1: 0.0,
+        pad2: 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The Rust `ViewParams` has the SPIR-V `View` block's members at the same offsets.
+    #[test]
+    fn view_params_match_the_spirv() {
+        let spv = crate::shaders::TSDF_INTEGRATE;
+        let checked = crate::vk::check_gpu_struct::<super::ViewParams>(spv.name, spv.spirv).unwrap();
+        assert_eq!(checked, 1, "tsdf_integrate declares View once");
     }
 }

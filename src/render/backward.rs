@@ -26,18 +26,24 @@
 use super::*;
 use crate::kernels::max_subgroups;
 use crate::scene::{GaussianScene, SplatKind};
+use crate::shaders::{records, Shader};
+use crate::vk::BindingLayout;
 
 /// Floats per Gaussian in the screen-space gradient record
 /// ([`Renderer::download_screen_gradients`]): mean2d x, y (pixels), conic a, b, c (of
-/// `power = −½(a dx² + c dy²) − b dx dy`), opacity, colour r, g, b, depth, absgrad x, y.
-pub const SCREEN_GRADIENT_LEN: usize = 12;
+/// `power = −½(a dx² + c dy²) − b dx dy`), opacity, colour r, g, b, depth, absgrad x, y; the
+/// offsets are [`records`]`::GAUSS_*`, generated from their definition in `glsl/lib/records.glsl`.
+pub const SCREEN_GRADIENT_LEN: usize = records::GAUSS_LEN as usize;
 
 /// Floats per surfel in the 2DGS screen-space gradient record
 /// ([`Renderer::download_surfel_screen_gradients`]): mean2d x, y (pixels; only the low-pass
 /// fallback depends on it, as in diff-surfel-rasterization, whose densification signal it is),
 /// normal x, y, z (camera frame, the facing-flipped normal), opacity, colour r, g, b, the
-/// ray-splat transform rows Tu (3), Tv (3), Tw (3), absgrad x, y.
-pub const SURFEL_SCREEN_GRADIENT_LEN: usize = 20;
+/// ray-splat transform rows Tu (3), Tv (3), Tw (3), absgrad x, y; offsets [`records`]`::SURFEL_*`.
+pub const SURFEL_SCREEN_GRADIENT_LEN: usize = records::SURFEL_LEN as usize;
+
+// sh_backward reads the colour gradient at one offset for both record kinds.
+const _: () = assert!(records::GAUSS_RGB == records::SURFEL_RGB);
 
 /// How per-Gaussian gradients are accumulated across pixels.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -206,10 +212,10 @@ const SURFEL_STAGED_BYTES: u32 = 8 + 16 + 24 + 48;
 
 /// The 2DGS backward's pipelines, built on the first surfel backward.
 struct SurfelBackward {
-    blend: BlendPipelines,
-    reduce: ComputePipeline,
-    sh_backward: ComputePipeline,
-    project_backward: ComputePipeline,
+    blend: BlendPipelines<Blend2dgsBackwardBindings<'static>>,
+    reduce: Pass<BackwardReduceBindings<'static>>,
+    sh_backward: Pass<ShBackwardBindings<'static>>,
+    project_backward: Pass<Project2dgsBackwardBindings<'static>>,
 }
 
 impl SurfelBackward {
@@ -218,19 +224,20 @@ impl SurfelBackward {
         let kg = SURFEL_SCREEN_GRADIENT_LEN as u32;
         let blend = blend_pipelines(
             ctx,
-            "blend_2dgs_backward",
-            "blend_2dgs_backward_cas",
+            shaders::BLEND_2DGS_BACKWARD,
+            shaders::BLEND_2DGS_BACKWARD_CAS,
             SURFEL_STAGED_BYTES,
             kg,
             blend_wg,
             false,
         )?;
         let wg = info.workgroup_size(BACKWARD_WG);
+        let per_record = [(spec::WORKGROUP, wg), (spec::RECORD_LEN, kg)];
         Ok(Self {
             blend,
-            reduce: ComputePipeline::embedded(ctx, "backward_reduce", &[(0, wg), (1, kg)])?,
-            sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &[(0, wg), (1, kg)])?,
-            project_backward: ComputePipeline::embedded(ctx, "project_2dgs_backward", &[(0, wg)])?,
+            reduce: Pass::new(ctx, shaders::BACKWARD_REDUCE, &per_record)?,
+            sh_backward: Pass::new(ctx, shaders::SH_BACKWARD, &per_record)?,
+            project_backward: Pass::new(ctx, shaders::PROJECT_2DGS_BACKWARD, &[(spec::WORKGROUP, wg)])?,
         })
     }
 }
@@ -282,22 +289,22 @@ fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) 
 /// One splat kind's blend backward pipelines: float atomics (when the device has them), the
 /// CAS loop, and the deterministic variant (the CAS shader with per-intersection partials), all
 /// in the shape [`blend_shape`] picks.
-struct BlendPipelines {
-    atomic: Option<ComputePipeline>,
-    cas: ComputePipeline,
-    det: ComputePipeline,
+struct BlendPipelines<L: BindingLayout> {
+    atomic: Option<Pass<L>>,
+    cas: Pass<L>,
+    det: Pass<L>,
     shape: BlendBackwardShape,
 }
 
-fn blend_pipelines(
+fn blend_pipelines<L: BindingLayout>(
     ctx: &Arc<Context>,
-    atomic: &str,
-    cas: &str,
+    atomic: Shader,
+    cas: Shader,
     staged: u32,
     kg: u32,
     blend_wg: Option<u32>,
     bounds: bool,
-) -> Result<BlendPipelines> {
+) -> Result<BlendPipelines<L>> {
     let shape = blend_shape(ctx, staged, kg, blend_wg)?;
     let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
     // Slot walks (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the CPU
@@ -305,26 +312,43 @@ fn blend_pipelines(
     // renderer.rs `blend_specialisation`: lavapipe got several subgroups wrong in the forward).
     let bounds = u32::from(bounds && pixels_per_invocation > 1 && subgroups == 1);
     let spr = super::slots_per_row(workgroup, bounds == 1);
-    let spec = |batch: u32, det: u32, part: u32| {
-        [(0, workgroup), (1, pixels_per_invocation), (2, batch), (3, det), (4, part), (5, bounds), (6, spr)]
+    let constants = |batch: u32, det: u32, part: u32| {
+        [
+            (spec::WORKGROUP, workgroup),
+            (spec::PIXELS, pixels_per_invocation),
+            (spec::BATCH, batch),
+            (spec::DETERMINISTIC, det),
+            (spec::PART_SIZE, part),
+            (spec::BOUNDS, bounds),
+            (spec::SPR, spr),
+        ]
     };
-    let atomic = if ctx.info().float32_atomic_add {
-        Some(ComputePipeline::embedded(ctx, atomic, &spec(batch, 0, 1))?)
-    } else {
-        None
-    };
-    let cas_pipeline = ComputePipeline::embedded(ctx, cas, &spec(batch, 0, 1))?;
-    let det = ComputePipeline::embedded(ctx, cas, &spec(det_batch, 1, det_batch * subgroups * kg))?;
+    let atomic =
+        if ctx.info().float32_atomic_add { Some(Pass::new(ctx, atomic, &constants(batch, 0, 1))?) } else { None };
+    let cas_pipeline = Pass::new(ctx, cas, &constants(batch, 0, 1))?;
+    let det = Pass::new(ctx, cas, &constants(det_batch, 1, det_batch * subgroups * kg))?;
     Ok(BlendPipelines { atomic, cas: cas_pipeline, det, shape })
+}
+
+impl<L: BindingLayout> BlendPipelines<L> {
+    /// The pipeline of `mode` (Auto already resolved; `None`: float atomics on a device
+    /// without them).
+    fn pick(&self, mode: BackwardMode) -> Option<&Pass<L>> {
+        match mode {
+            BackwardMode::Deterministic => Some(&self.det),
+            BackwardMode::FloatAtomic => self.atomic.as_ref(),
+            _ => Some(&self.cas),
+        }
+    }
 }
 
 /// Pipelines and scratch of the backward, built on first use.
 pub(super) struct BackwardState {
-    blend: BlendPipelines,
-    iota: ComputePipeline,
-    reduce: ComputePipeline,
-    sh_backward: ComputePipeline,
-    project_backward: ComputePipeline,
+    blend: BlendPipelines<BlendBackwardBindings<'static>>,
+    iota: Pass<IotaBindings<'static>>,
+    reduce: Pass<BackwardReduceBindings<'static>>,
+    sh_backward: Pass<ShBackwardBindings<'static>>,
+    project_backward: Pass<ProjectBackwardBindings<'static>>,
     surfel: Option<SurfelBackward>,
     wg: u32,
     /// Capacity in floats, buffer.
@@ -373,21 +397,22 @@ impl BackwardState {
         }
         let blend = blend_pipelines(
             ctx,
-            "blend_backward",
-            "blend_backward_cas",
+            shaders::BLEND_BACKWARD,
+            shaders::BLEND_BACKWARD_CAS,
             STAGED_BYTES,
             SCREEN_GRADIENT_LEN as u32,
             blend_wg,
             bounds,
         )?;
         let wg = info.workgroup_size(BACKWARD_WG);
-        let per_item = [(0, wg)];
+        let per_item = [(spec::WORKGROUP, wg)];
+        let per_record = [(spec::WORKGROUP, wg), (spec::RECORD_LEN, records::GAUSS_LEN)];
         Ok(Self {
             blend,
-            iota: ComputePipeline::embedded(ctx, "iota_u32", &per_item)?,
-            reduce: ComputePipeline::embedded(ctx, "backward_reduce", &per_item)?,
-            sh_backward: ComputePipeline::embedded(ctx, "sh_backward", &per_item)?,
-            project_backward: ComputePipeline::embedded(ctx, "project_backward", &per_item)?,
+            iota: Pass::new(ctx, shaders::IOTA_U32, &per_item)?,
+            reduce: Pass::new(ctx, shaders::BACKWARD_REDUCE, &per_record)?,
+            sh_backward: Pass::new(ctx, shaders::SH_BACKWARD, &per_record)?,
+            project_backward: Pass::new(ctx, shaders::PROJECT_BACKWARD, &per_item)?,
             surfel: None,
             wg,
             grad2d: None,
@@ -584,128 +609,138 @@ impl Renderer {
                 | (u32::from(pixel_grads.normal.is_some()) << 2)
                 | (u32::from(pixel_grads.distortion.is_some()) << 3)
                 | (u32::from(pixel_grads.median_depth.is_some()) << 4);
-            let (atomic, cas, det_pipeline) = match surfel_parts {
-                Some((sb, _, _)) => (sb.blend.atomic.as_ref(), &sb.blend.cas, &sb.blend.det),
-                None => (state.blend.atomic.as_ref(), &state.blend.cas, &state.blend.det),
+            let partials = match mode {
+                BackwardMode::Deterministic => &state.det.as_ref().ok_or_else(missing)?.3,
+                _ => &state.dummy,
             };
-            let (pipeline, partials) = match mode {
-                BackwardMode::Deterministic => (det_pipeline, &state.det.as_ref().ok_or_else(missing)?.3),
-                BackwardMode::FloatAtomic => (atomic.ok_or_else(missing)?, &state.dummy),
-                _ => (cas, &state.dummy),
-            };
+            let push = bytemuck::bytes_of(&flags);
+            let groups = [frame.tiles[0], frame.tiles[1], 1];
+            // A gradient that is not given is bound to the rgb one (the flags say it is absent).
             let rgb = pixel_grads.rgb;
-            let mut bindings: Vec<&Buffer> = vec![
-                &self.params,
-                &px.tile_ranges,
-                &is.gaussian_ids,
-                &g.means2d,
-                &g.conic_opacity,
-                match surfel_parts {
-                    Some((_, transforms, _)) => transforms,
-                    None => &g.depths,
-                },
-                &g.features,
-                &px.n_contrib,
-                &px.final_t,
-                rgb,
-                pixel_grads.depth.unwrap_or(rgb),
-                pixel_grads.alpha.unwrap_or(rgb),
-            ];
             match surfel_parts {
-                // The surfel pass writes its deterministic partials through grad2d's binding
-                // (one binding fewer).
-                Some((_, _, sp)) => bindings.extend([
-                    if mode == BackwardMode::Deterministic { partials } else { grad2d },
-                    &sp.state,
-                    pixel_grads.normal.unwrap_or(rgb),
-                    pixel_grads.distortion.unwrap_or(rgb),
-                    &sp.median_contrib,
-                    pixel_grads.median_depth.unwrap_or(rgb),
-                ]),
-                None => bindings.extend([grad2d, partials]),
+                Some((sb, transforms, sp)) => {
+                    let bindings = Blend2dgsBackwardBindings {
+                        params: &self.params,
+                        tile_ranges: &px.tile_ranges,
+                        isect_gaussian_ids: &is.gaussian_ids,
+                        means2d: &g.means2d,
+                        normal_opacity: &g.conic_opacity,
+                        transforms,
+                        features: &g.features,
+                        n_contrib: &px.n_contrib,
+                        final_t: &px.final_t,
+                        grad_rgb: rgb,
+                        grad_depth: pixel_grads.depth.unwrap_or(rgb),
+                        grad_alpha: pixel_grads.alpha.unwrap_or(rgb),
+                        grad2d,
+                        isect_partials: partials,
+                        surfel_state: &sp.state,
+                        grad_normal: pixel_grads.normal.unwrap_or(rgb),
+                        grad_distortion: pixel_grads.distortion.unwrap_or(rgb),
+                        median_contrib: &sp.median_contrib,
+                        grad_median_depth: pixel_grads.median_depth.unwrap_or(rgb),
+                    };
+                    rec.dispatch(sb.blend.pick(mode).ok_or_else(missing)?, &bindings, push, groups)?;
+                }
+                None => {
+                    let bindings = BlendBackwardBindings {
+                        params: &self.params,
+                        tile_ranges: &px.tile_ranges,
+                        isect_gaussian_ids: &is.gaussian_ids,
+                        means2d: &g.means2d,
+                        conic_opacity: &g.conic_opacity,
+                        depths: &g.depths,
+                        features: &g.features,
+                        n_contrib: &px.n_contrib,
+                        final_t: &px.final_t,
+                        grad_rgb: rgb,
+                        grad_depth: pixel_grads.depth.unwrap_or(rgb),
+                        grad_alpha: pixel_grads.alpha.unwrap_or(rgb),
+                        grad2d,
+                        isect_partials: partials,
+                    };
+                    rec.dispatch(state.blend.pick(mode).ok_or_else(missing)?, &bindings, push, groups)?;
+                }
             }
-            rec.dispatch(pipeline, &bindings, bytemuck::bytes_of(&flags), [frame.tiles[0], frame.tiles[1], 1])?;
             rec.timestamp("blend_backward")?;
             if mode == BackwardMode::Deterministic {
                 let det = state.det.as_ref().ok_or_else(missing)?;
                 let groups = groups_1d(info, num_isect.div_ceil(state.wg) as u64)?;
                 let reduce = surfel_parts.map_or(&state.reduce, |(sb, _, _)| &sb.reduce);
                 rec.copy(&is.gaussian_ids, &det.1, 4 * u64::from(num_isect))?;
-                rec.dispatch(&state.iota, &[&det.2], bytemuck::bytes_of(&num_isect), groups)?;
+                rec.dispatch(&state.iota, &IotaBindings { dst: &det.2 }, bytemuck::bytes_of(&num_isect), groups)?;
                 self.sort.record(&mut rec, &det.1, Some(&det.2), num_isect, 0, tile_bits(n).max(1), &is.sort)?;
                 rec.timestamp("det_sort")?;
                 let push = [num_isect, n];
                 let per_gaussian = groups_1d(info, n.div_ceil(state.wg) as u64)?;
-                rec.dispatch(reduce, &[&det.1, &det.2, &det.3, grad2d], bytemuck::cast_slice(&push), per_gaussian)?;
+                let bindings = BackwardReduceBindings {
+                    sorted_gids: &det.1,
+                    sorted_isect: &det.2,
+                    isect_partials: &det.3,
+                    grad2d,
+                };
+                rec.dispatch(reduce, &bindings, bytemuck::cast_slice(&push), per_gaussian)?;
                 rec.timestamp("det_reduce")?;
             }
         }
         if n > 0 {
             let groups = groups_1d(info, n.div_ceil(state.wg) as u64)?;
             let sh_backward = surfel_parts.map_or(&state.sh_backward, |(sb, _, _)| &sb.sh_backward);
-            rec.dispatch(
-                sh_backward,
-                &[
-                    &self.params,
-                    &scene.means,
-                    &scene.sh,
-                    &g.tiles_touched,
-                    &g.clamped_mask,
-                    grad2d,
-                    &grads.sh,
-                    &grads.means,
-                ],
-                &[],
-                groups,
-            )?;
+            let bindings = ShBackwardBindings {
+                params: &self.params,
+                means: &scene.means,
+                sh: &scene.sh,
+                tiles_touched: &g.tiles_touched,
+                clamped_mask: &g.clamped_mask,
+                grad2d,
+                grad_sh: &grads.sh,
+                grad_means: &grads.means,
+            };
+            rec.dispatch(sh_backward, &bindings, &[], groups)?;
             rec.timestamp("sh_backward")?;
             match surfel_parts {
-                Some((sb, transforms, _)) => rec.dispatch(
-                    &sb.project_backward,
-                    &[
-                        &self.params,
-                        &scene.means,
-                        &scene.log_scales,
-                        &scene.quats,
-                        &g.conic_opacity,
-                        &g.radii,
+                Some((sb, transforms, _)) => {
+                    let bindings = Project2dgsBackwardBindings {
+                        params: &self.params,
+                        means: &scene.means,
+                        log_scales: &scene.log_scales,
+                        quats: &scene.quats,
+                        normal_opacity: &g.conic_opacity,
+                        radii: &g.radii,
                         transforms,
                         grad2d,
-                        &grads.means,
-                        &grads.log_scales,
-                        &grads.quats,
-                        &grads.opacity_logits,
-                        &grads.grad2d_accum,
-                        &grads.absgrad_accum,
-                        &grads.visible_count,
-                        &grads.max_radii,
-                    ],
-                    &[],
-                    groups,
-                )?,
-                None => rec.dispatch(
-                    &state.project_backward,
-                    &[
-                        &self.params,
-                        &scene.means,
-                        &scene.log_scales,
-                        &scene.quats,
-                        &g.conic_opacity,
-                        &g.tiles_touched,
+                        grad_means: &grads.means,
+                        grad_log_scales: &grads.log_scales,
+                        grad_quats: &grads.quats,
+                        grad_opacity_logits: &grads.opacity_logits,
+                        grad2d_accum: &grads.grad2d_accum,
+                        absgrad_accum: &grads.absgrad_accum,
+                        visible_count: &grads.visible_count,
+                        max_radii: &grads.max_radii,
+                    };
+                    rec.dispatch(&sb.project_backward, &bindings, &[], groups)?
+                }
+                None => {
+                    let bindings = ProjectBackwardBindings {
+                        params: &self.params,
+                        means: &scene.means,
+                        log_scales: &scene.log_scales,
+                        quats: &scene.quats,
+                        conic_opacity: &g.conic_opacity,
+                        radii: &g.radii,
+                        tiles_touched: &g.tiles_touched,
                         grad2d,
-                        &grads.means,
-                        &grads.log_scales,
-                        &grads.quats,
-                        &grads.opacity_logits,
-                        &grads.grad2d_accum,
-                        &grads.absgrad_accum,
-                        &grads.visible_count,
-                        &g.radii,
-                        &grads.max_radii,
-                    ],
-                    &[],
-                    groups,
-                )?,
+                        grad_means: &grads.means,
+                        grad_log_scales: &grads.log_scales,
+                        grad_quats: &grads.quats,
+                        grad_opacity_logits: &grads.opacity_logits,
+                        grad2d_accum: &grads.grad2d_accum,
+                        absgrad_accum: &grads.absgrad_accum,
+                        visible_count: &grads.visible_count,
+                        max_radii: &grads.max_radii,
+                    };
+                    rec.dispatch(&state.project_backward, &bindings, &[], groups)?
+                }
             }
         }
         rec.timestamp("project_backward")?;

@@ -36,6 +36,8 @@
 //! place of `blend`; semantics of [`crate::reference::render2dgs`]. The backward
 //! covers both (`blend_2dgs_backward`, `project_2dgs_backward`).
 
+mod bindings;
+mod frame_params;
 mod gpu_scene;
 mod memory;
 mod renderer;

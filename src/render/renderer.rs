@@ -4,6 +4,8 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use super::bindings::*;
+use super::frame_params::FrameParams;
 use super::gpu_scene::check_storage_range;
 use super::{GpuScene, MemoryReport, MemoryScale};
 use crate::camera::Camera;
@@ -12,7 +14,8 @@ use crate::io::{save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, ScanScratch, SortScratch};
 use crate::reference::{CullReason, ProjectedGaussian, ProjectedSurfel, ReferenceOptions};
 use crate::scene::SplatKind;
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder, Timings};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Memory, Pass, Recorder, Timings};
 
 #[path = "backward.rs"]
 mod backward;
@@ -328,19 +331,6 @@ impl GpuProjection {
     }
 }
 
-/// `glsl/render_params.glsl`'s `FrameParams`, std430.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct FrameParams {
-    w2c_rows: [[f32; 4]; 3],
-    centre: [f32; 4],
-    focal: [f32; 4],
-    clip: [f32; 4],
-    background: [f32; 4],
-    image: [u32; 4],
-    counts: [u32; 4],
-}
-
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct EmitPush {
@@ -564,11 +554,11 @@ pub struct SurfelFrameBuffers<'a> {
 /// half again, within the device's storage-buffer range) when a frame needs more.
 pub struct Renderer {
     ctx: Arc<Context>,
-    project: ComputePipeline,
-    sh_color: ComputePipeline,
-    emit: ComputePipeline,
-    tile_ranges: ComputePipeline,
-    blend: ComputePipeline,
+    project: Pass<ProjectBindings<'static>>,
+    sh_color: Pass<ShColorBindings<'static>>,
+    emit: Pass<EmitBindings<'static>>,
+    tile_ranges: Pass<TileRangesBindings<'static>>,
+    blend: Pass<BlendBindings<'static>>,
     /// 2DGS project and blend, built on the first surfel frame.
     surfel_passes: Option<SurfelPasses>,
     /// The forward blends' workgroup size when set by [`Renderer::set_blend_workgroup`].
@@ -601,8 +591,8 @@ pub struct Renderer {
 /// The passes that differ for 2DGS surfels; everything else (sh_color, depth sort, scan, emit,
 /// tile sort, tile ranges) is shared with 3DGS.
 struct SurfelPasses {
-    project: ComputePipeline,
-    blend: ComputePipeline,
+    project: Pass<Project2dgsBindings<'static>>,
+    blend: Pass<Blend2dgsBindings<'static>>,
 }
 
 /// Capacity to allocate for `needed` elements: half again as many, capped so a buffer of
@@ -641,7 +631,14 @@ const CPU_BLEND_WG: u32 = 8;
 fn blend_specialisation(wg: u32, bounds: bool, subgroup_size: u32) -> [(u32, u32); 6] {
     let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(wg);
     let bounds = bounds && pixels > 1 && wg <= subgroup_size;
-    [(0, wg), (1, pixels), (2, CHANNELS), (3, BATCH), (4, u32::from(bounds)), (5, slots_per_row(wg, bounds))]
+    [
+        (spec::WORKGROUP, wg),
+        (spec::PIXELS, pixels),
+        (spec::CHANNELS, CHANNELS),
+        (spec::BATCH, BATCH),
+        (spec::BOUNDS, u32::from(bounds)),
+        (spec::SPR, slots_per_row(wg, bounds)),
+    ]
 }
 
 /// Pixel slots per tile row of a blend (forward or backward) with workgroup size `wg` and
@@ -654,10 +651,10 @@ pub(crate) fn slots_per_row(wg: u32, bounds: bool) -> u32 {
     }
 }
 
-/// Shared-memory bytes of the slot walks of a blend specialised with `spec`
+/// Shared-memory bytes of the slot walks of a blend specialised with `constants`
 /// ([`blend_specialisation`]): one word per staged splat.
-fn blend_list_bytes(spec: &[(u32, u32); 6]) -> u32 {
-    if spec[4].1 != 0 {
+fn blend_list_bytes(constants: &[(u32, u32); 6]) -> u32 {
+    if constants.iter().any(|&(id, v)| id == spec::BOUNDS && v != 0) {
         4 * BATCH
     } else {
         0
@@ -691,13 +688,13 @@ impl Renderer {
                 info.name, info.max_shared_memory
             )));
         }
-        let per_item = [(0, wg)];
+        let per_item = [(spec::WORKGROUP, wg)];
         Ok(Self {
-            project: ComputePipeline::embedded(ctx, "project", &per_item)?,
-            sh_color: ComputePipeline::embedded(ctx, "sh_color", &per_item)?,
-            emit: ComputePipeline::embedded(ctx, "emit_intersections", &per_item)?,
-            tile_ranges: ComputePipeline::embedded(ctx, "tile_ranges", &per_item)?,
-            blend: ComputePipeline::embedded(ctx, "blend", &blend_spec)?,
+            project: Pass::new(ctx, shaders::PROJECT, &per_item)?,
+            sh_color: Pass::new(ctx, shaders::SH_COLOR, &per_item)?,
+            emit: Pass::new(ctx, shaders::EMIT_INTERSECTIONS, &per_item)?,
+            tile_ranges: Pass::new(ctx, shaders::TILE_RANGES, &per_item)?,
+            blend: Pass::new(ctx, shaders::BLEND, &blend_spec)?,
             surfel_passes: None,
             blend_wg_override: None,
             alpha_bounds,
@@ -731,8 +728,8 @@ impl Renderer {
     pub fn set_blend_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         let info = self.ctx.info();
         let blend_wg = blend_workgroup(info, wg);
-        let spec = blend_specialisation(blend_wg, self.alpha_bounds, self.ctx.info().subgroup_size);
-        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &spec)?;
+        let constants = blend_specialisation(blend_wg, self.alpha_bounds, self.ctx.info().subgroup_size);
+        self.blend = Pass::new(&self.ctx, shaders::BLEND, &constants)?;
         self.blend_wg_override = wg;
         self.surfel_passes = None; // rebuilt with the new shape on the next surfel frame
         Ok(())
@@ -747,8 +744,8 @@ impl Renderer {
     pub fn set_alpha_bounds(&mut self, on: bool) -> Result<()> {
         self.alpha_bounds = on;
         let blend_wg = blend_workgroup(self.ctx.info(), self.blend_wg_override);
-        let spec = blend_specialisation(blend_wg, on, self.ctx.info().subgroup_size);
-        self.blend = ComputePipeline::embedded(&self.ctx, "blend", &spec)?;
+        let constants = blend_specialisation(blend_wg, on, self.ctx.info().subgroup_size);
+        self.blend = Pass::new(&self.ctx, shaders::BLEND, &constants)?;
         if let Some(wg) = self.backward.as_ref().map(|b| b.blend_wg_override) {
             self.set_blend_backward_workgroup(wg)?;
         }
@@ -1079,8 +1076,8 @@ impl Renderer {
         if self.surfel_passes.is_none() {
             let info = self.ctx.info();
             let blend_wg = blend_workgroup(info, self.blend_wg_override);
-            let spec = blend_specialisation(blend_wg, false, 0);
-            let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8 + blend_list_bytes(&spec);
+            let constants = blend_specialisation(blend_wg, false, 0);
+            let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8 + blend_list_bytes(&constants);
             if shared > info.max_shared_memory {
                 return Err(Error::NoDevice(format!(
                     "{}: the 2DGS blend needs {shared} bytes of shared memory, the device has {}",
@@ -1088,8 +1085,8 @@ impl Renderer {
                 )));
             }
             self.surfel_passes = Some(SurfelPasses {
-                project: ComputePipeline::embedded(&self.ctx, "project_2dgs", &[(0, self.wg)])?,
-                blend: ComputePipeline::embedded(&self.ctx, "blend_2dgs", &spec)?,
+                project: Pass::new(&self.ctx, shaders::PROJECT_2DGS, &[(spec::WORKGROUP, self.wg)])?,
+                blend: Pass::new(&self.ctx, shaders::BLEND_2DGS, &constants)?,
             });
         }
         let missing = || Error::InvalidArgument("buffers not prepared".into());
@@ -1160,49 +1157,59 @@ impl Renderer {
             // The 2DGS projection writes the same per-Gaussian buffers (conic_opacity holding
             // normal + opacity) plus the ray-splat transforms; every later pass of the
             // submission is shared.
-            let mut bindings: Vec<&Buffer> = vec![
-                &self.params,
-                &scene.means,
-                &scene.log_scales,
-                &scene.quats,
-                &scene.opacity_logits,
-                &g.depths,
-                &g.means2d,
-                &g.conic_opacity,
-                &g.radii,
-                &g.tile_rects,
-                &g.tiles_touched,
-                &g.cull_reasons,
-                &g.depth_keys_lo,
-            ];
-            let pipeline = if surfel {
-                bindings.push(g.transforms.as_ref().ok_or_else(missing)?);
-                &self.surfel_passes.as_ref().ok_or_else(missing)?.project
+            if surfel {
+                let bindings = Project2dgsBindings {
+                    params: &self.params,
+                    means: &scene.means,
+                    log_scales: &scene.log_scales,
+                    quats: &scene.quats,
+                    opacity_logits: &scene.opacity_logits,
+                    depths: &g.depths,
+                    means2d: &g.means2d,
+                    normal_opacity: &g.conic_opacity,
+                    radii: &g.radii,
+                    tile_rects: &g.tile_rects,
+                    tiles_touched: &g.tiles_touched,
+                    cull_reasons: &g.cull_reasons,
+                    depth_keys_lo: &g.depth_keys_lo,
+                    transforms: g.transforms.as_ref().ok_or_else(missing)?,
+                };
+                rec.dispatch(&self.surfel_passes.as_ref().ok_or_else(missing)?.project, &bindings, &[], groups)?;
             } else {
-                &self.project
-            };
-            rec.dispatch(pipeline, &bindings, &[], groups)?;
+                let bindings = ProjectBindings {
+                    params: &self.params,
+                    means: &scene.means,
+                    log_scales: &scene.log_scales,
+                    quats: &scene.quats,
+                    opacity_logits: &scene.opacity_logits,
+                    depths: &g.depths,
+                    means2d: &g.means2d,
+                    conic_opacity: &g.conic_opacity,
+                    radii: &g.radii,
+                    tile_rects: &g.tile_rects,
+                    tiles_touched: &g.tiles_touched,
+                    cull_reasons: &g.cull_reasons,
+                    depth_keys_lo: &g.depth_keys_lo,
+                };
+                rec.dispatch(&self.project, &bindings, &[], groups)?;
+            }
         }
         stamp(rec, "project")?;
         if n > 0 {
-            rec.dispatch(
-                &self.sh_color,
-                &[
-                    &self.params,
-                    &scene.means,
-                    &scene.sh,
-                    &g.depths,
-                    &g.tiles_touched,
-                    &g.radii,
-                    &g.cull_reasons,
-                    &g.features,
-                    &g.clamped_mask,
-                    &g.depth_keys,
-                    &g.depth_ids,
-                ],
-                &[],
-                groups,
-            )?;
+            let bindings = ShColorBindings {
+                params: &self.params,
+                means: &scene.means,
+                sh: &scene.sh,
+                depths: &g.depths,
+                tiles_touched: &g.tiles_touched,
+                radii: &g.radii,
+                cull_reasons: &g.cull_reasons,
+                features: &g.features,
+                clamped_mask: &g.clamped_mask,
+                depth_keys: &g.depth_keys,
+                depth_ids: &g.depth_ids,
+            };
+            rec.dispatch(&self.sh_color, &bindings, &[], groups)?;
         }
         stamp(rec, "sh_color")?;
         if n > 0 {
@@ -1312,20 +1319,16 @@ impl Renderer {
         if isect_len > 0 {
             let push = EmitPush { n: frame.n, num_isect: isect_len };
             let groups = groups_1d(info, frame.n.div_ceil(self.wg) as u64)?;
-            rec.dispatch(
-                &self.emit,
-                &[
-                    &self.params,
-                    &g.depth_ids,
-                    &g.tiles_touched,
-                    &g.isect_offsets,
-                    &g.tile_rects,
-                    &is.tile_keys,
-                    &is.gaussian_ids,
-                ],
-                bytemuck::bytes_of(&push),
-                groups,
-            )?;
+            let bindings = EmitBindings {
+                params: &self.params,
+                depth_ids: &g.depth_ids,
+                tiles_touched: &g.tiles_touched,
+                isect_offsets: &g.isect_offsets,
+                tile_rects: &g.tile_rects,
+                isect_tile_keys: &is.tile_keys,
+                isect_gaussian_ids: &is.gaussian_ids,
+            };
+            rec.dispatch(&self.emit, &bindings, bytemuck::bytes_of(&push), groups)?;
         }
         stamp(rec, "emit")?;
         if isect_len > 0 {
@@ -1337,58 +1340,51 @@ impl Renderer {
         if isect_len > 0 {
             let push = RangesPush { num_isect: isect_len, num_tiles };
             let groups = groups_1d(info, isect_len.div_ceil(self.wg) as u64)?;
-            rec.dispatch(&self.tile_ranges, &[&is.tile_keys, &px.tile_ranges], bytemuck::bytes_of(&push), groups)?;
+            let bindings = TileRangesBindings { isect_tile_keys: &is.tile_keys, tile_ranges: &px.tile_ranges };
+            rec.dispatch(&self.tile_ranges, &bindings, bytemuck::bytes_of(&push), groups)?;
         }
         stamp(rec, "tile_ranges")?;
         let [color, alpha, depth, median_depth, n_contrib, final_t] = outputs;
         if let Some(sp) = surfel_px {
             let missing = || Error::InvalidArgument("2DGS passes not prepared".into());
             let passes = self.surfel_passes.as_ref().ok_or_else(missing)?;
-            rec.dispatch(
-                &passes.blend,
-                &[
-                    &self.params,
-                    &px.tile_ranges,
-                    &is.gaussian_ids,
-                    &g.means2d,
-                    &g.conic_opacity,
-                    g.transforms.as_ref().ok_or_else(missing)?,
-                    &g.features,
-                    color,
-                    alpha,
-                    depth,
-                    median_depth,
-                    n_contrib,
-                    final_t,
-                    &sp.normal_distortion,
-                    &sp.median_contrib,
-                    &sp.state,
-                ],
-                &[],
-                [frame.tiles[0], frame.tiles[1], 1],
-            )?;
+            let bindings = Blend2dgsBindings {
+                params: &self.params,
+                tile_ranges: &px.tile_ranges,
+                isect_gaussian_ids: &is.gaussian_ids,
+                means2d: &g.means2d,
+                normal_opacity: &g.conic_opacity,
+                transforms: g.transforms.as_ref().ok_or_else(missing)?,
+                features: &g.features,
+                out_color: color,
+                out_alpha: alpha,
+                out_depth: depth,
+                out_median_depth: median_depth,
+                out_n_contrib: n_contrib,
+                out_final_t: final_t,
+                out_normal_distortion: &sp.normal_distortion,
+                out_median_contrib: &sp.median_contrib,
+                out_state: &sp.state,
+            };
+            rec.dispatch(&passes.blend, &bindings, &[], [frame.tiles[0], frame.tiles[1], 1])?;
             return stamp(rec, "blend");
         }
-        rec.dispatch(
-            &self.blend,
-            &[
-                &self.params,
-                &px.tile_ranges,
-                &is.gaussian_ids,
-                &g.means2d,
-                &g.conic_opacity,
-                &g.depths,
-                &g.features,
-                color,
-                alpha,
-                depth,
-                median_depth,
-                n_contrib,
-                final_t,
-            ],
-            &[],
-            [frame.tiles[0], frame.tiles[1], 1],
-        )?;
+        let bindings = BlendBindings {
+            params: &self.params,
+            tile_ranges: &px.tile_ranges,
+            isect_gaussian_ids: &is.gaussian_ids,
+            means2d: &g.means2d,
+            conic_opacity: &g.conic_opacity,
+            depths: &g.depths,
+            features: &g.features,
+            out_color: color,
+            out_alpha: alpha,
+            out_depth: depth,
+            out_median_depth: median_depth,
+            out_n_contrib: n_contrib,
+            out_final_t: final_t,
+        };
+        rec.dispatch(&self.blend, &bindings, &[], [frame.tiles[0], frame.tiles[1], 1])?;
         stamp(rec, "blend")
     }
     fn read_outputs(&self, frame: &Frame) -> Result<RenderOutputs> {
@@ -1467,7 +1463,9 @@ fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOptions) -> R
     let degree = options.active_sh_degree.unwrap_or(scene.sh_degree()).min(scene.sh_degree()).min(3);
     let bg = options.background;
     Ok(FrameParams {
-        w2c_rows: [row(0), row(1), row(2)],
+        w2c_row0: row(0),
+        w2c_row1: row(1),
+        w2c_row2: row(2),
         centre: [centre.x as f32, centre.y as f32, centre.z as f32, 0.0],
         focal: [camera.fx, camera.fy, camera.cx, camera.cy],
         clip: [

@@ -9,7 +9,8 @@ use std::sync::Arc;
 use crate::error::{Error, Result};
 use crate::kernels::{groups_1d, Compact, Gather};
 use crate::render::GpuScene;
-use crate::vk::{Buffer, ComputePipeline, Context, Memory, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 /// Thresholds of one densification step (defaults: the 3DGS paper's).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,9 +69,32 @@ pub struct DensifyReport {
     pub after: u32,
 }
 
+crate::bindings! {
+    /// glsl/train/densify_decide.comp.
+    struct DecideBindings {
+        log_scales: "LogScales",
+        opacity_logits: "OpacityLogits",
+        grad_accum: "GradAccum",
+        grad_count: "GradCount",
+        max_radii: "MaxRadii",
+        keep_flags: "KeepFlags",
+        clone_flags: "CloneFlags",
+        split_flags: "SplitFlags",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/densify_split.comp.
+    struct SplitBindings {
+        means: "Means",
+        log_scales: "LogScales",
+        quats: "Quats",
+    }
+}
+
 pub struct Densifier {
-    decide: ComputePipeline,
-    split: ComputePipeline,
+    decide: Pass<DecideBindings<'static>>,
+    split: Pass<SplitBindings<'static>>,
     compact: Compact,
     gather: Gather,
     wg: u32,
@@ -95,8 +119,8 @@ impl Densifier {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(128);
         Ok(Self {
-            decide: ComputePipeline::embedded(ctx, "densify_decide", &[(0, wg)])?,
-            split: ComputePipeline::embedded(ctx, "densify_split", &[(0, wg)])?,
+            decide: Pass::new(ctx, shaders::DENSIFY_DECIDE, &[(spec::WORKGROUP, wg)])?,
+            split: Pass::new(ctx, shaders::DENSIFY_SPLIT, &[(spec::WORKGROUP, wg)])?,
             compact: Compact::new(ctx)?,
             gather: Gather::new(ctx)?,
             wg,
@@ -167,21 +191,17 @@ impl Densifier {
             };
             if n > 0 {
                 let groups = groups_1d(ctx.info(), n.div_ceil(self.wg) as u64)?;
-                rec.dispatch(
-                    &self.decide,
-                    &[
-                        &scene.log_scales,
-                        &scene.opacity_logits,
-                        stats.grad_accum,
-                        stats.grad_count,
-                        max_radii,
-                        &flags[0],
-                        &flags[1],
-                        &flags[2],
-                    ],
-                    bytemuck::bytes_of(&push),
-                    groups,
-                )?;
+                let bindings = DecideBindings {
+                    log_scales: &scene.log_scales,
+                    opacity_logits: &scene.opacity_logits,
+                    grad_accum: stats.grad_accum,
+                    grad_count: stats.grad_count,
+                    max_radii,
+                    keep_flags: &flags[0],
+                    clone_flags: &flags[1],
+                    split_flags: &flags[2],
+                };
+                rec.dispatch(&self.decide, &bindings, bytemuck::bytes_of(&push), groups)?;
             }
             for i in 0..3 {
                 self.compact.record(&mut rec, &flags[i], n, &lists[i], &counts[i], &scratch)?;
@@ -253,12 +273,8 @@ impl Densifier {
             if split > 0 {
                 let push = [kept + cloned, 2 * split, params.seed, axes];
                 let groups = groups_1d(ctx.info(), (2 * split).div_ceil(self.wg) as u64)?;
-                rec.dispatch(
-                    &self.split,
-                    &[&new_scene[0], &new_scene[1], &new_scene[2]],
-                    bytemuck::bytes_of(&push),
-                    groups,
-                )?;
+                let bindings = SplitBindings { means: &new_scene[0], log_scales: &new_scene[1], quats: &new_scene[2] };
+                rec.dispatch(&self.split, &bindings, bytemuck::bytes_of(&push), groups)?;
             }
             rec.timestamp("end")?;
             gpu_ns += rec.submit_and_wait()?.between("start", "end").unwrap_or(0.0);

@@ -1,15 +1,23 @@
 //! The only module that touches raw `ash`. Small RAII types, each with one job:
 //! [`Context`] (instance, device, queue, allocator), [`Buffer`], [`ComputePipeline`]
-//! (reflected from SPIR-V) and [`Recorder`] (command recording, barriers, timestamps,
-//! bounded waits).
+//! (reflected from SPIR-V), [`Pass`] (a pipeline checked against a named bindings struct,
+//! [`bindings!`](crate::bindings)) and [`Recorder`] (command recording, barriers, timestamps,
+//! bounded waits). [`reflect`](mod@reflect) reads SPIR-V: bindings, push constants, struct
+//! layouts ([`GpuStruct`]).
 
+mod bindings;
 mod buffer;
 mod context;
 mod debug;
 mod pipeline;
 mod recorder;
+pub mod reflect;
 
+pub use bindings::{check_bindings, BindingLayout, Pass};
 pub use buffer::{Buffer, Memory};
 pub use context::{Context, ContextOptions, DeviceInfo, ExternalDevice};
-pub use pipeline::{check_spirv_structure, reflect, BindingInfo, ComputePipeline, Reflection};
-pub use recorder::{Recorder, Timings};
+pub use pipeline::ComputePipeline;
+pub use recorder::{Recorder, Timings, MAX_BINDINGS};
+pub use reflect::{
+    check_gpu_struct, check_spirv_structure, reflect, struct_layouts, BindingInfo, GpuStruct, Reflection, StructLayout,
+};

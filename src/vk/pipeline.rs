@@ -1,22 +1,17 @@
-//! `ComputePipeline`: a compute pass built from embedded SPIR-V. Its descriptor-set layout
-//! and push-constant range come from reflecting that SPIR-V (rspirv-reflect), so bindings are
-//! written once, in the GLSL. Specialisation constants set workgroup and subgroup sizes.
+//! `ComputePipeline`: a compute pass built from SPIR-V (embedded: a [`Shader`] of
+//! [`crate::shaders`]). Its descriptor-set layout and push-constant range come from reflecting
+//! that SPIR-V ([`super::reflect`]), so bindings are written once, in the GLSL; a
+//! [`Pass`](super::Pass) adds the check of those bindings against a named bindings struct.
+//! Specialisation constants set workgroup and subgroup sizes.
 
 use std::sync::Arc;
 
 use ash::vk;
 
+use super::reflect::{check_spirv_structure, reflect, BindingInfo};
 use super::Context;
 use crate::error::{Error, Result, VkResultExt};
-
-/// One reflected storage-buffer binding of set 0.
-#[derive(Clone, Debug)]
-pub struct BindingInfo {
-    pub binding: u32,
-    /// The GLSL block's type name (`Dst` in `buffer Dst { ... }`).
-    pub name: String,
-    pub descriptor_type: vk::DescriptorType,
-}
+use crate::shaders::{spec, Shader};
 
 pub struct ComputePipeline {
     ctx: Arc<Context>,
@@ -28,132 +23,10 @@ pub struct ComputePipeline {
     push_constant_size: u32,
 }
 
-/// Reflected interface of a SPIR-V compute module.
-pub struct Reflection {
-    pub bindings: Vec<BindingInfo>,
-    pub push_constant_size: u32,
-    pub entry_point: String,
-}
-
-/// Reads bindings and push constants from SPIR-V. Only set 0 with storage or uniform
-/// buffers is supported; anything else is a clear error.
-pub fn reflect(name: &str, spirv: &[u8]) -> Result<Reflection> {
-    let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
-    let module =
-        rspirv_reflect::Reflection::new_from_spirv(spirv).map_err(|e| shader_err(format!("reflection: {e}")))?;
-    let sets = module.get_descriptor_sets().map_err(|e| shader_err(format!("reflection: {e}")))?;
-    let mut bindings = Vec::new();
-    for (set, set_bindings) in &sets {
-        if *set != 0 {
-            return Err(shader_err(format!("uses descriptor set {set}; only set 0 is supported")));
-        }
-        for (binding, info) in set_bindings {
-            let descriptor_type = match info.ty {
-                rspirv_reflect::DescriptorType::STORAGE_BUFFER => vk::DescriptorType::STORAGE_BUFFER,
-                rspirv_reflect::DescriptorType::UNIFORM_BUFFER => vk::DescriptorType::UNIFORM_BUFFER,
-                other => return Err(shader_err(format!("binding {binding} has unsupported type {other:?}"))),
-            };
-            if !matches!(info.binding_count, rspirv_reflect::BindingCount::One) {
-                return Err(shader_err(format!("binding {binding} is an array; only single buffers are supported")));
-            }
-            bindings.push(BindingInfo { binding: *binding, name: info.name.clone(), descriptor_type });
-        }
-    }
-    bindings.sort_by_key(|b| b.binding);
-    if let Some(last) = bindings.last() {
-        if last.binding >= 64 {
-            return Err(shader_err(format!("binding {} is too high (bindings are 0..n)", last.binding)));
-        }
-    }
-    let push = module.get_push_constant_range().map_err(|e| shader_err(format!("reflection: {e}")))?;
-    let push_constant_size = push.map(|p| p.offset + p.size).unwrap_or(0);
-    Ok(Reflection { bindings, push_constant_size, entry_point: "main".to_string() })
-}
-
-/// Structural check before any SPIR-V reaches the driver (drivers may crash on malformed
-/// modules; lavapipe does): it parses, has a GLCompute entry point whose function is defined,
-/// every function is closed and every block ends in a terminator, all ids are below the
-/// bound. Not a full validator: shaders are validated by glslang/spirv-opt at build time.
-pub fn check_spirv_structure(name: &str, spirv: &[u8]) -> Result<()> {
-    use rspirv::spirv::{ExecutionModel, Op};
-    let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
-    // Walk the instruction stream first: every instruction's word count must fit (the
-    // parser below trusts them).
-    if !spirv.len().is_multiple_of(4) || spirv.len() < 20 {
-        return Err(shader_err(format!("{} bytes is not a whole SPIR-V module", spirv.len())));
-    }
-    let words: Vec<u32> = spirv.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    if words[0] != 0x0723_0203 {
-        return Err(shader_err(format!("bad SPIR-V magic {:#010x}", words[0])));
-    }
-    let mut at = 5;
-    while at < words.len() {
-        let count = (words[at] >> 16) as usize;
-        if count == 0 || at + count > words.len() {
-            return Err(shader_err(format!(
-                "instruction at word {at} claims {count} words; module is truncated or corrupt"
-            )));
-        }
-        at += count;
-    }
-    let module = rspirv::dr::load_words(&words).map_err(|e| shader_err(format!("SPIR-V does not parse: {e}")))?;
-    let bound = module.header.as_ref().map(|h| h.bound).ok_or_else(|| shader_err("no SPIR-V header".into()))?;
-    let entry = module
-        .entry_points
-        .iter()
-        .find(|e| matches!(e.operands.first(), Some(rspirv::dr::Operand::ExecutionModel(ExecutionModel::GLCompute))))
-        .ok_or_else(|| shader_err("no GLCompute entry point".into()))?;
-    let entry_fn = match entry.operands.get(1) {
-        Some(rspirv::dr::Operand::IdRef(id)) => *id,
-        _ => return Err(shader_err("malformed OpEntryPoint".into())),
-    };
-    let mut found_entry = false;
-    for f in &module.functions {
-        let def = f.def.as_ref().ok_or_else(|| shader_err("function without OpFunction".into()))?;
-        if f.end.is_none() {
-            return Err(shader_err("function without OpFunctionEnd (truncated module?)".into()));
-        }
-        if f.blocks.is_empty() {
-            return Err(shader_err("function without a body".into()));
-        }
-        for b in &f.blocks {
-            let last = b.instructions.last().map(|i| i.class.opcode);
-            let terminated = matches!(
-                last,
-                Some(
-                    Op::Return
-                        | Op::ReturnValue
-                        | Op::Branch
-                        | Op::BranchConditional
-                        | Op::Switch
-                        | Op::Kill
-                        | Op::Unreachable
-                        | Op::TerminateInvocation
-                )
-            );
-            if !terminated {
-                return Err(shader_err("basic block without a terminator (truncated module?)".into()));
-            }
-            for inst in &b.instructions {
-                if inst.result_id.is_some_and(|id| id >= bound) {
-                    return Err(shader_err(format!(
-                        "id {} is not below the bound {bound}",
-                        inst.result_id.unwrap_or(0)
-                    )));
-                }
-            }
-        }
-        found_entry |= def.result_id == Some(entry_fn);
-    }
-    if !found_entry {
-        return Err(shader_err(format!("entry point function %{entry_fn} is not defined (truncated module?)")));
-    }
-    Ok(())
-}
-
 impl ComputePipeline {
     /// Builds a pipeline from SPIR-V bytes. `spec` sets specialisation constants by id
-    /// (u32 values; by convention id 0 is the workgroup size `local_size_x_id = 0`).
+    /// (u32 values; ids in [`crate::shaders::spec`]: `spec::WORKGROUP` is the workgroup size,
+    /// `local_size_x_id = SPEC_WORKGROUP`).
     pub fn new(ctx: &Arc<Context>, name: &str, spirv: &[u8], spec: &[(u32, u32)]) -> Result<Self> {
         let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
         if !spirv.len().is_multiple_of(4) || spirv.len() < 20 {
@@ -167,6 +40,13 @@ impl ComputePipeline {
                 "push constants of {} bytes exceed the device's {}",
                 refl.push_constant_size,
                 ctx.info().max_push_constants
+            )));
+        }
+        if let Some(last) = refl.bindings.last().filter(|b| b.binding >= super::MAX_BINDINGS) {
+            return Err(shader_err(format!(
+                "binding {} is past the {} bindings a pass may have",
+                last.binding,
+                super::MAX_BINDINGS
             )));
         }
         let buffers =
@@ -230,8 +110,8 @@ impl ComputePipeline {
             .module(objects.module)
             .name(&entry)
             .specialization_info(&spec_info);
-        // Pin only when the workgroup (spec constant 0, by convention) is whole subgroups.
-        let wg_x = spec.iter().find(|(id, _)| *id == 0).map(|(_, v)| *v);
+        // Pin only when the workgroup is whole subgroups.
+        let wg_x = spec.iter().find(|(id, _)| *id == spec::WORKGROUP).map(|(_, v)| *v);
         let whole_subgroups = wg_x.is_none_or(|x| x % ctx.info().subgroup_size.max(1) == 0);
         if ctx.info().subgroup_size_pinned && whole_subgroups {
             // Kernels size shared arrays from the subgroup size: pin it, with full subgroups.
@@ -261,14 +141,9 @@ impl ComputePipeline {
         })
     }
 
-    /// Builds the embedded pass `name` (a `glsl/<name>.comp`).
-    pub fn embedded(ctx: &Arc<Context>, name: &str, spec: &[(u32, u32)]) -> Result<Self> {
-        let spirv = crate::shaders::ALL
-            .iter()
-            .find(|(n, _)| *n == name)
-            .map(|(_, s)| *s)
-            .ok_or_else(|| Error::Shader { name: name.to_string(), reason: "no such embedded shader".into() })?;
-        Self::new(ctx, name, spirv, spec)
+    /// Builds the embedded pass `shader` (e.g. [`crate::shaders::PROJECT`]).
+    pub fn embedded(ctx: &Arc<Context>, shader: Shader, spec: &[(u32, u32)]) -> Result<Self> {
+        Self::new(ctx, shader.name, shader.spirv, spec)
     }
 
     pub fn name(&self) -> &str {

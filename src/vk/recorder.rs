@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use ash::vk;
 
-use super::{Buffer, ComputePipeline, Context};
+use super::{BindingLayout, Buffer, ComputePipeline, Context, Pass};
 use crate::error::{Error, Result, VkResultExt};
 
 const MAX_TIMESTAMPS: u32 = 512;
@@ -241,9 +241,21 @@ impl<'a> Recorder<'a> {
         Ok(set)
     }
 
-    /// Records one dispatch of `pipeline` with `buffers` bound to bindings 0..n in order,
+    /// Records one dispatch of `pass` with the buffers of `bindings` (its bindings struct),
     /// `push` as push constants (size must equal the shader's block) and `groups` workgroups.
-    pub fn dispatch(
+    pub fn dispatch<L: BindingLayout>(
+        &mut self,
+        pass: &'a Pass<L>,
+        bindings: &L::Buffers<'a>,
+        push: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        self.dispatch_buffers(pass.pipeline(), &L::buffers(bindings), push, groups)
+    }
+
+    /// Records one dispatch of `pipeline` with `buffers[i]` bound to binding i (every binding
+    /// the pipeline uses needs one; [`dispatch`](Self::dispatch) is the checked, named form).
+    pub(crate) fn dispatch_buffers(
         &mut self,
         pipeline: &'a ComputePipeline,
         buffers: &[&'a Buffer],
@@ -254,7 +266,7 @@ impl<'a> Recorder<'a> {
         let name = pipeline.name().to_string();
         let name = name.as_str();
         let bindings = pipeline.bindings();
-        if buffers.len() != pipeline.binding_slots() {
+        if buffers.len() < pipeline.binding_slots() {
             return Err(Error::InvalidArgument(format!(
                 "pass {name} has {} bindings ({}), {} buffers were given",
                 pipeline.binding_slots(),
@@ -347,10 +359,10 @@ impl<'a> Recorder<'a> {
     }
 
     /// Like `dispatch`, with the workgroup count read from `args` (3 u32) at `offset` bytes.
-    pub fn dispatch_indirect(
+    pub fn dispatch_indirect<L: BindingLayout>(
         &mut self,
-        pipeline: &'a ComputePipeline,
-        buffers: &[&'a Buffer],
+        pass: &'a Pass<L>,
+        bindings: &L::Buffers<'a>,
         push: &[u8],
         args: &'a Buffer,
         offset: u64,
@@ -363,7 +375,7 @@ impl<'a> Recorder<'a> {
             )));
         }
         // Record as a dispatch of zero groups for validation and binding, then the indirect.
-        self.dispatch(pipeline, buffers, push, [0, 0, 0])?;
+        self.dispatch(pass, bindings, push, [0, 0, 0])?;
         // SAFETY: recording; `args` lives for 'a and holds 3 u32 at `offset`.
         unsafe { self.ctx.device.cmd_dispatch_indirect(self.cmd, args.raw(), offset) };
         Ok(())

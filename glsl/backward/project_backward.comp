@@ -1,0 +1,154 @@
+#version 460
+// project_backward: screen-space gradients -> 3D mean, log-scales, quaternion, opacity logit,
+// and the densification accumulators. One invocation per Gaussian; runs after sh_backward.
+// Reads  params, means[3N], log_scales[3N], quats[4N], conic_opacity[4N] (the forward's conic
+//        and sigmoid opacity), tiles_touched[N] (0 = culled), grad2d[N * 12] (mean2d.xy in
+//        pixels, conic a b c, opacity, rgb, depth, absgrad.xy), grad_means[3N] (sh_backward's
+//        view-direction term).
+// Writes grad_means[3N] += the projection terms, grad_log_scales[3N], grad_quats[4N],
+//        grad_opacity_logits[N] (all 0 for culled Gaussians: overwritten, no zeroing needed);
+//        for visible ones (radius > 0, Inria's visibility filter) grad2d_accum[N] +=
+//        |dL/dmean2d| and absgrad_accum[N] += |absgrad|, both in Inria's NDC units (pixels x
+//        (W/2, H/2)), so the 2e-4 densification threshold applies, visible_count[N] += 1, and
+//        max_radii[N] = max(max_radii, radii) (Inria's max_radii2D: the largest screen radius
+//        in pixels over the steps since the last reset; radii[N] from project).
+// Chain (the forward of project.comp): p = W m + t; mean2d = (fx x/z + cx, fy y/z + cy);
+// cov = M M^T + 0.3 I with M = T R S, T = J W, J = [[fx/z, 0, -fx tx/z^2], [0, fy/z,
+// -fy ty/z^2]], tx = clamp(x/z, +-1.3 tan) z. conic = cov^-1: dL/dcov = -Q G Q with G the
+// symmetric gradient of the conic matrix Q (the off-diagonal scalar b appears twice, so G_01 =
+// dL/db / 2); dL/dM = 2 dL/dcov M. Where x/z is clamped, tx = +-lim z, so J02 = -+fx lim / z
+// depends on z alone: x gets no gradient through tx (as Inria) and z gets the exact derivative
+// fx lim / z^2 (Inria's code applies 2 fx tx / z^3 there, which is not the derivative of its
+// forward). R is from the normalised quaternion: dL/dq = (g - q_n (q_n . g)) / |q|; scales are
+// exp(log-scales); opacity = sigmoid(logit): dL/dlogit = dL/do o (1 - o).
+#include "lib/common.glsl"
+#include "lib/frame_params.glsl"
+
+layout(local_size_x_id = SPEC_WORKGROUP) in;
+
+layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+layout(std430, set = 0, binding = 2) readonly buffer LogScales { float log_scales[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
+// The same bindings as project_2dgs_backward for the same buffers (only 4 and 6 differ).
+layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
+layout(std430, set = 0, binding = 5) readonly buffer Radii { uint radii[]; };
+layout(std430, set = 0, binding = 6) readonly buffer TilesTouched { uint tiles_touched[]; };
+layout(std430, set = 0, binding = 7) readonly buffer Grad2d { float grad2d[]; };
+layout(std430, set = 0, binding = 8) buffer GradMeans { float grad_means[]; };
+layout(std430, set = 0, binding = 9) writeonly buffer GradLogScales { float grad_log_scales[]; };
+layout(std430, set = 0, binding = 10) writeonly buffer GradQuats { float grad_quats[]; };
+layout(std430, set = 0, binding = 11) writeonly buffer GradOpacityLogits { float grad_opacity_logits[]; };
+layout(std430, set = 0, binding = 12) buffer Grad2dAccum { float grad2d_accum[]; };
+layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[]; };
+layout(std430, set = 0, binding = 14) buffer VisibleCount { uint visible_count[]; };
+layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
+
+const uint KG = 12u;
+
+void main() {
+    const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (i >= params.counts.x) return;
+    if (tiles_touched[i] == 0u) {
+        for (uint c = 0; c < 3; ++c) grad_log_scales[3 * i + c] = 0.0;
+        for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = 0.0;
+        grad_opacity_logits[i] = 0.0;
+        return;
+    }
+    const float gr[KG] = float[KG](grad2d[i * KG], grad2d[i * KG + 1], grad2d[i * KG + 2], grad2d[i * KG + 3],
+                                   grad2d[i * KG + 4], grad2d[i * KG + 5], grad2d[i * KG + 6], grad2d[i * KG + 7],
+                                   grad2d[i * KG + 8], grad2d[i * KG + 9], grad2d[i * KG + 10], grad2d[i * KG + 11]);
+    const vec3 mean = vec3(means[3 * i], means[3 * i + 1], means[3 * i + 2]);
+    const vec3 s = exp(vec3(log_scales[3 * i], log_scales[3 * i + 1], log_scales[3 * i + 2]));
+    const vec4 q_raw = vec4(quats[4 * i], quats[4 * i + 1], quats[4 * i + 2], quats[4 * i + 3]);
+    const vec4 co = conic_opacity[i];
+
+    const vec3 w0 = params.w2c_row0.xyz, w1 = params.w2c_row1.xyz, w2 = params.w2c_row2.xyz;
+    const vec3 p = vec3(dot(w0, mean) + params.w2c_row0.w, dot(w1, mean) + params.w2c_row1.w,
+                        dot(w2, mean) + params.w2c_row2.w);
+    const float q_max = max(max(abs(q_raw.x), abs(q_raw.y)), max(abs(q_raw.z), abs(q_raw.w)));
+    const float q_len = length(q_raw / q_max);
+    const vec4 q = (q_raw / q_max) / q_len;
+    const float q_norm = q_len * q_max;
+    const float w = q.x, x = q.y, y = q.z, z = q.w;
+    const mat3 R = mat3(vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+                        vec3(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+                        vec3(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    const mat3 RS = mat3(R[0] * s.x, R[1] * s.y, R[2] * s.z); // columns R[:, k] s_k
+
+    const float fx = params.focal.x, fy = params.focal.y;
+    const float lim_x = params.clip.y, lim_y = params.clip.z;
+    const float rz = 1.0 / p.z, rz2 = rz * rz;
+    const float ux = p.x * rz, uy = p.y * rz;
+    const bool clamp_x = ux < -lim_x || ux > lim_x;
+    const bool clamp_y = uy < -lim_y || uy > lim_y;
+    const float sx = clamp_x ? clamp(ux, -lim_x, lim_x) : ux; // tx / z
+    const float sy = clamp_y ? clamp(uy, -lim_y, lim_y) : uy;
+    const float j00 = fx * rz, j02 = -fx * sx * rz, j11 = fy * rz, j12 = -fy * sy * rz;
+    const vec3 t0 = j00 * w0 + j02 * w2;
+    const vec3 t1 = j11 * w1 + j12 * w2;
+    const vec3 m0 = vec3(dot(t0, RS[0]), dot(t0, RS[1]), dot(t0, RS[2]));
+    const vec3 m1 = vec3(dot(t1, RS[0]), dot(t1, RS[1]), dot(t1, RS[2]));
+
+    // Conic -> covariance.
+    const mat2 Q = mat2(co.x, co.y, co.y, co.z);
+    const mat2 Gq = mat2(gr[2], 0.5 * gr[3], 0.5 * gr[3], gr[4]);
+    const mat2 dcov = -(Q * Gq * Q);
+    // dL/dM = 2 dcov M (rows m0, m1).
+    const vec3 gm0 = 2.0 * (dcov[0][0] * m0 + dcov[1][0] * m1);
+    const vec3 gm1 = 2.0 * (dcov[0][1] * m0 + dcov[1][1] * m1);
+    // M = T RS: dL/dT_r = sum_k gM_r[k] RS[:, k]; dL/dRS[:, k] = sum_r gM_r[k] t_r.
+    const vec3 gt0 = gm0.x * RS[0] + gm0.y * RS[1] + gm0.z * RS[2];
+    const vec3 gt1 = gm1.x * RS[0] + gm1.y * RS[1] + gm1.z * RS[2];
+    mat3 gR;
+    vec3 g_log;
+    for (int k = 0; k < 3; ++k) {
+        const vec3 g_rs = gm0[k] * t0 + gm1[k] * t1;
+        g_log[k] = dot(g_rs, R[k]) * s[k];
+        gR[k] = g_rs * s[k]; // column k of dL/dR
+    }
+    // dL/dR[row][col] = gR[col][row].
+    const float G00 = gR[0][0], G01 = gR[1][0], G02 = gR[2][0];
+    const float G10 = gR[0][1], G11 = gR[1][1], G12 = gR[2][1];
+    const float G20 = gR[0][2], G21 = gR[1][2], G22 = gR[2][2];
+    const vec4 gqn = 2.0 * vec4(-z * G01 + y * G02 + z * G10 - x * G12 - y * G20 + x * G21,
+                                y * G01 + z * G02 + y * G10 - 2.0 * x * G11 - w * G12 + z * G20 + w * G21 - 2.0 * x * G22,
+                                -2.0 * y * G00 + x * G01 + w * G02 + x * G10 + z * G12 - w * G20 + z * G21 - 2.0 * y * G22,
+                                -2.0 * z * G00 - w * G01 + x * G02 + w * G10 - 2.0 * z * G11 + y * G12 + x * G20 + y * G21);
+    const vec4 gq = (gqn - q * dot(q, gqn)) / q_norm;
+
+    // T = J W -> J entries -> camera-space position.
+    const float gj00 = dot(gt0, w0), gj02 = dot(gt0, w2), gj11 = dot(gt1, w1), gj12 = dot(gt1, w2);
+    vec3 gp = vec3(0.0);
+    gp.z += -fx * rz2 * gj00 - fy * rz2 * gj11;
+    if (clamp_x) {
+        gp.z += fx * sx * rz2 * gj02; // J02 = -fx sx / z with sx constant
+    } else {
+        gp.x += -fx * rz2 * gj02;
+        gp.z += 2.0 * fx * ux * rz2 * gj02; // J02 = -fx x / z^2
+    }
+    if (clamp_y) {
+        gp.z += fy * sy * rz2 * gj12;
+    } else {
+        gp.y += -fy * rz2 * gj12;
+        gp.z += 2.0 * fy * uy * rz2 * gj12;
+    }
+    // mean2d and depth.
+    gp.x += fx * rz * gr[0];
+    gp.y += fy * rz * gr[1];
+    gp.z += -fx * ux * rz * gr[0] - fy * uy * rz * gr[1] + gr[9];
+    const vec3 gmean = gp.x * w0 + gp.y * w1 + gp.z * w2;
+
+    for (uint c = 0; c < 3; ++c) {
+        grad_means[3 * i + c] += gmean[c];
+        grad_log_scales[3 * i + c] = g_log[c];
+    }
+    for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = gq[c];
+    grad_opacity_logits[i] = gr[5] * co.w * (1.0 - co.w);
+
+    const vec2 ndc = 0.5 * vec2(params.image.xy);
+    grad2d_accum[i] += length(vec2(gr[0], gr[1]) * ndc);
+    absgrad_accum[i] += length(vec2(gr[10], gr[11]) * ndc);
+    visible_count[i] += 1u;
+    max_radii[i] = max(max_radii[i], float(radii[i]));
+}

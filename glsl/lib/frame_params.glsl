@@ -1,0 +1,35 @@
+// lib/frame_params.glsl: the per-frame camera and image parameters every render pass reads, as
+// one small read-only storage buffer (push constants are limited to 128 bytes on lavapipe and
+// this block is shared by five passes). Mirrors `render::FrameParams` (std430, 16-byte rows).
+#ifndef VKSPLAT_FRAME_PARAMS_GLSL
+#define VKSPLAT_FRAME_PARAMS_GLSL
+
+// Declare with: layout(std430, set = 0, binding = N) readonly buffer Params { FrameParams params; };
+struct FrameParams {
+    vec4 w2c_row0;   // world->camera rotation row 0 (xyz), translation x (w)
+    vec4 w2c_row1;
+    vec4 w2c_row2;
+    vec4 centre;     // camera centre in world space (xyz), from the f64 inverse of the view
+    vec4 focal;      // fx, fy, cx, cy (pixel centres at +0.5)
+    vec4 clip;       // near, 1.3 tan(fov_x / 2), 1.3 tan(fov_y / 2), 2D low-pass (0.3)
+    vec4 background; // rgb over which the image is composited; w unused
+    uvec4 image;     // width, height, tiles_x, tiles_y
+    uvec4 counts;    // n Gaussians, active SH degree, SH coefficients per Gaussian, channels
+};
+
+const uint TILE = 16u;
+
+// Finite test on the bit pattern: survives any fast-math folding of isnan/isinf.
+bool finite1(float x) { return (floatBitsToUint(x) & 0x7f800000u) != 0x7f800000u; }
+bool finite2(vec2 v) { return finite1(v.x) && finite1(v.y); }
+bool finite3(vec3 v) { return finite1(v.x) && finite1(v.y) && finite1(v.z); }
+bool finite4(vec4 v) { return finite3(v.xyz) && finite1(v.w); }
+
+// Cull reasons written to cull_reasons[] (0 = visible); same order as reference::CullReason.
+const uint CULL_NONE = 0u;
+const uint CULL_NON_FINITE = 1u;
+const uint CULL_NEAR = 2u;
+const uint CULL_DEGENERATE = 3u;
+const uint CULL_OUTSIDE = 4u;
+
+#endif

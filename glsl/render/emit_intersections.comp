@@ -1,0 +1,49 @@
+#version 460
+// emit_intersections: the (tile, Gaussian) pairs of the frame, in depth order.
+// Reads  params (tiles_x), depth_ids[n] (Gaussian ids sorted by depth, ties by index; culled
+//        ones last), tiles_touched[N], isect_offsets[n] (exclusive scan of tiles_touched in
+//        depth order), tile_rects[N].
+// Writes for the Gaussian at depth position j: its tile ids (row-major over its rectangle) to
+//        isect_tile_keys[isect_offsets[j] ..] and its id to isect_gaussian_ids[same], so the
+//        whole list is in depth order and a *stable* sort by tile id keeps that order inside
+//        every tile (DESIGN: sort N depth keys once, then M intersections on ~12 tile bits).
+// Push: n, num_isect (the buffer length; writes past it are dropped, a guard that only matters
+//        if the u32 intersection count wrapped).
+// One invocation per Gaussian; a large Gaussian writes many entries serially, which is fine
+// for the forward pass (the writes are consecutive).
+#include "lib/common.glsl"
+#include "lib/frame_params.glsl"
+
+layout(local_size_x_id = SPEC_WORKGROUP) in;
+
+layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+layout(std430, set = 0, binding = 1) readonly buffer DepthIds { uint depth_ids[]; };
+layout(std430, set = 0, binding = 2) readonly buffer TilesTouched { uint tiles_touched[]; };
+layout(std430, set = 0, binding = 3) readonly buffer IsectOffsets { uint isect_offsets[]; };
+layout(std430, set = 0, binding = 4) readonly buffer TileRects { uvec4 tile_rects[]; };
+layout(std430, set = 0, binding = 5) writeonly buffer IsectTileKeys { uint isect_tile_keys[]; };
+layout(std430, set = 0, binding = 6) writeonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
+layout(push_constant) uniform Push {
+    uint n;
+    uint num_isect;
+} pc;
+
+void main() {
+    const uint j = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (j >= pc.n) return;
+    const uint g = depth_ids[j];
+    if (g >= pc.n) return;
+    if (tiles_touched[g] == 0u) return;
+    uint at = isect_offsets[j];
+    const uvec4 rect = tile_rects[g];
+    const uint tiles_x = params.image.z;
+    for (uint ty = rect.y; ty < rect.w; ++ty) {
+        for (uint tx = rect.x; tx < rect.z; ++tx) {
+            if (at < pc.num_isect) {
+                isect_tile_keys[at] = ty * tiles_x + tx;
+                isect_gaussian_ids[at] = g;
+            }
+            ++at;
+        }
+    }
+}

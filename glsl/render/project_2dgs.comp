@@ -1,0 +1,167 @@
+#version 460
+// project_2dgs: the geometric half of 2DGS (surfel) preprocessing, one invocation per surfel
+// (diff-surfel-rasterization's compute_transmat + compute_aabb; reference::render2dgs).
+// Reads  params, means[3N], log_scales[3N] (only the first two of each surfel: the tangent
+//        scales; the third is ignored), quats[4N], opacity_logits[N] (raw SoA, as 3DGS).
+// Writes the per-Gaussian buffers the 3DGS path shares, with the same meaning where they have
+//        one: depths[N] (centre camera z, the sort key), means2d[2N] (centre of the 3 sigma
+//        bounding box: the low-pass centre), radii[N], tile_rects[4N], tiles_touched[N],
+//        cull_reasons[N], depth_keys_lo[N] (sub-ulp depth bits, as project.comp);
+//        conic_opacity[4N] holds NORMAL_opacity for surfels: the camera-frame unit normal
+//        R[:,2], flipped to face the camera, and sigmoid(opacity); and transforms[9N]: the rows
+//        Tu, Tv, Tw of the ray-splat transform M = K [t_u | t_v | p_view] (t_u, t_v the
+//        camera-space tangents scaled by s_u, s_v), so the homogeneous pixel of local (u, v) is
+//        M (u, v, 1) and Tw . (u, v, 1) is its camera depth. A culled surfel gets zeros.
+// Culls: non-finite input or intermediate, centre z <= near, exactly edge-on (n . p = 0), a
+// degenerate box (d = 0), an empty tile rectangle.
+// Numerics: the centre is the compensated dot product of project.comp (same depth keys, same
+// tie order as the 3DGS path). The box's squared half extent c^2 - q/d cancels badly in f32 off
+// the optical axis; it is evaluated in the algebraically identical form
+// 9 [(a_x b_z - a_z b_x)^2 + (a_y b_z - a_z b_y)^2 - 9 (a_x b_y - a_y b_x)^2] / d^2 with a = Tu
+// (or Tv), b = Tw (Lagrange's identity), from 2x2 minors that lose no digits.
+// No shared memory, no subgroup operations.
+#include "lib/common.glsl"
+#include "lib/frame_params.glsl"
+#include "lib/compensated.glsl"
+
+layout(local_size_x_id = SPEC_WORKGROUP) in;
+
+layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+layout(std430, set = 0, binding = 2) readonly buffer LogScales { float log_scales[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
+layout(std430, set = 0, binding = 4) readonly buffer OpacityLogits { float opacity_logits[]; };
+layout(std430, set = 0, binding = 5) writeonly buffer Depths { float depths[]; };
+layout(std430, set = 0, binding = 6) writeonly buffer Means2d { vec2 means2d[]; };
+layout(std430, set = 0, binding = 7) writeonly buffer NormalOpacity { vec4 normal_opacity[]; };
+layout(std430, set = 0, binding = 8) writeonly buffer Radii { uint radii[]; };
+layout(std430, set = 0, binding = 9) writeonly buffer TileRects { uvec4 tile_rects[]; };
+layout(std430, set = 0, binding = 10) writeonly buffer TilesTouched { uint tiles_touched[]; };
+layout(std430, set = 0, binding = 11) writeonly buffer CullReasons { uint cull_reasons[]; };
+layout(std430, set = 0, binding = 12) writeonly buffer DepthKeysLo { uint depth_keys_lo[]; };
+layout(std430, set = 0, binding = 13) writeonly buffer Transforms { float transforms[]; };
+
+const float CUTOFF_SQ = 9.0;          // 3 sigma
+const float EXTENT_SQ_MIN = 1e-4;
+const float FILTER_RADIUS = 2.1213203; // 3 sqrt(1/2): 3 sigma of the low-pass 2 |d|^2
+
+void cull(uint i, uint reason) {
+    depths[i] = 0.0;
+    means2d[i] = vec2(0.0);
+    normal_opacity[i] = vec4(0.0);
+    radii[i] = 0u;
+    tile_rects[i] = uvec4(0u);
+    tiles_touched[i] = 0u;
+    cull_reasons[i] = reason;
+    depth_keys_lo[i] = 0u;
+    for (uint k = 0; k < 9; ++k) transforms[9 * i + k] = 0.0;
+}
+
+// Squared half extent of the box along one axis for transform row a (Tu or Tv), Tw = b.
+float half_extent_sq(vec3 a, vec3 b, float d) {
+    const float m_xz = a.x * b.z - a.z * b.x;
+    const float m_yz = a.y * b.z - a.z * b.y;
+    const float m_xy = a.x * b.y - a.y * b.x;
+    return CUTOFF_SQ * ((m_xz * m_xz + m_yz * m_yz) - CUTOFF_SQ * (m_xy * m_xy)) / (d * d);
+}
+
+void main() {
+    const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (i >= params.counts.x) return;
+
+    const vec3 mean = vec3(means[3 * i], means[3 * i + 1], means[3 * i + 2]);
+    const vec2 log_scale = vec2(log_scales[3 * i], log_scales[3 * i + 1]);
+    const vec4 q_raw = vec4(quats[4 * i], quats[4 * i + 1], quats[4 * i + 2], quats[4 * i + 3]);
+    const float logit = opacity_logits[i];
+    if (!(finite3(mean) && finite2(log_scale) && finite4(q_raw) && finite1(logit))) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+
+    const vec2 px = dot2(params.w2c_row0.xyz, params.w2c_row0.w, mean);
+    const vec2 py = dot2(params.w2c_row1.xyz, params.w2c_row1.w, mean);
+    const vec2 pz = dot2(params.w2c_row2.xyz, params.w2c_row2.w, mean);
+    const vec3 p = vec3(px.x, py.x, pz.x);
+    if (!finite3(p)) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+    if (p.z <= params.clip.x) {
+        cull(i, CULL_NEAR);
+        return;
+    }
+
+    const float q_max = max(max(abs(q_raw.x), abs(q_raw.y)), max(abs(q_raw.z), abs(q_raw.w)));
+    if (!(q_max > 0.0)) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+    const vec4 q = normalize(q_raw / q_max);
+    const float w = q.x, x = q.y, y = q.z, z = q.w;
+    const mat3 R = mat3(vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+                        vec3(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+                        vec3(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    const vec2 s = exp(log_scale);
+    const mat3 W = transpose(mat3(params.w2c_row0.xyz, params.w2c_row1.xyz, params.w2c_row2.xyz));
+    const vec3 t_u = (W * R[0]) * s.x;
+    const vec3 t_v = (W * R[1]) * s.y;
+    const vec3 n = W * R[2];
+    if (!(finite2(s) && finite3(t_u) && finite3(t_v))) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+    const float fx = params.focal.x, fy = params.focal.y, cx = params.focal.z, cy = params.focal.w;
+    const vec3 Tu = vec3(fx * t_u.x + cx * t_u.z, fx * t_v.x + cx * t_v.z, fx * p.x + cx * p.z);
+    const vec3 Tv = vec3(fy * t_u.y + cy * t_u.z, fy * t_v.y + cy * t_v.z, fy * p.y + cy * p.z);
+    const vec3 Tw = vec3(t_u.z, t_v.z, p.z);
+    if (!(finite3(Tu) && finite3(Tv) && finite3(Tw))) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+
+    // Normal facing the camera.
+    const float cosine = -dot(p, n);
+    if (cosine == 0.0) {
+        cull(i, CULL_DEGENERATE);
+        return;
+    }
+    const vec3 normal = cosine > 0.0 ? n : -n;
+
+    // 3 sigma bounding box (compute_aabb).
+    const float d = CUTOFF_SQ * (Tw.x * Tw.x + Tw.y * Tw.y) - Tw.z * Tw.z;
+    if (d == 0.0) {
+        cull(i, CULL_DEGENERATE);
+        return;
+    }
+    const vec2 centre = vec2(CUTOFF_SQ * (Tu.x * Tw.x + Tu.y * Tw.y) - Tu.z * Tw.z,
+                             CUTOFF_SQ * (Tv.x * Tw.x + Tv.y * Tw.y) - Tv.z * Tw.z) / d;
+    const vec2 extent = sqrt(max(vec2(EXTENT_SQ_MIN), vec2(half_extent_sq(Tu, Tw, d), half_extent_sq(Tv, Tw, d))));
+    const float radius = ceil(max(max(extent.x, extent.y), FILTER_RADIUS));
+    if (!(finite1(d) && finite2(centre) && finite2(extent) && finite1(radius))) {
+        cull(i, CULL_NON_FINITE);
+        return;
+    }
+    const vec2 grid = vec2(params.image.zw);
+    const vec2 m = centre - 0.5;
+    const vec2 lo = clamp(trunc((m - radius) / float(TILE)), vec2(0.0), grid);
+    const vec2 hi = clamp(trunc((m + radius + float(TILE - 1u)) / float(TILE)), vec2(0.0), grid);
+    const uvec4 rect = uvec4(uvec2(lo), uvec2(hi));
+    const uint touched = (rect.z - rect.x) * (rect.w - rect.y);
+    if (touched == 0u) {
+        cull(i, CULL_OUTSIDE);
+        return;
+    }
+
+    depths[i] = p.z;
+    means2d[i] = centre;
+    normal_opacity[i] = vec4(normal, sigmoid(logit));
+    radii[i] = radius >= 4294967040.0 ? 0xFFFFFFFFu : uint(radius);
+    tile_rects[i] = rect;
+    tiles_touched[i] = touched;
+    cull_reasons[i] = CULL_NONE;
+    const float ulp = uintBitsToFloat(floatBitsToUint(p.z) & 0x7f800000u) * 1.1920928955078125e-7;
+    const float frac = clamp(pz.y / ulp + 0.5, 0.0, 1.0);
+    depth_keys_lo[i] = min(uint(frac * 65536.0), 65535u);
+    const float T[9] = float[9](Tu.x, Tu.y, Tu.z, Tv.x, Tv.y, Tv.z, Tw.x, Tw.y, Tw.z);
+    for (uint k = 0; k < 9; ++k) transforms[9 * i + k] = T[k];
+}

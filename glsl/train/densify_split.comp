@@ -1,0 +1,57 @@
+#version 460
+// densify_split: turns the gathered copies of split Gaussians into their two samples.
+// Reads/writes means[3N'], log_scales[3N'] for rows [first, first + count) of the new scene
+// (already gathered from the parents), reads quats[4N'].
+// Each row gets mean += R(q) (s * z) with z ~ N(0, I) from a counter-based hash of (seed,
+// row), and log_scale -= log(1.6) (Inria: scale / (0.8 * 2)). Deterministic for a seed.
+// axes 2 (2DGS surfels): z.z = 0 (the sample stays in the tangent plane, as 2DGS samples
+// with std 0 along the normal) and the ignored third log-scale is left untouched.
+#include "lib/common.glsl"
+
+layout(local_size_x_id = SPEC_WORKGROUP) in;
+layout(std430, set = 0, binding = 0) buffer Means { float means[]; };
+layout(std430, set = 0, binding = 1) buffer LogScales { float log_scales[]; };
+layout(std430, set = 0, binding = 2) readonly buffer Quats { vec4 quats[]; };
+layout(push_constant) uniform Push {
+    uint first;
+    uint count;
+    uint seed;
+    uint axes;
+} pc;
+
+// PCG-style integer hash (Jarzynski & Olano 2020), one step.
+uint hash_u32(uint v) {
+    uint state = v * 747796405u + 2891336453u;
+    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+// Uniform in (0, 1]: never 0, so log() is finite.
+float uniform01(uint key) {
+    return (float(hash_u32(key) >> 8) + 1.0) * (1.0 / 16777216.0);
+}
+
+void main() {
+    uint j = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
+    if (j >= pc.count) return;
+    uint row = pc.first + j;
+    uint key = hash_u32(pc.seed ^ hash_u32(row));
+    // Box-Muller: two uniforms give two normals; a third pair gives the third.
+    float u1 = uniform01(key), u2 = uniform01(key + 1u), u3 = uniform01(key + 2u), u4 = uniform01(key + 3u);
+    const float TAU = 6.28318530718;
+    float r1 = sqrt(-2.0 * log(u1)), r2 = sqrt(-2.0 * log(u3));
+    vec3 z = vec3(r1 * cos(TAU * u2), r1 * sin(TAU * u2), pc.axes == 3u ? r2 * cos(TAU * u4) : 0.0);
+    vec3 s = exp(vec3(log_scales[3 * row], log_scales[3 * row + 1], pc.axes == 3u ? log_scales[3 * row + 2] : 0.0));
+    vec4 q = quats[row];
+    q = q / max(length(q), 1e-30);
+    float w = q.x, x = q.y, y = q.z, zq = q.w;
+    mat3 R = mat3( // columns
+        vec3(1.0 - 2.0 * (y * y + zq * zq), 2.0 * (x * y + w * zq), 2.0 * (x * zq - w * y)),
+        vec3(2.0 * (x * y - w * zq), 1.0 - 2.0 * (x * x + zq * zq), 2.0 * (y * zq + w * x)),
+        vec3(2.0 * (x * zq + w * y), 2.0 * (y * zq - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    vec3 offset = R * (s * z);
+    for (uint a = 0; a < 3; ++a) {
+        means[3 * row + a] += offset[a];
+        if (a < pc.axes) log_scales[3 * row + a] -= log(1.6);
+    }
+}
