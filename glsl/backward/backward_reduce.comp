@@ -11,6 +11,7 @@
 // bits. (One invocation per sorted entry, the segment's first summing, left all but one lane
 // of a subgroup idle while it walked: 4-8x slower on lavapipe at 66k-280k intersections.)
 #include "lib/common.glsl"
+#include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer SortedGids { uint sorted_gids[]; };
@@ -19,7 +20,7 @@ layout(std430, set = 0, binding = 2) readonly buffer IsectPartials { float isect
 layout(std430, set = 0, binding = 3) writeonly buffer Grad2d { float grad2d[]; };
 layout(push_constant) uniform Push { uint num_isect; uint num_gaussians; } pc;
 
-layout(constant_id = SPEC_RECORD_LEN) const uint KG = 12;
+layout(constant_id = SPEC_RECORD_LEN) const uint KG = GAUSS_LEN; // or SURFEL_LEN
 
 void main() {
     const uint gid = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;

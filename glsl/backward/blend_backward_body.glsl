@@ -80,6 +80,8 @@
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/alpha_bound.glsl"
+#include "lib/splat.glsl"
+#include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_PIXELS) const uint PIXELS = 1;
@@ -93,17 +95,19 @@ layout(constant_id = SPEC_BOUNDS) const uint BOUNDS = 0;
 layout(constant_id = SPEC_SPR) const uint SPR = 1;
 
 const uint CHANNELS = 3u;
+// The record (lib/records.glsl): KG floats per splat, opacity and colour at the same offsets.
 #ifdef SURFEL
-// Surfel record: mean2d.xy, normal xyz, opacity, colour rgb, transform rows (9), absgrad.xy.
-const uint KG = 20u;
+const uint KG = SURFEL_LEN;
+const uint REC_OPACITY = SURFEL_OPACITY;
+const uint REC_RGB = SURFEL_RGB;
 const uint CH = CHANNELS + 6u; // colours, depth, weight, normal xyz, distortion weight
 const uint CH_NORMAL = CHANNELS + 2u;
 const uint CH_DIST = CHANNELS + 5u;
 const uint FEAT = CHANNELS + 3u; // staged per surfel: colours, normal
 #else
-// Per-Gaussian gradient record (grad2d / isect_partials rows): mean2d.xy, conic a b c,
-// opacity, colour rgb, depth, absgrad.xy.
-const uint KG = 12u;
+const uint KG = GAUSS_LEN;
+const uint REC_OPACITY = GAUSS_OPACITY;
+const uint REC_RGB = GAUSS_RGB;
 const uint CH = CHANNELS + 2u; // colours, depth, weight
 const uint FEAT = CHANNELS + 1u; // staged per Gaussian: colours, depth
 #endif
@@ -144,16 +148,7 @@ layout(push_constant) uniform Push {
                 // bit 3 grad_distortion, bit 4 grad_median_depth)
 } pc;
 
-const float ALPHA_MAX = 0.99;
-const float ALPHA_MIN = 1.0 / 255.0;
 const uint TILE_PIXELS = TILE * TILE;
-#ifdef SURFEL
-const float FILTER_INV_SQUARE = 2.0;
-const float FLT_MIN = 1.17549435e-38;
-const float DISTORTION_NEAR = 0.2;
-const float DISTORTION_FAR = 100.0;
-const float M_SCALE = DISTORTION_FAR / (DISTORTION_FAR - DISTORTION_NEAR);
-#endif
 
 shared vec2 s_xy[BATCH];
 shared vec4 s_conic_opacity[BATCH];
@@ -346,31 +341,26 @@ void main() {
                 if (position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL
-                // The forward's evaluation (blend_2dgs.comp), the same f32 expressions.
-                const vec3 kk = centre[k].x * tw - tu;
-                const vec3 ll = centre[k].y * tw - tv;
-                const vec3 qv = cross(kk, ll);
-                if (!(abs(qv.z) >= FLT_MIN)) continue;
-                const vec2 uv = qv.xy / qv.z;
-                float rho3 = dot(uv, uv);
-                if (!finite1(rho3)) rho3 = uintBitsToFloat(0x7f800000u);
-                const float rho2 = FILTER_INV_SQUARE * dot(d, d);
-                const bool on_splat = rho3 <= rho2;
-                const float rho = on_splat ? rho3 : rho2;
-                const float depth = on_splat ? uv.x * tw.x + uv.y * tw.y + tw.z : tw.z;
-                if (!(depth >= near)) continue;
-                const float G = exp(-0.5 * rho);
-                const float alpha = min(ALPHA_MAX, co.w * G);
+                // The forward's evaluation (lib/splat.glsl, as blend_2dgs.comp).
+                SurfelHit hit;
+                if (!surfel_hit(centre[k], d, tu, tv, tw, near, hit)) continue;
+                const vec3 kk = hit.k, ll = hit.l;
+                const vec2 uv = hit.uv;
+                const bool on_splat = hit.on_splat;
+                const float depth = hit.depth;
+                const float G = exp(-0.5 * hit.rho);
+                const float alpha = splat_alpha(co.w, G);
                 if (alpha < ALPHA_MIN) continue;
                 f[CHANNELS] = depth;
                 // m relative to the forward's m0, as the final sums.
-                const float m = M_SCALE * (1.0 - DISTORTION_NEAR / depth) - dstate[k].w;
+                const float m = distortion_m(depth) - dstate[k].w;
                 f[CH_DIST] = m * m * dstate[k].x - 2.0 * m * dstate[k].y + dstate[k].z;
 #else
-                const float power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
+                // The forward's evaluation (lib/splat.glsl, as blend.comp).
+                const float power = gaussian_power(co, d);
                 if (power > 0.0) continue;
                 const float G = exp(power);
-                const float alpha = min(ALPHA_MAX, co.w * G);
+                const float alpha = splat_alpha(co.w, G);
                 if (alpha < ALPHA_MIN) continue;
 #endif
                 touched = true;
@@ -394,13 +384,13 @@ void main() {
                 dl_dalpha *= T[k];
                 dl_dalpha -= T_final[k] / (1.0 - alpha) * bg_dot[k];
                 prev_alpha[k] = alpha;
-                for (uint c = 0; c < CHANNELS; ++c) sums[6u + c] += w * g[k * CH + c];
+                for (uint c = 0; c < CHANNELS; ++c) sums[REC_RGB + c] += w * g[k * CH + c];
                 const float dl_dg = co.w * dl_dalpha;
-                sums[5] += G * dl_dalpha;
+                sums[REC_OPACITY] += G * dl_dalpha;
 #ifdef SURFEL
-                for (uint c = 0; c < 3u; ++c) sums[2u + c] += w * g[k * CH + CH_NORMAL + c];
+                for (uint c = 0; c < 3u; ++c) sums[SURFEL_NORMAL + c] += w * g[k * CH + CH_NORMAL + c];
                 float gz = w * g[k * CH + CHANNELS];
-                gz += g_dist[k] * 2.0 * w * (m * dstate[k].x - dstate[k].y) * M_SCALE * DISTORTION_NEAR /
+                gz += g_dist[k] * 2.0 * w * (m * dstate[k].x - dstate[k].y) * DISTORTION_M_SCALE * DISTORTION_NEAR /
                       (depth * depth);
                 if (position + 1u == median_at[k]) gz += g_median[k];
                 const float dl_drho = -0.5 * G * dl_dg;
@@ -411,36 +401,36 @@ void main() {
                     // (det J = q.z) and a = J^-T (gu, gv), dL/dTu = a.x P, dL/dTv = a.y P,
                     // dL/dTw = -(x a.x + y a.y) P (+ the depth term); the same as
                     // dL/dk = l x dL/dq, dL/dl = dL/dq x k, without k.z and l.z.
-                    const vec2 a = vec2(ll.y * gu - ll.x * gv, kk.x * gv - kk.y * gu) / qv.z;
+                    const vec2 a = vec2(ll.y * gu - ll.x * gv, kk.x * gv - kk.y * gu) / hit.q.z;
                     const vec3 P = vec3(uv, 1.0);
                     const vec3 gtw = (gz - centre[k].x * a.x - centre[k].y * a.y) * P;
                     for (uint c = 0; c < 3u; ++c) {
-                        sums[9u + c] += a.x * P[c];
-                        sums[12u + c] += a.y * P[c];
-                        sums[15u + c] += gtw[c];
+                        sums[SURFEL_TU + c] += a.x * P[c];
+                        sums[SURFEL_TV + c] += a.y * P[c];
+                        sums[SURFEL_TW + c] += gtw[c];
                     }
                     // absgrad: per-pixel |dL/dTu.z|, |dL/dTv.z| (P.z = 1), the densification
                     // signal's components (project_2dgs_backward).
-                    sums[18] += abs(a.x);
-                    sums[19] += abs(a.y);
+                    sums[SURFEL_ABSGRAD] += abs(a.x);
+                    sums[SURFEL_ABSGRAD + 1u] += abs(a.y);
                 } else {
                     const vec2 gm = 2.0 * FILTER_INV_SQUARE * dl_drho * d;
-                    sums[0] += gm.x;
-                    sums[1] += gm.y;
-                    sums[17] += gz;
+                    sums[SURFEL_MEAN2D] += gm.x;
+                    sums[SURFEL_MEAN2D + 1u] += gm.y;
+                    sums[SURFEL_TW + 2u] += gz; // dL/dTw.z: the centre depth
                 }
 #else
-                sums[9] += w * g[k * CH + CHANNELS];
+                sums[GAUSS_DEPTH] += w * g[k * CH + CHANNELS];
                 const float gdx = G * d.x, gdy = G * d.y;
                 const float gmx = dl_dg * (-gdx * co.x - gdy * co.y);
                 const float gmy = dl_dg * (-gdy * co.z - gdx * co.y);
-                sums[0] += gmx;
-                sums[1] += gmy;
-                sums[2] += -0.5 * gdx * d.x * dl_dg;
-                sums[3] += -gdx * d.y * dl_dg;
-                sums[4] += -0.5 * gdy * d.y * dl_dg;
-                sums[10] += abs(gmx);
-                sums[11] += abs(gmy);
+                sums[GAUSS_MEAN2D] += gmx;
+                sums[GAUSS_MEAN2D + 1u] += gmy;
+                sums[GAUSS_CONIC] += -0.5 * gdx * d.x * dl_dg;
+                sums[GAUSS_CONIC + 1u] += -gdx * d.y * dl_dg;
+                sums[GAUSS_CONIC + 2u] += -0.5 * gdy * d.y * dl_dg;
+                sums[GAUSS_ABSGRAD] += abs(gmx);
+                sums[GAUSS_ABSGRAD + 1u] += abs(gmy);
 #endif
             }
             if (pass == 0u) {

@@ -23,6 +23,8 @@
 // exp(log-scales); opacity = sigmoid(logit): dL/dlogit = dL/do o (1 - o).
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
+#include "lib/quat.glsl"
+#include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -44,7 +46,7 @@ layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[
 layout(std430, set = 0, binding = 14) buffer VisibleCount { uint visible_count[]; };
 layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
 
-const uint KG = 12u;
+const uint KG = GAUSS_LEN;
 
 void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
@@ -66,14 +68,11 @@ void main() {
     const vec3 w0 = params.w2c_row0.xyz, w1 = params.w2c_row1.xyz, w2 = params.w2c_row2.xyz;
     const vec3 p = vec3(dot(w0, mean) + params.w2c_row0.w, dot(w1, mean) + params.w2c_row1.w,
                         dot(w2, mean) + params.w2c_row2.w);
-    const float q_max = max(max(abs(q_raw.x), abs(q_raw.y)), max(abs(q_raw.z), abs(q_raw.w)));
+    const float q_max = quat_max_abs(q_raw);
     const float q_len = length(q_raw / q_max);
     const vec4 q = (q_raw / q_max) / q_len;
     const float q_norm = q_len * q_max;
-    const float w = q.x, x = q.y, y = q.z, z = q.w;
-    const mat3 R = mat3(vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-                        vec3(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-                        vec3(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    const mat3 R = rotation_from_unit_quat(q);
     const mat3 RS = mat3(R[0] * s.x, R[1] * s.y, R[2] * s.z); // columns R[:, k] s_k
 
     const float fx = params.focal.x, fy = params.focal.y;
@@ -92,7 +91,7 @@ void main() {
 
     // Conic -> covariance.
     const mat2 Q = mat2(co.x, co.y, co.y, co.z);
-    const mat2 Gq = mat2(gr[2], 0.5 * gr[3], 0.5 * gr[3], gr[4]);
+    const mat2 Gq = mat2(gr[GAUSS_CONIC], 0.5 * gr[GAUSS_CONIC + 1u], 0.5 * gr[GAUSS_CONIC + 1u], gr[GAUSS_CONIC + 2u]);
     const mat2 dcov = -(Q * Gq * Q);
     // dL/dM = 2 dcov M (rows m0, m1).
     const vec3 gm0 = 2.0 * (dcov[0][0] * m0 + dcov[1][0] * m1);
@@ -107,15 +106,7 @@ void main() {
         g_log[k] = dot(g_rs, R[k]) * s[k];
         gR[k] = g_rs * s[k]; // column k of dL/dR
     }
-    // dL/dR[row][col] = gR[col][row].
-    const float G00 = gR[0][0], G01 = gR[1][0], G02 = gR[2][0];
-    const float G10 = gR[0][1], G11 = gR[1][1], G12 = gR[2][1];
-    const float G20 = gR[0][2], G21 = gR[1][2], G22 = gR[2][2];
-    const vec4 gqn = 2.0 * vec4(-z * G01 + y * G02 + z * G10 - x * G12 - y * G20 + x * G21,
-                                y * G01 + z * G02 + y * G10 - 2.0 * x * G11 - w * G12 + z * G20 + w * G21 - 2.0 * x * G22,
-                                -2.0 * y * G00 + x * G01 + w * G02 + x * G10 + z * G12 - w * G20 + z * G21 - 2.0 * y * G22,
-                                -2.0 * z * G00 - w * G01 + x * G02 + w * G10 - 2.0 * z * G11 + y * G12 + x * G20 + y * G21);
-    const vec4 gq = (gqn - q * dot(q, gqn)) / q_norm;
+    const vec4 gq = quat_backward(q, q_norm, gR);
 
     // T = J W -> J entries -> camera-space position.
     const float gj00 = dot(gt0, w0), gj02 = dot(gt0, w2), gj11 = dot(gt1, w1), gj12 = dot(gt1, w2);
@@ -134,9 +125,10 @@ void main() {
         gp.z += 2.0 * fy * uy * rz2 * gj12;
     }
     // mean2d and depth.
-    gp.x += fx * rz * gr[0];
-    gp.y += fy * rz * gr[1];
-    gp.z += -fx * ux * rz * gr[0] - fy * uy * rz * gr[1] + gr[9];
+    const vec2 g_mean2d = vec2(gr[GAUSS_MEAN2D], gr[GAUSS_MEAN2D + 1u]);
+    gp.x += fx * rz * g_mean2d.x;
+    gp.y += fy * rz * g_mean2d.y;
+    gp.z += -fx * ux * rz * g_mean2d.x - fy * uy * rz * g_mean2d.y + gr[GAUSS_DEPTH];
     const vec3 gmean = gp.x * w0 + gp.y * w1 + gp.z * w2;
 
     for (uint c = 0; c < 3; ++c) {
@@ -144,11 +136,11 @@ void main() {
         grad_log_scales[3 * i + c] = g_log[c];
     }
     for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = gq[c];
-    grad_opacity_logits[i] = gr[5] * co.w * (1.0 - co.w);
+    grad_opacity_logits[i] = gr[GAUSS_OPACITY] * co.w * (1.0 - co.w);
 
     const vec2 ndc = 0.5 * vec2(params.image.xy);
-    grad2d_accum[i] += length(vec2(gr[0], gr[1]) * ndc);
-    absgrad_accum[i] += length(vec2(gr[10], gr[11]) * ndc);
+    grad2d_accum[i] += length(g_mean2d * ndc);
+    absgrad_accum[i] += length(vec2(gr[GAUSS_ABSGRAD], gr[GAUSS_ABSGRAD + 1u]) * ndc);
     visible_count[i] += 1u;
     max_radii[i] = max(max_radii[i], float(radii[i]));
 }

@@ -13,6 +13,8 @@
 // One invocation per Gaussian, no shared memory.
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
+#include "lib/sh.glsl"
+#include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -25,14 +27,8 @@ layout(std430, set = 0, binding = 5) readonly buffer Grad2d { float grad2d[]; };
 layout(std430, set = 0, binding = 6) writeonly buffer GradSh { float grad_sh[]; };
 layout(std430, set = 0, binding = 7) writeonly buffer GradMeans { float grad_means[]; };
 
-layout(constant_id = SPEC_RECORD_LEN) const uint KG = 12;
-const float SH_C0 = 0.28209479177387814;
-const float SH_C1 = 0.4886025119029199;
-const float SH_C2[5] = float[5](1.0925484305920792, -1.0925484305920792, 0.31539156525252005,
-                                -1.0925484305920792, 0.5462742152960396);
-const float SH_C3[7] = float[7](-0.5900435899266435, 2.890611442640554, -0.4570457994644658,
-                                0.3731763325901154, -0.4570457994644658, 1.445305721320277,
-                                -0.5900435899266435);
+// Floats per record (GAUSS_LEN or SURFEL_LEN); the colour is at the same offset in both.
+layout(constant_id = SPEC_RECORD_LEN) const uint KG = GAUSS_LEN;
 
 void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
@@ -49,7 +45,7 @@ void main() {
         for (uint c = 0; c < 3; ++c) grad_means[3 * i + c] = 0.0;
         return;
     }
-    vec3 gc = vec3(grad2d[i * KG + 6], grad2d[i * KG + 7], grad2d[i * KG + 8]);
+    vec3 gc = vec3(grad2d[i * KG + GAUSS_RGB], grad2d[i * KG + GAUSS_RGB + 1u], grad2d[i * KG + GAUSS_RGB + 2u]);
     const uint mask = clamped_mask[i];
     for (uint c = 0; c < 3; ++c) {
         if ((mask & (1u << c)) != 0u) gc[c] = 0.0;

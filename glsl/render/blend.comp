@@ -33,6 +33,7 @@
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/alpha_bound.glsl"
+#include "lib/splat.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_PIXELS) const uint PIXELS = 1;
@@ -53,10 +54,6 @@ layout(std430, set = 0, binding = 10) writeonly buffer OutMedianDepth { float ou
 layout(std430, set = 0, binding = 11) writeonly buffer OutNContrib { uint out_n_contrib[]; };
 layout(std430, set = 0, binding = 12) writeonly buffer OutFinalT { float out_final_t[]; };
 
-const float ALPHA_MAX = 0.99;
-const float ALPHA_MIN = 1.0 / 255.0;
-const float TRANSMITTANCE_MIN = 1e-4;
-const float MEDIAN_TRANSMITTANCE = 0.5;
 const uint TILE_PIXELS = TILE * TILE;
 
 shared vec2 s_xy[BATCH];
@@ -83,9 +80,8 @@ shared float s_features[BATCH * CHANNELS];
     const vec2 xy = s_xy[j]; \
     const vec4 co = s_conic_opacity[j];
 #define BLEND_PIXEL(j, k) \
-    const vec2 d = xy - centre[k]; \
-    const float power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y; \
-    const float alpha = min(ALPHA_MAX, co.w * exp(power)); \
+    const float power = gaussian_power(co, xy - centre[k]); \
+    const float alpha = splat_alpha(co.w, exp(power)); \
     const float test_t = T[k] * (1.0 - alpha); \
     if (power > 0.0 || alpha < ALPHA_MIN) { \
         thread_done = false; \

@@ -30,6 +30,7 @@
 #extension GL_KHR_shader_subgroup_ballot : require
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
+#include "lib/splat.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_PIXELS) const uint PIXELS = 1;
@@ -53,14 +54,6 @@ layout(std430, set = 0, binding = 13) writeonly buffer OutNormalDistortion { vec
 layout(std430, set = 0, binding = 14) writeonly buffer OutMedianContrib { uint out_median_contrib[]; };
 layout(std430, set = 0, binding = 15) writeonly buffer OutState { vec4 out_state[]; };
 
-const float ALPHA_MAX = 0.99;
-const float ALPHA_MIN = 1.0 / 255.0;
-const float TRANSMITTANCE_MIN = 1e-4;
-const float MEDIAN_TRANSMITTANCE = 0.5;
-const float FILTER_INV_SQUARE = 2.0;
-const float FLT_MIN = 1.17549435e-38;
-const float DISTORTION_NEAR = 0.2;
-const float DISTORTION_FAR = 100.0;
 const uint TILE_PIXELS = TILE * TILE;
 
 shared vec2 s_xy[BATCH];
@@ -100,20 +93,10 @@ shared float s_features[BATCH * CHANNELS];
 // surfel stops *before* T < 1e-4; m is shifted by the first contributor's m0.
 #define BLEND_PIXEL(j, k) \
     thread_done = false; \
-    const vec3 kk = centre[k].x * tw - tu; \
-    const vec3 ll = centre[k].y * tw - tv; \
-    const vec3 q = cross(kk, ll); \
-    if (!(abs(q.z) >= FLT_MIN)) continue; \
-    const vec2 uv = q.xy / q.z; \
-    float rho3 = dot(uv, uv); \
-    if (!finite1(rho3)) rho3 = uintBitsToFloat(0x7f800000u); \
-    const vec2 d = xy - centre[k]; \
-    const float rho2 = FILTER_INV_SQUARE * dot(d, d); \
-    const bool on_splat = rho3 <= rho2; \
-    const float rho = on_splat ? rho3 : rho2; \
-    const float depth = on_splat ? uv.x * tw.x + uv.y * tw.y + tw.z : tw.z; \
-    if (!(depth >= params.clip.x)) continue; \
-    const float alpha = min(ALPHA_MAX, no.w * exp(-0.5 * rho)); \
+    SurfelHit hit; \
+    if (!surfel_hit(centre[k], xy - centre[k], tu, tv, tw, params.clip.x, hit)) continue; \
+    const float depth = hit.depth; \
+    const float alpha = splat_alpha(no.w, exp(-0.5 * hit.rho)); \
     if (alpha < ALPHA_MIN) continue; \
     const float test_t = T[k] * (1.0 - alpha); \
     if (test_t < TRANSMITTANCE_MIN) { \
@@ -121,7 +104,7 @@ shared float s_features[BATCH * CHANNELS];
         continue; \
     } \
     const float w = alpha * T[k]; \
-    const float m_abs = DISTORTION_FAR / (DISTORTION_FAR - DISTORTION_NEAR) * (1.0 - DISTORTION_NEAR / depth); \
+    const float m_abs = distortion_m(depth); \
     if (last[k] == 0u) m0[k] = m_abs; \
     const float m = m_abs - m0[k]; \
     distortion[k] += w * (m * m * sums[k].x + sums[k].z - 2.0 * m * sums[k].y); \

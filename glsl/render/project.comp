@@ -32,7 +32,8 @@
 // No shared memory, no subgroup operations: plain per-element work.
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
-#include "lib/compensated.glsl"
+#include "lib/camera.glsl"
+#include "lib/quat.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -75,10 +76,8 @@ void main() {
     }
 
     // Camera space (the affine part of world->camera, as Inria's transformPoint4x3).
-    const vec2 px = dot2(params.w2c_row0.xyz, params.w2c_row0.w, mean);
-    const vec2 py = dot2(params.w2c_row1.xyz, params.w2c_row1.w, mean);
-    const vec2 pz = dot2(params.w2c_row2.xyz, params.w2c_row2.w, mean);
-    const vec3 p = vec3(px.x, py.x, pz.x);
+    float z_residual;
+    const vec3 p = camera_point_exact(params.w2c_row0, params.w2c_row1, params.w2c_row2, mean, z_residual);
     if (!finite3(p)) {
         cull(i, CULL_NON_FINITE);
         return;
@@ -89,17 +88,13 @@ void main() {
     }
 
     // Rotation from the normalised quaternion.
-    const float q_max = max(max(abs(q_raw.x), abs(q_raw.y)), max(abs(q_raw.z), abs(q_raw.w)));
+    const float q_max = quat_max_abs(q_raw);
     if (!(q_max > 0.0)) {
         cull(i, CULL_NON_FINITE); // a zero quaternion cannot be normalised
         return;
     }
     const vec4 q = normalize(q_raw / q_max);
-    const float w = q.x, x = q.y, y = q.z, z = q.w;
-    // Columns of the row-major rotation of reference::rotation_from_quat.
-    const mat3 R = mat3(vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-                        vec3(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-                        vec3(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    const mat3 R = rotation_from_unit_quat(q);
     const vec3 s = exp(log_scale);
     const mat3 RS = mat3(R[0] * s.x, R[1] * s.y, R[2] * s.z);
     // The reference culls when an entry of Sigma = (RS)(RS)^T leaves f32 range.
@@ -151,12 +146,8 @@ void main() {
         cull(i, CULL_NON_FINITE);
         return;
     }
-    const vec2 grid = vec2(params.image.zw);
-    const vec2 m = mean2d - 0.5;
-    const vec2 lo = clamp(trunc((m - radius) / float(TILE)), vec2(0.0), grid);
-    const vec2 hi = clamp(trunc((m + radius + float(TILE - 1u)) / float(TILE)), vec2(0.0), grid);
-    const uvec4 rect = uvec4(uvec2(lo), uvec2(hi));
-    const uint touched = (rect.z - rect.x) * (rect.w - rect.y);
+    const uvec4 rect = tile_rect(mean2d, radius, vec2(params.image.zw));
+    const uint touched = tile_count(rect);
     if (touched == 0u) {
         cull(i, CULL_OUTSIDE);
         return;
@@ -165,14 +156,10 @@ void main() {
     depths[i] = p.z;
     means2d[i] = mean2d;
     conic_opacity[i] = vec4(conic, sigmoid(logit));
-    // The largest f32 below 2^32; above it the radius saturates (as the reference's `as u32`).
-    radii[i] = radius >= 4294967040.0 ? 0xFFFFFFFFu : uint(radius);
+    radii[i] = radius_u32(radius);
     tile_rects[i] = rect;
     tiles_touched[i] = touched;
     cull_reasons[i] = CULL_NONE;
-    // Sub-ulp position of the exact depth around the rounded one: residual / ulp(z) is in
-    // [-0.5, 0.5] (z > near > 0 is a normal float), mapped monotonically to 16 bits.
-    const float ulp = uintBitsToFloat(floatBitsToUint(p.z) & 0x7f800000u) * 1.1920928955078125e-7;
-    const float frac = clamp(pz.y / ulp + 0.5, 0.0, 1.0);
-    depth_keys_lo[i] = min(uint(frac * 65536.0), 65535u);
+    // Sub-ulp position of the exact depth around the rounded one (z > near > 0).
+    depth_keys_lo[i] = depth_key_lo(p.z, z_residual);
 }

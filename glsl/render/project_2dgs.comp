@@ -22,7 +22,8 @@
 // No shared memory, no subgroup operations.
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
-#include "lib/compensated.glsl"
+#include "lib/camera.glsl"
+#include "lib/quat.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -78,10 +79,8 @@ void main() {
         return;
     }
 
-    const vec2 px = dot2(params.w2c_row0.xyz, params.w2c_row0.w, mean);
-    const vec2 py = dot2(params.w2c_row1.xyz, params.w2c_row1.w, mean);
-    const vec2 pz = dot2(params.w2c_row2.xyz, params.w2c_row2.w, mean);
-    const vec3 p = vec3(px.x, py.x, pz.x);
+    float z_residual;
+    const vec3 p = camera_point_exact(params.w2c_row0, params.w2c_row1, params.w2c_row2, mean, z_residual);
     if (!finite3(p)) {
         cull(i, CULL_NON_FINITE);
         return;
@@ -91,18 +90,15 @@ void main() {
         return;
     }
 
-    const float q_max = max(max(abs(q_raw.x), abs(q_raw.y)), max(abs(q_raw.z), abs(q_raw.w)));
+    const float q_max = quat_max_abs(q_raw);
     if (!(q_max > 0.0)) {
         cull(i, CULL_NON_FINITE);
         return;
     }
     const vec4 q = normalize(q_raw / q_max);
-    const float w = q.x, x = q.y, y = q.z, z = q.w;
-    const mat3 R = mat3(vec3(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-                        vec3(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-                        vec3(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    const mat3 R = rotation_from_unit_quat(q);
     const vec2 s = exp(log_scale);
-    const mat3 W = transpose(mat3(params.w2c_row0.xyz, params.w2c_row1.xyz, params.w2c_row2.xyz));
+    const mat3 W = camera_rotation(params.w2c_row0, params.w2c_row1, params.w2c_row2);
     const vec3 t_u = (W * R[0]) * s.x;
     const vec3 t_v = (W * R[1]) * s.y;
     const vec3 n = W * R[2];
@@ -141,12 +137,8 @@ void main() {
         cull(i, CULL_NON_FINITE);
         return;
     }
-    const vec2 grid = vec2(params.image.zw);
-    const vec2 m = centre - 0.5;
-    const vec2 lo = clamp(trunc((m - radius) / float(TILE)), vec2(0.0), grid);
-    const vec2 hi = clamp(trunc((m + radius + float(TILE - 1u)) / float(TILE)), vec2(0.0), grid);
-    const uvec4 rect = uvec4(uvec2(lo), uvec2(hi));
-    const uint touched = (rect.z - rect.x) * (rect.w - rect.y);
+    const uvec4 rect = tile_rect(centre, radius, vec2(params.image.zw));
+    const uint touched = tile_count(rect);
     if (touched == 0u) {
         cull(i, CULL_OUTSIDE);
         return;
@@ -155,13 +147,11 @@ void main() {
     depths[i] = p.z;
     means2d[i] = centre;
     normal_opacity[i] = vec4(normal, sigmoid(logit));
-    radii[i] = radius >= 4294967040.0 ? 0xFFFFFFFFu : uint(radius);
+    radii[i] = radius_u32(radius);
     tile_rects[i] = rect;
     tiles_touched[i] = touched;
     cull_reasons[i] = CULL_NONE;
-    const float ulp = uintBitsToFloat(floatBitsToUint(p.z) & 0x7f800000u) * 1.1920928955078125e-7;
-    const float frac = clamp(pz.y / ulp + 0.5, 0.0, 1.0);
-    depth_keys_lo[i] = min(uint(frac * 65536.0), 65535u);
+    depth_keys_lo[i] = depth_key_lo(p.z, z_residual);
     const float T[9] = float[9](Tu.x, Tu.y, Tu.z, Tv.x, Tv.y, Tv.z, Tw.x, Tw.y, Tw.z);
     for (uint k = 0; k < 9; ++k) transforms[9 * i + k] = T[k];
 }

@@ -16,6 +16,7 @@
 // One invocation per Gaussian; the SH constants are reference::sh's, in Inria's order.
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
+#include "lib/sh.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -31,13 +32,6 @@ layout(std430, set = 0, binding = 8) writeonly buffer ClampedMask { uint clamped
 layout(std430, set = 0, binding = 9) writeonly buffer DepthKeys { uint depth_keys[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer DepthIds { uint depth_ids[]; };
 
-const float SH_C0 = 0.28209479177387814;
-const float SH_C1 = 0.4886025119029199;
-const float SH_C2[5] = float[5](1.0925484305920792, -1.0925484305920792, 0.31539156525252005,
-                                -1.0925484305920792, 0.5462742152960396);
-const float SH_C3[7] = float[7](-0.5900435899266435, 2.890611442640554, -0.4570457994644658,
-                                0.3731763325901154, -0.4570457994644658, 1.445305721320277,
-                                -0.5900435899266435);
 
 vec3 coeff(uint base, uint k) {
     return vec3(sh[base + 3 * k], sh[base + 3 * k + 1], sh[base + 3 * k + 2]);

@@ -7,6 +7,7 @@
 // axes 2 (2DGS surfels): z.z = 0 (the sample stays in the tangent plane, as 2DGS samples
 // with std 0 along the normal) and the ignored third log-scale is left untouched.
 #include "lib/common.glsl"
+#include "lib/quat.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) buffer Means { float means[]; };
@@ -44,11 +45,7 @@ void main() {
     vec3 s = exp(vec3(log_scales[3 * row], log_scales[3 * row + 1], pc.axes == 3u ? log_scales[3 * row + 2] : 0.0));
     vec4 q = quats[row];
     q = q / max(length(q), 1e-30);
-    float w = q.x, x = q.y, y = q.z, zq = q.w;
-    mat3 R = mat3( // columns
-        vec3(1.0 - 2.0 * (y * y + zq * zq), 2.0 * (x * y + w * zq), 2.0 * (x * zq - w * y)),
-        vec3(2.0 * (x * y - w * zq), 1.0 - 2.0 * (x * x + zq * zq), 2.0 * (y * zq + w * x)),
-        vec3(2.0 * (x * zq + w * y), 2.0 * (y * zq - w * x), 1.0 - 2.0 * (x * x + y * y)));
+    mat3 R = rotation_from_unit_quat(q);
     vec3 offset = R * (s * z);
     for (uint a = 0; a < 3; ++a) {
         means[3 * row + a] += offset[a];
