@@ -19,7 +19,7 @@ fn uniform01(key: u32) -> f64 {
     ((hash_u32(key) >> 8) as f64 + 1.0) / 16777216.0
 }
 
-/// The split offset z of new row `row` (same hash and Box-Muller as glsl/densify_split.comp).
+/// The split offset z of new row `row` (same hash and Box-Muller as glsl/train/densify_split.comp).
 fn normal3(seed: u32, row: u32) -> [f64; 3] {
     let key = hash_u32(seed ^ hash_u32(row));
     let (u1, u2, u3, u4) = (uniform01(key), uniform01(key + 1), uniform01(key + 2), uniform01(key + 3));

@@ -1,4 +1,4 @@
-//! `Adam`: one optimizer step over a flat f32 parameter buffer (glsl/adam.comp), with
+//! `Adam`: one optimizer step over a flat f32 parameter buffer (glsl/train/adam.comp), with
 //! torch.optim.Adam's bias correction. The trainer calls it once per parameter group
 //! (means, scales, quats, opacity, SH DC, SH rest) with that group's learning rate.
 

@@ -1,5 +1,5 @@
 //! `Compact`: stream compaction, flags → indices of the kept elements, in order
-//! (exclusive flag scan, then glsl/compact.comp scatters).
+//! (exclusive flag scan, then glsl/primitives/compact.comp scatters).
 
 use std::sync::Arc;
 

@@ -1,4 +1,4 @@
-//! `Fill`: writes one u32 value over a range (glsl/fill_u32.comp). The smallest complete pass:
+//! `Fill`: writes one u32 value over a range (glsl/primitives/fill_u32.comp). The smallest complete pass:
 //! a template for new ones (pipeline from embedded SPIR-V, push constants, dispatch size).
 
 use std::sync::Arc;

@@ -1,5 +1,5 @@
-//! `Gather`: `out[i] = values[indices[i]]` (glsl/gather_u32.comp), and rows of any width
-//! (glsl/gather_rows.comp: `out[i][..] = rows[indices[i]][..]`).
+//! `Gather`: `out[i] = values[indices[i]]` (glsl/primitives/gather_u32.comp), and rows of any width
+//! (glsl/primitives/gather_rows.comp: `out[i][..] = rows[indices[i]][..]`).
 
 use std::sync::Arc;
 

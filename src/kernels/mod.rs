@@ -30,7 +30,7 @@ use crate::error::{Error, Result};
 use crate::vk::DeviceInfo;
 
 /// Workgroup grid for `groups` workgroups of 1D work: rows of at most the device's
-/// x-limit; shaders read the flat id with `flat_workgroup_id()` (glsl/common.glsl).
+/// x-limit; shaders read the flat id with `flat_workgroup_id()` (glsl/lib/common.glsl).
 pub fn groups_1d(info: &DeviceInfo, groups: u64) -> Result<[u32; 3]> {
     let max_x = info.max_workgroup_count[0].max(1) as u64;
     if groups <= max_x {

@@ -1,5 +1,5 @@
 //! `RadixSort`: stable LSD radix sort of u32 keys with optional u32 values over a caller-chosen
-//! bit range, 8 bits per pass (glsl/radix_upsweep.comp, glsl/radix_scatter.comp and the
+//! bit range, 8 bits per pass (glsl/primitives/radix_upsweep.comp, glsl/primitives/radix_scatter.comp and the
 //! scan between them). Sorting only the bits that vary is what makes tile sorts cheap: 12 tile
 //! bits take 2 passes instead of 4.
 //!
@@ -20,10 +20,10 @@ pub const DIGIT_BITS: u32 = 8;
 /// Which shape the per-pass kernels take. Both are stable and give identical results.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SortVariant {
-    /// GPU shape: coalesced loads, subgroup-ballot ranking (glsl/radix_scatter.comp).
+    /// GPU shape: coalesced loads, subgroup-ballot ranking (glsl/primitives/radix_scatter.comp).
     Ballot,
     /// CPU shape: each invocation owns a contiguous run, atomics- and ballot-free counting,
-    /// 16-byte loads (glsl/radix_scatter_serial.comp). Default on CPU devices (lavapipe).
+    /// 16-byte loads (glsl/primitives/radix_scatter_serial.comp). Default on CPU devices (lavapipe).
     SerialRuns,
 }
 

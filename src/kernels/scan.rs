@@ -1,5 +1,5 @@
-//! `Scan`: multi-level reduce-then-scan prefix sum of u32 (glsl/scan_reduce.comp,
-//! glsl/scan_downsweep.comp). Any length; levels are added until one tile holds the rest.
+//! `Scan`: multi-level reduce-then-scan prefix sum of u32 (glsl/primitives/scan_reduce.comp,
+//! glsl/primitives/scan_downsweep.comp). Any length; levels are added until one tile holds the rest.
 
 use std::sync::Arc;
 

@@ -1,4 +1,4 @@
-//! `SurfelMaps` (glsl/surfel_maps.comp): the 2DGS training step's glue between a surfel frame
+//! `SurfelMaps` (glsl/train/surfel_maps.comp): the 2DGS training step's glue between a surfel frame
 //! and [`super::SurfaceLoss`], all on the GPU. `record_split` turns the renderer's per-pixel
 //! vec4 (rendered normal Σwn, distortion) into the interleaved normal map and the distortion
 //! map, and mixes the surface depth `(1 − r)·expected + r·median` (2DGS `depth_ratio` r);

@@ -14,7 +14,7 @@
 //! - [`DepthFrame`], [`DepthSource`]: what is fused, from any renderer. The 3DGS renderer's is
 //!   [`GaussianMedianDepth`]; a surfel (2DGS) renderer implements `DepthSource` and is passed to
 //!   [`extract_mesh`] instead.
-//! - [`TsdfVolume`]: the GPU volume (glsl/tsdf_integrate.comp), chunked by z slices to fit the
+//! - [`TsdfVolume`]: the GPU volume (glsl/mesh/tsdf_integrate.comp), chunked by z slices to fit the
 //!   storage-buffer range, bounded in total by [`MeshOptions::max_voxels`].
 //! - [`marching_cubes`]: CPU, table-driven, vertices shared between cells through an edge map.
 //! - [`TriangleMesh`]: indexed triangles with vertex colours, topology checks, small-component

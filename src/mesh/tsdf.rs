@@ -1,5 +1,5 @@
 //! `TsdfVolume`: a dense TSDF volume on the GPU, fused one [`DepthFrame`] at a time by
-//! glsl/tsdf_integrate.comp and downloaded as a [`TsdfGrid`] for marching cubes.
+//! glsl/mesh/tsdf_integrate.comp and downloaded as a [`TsdfGrid`] for marching cubes.
 //!
 //! Layout: per voxel a `vec2` (normalised TSDF, weight) and 3 floats of colour, 20 bytes. The
 //! volume is split into chunks of whole z slices so that every buffer stays within the device's
@@ -15,7 +15,7 @@ use crate::shaders::{self, spec};
 use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 const WANTED_WG: u32 = 64;
-/// Voxels per invocation (`VKSPLAT_TSDF_VOXELS` overrides): see glsl/tsdf_integrate.comp.
+/// Voxels per invocation (`VKSPLAT_TSDF_VOXELS` overrides): see glsl/mesh/tsdf_integrate.comp.
 const VOXELS_PER_INVOCATION: u32 = 8;
 /// Bytes per voxel on the GPU: tsdf + weight (8) and colour (12).
 pub const BYTES_PER_VOXEL: u64 = 20;

@@ -1,4 +1,4 @@
-//! f64 TSDF integration, the reference `mesh::TsdfVolume` (glsl/tsdf_integrate.comp) is tested
+//! f64 TSDF integration, the reference `mesh::TsdfVolume` (glsl/mesh/tsdf_integrate.comp) is tested
 //! against. One voxel and one view at a time:
 //!
 //! ```text

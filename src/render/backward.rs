@@ -15,7 +15,7 @@
 //! ```
 //!
 //! A 2DGS (surfel) frame runs the same chain with the surfel passes: blend_2dgs_backward
-//! (or its `_cas` twin; the same body, glsl/blend_backward_body.glsl with `SURFEL`) writes
+//! (or its `_cas` twin; the same body, glsl/backward/blend_backward_body.glsl with `SURFEL`) writes
 //! [`SURFEL_SCREEN_GRADIENT_LEN`]-float records (also from dL/d(normal), dL/d(distortion) and
 //! dL/d(median depth)),
 //! backward_reduce and sh_backward run with that record length, and project_2dgs_backward
@@ -42,8 +42,11 @@ pub const SCREEN_GRADIENT_LEN: usize = records::GAUSS_LEN as usize;
 /// ray-splat transform rows Tu (3), Tv (3), Tw (3), absgrad x, y; offsets [`records`]`::SURFEL_*`.
 pub const SURFEL_SCREEN_GRADIENT_LEN: usize = records::SURFEL_LEN as usize;
 
-// sh_backward reads the colour gradient at one offset for both record kinds.
+// sh_backward reads the colour gradient at one offset for both record kinds, and each record
+// ends with its two absgrad floats.
 const _: () = assert!(records::GAUSS_RGB == records::SURFEL_RGB);
+const _: () = assert!(records::GAUSS_ABSGRAD + 2 == records::GAUSS_LEN);
+const _: () = assert!(records::SURFEL_ABSGRAD + 2 == records::SURFEL_LEN);
 
 /// How per-Gaussian gradients are accumulated across pixels.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

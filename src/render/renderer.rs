@@ -620,7 +620,7 @@ fn blend_workgroup(info: &crate::vk::DeviceInfo, wanted: Option<u32>) -> u32 {
 const CPU_BLEND_WG: u32 = 8;
 
 /// Specialisation constants of a forward blend with workgroup size `wg`: workgroup, pixels per
-/// invocation, channels, batch, and the slot walks of `glsl/blend_skeleton.glsl` (on where the
+/// invocation, channels, batch, and the slot walks of `glsl/render/blend_skeleton.glsl` (on where the
 /// pass has a bound (`bounds`: 3DGS, unless [`Renderer::set_alpha_bounds`] turned them off) and
 /// an invocation blends several pixels, the CPU shape): BOUNDS and the slots per tile row.
 /// The walks are also kept to workgroups of one subgroup (`subgroup_size` ≥ `wg`): on lavapipe
@@ -737,7 +737,7 @@ impl Renderer {
 
     /// Turns the 3DGS blends' alpha boxes on (the default) or off and rebuilds those pipelines.
     /// With several pixels per invocation (the CPU shape), the forward blend and the blend
-    /// backward visit, per Gaussian, only the pixel slots its box (`glsl/alpha_bound.glsl`:
+    /// backward visit, per Gaussian, only the pixel slots its box (`glsl/lib/alpha_bound.glsl`:
     /// outside it alpha < 1/255) touches. The pixels left out would skip it anyway: images and
     /// gradients are the same bits (tests compare both settings); off is for tests and same-run
     /// comparisons (`VKSPLAT_ALPHA_BOUNDS=0` at `Renderer::new`).

@@ -1,7 +1,7 @@
 //! Adaptive density control on the GPU (Inria's `densify_and_prune`): per-Gaussian decisions
-//! (glsl/densify_decide.comp), stream compaction of the kept / cloned / split Gaussians, one
-//! gather per parameter and moment buffer (glsl/gather_rows.comp), and the split samples
-//! (glsl/densify_split.comp). The new scene is laid out `[kept | clones | split samples ×2]`;
+//! (glsl/train/densify_decide.comp), stream compaction of the kept / cloned / split Gaussians, one
+//! gather per parameter and moment buffer (glsl/primitives/gather_rows.comp), and the split samples
+//! (glsl/train/densify_split.comp). The new scene is laid out `[kept | clones | split samples ×2]`;
 //! kept Gaussians keep their Adam moments, new ones start at zero as in 3DGS.
 
 use std::sync::Arc;

@@ -17,7 +17,7 @@ use crate::error::{Error, Result, VkResultExt};
 
 const MAX_TIMESTAMPS: u32 = 512;
 const SETS_PER_POOL: u32 = 256;
-/// Most storage-buffer bindings one pass may have (the 2DGS blend backward has 18). Pipelines
+/// Most storage-buffer bindings one pass may have (the 2DGS blend backward has 19). Pipelines
 /// over the device's `maxPerStageDescriptorStorageBuffers` are refused when built (lavapipe
 /// allows 32, desktop drivers far more; Vulkan's guaranteed floor is only 4).
 pub const MAX_BINDINGS: u32 = 24;

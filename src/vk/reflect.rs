@@ -346,9 +346,10 @@ pub fn check_gpu_struct<T: GpuStruct>(shader: &str, spirv: &[u8]) -> Result<usiz
             )));
         }
         let size = std::mem::size_of::<T>();
-        if let Some(end) = layout.end {
-            let end = end as usize;
-            if size < end || size >= end.next_multiple_of(16).max(end + 1) {
+        if let Some(end) = layout.end.map(|e| e as usize) {
+            // At least the GLSL struct's bytes, at most its size rounded up to 16.
+            let allowed = end..=end.next_multiple_of(16);
+            if !allowed.contains(&size) {
                 return Err(err(format!(
                     "struct {}: the SPIR-V's ends at byte {end}, the Rust mirror has {size} bytes",
                     T::GLSL_NAME
