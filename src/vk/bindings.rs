@@ -30,7 +30,9 @@ pub trait BindingLayout: 'static {
 }
 
 /// Declares a pass's bindings struct: one `&Buffer` field per binding, in binding order, each
-/// with the GLSL block type name that binding must have. Implements [`BindingLayout`].
+/// with the GLSL block type name that binding must have. The struct gets a lifetime parameter
+/// and derives `Clone` and `Copy`; its `'static` instance implements [`BindingLayout`], so the
+/// pass type is `Pass<Name<'static>>` and a dispatch takes a `Name<'_>` of borrowed buffers.
 ///
 /// ```
 /// vksplat::bindings! {
