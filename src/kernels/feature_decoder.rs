@@ -14,7 +14,8 @@ use std::sync::Arc;
 use super::{check_capacity, check_len, groups_1d, Adam, AdamStep};
 use crate::error::{Error, Result};
 use crate::rng::SplitMix64;
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
 /// The parameter reduction cuts the pixels into at most this many chunks.
@@ -189,23 +190,58 @@ impl DecoderScratch {
     }
 }
 
+crate::bindings! {
+    /// glsl/train/feature_decode.comp.
+    struct DecodeBindings {
+        features: "Features",
+        params: "Params",
+        decoded: "Decoded",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/feature_decode_backward.comp.
+    struct DecodeBackwardBindings {
+        grad_decoded: "GradDecoded",
+        params: "Params",
+        grad_features: "GradFeatures",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/feature_decode_grad_partial.comp.
+    struct GradPartialBindings {
+        features: "Features",
+        grad_decoded: "GradDecoded",
+        partials: "Partials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/feature_decode_grad_reduce.comp.
+    struct GradReduceBindings {
+        partials: "Partials",
+        grad_params: "GradParams",
+    }
+}
+
 pub struct FeatureDecoder {
-    forward: ComputePipeline,
-    backward: ComputePipeline,
-    grad_partial: ComputePipeline,
-    grad_reduce: ComputePipeline,
+    forward: Pass<DecodeBindings<'static>>,
+    backward: Pass<DecodeBackwardBindings<'static>>,
+    grad_partial: Pass<GradPartialBindings<'static>>,
+    grad_reduce: Pass<GradReduceBindings<'static>>,
     wg: u32,
 }
 
 impl FeatureDecoder {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let spec = [(0, wg)];
+        let spec = [(spec::WORKGROUP, wg)];
         Ok(Self {
-            forward: ComputePipeline::embedded(ctx, "feature_decode", &spec)?,
-            backward: ComputePipeline::embedded(ctx, "feature_decode_backward", &spec)?,
-            grad_partial: ComputePipeline::embedded(ctx, "feature_decode_grad_partial", &spec)?,
-            grad_reduce: ComputePipeline::embedded(ctx, "feature_decode_grad_reduce", &spec)?,
+            forward: Pass::new(ctx, shaders::FEATURE_DECODE, &spec)?,
+            backward: Pass::new(ctx, shaders::FEATURE_DECODE_BACKWARD, &spec)?,
+            grad_partial: Pass::new(ctx, shaders::FEATURE_DECODE_GRAD_PARTIAL, &spec)?,
+            grad_reduce: Pass::new(ctx, shaders::FEATURE_DECODE_GRAD_REDUCE, &spec)?,
             wg,
         })
     }
@@ -257,7 +293,8 @@ impl FeatureDecoder {
         }
         let push = MapPush { pixels, in_channels: decoder.in_channels, out_channels: decoder.out_channels };
         let groups = self.groups(u64::from(outputs))?;
-        rec.dispatch(&self.forward, &[features, &decoder.params, decoded], bytemuck::bytes_of(&push), groups)
+        let bindings = DecodeBindings { features, params: &decoder.params, decoded };
+        rec.dispatch(&self.forward, &bindings, bytemuck::bytes_of(&push), groups)
     }
 
     /// Records the backward of [`record_forward`](Self::record_forward) given
@@ -293,24 +330,13 @@ impl FeatureDecoder {
             num_chunks: scratch.num_chunks,
         };
         let pairs = u64::from(decoder.param_count());
-        rec.dispatch(
-            &self.backward,
-            &[grad_decoded, &decoder.params, grad_features],
-            bytemuck::bytes_of(&map),
-            self.groups(u64::from(inputs))?,
-        )?;
+        let bindings = DecodeBackwardBindings { grad_decoded, params: &decoder.params, grad_features };
+        rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&map), self.groups(u64::from(inputs))?)?;
         rec.no_barrier_next(); // both only read grad_decoded; they write disjoint buffers
-        rec.dispatch(
-            &self.grad_partial,
-            &[features, grad_decoded, &scratch.partials],
-            bytemuck::bytes_of(&grad),
-            self.groups(pairs * u64::from(scratch.num_chunks))?,
-        )?;
-        rec.dispatch(
-            &self.grad_reduce,
-            &[&scratch.partials, &decoder.grads],
-            bytemuck::bytes_of(&grad),
-            self.groups(pairs)?,
-        )
+        let bindings = GradPartialBindings { features, grad_decoded, partials: &scratch.partials };
+        let groups = self.groups(pairs * u64::from(scratch.num_chunks))?;
+        rec.dispatch(&self.grad_partial, &bindings, bytemuck::bytes_of(&grad), groups)?;
+        let bindings = GradReduceBindings { partials: &scratch.partials, grad_params: &decoder.grads };
+        rec.dispatch(&self.grad_reduce, &bindings, bytemuck::bytes_of(&grad), self.groups(pairs)?)
     }
 }

@@ -22,7 +22,8 @@ use std::sync::Arc;
 use super::feature_decoder::{DecoderScratch, FeatureDecoder, FeatureDecoderParams, GpuFeatureDecoder};
 use super::{check_capacity, check_len, groups_1d, max_subgroups};
 use crate::error::{Error, Result};
-use crate::vk::{Buffer, ComputePipeline, Context, Recorder};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
 
 pub use crate::reference::feature_loss::FeatureLossKind;
 
@@ -218,10 +219,38 @@ pub fn finite_loss(loss_out: &[f32]) -> Result<(f32, f32)> {
     }
 }
 
+crate::bindings! {
+    /// glsl/train/feature_resize_loss.comp.
+    struct ResizeLossBindings {
+        src: "Src",
+        target: "Target",
+        taps: "Taps",
+        grad_resized: "GradResized",
+        partials: "Partials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/feature_loss_reduce.comp.
+    struct ReduceBindings {
+        partials: "Partials",
+        loss_out: "LossOut",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/feature_resize_backward.comp.
+    struct ResizeBackwardBindings {
+        grad_resized: "GradResized",
+        taps: "Taps",
+        grad_src: "GradSrc",
+    }
+}
+
 pub struct FeatureLoss {
-    resize_loss: ComputePipeline,
-    reduce: ComputePipeline,
-    resize_back: ComputePipeline,
+    resize_loss: Pass<ResizeLossBindings<'static>>,
+    reduce: Pass<ReduceBindings<'static>>,
+    resize_back: Pass<ResizeBackwardBindings<'static>>,
     decoder: FeatureDecoder,
     wg: u32,
 }
@@ -231,13 +260,13 @@ impl FeatureLoss {
         let wg = ctx.info().workgroup_size(WANTED_WG);
         let reduce_wg = ctx.info().workgroup_size(REDUCE_WG);
         Ok(Self {
-            resize_loss: ComputePipeline::embedded(
+            resize_loss: Pass::new(
                 ctx,
-                "feature_resize_loss",
-                &[(0, wg), (1, max_subgroups(ctx.info(), wg))],
+                shaders::FEATURE_RESIZE_LOSS,
+                &[(spec::WORKGROUP, wg), (spec::MAX_SUBGROUPS, max_subgroups(ctx.info(), wg))],
             )?,
-            reduce: ComputePipeline::embedded(ctx, "feature_loss_reduce", &[(0, reduce_wg), (1, reduce_wg)])?,
-            resize_back: ComputePipeline::embedded(ctx, "feature_resize_backward", &[(0, wg)])?,
+            reduce: Pass::new(ctx, shaders::FEATURE_LOSS_REDUCE, &[(spec::WORKGROUP, reduce_wg)])?,
+            resize_back: Pass::new(ctx, shaders::FEATURE_RESIZE_BACKWARD, &[(spec::WORKGROUP, wg)])?,
             decoder: FeatureDecoder::new(ctx)?,
             wg,
         })
@@ -333,7 +362,7 @@ impl FeatureLoss {
             inv_count,
             eps: FEATURE_COSINE_EPS,
         };
-        let info = self.resize_loss.context().info();
+        let info = self.resize_loss.pipeline().context().info();
         let pixels = shape.height * shape.width;
         let (src, grad_src) = match (decoder, &scratch.decoded) {
             (Some(d), Some((decoded, grad_decoded, _))) => {
@@ -343,22 +372,21 @@ impl FeatureLoss {
             _ => (render, grad_render),
         };
         let push = bytemuck::bytes_of(&params);
-        rec.dispatch(
-            &self.resize_loss,
-            &[src, target, &scratch.taps, &scratch.grad_resized, &scratch.partials],
-            push,
-            groups_1d(info, u64::from(scratch.num_partials))?,
-        )?;
+        let bindings = ResizeLossBindings {
+            src,
+            target,
+            taps: &scratch.taps,
+            grad_resized: &scratch.grad_resized,
+            partials: &scratch.partials,
+        };
+        rec.dispatch(&self.resize_loss, &bindings, push, groups_1d(info, u64::from(scratch.num_partials))?)?;
         let reduce = ReducePush { num_partials: scratch.num_partials, lambda: config.lambda, inv_count };
-        rec.dispatch(&self.reduce, &[&scratch.partials, loss_out], bytemuck::bytes_of(&reduce), [1, 1, 1])?;
+        let bindings = ReduceBindings { partials: &scratch.partials, loss_out };
+        rec.dispatch(&self.reduce, &bindings, bytemuck::bytes_of(&reduce), [1, 1, 1])?;
         rec.no_barrier_next(); // the adjoint reads grad_resized, written before the reduction
         let src_len = u64::from(shape.target_channels) * u64::from(pixels);
-        rec.dispatch(
-            &self.resize_back,
-            &[&scratch.grad_resized, &scratch.taps, grad_src],
-            push,
-            groups_1d(info, src_len.div_ceil(u64::from(self.wg)))?,
-        )?;
+        let bindings = ResizeBackwardBindings { grad_resized: &scratch.grad_resized, taps: &scratch.taps, grad_src };
+        rec.dispatch(&self.resize_back, &bindings, push, groups_1d(info, src_len.div_ceil(u64::from(self.wg)))?)?;
         if let (Some(d), Some((_, grad_decoded, dscratch))) = (decoder, &scratch.decoded) {
             self.decoder.record_backward(rec, d, render, grad_decoded, grad_render, dscratch)?;
         }
