@@ -15,7 +15,7 @@ export VKSPLAT_VALIDATION=1
 cache_root="${VKSPLAT_TEST_SHADER_CACHE:-$PWD/target/mesa-shader-cache}"
 
 # The binaries run at every width: what a subgroup size can change.
-subgroup_sensitive=(sort scan render render2dgs golden embed backward backward2dgs loss surface_loss feature_loss densify errors)
+subgroup_sensitive=(sort scan render render2dgs golden embed backward backward2dgs loss surface_loss feature_loss features densify errors)
 
 run_width() {
   local width=$1
@@ -24,6 +24,8 @@ run_width() {
   if [ "${VKSPLAT_TEST_NO_SHADER_CACHE:-0}" = 1 ]; then
     MESA_SHADER_CACHE_DISABLE=true LP_NATIVE_VECTOR_WIDTH=$width cargo test --quiet "$@"
   else
+    # Mesa creates only the last path component of the cache directory.
+    mkdir -p "$cache_root/width-$width"
     MESA_SHADER_CACHE_DISABLE=false MESA_SHADER_CACHE_DIR="$cache_root/width-$width" \
       LP_NATIVE_VECTOR_WIDTH=$width cargo test --quiet "$@"
   fi

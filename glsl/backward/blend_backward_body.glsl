@@ -94,22 +94,54 @@ layout(constant_id = SPEC_BOUNDS) const uint BOUNDS = 0;
 // BOUNDS: pixel slots per tile row where a slot is a row segment (wg < 16 dividing 16), else 1.
 layout(constant_id = SPEC_SPR) const uint SPR = 1;
 
+// The record (lib/records.glsl): KG floats per splat. REC_CHANNELS: the gradients of the
+// blended channels (colour, or the feature pass's chunk).
+#ifdef FEATURE_PASS
+// One chunk of CHANNELS feature channels (backward/blend_features_backward*): no depth, alpha,
+// normal or distortion channel, nothing but the chunk's colour-like channels.
+layout(constant_id = SPEC_CHANNELS) const uint CHANNELS = 8;
+const uint CH = CHANNELS;
+const uint FEAT = CHANNELS;
+// KG = the screen part + CHANNELS (FSURFEL_FEATURES + CHANNELS or FGAUSS_FEATURES + CHANNELS),
+// set by the host: a plain specialisation constant sizes the per-splat sums (glslang checks
+// constant indices against a spec-constant expression's size as if it were 1).
+layout(constant_id = SPEC_RECORD_LEN) const uint KG = FSURFEL_FEATURES + 8u;
+#ifdef SURFEL
+const uint REC_MEAN2D = FSURFEL_MEAN2D;
+const uint REC_OPACITY = FSURFEL_OPACITY;
+const uint REC_CHANNELS = FSURFEL_FEATURES;
+const uint REC_TU = FSURFEL_TU;
+const uint REC_TV = FSURFEL_TV;
+const uint REC_TW = FSURFEL_TW;
+#else
+const uint REC_MEAN2D = FGAUSS_MEAN2D;
+const uint REC_CONIC = FGAUSS_CONIC;
+const uint REC_OPACITY = FGAUSS_OPACITY;
+const uint REC_CHANNELS = FGAUSS_FEATURES;
+#endif
+#else
 const uint CHANNELS = 3u;
-// The record (lib/records.glsl): KG floats per splat, opacity and colour at the same offsets.
 #ifdef SURFEL
 const uint KG = SURFEL_LEN;
+const uint REC_MEAN2D = SURFEL_MEAN2D;
 const uint REC_OPACITY = SURFEL_OPACITY;
-const uint REC_RGB = SURFEL_RGB;
+const uint REC_CHANNELS = SURFEL_RGB;
+const uint REC_TU = SURFEL_TU;
+const uint REC_TV = SURFEL_TV;
+const uint REC_TW = SURFEL_TW;
 const uint CH = CHANNELS + 6u; // colours, depth, weight, normal xyz, distortion weight
 const uint CH_NORMAL = CHANNELS + 2u;
 const uint CH_DIST = CHANNELS + 5u;
 const uint FEAT = CHANNELS + 3u; // staged per surfel: colours, normal
 #else
 const uint KG = GAUSS_LEN;
+const uint REC_MEAN2D = GAUSS_MEAN2D;
+const uint REC_CONIC = GAUSS_CONIC;
 const uint REC_OPACITY = GAUSS_OPACITY;
-const uint REC_RGB = GAUSS_RGB;
+const uint REC_CHANNELS = GAUSS_RGB;
 const uint CH = CHANNELS + 2u; // colours, depth, weight
 const uint FEAT = CHANNELS + 1u; // staged per Gaussian: colours, depth
+#endif
 #endif
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
@@ -121,6 +153,34 @@ layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 conic_
 layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transforms[]; };
 #else
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
+#endif
+#ifdef FEATURE_PASS
+// The chunk's inputs and outputs after the kind's splat data: features[N * total_channels],
+// dL/d(rendered features)[total_channels * P] (channel-major), the per-channel background, and
+// the per-splat feature records (float atomics, the CAS loop, or (DETERMINISTIC) per-intersection
+// partials reduced by backward_reduce).
+#ifdef SURFEL
+#define FB 6
+#else
+#define FB 5
+#endif
+layout(std430, set = 0, binding = FB) readonly buffer Features { float features[]; };
+layout(std430, set = 0, binding = FB + 1) readonly buffer NContrib { uint n_contrib[]; };
+layout(std430, set = 0, binding = FB + 2) readonly buffer FinalT { float final_t[]; };
+layout(std430, set = 0, binding = FB + 3) readonly buffer GradFeatures { float grad_features[]; };
+layout(std430, set = 0, binding = FB + 4) readonly buffer FeatureBackground { float feature_background[]; };
+#ifdef ATOMIC_FLOAT
+layout(std430, set = 0, binding = FB + 5) buffer FeatureRecords { float grad2d[]; };
+#else
+layout(std430, set = 0, binding = FB + 5) buffer FeatureRecords { uint grad2d[]; };
+#endif
+layout(std430, set = 0, binding = FB + 6) writeonly buffer IsectPartials { float isect_partials[]; };
+layout(push_constant) uniform Push {
+    uint total_channels; // C: channels per splat in features[] and per pixel in grad_features[]
+    uint channel_offset; // c0: the chunk's first channel
+} pc;
+#else
+#ifndef SURFEL
 layout(std430, set = 0, binding = 5) readonly buffer Depths { float depths[]; };
 #endif
 layout(std430, set = 0, binding = 6) readonly buffer Features { float features[]; };
@@ -147,6 +207,7 @@ layout(push_constant) uniform Push {
     uint flags; // bit 0: grad_depth given, bit 1: grad_alpha given (SURFEL: bit 2 grad_normal,
                 // bit 3 grad_distortion, bit 4 grad_median_depth)
 } pc;
+#endif
 
 const uint TILE_PIXELS = TILE * TILE;
 
@@ -190,13 +251,20 @@ void main() {
     const uvec2 tile_xy = gl_WorkGroupID.xy;
     const uint tile = tile_xy.y * params.image.z + tile_xy.x;
     const uint start = tile_ranges[2 * tile];
+#ifdef FEATURE_PASS
+    const bool has_depth = false;
+    const uint pixel_count = width * height;
+#else
     const bool has_depth = (pc.flags & 1u) != 0u;
     const bool has_alpha = (pc.flags & 2u) != 0u;
     const vec3 bg = params.background.xyz;
+#endif
 #ifdef SURFEL
+#ifndef FEATURE_PASS
     const bool has_normal = (pc.flags & 4u) != 0u;
     const bool has_dist = (pc.flags & 8u) != 0u;
     const bool has_median = (pc.flags & 16u) != 0u;
+#endif
     const float near = params.clip.x;
     vec4 dstate[PIXELS]; // final A, M1, M2 (of m - m0), m0
     float g_dist[PIXELS];
@@ -247,13 +315,22 @@ void main() {
         g_median[k] = 0.0;
 #endif
         if (last[k] == 0u) continue;
+#ifdef FEATURE_PASS
+        for (uint c = 0; c < CHANNELS; ++c) {
+            const uint chan = pc.channel_offset + c;
+            if (chan >= pc.total_channels) continue;
+            g[k * CH + c] = grad_features[chan * pixel_count + idx];
+            bg_dot[k] += feature_background[chan] * g[k * CH + c];
+        }
+#else
         for (uint c = 0; c < CHANNELS; ++c) {
             g[k * CH + c] = grad_rgb[idx * CHANNELS + c];
             bg_dot[k] += bg[c] * g[k * CH + c];
         }
         if (has_depth) g_depth[k] = grad_depth[idx];
         if (has_alpha) g[k * CH + CHANNELS + 1u] = grad_alpha[idx];
-#ifdef SURFEL
+#endif
+#if defined(SURFEL) && !defined(FEATURE_PASS)
         if (has_normal) {
             for (uint c = 0; c < 3u; ++c) g[k * CH + CH_NORMAL + c] = grad_normal[idx * 3u + c];
         }
@@ -279,6 +356,7 @@ void main() {
     const uint rounds = (max_last + BATCH - 1) / BATCH;
     // Pass 0 (only with a depth gradient): S and W per pixel. Pass 1: the gradients.
     for (uint pass = has_depth ? 0u : 1u; pass < 2u; ++pass) {
+#ifndef FEATURE_PASS
     if (pass == 1u && has_depth) {
         for (uint k = 0; k < PIXELS; ++k) {
             T[k] = T_final[k];
@@ -288,6 +366,7 @@ void main() {
             }
         }
     }
+#endif
     for (uint rr = rounds; rr > 0u; --rr) {
         const uint r = rr - 1u;
         const uint base = start + r * BATCH;
@@ -296,14 +375,25 @@ void main() {
             const uint gid = isect_gaussian_ids[base + l];
             s_xy[l] = means2d[gid];
             s_conic_opacity[l] = conic_opacity[gid];
+#ifdef FEATURE_PASS
+            for (uint c = 0; c < CHANNELS; ++c) {
+                const uint chan = pc.channel_offset + c;
+                s_feat[l * FEAT + c] = chan < pc.total_channels ? features[gid * pc.total_channels + chan] : 0.0;
+            }
+#else
             for (uint c = 0; c < CHANNELS; ++c) s_feat[l * FEAT + c] = features[gid * CHANNELS + c];
+#endif
 #ifdef SURFEL
             s_tu[l] = vec3(transforms[9 * gid], transforms[9 * gid + 1], transforms[9 * gid + 2]);
             s_tv[l] = vec3(transforms[9 * gid + 3], transforms[9 * gid + 4], transforms[9 * gid + 5]);
             s_tw[l] = vec3(transforms[9 * gid + 6], transforms[9 * gid + 7], transforms[9 * gid + 8]);
+#ifndef FEATURE_PASS
             for (uint c = 0; c < 3u; ++c) s_feat[l * FEAT + CHANNELS + c] = conic_opacity[gid][c];
+#endif
 #else
+#ifndef FEATURE_PASS
             s_feat[l * FEAT + CHANNELS] = depths[gid];
+#endif
             if (BOUNDS != 0u) {
                 const vec2 h = alpha_half_extent(s_conic_opacity[l]);
                 s_slots[l] = alpha_slots(s_xy[l], h, vec2(tile_xy * TILE), wg, SPR, PIXELS);
@@ -321,11 +411,13 @@ void main() {
 #endif
             float f[CH];
             for (uint c = 0; c < CHANNELS; ++c) f[c] = s_feat[j * FEAT + c];
+#ifndef FEATURE_PASS
             f[CHANNELS + 1u] = 1.0;
 #ifdef SURFEL
             for (uint c = 0; c < 3u; ++c) f[CH_NORMAL + c] = s_feat[j * FEAT + CHANNELS + c];
 #else
             f[CHANNELS] = s_feat[j * FEAT + CHANNELS];
+#endif
 #endif
             float sums[KG];
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
@@ -351,10 +443,12 @@ void main() {
                 const float G = exp(-0.5 * hit.rho);
                 const float alpha = splat_alpha(co.w, G);
                 if (alpha < ALPHA_MIN) continue;
+#ifndef FEATURE_PASS
                 f[CHANNELS] = depth;
                 // m relative to the forward's m0, as the final sums.
                 const float m = distortion_m(depth) - dstate[k].w;
                 f[CH_DIST] = m * m * dstate[k].x - 2.0 * m * dstate[k].y + dstate[k].z;
+#endif
 #else
                 // The forward's evaluation (lib/splat.glsl, as blend.comp).
                 const float power = gaussian_power(co, d);
@@ -366,6 +460,7 @@ void main() {
                 touched = true;
                 T[k] = T[k] / (1.0 - alpha);
                 const float w = alpha * T[k];
+#ifndef FEATURE_PASS
                 if (pass == 0u) {
                     if (!have_ref[k]) z_ref[k] = f[CHANNELS];
                     have_ref[k] = true;
@@ -373,6 +468,7 @@ void main() {
                     w_sum[k] += w;
                     continue;
                 }
+#endif
                 float dl_dalpha = 0.0;
                 for (uint c = 0; c < CH; ++c) {
                     const uint o = k * CH + c;
@@ -384,15 +480,19 @@ void main() {
                 dl_dalpha *= T[k];
                 dl_dalpha -= T_final[k] / (1.0 - alpha) * bg_dot[k];
                 prev_alpha[k] = alpha;
-                for (uint c = 0; c < CHANNELS; ++c) sums[REC_RGB + c] += w * g[k * CH + c];
+                for (uint c = 0; c < CHANNELS; ++c) sums[REC_CHANNELS + c] += w * g[k * CH + c];
                 const float dl_dg = co.w * dl_dalpha;
                 sums[REC_OPACITY] += G * dl_dalpha;
 #ifdef SURFEL
+#ifdef FEATURE_PASS
+                const float gz = 0.0; // no depth-dependent channel
+#else
                 for (uint c = 0; c < 3u; ++c) sums[SURFEL_NORMAL + c] += w * g[k * CH + CH_NORMAL + c];
                 float gz = w * g[k * CH + CHANNELS];
                 gz += g_dist[k] * 2.0 * w * (m * dstate[k].x - dstate[k].y) * DISTORTION_M_SCALE * DISTORTION_NEAR /
                       (depth * depth);
                 if (position + 1u == median_at[k]) gz += g_median[k];
+#endif
                 const float dl_drho = -0.5 * G * dl_dg;
                 if (on_splat) {
                     const float gu = 2.0 * uv.x * dl_drho + gz * tw.x;
@@ -405,32 +505,38 @@ void main() {
                     const vec3 P = vec3(uv, 1.0);
                     const vec3 gtw = (gz - centre[k].x * a.x - centre[k].y * a.y) * P;
                     for (uint c = 0; c < 3u; ++c) {
-                        sums[SURFEL_TU + c] += a.x * P[c];
-                        sums[SURFEL_TV + c] += a.y * P[c];
-                        sums[SURFEL_TW + c] += gtw[c];
+                        sums[REC_TU + c] += a.x * P[c];
+                        sums[REC_TV + c] += a.y * P[c];
+                        sums[REC_TW + c] += gtw[c];
                     }
+#ifndef FEATURE_PASS
                     // absgrad: per-pixel |dL/dTu.z|, |dL/dTv.z| (P.z = 1), the densification
                     // signal's components (project_2dgs_backward).
                     sums[SURFEL_ABSGRAD] += abs(a.x);
                     sums[SURFEL_ABSGRAD + 1u] += abs(a.y);
+#endif
                 } else {
                     const vec2 gm = 2.0 * FILTER_INV_SQUARE * dl_drho * d;
-                    sums[SURFEL_MEAN2D] += gm.x;
-                    sums[SURFEL_MEAN2D + 1u] += gm.y;
-                    sums[SURFEL_TW + 2u] += gz; // dL/dTw.z: the centre depth
+                    sums[REC_MEAN2D] += gm.x;
+                    sums[REC_MEAN2D + 1u] += gm.y;
+                    sums[REC_TW + 2u] += gz; // dL/dTw.z: the centre depth
                 }
 #else
+#ifndef FEATURE_PASS
                 sums[GAUSS_DEPTH] += w * g[k * CH + CHANNELS];
+#endif
                 const float gdx = G * d.x, gdy = G * d.y;
                 const float gmx = dl_dg * (-gdx * co.x - gdy * co.y);
                 const float gmy = dl_dg * (-gdy * co.z - gdx * co.y);
-                sums[GAUSS_MEAN2D] += gmx;
-                sums[GAUSS_MEAN2D + 1u] += gmy;
-                sums[GAUSS_CONIC] += -0.5 * gdx * d.x * dl_dg;
-                sums[GAUSS_CONIC + 1u] += -gdx * d.y * dl_dg;
-                sums[GAUSS_CONIC + 2u] += -0.5 * gdy * d.y * dl_dg;
+                sums[REC_MEAN2D] += gmx;
+                sums[REC_MEAN2D + 1u] += gmy;
+                sums[REC_CONIC] += -0.5 * gdx * d.x * dl_dg;
+                sums[REC_CONIC + 1u] += -gdx * d.y * dl_dg;
+                sums[REC_CONIC + 2u] += -0.5 * gdy * d.y * dl_dg;
+#ifndef FEATURE_PASS
                 sums[GAUSS_ABSGRAD] += abs(gmx);
                 sums[GAUSS_ABSGRAD + 1u] += abs(gmy);
+#endif
 #endif
             }
             if (pass == 0u) {

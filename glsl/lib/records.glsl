@@ -26,4 +26,19 @@ const uint SURFEL_TV = 12u;      // dL/d row Tv (3)
 const uint SURFEL_TW = 15u;      // dL/d row Tw (3)
 const uint SURFEL_ABSGRAD = 18u; // sum over pixels of |dL/dTu.z|, |dL/dTv.z|
 
+// Feature-pass records (backward/blend_features_backward*, one chunk of CH feature channels per
+// pass): the screen-space part of the kind's record, then dL/d feature c0 + c for c < CH.
+// backward/feature_records.comp adds the screen part into the kind's record (whose offsets
+// these mirror) and writes the feature gradients out.
+const uint FGAUSS_MEAN2D = 0u;     // as GAUSS_MEAN2D
+const uint FGAUSS_CONIC = 2u;      // as GAUSS_CONIC
+const uint FGAUSS_OPACITY = 5u;    // as GAUSS_OPACITY
+const uint FGAUSS_FEATURES = 6u;   // the chunk's feature gradients; length 6 + CH
+const uint FSURFEL_MEAN2D = 0u;    // as SURFEL_MEAN2D
+const uint FSURFEL_OPACITY = 2u;   // as SURFEL_OPACITY
+const uint FSURFEL_TU = 3u;        // as SURFEL_TU, SURFEL_TV, SURFEL_TW (3 each)
+const uint FSURFEL_TV = 6u;
+const uint FSURFEL_TW = 9u;
+const uint FSURFEL_FEATURES = 12u; // length 12 + CH
+
 #endif

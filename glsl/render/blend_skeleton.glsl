@@ -12,6 +12,8 @@
 //                        (clearing thread_done while the pixel is still active), set done[k]
 //                        to stop before it, else accumulate and update T[k], last[k]
 //   BLEND_WRITE(k, idx)  the extra outputs of pixel slot k at pixel index idx
+//   BLEND_WRITE_ALL(k, idx) (optional) replaces every output write of pixel slot k (the feature
+//                        passes write only their channels)
 //   BLEND_HALF(l)        (optional; used where the pass sets BOUNDS) the half extents (x, y) in
 //                        pixels of a box around staged splat l outside which it cannot reach
 //                        alpha 1/255 (alpha_bound.glsl; +inf or NaN where no bound is known)
@@ -128,6 +130,9 @@ void main() {
         const uint p = lid + k * wg;
         const uvec2 px = tile_xy * TILE + uvec2(p % TILE, p / TILE);
         const uint idx = px.y * width + px.x;
+#ifdef BLEND_WRITE_ALL
+        BLEND_WRITE_ALL(k, idx)
+#else
         for (uint c = 0; c < CHANNELS; ++c) {
             const float bg = c < 3u ? params.background[c] : 0.0;
             out_color[idx * CHANNELS + c] = acc[k * CHANNELS + c] + T[k] * bg;
@@ -136,6 +141,7 @@ void main() {
         BLEND_WRITE(k, idx)
         out_n_contrib[idx] = last[k];
         out_final_t[idx] = T[k];
+#endif
     }
 }
 

@@ -295,7 +295,7 @@ fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) 
 /// One splat kind's blend backward pipelines: float atomics (when the device has them), the
 /// CAS loop, and the deterministic variant (the CAS shader with per-intersection partials), all
 /// in the shape [`blend_shape`] picks.
-struct BlendPipelines<L: BindingLayout> {
+pub(super) struct BlendPipelines<L: BindingLayout> {
     atomic: Option<Pass<L>>,
     cas: Pass<L>,
     det: Pass<L>,
@@ -311,6 +311,22 @@ fn blend_pipelines<L: BindingLayout>(
     blend_wg: Option<u32>,
     bounds: bool,
 ) -> Result<BlendPipelines<L>> {
+    blend_pipelines_with(ctx, atomic, cas, staged, kg, blend_wg, bounds, &[])
+}
+
+/// [`blend_pipelines`] with more specialisation constants (the feature passes' channels and
+/// record length).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn blend_pipelines_with<L: BindingLayout>(
+    ctx: &Arc<Context>,
+    atomic: Shader,
+    cas: Shader,
+    staged: u32,
+    kg: u32,
+    blend_wg: Option<u32>,
+    bounds: bool,
+    extra: &[(u32, u32)],
+) -> Result<BlendPipelines<L>> {
     let shape = blend_shape(ctx, staged, kg, blend_wg)?;
     let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
     // Slot walks (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the CPU
@@ -319,7 +335,7 @@ fn blend_pipelines<L: BindingLayout>(
     let bounds = u32::from(bounds && pixels_per_invocation > 1 && subgroups == 1);
     let spr = super::slots_per_row(workgroup, bounds == 1);
     let constants = |batch: u32, det: u32, part: u32| {
-        [
+        let mut c = vec![
             (spec::WORKGROUP, workgroup),
             (spec::PIXELS, pixels_per_invocation),
             (spec::BATCH, batch),
@@ -327,7 +343,9 @@ fn blend_pipelines<L: BindingLayout>(
             (spec::PART_SIZE, part),
             (spec::BOUNDS, bounds),
             (spec::SPR, spr),
-        ]
+        ];
+        c.extend_from_slice(extra);
+        c
     };
     let atomic =
         if ctx.info().float32_atomic_add { Some(Pass::new(ctx, atomic, &constants(batch, 0, 1))?) } else { None };
@@ -339,7 +357,7 @@ fn blend_pipelines<L: BindingLayout>(
 impl<L: BindingLayout> BlendPipelines<L> {
     /// The pipeline of `mode` (Auto already resolved; `None`: float atomics on a device
     /// without them).
-    fn pick(&self, mode: BackwardMode) -> Option<&Pass<L>> {
+    pub(super) fn pick(&self, mode: BackwardMode) -> Option<&Pass<L>> {
         match mode {
             BackwardMode::Deterministic => Some(&self.det),
             BackwardMode::FloatAtomic => self.atomic.as_ref(),
@@ -384,10 +402,11 @@ struct HostUploads {
 
 /// The backward's stages in recording order, as timed by [`Renderer::backward_stage_ms`]:
 /// zeroing grad2d, the blend backward, (deterministic mode only: the sort of the intersections
-/// by Gaussian and the per-Gaussian reduce of the partials), sh_backward, project_backward
-/// (which also adds the densification accumulators).
-pub const BACKWARD_STAGES: [&str; 6] =
-    ["zero", "blend_backward", "det_sort", "det_reduce", "sh_backward", "project_backward"];
+/// by Gaussian and the per-Gaussian reduce of the partials), (frames with feature gradients:
+/// the feature chunks' backward, render/features.rs), sh_backward, project_backward (which also
+/// adds the densification accumulators).
+pub const BACKWARD_STAGES: [&str; 7] =
+    ["zero", "blend_backward", "det_sort", "det_reduce", "features_backward", "sh_backward", "project_backward"];
 
 impl BackwardState {
     /// `blend_wg`: the blend backward's workgroup size (`None`: the device's default shape);
@@ -432,6 +451,11 @@ impl BackwardState {
 }
 
 impl BackwardState {
+    /// The 3DGS blend backward's workgroup size (the surfel one's is the same).
+    pub(super) fn blend_workgroup(&self) -> u32 {
+        self.blend.shape.workgroup
+    }
+
     pub(super) fn memory_report(&self, r: &mut MemoryReport) {
         if let Some((_, b, gaussians)) = &self.grad2d {
             r.add(MemoryScale::Gaussian, "backward: grad2d", b.size(), u64::from(*gaussians));
@@ -488,6 +512,19 @@ impl Renderer {
         &mut self,
         scene: &GpuScene,
         pixel_grads: &PixelGradients,
+        grads: &GpuGradients,
+        options: &BackwardOptions,
+    ) -> Result<f64> {
+        self.backward_inner(scene, pixel_grads, None, grads, options)
+    }
+
+    /// [`backward`](Self::backward), with the feature gradients of
+    /// [`backward_with_features`](Self::backward_with_features) when given.
+    pub(super) fn backward_inner(
+        &mut self,
+        scene: &GpuScene,
+        pixel_grads: &PixelGradients,
+        features: Option<&FeatureGradients>,
         grads: &GpuGradients,
         options: &BackwardOptions,
     ) -> Result<f64> {
@@ -578,6 +615,11 @@ impl Renderer {
                 Buffer::with_len::<f32>(&self.ctx, "isect_partials", kg as usize * cap as usize)?,
             ));
         }
+
+        if let Some(f) = features {
+            self.prepare_feature_backward(&frame, num_isect, f, mode == BackwardMode::Deterministic)?;
+        }
+        let info = self.ctx.info();
 
         let missing = || Error::InvalidArgument("backward: frame buffers missing".into());
         let state = self.backward.as_ref().ok_or_else(missing)?;
@@ -687,6 +729,13 @@ impl Renderer {
                 rec.dispatch(reduce, &bindings, bytemuck::cast_slice(&push), per_gaussian)?;
                 rec.timestamp("det_reduce")?;
             }
+        }
+        if let Some(f) = features {
+            let sorted = match (mode, state.det.as_ref()) {
+                (BackwardMode::Deterministic, Some(det)) if num_isect > 0 => Some((&det.1, &det.2)),
+                _ => None,
+            };
+            self.record_feature_backward(&mut rec, &frame, num_isect, f, mode, grad2d, sorted, &state.dummy)?;
         }
         if n > 0 {
             let groups = groups_1d(info, n.div_ceil(state.wg) as u64)?;

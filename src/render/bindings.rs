@@ -245,3 +245,79 @@ crate::bindings! {
         max_radii: "MaxRadii",
     }
 }
+
+crate::bindings! {
+    /// glsl/render/blend_features.comp (render/feature_pass.glsl after the 3DGS splat data).
+    pub(super) struct BlendFeaturesBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        conic_opacity: "ConicOpacity",
+        features: "Features",
+        feature_background: "FeatureBackground",
+        out_features: "OutFeatures",
+    }
+}
+
+crate::bindings! {
+    /// glsl/render/blend_2dgs_features.comp (render/feature_pass.glsl after the surfel data).
+    pub(super) struct Blend2dgsFeaturesBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        normal_opacity: "NormalOpacity",
+        transforms: "Transforms",
+        features: "Features",
+        feature_background: "FeatureBackground",
+        out_features: "OutFeatures",
+    }
+}
+
+crate::bindings! {
+    /// glsl/backward/blend_features_backward.comp and blend_features_backward_cas.comp
+    /// (isect_partials: the deterministic mode's output; any buffer in the others).
+    pub(super) struct BlendFeaturesBackwardBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        conic_opacity: "ConicOpacity",
+        features: "Features",
+        n_contrib: "NContrib",
+        final_t: "FinalT",
+        grad_features: "GradFeatures",
+        feature_background: "FeatureBackground",
+        feature_records: "FeatureRecords",
+        isect_partials: "IsectPartials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/backward/blend_2dgs_features_backward.comp and blend_2dgs_features_backward_cas.comp.
+    pub(super) struct Blend2dgsFeaturesBackwardBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        normal_opacity: "NormalOpacity",
+        transforms: "Transforms",
+        features: "Features",
+        n_contrib: "NContrib",
+        final_t: "FinalT",
+        grad_features: "GradFeatures",
+        feature_background: "FeatureBackground",
+        feature_records: "FeatureRecords",
+        isect_partials: "IsectPartials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/backward/feature_records.comp.
+    pub(super) struct FeatureRecordsBindings {
+        feature_records: "FeatureRecords",
+        grad2d: "Grad2d",
+        grad_features: "GradFeatures",
+    }
+}

@@ -45,7 +45,8 @@ mod renderer;
 pub use gpu_scene::GpuScene;
 pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use renderer::{
-    BackwardMode, BackwardOptions, BlendBackwardShape, FramePlan, FrameStatus, GpuGradients, GpuProjection,
-    HostPixelGradients, PixelGradients, RenderOptions, RenderOutputs, Renderer, SurfelFrameBuffers, BACKWARD_STAGES,
-    SCREEN_GRADIENT_LEN, STAGES, SURFEL_SCREEN_GRADIENT_LEN, TILE_SIZE,
+    BackwardMode, BackwardOptions, BlendBackwardShape, FeatureGradients, FeatureInput, FramePlan, FrameStatus,
+    GpuGradients, GpuProjection, HostPixelGradients, PixelGradients, RenderOptions, RenderOutputs, Renderer,
+    SurfelFrameBuffers, BACKWARD_STAGES, MAX_FEATURE_CHANNELS, SCREEN_GRADIENT_LEN, STAGES, SURFEL_SCREEN_GRADIENT_LEN,
+    TILE_SIZE,
 };

@@ -19,10 +19,13 @@ use crate::vk::{Buffer, Context, Memory, Pass, Recorder, Timings};
 
 #[path = "backward.rs"]
 mod backward;
+#[path = "features.rs"]
+mod features;
 pub use backward::{
     BackwardMode, BackwardOptions, BlendBackwardShape, GpuGradients, HostPixelGradients, PixelGradients,
     BACKWARD_STAGES, SCREEN_GRADIENT_LEN, SURFEL_SCREEN_GRADIENT_LEN,
 };
+pub use features::{FeatureGradients, FeatureInput, MAX_FEATURE_CHANNELS};
 
 /// Tile edge in pixels (Inria's BLOCK_X = BLOCK_Y = 16); the blend runs one workgroup per tile.
 pub const TILE_SIZE: u32 = 16;
@@ -127,6 +130,10 @@ pub struct RenderOutputs {
     /// 2DGS: final per-pixel sums for a backward, `(Σw, Σw(m − m₀), Σw(m − m₀)², m₀)` with m₀
     /// the first contributor's NDC-like depth, `4 · width · height`.
     pub surfel_state: Vec<f32>,
+    /// Frames rendered with features ([`Renderer::render_features`]): their channel count and
+    /// the image, `[C × width × height]` channel-major (`c · W · H + y · W + x`); else 0 and empty.
+    pub feature_channels: u32,
+    pub features: Vec<f32>,
     /// Number of (tile, Gaussian) intersections of the frame.
     pub num_intersections: u32,
     /// GPU time of the frame's two submissions in milliseconds (0 without timestamps).
@@ -169,6 +176,12 @@ impl RenderOutputs {
                 image.channels.push((name.into(), self.normal.iter().skip(c).step_by(3).copied().collect()));
             }
             image.channels.push(("distortion".into(), self.distortion.clone()));
+        }
+        let p = self.width as usize * self.height as usize;
+        if self.feature_channels > 0 && self.features.len() == self.feature_channels as usize * p {
+            for (c, plane) in self.features.chunks_exact(p).enumerate() {
+                image.channels.push((format!("feat.{c}"), plane.to_vec()));
+            }
         }
         image
     }
@@ -586,6 +599,8 @@ pub struct Renderer {
     profile: bool,
     /// GPU milliseconds per pass of the last profiled backward.
     backward_passes: Vec<(String, f64)>,
+    /// Feature splatting's pipelines and buffers (render/features.rs), built on first use.
+    features: features::FeatureState,
 }
 
 /// The passes that differ for 2DGS surfels; everything else (sh_color, depth sort, scan, emit,
@@ -713,6 +728,7 @@ impl Renderer {
             backward: None,
             profile: false,
             backward_passes: Vec::new(),
+            features: features::FeatureState::default(),
             ctx: ctx.clone(),
         })
     }
@@ -802,7 +818,7 @@ impl Renderer {
     /// intersection count, which sizes the intersection buffers). `RenderOutputs::stage_ms`
     /// holds the GPU time of every stage ([`STAGES`]).
     pub fn render(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<RenderOutputs> {
-        self.render_frame(scene, camera, options, true)
+        self.render_frame(scene, camera, options, true, None)
     }
 
     /// [`render`](Self::render) without bringing the images back: the outputs stay in the
@@ -815,7 +831,7 @@ impl Renderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<RenderOutputs> {
-        self.render_frame(scene, camera, options, false)
+        self.render_frame(scene, camera, options, false, None)
     }
 
     /// The interleaved RGB (`3 · width · height` f32, as `RenderOutputs::rgb`) of the last
@@ -851,17 +867,29 @@ impl Renderer {
         camera: &Camera,
         options: &RenderOptions,
         read_back: bool,
+        features: Option<&FeatureInput>,
     ) -> Result<RenderOutputs> {
+        self.features.last_channels = None;
         let frame = self.prepare(scene, camera, options)?;
         if frame.pixels() == 0 {
             self.last_n = None;
             return Ok(RenderOutputs::empty(frame.width, frame.height));
         }
+        if let Some(f) = features {
+            self.prepare_features(&frame, f)?;
+        }
         let (num_isect, t1) = self.run_projection(scene, &frame, options)?;
         self.ensure_isect(num_isect)?;
-        let t2 = self.run_raster(&frame, num_isect, options, read_back)?;
+        let t2 = self.run_raster(&frame, num_isect, options, read_back, features)?;
         let mut out =
             if read_back { self.read_outputs(&frame)? } else { RenderOutputs::empty(frame.width, frame.height) };
+        if let Some(f) = features {
+            self.features.last_channels = Some(f.channels);
+            out.feature_channels = f.channels;
+            if read_back {
+                out.features = self.read_features(&frame, f.channels)?;
+            }
+        }
         self.last_raster = Some((frame, num_isect));
         out.num_intersections = num_isect;
         out.gpu_ms = (t1.between("start", "scan").unwrap_or(0.0) + t2.between("raster", "end").unwrap_or(0.0)) / 1e6;
@@ -873,6 +901,9 @@ impl Renderer {
                 _ => (&t2, STAGES[i - 1]),
             };
             out.stage_ms.push((stage, t.between(prev, stage).unwrap_or(0.0) / 1e6));
+        }
+        if features.is_some() {
+            out.stage_ms.push(("features", t2.between("blend", "features").unwrap_or(0.0) / 1e6));
         }
         Ok(out)
     }
@@ -1240,7 +1271,14 @@ impl Renderer {
     }
 
     /// Submission 2: intersections, tile sort, tile ranges, blend, copy to the readback.
-    fn run_raster(&self, frame: &Frame, num_isect: u32, options: &RenderOptions, read_back: bool) -> Result<Timings> {
+    fn run_raster(
+        &self,
+        frame: &Frame,
+        num_isect: u32,
+        options: &RenderOptions,
+        read_back: bool,
+        features: Option<&FeatureInput>,
+    ) -> Result<Timings> {
         let px = self.pixels.as_ref().ok_or_else(|| Error::InvalidArgument("buffers not prepared".into()))?;
         let mut rec = Recorder::new(&self.ctx)?;
         let outputs = [&px.color, &px.alpha, &px.depth, &px.median_depth, &px.n_contrib, &px.final_t];
@@ -1248,6 +1286,9 @@ impl Renderer {
             rec.fill(&px.readback, POISON, None)?;
         }
         self.record_raster(&mut rec, frame, num_isect, false, outputs, options, true)?;
+        if let Some(f) = features {
+            self.record_features(&mut rec, frame, f, read_back, options.poison)?;
+        }
         let p = u64::from(frame.pixels()) * 4;
         let mut offset = 0;
         for (i, b) in outputs.into_iter().enumerate().filter(|_| read_back) {
