@@ -14,9 +14,9 @@
 //! OpenSplat iteration times above (those are quoted, not measured here: a loss and an Adam
 //! step come on top of forward + backward). `VKSPLAT_BENCH_RUNS=R` sets the runs (default 10),
 //! `VKSPLAT_BENCH_QUICK=1` runs the 128×96 scene only, `VKSPLAT_BENCH_MODES=cas,atomic,det`
-//! picks modes, `VKSPLAT_BENCH_VARIANTS="default;BLEND_BACKWARD_WG=64"` compares tuning variants
-//! in the same run (one renderer per variant, built with those `VKSPLAT_*` variables set; the
-//! backward's pipelines are built at its first call, also with them set).
+//! picks modes, `VKSPLAT_BENCH_VARIANTS="default;blend_backward_wg=64"` compares kernel profiles
+//! in the same run (one renderer per variant, `Renderer::with_profile` with those overrides of
+//! the device profile; `VKSPLAT_BENCH_TUNE` changes every variant's base).
 //!
 //! 2DGS: every case also runs the same splats as surfels (`reference::surfels_from_3dgs`, the
 //! smallest axis dropped, as benches/render.rs does), twice: with the rgb-only gradient the
@@ -44,6 +44,8 @@ use vksplat::render::{
 use vksplat::rng::SplitMix64;
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 use vksplat::vk::{Buffer, Context};
+
+mod common;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
 /// OpenSplat's CPU trainer, s/iteration for 11,452 Gaussians (issue 4), by image width.
@@ -203,7 +205,7 @@ fn random_buffer(
 }
 
 fn run() -> vksplat::Result<()> {
-    let ctx = Context::new()?;
+    let ctx = common::context()?;
     let info = ctx.info();
     let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
     let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
@@ -225,12 +227,8 @@ fn run() -> vksplat::Result<()> {
          case alternate within each run",
         info.name, info.device_type, info.subgroup_size
     );
-    let variants: Vec<String> = std::env::var("VKSPLAT_BENCH_VARIANTS")
-        .unwrap_or_else(|_| "default".into())
-        .split(';')
-        .map(|v| v.trim().to_string())
-        .collect();
-    // Built when first used, with the variant's variables set (the passes read them then).
+    let variants = common::variants(&ctx, "VKSPLAT_BENCH_VARIANTS", "default")?;
+    // Built when first used, with the variant's profile.
     let mut renderers: Vec<Option<Renderer>> = variants.iter().map(|_| None).collect();
     let mut json = Vec::new();
     for case in cases(quick)? {
@@ -279,21 +277,12 @@ fn run() -> vksplat::Result<()> {
             },
         ];
         let options = RenderOptions::default();
-        for (variant, renderer) in variants.iter().zip(renderers.iter_mut()) {
+        for (v, renderer) in variants.iter().zip(renderers.iter_mut()) {
+            let variant = &v.label;
             for &(mode_name, mode) in &modes {
-                for var in variants.iter().flat_map(|v| v.split(',')) {
-                    if let Some((k, _)) = var.split_once('=') {
-                        std::env::remove_var(format!("VKSPLAT_{}", k.trim()));
-                    }
-                }
-                for var in variant.split(',') {
-                    if let Some((k, v)) = var.split_once('=') {
-                        std::env::set_var(format!("VKSPLAT_{}", k.trim()), v.trim());
-                    }
-                }
                 let renderer = match renderer {
                     Some(r) => r,
-                    None => renderer.insert(Renderer::new(&ctx)?),
+                    None => renderer.insert(Renderer::with_profile(&ctx, &v.profile)?),
                 };
                 let backward = BackwardOptions { mode };
                 let mut samples: Vec<Samples> = configs.iter().map(|_| Samples::new()).collect();
@@ -372,6 +361,7 @@ fn run() -> vksplat::Result<()> {
                         "intersections": isects,
                         "mode": mode_name,
                         "variant": variant,
+                        "profile": v.profile.summary(),
                         "runs": runs,
                         "blend_backward_shape": shape_json(shape),
                         "forward_stage_median_ms": obj(&STAGES, &m.fwd_stage),

@@ -20,7 +20,8 @@ use vksplat::camera::Camera;
 use vksplat::io::{gsplat_test_scene, load_npz, load_ply, resized_camera, GsplatSceneOptions};
 use vksplat::render::{GpuScene, RenderOptions, Renderer, STAGES};
 use vksplat::scene::{GaussianScene, SplatKind};
-use vksplat::vk::Context;
+
+mod common;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
 
@@ -43,7 +44,7 @@ fn scenes() -> vksplat::Result<Vec<(&'static str, GaussianScene, Camera)>> {
 }
 
 fn run() -> vksplat::Result<()> {
-    let ctx = Context::new()?;
+    let ctx = common::context()?;
     let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
     let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
     println!(

@@ -17,6 +17,8 @@ use vksplat::reference::surface::{surface_loss, SurfaceInputs};
 use vksplat::rng::SplitMix64;
 use vksplat::vk::{Buffer, Context, Recorder};
 
+mod common;
+
 fn main() {
     if let Err(e) = run() {
         eprintln!("benchmark failed: {e}");
@@ -35,9 +37,9 @@ fn time_gpu<'a>(
     record: impl FnOnce(&mut Recorder<'a>) -> vksplat::Result<()>,
 ) -> vksplat::Result<f64> {
     let mut rec = Recorder::new(ctx)?;
-    // VKSPLAT_PROFILE_DISPATCHES: per-pass times of the last run too (timestamps between
-    // passes make the total a little slower).
-    rec.set_profile(std::env::var_os("VKSPLAT_PROFILE_DISPATCHES").is_some());
+    // `VKSPLAT_BENCH_TUNE=profile_dispatches=on`: per-pass times of the last run too
+    // (timestamps between passes make the total a little slower; the recorder's default).
+    let profile = ctx.profile().profile_dispatches;
     rec.timestamp("start")?;
     record(&mut rec)?;
     rec.timestamp("end")?;
@@ -47,7 +49,7 @@ fn time_gpu<'a>(
         if i >= 2 {
             ms.push(t.between("start", "end").unwrap_or(f64::NAN) / 1e6);
         }
-        if i == runs + 1 && std::env::var_os("VKSPLAT_PROFILE_DISPATCHES").is_some() {
+        if i == runs + 1 && profile {
             let passes: Vec<String> = t.intervals().iter().map(|(l, ns)| format!("{l} {:.3}", ns / 1e6)).collect();
             eprintln!("  passes (ms): {}", passes.join(", "));
         }
@@ -56,7 +58,7 @@ fn time_gpu<'a>(
 }
 
 fn run() -> vksplat::Result<()> {
-    let ctx = Context::new()?;
+    let ctx = common::context()?;
     let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
     let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
     println!(

@@ -11,10 +11,10 @@
 //! with its host time per step (wall − GPU), and the ratio
 //! against OpenSplat's numbers — QUOTED from the issue (0.134 s and 0.400 s per iteration,
 //! 1.3 GB peak at 256×192), not measured here.
-//! Same-run before/after: a second `TrainStep` built with the variables of
-//! `VKSPLAT_BENCH_BASELINE` set (default `ALPHA_BOUNDS=0`: the blends without their alpha boxes,
-//! `Renderer::set_alpha_bounds`, i.e. every pixel evaluating every Gaussian of its tile, forward
-//! and backward, as before; `none` skips it)
+//! Same-run before/after: a second `TrainStep` built with the kernel profile overrides of
+//! `VKSPLAT_BENCH_BASELINE` (`TrainStep::with_profile`; default `alpha_bounds=0`: the blends
+//! without their alpha boxes, i.e. every pixel evaluating every Gaussian of its tile, forward
+//! and backward, as before; `none` skips it; `VKSPLAT_BENCH_TUNE` changes both steps)
 //! runs in alternating steps with the default one, and the ratio of the medians is printed.
 //! `VKSPLAT_BENCH_RUNS=R` sets the steps, `VKSPLAT_BENCH_QUICK=1` runs 128×96 only.
 //! Writes target/bench/train.json.
@@ -30,7 +30,9 @@ use vksplat::render::{GpuScene, MemoryScale, RenderOptions, Renderer};
 use vksplat::rng::SplitMix64;
 use vksplat::scene::GaussianScene;
 use vksplat::train::{StepView, TrainStep};
-use vksplat::vk::{Buffer, Context};
+use vksplat::vk::{Buffer, ProfileOverride};
+
+mod common;
 
 /// Gaussians of the quoted OpenSplat runs.
 const GAUSSIANS: usize = 11_452;
@@ -95,30 +97,22 @@ fn medians(acc: &mut [(String, Vec<f64>)]) -> Vec<(String, f64)> {
     acc.iter_mut().map(|(k, v)| (k.clone(), median(v))).collect()
 }
 
-/// `(NAME, value)` pairs of `VKSPLAT_BENCH_BASELINE` (`NAME=value,...`, set as `VKSPLAT_NAME`;
-/// default `ALPHA_BOUNDS=0`, `none` for no baseline).
-fn baseline_variables() -> Vec<(String, String)> {
-    let spec = std::env::var("VKSPLAT_BENCH_BASELINE").unwrap_or_else(|_| "ALPHA_BOUNDS=0".into());
-    spec.split(',')
-        .filter_map(|kv| kv.split_once('='))
-        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
-        .collect()
-}
-
-/// Runs `f` with the `VKSPLAT_*` variables of `vars` set, then removes them.
-fn with_vars<T>(vars: &[(String, String)], f: impl FnOnce() -> T) -> T {
-    for (k, v) in vars {
-        std::env::set_var(format!("VKSPLAT_{k}"), v);
+/// The profile overrides of `VKSPLAT_BENCH_BASELINE` (`key=value,...`; default
+/// `alpha_bounds=0`, `none` for no baseline).
+fn baseline_overrides() -> vksplat::Result<Vec<ProfileOverride>> {
+    let spec = std::env::var("VKSPLAT_BENCH_BASELINE").unwrap_or_else(|_| "alpha_bounds=0".into());
+    if spec.trim() == "none" {
+        return Ok(Vec::new());
     }
-    let out = f();
-    for (k, _) in vars {
-        std::env::remove_var(format!("VKSPLAT_{k}"));
-    }
-    out
+    ProfileOverride::parse_list(&spec)
+        .map_err(|e| vksplat::Error::InvalidArgument(format!("VKSPLAT_BENCH_BASELINE: {e}")))
 }
 
 fn run() -> vksplat::Result<()> {
-    let ctx = Context::new()?;
+    let ctx = common::context()?;
+    let baseline = baseline_overrides()?;
+    let baseline_label = baseline.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
+    let baseline_profile = ctx.profile_with(&baseline)?;
     let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
     let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
     println!(
@@ -145,14 +139,10 @@ fn run() -> vksplat::Result<()> {
         let v = GpuScene::zeros(&ctx, scene.len(), 3)?;
         let target = Buffer::from_slice(&ctx, "bench target", &target_image(width, height))?;
         let mut step = TrainStep::new(&ctx, &scene, (width * height) as usize, false)?;
-        // The same-run baseline step: its renderer's pipelines are built with the baseline's
-        // variables set (the backward's at its first call, in the warm-ups below).
-        let baseline_vars = baseline_variables();
-        let mut base = match baseline_vars.is_empty() {
+        // The same-run baseline step, built with the baseline's profile.
+        let mut base = match baseline.is_empty() {
             true => None,
-            false => {
-                Some(with_vars(&baseline_vars, || TrainStep::new(&ctx, &scene, (width * height) as usize, false))?)
-            }
+            false => Some(TrainStep::with_profile(&ctx, &scene, (width * height) as usize, false, &baseline_profile)?),
         };
         let options = RenderOptions::default();
         // The paper's rates: every attribute's declared default.
@@ -166,7 +156,7 @@ fn run() -> vksplat::Result<()> {
         for _ in 0..2 {
             one_step(&mut step)?;
             if let Some(b) = base.as_mut() {
-                with_vars(&baseline_vars, || one_step(b))?;
+                one_step(b)?;
             }
         }
         // Steps alternate between the GPU-resident path and the previous one (the image
@@ -263,7 +253,7 @@ fn run() -> vksplat::Result<()> {
         if let Some(bw) = base_wall_ms {
             println!(
                 "  same-run baseline step ({}; alternating steps): {bw:.3} ms wall -> this step is {:.2}x faster",
-                baseline_vars.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(","),
+                baseline_label,
                 bw / wall_ms
             );
         }
@@ -308,7 +298,8 @@ fn run() -> vksplat::Result<()> {
             "runs": runs,
             "step_wall_median_ms": wall_ms,
             "step_gpu_median_ms": gpu_ms,
-            "baseline_variables": baseline_vars.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>(),
+            "profile": ctx.profile().summary(),
+            "baseline_overrides": baseline.iter().map(ToString::to_string).collect::<Vec<_>>(),
             "baseline_step_wall_median_ms": base_wall_ms,
             "baseline_pass_median_ms": to_map(&base_passes),
             "host_roundtrip_step_wall_median_ms": rt_wall_ms,

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use crate::error::Result;
 use crate::kernels::{RadixSort, Scan, ScanKind};
-use crate::vk::{Buffer, Context, Recorder};
+use crate::vk::{Buffer, Context, DeviceProfile, Recorder};
 
 /// Median of a list of samples (NaN-free).
 pub fn median(samples: &mut [f64]) -> f64 {
@@ -68,25 +68,29 @@ pub struct SortBench {
     pub floor_ratio: f64,
     pub dispatches: u32,
     pub device: String,
+    /// The sort's kernel shape: variant and keys per workgroup tile (`serial tile=8192`).
+    pub shape: String,
 }
 
 impl SortBench {
     pub fn summary_line(&self) -> String {
         format!(
-            "sort n={} bits={} median_ms={:.3} pairs_per_s={:.4e} cpu_ratio={:.2} floor_ratio={:.2} gb_s={:.2}",
+            "sort n={} bits={} median_ms={:.3} pairs_per_s={:.4e} cpu_ratio={:.2} floor_ratio={:.2} gb_s={:.2} \
+             shape={:?}",
             self.n,
             self.bits,
             self.gpu_median_ms,
             self.pairs_per_s,
             self.cpu_ratio,
             self.floor_ratio,
-            self.effective_gb_s
+            self.effective_gb_s,
+            self.shape
         )
     }
 
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({
-            "bench": "sort", "n": self.n, "bits": self.bits, "with_values": self.with_values,
+            "bench": "sort", "shape": self.shape, "n": self.n, "bits": self.bits, "with_values": self.with_values,
             "runs": self.runs, "gpu_median_ms": self.gpu_median_ms, "gpu_min_ms": self.gpu_min_ms,
             "wall_median_ms": self.wall_median_ms, "cpu_median_ms": self.cpu_median_ms,
             "pairs_per_s": self.pairs_per_s, "cpu_ratio": self.cpu_ratio, "bytes_moved": self.bytes_moved,
@@ -99,7 +103,20 @@ impl SortBench {
 /// Times the GPU radix sort of `n` random pairs over `bits` key bits. Each run restores the
 /// unsorted input with a copy outside the timed region.
 pub fn bench_sort(ctx: &Arc<Context>, n: usize, bits: u32, runs: usize, memcpy_bw: f64) -> Result<SortBench> {
-    let sort = RadixSort::new(ctx)?;
+    bench_sort_with(ctx, ctx.profile(), n, bits, runs, memcpy_bw)
+}
+
+/// [`bench_sort`] of the sort `profile` shapes (same-run variant comparisons); with
+/// `profile_dispatches` on, one more run prints the GPU time per pass.
+pub fn bench_sort_with(
+    ctx: &Arc<Context>,
+    profile: &DeviceProfile,
+    n: usize,
+    bits: u32,
+    runs: usize,
+    memcpy_bw: f64,
+) -> Result<SortBench> {
+    let sort = RadixSort::with_profile(ctx, profile)?;
     let keys = random_keys(n, bits, 0x5EED ^ n as u64);
     let values: Vec<u32> = (0..n as u32).collect();
     let pristine_keys = Buffer::from_slice(ctx, "bench pristine keys", &keys)?;
@@ -129,7 +146,7 @@ pub fn bench_sort(ctx: &Arc<Context>, n: usize, bits: u32, runs: usize, memcpy_b
             wall.push(w);
         }
     }
-    if std::env::var_os("VKSPLAT_PROFILE_DISPATCHES").is_some() {
+    if profile.profile_dispatches {
         let timings = rec.submit_and_wait()?;
         let mut per_pass: Vec<(String, f64)> = Vec::new();
         for (label, ns) in timings.intervals() {
@@ -184,6 +201,7 @@ pub fn bench_sort(ctx: &Arc<Context>, n: usize, bits: u32, runs: usize, memcpy_b
         floor_ratio: secs / (bytes_moved / memcpy_bw),
         dispatches,
         device: ctx.info().name.clone(),
+        shape: format!("{} tile={}", sort.variant().name(), sort.tile()),
     })
 }
 
@@ -198,18 +216,26 @@ pub struct ScanBench {
     pub cpu_ratio: f64,
     pub floor_ratio: f64,
     pub device: String,
+    /// The scan's kernel shape: variant and values per workgroup tile (`serial tile=2048`).
+    pub shape: String,
 }
 
 impl ScanBench {
     pub fn summary_line(&self) -> String {
         format!(
-            "scan n={} median_ms={:.3} elems_per_s={:.4e} cpu_ratio={:.2} floor_ratio={:.2} gb_s={:.2}",
-            self.n, self.gpu_median_ms, self.elements_per_s, self.cpu_ratio, self.floor_ratio, self.effective_gb_s
+            "scan n={} median_ms={:.3} elems_per_s={:.4e} cpu_ratio={:.2} floor_ratio={:.2} gb_s={:.2} shape={:?}",
+            self.n,
+            self.gpu_median_ms,
+            self.elements_per_s,
+            self.cpu_ratio,
+            self.floor_ratio,
+            self.effective_gb_s,
+            self.shape
         )
     }
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({
-            "bench": "scan", "n": self.n, "runs": self.runs, "gpu_median_ms": self.gpu_median_ms,
+            "bench": "scan", "shape": self.shape, "n": self.n, "runs": self.runs, "gpu_median_ms": self.gpu_median_ms,
             "elements_per_s": self.elements_per_s, "effective_gb_s": self.effective_gb_s,
             "cpu_median_ms": self.cpu_median_ms, "cpu_ratio": self.cpu_ratio,
             "floor_ratio": self.floor_ratio, "device": self.device,
@@ -219,7 +245,18 @@ impl ScanBench {
 
 /// Times an exclusive scan of `n` u32 against a single-threaded CPU loop.
 pub fn bench_scan(ctx: &Arc<Context>, n: usize, runs: usize, memcpy_bw: f64) -> Result<ScanBench> {
-    let scan = Scan::new(ctx)?;
+    bench_scan_with(ctx, ctx.profile(), n, runs, memcpy_bw)
+}
+
+/// [`bench_scan`] of the scan `profile` shapes (same-run variant comparisons).
+pub fn bench_scan_with(
+    ctx: &Arc<Context>,
+    profile: &DeviceProfile,
+    n: usize,
+    runs: usize,
+    memcpy_bw: f64,
+) -> Result<ScanBench> {
+    let scan = Scan::with_profile(ctx, profile)?;
     let values = random_keys(n, 8, 0xC0FFEE);
     let input = Buffer::from_slice(ctx, "bench scan input", &values)?;
     let output = Buffer::with_len::<u32>(ctx, "bench scan output", n)?;
@@ -272,6 +309,7 @@ pub fn bench_scan(ctx: &Arc<Context>, n: usize, runs: usize, memcpy_bw: f64) -> 
         cpu_ratio: cpu_median_ms / gpu_median_ms,
         floor_ratio: secs / (bytes / memcpy_bw),
         device: ctx.info().name.clone(),
+        shape: format!("{} tile={}", scan.variant().name(), scan.tile()),
     })
 }
 

@@ -9,7 +9,7 @@ use vksplat::camera::Camera;
 use vksplat::io::{load_cameras_json, load_ply_as, load_ply_auto, load_ply_detect, resized_camera, LoadedPly};
 use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::scene::SplatKind;
-use vksplat::vk::{Context, ContextOptions};
+use vksplat::vk::{Context, ContextOptions, ProfileOverride};
 
 #[derive(Parser)]
 #[command(name = "vksplat", version, about = "Gaussian splatting on raw Vulkan compute")]
@@ -20,6 +20,14 @@ struct Cli {
     /// Enable the Khronos validation layer (env VKSPLAT_VALIDATION=1).
     #[arg(long, global = true)]
     validation: bool,
+    /// Override a kernel-shape knob of the device profile, e.g. `--tune blend_wg=16`
+    /// (repeatable, all on one side of the subcommand; `vksplat info` lists the keys and the
+    /// device's values).
+    #[arg(long, global = true, value_name = "KEY=VALUE")]
+    tune: Vec<String>,
+    /// Upper bound in seconds on any wait for the GPU; a hang becomes an error (default 300).
+    #[arg(long, global = true, value_name = "SECONDS")]
+    fence_timeout: Option<f64>,
     #[command(subcommand)]
     command: Command,
 }
@@ -27,8 +35,8 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Print the chosen device's name, driver, subgroup size and operations, limits, float
-    /// atomics; with a scene, first its kind (3DGS or 2DGS), Gaussian count, SH degree and
-    /// bounds.
+    /// atomics, and its kernel profile (the shapes `--tune` overrides); with a scene, first its
+    /// kind (3DGS or 2DGS), Gaussian count, SH degree and bounds.
     Info {
         /// A 3DGS (Inria) or 2DGS (surfel) PLY to describe.
         scene: Option<PathBuf>,
@@ -365,6 +373,23 @@ fn context(cli: &Cli) -> vksplat::Result<std::sync::Arc<Context>> {
         opts.device = cli.device.clone();
     }
     opts.validation |= cli.validation;
+    // clap keeps only the subcommand's occurrences of a global flag given on both sides.
+    let given = std::env::args_os().filter(|a| a == "--tune" || a.to_string_lossy().starts_with("--tune=")).count();
+    if given != cli.tune.len() {
+        return Err(vksplat::Error::InvalidArgument(
+            "--tune: give every --tune before the subcommand or every one after it, not both".into(),
+        ));
+    }
+    // `--tune KEY=VALUE`: a known key and a value it takes (the error lists the keys).
+    opts.tune = cli.tune.iter().map(|t| t.parse::<ProfileOverride>()).collect::<vksplat::Result<_>>()?;
+    if let Some(secs) = cli.fence_timeout {
+        if !(secs.is_finite() && secs > 0.0 && secs < 1e9) {
+            return Err(vksplat::Error::InvalidArgument(format!(
+                "--fence-timeout {secs}: expected a positive number of seconds"
+            )));
+        }
+        opts.fence_timeout = std::time::Duration::from_secs_f64(secs);
+    }
     Context::with_options(&opts)
 }
 
@@ -876,6 +901,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match &cli.command {
         Command::Info { .. } => {
             println!("{}", ctx.info());
+            println!("kernel profile (--tune KEY=VALUE overrides):");
+            for line in ctx.profile().to_string().lines() {
+                println!("  {line}");
+            }
         }
         Command::Render(args) => render(&ctx, args)?,
         Command::Eval(args) => eval(&ctx, args)?,

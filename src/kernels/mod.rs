@@ -15,6 +15,8 @@ mod scan;
 mod surface;
 mod surfel_maps;
 
+/// The kernel variants live with the profile that picks them (`vk::DeviceProfile`).
+pub use crate::vk::{ScanVariant, SortVariant};
 pub use adam::{Adam, AdamStep};
 pub use compact::{Compact, CompactScratch};
 pub use feature_decoder::{DecoderScratch, FeatureDecoder, FeatureDecoderParams, GpuFeatureDecoder, DECODER_LR};
@@ -25,8 +27,8 @@ pub use feature_loss::{
 pub use fill::Fill;
 pub use gather::Gather;
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
-pub use radix_sort::{RadixSort, SortScratch, SortVariant, DIGIT_BITS};
-pub use scan::{Scan, ScanKind, ScanScratch, ScanVariant};
+pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
+pub use scan::{Scan, ScanKind, ScanScratch};
 pub use surface::{
     SurfaceGrads, SurfaceHostMaps, SurfaceIntrinsics, SurfaceLoss, SurfaceLossOutput, SurfaceMaps, SurfaceScratch,
     SurfaceWeights,
@@ -72,10 +74,4 @@ pub(crate) fn check_capacity(what: &str, buffer: &crate::vk::Buffer, n: u32) -> 
         )));
     }
     Ok(())
-}
-
-/// A tuning knob from the environment (`VKSPLAT_<NAME>`), else `default`. Lets a kernel
-/// engineer try shapes without rebuilding; benches print what was used.
-pub(crate) fn tuning(name: &str, default: u32) -> u32 {
-    std::env::var(format!("VKSPLAT_{name}")).ok().and_then(|s| s.parse().ok()).filter(|v| *v > 0).unwrap_or(default)
 }

@@ -12,32 +12,10 @@ use std::sync::Arc;
 use super::{check_capacity, check_len, groups_1d, max_subgroups, Scan, ScanKind, ScanScratch};
 use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
-use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
+use crate::vk::{serial_sort_workgroup, Buffer, Context, DeviceProfile, Memory, Pass, Recorder, SortVariant};
 
 /// Bits sorted per pass (256 buckets).
 pub const DIGIT_BITS: u32 = 8;
-
-/// Which shape the per-pass kernels take. Both are stable and give identical results.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SortVariant {
-    /// GPU shape: coalesced loads, subgroup-ballot ranking (glsl/primitives/radix_scatter.comp).
-    Ballot,
-    /// CPU shape: each invocation owns a contiguous run, atomics- and ballot-free counting,
-    /// 16-byte loads (glsl/primitives/radix_scatter_serial.comp). Default on CPU devices (lavapipe).
-    SerialRuns,
-}
-
-impl SortVariant {
-    /// The variant for a device: `VKSPLAT_SORT_VARIANT=ballot|serial`, else by device type.
-    pub fn for_device(info: &crate::vk::DeviceInfo) -> Self {
-        match std::env::var("VKSPLAT_SORT_VARIANT").as_deref() {
-            Ok("ballot") => SortVariant::Ballot,
-            Ok("serial") => SortVariant::SerialRuns,
-            _ if info.device_type == "CPU" => SortVariant::SerialRuns,
-            _ => SortVariant::Ballot,
-        }
-    }
-}
 
 crate::bindings! {
     /// glsl/primitives/radix_upsweep.comp.
@@ -145,14 +123,25 @@ struct ScatterPush {
 }
 
 impl RadixSort {
+    /// The shape of the context's profile (`sort_variant` and its knobs).
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Self::with_variant(ctx, SortVariant::for_device(ctx.info()))
+        Self::with_profile(ctx, ctx.profile())
     }
 
+    /// The shape of `profile` (`sort_variant`, `sort_ballot_*` / `sort_serial_*`).
+    pub fn with_profile(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
+        Self::build(ctx, profile, profile.sort_variant)
+    }
+
+    /// `variant` with the context profile's knobs for it (tests run both shapes on one device).
     pub fn with_variant(ctx: &Arc<Context>, variant: SortVariant) -> Result<Self> {
+        Self::build(ctx, ctx.profile(), variant)
+    }
+
+    fn build(ctx: &Arc<Context>, profile: &DeviceProfile, variant: SortVariant) -> Result<Self> {
         match variant {
-            SortVariant::Ballot => Self::ballot(ctx, super::tuning("SORT_ITEMS", 16)),
-            SortVariant::SerialRuns => Self::serial_runs(ctx),
+            SortVariant::Ballot => Self::ballot(ctx, profile),
+            SortVariant::SerialRuns => Self::serial_runs(ctx, profile),
         }
     }
 
@@ -160,11 +149,13 @@ impl RadixSort {
         self.variant
     }
 
-    fn serial_runs(ctx: &Arc<Context>) -> Result<Self> {
+    /// `sort_serial_subgroups` per workgroup (at most 16 invocations), `sort_serial_items` keys
+    /// per invocation.
+    fn serial_runs(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
         let info = ctx.info();
         // A [invocation][256] histogram per workgroup: at most 16 invocations (16 KiB).
-        let wg = info.workgroup_size(info.subgroup_size * super::tuning("SORT_SUBGROUPS", 1)).min(16);
-        let items = super::tuning("SORT_ITEMS", (8192 / wg).max(16)).div_ceil(4) * 4;
+        let wg = serial_sort_workgroup(info, profile.sort_serial_subgroups);
+        let items = profile.sort_serial_items.max(1).div_ceil(4) * 4;
         if wg * 256 * 4 > info.max_shared_memory {
             return Err(Error::NoDevice(format!("{} has too little shared memory for the sort", info.name)));
         }
@@ -175,16 +166,18 @@ impl RadixSort {
                 upsweep: Pass::new(ctx, shaders::RADIX_UPSWEEP_SERIAL, &spec)?,
                 scatter: Pass::new(ctx, shaders::RADIX_SCATTER_SERIAL, &spec)?,
             },
-            scan: Scan::new(ctx)?,
+            scan: Scan::with_profile(ctx, profile)?,
             wg,
             items,
             dummy: Buffer::new(ctx, "sort dummy", 16, Memory::Device)?,
         })
     }
 
-    /// `items`: keys per invocation per tile (tuning knob; 16 is the default).
-    fn ballot(ctx: &Arc<Context>, items: u32) -> Result<Self> {
+    /// `sort_ballot_items`: keys per invocation per tile (1..=64); `sort_ballot_subgroups` per
+    /// workgroup (at most 16).
+    fn ballot(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
         let info = ctx.info();
+        let items = profile.sort_ballot_items;
         if !info.has_subgroup_ops(&["basic", "ballot"]) {
             return Err(Error::NoDevice(format!("{} lacks subgroup ballot, which the sort needs", info.name)));
         }
@@ -193,7 +186,7 @@ impl RadixSort {
         }
         let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
         // At most 16 subgroups: the scatter keeps a 256-bin histogram per subgroup (16 KiB).
-        let subgroups = super::tuning("SORT_SUBGROUPS", 16).min(16);
+        let subgroups = profile.sort_ballot_subgroups.clamp(1, 16);
         let wg = info.workgroup_size((subgroups * smallest.max(1)).min(256));
         let max_sg = max_subgroups(info, wg);
         if max_sg * 256 * 4 > info.max_shared_memory {
@@ -206,7 +199,7 @@ impl RadixSort {
                 upsweep: Pass::new(ctx, shaders::RADIX_UPSWEEP, &spec[..2])?,
                 scatter: Pass::new(ctx, shaders::RADIX_SCATTER, &spec)?,
             },
-            scan: Scan::new(ctx)?,
+            scan: Scan::with_profile(ctx, profile)?,
             wg,
             items,
             dummy: Buffer::new(ctx, "sort dummy", 16, Memory::Device)?,

@@ -5,9 +5,9 @@ use std::sync::Arc;
 
 use super::{check_capacity, check_len, groups_1d, max_subgroups};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
-use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
+use crate::vk::{Buffer, Context, DeviceProfile, Memory, Pass, Recorder, ScanVariant};
 
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -34,27 +34,6 @@ impl ScanScratch {
     /// Bytes of device memory held.
     pub fn bytes(&self) -> u64 {
         self.level_sums.iter().map(Buffer::size).sum()
-    }
-}
-
-/// Kernel shape; both compute the same sums (see glsl/scan_*_serial.comp).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ScanVariant {
-    /// GPU shape: coalesced loads, tile staged in shared memory.
-    Tiled,
-    /// CPU shape: each invocation scans a contiguous run with 16-byte loads and stores.
-    SerialRuns,
-}
-
-impl ScanVariant {
-    /// `VKSPLAT_SCAN_VARIANT=tiled|serial`, else by device type (CPU → serial runs).
-    pub fn for_device(info: &crate::vk::DeviceInfo) -> Self {
-        match std::env::var("VKSPLAT_SCAN_VARIANT").as_deref() {
-            Ok("tiled") => ScanVariant::Tiled,
-            Ok("serial") => ScanVariant::SerialRuns,
-            _ if info.device_type == "CPU" => ScanVariant::SerialRuns,
-            _ => ScanVariant::Tiled,
-        }
     }
 }
 
@@ -128,19 +107,37 @@ struct DownsweepPush {
 }
 
 impl Scan {
+    /// The shape of the context's profile (`scan_variant` and its knobs).
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
-        Self::with_variant(ctx, ScanVariant::for_device(ctx.info()))
+        Self::with_profile(ctx, ctx.profile())
     }
 
+    /// The shape of `profile` (`scan_variant`, `scan_tiled_*` / `scan_serial_*`).
+    pub fn with_profile(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
+        Self::build(ctx, profile, profile.scan_variant)
+    }
+
+    /// `variant` with the context profile's knobs for it (tests run both shapes on one device).
     pub fn with_variant(ctx: &Arc<Context>, variant: ScanVariant) -> Result<Self> {
+        Self::build(ctx, ctx.profile(), variant)
+    }
+
+    fn build(ctx: &Arc<Context>, profile: &DeviceProfile, variant: ScanVariant) -> Result<Self> {
         let info = ctx.info();
         let (wg, items) = match variant {
-            ScanVariant::Tiled => (info.workgroup_size(super::tuning("SCAN_WG", 256)), super::tuning("SCAN_ITEMS", 8)),
-            ScanVariant::SerialRuns => (
-                info.workgroup_size(super::tuning("SCAN_WG", info.subgroup_size)),
-                super::tuning("SCAN_ITEMS", 256).div_ceil(4) * 4,
-            ),
+            ScanVariant::Tiled => (info.workgroup_size(profile.scan_tiled_wg), profile.scan_tiled_items.max(1)),
+            ScanVariant::SerialRuns => {
+                (info.workgroup_size(profile.scan_serial_wg), profile.scan_serial_items.max(1).div_ceil(4) * 4)
+            }
         };
+        // The tiled downsweep stages its whole tile in shared memory.
+        let shared = wg * items * 4 + max_subgroups(info, wg) * 4;
+        if variant == ScanVariant::Tiled && shared > info.max_shared_memory {
+            return Err(Error::InvalidArgument(format!(
+                "tiled scan of {wg} x {items} values needs {shared} bytes of shared memory, {} has {}",
+                info.name, info.max_shared_memory
+            )));
+        }
         let spec = [(spec::WORKGROUP, wg), (spec::ITEMS, items), (spec::MAX_SUBGROUPS, max_subgroups(info, wg))];
         let passes = match variant {
             ScanVariant::Tiled => ScanPasses::Tiled {

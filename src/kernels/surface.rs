@@ -18,15 +18,13 @@
 
 use std::sync::Arc;
 
-use super::{check_capacity, check_len, groups_1d, max_subgroups, tuning};
+use super::{check_capacity, check_len, groups_1d, max_subgroups};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
-use crate::vk::{Buffer, Context, Pass, Recorder};
+use crate::vk::{Buffer, Context, DeviceProfile, Pass, Recorder};
 
 const WANTED_WG: u32 = 128;
-/// Pixels per invocation of the loss pass (`VKSPLAT_SURFACE_PIXELS` overrides).
-const PIXELS_PER_INVOCATION: u32 = 4;
 const FLAG_NORMAL: u32 = 1;
 const FLAG_DISTORTION: u32 = 2;
 const FLAG_DEPTH_GRADIENT: u32 = 4;
@@ -224,10 +222,16 @@ pub struct SurfaceHostMaps<'a> {
 }
 
 impl SurfaceLoss {
+    /// The loss pass with the context profile's `surface_pixels` per invocation.
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Self::with_profile(ctx, ctx.profile())
+    }
+
+    /// The loss pass with `profile.surface_pixels` pixels per invocation.
+    pub fn with_profile(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
         let per_item = [(spec::WORKGROUP, wg)];
-        let per = tuning("SURFACE_PIXELS", PIXELS_PER_INVOCATION);
+        let per = profile.surface_pixels.max(1);
         let loss_spec =
             [(spec::WORKGROUP, wg), (spec::MAX_SUBGROUPS, max_subgroups(ctx.info(), wg)), (spec::PIXELS, per)];
         Ok(Self {

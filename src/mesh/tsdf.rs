@@ -15,8 +15,6 @@ use crate::shaders::{self, spec};
 use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
 const WANTED_WG: u32 = 64;
-/// Voxels per invocation (`VKSPLAT_TSDF_VOXELS` overrides): see glsl/mesh/tsdf_integrate.comp.
-const VOXELS_PER_INVOCATION: u32 = 8;
 /// Bytes per voxel on the GPU: tsdf + weight (8) and colour (12).
 pub const BYTES_PER_VOXEL: u64 = 20;
 /// The largest per-voxel array is the colour (12 bytes).
@@ -138,7 +136,8 @@ impl TsdfVolume {
             )));
         }
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let per_invocation = crate::kernels::tuning("TSDF_VOXELS", VOXELS_PER_INVOCATION);
+        // Voxels per invocation: the profile's `tsdf_voxels` (see glsl/mesh/tsdf_integrate.comp).
+        let per_invocation = ctx.profile().tsdf_voxels.max(1);
         let pipeline = Pass::new(ctx, shaders::TSDF_INTEGRATE, &[(spec::WORKGROUP, wg)])?;
         let mut chunks = Vec::new();
         let mut z0 = 0u32;

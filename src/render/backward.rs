@@ -204,9 +204,6 @@ impl GpuGradients {
     }
 }
 
-/// Workgroup size of the blend backward on a CPU device (at least one subgroup): 32 pixels per
-/// invocation.
-const CPU_BLEND_WG: u32 = 8;
 /// Workgroup size of the per-Gaussian backward passes.
 const BACKWARD_WG: u32 = 128;
 /// Bytes of shared memory per staged Gaussian in blend_backward (xy, conic+opacity, rgb+depth,
@@ -225,7 +222,7 @@ struct SurfelBackward {
 }
 
 impl SurfelBackward {
-    fn new(ctx: &Arc<Context>, blend_wg: Option<u32>) -> Result<Self> {
+    fn new(ctx: &Arc<Context>, blend_wg: u32) -> Result<Self> {
         let info = ctx.info();
         let kg = SURFEL_SCREEN_GRADIENT_LEN as u32;
         let blend = blend_pipelines(
@@ -270,13 +267,11 @@ pub struct BlendBackwardShape {
 /// A GPU runs one pixel per invocation. A CPU device (lavapipe) runs a workgroup's subgroups one
 /// after another on one thread, so the per-Gaussian cost of the pass (KG subgroup reductions and
 /// the atomics, per subgroup) is paid once per subgroup: few invocations with many pixels each
-/// pay it once or twice per tile instead of 256 / subgroup size times (5-7x faster there;
-/// `blend_wg` or `VKSPLAT_BLEND_BACKWARD_WG` overrides).
-fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: Option<u32>) -> Result<BlendBackwardShape> {
+/// pay it once or twice per tile instead of 256 / subgroup size times (5-7x faster there). The
+/// default is the profile's `blend_backward_wg`; `blend_wg` is what the caller asked for.
+fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: u32) -> Result<BlendBackwardShape> {
     let info = ctx.info();
-    let wanted = if info.device_type == "CPU" { CPU_BLEND_WG.max(info.subgroup_size) } else { TILE_SIZE * TILE_SIZE };
-    let wanted = blend_wg.unwrap_or_else(|| crate::kernels::tuning("BLEND_BACKWARD_WG", wanted));
-    let workgroup = info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE));
+    let workgroup = info.workgroup_size(blend_wg.clamp(1, TILE_SIZE * TILE_SIZE));
     let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(workgroup);
     let budget = info.max_shared_memory.saturating_sub(64);
     let batch = BATCH.min(budget / staged);
@@ -308,7 +303,7 @@ fn blend_pipelines<L: BindingLayout>(
     cas: Shader,
     staged: u32,
     kg: u32,
-    blend_wg: Option<u32>,
+    blend_wg: u32,
     bounds: bool,
 ) -> Result<BlendPipelines<L>> {
     let shape = blend_shape(ctx, staged, kg, blend_wg)?;
@@ -366,9 +361,10 @@ pub(super) struct BackwardState {
     dummy: Buffer,
     /// GPU ms of each of [`BACKWARD_STAGES`] in the last backward.
     stage_ms: Vec<(&'static str, f64)>,
-    /// The blend backward's workgroup size as asked for (`None`: the device's default); the
-    /// surfel passes, built later, take the same.
-    pub(super) blend_wg_override: Option<u32>,
+    /// The blend backward's workgroup size as asked for (the profile's `blend_backward_wg`
+    /// unless `set_blend_backward_workgroup` chose another); the surfel passes, built later,
+    /// take the same.
+    pub(super) blend_wg: u32,
 }
 
 /// The host-side pixel gradients' upload buffers (capacity in pixels).
@@ -390,10 +386,9 @@ pub const BACKWARD_STAGES: [&str; 6] =
     ["zero", "blend_backward", "det_sort", "det_reduce", "sh_backward", "project_backward"];
 
 impl BackwardState {
-    /// `blend_wg`: the blend backward's workgroup size (`None`: the device's default shape);
+    /// `blend_wg`: the blend backward's workgroup size (rounded to the device);
     /// `bounds`: the 3DGS blend backward's slot ranges (`Renderer::set_alpha_bounds`).
-    fn new(ctx: &Arc<Context>, blend_wg: Option<u32>, bounds: bool) -> Result<Self> {
-        let blend_wg_override = blend_wg;
+    fn new(ctx: &Arc<Context>, blend_wg: u32, bounds: bool) -> Result<Self> {
         let info = ctx.info();
         if !info.has_subgroup_ops(&["basic", "arithmetic", "vote"]) {
             return Err(Error::NoDevice(format!(
@@ -426,7 +421,7 @@ impl BackwardState {
             host: None,
             dummy: Buffer::with_len::<u32>(ctx, "backward dummy", 1)?,
             stage_ms: Vec::new(),
-            blend_wg_override,
+            blend_wg,
         })
     }
 }
@@ -548,13 +543,14 @@ impl Renderer {
             m => m,
         };
         if self.backward.is_none() {
-            self.backward = Some(BackwardState::new(&self.ctx, None, self.alpha_bounds)?);
+            self.backward =
+                Some(BackwardState::new(&self.ctx, self.device_profile.blend_backward_wg, self.alpha_bounds)?);
         }
         let max_range = u64::from(info.max_storage_buffer_range);
         let kg = if surfel { SURFEL_SCREEN_GRADIENT_LEN } else { SCREEN_GRADIENT_LEN } as u64;
         let state = self.backward.as_mut().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
         if surfel && state.surfel.is_none() {
-            state.surfel = Some(SurfelBackward::new(&self.ctx, state.blend_wg_override)?);
+            state.surfel = Some(SurfelBackward::new(&self.ctx, state.blend_wg)?);
         }
         let want = kg * u64::from(frame.n.max(1));
         if state.grad2d.as_ref().is_none_or(|(cap, _, _)| *cap < want) {
@@ -597,7 +593,7 @@ impl Renderer {
         let n = frame.n;
         let mut rec = Recorder::new(&self.ctx)?;
         if self.profile {
-            rec.set_profile(true); // else as VKSPLAT_PROFILE_DISPATCHES says
+            rec.set_profile(true); // else as the context profile's `profile_dispatches` says
         }
         rec.timestamp("start")?;
         rec.fill(grad2d, 0, Some(4 * kg * u64::from(n.max(1))))?;
@@ -780,11 +776,12 @@ impl Renderer {
 
     /// Rebuilds the backward's pipelines with the blend backward's workgroup size `wg` (the
     /// invocations per 16×16 tile, rounded to whole subgroups; each covers 256 / `wg` pixels)
-    /// instead of the device's default (256 on a GPU, a subgroup or 8 on a CPU device). The
-    /// gradients are the same up to rounding (a different summation order); tests use this to
-    /// check both shapes on one device.
+    /// instead of the profile's `blend_backward_wg` (by default 256 on a GPU, a subgroup or 8 on
+    /// a CPU device; `None` restores it). The gradients are the same up to rounding (a
+    /// different summation order); tests use this to check both shapes on one device.
     pub fn set_blend_backward_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         self.backward = None;
+        let wg = wg.unwrap_or(self.device_profile.blend_backward_wg);
         self.backward = Some(BackwardState::new(&self.ctx, wg, self.alpha_bounds)?);
         Ok(())
     }
@@ -851,7 +848,8 @@ impl Renderer {
             }
         }
         if self.backward.is_none() {
-            self.backward = Some(BackwardState::new(&self.ctx, None, self.alpha_bounds)?);
+            self.backward =
+                Some(BackwardState::new(&self.ctx, self.device_profile.blend_backward_wg, self.alpha_bounds)?);
         }
         let state = self.backward.as_mut().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
         if state.host.as_ref().is_none_or(|h| (h.pixels as usize) < p) {

@@ -15,7 +15,7 @@ use crate::kernels::{check_len, groups_1d, Gather, RadixSort, Scan, ScanKind, Sc
 use crate::reference::{CullReason, ProjectedGaussian, ProjectedSurfel, ReferenceOptions};
 use crate::scene::SplatKind;
 use crate::shaders::{self, spec};
-use crate::vk::{Buffer, Context, Memory, Pass, Recorder, Timings};
+use crate::vk::{Buffer, Context, DeviceProfile, Memory, Pass, Recorder, Timings};
 
 #[path = "backward.rs"]
 mod backward;
@@ -561,6 +561,8 @@ pub struct Renderer {
     blend: Pass<BlendBindings<'static>>,
     /// 2DGS project and blend, built on the first surfel frame.
     surfel_passes: Option<SurfelPasses>,
+    /// The kernel shapes this renderer was built with ([`Renderer::with_profile`]).
+    device_profile: DeviceProfile,
     /// The forward blends' workgroup size when set by [`Renderer::set_blend_workgroup`].
     blend_wg_override: Option<u32>,
     /// [`Renderer::set_alpha_bounds`]: the 3DGS blends' alpha boxes (slot walks).
@@ -604,20 +606,16 @@ fn grown(needed: u32, element_bytes: u64, max_range: u64) -> u32 {
 }
 
 /// Workgroup size of the forward blends (one workgroup per 16×16 tile, each invocation blending
-/// 256 / size pixels). On a GPU the whole tile (256 invocations, one pixel each). On a CPU device
-/// (lavapipe) one workgroup's subgroups run one after another as coroutines, so the per-batch
-/// barriers and the shared-memory staging are paid per subgroup: a small workgroup with many
-/// pixels per invocation is faster there (`VKSPLAT_BLEND_WG` overrides; measured in the README).
-/// The result per pixel does not depend on it (each pixel is blended by one invocation in list
-/// order), which `tests/render.rs` checks.
-fn blend_workgroup(info: &crate::vk::DeviceInfo, wanted: Option<u32>) -> u32 {
-    let default = if info.device_type == "CPU" { CPU_BLEND_WG.max(info.subgroup_size) } else { TILE_SIZE * TILE_SIZE };
-    let wanted = wanted.unwrap_or_else(|| crate::kernels::tuning("BLEND_WG", default));
+/// 256 / size pixels): `wanted`, else the profile's `blend_wg`. On a GPU the whole tile (256
+/// invocations, one pixel each). On a CPU device (lavapipe) one workgroup's subgroups run one
+/// after another as coroutines, so the per-batch barriers and the shared-memory staging are paid
+/// per subgroup: a small workgroup with many pixels per invocation is faster there (measured in
+/// the README). The result per pixel does not depend on it (each pixel is blended by one
+/// invocation in list order), which `tests/render.rs` checks.
+fn blend_workgroup(info: &crate::vk::DeviceInfo, profile: &DeviceProfile, wanted: Option<u32>) -> u32 {
+    let wanted = wanted.unwrap_or(profile.blend_wg);
     info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE))
 }
-
-/// Forward blend workgroup on a CPU device (see [`blend_workgroup`]).
-const CPU_BLEND_WG: u32 = 8;
 
 /// Specialisation constants of a forward blend with workgroup size `wg`: workgroup, pixels per
 /// invocation, channels, batch, and the slot walks of `glsl/render/blend_skeleton.glsl` (on where the
@@ -671,15 +669,23 @@ pub(crate) fn tile_bits(num_tiles: u32) -> u32 {
 }
 
 impl Renderer {
+    /// A renderer with the context's kernel profile (`ctx.profile()`).
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        Self::with_profile(ctx, ctx.profile())
+    }
+
+    /// A renderer with the kernel shapes of `profile` (blend and blend-backward workgroups,
+    /// alpha boxes, sort and scan shapes), e.g. `ctx.profile_with(&overrides)?` for a same-run
+    /// comparison on one device. Images are the same bits for every profile; gradients the same
+    /// up to summation order.
+    pub fn with_profile(ctx: &Arc<Context>, profile: &DeviceProfile) -> Result<Self> {
         let info = ctx.info();
         if !info.has_subgroup_ops(&["basic", "ballot"]) {
             return Err(Error::NoDevice(format!("{} lacks subgroup ballot, which the blend pass needs", info.name)));
         }
         let wg = info.workgroup_size(WANTED_WG);
-        let blend_wg = blend_workgroup(info, None);
-        // `VKSPLAT_ALPHA_BOUNDS=0`: off (for same-run comparisons in the benches).
-        let alpha_bounds = std::env::var("VKSPLAT_ALPHA_BOUNDS").map_or(true, |v| v != "0");
+        let blend_wg = blend_workgroup(info, profile, None);
+        let alpha_bounds = profile.alpha_bounds;
         let blend_spec = blend_specialisation(blend_wg, alpha_bounds, info.subgroup_size);
         let shared = BATCH * (2 + 4 + 1 + CHANNELS) * 4 + 8 + blend_list_bytes(&blend_spec);
         if shared > info.max_shared_memory {
@@ -696,10 +702,11 @@ impl Renderer {
             tile_ranges: Pass::new(ctx, shaders::TILE_RANGES, &per_item)?,
             blend: Pass::new(ctx, shaders::BLEND, &blend_spec)?,
             surfel_passes: None,
+            device_profile: profile.clone(),
             blend_wg_override: None,
             alpha_bounds,
-            sort: RadixSort::new(ctx)?,
-            scan: Scan::new(ctx)?,
+            sort: RadixSort::with_profile(ctx, profile)?,
+            scan: Scan::with_profile(ctx, profile)?,
             gather: Gather::new(ctx)?,
             wg,
             params: Buffer::new(ctx, "frame params", std::mem::size_of::<FrameParams>() as u64, Memory::Upload)?,
@@ -721,13 +728,19 @@ impl Renderer {
         &self.ctx
     }
 
+    /// The kernel profile this renderer was built with (the `set_*` calls below change the
+    /// shapes in use, not this).
+    pub fn device_profile(&self) -> &DeviceProfile {
+        &self.device_profile
+    }
+
     /// Rebuilds the forward blends with workgroup size `wg` (rounded to whole subgroups; each
-    /// invocation blends 256 / `wg` pixels of its tile) instead of the device's default (256 on
-    /// a GPU, a subgroup or 8 on a CPU device); `None` restores the default. The images are the
-    /// same bit for bit; tests use this to run both shapes on one device.
+    /// invocation blends 256 / `wg` pixels of its tile) instead of the profile's `blend_wg` (by
+    /// default 256 on a GPU, a subgroup or 8 on a CPU device); `None` restores the profile's.
+    /// The images are the same bit for bit; tests use this to run both shapes on one device.
     pub fn set_blend_workgroup(&mut self, wg: Option<u32>) -> Result<()> {
         let info = self.ctx.info();
-        let blend_wg = blend_workgroup(info, wg);
+        let blend_wg = blend_workgroup(info, &self.device_profile, wg);
         let constants = blend_specialisation(blend_wg, self.alpha_bounds, self.ctx.info().subgroup_size);
         self.blend = Pass::new(&self.ctx, shaders::BLEND, &constants)?;
         self.blend_wg_override = wg;
@@ -740,14 +753,14 @@ impl Renderer {
     /// backward visit, per Gaussian, only the pixel slots its box (`glsl/lib/alpha_bound.glsl`:
     /// outside it alpha < 1/255) touches. The pixels left out would skip it anyway: images and
     /// gradients are the same bits (tests compare both settings); off is for tests and same-run
-    /// comparisons (`VKSPLAT_ALPHA_BOUNDS=0` at `Renderer::new`).
+    /// comparisons (the profile's `alpha_bounds` at construction).
     pub fn set_alpha_bounds(&mut self, on: bool) -> Result<()> {
         self.alpha_bounds = on;
-        let blend_wg = blend_workgroup(self.ctx.info(), self.blend_wg_override);
+        let blend_wg = blend_workgroup(self.ctx.info(), &self.device_profile, self.blend_wg_override);
         let constants = blend_specialisation(blend_wg, on, self.ctx.info().subgroup_size);
         self.blend = Pass::new(&self.ctx, shaders::BLEND, &constants)?;
-        if let Some(wg) = self.backward.as_ref().map(|b| b.blend_wg_override) {
-            self.set_blend_backward_workgroup(wg)?;
+        if let Some(wg) = self.backward.as_ref().map(|b| b.blend_wg) {
+            self.set_blend_backward_workgroup(Some(wg))?;
         }
         Ok(())
     }
@@ -1075,7 +1088,7 @@ impl Renderer {
     fn prepare_surfels(&mut self, n: u32, pixels: u32) -> Result<()> {
         if self.surfel_passes.is_none() {
             let info = self.ctx.info();
-            let blend_wg = blend_workgroup(info, self.blend_wg_override);
+            let blend_wg = blend_workgroup(info, &self.device_profile, self.blend_wg_override);
             let constants = blend_specialisation(blend_wg, false, 0);
             let shared = BATCH * (2 + 4 + 9 + CHANNELS) * 4 + 8 + blend_list_bytes(&constants);
             if shared > info.max_shared_memory {

@@ -29,7 +29,7 @@ use crate::render::{
     Renderer,
 };
 use crate::scene::SplatKind;
-use crate::vk::{Buffer, Context, Recorder, Timings};
+use crate::vk::{Buffer, Context, DeviceProfile, Recorder, Timings};
 
 /// The view one step trains on: its camera, its target image (interleaved RGB f32 on the GPU,
 /// `width × height` of the camera) and optional loss mask.
@@ -70,10 +70,10 @@ struct SurfaceState {
 }
 
 impl SurfaceState {
-    fn new(ctx: &Arc<Context>, max_pixels: usize) -> Result<Self> {
+    fn new(ctx: &Arc<Context>, max_pixels: usize, profile: &DeviceProfile) -> Result<Self> {
         let b = |name: &str, per: usize| Buffer::with_len::<f32>(ctx, name, per * max_pixels);
         Ok(Self {
-            loss: SurfaceLoss::new(ctx)?,
+            loss: SurfaceLoss::with_profile(ctx, profile)?,
             maps: SurfelMaps::new(ctx)?,
             normal: b("surface: normal", 3)?,
             distortion: b("surface: distortion", 1)?,
@@ -167,10 +167,23 @@ impl TrainStep {
     /// For `scene` and views of at most `max_pixels` pixels. `deterministic`: the backward's
     /// fixed-order reduction (bit-identical runs).
     pub fn new(ctx: &Arc<Context>, scene: &GpuScene, max_pixels: usize, deterministic: bool) -> Result<Self> {
+        Self::with_profile(ctx, scene, max_pixels, deterministic, ctx.profile())
+    }
+
+    /// [`new`](Self::new) with the kernel shapes of `profile` instead of the context's (the
+    /// renderer's blends, sorts and scans, the surface loss), e.g. `ctx.profile_with(&overrides)?`
+    /// for a same-run comparison (`cargo bench --bench train`).
+    pub fn with_profile(
+        ctx: &Arc<Context>,
+        scene: &GpuScene,
+        max_pixels: usize,
+        deterministic: bool,
+        profile: &DeviceProfile,
+    ) -> Result<Self> {
         let max_pixels = max_pixels.max(1);
         Ok(Self {
             ctx: ctx.clone(),
-            renderer: Renderer::new(ctx)?,
+            renderer: Renderer::with_profile(ctx, profile)?,
             loss: PhotometricLoss::new(ctx)?,
             adam: Adam::new(ctx)?,
             grads: GpuGradients::new(ctx, scene)?,
@@ -185,7 +198,7 @@ impl TrainStep {
             },
             profile: false,
             surface: match scene.kind() {
-                SplatKind::Surfel2d => Some(SurfaceState::new(ctx, max_pixels)?),
+                SplatKind::Surfel2d => Some(SurfaceState::new(ctx, max_pixels, profile)?),
                 SplatKind::Gaussian3d => None,
             },
             surface_step: SurfaceStep::default(),

@@ -10,12 +10,15 @@ use ash::vk;
 use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
 
 use super::debug::DebugMessenger;
+use super::profile::{DeviceProfile, ProfileOverride};
 use crate::error::{Error, Result, VkResultExt};
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
-/// How to build a [`Context`]. `ContextOptions::from_env()` reads `VKSPLAT_VALIDATION`,
-/// `VKSPLAT_DEVICE` and `VKSPLAT_FENCE_TIMEOUT_S`.
+/// How to build a [`Context`]. `ContextOptions::from_env()` reads `VKSPLAT_VALIDATION` and
+/// `VKSPLAT_DEVICE`; those two (and `VKSPLAT_VALIDATION_PRINT`, read by the validation
+/// messenger) are the only environment variables the library reads. Kernel shapes come from
+/// [`DeviceProfile::for_device`] plus `tune`, never from the environment.
 #[derive(Clone, Debug)]
 pub struct ContextOptions {
     /// Enable `VK_LAYER_KHRONOS_validation` and a debug messenger that turns every
@@ -24,29 +27,27 @@ pub struct ContextOptions {
     /// Pick a device by index (`"1"`) or by a case-insensitive substring of its name
     /// (`"llvmpipe"`, `"nvidia"`). `None`: discrete > integrated > virtual > CPU.
     pub device: Option<String>,
-    /// Upper bound on any wait for the GPU; a hang becomes `Error::Timeout`.
+    /// Upper bound on any wait for the GPU; a hang becomes `Error::Timeout` (default 300 s;
+    /// the CLI's `--fence-timeout`).
     pub fence_timeout: Duration,
+    /// Overrides of the device's kernel profile, applied in order (`vksplat --tune key=value`).
+    pub tune: Vec<ProfileOverride>,
 }
 
 impl Default for ContextOptions {
     fn default() -> Self {
-        Self { validation: false, device: None, fence_timeout: Duration::from_secs(300) }
+        Self { validation: false, device: None, fence_timeout: Duration::from_secs(300), tune: Vec::new() }
     }
 }
 
 impl ContextOptions {
+    /// The defaults with `VKSPLAT_VALIDATION=1|true` and `VKSPLAT_DEVICE` applied.
     pub fn from_env() -> Self {
-        let mut o = Self {
+        Self {
             validation: matches!(std::env::var("VKSPLAT_VALIDATION").as_deref(), Ok("1") | Ok("true")),
             device: std::env::var("VKSPLAT_DEVICE").ok().filter(|s| !s.is_empty()),
             ..Self::default()
-        };
-        if let Some(secs) = std::env::var("VKSPLAT_FENCE_TIMEOUT_S").ok().and_then(|s| s.parse::<f64>().ok()) {
-            if secs.is_finite() && secs > 0.0 {
-                o.fence_timeout = Duration::from_secs_f64(secs);
-            }
         }
-        o
     }
 }
 
@@ -146,6 +147,9 @@ pub struct Context {
     pub(crate) pipeline_cache: vk::PipelineCache,
     pub(crate) fence_timeout: Duration,
     info: DeviceInfo,
+    /// The kernel shapes chosen at creation, and the overrides that made them.
+    profile: DeviceProfile,
+    tune: Vec<ProfileOverride>,
     debug: Option<DebugMessenger>,
     instance: ash::Instance,
     /// False for a context made with [`Context::from_external`]: the embedding application
@@ -282,7 +286,9 @@ impl Context {
 
         let debug = if opts.validation { Some(DebugMessenger::new(&entry, &instance)?) } else { None };
 
-        let (physical, info) = match Self::pick_device(&instance, opts.device.as_deref()) {
+        let picked = Self::pick_device(&instance, opts.device.as_deref())
+            .and_then(|(pd, info)| Ok((pd, DeviceProfile::for_device_with(&info, &opts.tune)?, info)));
+        let (physical, profile, info) = match picked {
             Ok(v) => v,
             Err(e) => {
                 drop(debug);
@@ -327,6 +333,8 @@ impl Context {
             pipeline_cache,
             fence_timeout: opts.fence_timeout,
             info,
+            profile,
+            tune: opts.tune.clone(),
             debug,
             instance,
             owns_device: true,
@@ -340,6 +348,15 @@ impl Context {
     /// destroys only what it created. The application keeps the instance and device alive
     /// until this context and everything made from it is dropped.
     pub fn from_external(ext: ExternalDevice, fence_timeout: Duration) -> Result<Arc<Self>> {
+        Self::from_external_tuned(ext, fence_timeout, &[])
+    }
+
+    /// [`from_external`](Self::from_external) with overrides of the device's kernel profile.
+    pub fn from_external_tuned(
+        ext: ExternalDevice,
+        fence_timeout: Duration,
+        tune: &[ProfileOverride],
+    ) -> Result<Arc<Self>> {
         let index = {
             // SAFETY: plain query on the caller's valid instance.
             let all = unsafe { ext.instance.enumerate_physical_devices() }.vk_ctx("vkEnumeratePhysicalDevices")?;
@@ -351,6 +368,7 @@ impl Context {
         if ext.queue_family != info.queue_family {
             info.queue_family = ext.queue_family;
         }
+        let profile = DeviceProfile::for_device_with(&info, tune)?;
         let allocator = Allocator::new(&AllocatorCreateDesc {
             instance: ext.instance.clone(),
             device: ext.device.clone(),
@@ -369,6 +387,8 @@ impl Context {
             pipeline_cache,
             fence_timeout,
             info,
+            profile,
+            tune: tune.to_vec(),
             debug: None,
             instance: ext.instance,
             owns_device: false,
@@ -542,6 +562,20 @@ impl Context {
 
     pub fn info(&self) -> &DeviceInfo {
         &self.info
+    }
+
+    /// The kernel shapes of this context: [`DeviceProfile::for_device`] with
+    /// [`ContextOptions::tune`] applied. Kernels built with `new(ctx)` read it.
+    pub fn profile(&self) -> &DeviceProfile {
+        &self.profile
+    }
+
+    /// The context's profile with `overrides` applied after the context's own ones, for
+    /// kernels built with another shape on the same device (`Renderer::with_profile`,
+    /// `TrainStep::with_profile`, ...: the benches' same-run comparisons).
+    pub fn profile_with(&self, overrides: &[ProfileOverride]) -> Result<DeviceProfile> {
+        let all: Vec<ProfileOverride> = self.tune.iter().chain(overrides).copied().collect();
+        DeviceProfile::for_device_with(&self.info, &all)
     }
 
     pub fn device(&self) -> &ash::Device {

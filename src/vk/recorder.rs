@@ -81,7 +81,7 @@ impl<'a> Recorder<'a> {
             commands: 0,
             skip_next_barrier: false,
             dispatches: 0,
-            profile: std::env::var_os("VKSPLAT_PROFILE_DISPATCHES").is_some(),
+            profile: ctx.profile().profile_dispatches,
             _borrows: PhantomData,
         };
         // SAFETY (this block): plain object creation on a valid device; `r`'s Drop destroys
@@ -353,7 +353,8 @@ impl<'a> Recorder<'a> {
     }
 
     /// With profiling on, every dispatch is followed by a timestamp labelled with its pass
-    /// name, so `Timings::intervals` gives per-pass GPU times (also `VKSPLAT_PROFILE_DISPATCHES`).
+    /// name, so `Timings::intervals` gives per-pass GPU times (default: the context profile's
+    /// `profile_dispatches`, `--tune profile_dispatches=on`).
     pub fn set_profile(&mut self, on: bool) {
         self.profile = on;
     }
