@@ -114,9 +114,23 @@ fn context_overrides_reach_the_kernels() {
     common::assert_validation_clean(&ctx);
     drop((r, ctx));
 
+    // A tiled scan tile beyond the device's shared memory (the same check as `Scan` makes:
+    // the staged tile plus a slot per subgroup).
     opts.tune = overrides("scan_tiled_wg=1024,scan_tiled_items=64");
-    let e = Context::with_options(&opts).err().expect("a 256 KiB scan tile is refused").to_string();
-    assert!(e.contains("scan_tiled_items") && e.contains("shared memory"), "{e}");
+    let wg = info.workgroup_size(1024);
+    let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
+    let bytes = (wg * 64 + wg.div_ceil(smallest)) * 4;
+    match Context::with_options(&opts) {
+        Err(e) => {
+            let e = e.to_string();
+            assert!(bytes > info.max_shared_memory, "{bytes} bytes fit, yet: {e}");
+            assert!(e.contains("scan_tiled_items") && e.contains("shared memory"), "{e}");
+        }
+        Ok(ctx) => {
+            assert!(bytes <= info.max_shared_memory, "{bytes} bytes accepted");
+            Scan::with_variant(&ctx, ScanVariant::Tiled).expect("the scan the profile accepted builds");
+        }
+    }
 }
 
 fn vksplat(args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {

@@ -7,7 +7,7 @@ use super::{check_capacity, check_len, groups_1d, max_subgroups};
 
 use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
-use crate::vk::{Buffer, Context, DeviceProfile, Memory, Pass, Recorder, ScanVariant};
+use crate::vk::{tiled_scan_shared_bytes, Buffer, Context, DeviceProfile, Memory, Pass, Recorder, ScanVariant};
 
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -131,8 +131,8 @@ impl Scan {
             }
         };
         // The tiled downsweep stages its whole tile in shared memory.
-        let shared = wg * items * 4 + max_subgroups(info, wg) * 4;
-        if variant == ScanVariant::Tiled && shared > info.max_shared_memory {
+        let shared = tiled_scan_shared_bytes(info, wg, items);
+        if variant == ScanVariant::Tiled && shared > u64::from(info.max_shared_memory) {
             return Err(Error::InvalidArgument(format!(
                 "tiled scan of {wg} x {items} values needs {shared} bytes of shared memory, {} has {}",
                 info.name, info.max_shared_memory

@@ -18,7 +18,7 @@ pub use bindings::{check_bindings, BindingLayout, Pass};
 pub use buffer::{Buffer, Memory};
 pub use context::{Context, ContextOptions, DeviceInfo, ExternalDevice};
 pub use pipeline::ComputePipeline;
-pub(crate) use profile::serial_sort_workgroup;
+pub(crate) use profile::{serial_sort_workgroup, tiled_scan_shared_bytes};
 pub use profile::{DeviceProfile, ProfileOverride, ProfileValue, ScanVariant, SortVariant, MAX_FEATURE_CHUNK};
 pub use recorder::{Recorder, Timings, MAX_BINDINGS};
 pub use reflect::{

@@ -279,6 +279,13 @@ pub(crate) fn serial_sort_workgroup(info: &DeviceInfo, subgroups: u32) -> u32 {
     info.workgroup_size(info.subgroup_size.saturating_mul(subgroups)).min(16)
 }
 
+/// Shared memory of the tiled scan's downsweep with `wg` invocations of `items` values: the
+/// staged tile and one slot per subgroup (the smallest subgroup size the device may pick).
+pub(crate) fn tiled_scan_shared_bytes(info: &DeviceInfo, wg: u32, items: u32) -> u64 {
+    let smallest = if info.subgroup_size_pinned { info.subgroup_size } else { info.min_subgroup_size };
+    (u64::from(wg) * u64::from(items) + u64::from(wg.div_ceil(smallest.max(1)))) * 4
+}
+
 /// Default feature chunk for a blend workgroup of `wg` invocations (see `feature_chunk`).
 fn feature_chunk_for(wg: u32) -> u32 {
     let pixels = TILE_PIXELS.div_ceil(wg.max(1));
@@ -336,11 +343,11 @@ impl DeviceProfile {
             p.feature_chunk = feature_chunk_for(p.blend_wg);
         }
         // The tiled scan stages its whole tile in shared memory (checked again when built).
-        let tile_bytes = u64::from(p.scan_tiled_wg) * u64::from(p.scan_tiled_items) * 4;
+        let tile_bytes = tiled_scan_shared_bytes(info, p.scan_tiled_wg, p.scan_tiled_items);
         if tile_bytes > u64::from(info.max_shared_memory) {
             return Err(Error::InvalidArgument(format!(
-                "tuning: scan_tiled_wg={} x scan_tiled_items={} stages {tile_bytes} bytes, {} has {} bytes of \
-                 shared memory",
+                "tuning: scan_tiled_wg={} x scan_tiled_items={} needs {tile_bytes} bytes of shared memory, {} has \
+                 {}",
                 p.scan_tiled_wg, p.scan_tiled_items, info.name, info.max_shared_memory
             )));
         }
