@@ -22,15 +22,10 @@
 
 use super::*;
 use crate::shaders::records;
+use crate::vk::MAX_FEATURE_CHUNK;
 
 /// Most channels one frame may blend (the bound; chunks keep each pass small).
 pub const MAX_FEATURE_CHANNELS: u32 = 512;
-/// Most channels one feature pass blends (gsplat's channel chunks are 32 too).
-pub const MAX_FEATURE_CHUNK: u32 = 32;
-/// Channels per feature pass where an invocation blends one pixel (a GPU).
-const GPU_FEATURE_CHUNK: u32 = 32;
-/// Channels per feature pass on the CPU shape (32 pixels per invocation: 8 × 32 accumulators).
-const CPU_FEATURE_CHUNK: u32 = 8;
 /// Most floats one invocation keeps per per-pixel array (pixels per invocation × chunk). The
 /// driver unrolls the per-pixel and per-channel loops of the specialised pass, so the array lives
 /// in registers: on lavapipe (Mesa 22.3, CPU shape of 32 pixels per invocation) a 32-channel
@@ -137,18 +132,17 @@ fn forward_batch(info: &crate::vk::DeviceInfo, staged: u32) -> Result<u32> {
 }
 
 impl Renderer {
-    /// Channels per feature pass: [`set_feature_chunk`](Self::set_feature_chunk)'s, else 32 on a
-    /// GPU shape and 8 where an invocation blends many pixels (the CPU shape); never more than
+    /// Channels per feature pass: [`set_feature_chunk`](Self::set_feature_chunk)'s, else the
+    /// device profile's `feature_chunk` (32 on a GPU shape, 8 on lavapipe's CPU shape); never more than
     /// [`MAX_FEATURE_CHUNK`], nor than keeps an invocation's per-pixel arrays within 256 floats
     /// (forward and backward blends: pixels per invocation × chunk).
     pub fn feature_chunk(&self) -> u32 {
         let info = self.ctx.info();
         let pixels = |wg: u32| (TILE_SIZE * TILE_SIZE).div_ceil(wg.max(1));
-        let forward = pixels(blend_workgroup(info, self.blend_wg_override));
+        let forward = pixels(blend_workgroup(info, &self.device_profile, self.blend_wg_override));
         let backward = self.backward.as_ref().map_or(1, |b| pixels(b.blend_workgroup()));
         let most = (MAX_PIXEL_ARRAY_FLOATS / forward.max(backward)).clamp(1, MAX_FEATURE_CHUNK);
-        let default = if forward > 1 { CPU_FEATURE_CHUNK } else { GPU_FEATURE_CHUNK };
-        self.features.chunk_override.unwrap_or(default).clamp(1, most)
+        self.features.chunk_override.unwrap_or(self.device_profile.feature_chunk).clamp(1, most)
     }
 
     /// Sets the channels per feature pass (`None`: the device's default; at most
@@ -251,7 +245,7 @@ impl Renderer {
             return Ok(());
         }
         let info = self.ctx.info();
-        let wg = blend_workgroup(info, self.blend_wg_override);
+        let wg = blend_workgroup(info, &self.device_profile, self.blend_wg_override);
         let bounds = kind == SplatKind::Gaussian3d && self.alpha_bounds;
         let mut constants = blend_specialisation(wg, bounds, info.subgroup_size);
         let list = blend_list_bytes(&constants) / BATCH; // bytes per staged splat of the slot walks
@@ -401,7 +395,8 @@ impl Renderer {
         let wg = info.workgroup_size(128);
         if !self.features.backward.iter().any(|(k, ch, _)| *k == frame.kind && *ch == chunk) {
             let staged = staged_bytes(frame.kind, chunk);
-            let blend_wg = self.backward.as_ref().and_then(|b| b.blend_wg_override);
+            let blend_wg =
+                self.backward.as_ref().map_or(self.device_profile.blend_backward_wg, |b| b.blend_workgroup());
             let extra = [(spec::CHANNELS, chunk), (spec::RECORD_LEN, kf)];
             let pipelines = match frame.kind {
                 SplatKind::Gaussian3d => FeatureBlendBackward::Gaussian(backward::blend_pipelines_with(
