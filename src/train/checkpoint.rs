@@ -7,8 +7,12 @@
 //! of the scene's schema ([`crate::attributes`]) that is checkpointed, in schema order, as raw
 //! f32. Version 2 headers carry the schema (every attribute's spec); an attribute that is not
 //! checkpointed comes back filled with its `init` value (moments 0). Version 1 files (the five
-//! core attributes, no schema) still load. Written atomically (temp file + rename); a file
-//! whose sizes disagree with its header is refused before anything large is allocated.
+//! core attributes, no schema) still load. Version 3 (written now) is version 2 followed by a
+//! 4-byte little-endian CRC-32 (IEEE) of every byte before it, so a flipped bit or a torn
+//! write is refused on load; the trainer also records the dataset's identity (its training
+//! views' names and sizes) in `extra`. On load every stored value must be finite and every
+//! second moment non-negative. Written atomically (temp file + rename); a file whose sizes
+//! disagree with its header is refused before anything large is allocated.
 
 use std::io::Write;
 use std::path::Path;
@@ -18,6 +22,8 @@ use crate::error::{Error, Result};
 use crate::scene::GaussianScene;
 
 const MAGIC: &[u8; 16] = b"VKSPLAT-CKPT\0\0\0\x01";
+/// The version [`Checkpoint::save`] writes.
+pub const VERSION: u64 = 3;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Checkpoint {
@@ -30,6 +36,23 @@ pub struct Checkpoint {
     pub exp_avg_sq: GaussianScene,
     /// Anything else the trainer keeps (RNG state, options); must be a JSON object.
     pub extra: serde_json::Value,
+}
+
+/// A writer that keeps the CRC-32 of everything written through it.
+struct Crc32Writer<W: Write> {
+    inner: W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Write for Crc32Writer<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
 }
 
 /// The checkpointed attributes' values of `s`, in schema order.
@@ -58,7 +81,7 @@ impl Checkpoint {
         let path = path.as_ref();
         self.check_shapes()?;
         let header = serde_json::json!({
-            "version": 2,
+            "version": VERSION,
             "step": self.step,
             "gaussians": self.scene.len(),
             "sh_degree": self.scene.sh_degree,
@@ -69,18 +92,24 @@ impl Checkpoint {
         let io = |e: std::io::Error| Error::Io { path: path.to_path_buf(), source: e };
         let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
         let write = || -> std::io::Result<()> {
-            let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+            let mut f =
+                Crc32Writer { inner: std::io::BufWriter::new(std::fs::File::create(&tmp)?), crc: Default::default() };
             f.write_all(MAGIC)?;
             f.write_all(&(header.len() as u64).to_le_bytes())?;
             f.write_all(header.as_bytes())?;
+            let mut chunk = Vec::with_capacity(1 << 16);
             for s in [&self.scene, &self.exp_avg, &self.exp_avg_sq] {
                 for a in arrays(s) {
-                    for v in a {
-                        f.write_all(&v.to_le_bytes())?;
+                    for part in a.chunks(1 << 14) {
+                        chunk.clear();
+                        chunk.extend(part.iter().flat_map(|v| v.to_le_bytes()));
+                        f.write_all(&chunk)?;
                     }
                 }
             }
-            let f = f.into_inner().map_err(|e| e.into_error())?;
+            let Crc32Writer { mut inner, crc } = f;
+            inner.write_all(&crc.finalize().to_le_bytes())?;
+            let f = inner.into_inner().map_err(|e| e.into_error())?;
             f.sync_all()?;
             Ok(())
         };
@@ -99,18 +128,18 @@ impl Checkpoint {
         if bytes.len() < 24 || &bytes[..16] != MAGIC {
             return Err(bad("not a vksplat checkpoint (bad magic)".into()));
         }
-        let header_len = u64::from_le_bytes(bytes[16..24].try_into().map_err(|_| bad("truncated".into()))?) as usize;
-        let header_end = 24usize
-            .checked_add(header_len)
-            .filter(|&e| e <= bytes.len())
-            .ok_or_else(|| bad(format!("header of {header_len} bytes does not fit a file of {} bytes", bytes.len())))?;
-        let header: serde_json::Value =
-            serde_json::from_slice(&bytes[24..header_end]).map_err(|e| bad(format!("header JSON: {e}")))?;
+        let (header, header_end) = parse_header(&bytes).map_err(bad)?;
         let field = |k: &str| header.get(k).and_then(|v| v.as_u64()).ok_or_else(|| bad(format!("header lacks {k}")));
         let version = field("version")?;
-        if version != 1 && version != 2 {
-            return Err(bad(format!("unsupported checkpoint version {version} (this build reads 1 and 2)")));
+        if !(1..=VERSION).contains(&version) {
+            return Err(bad(format!("unsupported checkpoint version {version} (this build reads 1 to {VERSION})")));
         }
+        let body_end = if version >= 3 {
+            check_crc(&bytes).map_err(bad)?;
+            bytes.len() - 4
+        } else {
+            bytes.len()
+        };
         let n = field("gaussians")? as usize;
         let sh_degree = field("sh_degree")? as u32;
         let step = u32::try_from(field("step")?).map_err(|_| bad("step out of range".into()))?;
@@ -143,7 +172,9 @@ impl Checkpoint {
             .checked_mul(stored * 3 * 4)
             .and_then(|e| usize::try_from(e).ok())
             .ok_or_else(|| bad("size overflows".into()))?;
-        let body = &bytes[header_end..];
+        let body = bytes
+            .get(header_end..body_end)
+            .ok_or_else(|| bad("truncated: the header runs into the checksum".into()))?;
         if body.len() != expected {
             return Err(bad(format!(
                 "{} bytes of arrays, {expected} expected for {n} Gaussians of {stored} stored floats (truncated?)",
@@ -172,8 +203,87 @@ impl Checkpoint {
         let extra = header.get("extra").cloned().unwrap_or_else(|| serde_json::json!({}));
         let ckpt = Checkpoint { step, scene, exp_avg, exp_avg_sq, extra };
         ckpt.check_shapes().map_err(|e| bad(e.to_string()))?;
+        ckpt.check_values().map_err(bad)?;
         Ok(ckpt)
     }
+
+    /// Reads only the JSON header of a checkpoint (cheap: for checks before a run loads it);
+    /// the arrays and the checksum are checked by [`Checkpoint::load`].
+    pub fn read_header(path: impl AsRef<Path>) -> Result<serde_json::Value> {
+        use std::io::Read;
+        let path = path.as_ref();
+        let bad = |reason: String| Error::Format { path: path.to_path_buf(), reason };
+        let io = |e: std::io::Error| Error::Io { path: path.to_path_buf(), source: e };
+        let mut file = std::fs::File::open(path).map_err(io)?;
+        let mut head = [0u8; 24];
+        file.read_exact(&mut head).map_err(|_| bad("not a vksplat checkpoint (too short)".into()))?;
+        if &head[..16] != MAGIC {
+            return Err(bad("not a vksplat checkpoint (bad magic)".into()));
+        }
+        let len = u64::from_le_bytes([head[16], head[17], head[18], head[19], head[20], head[21], head[22], head[23]]);
+        if len > 1 << 30 {
+            return Err(bad(format!("header of {len} bytes: not a checkpoint (or a damaged one)")));
+        }
+        let mut text = vec![0u8; len as usize];
+        file.read_exact(&mut text).map_err(|_| bad("truncated within the header".into()))?;
+        serde_json::from_slice(&text).map_err(|e| bad(format!("header JSON: {e} (a damaged checkpoint?)")))
+    }
+
+    /// Every stored value finite, every second moment non-negative: the first offender, named.
+    fn check_values(&self) -> std::result::Result<(), String> {
+        for (what, s) in [("scene", &self.scene), ("exp_avg", &self.exp_avg), ("exp_avg_sq", &self.exp_avg_sq)] {
+            let schema = s.schema();
+            for (values, spec) in s.attribute_values().into_iter().zip(schema.attributes()) {
+                let width = (spec.width as usize).max(1);
+                let bad = values.iter().position(|v| !v.is_finite() || (what == "exp_avg_sq" && *v < 0.0));
+                if let Some(i) = bad {
+                    return Err(format!(
+                        "{what} {:?} of Gaussian {} is {}: the checkpoint holds {} values (a diverged run or a \
+                         damaged file); it cannot be resumed",
+                        spec.name,
+                        i / width,
+                        values[i],
+                        if values[i].is_finite() { "negative second-moment" } else { "non-finite" }
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The JSON header of a checkpoint file's bytes and the offset where the arrays begin.
+fn parse_header(bytes: &[u8]) -> std::result::Result<(serde_json::Value, usize), String> {
+    if bytes.len() < 24 || &bytes[..16] != MAGIC {
+        return Err("not a vksplat checkpoint (bad magic)".into());
+    }
+    let damaged = || if check_crc(bytes).is_err() && bytes.len() >= 28 { " (or a damaged file)" } else { "" };
+    let header_len =
+        u64::from_le_bytes([bytes[16], bytes[17], bytes[18], bytes[19], bytes[20], bytes[21], bytes[22], bytes[23]]);
+    let header_end =
+        usize::try_from(header_len).ok().and_then(|l| l.checked_add(24)).filter(|&e| e <= bytes.len()).ok_or_else(
+            || format!("header of {header_len} bytes does not fit a file of {} bytes{}", bytes.len(), damaged()),
+        )?;
+    let header =
+        serde_json::from_slice(&bytes[24..header_end]).map_err(|e| format!("header JSON: {e}{}", damaged()))?;
+    Ok((header, header_end))
+}
+
+/// A version 3 file's trailing CRC-32 against the bytes before it.
+fn check_crc(bytes: &[u8]) -> std::result::Result<(), String> {
+    if bytes.len() < 28 {
+        return Err("truncated: no room for the checksum".into());
+    }
+    let (data, tail) = bytes.split_at(bytes.len() - 4);
+    let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+    let computed = crc32fast::hash(data);
+    if stored != computed {
+        return Err(format!(
+            "checksum mismatch (CRC-32 stored {stored:08x}, computed {computed:08x}): the file is damaged (a flipped \
+             bit, a truncated or incomplete copy); it cannot be resumed"
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -193,6 +303,14 @@ mod tests {
         }
     }
 
+    /// Adam's second moments are squares: non-negative.
+    fn second_moments(mut s: GaussianScene) -> GaussianScene {
+        for v in s.means.iter_mut().flatten().chain(s.log_scales.iter_mut().flatten()) {
+            *v = v.abs();
+        }
+        s
+    }
+
     #[test]
     fn round_trip_is_exact_and_bad_files_are_refused() {
         let dir = std::env::temp_dir().join(format!("vksplat-ckpt-{}", std::process::id()));
@@ -202,7 +320,7 @@ mod tests {
             step: 1234,
             scene: scene(7, 3, 0.0),
             exp_avg: scene(7, 3, 1.0),
-            exp_avg_sq: scene(7, 3, 2.0),
+            exp_avg_sq: second_moments(scene(7, 3, 2.0)),
             extra: serde_json::json!({ "rng": [1u64, 2u64], "seed": 42 }),
         };
         c.save(&path).unwrap();
@@ -252,6 +370,36 @@ mod tests {
         std::fs::write(&path, &v1).unwrap();
         let old = Checkpoint::load(&path).unwrap();
         assert_eq!((old.step, &old.scene, &old.exp_avg_sq), (3, &c.scene, &c.exp_avg_sq));
+        // A version 2 file (no checksum) still loads; a flipped bit in a version 3 file, in the
+        // header or in the arrays, is refused; so are non-finite values and negative second moments.
+        c.save(&path).unwrap();
+        let v3 = std::fs::read(&path).unwrap();
+        let (header, end) = parse_header(&v3).unwrap();
+        let mut header = header;
+        header["version"] = serde_json::json!(2);
+        let text = header.to_string();
+        let mut v2 = MAGIC.to_vec();
+        v2.extend_from_slice(&(text.len() as u64).to_le_bytes());
+        v2.extend_from_slice(text.as_bytes());
+        v2.extend_from_slice(&v3[end..v3.len() - 4]);
+        std::fs::write(&path, &v2).unwrap();
+        assert_eq!(Checkpoint::load(&path).unwrap(), c);
+        for at in [30, end + 5, v3.len() - 2] {
+            let mut flipped = v3.clone();
+            flipped[at] ^= 0x10;
+            std::fs::write(&path, &flipped).unwrap();
+            let err = Checkpoint::load(&path).unwrap_err().to_string();
+            assert!(err.contains("checksum") || err.contains("damaged"), "bit flip at {at}: {err}");
+        }
+        for (what, poison) in [("scene", f32::NAN), ("exp_avg_sq", -1.0)] {
+            let mut bad = c.clone();
+            let target = if what == "scene" { &mut bad.scene } else { &mut bad.exp_avg_sq };
+            target.opacity_logits[3] = poison;
+            bad.save(&path).unwrap();
+            let err = Checkpoint::load(&path).unwrap_err().to_string();
+            assert!(err.contains(what) && err.contains("Gaussian 3"), "{err}");
+        }
+        assert_eq!(Checkpoint::read_header(&path).unwrap()["step"], 1234);
         // Mismatched moments are refused on save.
         let wrong = Checkpoint { exp_avg: scene(6, 3, 1.0), ..c.clone() };
         assert!(wrong.save(&path).is_err());
