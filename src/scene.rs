@@ -244,7 +244,10 @@ impl GaussianScene {
 
     /// The default view of the scene: [`Camera::orbit`] around [`robust_bounds`](Self::robust_bounds)'
     /// centre with a 60° horizontal field of view, at 2.2× the robust radius (so the bulk of the
-    /// scene fills the frame), `azimuth` and `elevation` in degrees.
+    /// scene fills the frame), `azimuth` and `elevation` in degrees. Its near plane is 3DGS's
+    /// fixed 0.2, so a scene under ~0.1 across lies in front of it and renders black: the CLI
+    /// uses [`framed_orbit_camera`](Self::framed_orbit_camera); this one stays as it was (the
+    /// golden images are rendered with it).
     pub fn orbit_camera(&self, width: u32, height: u32, azimuth_deg: f32, elevation_deg: f32) -> Camera {
         let (centre, radius) = self.robust_bounds().unwrap_or(([0.0; 3], 1.0));
         let distance = 2.2 * radius.max(1e-3);
@@ -257,5 +260,75 @@ impl GaussianScene {
             azimuth_deg.to_radians(),
             elevation_deg.to_radians(),
         )
+    }
+
+    /// An orbit camera that frames the scene whatever its size: [`orbit_camera`](Self::orbit_camera)'s
+    /// direction and framing (the robust centre, 2.2× the robust radius at a 60° horizontal
+    /// field of view), or `distance` from the centre when given, with the near plane below the
+    /// scene: 3DGS's 0.2, or half the depth of the nearest 1% of the Gaussians in front of the
+    /// camera where that is closer (so the floaters nearest the camera do not decide it). The
+    /// bounds are computed in f64. Errors, as a sentence, where no finite camera frames the
+    /// means (positions near the f32 range, or a non-positive `distance`).
+    pub fn framed_orbit_camera(
+        &self,
+        width: u32,
+        height: u32,
+        azimuth_deg: f32,
+        elevation_deg: f32,
+        distance: Option<f32>,
+    ) -> std::result::Result<Camera, String> {
+        let finite: Vec<[f32; 3]> = self.means.iter().copied().filter(|m| m.iter().all(|v| v.is_finite())).collect();
+        let (centre, radius) = if finite.is_empty() {
+            ([0.0f64; 3], 1.0f64)
+        } else {
+            let median = |mut v: Vec<f32>| {
+                v.sort_by(f32::total_cmp);
+                f64::from(v[v.len() / 2])
+            };
+            let c = [0, 1, 2].map(|a| median(finite.iter().map(|m| m[a]).collect()));
+            let mut d: Vec<f64> =
+                finite.iter().map(|m| (0..3).map(|a| (f64::from(m[a]) - c[a]).powi(2)).sum::<f64>().sqrt()).collect();
+            d.sort_by(f64::total_cmp);
+            (c, d[(d.len() - 1) * 9 / 10])
+        };
+        let dist = match distance {
+            Some(d) if !(d.is_finite() && d > 0.0) => return Err(format!("--distance {d}: must be a positive number")),
+            Some(d) => f64::from(d),
+            None => 2.2 * if radius > 0.0 { radius } else { 1e-3 },
+        };
+        let extent = centre.iter().map(|v| v.abs()).fold(radius, f64::max) + dist;
+        if !(extent.is_finite() && extent < 1e18) {
+            return Err(format!(
+                "the Gaussians' positions (centre [{:.3e}, {:.3e}, {:.3e}], 90th-percentile radius {radius:.3e}) are too large \
+                 to frame: an orbit camera there is out of the f32 range the renderer computes in",
+                centre[0], centre[1], centre[2]
+            ));
+        }
+        let mut camera = Camera::orbit(
+            width,
+            height,
+            60f32.to_radians(),
+            glam::Vec3::new(centre[0] as f32, centre[1] as f32, centre[2] as f32),
+            dist as f32,
+            azimuth_deg.to_radians(),
+            elevation_deg.to_radians(),
+        );
+        if !camera.world_to_camera.is_finite() {
+            return Err("no finite orbit camera frames these positions".into());
+        }
+        let w = camera.world_to_camera.as_dmat4();
+        let mut depths: Vec<f64> = finite
+            .iter()
+            .map(|m| w.transform_point3(glam::DVec3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]))).z)
+            .filter(|&z| z > 0.0)
+            .collect();
+        if !depths.is_empty() {
+            depths.sort_by(f64::total_cmp);
+            let nearest = depths[(depths.len() - 1) / 100];
+            if nearest < f64::from(camera.near) {
+                camera.near = (0.5 * nearest).max(f64::from(f32::MIN_POSITIVE)) as f32;
+            }
+        }
+        Ok(camera)
     }
 }

@@ -1,8 +1,43 @@
 //! `vksplat`: the command-line front end. Thin: parses arguments, calls the library, prints.
 //! Every failure is printed as `error: ...` with exit status 1; nothing here panics on input.
+//! A training run stopped by SIGINT, SIGTERM or SIGHUP saves a checkpoint and a PLY and exits
+//! 130, 143 or 129. Output goes through `say!` / `note!`, which never panic: a closed stdout
+//! (`vksplat render ... | head -1`) silences the remaining lines, and the files are still written.
 
-use std::path::PathBuf;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+
+/// Set once a write to stdout failed (its reader is gone): later lines are dropped.
+static STDOUT_GONE: AtomicBool = AtomicBool::new(false);
+/// The first SIGINT / SIGTERM / SIGHUP received during training (0: none).
+static INTERRUPTED_BY: AtomicI32 = AtomicI32::new(0);
+
+/// `println!` that never panics: a closed stdout drops the line (and every later one).
+macro_rules! say {
+    ($($arg:tt)*) => { say_line(format_args!($($arg)*)) };
+}
+
+/// `eprintln!` that never panics (a closed stderr, e.g. after SIGHUP, drops the line).
+macro_rules! note {
+    ($($arg:tt)*) => { note_line(format_args!($($arg)*)) };
+}
+
+fn say_line(args: std::fmt::Arguments) {
+    if STDOUT_GONE.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut out = std::io::stdout().lock();
+    if writeln!(out, "{args}").and_then(|()| out.flush()).is_err() {
+        STDOUT_GONE.store(true, Ordering::Relaxed);
+    }
+}
+
+fn note_line(args: std::fmt::Arguments) {
+    let mut err = std::io::stderr().lock();
+    let _ = writeln!(err, "{args}");
+}
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
@@ -65,7 +100,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = 3)]
     sh_degree: u32,
     /// Image downscale factor (1, 2, 4, 8).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
     downscale: u32,
     /// Evaluate on the held-out views every K iterations (0 = at the end only).
     #[arg(long, default_value_t = 0)]
@@ -78,9 +113,15 @@ struct TrainArgs {
     max_gaussians: u32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Continue from a checkpoint (OUTDIR/ckpt).
+    /// Continue from a checkpoint (OUTDIR/ckpt). It must come from the same dataset (views and
+    /// sizes) and be at most at --iters.
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Replace the run already in the output folder: its point_cloud/iteration_* and
+    /// eval/iteration_* folders and its checkpoint are removed before training (without it, a
+    /// folder holding another run is an error). With --resume, only those past the checkpoint.
+    #[arg(long)]
+    overwrite: bool,
     /// Bit-identical runs for the same seed and data (fixed-order gradient reduction).
     #[arg(long)]
     deterministic: bool,
@@ -93,8 +134,8 @@ struct TrainArgs {
     /// Load cameras with lens distortion as if they were pinhole (approximate).
     #[arg(long)]
     allow_distortion: bool,
-    /// Densify every K iterations (3DGS: 100), at iterations strictly between --densify-from and
-    /// --densify-until (Inria's window: 600 .. 14900 by default).
+    /// Densify every K iterations (3DGS: 100; 0 = never), at iterations strictly between
+    /// --densify-from and --densify-until (Inria's window: 600 .. 14900 by default).
     #[arg(long, default_value_t = 100)]
     densify_every: u32,
     /// Densification starts after this iteration (with --white-background, opacities are also
@@ -104,7 +145,8 @@ struct TrainArgs {
     /// Densification and opacity resets stop before this iteration.
     #[arg(long, default_value_t = 15_000)]
     densify_until: u32,
-    /// Number of random initial points when the dataset has no SfM points.
+    /// Number of random initial points when the dataset has no SfM points (at most
+    /// --max-gaussians).
     #[arg(long, default_value_t = 100_000)]
     init_points: usize,
     /// After the first opacity reset, prune Gaussians whose screen radius exceeded PX pixels
@@ -181,7 +223,7 @@ struct EvalArgs {
     /// The dataset: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json.
     dataset: PathBuf,
     /// Image downscale factor (1, 2, 4, 8), as for training.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
     downscale: u32,
     /// Which views: the held-out ones (every 8th, or the dataset's test split), the training
     /// ones, or all.
@@ -228,7 +270,7 @@ struct MeshArgs {
     #[arg(long)]
     depth_trunc: Option<f64>,
     /// Image downscale factor for the depth renders (1, 2, 4, 8).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
     downscale: u32,
     /// Which dataset views: the training ones (every 8th held out, as `train`) or all.
     #[arg(long, value_enum, default_value_t = MeshViews::Train)]
@@ -236,7 +278,8 @@ struct MeshArgs {
     /// Pixels with less coverage (1 - final transmittance) are not fused.
     #[arg(long, default_value_t = 0.5)]
     min_alpha: f32,
-    /// Upper bound on the dense TSDF volume (20 bytes per voxel on the GPU).
+    /// Upper bound on the dense TSDF volume (20 bytes per voxel on the GPU; 1 ..= 2^32; above
+    /// the default a note gives the memory it takes).
     #[arg(long, default_value_t = vksplat::mesh::DEFAULT_MAX_VOXELS)]
     max_voxels: u64,
     /// Drop connected components with fewer triangles (floaters); 0 keeps everything.
@@ -287,7 +330,7 @@ struct RenderArgs {
     /// <stem>_<kkk>.<ext> next to it (out_000.exr, out_001.exr, ...).
     #[arg(short, long)]
     output: PathBuf,
-    /// Image width in pixels (default: the camera's, or 640 for the orbit view). With
+    /// Image width in pixels, 1 ..= 16384 (default: the camera's, or 640 for the orbit view). With
     /// --camera, a different size rescales the focal lengths and principal point.
     #[arg(long)]
     width: Option<u32>,
@@ -304,11 +347,15 @@ struct RenderArgs {
     #[arg(long, value_name = "N")]
     orbit: Option<usize>,
     /// Orbit view: degrees around the up axis (world -y).
-    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true, conflicts_with = "camera")]
     azimuth: f32,
-    /// Orbit view: degrees above the horizon.
-    #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
+    /// Orbit view: degrees above the horizon (-90 ..= 90).
+    #[arg(long, default_value_t = 20.0, allow_negative_numbers = true, conflicts_with = "camera")]
     elevation: f32,
+    /// Orbit view: distance of the camera from the scene's centre (default: 2.2x the scene's
+    /// 90th-percentile radius). The near plane always lies below the scene's nearest Gaussians.
+    #[arg(long, allow_negative_numbers = true, conflicts_with = "camera")]
+    distance: Option<f32>,
     /// Background colour as r,g,b (0..1 each, e.g. 1,1,1 for white).
     #[arg(long, default_value = "0,0,0")]
     background: String,
@@ -350,13 +397,77 @@ enum BenchWhat {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+    let result = run(cli);
+    let signal = INTERRUPTED_BY.load(Ordering::SeqCst);
+    match result {
         Err(e) => {
-            eprintln!("error: {e}");
+            note!("error: {e}");
             ExitCode::FAILURE
         }
+        // Interrupted (and saved): 128 + the signal, as a shell reports a process it killed.
+        Ok(()) if signal > 0 => ExitCode::from((128 + signal).clamp(0, 255) as u8),
+        Ok(()) => ExitCode::SUCCESS,
     }
+}
+
+/// `--downscale`: the factors the image pipeline and the help promise.
+fn downscale_factor(text: &str) -> Result<u32, String> {
+    match text.trim().parse::<u32>() {
+        Ok(d @ (1 | 2 | 4 | 8)) => Ok(d),
+        _ => Err(format!("{text:?} is not one of 1, 2, 4, 8")),
+    }
+}
+
+/// A signal's name for messages.
+fn signal_name(signal: i32) -> String {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    match signal {
+        SIGINT => "SIGINT".into(),
+        SIGTERM => "SIGTERM".into(),
+        SIGHUP => "SIGHUP".into(),
+        other => format!("signal {other}"),
+    }
+}
+
+/// SIGINT, SIGTERM and SIGHUP set `stop` (the trainer finishes its step, saves a checkpoint and
+/// a PLY, and returns); the first one is remembered for the exit status. Later ones only say
+/// that the save is under way: the process ends when the save is done, never in the middle.
+fn stop_on_signals(stop: std::sync::Arc<AtomicBool>) -> std::io::Result<()> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])?;
+    std::thread::spawn(move || {
+        for signal in signals.forever() {
+            let first = INTERRUPTED_BY.compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst).is_ok();
+            stop.store(true, Ordering::SeqCst);
+            if first {
+                note!(
+                    "{}: stopping after this training step to save a checkpoint and a PLY, then exiting with status {} \
+                     (another signal waits for the save)",
+                    signal_name(signal),
+                    128 + signal
+                );
+            } else {
+                note!(
+                    "{}: still saving; the program exits once the checkpoint and the PLY are written",
+                    signal_name(signal)
+                );
+            }
+        }
+    });
+    Ok(())
+}
+
+/// The output file checks every command runs before its work: the folder exists, the path
+/// is no folder, the output is none of the inputs; stale temporary files of killed runs of
+/// this program in that folder are removed.
+fn check_output(path: &Path, inputs: &[(&str, &Path)]) -> vksplat::Result<()> {
+    use vksplat::io::guard;
+    guard::check_output_file(path, "-o")?;
+    guard::refuse_overwriting_inputs(path, "-o", inputs)?;
+    for stale in guard::remove_stale_temp_files(&guard::parent_dir(path))? {
+        note!("removed {}, a temporary file of a run that was killed", stale.display());
+    }
+    Ok(())
 }
 
 fn context(cli: &Cli) -> vksplat::Result<std::sync::Arc<Context>> {
@@ -378,8 +489,8 @@ fn parse_background(text: &str) -> Result<[f32; 3], String> {
     let mut rgb = [0.0f32; 3];
     for (v, p) in rgb.iter_mut().zip(&parts) {
         *v = p.parse::<f32>().map_err(|_| bad())?;
-        if !v.is_finite() {
-            return Err(bad());
+        if !(0.0..=1.0).contains(v) {
+            return Err(format!("--background {text:?}: each of r, g, b must be in [0, 1]"));
         }
     }
     Ok(rgb)
@@ -389,7 +500,7 @@ fn parse_background(text: &str) -> Result<[f32; 3], String> {
 /// `--camera` (optionally resized), or `--orbit N` (default 1) orbit views of the scene.
 fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> Result<Vec<(Camera, PathBuf)>, String> {
     let size_ok = |v: Option<u32>, what: &str| match v {
-        Some(0) => Err(format!("--{what} must be at least 1")),
+        Some(n) if !(1..=16384).contains(&n) => Err(format!("--{what} {n}: must be 1..=16384")),
         _ => Ok(()),
     };
     size_ok(args.width, "width")?;
@@ -407,7 +518,7 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
         })?;
         let cam = named.camera;
         let (w, h) = (args.width.unwrap_or(cam.width), args.height.unwrap_or(cam.height));
-        println!("camera: {} index {} ({:?}), {w}x{h}", path.display(), args.camera_index, named.name);
+        say!("camera: {} index {} ({:?}), {w}x{h}", path.display(), args.camera_index, named.name);
         return Ok(vec![(resized_camera(&cam, w, h), args.output.clone())]);
     }
     let views = args.orbit.unwrap_or(1);
@@ -416,16 +527,24 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
     }
     let w = args.width.unwrap_or(640);
     let h = args.height.unwrap_or((w * 3 / 4).max(1));
-    if !(args.azimuth.is_finite() && args.elevation.is_finite()) {
-        return Err("--azimuth and --elevation must be finite".into());
+    if !args.azimuth.is_finite() {
+        return Err(format!("--azimuth {}: must be a finite number of degrees", args.azimuth));
     }
-    println!(
-        "camera: {views} orbit view(s) around the scene centre from azimuth {}°, elevation {}°, {w}x{h}",
-        args.azimuth, args.elevation
+    if !(-90.0..=90.0).contains(&args.elevation) {
+        return Err(format!("--elevation {}: must be -90..=90 degrees", args.elevation));
+    }
+    let first = scene
+        .framed_orbit_camera(w, h, args.azimuth, args.elevation, args.distance)
+        .map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    say!(
+        "camera: {views} orbit view(s) around the scene centre from azimuth {}°, elevation {}°, {w}x{h}, near plane {}",
+        args.azimuth,
+        args.elevation,
+        first.near
     );
     let stem = args.output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let ext = args.output.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    Ok((0..views)
+    (0..views)
         .map(|k| {
             let azimuth = args.azimuth + 360.0 * k as f32 / views as f32;
             let path = if views == 1 {
@@ -433,9 +552,10 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
             } else {
                 args.output.with_file_name(format!("{stem}_{k:03}.{ext}"))
             };
-            (scene.orbit_camera(w, h, azimuth, args.elevation), path)
+            let camera = scene.framed_orbit_camera(w, h, azimuth, args.elevation, args.distance);
+            camera.map(|c| (c, path)).map_err(|e| format!("{}: {e}", args.scene.display()))
         })
-        .collect())
+        .collect::<Result<Vec<_>, String>>()
 }
 
 /// Loads `path` as `mode` (None: whatever the file holds; `--from-3dgs` implies 2dgs) and
@@ -455,7 +575,7 @@ fn load_scene(path: &std::path::Path, mode: Option<Mode>, from_3dgs: bool) -> Re
     }
     .map_err(|e| e.to_string())?;
     for w in &loaded.warnings {
-        eprintln!("warning: {}: {w}", path.display());
+        note!("warning: {}: {w}", path.display());
     }
     Ok(loaded)
 }
@@ -472,10 +592,15 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
         Some("png") => true,
         _ => return Err(format!("{}: the output must end in .exr or .png", args.output.display()).into()),
     };
+    let mut inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path())];
+    if let Some(c) = &args.camera {
+        inputs.push(("--camera file", c.as_path()));
+    }
+    check_output(&args.output, &inputs)?;
     let loaded = load_scene(&args.scene, args.mode, args.from_3dgs)?;
     let kind = loaded.kind;
     let scene = loaded.scene;
-    println!(
+    say!(
         "scene: {} ({} {}, SH degree {})",
         args.scene.display(),
         scene.len(),
@@ -483,17 +608,29 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
         scene.sh_degree
     );
     let views = render_cameras(args, &scene)?;
+    for (_, path) in &views {
+        vksplat::io::guard::refuse_overwriting_inputs(path, "-o", &inputs)?;
+    }
     let gpu_scene = GpuScene::upload_as(ctx, &scene, kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let options = RenderOptions { background, active_sh_degree: args.sh_degree, poison: false };
     for (camera, path) in &views {
         let out = renderer.render(&gpu_scene, camera, &options)?;
+        if out.num_intersections == 0 {
+            note!(
+                "warning: {}: no Gaussian is visible from this camera, the image is the background alone (they are \
+                 all outside the view or in front of its near plane at {}{})",
+                path.display(),
+                camera.near,
+                if args.camera.is_some() { "; check --camera-index" } else { "; try another --distance" }
+            );
+        }
         if png {
             out.save_png(path, args.png_alpha)?;
         } else {
             out.save(path)?;
         }
-        println!(
+        say!(
             "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",
             out.width,
             out.height,
@@ -509,21 +646,21 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
 fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
     let loaded = load_ply_detect(path)?;
     for w in &loaded.warnings {
-        eprintln!("warning: {}: {w}", path.display());
+        note!("warning: {}: {w}", path.display());
     }
     let s = &loaded.scene;
-    println!("scene: {}", path.display());
+    say!("scene: {}", path.display());
     match loaded.kind {
         SplatKind::Gaussian3d => {
-            println!("  kind: 3dgs (3D Gaussians; --mode 2dgs --from-3dgs renders them as surfels)")
+            say!("  kind: 3dgs (3D Gaussians; --mode 2dgs --from-3dgs renders them as surfels)")
         }
-        SplatKind::Surfel2d => println!("  kind: 2dgs (surfels; render with --mode 2dgs)"),
+        SplatKind::Surfel2d => say!("  kind: 2dgs (surfels; render with --mode 2dgs)"),
     }
-    println!("  gaussians: {}", s.len());
-    println!("  sh degree: {} ({} coefficients per channel)", s.sh_degree, s.coeffs());
+    say!("  gaussians: {}", s.len());
+    say!("  sh degree: {} ({} coefficients per channel)", s.sh_degree, s.coeffs());
     let finite: Vec<&[f32; 3]> = s.means.iter().filter(|m| m.iter().all(|v| v.is_finite())).collect();
     if finite.len() < s.len() {
-        println!("  non-finite means: {}", s.len() - finite.len());
+        say!("  non-finite means: {}", s.len() - finite.len());
     }
     if let Some(first) = finite.first() {
         let (mut lo, mut hi) = (**first, **first);
@@ -533,13 +670,10 @@ fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> 
                 hi[a] = hi[a].max(m[a]);
             }
         }
-        println!(
-            "  bounds: min [{:.4}, {:.4}, {:.4}] max [{:.4}, {:.4}, {:.4}]",
-            lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
-        );
+        say!("  bounds: min [{:.4}, {:.4}, {:.4}] max [{:.4}, {:.4}, {:.4}]", lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]);
     }
     if let Some((c, r)) = s.robust_bounds() {
-        println!("  robust centre [{:.4}, {:.4}, {:.4}], 90th-percentile radius {r:.4}", c[0], c[1], c[2]);
+        say!("  robust centre [{:.4}, {:.4}, {:.4}], 90th-percentile radius {r:.4}", c[0], c[1], c[2]);
     }
     Ok(())
 }
@@ -552,7 +686,7 @@ impl ProgressObserver {
     /// Through the bar on a terminal; plain lines on stderr otherwise (CI logs, pipes).
     fn line(&self, text: &str) {
         if self.bar.is_hidden() {
-            eprintln!("{text}");
+            note!("{text}");
         } else {
             self.bar.println(text);
         }
@@ -567,7 +701,7 @@ impl vksplat::train::TrainObserver for ProgressObserver {
             self.bar.set_message(status.clone());
         }
         if self.bar.is_hidden() && (info.iteration.is_multiple_of(100) || info.iteration == 1) {
-            eprintln!("iteration {}: {status}", info.iteration);
+            note!("iteration {}: {status}", info.iteration);
         }
     }
     fn message(&mut self, text: &str) {
@@ -604,21 +738,12 @@ fn open_dataset(
     };
     let dataset = vksplat::dataset::load_dataset(path, &opts)?;
     for w in &dataset.warnings {
-        eprintln!("warning: {w}");
+        note!("warning: {w}");
     }
     Ok(dataset)
 }
 
 fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let eval_every = if args.no_eval_split { 0 } else { 8 };
-    let dataset = open_dataset(
-        &args.dataset,
-        args.downscale,
-        eval_every,
-        args.white_background,
-        args.allow_distortion,
-        &args.masks,
-    )?;
     let surfel_only = [
         ("--lambda-normal", args.lambda_normal.is_some()),
         ("--lambda-dist", args.lambda_dist.is_some()),
@@ -663,14 +788,45 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         eval_images: !args.no_eval_images,
         ..base
     };
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = stop.clone();
-    // Ctrl-C: finish the step, save a checkpoint, exit cleanly. A second Ctrl-C kills.
-    let _ = ctrlc::set_handler(move || {
-        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
+    // Everything is checked before the output folder is touched: the options, the dataset, a
+    // checkpoint to resume (its header: kind, step, dataset), then the folder itself.
+    config.validate()?;
+    let eval_every = if args.no_eval_split { 0 } else { 8 };
+    let dataset = open_dataset(
+        &args.dataset,
+        args.downscale,
+        eval_every,
+        args.white_background,
+        args.allow_distortion,
+        &args.masks,
+    )?;
+    config.validate_for(&dataset)?;
+    let dataset_dir =
+        if args.dataset.is_dir() { args.dataset.clone() } else { vksplat::io::guard::parent_dir(&args.dataset) };
+    if vksplat::io::guard::same_file(&args.output, &dataset_dir) {
+        return Err(format!("-o {}: is the dataset's folder; write the run elsewhere", args.output.display()).into());
+    }
+    let resume_step = match &args.resume {
+        Some(path) => {
+            let header = vksplat::train::Checkpoint::read_header(path)?;
+            let step = header
+                .get("step")
+                .and_then(|v| v.as_u64())
+                .and_then(|v| u32::try_from(v).ok())
+                .ok_or_else(|| format!("{}: the checkpoint header has no step", path.display()))?;
+            let extra = header.get("extra").cloned().unwrap_or_else(|| serde_json::json!({}));
+            vksplat::train::check_resume(path, step, &extra, &dataset, &config)?;
+            Some(step)
         }
-    });
+        None => None,
+    };
+    let policy = vksplat::train::OutputPolicy { resume_step, overwrite: args.overwrite };
+    let plan = vksplat::train::plan_output_dir(&args.output, policy)?;
+    for line in vksplat::train::prepare_output_dir(&plan)? {
+        note!("{line}");
+    }
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    stop_on_signals(stop.clone())?;
     let bar = indicatif::ProgressBar::new(u64::from(args.iters));
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} ETA {eta} {msg}")
@@ -680,7 +836,31 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     let summary =
         vksplat::train::train(ctx, &dataset, &args.output, &config, args.resume.as_deref(), &stop, &mut observer)?;
     observer.bar.finish_and_clear();
-    println!(
+    let signal = INTERRUPTED_BY.load(Ordering::SeqCst);
+    if signal > 0 {
+        let ckpt = args.output.join("ckpt");
+        if summary.interrupted {
+            note!(
+                "interrupted by {} at iteration {} of {}: saved {} and {}; continue with --resume {} (exit status {})",
+                signal_name(signal),
+                summary.iterations,
+                args.iters,
+                summary.final_ply.display(),
+                ckpt.display(),
+                ckpt.display(),
+                128 + signal
+            );
+        } else {
+            note!(
+                "{} arrived after the last iteration: the run is complete and saved ({}), its final evaluation was \
+                 skipped (exit status {})",
+                signal_name(signal),
+                summary.final_ply.display(),
+                128 + signal
+            );
+        }
+    }
+    say!(
         "trained {} iterations in {:.1} s ({:.2} it/s), {} Gaussians -> {}{}",
         summary.iterations,
         summary.seconds,
@@ -690,13 +870,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         if summary.interrupted { " (interrupted; resume with --resume OUTDIR/ckpt)" } else { "" }
     );
     if let Some(r) = &summary.eval {
-        println!(
-            "eval views={} psnr={:.3} ssim={:.4} l1={:.4}",
-            r.views.len(),
-            r.mean_psnr(),
-            r.mean_ssim(),
-            r.mean_l1()
-        );
+        say!("eval views={} psnr={:.3} ssim={:.4} l1={:.4}", r.views.len(), r.mean_psnr(), r.mean_ssim(), r.mean_l1());
     }
     if let Some(p) = &summary.profile {
         print_profile(p, summary.seconds);
@@ -708,20 +882,20 @@ fn print_profile(p: &vksplat::train::TrainProfile, seconds: f64) {
     use vksplat::render::MemoryScale;
     let means = p.mean_ms_per_iteration();
     let gpu: f64 = means.iter().map(|(_, ms)| ms).sum();
-    println!("GPU time per iteration, mean over {} iterations:", p.iterations);
+    say!("GPU time per iteration, mean over {} iterations:", p.iterations);
     for ((pass, ms), (_, total, calls)) in means.iter().zip(&p.passes) {
         let share = 100.0 * ms / gpu.max(1e-12);
-        println!("  {pass:<40} {ms:>9.3} ms {share:>5.1}%  ({calls} calls, {:.3} ms each)", total / f64::from(*calls));
+        say!("  {pass:<40} {ms:>9.3} ms {share:>5.1}%  ({calls} calls, {:.3} ms each)", total / f64::from(*calls));
     }
     let wall = 1e3 * seconds / f64::from(p.iterations.max(1));
-    println!("  {:<40} {gpu:>9.3} ms (wall {wall:.3} ms per iteration, loading and eval included)", "GPU total");
+    say!("  {:<40} {gpu:>9.3} ms (wall {wall:.3} ms per iteration, loading and eval included)", "GPU total");
     let m = &p.peak_memory;
-    println!("GPU memory at the largest point ({} Gaussians): {}", p.peak_gaussians, m.summary_line());
+    say!("GPU memory at the largest point ({} Gaussians): {}", p.peak_gaussians, m.summary_line());
     for (scale, unit) in [(MemoryScale::Gaussian, "Gaussian"), (MemoryScale::Pixel, "pixel")] {
         let parts: Vec<String> = m.breakdown(scale).iter().map(|(k, v)| format!("{k} {v:.0}")).collect();
-        println!("  B/{unit}: {}", parts.join(", "));
+        say!("  B/{unit}: {}", parts.join(", "));
     }
-    println!(
+    say!(
         "  training targets: {:.0} B per dataset pixel ({:.1} MiB)",
         m.bytes_per_element(MemoryScale::DatasetPixel),
         m.bytes(MemoryScale::DatasetPixel) as f64 / (1 << 20) as f64
@@ -733,8 +907,10 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     // The kind comes from the file: a 2DGS PLY (no scale_2) is evaluated as surfels.
     let loaded = load_ply_auto(&ply)?;
     for w in &loaded.warnings {
-        eprintln!("warning: {}: {w}", ply.display());
+        note!("warning: {}: {w}", ply.display());
     }
+    let what = if loaded.kind == SplatKind::Surfel2d { "surfels" } else { "Gaussians" };
+    say!("scene: {} ({} {what})", ply.display(), loaded.scene.len());
     let dataset =
         open_dataset(&args.dataset, args.downscale, 8, args.white_background, args.allow_distortion, &args.masks)?;
     let views: Vec<&vksplat::dataset::DatasetView> = dataset
@@ -752,11 +928,11 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views)?;
-    println!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1");
+    say!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1");
     for v in &report.views {
-        println!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1);
+        say!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1);
     }
-    println!(
+    say!(
         "eval views={} psnr={:.3} ssim={:.4} l1={:.4}",
         report.views.len(),
         report.mean_psnr(),
@@ -768,9 +944,6 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
 
 /// The cameras of `path`: a 3DGS cameras.json (a JSON list) or a dataset.
 fn mesh_cameras(args: &MeshArgs) -> Result<Vec<Camera>, Box<dyn std::error::Error>> {
-    if args.downscale == 0 {
-        return Err("--downscale must be at least 1".into());
-    }
     let is_cameras_json = args.dataset.is_file()
         && std::fs::read(&args.dataset)
             .map(|b| b.iter().find(|c| !c.is_ascii_whitespace()) == Some(&b'['))
@@ -778,7 +951,7 @@ fn mesh_cameras(args: &MeshArgs) -> Result<Vec<Camera>, Box<dyn std::error::Erro
     if is_cameras_json {
         let cams = load_cameras_json(&args.dataset)?;
         if args.views == MeshViews::Train {
-            println!("views: all {} cameras of {} (a cameras.json has no split)", cams.len(), args.dataset.display());
+            say!("views: all {} cameras of {} (a cameras.json has no split)", cams.len(), args.dataset.display());
         }
         return Ok(cams.iter().map(|c| vksplat::dataset::downscale_camera(&c.camera, args.downscale)).collect());
     }
@@ -801,16 +974,20 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
     if !(0.0..=1.0).contains(&args.min_alpha) {
         return Err(format!("--min-alpha {}: must be in [0, 1]", args.min_alpha).into());
     }
+    if !(1..=1u64 << 32).contains(&args.max_voxels) {
+        return Err(format!("--max-voxels {}: must be 1..=2^32 (20 bytes of GPU memory each)", args.max_voxels).into());
+    }
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
+    check_output(&args.output, &[("scene", ply.as_path()), ("dataset", args.dataset.as_path())])?;
     let loaded = load_scene(&ply, args.mode, args.from_3dgs)?;
     let kind = loaded.kind;
     let what = if kind == SplatKind::Surfel2d { "surfels" } else { "Gaussians" };
-    println!("scene: {} ({} {what})", ply.display(), loaded.scene.len());
+    say!("scene: {} ({} {what})", ply.display(), loaded.scene.len());
     let cameras = mesh_cameras(args)?;
     if cameras.is_empty() {
         return Err(format!("{}: no views to fuse (try --views all)", args.dataset.display()).into());
     }
-    println!("views: {} ({}x{} for the first)", cameras.len(), cameras[0].width, cameras[0].height);
+    say!("views: {} ({}x{} for the first)", cameras.len(), cameras[0].width, cameras[0].height);
     let start = std::time::Instant::now();
     let gpu_scene = GpuScene::upload_as(ctx, &loaded.scene, kind)?;
     let mut renderer = Renderer::new(ctx)?;
@@ -839,15 +1016,15 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
                 .is_some_and(|k| k % every != 0 && k != total)
         });
         if !quiet {
-            eprintln!("{line}");
+            note!("{line}");
         }
     };
     let (mesh, report) = vksplat::mesh::extract_mesh(ctx, &mut source, &cameras, &options, &mut progress)?;
     vksplat::io::save_mesh_ply(&args.output, &mesh)?;
     if report.removed_triangles > 0 {
-        println!("removed {} triangles in components under {}", report.removed_triangles, args.min_component_triangles);
+        say!("removed {} triangles in components under {}", report.removed_triangles, args.min_component_triangles);
     }
-    println!(
+    say!(
         "timings: render {:.2} s, TSDF integration {:.2} s ({} chunk(s)), download {:.2} s, marching cubes {:.2} s, total {:.2} s",
         report.render_s,
         report.integrate_s,
@@ -856,7 +1033,7 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
         report.marching_cubes_s,
         start.elapsed().as_secs_f64()
     );
-    println!(
+    say!(
         "mesh: {} vertices, {} triangles ({} observed voxels, {}/{} views saw the surface) -> {}",
         mesh.positions.len(),
         mesh.triangles.len(),
@@ -868,6 +1045,20 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
     Ok(())
 }
 
+/// `vksplat bench`: `--n` 1 ..= 2^28 elements, `--runs` 1 ..= 10000, a writable `--json`.
+fn bench_checks(n: usize, runs: usize, json: Option<&Path>) -> Result<(), Box<dyn std::error::Error>> {
+    if !(1..=1 << 28).contains(&n) {
+        return Err(format!("--n {n}: must be 1..=268435456").into());
+    }
+    if !(1..=10_000).contains(&runs) {
+        return Err(format!("--runs {runs}: must be 1..=10000").into());
+    }
+    if let Some(path) = json {
+        check_output(path, &[])?;
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     if let Command::Info { scene: Some(path) } = &cli.command {
         scene_info(path)?; // the scene first: it needs no device
@@ -875,7 +1066,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     let ctx = context(&cli)?;
     match &cli.command {
         Command::Info { .. } => {
-            println!("{}", ctx.info());
+            say!("{}", ctx.info());
         }
         Command::Render(args) => render(&ctx, args)?,
         Command::Eval(args) => eval(&ctx, args)?,
@@ -885,17 +1076,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());
             }
-            if *n == 0 {
-                return Err("--n must be at least 1".into());
-            }
-            println!("device: {} (subgroup {})", ctx.info().name, ctx.info().subgroup_size);
+            bench_checks(*n, *runs, json.as_deref())?;
+            say!("device: {} (subgroup {})", ctx.info().name, ctx.info().subgroup_size);
             let bw = vksplat::bench::memcpy_bandwidth(5);
             let r = vksplat::bench::bench_sort(&ctx, *n, *bits, *runs, bw)?;
-            println!(
+            say!(
                 "gpu median {:.3} ms (min {:.3}, wall {:.3}), cpu sort_unstable_by_key {:.3} ms, {} dispatches",
-                r.gpu_median_ms, r.gpu_min_ms, r.wall_median_ms, r.cpu_median_ms, r.dispatches
+                r.gpu_median_ms,
+                r.gpu_min_ms,
+                r.wall_median_ms,
+                r.cpu_median_ms,
+                r.dispatches
             );
-            println!(
+            say!(
                 "moved {:.1} MB at {:.2} GB/s; memcpy {:.2} GB/s -> {:.2}x the bandwidth floor",
                 r.bytes_moved / 1e6,
                 r.effective_gb_s,
@@ -905,18 +1098,16 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             if let Some(path) = json {
                 vksplat::bench::write_json(path, &[r.to_json()])?;
             }
-            println!("{}", r.summary_line());
+            say!("{}", r.summary_line());
         }
         Command::Bench { what: BenchWhat::Scan { n, runs, json } } => {
-            if *n == 0 {
-                return Err("--n must be at least 1".into());
-            }
+            bench_checks(*n, *runs, json.as_deref())?;
             let bw = vksplat::bench::memcpy_bandwidth(5);
             let r = vksplat::bench::bench_scan(&ctx, *n, *runs, bw)?;
             if let Some(path) = json {
                 vksplat::bench::write_json(path, &[r.to_json()])?;
             }
-            println!("{}", r.summary_line());
+            say!("{}", r.summary_line());
         }
     }
     Ok(())

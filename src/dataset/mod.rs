@@ -319,6 +319,9 @@ fn finish(source: &Path, format: DatasetFormat, loaded: Loaded, opts: &DatasetOp
             ));
         }
     }
+    for v in &views {
+        check_intrinsics(v)?;
+    }
     let mut views: Vec<(RawView, (u32, u32))> = views.into_iter().zip(sizes).collect();
     views.sort_by(|a, b| a.0.name.cmp(&b.0.name));
     for pair in views.windows(2) {
@@ -374,6 +377,26 @@ fn finish(source: &Path, format: DatasetFormat, loaded: Loaded, opts: &DatasetOp
         alpha_mask: opts.alpha_mask,
         warnings,
     })
+}
+
+/// A view's camera against what it means: positive finite focal lengths, the principal point
+/// inside the image (`0 ≤ cx ≤ w`, `0 ≤ cy ≤ h`), a finite pose.
+fn check_intrinsics(v: &RawView) -> Result<()> {
+    let c = &v.camera;
+    let (w, h) = (c.width as f32, c.height as f32);
+    let problem = if !(c.fx.is_finite() && c.fy.is_finite() && c.fx > 0.0 && c.fy > 0.0) {
+        Some(format!("focal lengths fx = {}, fy = {} must be positive", c.fx, c.fy))
+    } else if !(c.cx.is_finite() && c.cy.is_finite() && (0.0..=w).contains(&c.cx) && (0.0..=h).contains(&c.cy)) {
+        Some(format!("principal point (cx, cy) = ({}, {}) lies outside its {}x{} image", c.cx, c.cy, c.width, c.height))
+    } else if !c.world_to_camera.is_finite() {
+        Some("the pose is not finite".to_string())
+    } else {
+        None
+    };
+    match problem {
+        Some(p) => Err(format_err(&v.ref_file, format!("view {:?}: {p}", v.name))),
+        None => Ok(()),
+    }
 }
 
 /// Where the mask of the image named `name` may be, in the order they are tried.

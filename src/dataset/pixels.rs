@@ -7,8 +7,7 @@
 //! before the resize (as 3DGS does), with straight (non-premultiplied) alpha:
 //! rgb = c·a + background·(1 − a). EXIF orientation is not applied (COLMAP does not either).
 
-use std::fs::File;
-use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::io::{Cursor, Read, Seek, SeekFrom};
 use std::path::Path;
 
 use super::DatasetView;
@@ -79,22 +78,17 @@ fn jpeg_size(r: &mut (impl Read + Seek)) -> std::io::Result<Option<(u32, u32)>> 
 /// directly; anything else goes through the `image` crate (which names the problem).
 pub fn image_size(path: impl AsRef<Path>) -> Result<(u32, u32)> {
     let path = path.as_ref();
-    let file = File::open(path).map_err(|e| io_err(path, e))?;
-    let mut r = BufReader::with_capacity(8192, file);
-    let mut head = [0u8; 24];
-    let n = r.read(&mut head).map_err(|e| io_err(path, e))?;
-    let quick = if let Some(s) = png_size(&head[..n]) {
+    let bytes = read_complete(path)?;
+    let quick = if let Some(s) = png_size(&bytes) {
         Some(s)
-    } else if head[..n].starts_with(&[0xFF, 0xD8]) {
-        r.seek(SeekFrom::Start(0)).map_err(|e| io_err(path, e))?;
-        jpeg_size(&mut r).ok().flatten()
+    } else if bytes.starts_with(&[0xFF, 0xD8]) {
+        jpeg_size(&mut Cursor::new(&bytes)).ok().flatten()
     } else {
         None
     };
     let (w, h) = match quick {
         Some(s) => s,
-        None => image::ImageReader::open(path)
-            .map_err(|e| io_err(path, e))?
+        None => image::ImageReader::new(Cursor::new(&bytes))
             .with_guessed_format()
             .map_err(|e| io_err(path, e))?
             .into_dimensions()
@@ -106,13 +100,103 @@ pub fn image_size(path: impl AsRef<Path>) -> Result<(u32, u32)> {
     Ok((w, h))
 }
 
+/// The bytes of the image file at `path`, checked to be complete ([`check_complete`]). Read
+/// whole (no seeking), so pipes and FIFOs work too.
+fn read_complete(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    check_complete(&bytes).map_err(|reason| format_err(path, reason))?;
+    Ok(bytes)
+}
+
+/// Whether a PNG or JPEG file's bytes are complete: a PNG's chunks up to `IEND`, a JPEG's
+/// segments and entropy-coded scans up to the end-of-image marker (decoders fill a truncated
+/// JPEG with grey without an error, so a cut-off download would train as ground truth). Other
+/// formats are left to their decoder.
+pub fn check_complete(bytes: &[u8]) -> std::result::Result<(), String> {
+    let len = bytes.len();
+    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        let mut i = 8usize;
+        loop {
+            if i + 8 > len {
+                return Err(format!("truncated PNG: the file ends at byte {len}, before its IEND chunk"));
+            }
+            let n = u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]) as usize;
+            let kind = String::from_utf8_lossy(&bytes[i + 4..i + 8]).into_owned();
+            let end = i.saturating_add(12).saturating_add(n);
+            if end > len {
+                return Err(format!(
+                    "truncated PNG: the file ends at byte {len}, inside its {kind} chunk (bytes {i}..{end})"
+                ));
+            }
+            if kind == "IEND" {
+                return Ok(());
+            }
+            i = end;
+        }
+    }
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return Ok(());
+    }
+    let cut = |where_: &str| {
+        format!("truncated JPEG: the file ends at byte {len}, {where_}, without its end-of-image marker")
+    };
+    let mut i = 2usize;
+    loop {
+        if i >= len {
+            return Err(cut("between segments"));
+        }
+        if bytes[i] != 0xFF {
+            return Err(format!("corrupt JPEG: no segment marker at byte {i}"));
+        }
+        while i < len && bytes[i] == 0xFF {
+            i += 1;
+        }
+        if i >= len {
+            return Err(cut("in a marker"));
+        }
+        let marker = bytes[i];
+        i += 1;
+        match marker {
+            0xD9 => return Ok(()),
+            0x01 | 0xD0..=0xD7 => continue,
+            _ => {}
+        }
+        if i + 2 > len {
+            return Err(cut("in a segment header"));
+        }
+        let seg = u16::from_be_bytes([bytes[i], bytes[i + 1]]) as usize;
+        if seg < 2 {
+            return Err(format!("corrupt JPEG: segment of length {seg} at byte {i}"));
+        }
+        i += seg;
+        if i > len {
+            return Err(cut(&format!("inside a segment (marker {marker:02X}) that needs {i} bytes")));
+        }
+        if marker == 0xDA {
+            // Entropy-coded data up to the next marker that is neither stuffing (FF 00), a
+            // restart marker (FF D0..D7) nor fill (FF FF).
+            loop {
+                let Some(k) = bytes[i..].iter().position(|&b| b == 0xFF) else {
+                    return Err(cut("inside the image data"));
+                };
+                i += k;
+                match bytes.get(i + 1) {
+                    None => return Err(cut("inside the image data")),
+                    Some(0x00) | Some(0xD0..=0xD7) => i += 2,
+                    Some(0xFF) => i += 1,
+                    Some(_) => break,
+                }
+            }
+        }
+    }
+}
+
 /// Decodes `view`'s image, composites alpha over `background` and resizes it to the view's
 /// camera size (area filter). Errors name the file: unreadable, undecodable, or not the size
 /// it had when the dataset was loaded.
 pub fn load_image(view: &DatasetView, background: [f32; 3]) -> Result<Image> {
     let path = &view.image_path;
-    let img = image::ImageReader::open(path)
-        .map_err(|e| io_err(path, e))?
+    let img = image::ImageReader::new(Cursor::new(read_complete(path)?))
         .with_guessed_format()
         .map_err(|e| io_err(path, e))?
         .decode()
@@ -223,8 +307,7 @@ pub fn load_mask(view: &DatasetView, image: &Image, alpha_mask: bool) -> Result<
     let (tw, th) = (view.camera.width, view.camera.height);
     let mut keep: Option<Vec<bool>> = None;
     if let Some(path) = &view.mask_path {
-        let img = image::ImageReader::open(path)
-            .map_err(|e| io_err(path, e))?
+        let img = image::ImageReader::new(Cursor::new(read_complete(path)?))
             .with_guessed_format()
             .map_err(|e| io_err(path, e))?
             .decode()

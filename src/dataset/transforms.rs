@@ -36,7 +36,7 @@ type Obj = Map<String, Value>;
 /// writes but JSON does not allow).
 pub(crate) fn read_json(path: &Path) -> Result<Value> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|e| {
+    serde_json::from_slice(crate::io::strip_bom(&bytes)).map_err(|e| {
         let text = String::from_utf8_lossy(&bytes);
         let hint = if text.contains("NaN") || text.contains("Infinity") {
             " (the file contains NaN or Infinity: non-finite numbers are not valid JSON, and not valid poses)"

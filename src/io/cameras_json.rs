@@ -141,8 +141,8 @@ fn entry_label(i: usize, value: &serde_json::Value) -> String {
 pub fn load_cameras_json(path: impl AsRef<Path>) -> Result<Vec<NamedCamera>> {
     let path = path.as_ref();
     let text = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    let value: serde_json::Value =
-        serde_json::from_slice(&text).map_err(|e| format_err(path, format!("malformed JSON: {e}")))?;
+    let value: serde_json::Value = serde_json::from_slice(super::strip_bom(&text))
+        .map_err(|e| format_err(path, format!("malformed JSON: {e}")))?;
     let list = value.as_array().ok_or_else(|| format_err(path, "expected a JSON list of cameras at the top level"))?;
     let mut out = Vec::with_capacity(list.len());
     for (i, v) in list.iter().enumerate() {

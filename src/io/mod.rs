@@ -3,6 +3,7 @@
 //! every saver uses.
 
 pub mod cameras_json;
+pub mod guard;
 pub mod image;
 pub mod mesh_ply;
 pub mod npy;
@@ -37,6 +38,12 @@ pub(crate) fn format_err(path: &Path, reason: impl Into<String>) -> Error {
     Error::Format { path: path.to_path_buf(), reason: reason.into() }
 }
 
+/// `bytes` without a leading UTF-8 byte-order mark (Windows editors write one; JSON parsers
+/// reject it as "expected value at line 1 column 1").
+pub(crate) fn strip_bom(bytes: &[u8]) -> &[u8] {
+    bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes)
+}
+
 /// The temporary name `<path>.tmp-<pid>` (same directory, so the rename stays on one
 /// filesystem and is atomic).
 fn tmp_path(path: &Path) -> PathBuf {
@@ -60,7 +67,8 @@ pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>)
     })();
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
-        return Err(io_err(&tmp, e));
+        // Named by the file asked for (the temporary name means nothing to the caller).
+        return Err(io_err(path, e));
     }
     if let Err(e) = std::fs::rename(&tmp, path) {
         let _ = std::fs::remove_file(&tmp);

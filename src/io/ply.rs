@@ -538,7 +538,7 @@ pub fn load_ply(path: impl AsRef<Path>) -> Result<LoadedPly> {
 /// - `Surfel2d`: a 2DGS PLY (`scale_0`, `scale_1`, no `scale_2`; `log_scales[i][2]` is set to
 ///   0 and ignored). A 3DGS PLY is an error unless `from_3dgs`, which converts it with
 ///   [`crate::reference::surfels_from_3dgs`] (the smallest axis becomes the normal; a warning
-///   says so).
+///   says so); `from_3dgs` on a 2DGS PLY is an error (nothing to convert).
 ///
 /// A surfel whose tangent scale `exp(scale_0)` or `exp(scale_1)` is not a normal positive f32
 /// (log-scale below ≈ −87.3) has zero area: no ray hits it, its normal and scale gradients
@@ -584,6 +584,10 @@ fn load_ply_kind(path: &Path, kind: SplatKind, from_3dgs: bool) -> Result<Loaded
              conversion (vksplat render --mode 2dgs --from-3dgs: each Gaussian's smallest axis becomes \
              the surfel normal)",
         )),
+        (SplatKind::Surfel2d, SplatKind::Surfel2d) if from_3dgs => Err(format_err(
+            path,
+            "this is already a 2DGS (surfel) PLY (no scale_2): there is nothing to convert; drop --from-3dgs",
+        )),
         (SplatKind::Surfel2d, SplatKind::Gaussian3d) => {
             loaded.scene = crate::reference::surfels_from_3dgs(&loaded.scene);
             loaded.kind = SplatKind::Surfel2d;
@@ -627,8 +631,28 @@ pub fn load_ply_detect(path: &Path) -> Result<LoadedPly> {
 
 fn load_ply_detect_expecting(path: &Path, expected: &[AttributeSpec]) -> Result<LoadedPly> {
     let file = File::open(path).map_err(|e| io_err(path, e))?;
-    let file_len = file.metadata().map_err(|e| io_err(path, e))?.len();
-    let mut reader = BufReader::with_capacity(1 << 20, file);
+    let meta = file.metadata().map_err(|e| io_err(path, e))?;
+    if meta.is_dir() {
+        return Err(format_err(path, "is a folder, not a PLY file"));
+    }
+    if !meta.is_file() {
+        // A pipe, FIFO or device has no length to check the header against: read it whole.
+        let mut bytes = Vec::new();
+        let mut file = file;
+        file.read_to_end(&mut bytes).map_err(|e| io_err(path, e))?;
+        let len = bytes.len() as u64;
+        return load_ply_from(std::io::Cursor::new(bytes), len, path, expected);
+    }
+    load_ply_from(BufReader::with_capacity(1 << 20, file), meta.len(), path, expected)
+}
+
+/// Parses a PLY of `file_len` bytes from `reader` (`path` names it in errors).
+fn load_ply_from<R: BufRead>(
+    mut reader: R,
+    file_len: u64,
+    path: &Path,
+    expected: &[AttributeSpec],
+) -> Result<LoadedPly> {
     let header = parse_header(&mut reader, path)?;
     let body_len = file_len.saturating_sub(header.len);
 

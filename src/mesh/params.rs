@@ -149,6 +149,14 @@ pub fn plan_grid(
             Err(_) => u64::MAX,
         };
         if count <= request.max_voxels {
+            if count > super::DEFAULT_MAX_VOXELS {
+                notes.push(format!(
+                    "warning: the volume has {count} voxels, over the default bound of {} (--max-voxels): {} MiB of \
+                     GPU memory, and about as much host memory again for the download",
+                    super::DEFAULT_MAX_VOXELS,
+                    (count * super::tsdf::BYTES_PER_VOXEL) >> 20
+                ));
+            }
             return Ok((grid?, sdf_trunc, notes));
         }
         if request.voxel_size.is_some() {

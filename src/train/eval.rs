@@ -118,10 +118,17 @@ pub fn evaluate_with_images<'v>(
 /// The PLY to evaluate for `path`: the file itself, or for a training output folder the
 /// `point_cloud/iteration_<N>/point_cloud.ply` with the largest N (the 3DGS layout).
 pub fn find_scene_ply(path: &Path) -> Result<PathBuf> {
-    if path.is_file() {
+    let meta = std::fs::metadata(path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+    if !meta.is_dir() {
         return Ok(path.to_path_buf());
     }
     let root = path.join("point_cloud");
+    if !root.is_dir() {
+        return Err(Error::Format {
+            path: path.to_path_buf(),
+            reason: "a folder without point_cloud/: neither a PLY file nor a training output folder".into(),
+        });
+    }
     let entries = std::fs::read_dir(&root).map_err(|e| Error::Io { path: root.clone(), source: e })?;
     let best = entries
         .filter_map(|e| e.ok())

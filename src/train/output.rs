@@ -48,12 +48,25 @@ pub fn write_cameras(out_dir: &Path, dataset: &Dataset) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// Writes `cfg_args` as the trainer's `Namespace(...)` line.
+/// The image downscale factor the dataset was loaded at (its first view's file width over its
+/// camera width, rounded: `round(w / d)` sizes give back `d`).
+pub fn dataset_downscale(dataset: &Dataset) -> u32 {
+    dataset
+        .cameras
+        .first()
+        .map(|v| (f64::from(v.image_size[0]) / f64::from(v.camera.width.max(1))).round().max(1.0) as u32)
+        .unwrap_or(1)
+}
+
+/// Writes `cfg_args` as the trainer's `Namespace(...)` line. `resolution` is the downscale the
+/// images were loaded at (Inria's `-r`: 1, 2, 4, 8; their -1 means a downscale to 1600 pixels
+/// wide, which this trainer never does).
 pub fn write_cfg_args(out_dir: &Path, dataset: &Dataset, sh_degree: u32, white_background: bool) -> Result<PathBuf> {
     let path = out_dir.join("cfg_args");
     let eval = dataset.eval_views().next().is_some();
+    let resolution = dataset_downscale(dataset);
     let text = format!(
-        "Namespace(data_device='cuda', eval={}, images='images', model_path='{}', resolution=-1, sh_degree={sh_degree}, \
+        "Namespace(data_device='cuda', eval={}, images='images', model_path='{}', resolution={resolution}, sh_degree={sh_degree}, \
          source_path='{}', white_background={})",
         py_bool(eval),
         out_dir.display(),
@@ -61,7 +74,10 @@ pub fn write_cfg_args(out_dir: &Path, dataset: &Dataset, sh_degree: u32, white_b
         py_bool(white_background)
     );
     let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    std::fs::write(&tmp, text).map_err(|e| Error::Io { path: tmp.clone(), source: e })?;
+    if let Err(e) = std::fs::write(&tmp, text) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::Io { path: path.clone(), source: e });
+    }
     std::fs::rename(&tmp, &path).map_err(|e| Error::Io { path: path.clone(), source: e })?;
     Ok(path)
 }

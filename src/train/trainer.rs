@@ -26,6 +26,7 @@ use super::densify::{Densifier, DensifyParams, DensifyStats};
 use super::eval::{evaluate_with_images, EvalReport};
 use super::init::{scene_from_points, surfels_from_points};
 use super::output::{write_cameras, write_cfg_args, write_point_cloud_as};
+use super::resume::{check_resume, dataset_identity, kind_name};
 use super::schedule::ExponentialLr;
 
 /// Everything that shapes a run. `Default` is the 3DGS paper's schedule for 30k iterations.
@@ -151,6 +152,99 @@ impl Default for TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// Every option checked against what it means, before anything is loaded or written (the
+    /// CLI calls it before it looks at the output folder; [`train`] calls it again).
+    pub fn validate(&self) -> Result<()> {
+        if self.iterations == 0 {
+            return Err(Error::InvalidArgument("--iters must be at least 1".into()));
+        }
+        if self.sh_increase_every == 0 {
+            return Err(Error::InvalidArgument("--sh-increase-every must be at least 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.ssim_lambda) {
+            return Err(Error::InvalidArgument(format!("--lambda-dssim {} must be in [0, 1]", self.ssim_lambda)));
+        }
+        let lrs = [self.lr_position_init, self.lr_position_final];
+        let both_zero = lrs.iter().all(|&lr| lr == 0.0);
+        if !both_zero && lrs.iter().any(|lr| !lr.is_finite() || *lr <= 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "position learning rates {} -> {}: both must be positive and finite (or both 0), the decay is \
+             log-linear",
+                self.lr_position_init, self.lr_position_final
+            )));
+        }
+        if self.max_screen_size.is_nan() || self.max_screen_size < 0.0 {
+            return Err(Error::InvalidArgument(format!(
+                "--max-screen-size {}: must be 0 (off) or a positive number of pixels",
+                self.max_screen_size
+            )));
+        }
+        if self.mode == SplatKind::Surfel2d {
+            for (what, v) in [("--lambda-normal", self.lambda_normal), ("--lambda-dist", self.lambda_dist)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(Error::InvalidArgument(format!("{what} {v}: must be a finite number ≥ 0")));
+                }
+            }
+            if !(0.0..=1.0).contains(&self.depth_ratio) {
+                return Err(Error::InvalidArgument(format!(
+                    "--depth-ratio {}: must be in [0, 1] (0 = expected depth, 1 = median depth)",
+                    self.depth_ratio
+                )));
+            }
+        }
+        if self.sh_degree > 3 {
+            return Err(Error::InvalidArgument(format!("--sh-degree {}: must be 0..=3", self.sh_degree)));
+        }
+        if self.max_gaussians == 0 {
+            return Err(Error::InvalidArgument("--max-gaussians must be at least 1".into()));
+        }
+        if self.lr_position_max_steps == 0 {
+            return Err(Error::InvalidArgument("--position-lr-max-steps must be at least 1".into()));
+        }
+        for (what, v) in [
+            ("lr_scale", self.lr_scale),
+            ("lr_rotation", self.lr_rotation),
+            ("lr_opacity", self.lr_opacity),
+            ("lr_sh_dc", self.lr_sh_dc),
+            ("lr_sh_rest", self.lr_sh_rest),
+            ("densify_grad_threshold", self.densify_grad_threshold),
+            ("percent_dense", self.percent_dense),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidArgument(format!("{what} {v}: must be a finite number >= 0")));
+            }
+        }
+        if !(0.0..1.0).contains(&self.prune_opacity) {
+            return Err(Error::InvalidArgument(format!("prune_opacity {}: must be in [0, 1)", self.prune_opacity)));
+        }
+        Ok(())
+    }
+
+    /// The checks that depend on the dataset: a dataset without SfM points starts from
+    /// `random_init_points` random points, which must be 1..=`max_gaussians`.
+    pub fn validate_for(&self, dataset: &Dataset) -> Result<()> {
+        let random_init = dataset.points.as_ref().is_none_or(|p| p.is_empty());
+        if random_init && (self.random_init_points == 0 || self.random_init_points > self.max_gaussians as usize) {
+            return Err(Error::InvalidArgument(format!(
+                "--init-points {}: must be 1..=--max-gaussians ({}), the dataset has no SfM points to start from",
+                self.random_init_points, self.max_gaussians
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether iteration `iteration` densifies: a multiple of `densify_every` (0 = never)
+    /// strictly between `densify_from` and `densify_until` (capped at the run's end).
+    pub fn densifies_at(&self, iteration: u32) -> bool {
+        let until = self.densify_until.min(self.iterations);
+        self.densify_every > 0
+            && iteration > self.densify_from
+            && iteration < until
+            && iteration.is_multiple_of(self.densify_every)
+    }
+}
+
 /// Progress of one iteration, for the caller's progress display.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StepInfo {
@@ -246,7 +340,10 @@ fn inverse_sigmoid(x: f32) -> f32 {
 }
 
 /// Trains on `dataset`, writing the 3DGS output layout into `out_dir`. `resume`: a checkpoint
-/// to continue from. `stop`: set it (e.g. from Ctrl-C) to save a checkpoint and return early.
+/// to continue from (checked against the run by [`check_resume`]). `stop`: set it (e.g. from a
+/// signal) to save a checkpoint and a PLY and return early (`TrainSummary::interrupted`). The
+/// folder itself is the caller's to check first ([`super::plan_output_dir`]: the CLI refuses
+/// one holding another run); this function writes into whatever `out_dir` holds.
 pub fn train(
     ctx: &Arc<Context>,
     dataset: &Dataset,
@@ -257,47 +354,8 @@ pub fn train(
     observer: &mut dyn TrainObserver,
 ) -> Result<TrainSummary> {
     let started = std::time::Instant::now();
-    if config.iterations == 0 {
-        return Err(Error::InvalidArgument("--iters must be at least 1".into()));
-    }
-    if config.sh_increase_every == 0 {
-        return Err(Error::InvalidArgument("--sh-increase-every must be at least 1".into()));
-    }
-    if !(0.0..=1.0).contains(&config.ssim_lambda) {
-        return Err(Error::InvalidArgument(format!("--lambda-dssim {} must be in [0, 1]", config.ssim_lambda)));
-    }
-    let lrs = [config.lr_position_init, config.lr_position_final];
-    let both_zero = lrs.iter().all(|&lr| lr == 0.0);
-    if !both_zero && lrs.iter().any(|lr| !lr.is_finite() || *lr <= 0.0) {
-        return Err(Error::InvalidArgument(format!(
-            "position learning rates {} -> {}: both must be positive and finite (or both 0), the decay is \
-             log-linear",
-            config.lr_position_init, config.lr_position_final
-        )));
-    }
-    if config.max_screen_size.is_nan() || config.max_screen_size < 0.0 {
-        return Err(Error::InvalidArgument(format!(
-            "--max-screen-size {}: must be 0 (off) or a positive number of pixels",
-            config.max_screen_size
-        )));
-    }
-    if config.mode == SplatKind::Surfel2d {
-        for (what, v) in [("--lambda-normal", config.lambda_normal), ("--lambda-dist", config.lambda_dist)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(Error::InvalidArgument(format!("{what} {v}: must be a finite number ≥ 0")));
-            }
-        }
-        if !(0.0..=1.0).contains(&config.depth_ratio) {
-            return Err(Error::InvalidArgument(format!(
-                "--depth-ratio {}: must be in [0, 1] (0 = expected depth, 1 = median depth)",
-                config.depth_ratio
-            )));
-        }
-    }
-    let kind_name = |k: SplatKind| match k {
-        SplatKind::Gaussian3d => "3dgs",
-        SplatKind::Surfel2d => "2dgs",
-    };
+    config.validate()?;
+    config.validate_for(dataset)?;
     let train_views: Vec<usize> =
         dataset.cameras.iter().enumerate().filter(|(_, v)| !v.is_eval).map(|(i, _)| i).collect();
     if train_views.is_empty() {
@@ -335,19 +393,13 @@ pub fn train(
     let (mut host_scene, mut step, m_host, v_host, mut rng) = match resume {
         Some(path) => {
             let c = Checkpoint::load(path)?;
-            let saved_kind = c.extra.get("kind").and_then(|v| v.as_str()).unwrap_or("3dgs");
-            if saved_kind != kind_name(config.mode) {
-                return Err(Error::InvalidArgument(format!(
-                    "{}: the checkpoint holds a {saved_kind} scene; resume it with --mode {saved_kind}",
-                    path.display()
-                )));
+            let state = check_resume(path, c.step, &c.extra, dataset, config)?;
+            for note in &state.notes {
+                observer.message(&format!("note: {note}"));
             }
-            let rng = c.extra.get("rng").and_then(|v| v.as_u64()).unwrap_or(config.seed);
+            let rng = state.rng;
             // The rest of the current pass over the views, so a resumed run sees the same views.
-            if let Some(saved) = c.extra.get("order").and_then(|v| v.as_array()) {
-                order =
-                    saved.iter().filter_map(|v| v.as_u64()).map(|v| v as usize).filter(|&v| v < views.len()).collect();
-            }
+            order = state.order;
             observer.message(&format!(
                 "resuming {} at iteration {} ({} Gaussians)",
                 path.display(),
@@ -358,6 +410,20 @@ pub fn train(
         }
         None => {
             let points = match &dataset.points {
+                Some(p) if p.len() > config.max_gaussians as usize => {
+                    // Every k-th point, so the start obeys --max-gaussians.
+                    let keep = config.max_gaussians as usize;
+                    observer.message(&format!(
+                        "note: {} SfM points, over --max-gaussians {keep}: starting from every {:.2}th",
+                        p.len(),
+                        p.len() as f64 / keep as f64
+                    ));
+                    let pick: Vec<usize> = (0..keep).map(|i| i * p.len() / keep).collect();
+                    crate::dataset::PointCloud {
+                        positions: pick.iter().map(|&i| p.positions[i]).collect(),
+                        colors: pick.iter().map(|&i| p.colors[i]).collect(),
+                    }
+                }
                 Some(p) if !p.is_empty() => p.clone(),
                 _ => {
                     observer.message(&format!(
@@ -504,8 +570,7 @@ pub fn train(
         // Inria's window (train.py): `iteration < densify_until_iter` and
         // `iteration > densify_from_iter`, both strict (from 500: first at 600, last at 14900).
         let densify_until = config.densify_until.min(config.iterations);
-        if iteration > config.densify_from && iteration < densify_until && iteration % config.densify_every.max(1) == 0
-        {
+        if config.densifies_at(iteration) {
             let after_reset = iteration > config.opacity_reset_every;
             let params = DensifyParams {
                 grad_threshold: config.densify_grad_threshold,
@@ -561,14 +626,18 @@ pub fn train(
             }
         }
         if config.save_every > 0 && iteration % config.save_every == 0 && !last {
-            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode))?;
+            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode), dataset)?;
             observer.message(&format!("iteration {iteration}: saved"));
         }
     }
 
-    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode))?;
+    if interrupted {
+        observer.message(&format!("interrupted at iteration {step}: saving the checkpoint and the PLY"));
+    }
+    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode), dataset)?;
     host_scene = scene.download()?;
-    let eval = if interrupted {
+    // A stop request after the last step (a signal during the final save) skips the evaluation.
+    let eval = if interrupted || stop.load(Ordering::Relaxed) {
         None
     } else {
         eval_views(ctx, &mut stepper.renderer, &scene, dataset, out_dir, step, config.eval_images)?
@@ -619,6 +688,7 @@ fn save(
     rng: Rng,
     order: &[usize],
     kind: &str,
+    dataset: &Dataset,
 ) -> Result<PathBuf> {
     let host: GaussianScene = scene.download()?;
     let ply = write_point_cloud_as(out_dir, iteration, &host, scene.kind())?;
@@ -627,7 +697,7 @@ fn save(
         scene: host,
         exp_avg: exp_avg.download()?,
         exp_avg_sq: exp_avg_sq.download()?,
-        extra: serde_json::json!({ "rng": rng.0, "order": order, "kind": kind }),
+        extra: serde_json::json!({ "rng": rng.0, "order": order, "kind": kind, "dataset": dataset_identity(dataset) }),
     }
     .save(out_dir.join("ckpt"))?;
     Ok(ply)

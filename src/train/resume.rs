@@ -1,0 +1,131 @@
+//! What a checkpoint must agree with to be resumed: the splat kind, the run's length, and the
+//! dataset it was trained on (its training views' names and sizes, recorded by the trainer in
+//! the checkpoint's `extra.dataset` since checkpoint version 3), plus a valid saved view order
+//! and RNG state. Checked from the header alone, so the CLI can refuse a bad resume before it
+//! touches the output folder.
+
+use std::path::Path;
+
+use serde_json::{json, Value};
+
+use crate::dataset::Dataset;
+use crate::error::{Error, Result};
+use crate::scene::SplatKind;
+
+use super::trainer::TrainConfig;
+
+/// The `"kind"` a checkpoint records for `kind`.
+pub fn kind_name(kind: SplatKind) -> &'static str {
+    match kind {
+        SplatKind::Gaussian3d => "3dgs",
+        SplatKind::Surfel2d => "2dgs",
+    }
+}
+
+/// The training views' identity, in the trainer's order (the indices of the saved view order):
+/// `{"views": [{"name", "width", "height"}, ...], "source": path}` (`source` is informative).
+pub fn dataset_identity(dataset: &Dataset) -> Value {
+    let views: Vec<Value> = dataset
+        .train_views()
+        .map(|v| json!({ "name": v.name, "width": v.camera.width, "height": v.camera.height }))
+        .collect();
+    json!({ "views": views, "source": dataset.source.display().to_string() })
+}
+
+/// The state a resumed run continues with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResumeState {
+    /// The rest of the saved pass over the training views (indices into them).
+    pub order: Vec<usize>,
+    pub rng: u64,
+    /// Remarks for the user (an older checkpoint without a dataset identity).
+    pub notes: Vec<String>,
+}
+
+/// Checks that the checkpoint at `path` (its `step` and `extra`) can continue `config` on
+/// `dataset`, and returns its saved view order and RNG state.
+pub fn check_resume(
+    path: &Path,
+    step: u32,
+    extra: &Value,
+    dataset: &Dataset,
+    config: &TrainConfig,
+) -> Result<ResumeState> {
+    let bad = |reason: String| Error::InvalidArgument(format!("--resume {}: {reason}", path.display()));
+    let saved_kind = extra.get("kind").and_then(Value::as_str).unwrap_or("3dgs");
+    if saved_kind != kind_name(config.mode) {
+        return Err(bad(format!("the checkpoint holds a {saved_kind} scene; resume it with --mode {saved_kind}")));
+    }
+    if step > config.iterations {
+        return Err(bad(format!(
+            "the checkpoint is at iteration {step}, past --iters {}: raise --iters to continue it",
+            config.iterations
+        )));
+    }
+    let here: Vec<(&str, u32, u32)> =
+        dataset.train_views().map(|v| (v.name.as_str(), v.camera.width, v.camera.height)).collect();
+    let mut notes = Vec::new();
+    match extra.get("dataset").and_then(|d| d.get("views")).and_then(Value::as_array) {
+        None => notes.push(format!(
+            "{}: an older checkpoint without the dataset's identity; cannot check that it was trained on {}",
+            path.display(),
+            dataset.source.display()
+        )),
+        Some(saved) => {
+            let source = extra["dataset"].get("source").and_then(Value::as_str).unwrap_or("?");
+            let different = |what: String| {
+                bad(format!(
+                    "it was trained on another dataset or at another --downscale ({what}; the checkpoint's dataset \
+                     was {source})"
+                ))
+            };
+            if saved.len() != here.len() {
+                return Err(different(format!(
+                    "{} training views there, {} in {}",
+                    saved.len(),
+                    here.len(),
+                    dataset.source.display()
+                )));
+            }
+            for (k, (s, h)) in saved.iter().zip(&here).enumerate() {
+                let name = s.get("name").and_then(Value::as_str).unwrap_or("?");
+                let size = |key: &str| s.get(key).and_then(Value::as_u64).unwrap_or(0);
+                if name != h.0 {
+                    return Err(different(format!("training view {k} is {name:?} there, {:?} here", h.0)));
+                }
+                if (size("width"), size("height")) != (u64::from(h.1), u64::from(h.2)) {
+                    return Err(different(format!(
+                        "view {name:?} is {}x{} there, {}x{} here",
+                        size("width"),
+                        size("height"),
+                        h.1,
+                        h.2
+                    )));
+                }
+            }
+        }
+    }
+    let order = match extra.get("order") {
+        None => Vec::new(),
+        Some(v) => {
+            let list = v.as_array().ok_or_else(|| bad("the saved view order is not a list".into()))?;
+            let mut seen = vec![false; here.len()];
+            let mut order = Vec::with_capacity(list.len());
+            for item in list {
+                let k = item.as_u64().map(|k| k as usize).filter(|&k| k < here.len()).ok_or_else(|| {
+                    bad(format!("the saved view order holds {item}, not a training view index (0..{})", here.len()))
+                })?;
+                if std::mem::replace(&mut seen[k], true) {
+                    return Err(bad(format!("the saved view order names view {k} twice")));
+                }
+                order.push(k);
+            }
+            order
+        }
+    };
+    let rng = match extra.get("rng") {
+        None => config.seed,
+        Some(v) => v.as_u64().ok_or_else(|| bad(format!("the saved RNG state {v} is not a 64-bit integer")))?,
+    };
+    Ok(ResumeState { order, rng, notes })
+}
