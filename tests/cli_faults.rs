@@ -476,9 +476,9 @@ fn out_of_range_options_and_misleading_inputs_are_clear_errors() {
     let base = ["train", lego.as_str(), "-o", o, "--iters", "2"];
     let train = |extra: &[&'static str]| [&base[..], extra].concat();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (train(&["--downscale", "3"]), "one of 1, 2, 4, 8"),
-        (train(&["--downscale", "16"]), "one of 1, 2, 4, 8"),
-        (train(&["--downscale", "1000"]), "one of 1, 2, 4, 8"),
+        (train(&["--downscale", "3"]), "must be one of 1, 2, 4, 8"),
+        (train(&["--downscale", "16"]), "must be one of 1, 2, 4, 8"),
+        (train(&["--downscale", "1000"]), "must be one of 1, 2, 4, 8"),
         (train(&["--downscale", "8", "--init-points", "100000000"]), "--max-gaussians"),
         (train(&["--downscale", "8", "--max-gaussians", "0"]), "--max-gaussians"),
         (train(&["--downscale", "8", "--sh-degree", "4"]), "--sh-degree"),
@@ -489,7 +489,7 @@ fn out_of_range_options_and_misleading_inputs_are_clear_errors() {
         (vec!["render", &ply, "-o", p, "--width", "100000"], "--width"),
         (vec!["render", s, "-o", p, "--from-3dgs"], "already a 2DGS"),
         (vec!["mesh", &ply, &lego, "-o", "m.ply", "--max-voxels", "18446744073709551615"], "--max-voxels"),
-        (vec!["mesh", &ply, &lego, "-o", "m.ply", "--downscale", "0"], "one of 1, 2, 4, 8"),
+        (vec!["mesh", &ply, &lego, "-o", "m.ply", "--downscale", "0"], "must be one of 1, 2, 4, 8"),
         (vec!["eval", "/nonexistent.ply", &lego], "/nonexistent.ply"),
         (vec!["eval", dir.to_str().unwrap(), &lego], "neither a PLY file nor a training output folder"),
         (vec!["bench", "sort", "--runs", "0"], "--runs"),

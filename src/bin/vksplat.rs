@@ -100,7 +100,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = 3)]
     sh_degree: u32,
     /// Image downscale factor (1, 2, 4, 8).
-    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
+    #[arg(long, default_value_t = 1)]
     downscale: u32,
     /// Evaluate on the held-out views every K iterations (0 = at the end only).
     #[arg(long, default_value_t = 0)]
@@ -223,7 +223,7 @@ struct EvalArgs {
     /// The dataset: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json.
     dataset: PathBuf,
     /// Image downscale factor (1, 2, 4, 8), as for training.
-    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
+    #[arg(long, default_value_t = 1)]
     downscale: u32,
     /// Which views: the held-out ones (every 8th, or the dataset's test split), the training
     /// ones, or all.
@@ -270,7 +270,7 @@ struct MeshArgs {
     #[arg(long)]
     depth_trunc: Option<f64>,
     /// Image downscale factor for the depth renders (1, 2, 4, 8).
-    #[arg(long, default_value_t = 1, value_parser = downscale_factor)]
+    #[arg(long, default_value_t = 1)]
     downscale: u32,
     /// Which dataset views: the training ones (every 8th held out, as `train`) or all.
     #[arg(long, value_enum, default_value_t = MeshViews::Train)]
@@ -411,10 +411,10 @@ fn main() -> ExitCode {
 }
 
 /// `--downscale`: the factors the image pipeline and the help promise.
-fn downscale_factor(text: &str) -> Result<u32, String> {
-    match text.trim().parse::<u32>() {
-        Ok(d @ (1 | 2 | 4 | 8)) => Ok(d),
-        _ => Err(format!("{text:?} is not one of 1, 2, 4, 8")),
+fn check_downscale(d: u32) -> Result<(), String> {
+    match d {
+        1 | 2 | 4 | 8 => Ok(()),
+        _ => Err(format!("--downscale {d}: must be one of 1, 2, 4, 8")),
     }
 }
 
@@ -791,6 +791,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     // Everything is checked before the output folder is touched: the options, the dataset, a
     // checkpoint to resume (its header: kind, step, dataset), then the folder itself.
     config.validate()?;
+    check_downscale(args.downscale)?;
     let eval_every = if args.no_eval_split { 0 } else { 8 };
     let dataset = open_dataset(
         &args.dataset,
@@ -903,6 +904,7 @@ fn print_profile(p: &vksplat::train::TrainProfile, seconds: f64) {
 }
 
 fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
+    check_downscale(args.downscale)?;
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
     // The kind comes from the file: a 2DGS PLY (no scale_2) is evaluated as surfels.
     let loaded = load_ply_auto(&ply)?;
@@ -961,6 +963,7 @@ fn mesh_cameras(args: &MeshArgs) -> Result<Vec<Camera>, Box<dyn std::error::Erro
 }
 
 fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn std::error::Error>> {
+    check_downscale(args.downscale)?;
     if args.output.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() != Some("ply") {
         return Err(format!("{}: the mesh output must end in .ply", args.output.display()).into());
     }
