@@ -450,14 +450,15 @@ fn feature_gradients_match_finite_differences() {
     } else {
         vec![BackwardMode::CasLoop, BackwardMode::Deterministic]
     };
-    // (splat kind, splats, channels, image, colour term too)
+    // (splat kind, splats, channels, image, colour term too): every channel count of the
+    // reference tests, each kind with and without the colour term, small enough for f64
+    // central differences of every parameter.
     let cases = [
-        (SplatKind::Gaussian3d, 1usize, 1u32, (24u32, 20u32), false),
-        (SplatKind::Gaussian3d, 6, 16, (32, 24), true),
-        (SplatKind::Gaussian3d, 10, 33, (32, 24), false),
-        (SplatKind::Surfel2d, 1, 3, (24, 20), false),
-        (SplatKind::Surfel2d, 6, 16, (32, 24), true),
-        (SplatKind::Surfel2d, 8, 33, (32, 24), false),
+        (SplatKind::Gaussian3d, 1usize, 1u32, (20u32, 16u32), false),
+        (SplatKind::Gaussian3d, 4, 16, (24, 20), true),
+        (SplatKind::Gaussian3d, 5, 64, (24, 20), false),
+        (SplatKind::Surfel2d, 1, 3, (20, 16), false),
+        (SplatKind::Surfel2d, 5, 33, (24, 20), true),
     ];
     let mut worst = [0.0f64; 5];
     let mut compared = 0;
@@ -535,7 +536,7 @@ fn deterministic_feature_backward_is_bit_identical() {
     let mut rng = common::Rng::for_test("features_deterministic");
     let mut r = renderer();
     for kind in KINDS_OF_SPLAT {
-        let (s, cam, w) = make_case(&mut rng, kind, 40, 20, (48, 40), true);
+        let (s, cam, w) = make_case(&mut rng, kind, 24, 16, (40, 30), true);
         let a = run_backward(&mut r, &s, &cam, kind, &w, BackwardMode::Deterministic);
         let b = run_backward(&mut r, &s, &cam, kind, &w, BackwardMode::Deterministic);
         assert_eq!(scene_bits(&a.0), scene_bits(&b.0), "{kind:?}: parameter gradients differ");

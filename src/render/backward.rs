@@ -128,13 +128,20 @@ pub struct GpuGradients {
 impl GpuGradients {
     /// Gradient buffers shaped like `scene` (zero), accumulators zeroed.
     pub fn new(ctx: &Arc<Context>, scene: &GpuScene) -> Result<Self> {
-        let n = scene.len() as usize;
+        Self::from_params(ctx, GpuScene::zeros_like(ctx, scene)?)
+    }
+
+    /// Gradients written into `params`' buffers (one per attribute, the scene's layout: e.g. an
+    /// application's own buffers wrapped with [`Buffer::from_external`] and
+    /// [`GpuScene::from_buffers`]); only the densification accumulators are allocated (zeroed).
+    pub fn from_params(ctx: &Arc<Context>, params: GpuScene) -> Result<Self> {
+        let n = params.len() as usize;
         let b = |name: &str, words: usize| -> Result<Buffer> {
             check_storage_range(ctx, name, 4 * words as u64)?;
             Buffer::with_len::<f32>(ctx, name, words.max(1))
         };
         let grads = Self {
-            params: GpuScene::zeros_like(ctx, scene)?,
+            params,
             grad2d_accum: b("grad2d_accum", n)?,
             absgrad_accum: b("absgrad_accum", n)?,
             visible_count: b("visible_count", n)?,

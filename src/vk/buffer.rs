@@ -23,6 +23,8 @@ pub struct Buffer {
     ctx: Arc<Context>,
     raw: vk::Buffer,
     allocation: Option<Allocation>,
+    /// The VkBuffer is this Buffer's to destroy (false: the application's, [`Buffer::from_external`]).
+    owned: bool,
     /// Requested size in bytes (the VkBuffer is at least 4 bytes, Vulkan forbids 0).
     size: u64,
     memory: Memory,
@@ -83,7 +85,42 @@ impl Buffer {
             unsafe { device.destroy_buffer(raw, None) };
             return Err(Error::vk("vkBindBufferMemory", r));
         }
-        Ok(Self { ctx: ctx.clone(), raw, allocation: Some(allocation), size, memory, name: name.to_string() })
+        Ok(Self {
+            ctx: ctx.clone(),
+            raw,
+            allocation: Some(allocation),
+            owned: true,
+            size,
+            memory,
+            name: name.to_string(),
+        })
+    }
+
+    /// Wraps the application's own device-local `raw` buffer of `size` bytes, so passes can read
+    /// and write it in place (features predicted by a network, gradients an ML framework
+    /// consumes): vksplat never frees it, maps it or changes its memory. `upload`/`download`
+    /// work through staging copies as for any device buffer.
+    ///
+    /// # Safety
+    /// `raw` must be a valid `VkBuffer` of `ctx`'s device (the application's, with
+    /// [`Context::from_external`]), bound to memory, at least `size` bytes, created with
+    /// `STORAGE_BUFFER | TRANSFER_SRC | TRANSFER_DST` usage, and it must outlive this `Buffer`
+    /// and every submission that uses it.
+    pub unsafe fn from_external(ctx: &Arc<Context>, raw: vk::Buffer, size: u64, name: &str) -> Result<Self> {
+        if raw == vk::Buffer::null() || size == 0 || !size.is_multiple_of(4) {
+            return Err(Error::InvalidArgument(format!(
+                "external buffer {name:?}: a null handle or a size of {size} bytes (a positive multiple of 4 expected)"
+            )));
+        }
+        Ok(Self {
+            ctx: ctx.clone(),
+            raw,
+            allocation: None,
+            owned: false,
+            size,
+            memory: Memory::Device,
+            name: name.to_string(),
+        })
     }
 
     /// A device buffer holding `data`.
@@ -186,8 +223,10 @@ impl Buffer {
 impl Drop for Buffer {
     fn drop(&mut self) {
         // SAFETY: Recorders borrow buffers for their whole life and wait for their work, so
-        // no GPU work using this buffer is pending when it drops.
-        unsafe { self.ctx.device.destroy_buffer(self.raw, None) };
+        // no GPU work using this buffer is pending when it drops; an external one is not ours.
+        if self.owned {
+            unsafe { self.ctx.device.destroy_buffer(self.raw, None) };
+        }
         if let Some(a) = self.allocation.take() {
             let _ = self.ctx.allocator().free(a);
         }
