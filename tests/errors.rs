@@ -140,3 +140,34 @@ fn memory_exhaustion_is_an_error_not_a_panic() {
     assert_eq!(b.download::<u32>(3).unwrap(), vec![1, 2, 3]);
     common::assert_validation_clean(&ctx);
 }
+
+/// A wait that times out leaves the work running: the buffers and pipelines it uses are kept
+/// (leaked) rather than freed under it, so the validation layer sees no object destroyed while
+/// in use, and dropping the context afterwards neither hangs nor crashes.
+#[test]
+fn a_timed_out_submission_keeps_what_it_uses_alive() {
+    use std::time::Duration;
+    use vksplat::vk::{Context, ContextOptions};
+    let opts =
+        ContextOptions { validation: true, fence_timeout: Duration::from_nanos(1), ..ContextOptions::from_env() };
+    let ctx = Context::with_options(&opts).expect("context");
+    // 64 MiB uploaded through a staging copy: far longer than 1 ns, so the wait times out with
+    // the copy in flight and both buffers dropped on the error path.
+    let data = vec![7u32; 16 << 20];
+    let mut timed_out = 0;
+    for _ in 0..3 {
+        match Buffer::from_slice(&ctx, "big", &data) {
+            Err(Error::Timeout(_)) => timed_out += 1,
+            Err(other) => panic!("expected a timeout, got {other}"),
+            Ok(_) => {}
+        }
+    }
+    assert!(timed_out > 0, "no wait timed out at a 1 ns fence timeout");
+    let sort = RadixSort::new(&ctx).expect("pipelines");
+    let keys: Vec<u32> = (0..1u32 << 20).map(|i| i.wrapping_mul(2_654_435_761)).collect();
+    assert!(sort.sort_pairs(&ctx, &keys, None, 0, 32).is_err(), "a 1 ns wait finished a 1M-key sort");
+    drop(sort);
+    let msgs = ctx.take_validation_messages();
+    assert!(msgs.is_empty(), "objects destroyed while in use:\n{}", msgs.join("\n"));
+    drop(ctx); // waits for the pending work at most one fence timeout, then leaks
+}

@@ -222,8 +222,16 @@ impl Buffer {
 
 impl Drop for Buffer {
     fn drop(&mut self) {
-        // SAFETY: Recorders borrow buffers for their whole life and wait for their work, so
-        // no GPU work using this buffer is pending when it drops; an external one is not ours.
+        if !self.ctx.settled() {
+            // A timed-out submission may still use it: leak the buffer and its memory.
+            if let Some(a) = self.allocation.take() {
+                std::mem::forget(a);
+            }
+            return;
+        }
+        // SAFETY: Recorders borrow buffers for their whole life and wait for their work (a
+        // timed-out one is `settled` above), so no GPU work using this buffer is pending when it
+        // drops; an external one is not ours.
         if self.owned {
             unsafe { self.ctx.device.destroy_buffer(self.raw, None) };
         }

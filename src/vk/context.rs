@@ -155,7 +155,19 @@ pub struct Context {
     /// False for a context made with [`Context::from_external`]: the embedding application
     /// owns (and destroys) the instance and device.
     owns_device: bool,
+    /// Submissions that timed out ([`Recorder::submit_and_wait`](super::Recorder)): their fence and
+    /// the recorder's own objects, kept until the fence signals. While any is pending, buffers
+    /// and pipelines that drop are leaked instead of freed (the GPU may still use them).
+    pending: Mutex<Vec<PendingSubmission>>,
     _entry: ash::Entry,
+}
+
+/// A timed-out submission's fence and the objects only it uses.
+pub(crate) struct PendingSubmission {
+    pub(crate) fence: vk::Fence,
+    pub(crate) pool: vk::CommandPool,
+    pub(crate) query_pool: vk::QueryPool,
+    pub(crate) descriptor_pools: Vec<vk::DescriptorPool>,
 }
 
 /// Handles of a Vulkan device created by the embedding application, for
@@ -338,6 +350,7 @@ impl Context {
             debug,
             instance,
             owns_device: true,
+            pending: Mutex::new(Vec::new()),
             _entry: entry,
         }))
     }
@@ -392,6 +405,7 @@ impl Context {
             debug: None,
             instance: ext.instance,
             owns_device: false,
+            pending: Mutex::new(Vec::new()),
             _entry: ext.entry,
         }))
     }
@@ -587,6 +601,47 @@ impl Context {
         self.allocator.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Keeps a timed-out submission's objects until its fence signals ([`Self::settled`]).
+    pub(crate) fn defer_timed_out(&self, p: PendingSubmission) {
+        self.pending.lock().unwrap_or_else(|e| e.into_inner()).push(p);
+    }
+
+    /// True when no timed-out submission is still running: destroys the objects of those whose
+    /// fence has signaled since (a poll, no wait). Buffers and pipelines leak rather than free
+    /// while this is false, so nothing the GPU may still read or write is released.
+    pub(crate) fn settled(&self) -> bool {
+        let mut pending = self.pending.lock().unwrap_or_else(|e| e.into_inner());
+        pending.retain(|p| {
+            // SAFETY: our own fence; a status query does not block.
+            let done = unsafe { self.device.get_fence_status(p.fence) }.unwrap_or(false);
+            if done {
+                // SAFETY: the submission finished, so none of its objects is in use.
+                unsafe {
+                    for d in &p.descriptor_pools {
+                        self.device.destroy_descriptor_pool(*d, None);
+                    }
+                    self.device.destroy_query_pool(p.query_pool, None);
+                    self.device.destroy_fence(p.fence, None);
+                    self.device.destroy_command_pool(p.pool, None);
+                }
+            }
+            !done
+        });
+        pending.is_empty()
+    }
+
+    /// Waits (at most the fence timeout) for every timed-out submission; true if all finished.
+    fn wait_pending(&self) -> bool {
+        let fences: Vec<vk::Fence> =
+            self.pending.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|p| p.fence).collect();
+        if !fences.is_empty() {
+            let timeout = self.fence_timeout.as_nanos().min(u64::MAX as u128) as u64;
+            // SAFETY: our own fences.
+            let _ = unsafe { self.device.wait_for_fences(&fences, true, timeout) };
+        }
+        self.settled()
+    }
+
     pub(crate) fn queue(&self) -> MutexGuard<'_, vk::Queue> {
         self.queue.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -621,8 +676,14 @@ impl Context {
 
 impl Drop for Context {
     fn drop(&mut self) {
+        if !self.wait_pending() {
+            // A timed-out submission is still running after another fence timeout: waiting for
+            // the device could hang, and destroying it would free memory it uses. Leak it all
+            // (the process keeps running; the driver reclaims it at exit).
+            return;
+        }
         // SAFETY: all objects created from this context borrow it, so they are gone by now;
-        // the device is idled before destruction.
+        // no submission is pending, and the device is idled before destruction.
         unsafe {
             let _ = self.device.device_wait_idle();
             self.device.destroy_pipeline_cache(self.pipeline_cache, None);

@@ -167,7 +167,11 @@ impl ComputePipeline {
 
 impl Drop for ComputePipeline {
     fn drop(&mut self) {
-        // SAFETY: recorders borrow pipelines and wait for their work before they drop.
+        if !self.ctx.settled() {
+            return; // a timed-out submission may still run it: leak it
+        }
+        // SAFETY: recorders borrow pipelines and wait for their work before they drop (a
+        // timed-out one is `settled` above).
         unsafe {
             self.ctx.device.destroy_pipeline(self.pipeline, None);
             self.ctx.device.destroy_pipeline_layout(self.layout, None);

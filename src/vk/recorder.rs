@@ -528,12 +528,14 @@ impl<'a> Recorder<'a> {
         match waited {
             Ok(()) => {}
             Err(vk::Result::TIMEOUT) => {
-                // The work is still in flight: leak this recorder's objects rather than free
-                // memory the GPU may still use.
-                self.pool = vk::CommandPool::null();
-                self.fence = vk::Fence::null();
-                self.query_pool = vk::QueryPool::null();
-                self.descriptor_pools.clear();
+                // The work is still in flight: the context keeps this recorder's objects until
+                // its fence signals, and leaks every buffer and pipeline dropped before then.
+                self.ctx.defer_timed_out(super::context::PendingSubmission {
+                    fence: std::mem::replace(&mut self.fence, vk::Fence::null()),
+                    pool: std::mem::replace(&mut self.pool, vk::CommandPool::null()),
+                    query_pool: std::mem::replace(&mut self.query_pool, vk::QueryPool::null()),
+                    descriptor_pools: std::mem::take(&mut self.descriptor_pools),
+                });
                 return Err(Error::Timeout(timeout));
             }
             Err(r) => return Err(Error::vk("vkWaitForFences", r)),
