@@ -11,6 +11,8 @@
 #ifndef VKSPLAT_ALPHA_BOUND_GLSL
 #define VKSPLAT_ALPHA_BOUND_GLSL
 
+#include "lib/common.glsl"
+
 // Half extents (x, y) in pixels around mean2d of the Gaussian with conic_opacity `co`.
 vec2 alpha_half_extent(vec4 co) {
     const float r2 = max(0.0, 2.0 * (log(255.0 * co.w) + 1.0));
@@ -23,7 +25,7 @@ vec2 alpha_half_extent(vec4 co) {
 // (tile-local pixels), clipped to the tile; empty (x > y) when none does; the whole tile when
 // either bound is NaN.
 ivec2 centre_span(float lo, float hi) {
-    if (isnan(lo) || isnan(hi)) return ivec2(0, int(TILE) - 1);
+    if (nan_bits(lo) || nan_bits(hi)) return ivec2(0, int(TILE) - 1);
     const float a = clamp(ceil(lo - 0.5), -1.0, float(TILE));
     const float b = clamp(floor(hi - 0.5), -1.0, float(TILE));
     return ivec2(max(int(a), 0), min(int(b), int(TILE) - 1));

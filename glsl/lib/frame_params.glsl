@@ -4,6 +4,8 @@
 #ifndef VKSPLAT_FRAME_PARAMS_GLSL
 #define VKSPLAT_FRAME_PARAMS_GLSL
 
+#include "lib/common.glsl"
+
 // Declare with: layout(std430, set = 0, binding = N) readonly buffer Params { FrameParams params; };
 struct FrameParams {
     vec4 w2c_row0;   // world->camera rotation row 0 (xyz), translation x (w)
@@ -18,12 +20,6 @@ struct FrameParams {
 };
 
 const uint TILE = 16u;
-
-// Finite test on the bit pattern: survives any fast-math folding of isnan/isinf.
-bool finite1(float x) { return (floatBitsToUint(x) & 0x7f800000u) != 0x7f800000u; }
-bool finite2(vec2 v) { return finite1(v.x) && finite1(v.y); }
-bool finite3(vec3 v) { return finite1(v.x) && finite1(v.y) && finite1(v.z); }
-bool finite4(vec4 v) { return finite3(v.xyz) && finite1(v.w); }
 
 // Cull reasons written to cull_reasons[] (0 = visible); same order as reference::CullReason.
 const uint CULL_NONE = 0u;

@@ -33,7 +33,7 @@ void main() {
     uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= pc.n) return;
     float g = grads[i];
-    if (isnan(g) || isinf(g)) return;
+    if (!finite1(g)) return;
     float m = pc.beta1 * exp_avg[i] + (1.0 - pc.beta1) * g;
     float v = pc.beta2 * exp_avg_sq[i] + (1.0 - pc.beta2) * g * g;
     exp_avg[i] = m;

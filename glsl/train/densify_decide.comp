@@ -45,7 +45,7 @@ void main() {
     bool prune = !(opacity >= pc.prune_opacity) // also prunes NaN opacity
         || (pc.prune_screen_radius > 0.0 && max_radii[i] > pc.prune_screen_radius)
         || (pc.prune_world_scale > 0.0 && biggest > pc.prune_world_scale)
-        || isnan(biggest);
+        || nan_bits(biggest);
     bool split = densify && biggest > pc.dense_scale_limit;
     bool clone = densify && !split;
     keep_flags[i] = uint(!prune && !split);

@@ -373,7 +373,12 @@ impl Context {
         let index = {
             // SAFETY: plain query on the caller's valid instance.
             let all = unsafe { ext.instance.enumerate_physical_devices() }.vk_ctx("vkEnumeratePhysicalDevices")?;
-            all.iter().position(|&p| p == ext.physical_device).unwrap_or(0)
+            all.iter().position(|&p| p == ext.physical_device).ok_or_else(|| {
+                Error::NoDevice(format!(
+                    "from_external: the physical device is not one of the instance's {} devices",
+                    all.len()
+                ))
+            })?
         };
         let mut info = Self::query_info(&ext.instance, ext.physical_device, index).map_err(Error::NoDevice)?;
         info.subgroup_size_pinned &= ext.subgroup_size_control_enabled;
