@@ -35,12 +35,7 @@ fn set_shape(r: &mut Renderer, shape: Option<u32>) {
 }
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
-    let theta = g.range(0.0, std::f32::consts::TAU);
-    let phi = g.range(-0.8, 0.8);
-    let dist = g.range(3.5, 5.0);
-    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
-    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
-    Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y)
+    common::orbit_camera(g, width, height)
 }
 
 /// Well-behaved Gaussians: in front of the camera, opacity in [0.1, 0.9], scales 0.08..0.4.

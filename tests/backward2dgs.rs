@@ -33,12 +33,7 @@ use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 use vksplat::vk::Buffer;
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
-    let theta = g.range(0.0, std::f32::consts::TAU);
-    let phi = g.range(-0.8, 0.8);
-    let dist = g.range(3.5, 5.0);
-    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
-    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
-    let mut cam = Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y);
+    let mut cam = common::orbit_camera(g, width, height);
     cam.cx += g.range(-2.0, 2.0);
     cam.cy += g.range(-2.0, 2.0);
     cam

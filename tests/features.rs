@@ -17,7 +17,6 @@ mod common;
 use common::fd::{self, gpu_values, scene_bits, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
-use glam::Vec3;
 use vksplat::attributes::{AttributeSpec, FEATURES};
 use vksplat::camera::Camera;
 use vksplat::reference::{self, render2dgs};
@@ -31,12 +30,7 @@ use vksplat::vk::Buffer;
 const KINDS_OF_SPLAT: [SplatKind; 2] = [SplatKind::Gaussian3d, SplatKind::Surfel2d];
 
 fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
-    let theta = g.range(0.0, std::f32::consts::TAU);
-    let phi = g.range(-0.8, 0.8);
-    let dist = g.range(3.5, 5.0);
-    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
-    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
-    Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y)
+    common::orbit_camera(g, width, height)
 }
 
 /// `n` splats around the origin (opacity 0.1..0.9, scales 0.08..0.4; surfels ignore the third)

@@ -50,6 +50,20 @@ impl Gen<'_> {
     }
 }
 
+/// A random camera on a sphere of radius 3.5..5 around the origin, looking at it (world +y
+/// up), horizontal field of view 0.7..1.1 rad, fy within 5% of fx: the backward and feature
+/// tests' camera.
+pub fn orbit_camera(g: &mut Gen, width: u32, height: u32) -> vksplat::camera::Camera {
+    use glam::Vec3;
+    use vksplat::camera::Camera;
+    let theta = g.range(0.0, std::f32::consts::TAU);
+    let phi = g.range(-0.8, 0.8);
+    let dist = g.range(3.5, 5.0);
+    let eye = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin()) * dist;
+    let fx = Camera::focal_from_fov(g.range(0.7, 1.1), width);
+    Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y)
+}
+
 /// Fails the test if validation reported anything on this thread.
 pub fn assert_validation_clean(ctx: &Context) {
     let msgs = ctx.take_validation_messages();
