@@ -162,7 +162,7 @@ fn adam_trains_each_attribute_with_its_own_group() {
     step.grads.attribute("marker").unwrap().upload(&vec![1.0f32; n]).unwrap();
     let mut lrs = LearningRates::new();
     lrs.set("tag", 0.125);
-    let view = StepView { camera: &camera, target: &target, mask: None };
+    let view = StepView { camera: &camera, target: &target, mask: None, features: None };
     step.run(&gpu, &m, &v, &view, &RenderOptions::default(), 0.2, &lrs, 1).unwrap();
     let after = gpu.download().unwrap();
     // Adam's first step moves every float by lr · g / |g| (bias-corrected m / √v = sign g).

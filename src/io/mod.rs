@@ -14,8 +14,8 @@ pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
 pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 pub use mesh_ply::{load_mesh_ply, save_mesh_ply};
 pub use npy::{
-    feature_npy_path, feature_pca, feature_pca_rgb, load_feature_npy, save_feature_npy, save_feature_pca_png,
-    FeatureMap, FeaturePca,
+    feature_npy_path, feature_pca, feature_pca_rgb, load_feature_npy, npy_f32_bytes, read_feature_npy_info,
+    save_feature_npy, save_feature_pca_png, save_npy_f32, FeatureMap, FeatureNpyInfo, FeaturePca,
 };
 pub use npz::{gsplat_test_scene, load_npz, resized_camera, GsplatSceneOptions, NpyArray, NpyData, Npz};
 pub use ply::{

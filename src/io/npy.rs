@@ -119,11 +119,50 @@ pub fn parse_feature_npy(path: &Path, bytes: &[u8]) -> Result<FeatureMap> {
     parse(bytes).map_err(|reason| format_err(path, format!("feature map .npy: {reason}")))
 }
 
-fn parse(bytes: &[u8]) -> std::result::Result<FeatureMap, String> {
+/// What a feature map `.npy`'s header says ([`read_feature_npy_info`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FeatureNpyInfo {
+    pub channels: u32,
+    pub height: u32,
+    pub width: u32,
+    /// `<f2` (else `<f4`).
+    pub float16: bool,
+}
+
+/// Reads only the header of a feature map `.npy` and checks the file's size against it (so a
+/// missing, truncated, over-long or mis-shaped file is found without reading the values; their
+/// finiteness is [`load_feature_npy`]'s check). Errors as [`load_feature_npy`]'s.
+pub fn read_feature_npy_info(path: impl AsRef<Path>) -> Result<FeatureNpyInfo> {
+    use std::io::Read;
+    let path = path.as_ref();
+    let mut file = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+    let len = file.metadata().map_err(|e| io_err(path, e))?.len();
+    let mut head = vec![0u8; 12.min(len as usize)];
+    file.read_exact(&mut head).map_err(|e| io_err(path, e))?;
+    let header_len = match head.get(6) {
+        Some(1) => le_u16(&head, 8).map_or(0, |v| v as usize + 10),
+        Some(2 | 3) => le_u32(&head, 8).map_or(0, |v| v as usize + 12),
+        _ => 0,
+    };
+    // A header longer than the file is parse_meta's "truncated header".
+    let want = (header_len as u64).min(len).min(1 << 24) as usize;
+    if want > head.len() {
+        let mut rest = vec![0u8; want - head.len()];
+        file.read_exact(&mut rest).map_err(|e| io_err(path, e))?;
+        head.extend_from_slice(&rest);
+    }
+    parse_meta(&head, len as usize)
+        .map(|(info, _)| info)
+        .map_err(|reason| format_err(path, format!("feature map .npy: {reason}")))
+}
+
+/// The header of a feature map `.npy` whose first bytes are `bytes` (at least the header) and
+/// whose whole length is `file_len`: the shape and dtype, and where the values start.
+fn parse_meta(bytes: &[u8], file_len: usize) -> std::result::Result<(FeatureNpyInfo, usize), String> {
     if !bytes.starts_with(b"\x93NUMPY") {
         return Err("not an .npy file (bad magic)".into());
     }
-    let truncated = || format!("truncated header ({} bytes in the file)", bytes.len());
+    let truncated = || format!("truncated header ({file_len} bytes in the file)");
     let major = *bytes.get(6).ok_or_else(truncated)?;
     let (header_len, start): (usize, usize) = match major {
         1 => (le_u16(bytes, 8).ok_or_else(truncated)? as usize, 10),
@@ -163,20 +202,25 @@ fn parse(bytes: &[u8]) -> std::result::Result<FeatureMap, String> {
     };
     let count = c.checked_mul(h).and_then(|v| v.checked_mul(w)).ok_or_else(|| format!("shape {shape:?} overflows"))?;
     let want = count.checked_mul(item).ok_or_else(|| format!("shape {shape:?} overflows"))?;
-    let body = &bytes[start + header_len..];
-    if body.len() < want {
+    let body = file_len.saturating_sub(start + header_len);
+    if body < want {
+        return Err(format!("truncated data: {body} bytes for shape ({c}, {h}, {w}) of {descr}, {want} expected"));
+    }
+    if body > want {
         return Err(format!(
-            "truncated data: {} bytes for shape ({c}, {h}, {w}) of {descr}, {want} expected",
-            body.len()
+            "{body} data bytes for shape ({c}, {h}, {w}) of {descr}, {want} expected ({} extra)",
+            body - want
         ));
     }
-    if body.len() > want {
-        return Err(format!(
-            "{} data bytes for shape ({c}, {h}, {w}) of {descr}, {want} expected ({} extra)",
-            body.len(),
-            body.len() - want
-        ));
-    }
+    let info = FeatureNpyInfo { channels: c32, height: h32, width: w32, float16: item == 2 };
+    Ok((info, start + header_len))
+}
+
+fn parse(bytes: &[u8]) -> std::result::Result<FeatureMap, String> {
+    let (info, start) = parse_meta(bytes, bytes.len())?;
+    let (h, w) = (info.height as usize, info.width as usize);
+    let item = if info.float16 { 2 } else { 4 };
+    let body = &bytes[start..];
     let data: Vec<f32> = if item == 4 {
         body.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
     } else {
@@ -192,28 +236,48 @@ fn parse(bytes: &[u8]) -> std::result::Result<FeatureMap, String> {
             data[bad]
         ));
     }
-    Ok(FeatureMap { channels: c32, height: h32, width: w32, data })
+    Ok(FeatureMap { channels: info.channels, height: info.height, width: info.width, data })
 }
 
 /// The bytes of a format-1.0 `<f4` `.npy` of `map` (header padded to a multiple of 64 bytes).
 pub fn feature_npy_bytes(map: &FeatureMap) -> Result<Vec<u8>> {
     map.check()?;
-    let mut header = format!(
-        "{{'descr': '<f4', 'fortran_order': False, 'shape': ({}, {}, {}), }}",
-        map.channels, map.height, map.width
-    );
+    npy_f32_bytes(&[map.channels as usize, map.height as usize, map.width as usize], &map.data)
+}
+
+/// The bytes of a format-1.0 `<f4` `.npy` of `data` in C order with `shape` (header padded to a
+/// multiple of 64 bytes, as NumPy writes it).
+pub fn npy_f32_bytes(shape: &[usize], data: &[f32]) -> Result<Vec<u8>> {
+    let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+    if count != Some(data.len()) {
+        return Err(Error::InvalidArgument(format!(".npy of shape {shape:?} with {} values", data.len())));
+    }
+    let dims: Vec<String> = shape.iter().map(ToString::to_string).collect();
+    let tuple = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {tuple}, }}");
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
     }
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + 4 * map.data.len());
+    let header_len = u16::try_from(header.len())
+        .map_err(|_| Error::InvalidArgument(format!(".npy header for shape {shape:?} is too long")))?;
+    let mut out = Vec::with_capacity(10 + header.len() + 4 * data.len());
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(&header_len.to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for v in &map.data {
+    for v in data {
         out.extend_from_slice(&v.to_le_bytes());
     }
     Ok(out)
+}
+
+/// Writes `data` as a float32 `.npy` of `shape` (C order), atomically.
+pub fn save_npy_f32(path: impl AsRef<Path>, shape: &[usize], data: &[f32]) -> Result<()> {
+    let bytes = npy_f32_bytes(shape, data)?;
+    write_atomic(path.as_ref(), |w| w.write_all(&bytes))
 }
 
 /// Writes `map` as a float32 `(C, H, W)` `.npy`, atomically.

@@ -32,6 +32,36 @@ pub fn dataset_identity(dataset: &Dataset) -> Value {
     json!({ "views": views, "source": dataset.source.display().to_string() })
 }
 
+/// Feature distillation must be on or off as it was (`extra.features`), with a decoder exactly
+/// when the checkpoint holds one, from the same rendered channels.
+fn check_features(extra: &Value, config: &TrainConfig) -> std::result::Result<(), String> {
+    let saved = extra.get("features");
+    let decoder = extra.get("feature_decoder");
+    match (saved, &config.features) {
+        (None, None) => return Ok(()),
+        (Some(_), None) => {
+            return Err("the checkpoint was trained with features (--features DIR); resume it with --features".into())
+        }
+        (None, Some(_)) => {
+            return Err("the checkpoint was trained without features; --features cannot be added on resume".into())
+        }
+        (Some(_), Some(_)) => {}
+    }
+    let want = config.features.as_ref().and_then(|f| f.decoder_channels);
+    let have = decoder.map(|d| d.get("in_channels").and_then(Value::as_u64).unwrap_or(0));
+    match (have, want) {
+        (None, None) => Ok(()),
+        (Some(c), None) => Err(format!(
+            "the checkpoint holds a feature decoder from {c} channels; resume it with --feature-decoder {c}"
+        )),
+        (None, Some(_)) => Err("the checkpoint holds no feature decoder; resume it without --feature-decoder".into()),
+        (Some(c), Some(w)) if c != u64::from(w) => {
+            Err(format!("the checkpoint's feature decoder reads {c} rendered channels, --feature-decoder is {w}"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The state a resumed run continues with.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResumeState {
@@ -62,6 +92,7 @@ pub fn check_resume(
             config.iterations
         )));
     }
+    check_features(extra, config).map_err(bad)?;
     let here: Vec<(&str, u32, u32)> =
         dataset.train_views().map(|v| (v.name.as_str(), v.camera.width, v.camera.height)).collect();
     let mut notes = Vec::new();

@@ -14,30 +14,69 @@
 //! buffer and mixes the surface depth, `kernels::SurfaceLoss` writes the depth, normal and
 //! distortion gradients, and those buffers are the backward's `PixelGradients`; one more
 //! readback (the three surface-loss values).
+//!
+//! With features on ([`TrainStep::enable_features`], Feature 3DGS distillation) the frame also
+//! blends the scene's `features` attribute (`Renderer::render_features_on_gpu`), the loss
+//! submission adds `kernels::FeatureLoss` (optionally through the 1×1 decoder) on the
+//! renderer's feature buffer against the view's target, the backward is
+//! `Renderer::backward_with_features` with the feature loss's dL/dF (the features' gradient goes
+//! to the `features` attribute's gradient buffer, what they send through alpha to the geometry),
+//! and Adam steps the decoder beside the schema's groups. One more readback (the feature loss).
 
 use std::sync::Arc;
 
-use crate::attributes::{LearningRates, Optimizer};
+use crate::attributes::{LearningRates, Optimizer, FEATURES};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::kernels::{
-    Adam, AdamStep, LossMask, LossScratch, PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps,
-    SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps,
+    finite_loss, Adam, AdamStep, FeatureLoss, FeatureLossConfig, FeatureLossScratch, FeatureLossShape,
+    GpuFeatureDecoder, LossMask, LossScratch, PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss,
+    SurfaceMaps, SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps, DECODER_LR,
 };
 use crate::render::{
-    BackwardMode, BackwardOptions, GpuGradients, GpuScene, MemoryReport, MemoryScale, PixelGradients, RenderOptions,
-    Renderer,
+    BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, MemoryReport, MemoryScale,
+    PixelGradients, RenderOptions, Renderer,
 };
 use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, DeviceProfile, Recorder, Timings};
 
 /// The view one step trains on: its camera, its target image (interleaved RGB f32 on the GPU,
-/// `width × height` of the camera) and optional loss mask.
+/// `width × height` of the camera), optional loss mask and, for a step with features on, its
+/// feature target.
 #[derive(Clone, Copy)]
 pub struct StepView<'a> {
     pub camera: &'a Camera,
     pub target: &'a Buffer,
     pub mask: Option<LossMask<'a>>,
+    /// Required exactly when the step has features on ([`TrainStep::enable_features`]).
+    pub features: Option<StepFeatureTarget<'a>>,
+}
+
+/// A view's feature target on the GPU: `[channels × height × width]` f32, channel-major, at any
+/// resolution (the render is resized to it bilinearly, `align_corners=True`).
+#[derive(Clone, Copy, Debug)]
+pub struct StepFeatureTarget<'a> {
+    pub target: &'a Buffer,
+    pub channels: u32,
+    pub height: u32,
+    pub width: u32,
+}
+
+/// The Adam group name of the feature decoder's parameters in [`LearningRates`] (default
+/// [`DECODER_LR`]).
+pub const DECODER_GROUP: &str = "feature_decoder";
+
+/// The feature-distillation state of a step: the loss, the optional decoder, the gradient of
+/// the rendered features and the loss output, and a loss scratch per (render, target) shape.
+struct FeatureState {
+    channels: u32,
+    config: FeatureLossConfig,
+    loss: FeatureLoss,
+    decoder: Option<GpuFeatureDecoder>,
+    /// dL/d rendered features, `[C × max_pixels]`.
+    grad_render: Buffer,
+    out: Buffer,
+    scratch: Vec<FeatureLossScratch>,
 }
 
 /// The 2DGS surface regularizers of a step (surfel scenes only; see `kernels::SurfaceLoss`):
@@ -114,6 +153,8 @@ pub struct StepResult {
     /// MSE of the render clamped to [0, 1] against the target (kept pixels): the PSNR is
     /// `10 log10(1 / mse)`.
     pub mse: f32,
+    /// With features on: the unweighted feature loss (`total` holds λ times it); else 0.
+    pub feature_loss: f32,
     /// The render (interleaved RGB, as `RenderOutputs::rgb`) with the host round trip on,
     /// else empty.
     pub rgb: Vec<f32>,
@@ -143,6 +184,8 @@ pub struct TrainStep {
     surface: Option<SurfaceState>,
     /// The surface terms of the next steps (surfel scenes; ignored for 3DGS).
     pub surface_step: SurfaceStep,
+    /// Feature distillation (built by [`enable_features`](Self::enable_features)).
+    features: Option<FeatureState>,
 }
 
 fn ms_between(t: &Timings, from: &str, to: &str) -> f64 {
@@ -202,7 +245,52 @@ impl TrainStep {
                 SplatKind::Gaussian3d => None,
             },
             surface_step: SurfaceStep::default(),
+            features: None,
         })
+    }
+
+    /// Turns feature distillation on: every later step renders the scene's `features`
+    /// attribute (`channels` wide), adds `config`'s feature loss against the view's
+    /// [`StepView::features`] target (through `decoder`, `channels` → the target's, when given)
+    /// and steps the decoder's Adam (group [`DECODER_GROUP`]) after the scene's.
+    pub fn enable_features(
+        &mut self,
+        channels: u32,
+        config: FeatureLossConfig,
+        decoder: Option<GpuFeatureDecoder>,
+    ) -> Result<()> {
+        if !(config.lambda.is_finite() && config.lambda >= 0.0) {
+            return Err(Error::InvalidArgument(format!("training step: feature loss weight {}", config.lambda)));
+        }
+        if let Some(d) = &decoder {
+            if d.in_channels != channels {
+                return Err(Error::InvalidArgument(format!(
+                    "training step: a decoder from {} channels for {channels} rendered channels",
+                    d.in_channels
+                )));
+            }
+        }
+        let words = channels as usize * self.max_pixels;
+        self.features = Some(FeatureState {
+            channels,
+            config,
+            loss: FeatureLoss::new(&self.ctx)?,
+            decoder,
+            grad_render: Buffer::with_len::<f32>(&self.ctx, "features: dL/dF", words)?,
+            out: Buffer::with_len::<f32>(&self.ctx, "features: loss", 2)?,
+            scratch: Vec::new(),
+        });
+        Ok(())
+    }
+
+    /// The feature decoder trained by the steps (feature distillation with a decoder only).
+    pub fn feature_decoder(&self) -> Option<&GpuFeatureDecoder> {
+        self.features.as_ref().and_then(|f| f.decoder.as_ref())
+    }
+
+    /// The rendered channels of feature distillation (`None`: off).
+    pub fn feature_channels(&self) -> Option<u32> {
+        self.features.as_ref().map(|f| f.channels)
     }
 
     /// The old per-step path (for measurements): download the render and upload it again as
@@ -250,13 +338,61 @@ impl TrainStep {
             )));
         }
         let ctx = self.ctx.clone();
-        let out = match self.rendered.as_ref().filter(|_| self.host_roundtrip) {
-            Some(rendered) => {
+        let feature_target = match (&self.features, view.features) {
+            (None, None) => None,
+            (Some(fs), Some(t)) => {
+                let shape = FeatureLossShape {
+                    channels: fs.channels,
+                    height,
+                    width,
+                    target_channels: t.channels,
+                    target_height: t.height,
+                    target_width: t.width,
+                };
+                Some((shape, t.target))
+            }
+            (None, Some(_)) => {
+                return Err(Error::InvalidArgument(
+                    "training step: the view has a feature target, but features are off (enable_features)".into(),
+                ))
+            }
+            (Some(_), None) => {
+                return Err(Error::InvalidArgument("training step: features are on, the view has no target".into()))
+            }
+        };
+        let feature_input = match &self.features {
+            Some(fs) => {
+                let input = FeatureInput::of_scene(scene)?;
+                if input.channels != fs.channels {
+                    return Err(Error::InvalidArgument(format!(
+                        "training step: the scene's features are {} wide, the step renders {}",
+                        input.channels, fs.channels
+                    )));
+                }
+                Some(input)
+            }
+            None => None,
+        };
+        if let (Some(fs), Some((shape, _))) = (self.features.as_mut(), feature_target) {
+            if !fs.scratch.iter().any(|s| s.shape() == shape) {
+                let scratch = fs.loss.scratch(&ctx, shape, fs.decoder.as_ref())?;
+                fs.scratch.push(scratch);
+            }
+        }
+        let host = self.rendered.as_ref().filter(|_| self.host_roundtrip);
+        let out = match (host, &feature_input) {
+            (Some(rendered), None) => {
                 let out = self.renderer.render(scene, view.camera, options)?;
                 rendered.upload(&out.rgb)?;
                 out
             }
-            None => self.renderer.render_on_gpu(scene, view.camera, options)?,
+            (Some(rendered), Some(input)) => {
+                let out = self.renderer.render_features(scene, view.camera, options, input)?;
+                rendered.upload(&out.rgb)?;
+                out
+            }
+            (None, None) => self.renderer.render_on_gpu(scene, view.camera, options)?,
+            (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
         let mut passes: Vec<(String, f64)> =
             out.stage_ms.iter().map(|(stage, ms)| (format!("forward: {stage}"), *ms)).collect();
@@ -368,6 +504,23 @@ impl TrainStep {
                     )?;
                 }
             }
+            if let (Some(fs), Some((shape, target))) = (self.features.as_ref(), feature_target) {
+                let scratch = fs
+                    .scratch
+                    .iter()
+                    .find(|s| s.shape() == shape)
+                    .ok_or_else(|| Error::InvalidArgument("feature loss scratch".into()))?;
+                fs.loss.record(
+                    &mut rec,
+                    self.renderer.feature_buffer()?,
+                    target,
+                    fs.config,
+                    fs.decoder.as_ref(),
+                    scratch,
+                    &fs.grad_render,
+                    &fs.out,
+                )?;
+            }
             rec.timestamp("end")?;
             let t = rec.submit_and_wait()?;
             if self.profile {
@@ -386,6 +539,15 @@ impl TrainStep {
                 (v[0], v[1], total + v[2])
             }
             _ => (0.0, 0.0, total),
+        };
+        let (feature_loss, total) = match &self.features {
+            Some(fs) => {
+                let v = fs.out.download::<f32>(2)?;
+                let (weighted, raw) =
+                    finite_loss(&v).map_err(|e| Error::InvalidArgument(format!("iteration {iteration}: {e}")))?;
+                (raw, total + weighted)
+            }
+            None => (0.0, total),
         };
         if !total.is_finite() {
             return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
@@ -406,14 +568,25 @@ impl TrainStep {
             },
             _ => PixelGradients::rgb(&self.pixel_grad),
         };
-        let backward_ms = self.renderer.backward(scene, &pixel_grads, &self.grads, &self.backward)?;
+        let backward_ms = match &self.features {
+            Some(fs) => {
+                let missing = || Error::InvalidArgument("training step: the scene has no features attribute".into());
+                let fg = FeatureGradients {
+                    features: scene.attribute(FEATURES).ok_or_else(missing)?,
+                    pixels: &fs.grad_render,
+                    out: self.grads.attribute(FEATURES).ok_or_else(missing)?,
+                };
+                self.renderer.backward_with_features(scene, &pixel_grads, &fg, &self.grads, &self.backward)?
+            }
+            None => self.renderer.backward(scene, &pixel_grads, &self.grads, &self.backward)?,
+        };
         if self.profile {
             passes.extend(self.renderer.last_backward_passes().iter().map(|(k, v)| (format!("backward: {k}"), *v)));
         } else {
             passes.push(("backward".into(), backward_ms));
         }
         passes.push(("adam".into(), self.adam_step(scene, exp_avg, exp_avg_sq, lrs, iteration)?));
-        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, rgb: out.rgb, passes })
+        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, feature_loss, rgb: out.rgb, passes })
     }
 
     /// Adam over every trained attribute of the scene's schema, each with its group's rate
@@ -449,6 +622,10 @@ impl TrainStep {
             rec.no_barrier_next();
             self.adam.record(&mut rec, p, g, m, v, spec.width * n, step)?;
         }
+        if let Some(d) = self.feature_decoder() {
+            rec.no_barrier_next();
+            d.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(DECODER_GROUP, DECODER_LR), iteration))?;
+        }
         rec.timestamp("end")?;
         let t = rec.submit_and_wait()?;
         Ok(ms_between(&t, "start", "end"))
@@ -475,6 +652,23 @@ impl TrainStep {
                 r.add(MemoryScale::Pixel, "surface: scratch", s.bytes(), u64::from(*w) * u64::from(*h));
             }
             r.add(MemoryScale::Fixed, "surface: output", st.out.size(), 0);
+        }
+        if let Some(fs) = &self.features {
+            r.add(MemoryScale::Pixel, fs.grad_render.name().to_string(), fs.grad_render.size(), px);
+            for s in &fs.scratch {
+                let shape = s.shape();
+                r.add(
+                    MemoryScale::Pixel,
+                    "features: loss scratch",
+                    s.bytes(),
+                    u64::from(shape.width) * u64::from(shape.height),
+                );
+            }
+            r.add(MemoryScale::Fixed, "features: loss output", fs.out.size(), 0);
+            if let Some(d) = &fs.decoder {
+                let bytes = d.params.size() + d.grads.size() + d.exp_avg.size() + d.exp_avg_sq.size();
+                r.add(MemoryScale::Fixed, "features: decoder, gradient, moments", bytes, 0);
+            }
         }
         r
     }

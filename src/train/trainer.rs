@@ -3,7 +3,9 @@
 //! the backward passes give parameter gradients, Adam steps every parameter group; on schedule
 //! the SH degree is raised, Gaussians are densified and pruned, opacities are reset, and the
 //! scene is evaluated, saved and checkpointed. Defaults are the 3DGS paper's
-//! ([`TrainConfig::surfels`]: hbb1/2d-gaussian-splatting's).
+//! ([`TrainConfig::surfels`]: hbb1/2d-gaussian-splatting's). With [`TrainConfig::features`]
+//! (Feature 3DGS distillation, [`super::features`]) every step also renders the `features`
+//! attribute and adds the feature loss against the view's target.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -18,8 +20,13 @@ use crate::rng::SplitMix64 as Rng;
 use crate::scene::{GaussianScene, SplatKind};
 use crate::vk::{Buffer, Context, Recorder};
 
-use super::step::{StepView, SurfaceStep, TrainStep};
-use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer};
+use super::features::{
+    decoder_state_from_json, decoder_state_json, load_feature_targets, save_feature_decoder, FeatureTraining,
+    FEATURE_DECODER_FILE,
+};
+use super::step::{StepFeatureTarget, StepView, SurfaceStep, TrainStep};
+use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES};
+use crate::kernels::{FeatureDecoderParams, FeatureLossConfig, GpuFeatureDecoder};
 
 use super::checkpoint::Checkpoint;
 use super::densify::{Densifier, DensifyParams, DensifyStats};
@@ -98,6 +105,11 @@ pub struct TrainConfig {
     /// five: a new run starts them at their `init` value; a resumed run must find the same
     /// names and widths in the checkpoint. Each trains with its spec's Adam group and rate.
     pub extra_attributes: Vec<AttributeSpec>,
+    /// Feature distillation (Feature 3DGS): per-view feature targets, the feature loss and an
+    /// optional decoder. The trainer adds the `features` attribute
+    /// ([`AttributeSpec::features`], starting at 0, lr 1e-3) itself, as wide as the targets (or
+    /// the decoder's input); `extra_attributes` need not list it.
+    pub features: Option<FeatureTraining>,
 }
 
 impl TrainConfig {
@@ -148,6 +160,7 @@ impl Default for TrainConfig {
             dist_from: 3000,
             depth_ratio: 0.0,
             extra_attributes: Vec::new(),
+            features: None,
         }
     }
 }
@@ -218,7 +231,31 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&self.prune_opacity) {
             return Err(Error::InvalidArgument(format!("prune_opacity {}: must be in [0, 1)", self.prune_opacity)));
         }
+        if let Some(f) = &self.features {
+            f.validate()?;
+        }
         Ok(())
+    }
+
+    /// The extra attributes of a run whose feature targets have `target_channels` channels
+    /// (`None`: features off): `extra_attributes`, plus the `features` attribute when features
+    /// are on and it is not listed (listed, it must have the rendered width).
+    pub fn run_attributes(&self, target_channels: Option<u32>) -> Result<Vec<AttributeSpec>> {
+        let mut specs = self.extra_attributes.clone();
+        if let (Some(f), Some(k)) = (&self.features, target_channels) {
+            let c = f.rendered_channels(k);
+            match specs.iter().find(|a| a.name == FEATURES) {
+                None => specs.push(AttributeSpec::features(c)),
+                Some(a) if a.width == c => {}
+                Some(a) => {
+                    return Err(Error::InvalidArgument(format!(
+                        "extra attribute features is {} wide, the feature targets need {c} rendered channels",
+                        a.width
+                    )))
+                }
+            }
+        }
+        Ok(specs)
     }
 
     /// The checks that depend on the dataset: a dataset without SfM points starts from
@@ -256,6 +293,8 @@ pub struct StepInfo {
     /// 2DGS: the unweighted normal-consistency and distortion losses (0 while off).
     pub normal_loss: f32,
     pub dist_loss: f32,
+    /// With features: the unweighted feature loss of the step (`loss` includes λ times it).
+    pub feature_loss: Option<f32>,
 }
 
 /// What the caller hears about while training.
@@ -280,6 +319,11 @@ pub struct TrainSummary {
     pub seconds: f64,
     /// With `TrainConfig::profile`: GPU time per pass and the memory held.
     pub profile: Option<TrainProfile>,
+    /// With features: the mean unweighted feature loss of the run's last pass over the training
+    /// views (the last `views` steps of this call; `None` when no step ran).
+    pub feature_loss: Option<f32>,
+    /// With a feature decoder: its file beside the final PLY.
+    pub feature_decoder: Option<PathBuf>,
 }
 
 /// Per-pass GPU times summed over a run and the device memory at the run's largest point.
@@ -326,9 +370,18 @@ impl TrainProfile {
     }
 }
 
+/// A training view's feature target on the GPU, `[channels × height × width]`.
+struct FeatureTargetData {
+    buffer: Buffer,
+    channels: u32,
+    height: u32,
+    width: u32,
+}
+
 struct ViewData {
     index: usize,
     target: Buffer,
+    features: Option<FeatureTargetData>,
     /// The loss mask (1.0 keep / 0.0 exclude per pixel) and its kept pixel count.
     mask: Option<(Buffer, u32)>,
     width: u32,
@@ -382,17 +435,43 @@ pub fn train(
         views.push(ViewData {
             index,
             target: Buffer::from_slice(ctx, "target", &image.rgb)?,
+            features: None,
             mask,
             width: image.width,
             height: image.height,
         });
     }
 
+    // Feature targets: every file read whole up front (a missing, mis-shaped or non-finite one
+    // fails here, naming it), on the GPU for the run.
+    let target_channels = match &config.features {
+        Some(f) => {
+            observer.message(&format!("loading {} feature targets from {}", views.len(), f.dir.display()));
+            let maps = load_feature_targets(&f.dir, dataset)?;
+            let k = maps.first().map_or(0, |m| m.channels);
+            for (view, map) in views.iter_mut().zip(maps) {
+                view.features = Some(FeatureTargetData {
+                    buffer: Buffer::from_slice(ctx, "feature target", &map.data)?,
+                    channels: map.channels,
+                    height: map.height,
+                    width: map.width,
+                });
+            }
+            Some(k)
+        }
+        None => None,
+    };
+    let extra_specs = config.run_attributes(target_channels)?;
+
     // Scene, moments, step: from a checkpoint or from the dataset's points.
     let mut order: Vec<usize> = Vec::new();
+    let mut saved_decoder: Option<(FeatureDecoderParams, Vec<f32>, Vec<f32>)> = None;
     let (mut host_scene, mut step, m_host, v_host, mut rng) = match resume {
         Some(path) => {
             let c = Checkpoint::load(path)?;
+            if let Some(d) = c.extra.get("feature_decoder") {
+                saved_decoder = Some(decoder_state_from_json(path, d)?);
+            }
             let state = check_resume(path, c.step, &c.extra, dataset, config)?;
             for note in &state.notes {
                 observer.message(&format!("note: {note}"));
@@ -437,7 +516,7 @@ pub fn train(
                 SplatKind::Gaussian3d => scene_from_points(&points, config.sh_degree)?,
                 SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
             };
-            for spec in &config.extra_attributes {
+            for spec in &extra_specs {
                 let values = vec![spec.init; scene.len() * spec.width as usize];
                 scene.add_attribute(spec.clone(), values)?;
             }
@@ -445,7 +524,7 @@ pub fn train(
         }
     };
     let shape = |specs: &[AttributeSpec]| specs.iter().map(|a| format!("{} ({})", a.name, a.width)).collect::<Vec<_>>();
-    let (have, want) = (shape(host_scene.schema().extra()), shape(&config.extra_attributes));
+    let (have, want) = (shape(host_scene.schema().extra()), shape(&extra_specs));
     if have != want {
         return Err(Error::InvalidArgument(format!(
             "the checkpoint's extra attributes are [{}], this run asks for [{}]",
@@ -475,6 +554,41 @@ pub fn train(
     let max_pixels = views.iter().map(|v| v.width as usize * v.height as usize).max().unwrap_or(1);
     let mut stepper = TrainStep::new(ctx, &scene, max_pixels, config.deterministic)?;
     stepper.set_profile(config.profile);
+    if let (Some(f), Some(k)) = (&config.features, target_channels) {
+        let c = f.rendered_channels(k);
+        let decoder = match (f.decoder_channels, saved_decoder) {
+            (None, None) => None,
+            (None, Some(_)) => {
+                return Err(Error::InvalidArgument(
+                    "the checkpoint holds a feature decoder; resume it with --feature-decoder".into(),
+                ))
+            }
+            (Some(_), None) if resume.is_some() => {
+                return Err(Error::InvalidArgument(
+                    "the checkpoint holds no feature decoder; resume it without --feature-decoder".into(),
+                ))
+            }
+            (Some(_), None) => {
+                // torch's Conv2d(C, K, 1) initialisation, seeded by the run's seed.
+                let params = FeatureDecoderParams::kaiming_uniform(c, k, config.seed ^ 0xDEC0_DE00)?;
+                Some(GpuFeatureDecoder::upload(ctx, &params)?)
+            }
+            (Some(_), Some((params, m, v))) => {
+                if (params.in_channels, params.out_channels) != (c, k) {
+                    return Err(Error::InvalidArgument(format!(
+                        "the checkpoint's feature decoder maps {} → {} channels, this run needs {c} → {k} \
+                         (--feature-decoder {c}, targets of {k} channels)",
+                        params.in_channels, params.out_channels
+                    )));
+                }
+                let d = GpuFeatureDecoder::upload(ctx, &params)?;
+                d.exp_avg.upload(&m)?;
+                d.exp_avg_sq.upload(&v)?;
+                Some(d)
+            }
+        };
+        stepper.enable_features(c, FeatureLossConfig { kind: f.loss, lambda: f.lambda }, decoder)?;
+    }
     let mut profile = config.profile.then(TrainProfile::default);
     let targets_memory = {
         let mut r = MemoryReport::default();
@@ -485,6 +599,10 @@ pub fn train(
         if masks > 0 {
             r.add(MemoryScale::DatasetPixel, "training masks", masks, pixels);
         }
+        let features: u64 = views.iter().filter_map(|v| v.features.as_ref()).map(|f| f.buffer.size()).sum();
+        if features > 0 {
+            r.add(MemoryScale::DatasetPixel, "feature targets", features, pixels);
+        }
         r
     };
     let position_lr = ExponentialLr::new(
@@ -493,6 +611,8 @@ pub fn train(
         config.lr_position_max_steps,
     );
     let mut interrupted = false;
+    // The unweighted feature losses of the last pass over the views.
+    let mut recent_feature_losses: std::collections::VecDeque<f32> = std::collections::VecDeque::new();
 
     while step < config.iterations {
         if stop.load(Ordering::Relaxed) {
@@ -520,7 +640,7 @@ pub fn train(
             .set(groups::OPACITY, config.lr_opacity)
             .set(groups::SH_DC, config.lr_sh_dc)
             .set(groups::SH_REST, config.lr_sh_rest);
-        for spec in &config.extra_attributes {
+        for spec in &extra_specs {
             match &spec.optimizer {
                 Optimizer::Frozen => {}
                 Optimizer::Adam { group, lr } => {
@@ -542,6 +662,12 @@ pub fn train(
             camera,
             target: &view.target,
             mask: view.mask.as_ref().map(|(buffer, kept)| LossMask { buffer, kept_pixels: *kept }),
+            features: view.features.as_ref().map(|f| StepFeatureTarget {
+                target: &f.buffer,
+                channels: f.channels,
+                height: f.height,
+                width: f.width,
+            }),
         };
         let result =
             stepper.run(&scene, &exp_avg, &exp_avg_sq, &step_view, &options, config.ssim_lambda, &lrs, iteration)?;
@@ -564,7 +690,14 @@ pub fn train(
             gaussians: scene.len(),
             normal_loss: result.normal_loss,
             dist_loss: result.dist_loss,
+            feature_loss: config.features.is_some().then_some(result.feature_loss),
         });
+        if config.features.is_some() {
+            if recent_feature_losses.len() == views.len() {
+                recent_feature_losses.pop_front();
+            }
+            recent_feature_losses.push_back(result.feature_loss);
+        }
 
         // Densify and prune; reset opacities.
         // Inria's window (train.py): `iteration < densify_until_iter` and
@@ -626,7 +759,8 @@ pub fn train(
             }
         }
         if config.save_every > 0 && iteration % config.save_every == 0 && !last {
-            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode), dataset)?;
+            let state = SaveState { rng, order: &order, kind: kind_name(config.mode), dataset, stepper: &stepper };
+            save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, &state)?;
             observer.message(&format!("iteration {iteration}: saved"));
         }
     }
@@ -634,7 +768,10 @@ pub fn train(
     if interrupted {
         observer.message(&format!("interrupted at iteration {step}: saving the checkpoint and the PLY"));
     }
-    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, rng, &order, kind_name(config.mode), dataset)?;
+    let state = SaveState { rng, order: &order, kind: kind_name(config.mode), dataset, stepper: &stepper };
+    let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, &state)?;
+    let feature_decoder =
+        stepper.feature_decoder().map(|_| final_ply.with_file_name(FEATURE_DECODER_FILE)).filter(|p| p.is_file());
     host_scene = scene.download()?;
     // A stop request after the last step (a signal during the final save) skips the evaluation.
     let eval = if interrupted || stop.load(Ordering::Relaxed) {
@@ -653,6 +790,9 @@ pub fn train(
         interrupted,
         seconds: started.elapsed().as_secs_f64(),
         profile,
+        feature_loss: (!recent_feature_losses.is_empty())
+            .then(|| recent_feature_losses.iter().sum::<f32>() / recent_feature_losses.len() as f32),
+        feature_decoder,
     })
 }
 
@@ -674,30 +814,54 @@ fn eval_views(
     Ok(Some(evaluate_with_images(ctx, renderer, scene, dataset, dataset.eval_views(), dir.as_deref())?))
 }
 
-/// Writes the PLY of `iteration` and `out_dir/ckpt` (the checkpoint `--resume` reads). The
-/// densification accumulators are not saved: a resumed run continues bit-compatibly when the
-/// checkpoint was taken at a densification step or outside the densification window (saves
+/// What a save needs beside the scene and its moments.
+struct SaveState<'a> {
+    rng: Rng,
+    order: &'a [usize],
+    kind: &'static str,
+    dataset: &'a Dataset,
+    /// Its feature decoder (if any) is saved beside the PLY and in the checkpoint.
+    stepper: &'a TrainStep,
+}
+
+/// Writes the PLY of `iteration` (with a feature decoder, also `feature_decoder.npy` beside it)
+/// and `out_dir/ckpt` (the checkpoint `--resume` reads; it holds the decoder and its moments).
+/// The densification accumulators are not saved: a resumed run continues bit-compatibly when
+/// the checkpoint was taken at a densification step or outside the densification window (saves
 /// every multiple of `densify_every` are), otherwise the statistics restart from zero.
-#[allow(clippy::too_many_arguments)]
 fn save(
     out_dir: &Path,
     iteration: u32,
     scene: &GpuScene,
     exp_avg: &GpuScene,
     exp_avg_sq: &GpuScene,
-    rng: Rng,
-    order: &[usize],
-    kind: &str,
-    dataset: &Dataset,
+    state: &SaveState<'_>,
 ) -> Result<PathBuf> {
     let host: GaussianScene = scene.download()?;
     let ply = write_point_cloud_as(out_dir, iteration, &host, scene.kind())?;
+    let mut extra = serde_json::json!({
+        "rng": state.rng.0,
+        "order": state.order,
+        "kind": state.kind,
+        "dataset": dataset_identity(state.dataset),
+    });
+    if let Some(c) = state.stepper.feature_channels() {
+        extra["features"] = serde_json::json!({ "channels": c });
+    }
+    if let Some(d) = state.stepper.feature_decoder() {
+        let params = d.download()?;
+        let n = d.param_count() as usize;
+        let (m, v) = (d.exp_avg.download::<f32>(n)?, d.exp_avg_sq.download::<f32>(n)?);
+        save_feature_decoder(ply.with_file_name(FEATURE_DECODER_FILE), &params)?;
+        extra["features"]["target_channels"] = serde_json::json!(params.out_channels);
+        extra["feature_decoder"] = decoder_state_json(&params, &m, &v);
+    }
     Checkpoint {
         step: iteration,
         scene: host,
         exp_avg: exp_avg.download()?,
         exp_avg_sq: exp_avg_sq.download()?,
-        extra: serde_json::json!({ "rng": rng.0, "order": order, "kind": kind, "dataset": dataset_identity(dataset) }),
+        extra,
     }
     .save(out_dir.join("ckpt"))?;
     Ok(ply)
