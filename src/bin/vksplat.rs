@@ -207,6 +207,28 @@ struct TrainArgs {
     /// expected depth, for unbounded scenes; 1 = median depth, for objects).
     #[arg(long, value_name = "r")]
     depth_ratio: Option<f32>,
+    /// Feature distillation (Feature 3DGS): DIR holds one <image stem>.npy per training view,
+    /// float32 or float16 of shape (C, h, w) at any resolution (the render is resized to it
+    /// bilinearly, align_corners=True). The PLY gains feat_0 .. feat_{C-1}.
+    #[arg(long, value_name = "DIR")]
+    features: Option<PathBuf>,
+    /// Weight of the feature loss beside the photometric loss.
+    #[arg(long, value_name = "λ", requires = "features")]
+    lambda_feature: Option<f32>,
+    /// The feature loss: l1 (Feature 3DGS) or cosine (1 − cosine similarity per pixel).
+    #[arg(long, value_enum, requires = "features")]
+    feature_loss: Option<FeatureLossArg>,
+    /// Render C feature channels and train a 1x1 decoder C -> the targets' channels (its own Adam,
+    /// lr 1e-4; Feature 3DGS's speed-up mode); saved beside each PLY as feature_decoder.npy.
+    #[arg(long, value_name = "C", requires = "features")]
+    feature_decoder: Option<u32>,
+}
+
+/// `--feature-loss`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FeatureLossArg {
+    L1,
+    Cosine,
 }
 
 /// Loss masks (train) / metric masks (eval).
@@ -373,6 +395,19 @@ struct RenderArgs {
     /// PNG output: RGBA with alpha = 1 - final transmittance (default: RGB).
     #[arg(long)]
     png_alpha: bool,
+    /// Also render the scene's `features` attribute (feat_0 .. feat_{C-1} in the PLY): an .exr
+    /// output gains the channels feat.0 .. feat.{C-1}; with a .png output give --features-npy or
+    /// --features-png.
+    #[arg(long)]
+    features: bool,
+    /// Write the rendered features as a float32 .npy of shape (C, H, W) (implies --features;
+    /// with --orbit N > 1, <stem>_<kkk>.npy per view).
+    #[arg(long, value_name = "FILE")]
+    features_npy: Option<PathBuf>,
+    /// Write a PCA picture of the rendered features (first three principal components as RGB,
+    /// 8-bit PNG; implies --features; with --orbit N > 1, <stem>_<kkk>.png per view).
+    #[arg(long, value_name = "FILE")]
+    features_png: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -469,9 +504,14 @@ fn stop_on_signals(stop: std::sync::Arc<AtomicBool>) -> std::io::Result<()> {
 /// is no folder, the output is none of the inputs; stale temporary files of killed runs of
 /// this program in that folder are removed.
 fn check_output(path: &Path, inputs: &[(&str, &Path)]) -> vksplat::Result<()> {
+    check_output_as(path, "-o", inputs)
+}
+
+/// [`check_output`] for the output of option `what`.
+fn check_output_as(path: &Path, what: &str, inputs: &[(&str, &Path)]) -> vksplat::Result<()> {
     use vksplat::io::guard;
-    guard::check_output_file(path, "-o")?;
-    guard::refuse_overwriting_inputs(path, "-o", inputs)?;
+    guard::check_output_file(path, what)?;
+    guard::refuse_overwriting_inputs(path, what, inputs)?;
     for stale in guard::remove_stale_temp_files(&guard::parent_dir(path))? {
         note!("removed {}, a temporary file of a run that was killed", stale.display());
     }
@@ -567,20 +607,30 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
         args.elevation,
         first.near
     );
-    let stem = args.output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let ext = args.output.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     (0..views)
         .map(|k| {
             let azimuth = args.azimuth + 360.0 * k as f32 / views as f32;
-            let path = if views == 1 {
-                args.output.clone()
-            } else {
-                args.output.with_file_name(format!("{stem}_{k:03}.{ext}"))
-            };
+            let path = view_path(&args.output, k, views);
             let camera = scene.framed_orbit_camera(w, h, azimuth, args.elevation, args.distance);
             camera.map(|c| (c, path)).map_err(|e| format!("{}: {e}", args.scene.display()))
         })
         .collect::<Result<Vec<_>, String>>()
+}
+
+/// The file of view `k` of `views` for the output `path`: `path` itself for a single view, else
+/// `<stem>_<kkk>.<ext>` beside it.
+fn view_path(path: &Path, k: usize, views: usize) -> PathBuf {
+    if views == 1 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = path.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!("{stem}_{k:03}.{ext}"))
+}
+
+/// Whether `path` ends in `.ext` (any case).
+fn has_extension(path: &Path, ext: &str) -> bool {
+    path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
 /// Loads `path` as `mode` (None: whatever the file holds; `--from-3dgs` implies 2dgs) and
@@ -622,9 +672,40 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
         inputs.push(("--camera file", c.as_path()));
     }
     check_output(&args.output, &inputs)?;
+    // The feature outputs: their kind, their folders, distinct from the inputs and each other.
+    let feature_files = [("--features-npy", &args.features_npy, "npy"), ("--features-png", &args.features_png, "png")];
+    let want_features = args.features || feature_files.iter().any(|(_, p, _)| p.is_some());
+    if args.features && png && feature_files.iter().all(|(_, p, _)| p.is_none()) {
+        return Err(format!(
+            "--features with the .png output {}: a PNG holds only the colour; give --features-npy FILE and/or \
+             --features-png FILE, or render to .exr (channels feat.0 ...)",
+            args.output.display()
+        )
+        .into());
+    }
+    let mut written: Vec<(&str, &Path)> = vec![("-o output", args.output.as_path())];
+    for (flag, path, ext) in feature_files {
+        let Some(path) = path else { continue };
+        if !has_extension(path, ext) {
+            return Err(format!("{flag} {}: the file must end in .{ext}", path.display()).into());
+        }
+        check_output_as(path, flag, &inputs)?;
+        vksplat::io::guard::refuse_overwriting_inputs(path, flag, &written)?;
+        written.push((flag, path.as_path()));
+    }
     let loaded = load_scene(&args.scene, args.mode, args.from_3dgs)?;
     let kind = loaded.kind;
     let scene = loaded.scene;
+    let feature_channels =
+        scene.extra.iter().find(|a| a.spec.name == vksplat::attributes::FEATURES).map(|a| a.spec.width);
+    if want_features && feature_channels.is_none() {
+        return Err(format!(
+            "{}: has no features attribute (feat_0 ... properties), so --features has nothing to render; train one \
+             with `vksplat train --features DIR`",
+            args.scene.display()
+        )
+        .into());
+    }
     say!(
         "scene: {} ({} {}, SH degree {})",
         args.scene.display(),
@@ -636,11 +717,35 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     for (_, path) in &views {
         vksplat::io::guard::refuse_overwriting_inputs(path, "-o", &inputs)?;
     }
+    // Per view: (npy, png) feature files, numbered as the images.
+    let feature_paths: Vec<(Option<PathBuf>, Option<PathBuf>)> = (0..views.len())
+        .map(|k| {
+            let numbered = |p: &Option<PathBuf>| p.as_ref().map(|p| view_path(p, k, views.len()));
+            (numbered(&args.features_npy), numbered(&args.features_png))
+        })
+        .collect();
+    let images: Vec<(&str, &Path)> = views.iter().map(|(_, p)| ("-o output", p.as_path())).collect();
+    for (npy, fpng) in &feature_paths {
+        for (flag, path) in [("--features-npy", npy), ("--features-png", fpng)] {
+            if let Some(path) = path {
+                vksplat::io::guard::refuse_overwriting_inputs(path, flag, &inputs)?;
+                vksplat::io::guard::refuse_overwriting_inputs(path, flag, &images)?;
+            }
+        }
+    }
     let gpu_scene = GpuScene::upload_as(ctx, &scene, kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let options = RenderOptions { background, active_sh_degree: args.sh_degree, poison: false };
-    for (camera, path) in &views {
-        let out = renderer.render(&gpu_scene, camera, &options)?;
+    if let Some(c) = feature_channels.filter(|_| want_features) {
+        say!("features: {c} channels");
+    }
+    for ((camera, path), (npy, fpng)) in views.iter().zip(&feature_paths) {
+        let out = if want_features {
+            let input = vksplat::render::FeatureInput::of_scene(&gpu_scene)?;
+            renderer.render_features(&gpu_scene, camera, &options, &input)?
+        } else {
+            renderer.render(&gpu_scene, camera, &options)?
+        };
         if out.num_intersections == 0 {
             note!(
                 "warning: {}: no Gaussian is visible from this camera, the image is the background alone (they are \
@@ -654,6 +759,17 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             out.save_png(path, args.png_alpha)?;
         } else {
             out.save(path)?;
+        }
+        if npy.is_some() || fpng.is_some() {
+            let map = vksplat::io::FeatureMap::new(out.feature_channels, out.height, out.width, out.features.clone())?;
+            if let Some(npy) = npy {
+                vksplat::io::save_feature_npy(npy, &map)?;
+                say!("wrote {} ({} x {} x {} float32)", npy.display(), map.channels, map.height, map.width);
+            }
+            if let Some(fpng) = fpng {
+                vksplat::io::save_feature_pca_png(fpng, &map)?;
+                say!("wrote {} (PCA of the features)", fpng.display());
+            }
         }
         say!(
             "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",
@@ -721,7 +837,8 @@ impl ProgressObserver {
 impl vksplat::train::TrainObserver for ProgressObserver {
     fn step(&mut self, info: &vksplat::train::StepInfo) {
         self.bar.set_position(u64::from(info.iteration));
-        let status = format!("loss {:.4} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
+        let feature = info.feature_loss.map(|f| format!(" feat {f:.4}")).unwrap_or_default();
+        let status = format!("loss {:.4}{feature} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
         if info.iteration.is_multiple_of(10) || info.iteration == 1 {
             self.bar.set_message(status.clone());
         }
@@ -785,7 +902,17 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         }
         Mode::Surfel2d => vksplat::train::TrainConfig::surfels(),
     };
+    let features = args.features.as_ref().map(|dir| vksplat::train::FeatureTraining {
+        dir: dir.clone(),
+        loss: match args.feature_loss {
+            Some(FeatureLossArg::Cosine) => vksplat::kernels::FeatureLossKind::Cosine,
+            Some(FeatureLossArg::L1) | None => vksplat::kernels::FeatureLossKind::L1,
+        },
+        lambda: args.lambda_feature.unwrap_or(1.0),
+        decoder_channels: args.feature_decoder,
+    });
     let config = vksplat::train::TrainConfig {
+        features,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -831,6 +958,34 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         if args.dataset.is_dir() { args.dataset.clone() } else { vksplat::io::guard::parent_dir(&args.dataset) };
     if vksplat::io::guard::same_file(&args.output, &dataset_dir) {
         return Err(format!("-o {}: is the dataset's folder; write the run elsewhere", args.output.display()).into());
+    }
+    if let Some(f) = &config.features {
+        if vksplat::io::guard::same_file(&args.output, &f.dir) {
+            return Err(
+                format!("-o {}: is the --features folder; write the run elsewhere", args.output.display()).into()
+            );
+        }
+        // Every view's file, its shape and one channel count (headers; the values are read, and
+        // checked finite, before the first step).
+        let c = vksplat::train::check_feature_targets(&f.dir, &dataset)?;
+        let rendered = f.rendered_channels(c);
+        if rendered > vksplat::render::MAX_FEATURE_CHANNELS {
+            return Err(format!(
+                "--features {}: targets of {c} channels; at most {} can be rendered (use --feature-decoder C)",
+                f.dir.display(),
+                vksplat::render::MAX_FEATURE_CHANNELS
+            )
+            .into());
+        }
+        say!(
+            "features: {} targets of {c} channels from {}{}",
+            dataset.train_views().count(),
+            f.dir.display(),
+            match f.decoder_channels {
+                Some(d) => format!(", rendered at {d} channels through a 1x1 decoder"),
+                None => String::new(),
+            }
+        );
     }
     let resume_step = match &args.resume {
         Some(path) => {
@@ -897,6 +1052,12 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     );
     if let Some(r) = &summary.eval {
         say!("eval views={} psnr={:.3} ssim={:.4} l1={:.4}", r.views.len(), r.mean_psnr(), r.mean_ssim(), r.mean_l1());
+    }
+    if let Some(f) = summary.feature_loss {
+        say!("feature loss (mean over the last pass over the training views, unweighted) {f:.5}");
+    }
+    if let Some(d) = &summary.feature_decoder {
+        say!("feature decoder -> {}", d.display());
     }
     if let Some(p) = &summary.profile {
         print_profile(p, summary.seconds);
