@@ -225,3 +225,146 @@ fn render_2dgs_mode_writes_normal_and_distortion_channels() {
     let out = vksplat(&["info", ply]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("kind: 3dgs"));
 }
+
+/// A copy of pc_short.ply with a `features` attribute of `c` channels (feat_0 .. feat_{c-1}).
+fn ply_with_features(c: u32) -> PathBuf {
+    let ply = Path::new(DATA).join("3dgs-ply-pc-short-truncated/pc_short.ply");
+    let mut scene = vksplat::io::load_ply(&ply).unwrap().scene;
+    let n = scene.len();
+    let values = (0..n * c as usize).map(|i| ((i % 97) as f32 / 97.0) - 0.3 * (i % c as usize) as f32).collect();
+    scene.add_attribute(vksplat::attributes::AttributeSpec::features(c), values).unwrap();
+    let path = tmp(&format!("pc_feat{c}.ply"));
+    vksplat::io::save_ply(&path, &scene, None).unwrap();
+    path
+}
+
+/// `render --features`: EXR channels feat.N beside the colour ones, the (C, H, W) .npy and the
+/// PCA PNG, numbered per orbit view; the errors name what is wrong before any work.
+#[test]
+fn render_features_writes_exr_channels_npy_and_pca_png() {
+    let ply = ply_with_features(5);
+    let ply = ply.to_str().unwrap();
+    let size = ["--width", "24", "--height", "16"];
+    let (exr, npy, png) = (tmp("feat.exr"), tmp("feat.npy"), tmp("feat_pca.png"));
+    let out = vksplat(
+        &[
+            &["render", ply, "-o", exr.to_str().unwrap(), "--features"][..],
+            &["--features-npy", npy.to_str().unwrap(), "--features-png", png.to_str().unwrap()],
+            &size,
+        ]
+        .concat(),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = vksplat::io::load_exr(&exr).unwrap();
+    let map = vksplat::io::load_feature_npy(&npy).unwrap();
+    assert_eq!((map.channels, map.height, map.width), (5, 16, 24));
+    for c in ["R", "G", "B", "A", "Z", "Zmed"] {
+        assert!(img.channel(c).is_some(), "channel {c}");
+    }
+    for c in 0..5 {
+        let plane = img.channel(&format!("feat.{c}")).unwrap_or_else(|| panic!("feat.{c}"));
+        assert_eq!(plane, map.channel(c), "EXR feat.{c} = the .npy's channel {c}");
+    }
+    assert!(img.channel("feat.5").is_none());
+    assert!(map.data.iter().any(|v| *v != 0.0));
+    assert_eq!(image_of(&png).to_rgb8().dimensions(), (24, 16));
+    // Without --features the EXR has no feat channels; --features-npy alone implies them.
+    let plain = tmp("plain_feat.exr");
+    let out = vksplat(&[&["render", ply, "-o", plain.to_str().unwrap()][..], &size].concat());
+    assert!(out.status.success());
+    assert!(vksplat::io::load_exr(&plain).unwrap().channel("feat.0").is_none());
+    // --orbit 3 with a .png colour output: numbered .npy and PCA files per view.
+    let (opng, onpy, opca) = (tmp("forbit.png"), tmp("forbit.npy"), tmp("forbit_pca.png"));
+    let out = vksplat(
+        &[
+            &["render", ply, "-o", opng.to_str().unwrap(), "--orbit", "3"][..],
+            &["--features-npy", onpy.to_str().unwrap(), "--features-png", opca.to_str().unwrap()],
+            &size,
+        ]
+        .concat(),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!onpy.exists() && !opca.exists());
+    let maps: Vec<_> =
+        (0..3).map(|k| vksplat::io::load_feature_npy(tmp(&format!("forbit_{k:03}.npy"))).unwrap()).collect();
+    assert!((0..3).all(|k| tmp(&format!("forbit_pca_{k:03}.png")).is_file()));
+    assert_ne!(maps[0].data, maps[1].data, "the views differ");
+
+    let no_features = Path::new(DATA).join("3dgs-ply-pc-short-truncated/pc_short.ply");
+    let nf = no_features.to_str().unwrap();
+    let e = |n: &str| tmp(n).to_str().unwrap().to_string();
+    let (o_exr, o_png, o_npy) = (e("ferr.exr"), e("ferr.png"), e("ferr.npy"));
+    for (args, needle) in [
+        (vec!["render", nf, "-o", o_exr.as_str(), "--features"], "pc_short.ply: has no features"),
+        (vec!["render", ply, "-o", o_png.as_str(), "--features"], "--features-npy"),
+        (vec!["render", ply, "-o", o_exr.as_str(), "--features-npy", o_png.as_str()], "must end in .npy"),
+        (vec!["render", ply, "-o", o_exr.as_str(), "--features-png", o_npy.as_str()], "must end in .png"),
+        (vec!["render", ply, "-o", o_png.as_str(), "--features-png", o_png.as_str()], "--features-png"),
+        (vec!["render", ply, "-o", o_exr.as_str(), "--features-npy", "/no/such/dir/f.npy"], "/no/such/dir"),
+        (vec!["render", ply, "-o", o_exr.as_str(), "--features-npy", ply], "must end in .npy"),
+    ] {
+        let out = vksplat(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains("error:") && err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    assert!(!Path::new(&o_exr).exists() && !Path::new(&o_png).exists() && !Path::new(&o_npy).exists());
+}
+
+/// `train --features DIR --feature-decoder C`: the run writes feat_* and the decoder, prints
+/// the feature loss; a missing or mis-shaped file is an error naming it before the output
+/// folder is touched.
+#[test]
+fn train_features_cli_writes_the_decoder_and_checks_the_folder_first() {
+    let lego = format!("{DATA}/nerf-synthetic-lego-subset");
+    let opts = vksplat::dataset::DatasetOptions { downscale: 8, ..Default::default() };
+    let dataset = vksplat::dataset::load_dataset(&lego, &opts).unwrap();
+    let dir = tmp("feature-targets");
+    std::fs::create_dir_all(&dir).unwrap();
+    let map = vksplat::io::FeatureMap::new(6, 10, 12, (0..720).map(|i| (i % 13) as f32 / 13.0).collect()).unwrap();
+    for v in dataset.train_views() {
+        vksplat::io::save_feature_npy(vksplat::io::feature_npy_path(&dir, Path::new(&v.name)), &map).unwrap();
+    }
+    let out = tmp("train-features");
+    let _ = std::fs::remove_dir_all(&out);
+    let (out_s, dir_s) = (out.to_str().unwrap(), dir.to_str().unwrap());
+    let base = ["train", lego.as_str(), "-o", out_s, "--downscale", "8", "--iters", "3", "--init-points", "300"];
+    let feat = ["--features", dir_s, "--feature-decoder", "4", "--lambda-feature", "0.5", "--feature-loss", "cosine"];
+    let run = vksplat(&[&base[..], &feat].concat());
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("feature loss") && stdout.contains("feature_decoder.npy"), "{stdout}");
+    let iteration = out.join("point_cloud/iteration_3");
+    let decoder = vksplat::train::load_feature_decoder(iteration.join("feature_decoder.npy")).unwrap();
+    assert_eq!((decoder.in_channels, decoder.out_channels), (4, 6));
+    let scene = vksplat::io::load_ply(iteration.join("point_cloud.ply")).unwrap().scene;
+    assert_eq!(scene.extra.iter().find(|a| a.spec.name == "features").map(|a| a.spec.width), Some(4));
+    let _ = std::fs::remove_dir_all(&out);
+
+    // A mis-shaped file (other C), a missing one: named, exit 1, no output folder.
+    let views: Vec<_> = dataset.train_views().collect();
+    let odd = vksplat::io::feature_npy_path(&dir, Path::new(&views[2].name));
+    let other = vksplat::io::FeatureMap::new(5, 10, 12, vec![0.0; 600]).unwrap();
+    vksplat::io::save_feature_npy(&odd, &other).unwrap();
+    let missing = vksplat::io::feature_npy_path(&dir, Path::new(&views[4].name));
+    for (setup, culprit, needle) in [(0, &odd, "same C"), (1, &missing, "missing")] {
+        if setup == 1 {
+            vksplat::io::save_feature_npy(&odd, &map).unwrap();
+            std::fs::remove_file(&missing).unwrap();
+        }
+        let r = vksplat(&[&base[..], &["--features", dir_s]].concat());
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        let name = culprit.file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains("error:") && stderr.contains(&name) && stderr.contains(needle), "{stderr}");
+        assert!(!out.exists(), "the output folder was created before the check");
+    }
+    // Flags that need --features are usage errors.
+    let r = vksplat(&[&base[..], &["--feature-decoder", "4"]].concat());
+    assert_eq!(r.status.code(), Some(2), "{}", String::from_utf8_lossy(&r.stderr));
+    let r = vksplat(&[&base[..], &["--features", "/no/such/features"]].concat());
+    assert_eq!(r.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("/no/such/features"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
