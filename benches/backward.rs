@@ -32,7 +32,6 @@
 
 use std::path::Path;
 
-use glam::Mat4;
 use vksplat::bench::median;
 use vksplat::camera::Camera;
 use vksplat::io::load_ply;
@@ -42,7 +41,7 @@ use vksplat::render::{
     BACKWARD_STAGES, STAGES,
 };
 use vksplat::rng::SplitMix64;
-use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
+use vksplat::scene::{GaussianScene, SplatKind};
 use vksplat::vk::{Buffer, Context};
 
 mod common;
@@ -59,32 +58,13 @@ fn main() {
     }
 }
 
-/// The random frustum scene: camera at the origin looking down +z (OpenCV axes).
+/// The random frustum scene ([`common::random_frustum_scene`]).
 fn random_scene(seed: u64) -> GaussianScene {
-    let mut rng = SplitMix64(seed);
-    let mut u = |lo: f64, hi: f64| (lo + (hi - lo) * rng.next_f64()) as f32;
-    let degree = 3;
-    let k = sh_coeffs(degree);
-    let (tan_x, tan_y) = (30f64.to_radians().tan(), 30f64.to_radians().tan() * 0.75);
-    let mut s = GaussianScene { sh_degree: degree, ..GaussianScene::default() };
-    for _ in 0..RANDOM_GAUSSIANS {
-        let z = u(2.0, 8.0);
-        let x = u(-tan_x, tan_x) * z;
-        let y = u(-tan_y, tan_y) * z;
-        s.means.push([x, y, z]);
-        s.log_scales.push([0; 3].map(|_| 0.13f32.ln() + u(-0.5, 0.5)));
-        s.quats.push([0; 4].map(|_| u(-1.0, 1.0)));
-        let o = u(0.1, 0.6);
-        s.opacity_logits.push((o / (1.0 - o)).ln());
-        s.sh.extend((0..3 * k).map(|j| if j < 3 { u(-1.0, 1.0) } else { u(-0.2, 0.2) }));
-    }
-    s
+    common::random_frustum_scene(RANDOM_GAUSSIANS, seed)
 }
 
 fn random_camera(width: u32, height: u32) -> Camera {
-    let f = Camera::focal_from_fov(60f32.to_radians(), width);
-    // World axes are the camera's (OpenCV: x right, y down, z forward).
-    Camera::new(width, height, f, f, Mat4::IDENTITY)
+    common::frustum_camera(width, height)
 }
 
 struct Case {

@@ -9,6 +9,10 @@
 
 use std::sync::Arc;
 
+use glam::Mat4;
+use vksplat::camera::Camera;
+use vksplat::rng::SplitMix64;
+use vksplat::scene::{sh_coeffs, GaussianScene};
 use vksplat::vk::{Context, ContextOptions, DeviceProfile, ProfileOverride};
 
 /// The bench's context: `ContextOptions::from_env()` plus `VKSPLAT_BENCH_TUNE`. Prints the
@@ -46,4 +50,35 @@ pub fn variants(ctx: &Context, name: &str, default_list: &str) -> vksplat::Resul
         out.push(Variant { label: label.to_string(), overrides, profile });
     }
     Ok(out)
+}
+
+/// `n` seeded random Gaussians inside the frustum of [`frustum_camera`] (camera at the origin
+/// looking down +z, OpenCV axes): depths 2..8, kNN-like scales about 0.13 jittered per axis,
+/// random rotations, opacity 0.1..0.6, SH degree 3 (the backward and feature benches' scene).
+pub fn random_frustum_scene(n: usize, seed: u64) -> GaussianScene {
+    let mut rng = SplitMix64(seed);
+    let mut u = |lo: f64, hi: f64| (lo + (hi - lo) * rng.next_f64()) as f32;
+    let degree = 3;
+    let k = sh_coeffs(degree);
+    let (tan_x, tan_y) = (30f64.to_radians().tan(), 30f64.to_radians().tan() * 0.75);
+    let mut s = GaussianScene { sh_degree: degree, ..GaussianScene::default() };
+    for _ in 0..n {
+        let z = u(2.0, 8.0);
+        let x = u(-tan_x, tan_x) * z;
+        let y = u(-tan_y, tan_y) * z;
+        s.means.push([x, y, z]);
+        s.log_scales.push([0; 3].map(|_| 0.13f32.ln() + u(-0.5, 0.5)));
+        s.quats.push([0; 4].map(|_| u(-1.0, 1.0)));
+        let o = u(0.1, 0.6);
+        s.opacity_logits.push((o / (1.0 - o)).ln());
+        s.sh.extend((0..3 * k).map(|j| if j < 3 { u(-1.0, 1.0) } else { u(-0.2, 0.2) }));
+    }
+    s
+}
+
+/// The 60° camera at the origin looking down +z of [`random_frustum_scene`].
+pub fn frustum_camera(width: u32, height: u32) -> Camera {
+    let f = Camera::focal_from_fov(60f32.to_radians(), width);
+    // World axes are the camera's (OpenCV: x right, y down, z forward).
+    Camera::new(width, height, f, f, Mat4::IDENTITY)
 }
