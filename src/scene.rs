@@ -1,5 +1,6 @@
 //! `GaussianScene`: a 3DGS scene on the host, in the engine's raw (pre-activation) SoA layout,
-//! the same layout the GPU buffers, gradients and Adam moments use (see DESIGN in README).
+//! the same layout the GPU buffers, gradients and Adam moments use (see DESIGN in README); and
+//! the vocabulary the renderers share: [`SplatKind`], [`CullReason`].
 
 use crate::attributes::{AttributeData, AttributeSpec, Schema};
 use crate::camera::Camera;
@@ -24,6 +25,20 @@ impl SplatKind {
             SplatKind::Surfel2d => "2dgs",
         }
     }
+}
+
+/// Why a projection (the GPU's or the reference's, either kind) culled a splat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CullReason {
+    /// An input or intermediate was NaN, Inf or beyond f32 range (see `reference::render3dgs`).
+    NonFinite,
+    /// `p_view.z <= camera.near`.
+    NearPlane,
+    /// The 2D covariance determinant is not positive (a surfel: seen exactly edge-on, or a
+    /// degenerate screen box).
+    DegenerateCovariance,
+    /// The tile rectangle is empty: the radius box misses the image.
+    OutsideImage,
 }
 
 /// Number of SH coefficients per colour channel for `degree` (0..=3): (degree + 1)².

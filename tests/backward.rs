@@ -475,7 +475,7 @@ fn blend_backward_matches_rasterize_finite_differences() {
         screens.push((shape, r.download_screen_gradients().expect("screen gradients")));
     }
     set_shape(&mut r, None);
-    let projected = r.download_projection().expect("projection").to_reference();
+    let projected = reference::gaussians_from_gpu(&r.download_projection().expect("projection"));
     let bg = w.background.map(f64::from);
     let loss_of = |p: &[reference::ProjectedGaussian]| -> f64 {
         let img = reference::rasterize(p, cam.width, cam.height, bg, 16);

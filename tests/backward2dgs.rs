@@ -25,6 +25,7 @@ use common::{renderer, Gen};
 use glam::Vec3;
 use vksplat::camera::Camera;
 use vksplat::reference::render2dgs::{self, ProjectedSurfel};
+use vksplat::reference::surfels_from_gpu;
 use vksplat::render::{
     BackwardMode, BackwardOptions, GpuGradients, GpuScene, HostPixelGradients, PixelGradients, RenderOptions, Renderer,
     SURFEL_SCREEN_GRADIENT_LEN,
@@ -422,7 +423,7 @@ fn stage_check(scene: &GaussianScene, cam: &Camera, w: &Weights) {
     let mut r = renderer();
     let _ = run_backward(&mut r, scene, cam, w, BackwardMode::CasLoop);
     let screen = r.download_surfel_screen_gradients().expect("screen gradients");
-    let projected = r.download_projection().expect("projection").to_reference_surfels();
+    let projected = surfels_from_gpu(&r.download_projection().expect("projection"));
     let bg = w.background.map(f64::from);
     let near = f64::from(cam.near);
     let loss_of = |p: &[ProjectedSurfel]| -> f64 {

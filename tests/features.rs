@@ -142,13 +142,13 @@ fn features_match_the_reference_at_every_channel_count() {
             let bg64: Vec<f64> = bg.iter().map(|&v| f64::from(v)).collect();
             let (want, edges) = match kind {
                 SplatKind::Gaussian3d => {
-                    let projected = proj.to_reference();
+                    let projected = reference::gaussians_from_gpu(&proj);
                     let img = reference::rasterize_features(&projected, w, h, &features_f64(&s), channels, &bg64, 16)
                         .expect("reference");
                     (img, common::knife_edges(&projected, w, h, 1e-5))
                 }
                 SplatKind::Surfel2d => {
-                    let projected = proj.to_reference_surfels();
+                    let projected = reference::surfels_from_gpu(&proj);
                     let near = f64::from(cam.near);
                     let img = reference::rasterize_surfel_features(
                         &projected,

@@ -34,7 +34,8 @@ use std::path::{Path, PathBuf};
 
 use vksplat::camera::Camera;
 use vksplat::io::{
-    gsplat_test_scene, load_exr, load_npz, load_ply, resized_camera, save_exr, ChannelImage, GsplatSceneOptions,
+    gsplat_test_scene, load_exr, load_npz, load_ply, render_channels, resized_camera, save_exr, ChannelImage,
+    GsplatSceneOptions,
 };
 use vksplat::reference;
 use vksplat::render::{GpuScene, RenderOptions, RenderOutputs, Renderer};
@@ -226,7 +227,7 @@ fn renders_match_goldens() {
             let golden =
                 load_exr(&path).unwrap_or_else(|e| panic!("{e} (run tools/regen_golden.sh to create the goldens)"));
             let out = render(&mut r, &scene, &cam);
-            let got = out.to_channel_image();
+            let got = render_channels(&out);
             if let Err(report) = compare(&got, &golden) {
                 let diff = write_diff(&path, &got, &golden);
                 failures.push(format!("{}: {report}\n  diff EXR: {}", path.display(), diff.display()));
@@ -249,7 +250,7 @@ fn surfel_renders_match_goldens() {
             let golden =
                 load_exr(&path).unwrap_or_else(|e| panic!("{e} (run tools/regen_golden.sh to create the goldens)"));
             let out = render_surfels(&mut r, &scene, &cam);
-            let got = out.to_channel_image();
+            let got = render_channels(&out);
             assert_eq!(got.channels.len(), 10, "2DGS channels");
             if let Err(report) = compare(&got, &golden) {
                 let diff = write_diff(&path, &got, &golden);
@@ -351,7 +352,7 @@ fn keep_or_refuse(path: PathBuf, out: &RenderOutputs, accepted: bool, refused: &
         refused.push(path);
         return;
     }
-    save_exr(&path, &out.to_channel_image()).unwrap();
+    save_exr(&path, &render_channels(out)).unwrap();
     eprintln!("wrote {} ({} intersections)", path.display(), out.num_intersections);
 }
 
@@ -407,7 +408,7 @@ fn regenerate_surfel_goldens() {
         for (path, cam) in views {
             let size = (cam.width, cam.height);
             let out = render_surfels(&mut r, &scene, &cam);
-            let gpu = r.download_projection().unwrap().to_reference_surfels();
+            let gpu = reference::surfels_from_gpu(&r.download_projection().unwrap());
             let projected = reference::project_surfels(&scene, &cam, scene.sh_degree).unwrap();
             let near = f64::from(cam.near);
             let want = reference::rasterize_surfels(&projected, size.0, size.1, BACKGROUND.map(f64::from), near, 16);

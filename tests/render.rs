@@ -162,7 +162,7 @@ fn compare_projection(gpu: &GpuProjection, want: &[ProjectedGaussian], what: &st
             "{what}: Gaussian {i} has an unwritten (poisoned) field"
         );
     }
-    let got = gpu.to_reference();
+    let got = reference::gaussians_from_gpu(gpu);
     let mut st = ProjectionStats::default();
     for (i, (g, r)) in got.iter().zip(want).enumerate() {
         let ctx = || format!("{what}: Gaussian {i}\n  gpu {g:?}\n  ref {r:?}");
@@ -421,7 +421,7 @@ fn blend_matches_reference_rasterize_of_gpu_projection() {
         let gpu_scene = GpuScene::upload(&ctx, &scene).unwrap();
         let out = r.render(&gpu_scene, &cam, &poisoned(bg, None)).unwrap();
         let proj = r.download_projection().unwrap();
-        let projected = proj.to_reference();
+        let projected = reference::gaussians_from_gpu(&proj);
         let want = reference::rasterize(&projected, w, h, f64s(bg), 16);
         // Same projection on both sides: only the blend's f32 arithmetic differs, so a pixel
         // may differ only where its walk passes within 1e-5 of a threshold.
@@ -540,7 +540,7 @@ fn away_from_rect_edges(scene: &mut GaussianScene, cam: &Camera, r: &mut Rendere
     let ctx = common::ctx();
     let gpu = r.project(&GpuScene::upload(&ctx, scene).unwrap(), cam, &RenderOptions::default()).unwrap();
     let want = reference::project(scene, cam, scene.sh_degree).unwrap();
-    let got = gpu.to_reference();
+    let got = reference::gaussians_from_gpu(&gpu);
     let keep: Vec<bool> =
         got.iter().zip(&want).map(|(g, w)| g.radius == w.radius && g.tile_rect == w.tile_rect).collect();
     let k = sh_coeffs(scene.sh_degree) * 3;

@@ -13,7 +13,7 @@ use common::{renderer, Gen};
 use glam::{Mat4, Quat, Vec3};
 use vksplat::camera::Camera;
 use vksplat::reference::render2dgs::{project_surfels, rasterize_surfels, ProjectedSurfel, SurfelImage};
-use vksplat::reference::CullReason;
+use vksplat::reference::{surfels_from_gpu, CullReason};
 use vksplat::render::{GpuProjection, GpuScene, RenderOptions, RenderOutputs};
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 
@@ -192,7 +192,7 @@ fn compare_projection(
             "{what}: surfel {i} has an unwritten (poisoned) field"
         );
     }
-    let got = gpu.to_reference_surfels();
+    let got = surfels_from_gpu(gpu);
     let mut st = ProjectionStats::default();
     for (i, (g, r)) in got.iter().zip(want).enumerate() {
         let ctx = || format!("{what}: surfel {i}\n  gpu {g:?}\n  ref {r:?}");
@@ -459,7 +459,7 @@ fn surfel_blend_matches_reference_rasterize_of_gpu_projection() {
         let scene = random_scene(&mut g, n, degree, &cam, true);
         let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
         let out = r.render(&upload(&scene), &cam, &poisoned(bg)).unwrap();
-        let projected = r.download_projection().unwrap().to_reference_surfels();
+        let projected = surfels_from_gpu(&r.download_projection().unwrap());
         let near = f64::from(cam.near);
         let want = rasterize_surfels(&projected, w, h, f64s(bg), near, 16);
         let edges = common::surfel_knife_edges(&projected, w, h, near, 1e-4);
@@ -483,7 +483,7 @@ fn surfel_render_matches_reference_end_to_end() {
         let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
         let out = renderer().render(&upload(&scene), &cam, &poisoned(bg)).unwrap();
         let projected = project_surfels(&scene, &cam, degree).unwrap();
-        let gpu = renderer().download_projection().unwrap().to_reference_surfels();
+        let gpu = surfels_from_gpu(&renderer().download_projection().unwrap());
         let near = f64::from(cam.near);
         let want = rasterize_surfels(&projected, w, h, f64s(bg), near, 16);
         // The projections differ in f32 rounding and in knife-edge radii/rects/culls: pixels
@@ -539,9 +539,9 @@ fn surfel_edge_cases_and_errors() {
     let as_3dgs = r.render(&GpuScene::upload(&ctx, &one).unwrap(), &cam, &poisoned(bg)).unwrap();
     assert_eq!(as_3dgs.kind, SplatKind::Gaussian3d);
     assert!(as_3dgs.normal.is_empty() && as_3dgs.distortion.is_empty());
-    assert_eq!(as_3dgs.to_channel_image().channels.len(), 6);
+    assert_eq!(vksplat::io::render_channels(&as_3dgs).channels.len(), 6);
     let as_2dgs = r.render(&upload(&one), &cam, &poisoned(bg)).unwrap();
-    let names: Vec<String> = as_2dgs.to_channel_image().channels.into_iter().map(|c| c.0).collect();
+    let names: Vec<String> = vksplat::io::render_channels(&as_2dgs).channels.into_iter().map(|c| c.0).collect();
     assert_eq!(names, ["R", "G", "B", "A", "Z", "Zmed", "N.x", "N.y", "N.z", "distortion"]);
     // A surfel frame differentiated as a 3DGS scene: a clear error, not a wrong gradient.
     let as_3dgs_scene = GpuScene::upload(&ctx, &one).unwrap();

@@ -651,9 +651,9 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             );
         }
         if png {
-            out.save_png(path, args.png_alpha)?;
+            vksplat::io::save_render_png(path, &out, args.png_alpha)?;
         } else {
-            out.save(path)?;
+            vksplat::io::save_render(path, &out)?;
         }
         say!(
             "rendered {}x{}: {} intersections, {:.3} ms GPU; wrote {}",

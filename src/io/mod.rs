@@ -1,5 +1,5 @@
 //! File formats on the host: the Inria 3DGS PLY (`ply`), the original trainer's
-//! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), NumPy `.npz` (`npz`, and gsplat's test scene), feature maps as `.npy` and their PCA pictures (`npy`), triangle-mesh PLY (`mesh_ply`), plus the atomic-write helper
+//! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), NumPy `.npz` (`npz`, and gsplat's test scene), feature maps as `.npy` and their PCA pictures (`npy`), triangle-mesh PLY (`mesh_ply`), rendered frames (`render`: `save_render`), plus the atomic-write helper
 //! every saver uses.
 
 pub mod cameras_json;
@@ -9,6 +9,7 @@ pub mod mesh_ply;
 pub mod npy;
 pub mod npz;
 pub mod ply;
+pub mod render;
 
 pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
 pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
@@ -21,6 +22,7 @@ pub use npz::{gsplat_test_scene, load_npz, resized_camera, GsplatSceneOptions, N
 pub use ply::{
     load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,
 };
+pub use render::{render_channels, save_render, save_render_png};
 
 use std::fs::File;
 use std::io::{BufWriter, Write};

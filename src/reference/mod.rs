@@ -16,9 +16,12 @@
 //! - [`surface`]: 2DGS surface regularizers (normal from depth, normal consistency, depth
 //!   distortion) and their gradients.
 //! - [`tsdf`]: TSDF fusion of depth frames (Open3D semantics).
+//! - [`gpu`]: the GPU renderer's projections as these records (what the GPU-vs-reference tests
+//!   blend).
 
 pub mod feature_loss;
 pub mod features;
+pub mod gpu;
 pub mod loss;
 pub mod render2dgs;
 pub mod render3dgs;
@@ -30,6 +33,7 @@ pub use features::{
     rasterize_features, rasterize_surfel_features, render_features, render_surfel_features, scene_features,
     FeatureImage,
 };
+pub use gpu::{gaussians_from_gpu, surfels_from_gpu};
 pub use render2dgs::{
     project_surfels, rasterize_surfels, render_surfels, surfels_from_3dgs, ProjectedSurfel, SurfelImage,
 };

@@ -30,6 +30,7 @@
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
+pub use crate::scene::CullReason;
 use crate::scene::GaussianScene;
 
 /// Per-pixel alpha is capped at this value (Inria: `min(0.99, ...)`).
@@ -61,19 +62,6 @@ impl Default for ReferenceOptions {
     fn default() -> Self {
         Self { low_pass: 0.3, frustum_guard: 1.3, tile_size: 16 }
     }
-}
-
-/// Why [`project`] culled a Gaussian.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CullReason {
-    /// An input or intermediate was NaN, Inf or beyond f32 range (see the module docs).
-    NonFinite,
-    /// `p_view.z <= camera.near`.
-    NearPlane,
-    /// The 2D covariance determinant is not positive.
-    DegenerateCovariance,
-    /// The tile rectangle is empty: the radius box misses the image.
-    OutsideImage,
 }
 
 /// One Gaussian after projection. For a culled Gaussian (`visible == false`) every other
