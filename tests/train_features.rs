@@ -248,6 +248,9 @@ fn deterministic_surfel_feature_runs_are_bit_identical_and_resume_exactly() {
     deterministic_and_resumed(SplatKind::Surfel2d, 16, 10, "det2d");
 }
 
+/// Spoils one view's feature file in a copy of the folder; returns the file it spoiled.
+type Spoil<'a> = Box<dyn Fn(&Path) -> PathBuf + 'a>;
+
 #[test]
 fn bad_feature_targets_are_errors_naming_the_file() {
     let ctx = common::ctx();
@@ -255,7 +258,7 @@ fn bad_feature_targets_are_errors_naming_the_file() {
     let never = AtomicBool::new(false);
     let views: Vec<_> = dataset.train_views().collect();
     let good = FeatureMap::new(2, 5, 7, vec![0.25; 70]).unwrap();
-    let setups: Vec<(&str, Box<dyn Fn(&Path) -> PathBuf>, &str)> = vec![
+    let setups: Vec<(&str, Spoil, &str)> = vec![
         (
             "missing",
             Box::new(|dir: &Path| {

@@ -756,9 +756,9 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             );
         }
         if png {
-            out.save_png(path, args.png_alpha)?;
+            vksplat::io::save_render_png(path, &out, args.png_alpha)?;
         } else {
-            out.save(path)?;
+            vksplat::io::save_render(path, &out)?;
         }
         if npy.is_some() || fpng.is_some() {
             let map = vksplat::io::FeatureMap::new(out.feature_channels, out.height, out.width, out.features.clone())?;
