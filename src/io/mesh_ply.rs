@@ -109,16 +109,24 @@ pub fn load_mesh_ply(path: impl AsRef<Path>) -> Result<TriangleMesh> {
         return Err(format_err(path, "face property must be 'list uchar int vertex_indices' and nothing else"));
     }
     let row = if rgb { 15 } else { 12 };
-    let need = header_bytes + vertices * row + faces * 13;
-    if need != size {
+    let need = vertices
+        .checked_mul(row)
+        .zip(faces.checked_mul(13))
+        .and_then(|(v, f)| v.checked_add(f)?.checked_add(header_bytes));
+    if need != Some(size) {
+        let need = need.map_or("more than 2^64".to_string(), |n| n.to_string());
         return Err(format_err(path, format!("file is {size} bytes, the header describes {need}")));
     }
     let mut mesh = TriangleMesh::default();
     let mut buf = vec![0u8; row as usize];
-    for _ in 0..vertices {
+    for i in 0..vertices {
         r.read_exact(&mut buf).map_err(|e| io_err(path, e))?;
         let f = |k: usize| f32::from_le_bytes([buf[4 * k], buf[4 * k + 1], buf[4 * k + 2], buf[4 * k + 3]]);
-        mesh.positions.push([f(0), f(1), f(2)]);
+        let p = [f(0), f(1), f(2)];
+        if p.iter().any(|v| !v.is_finite()) {
+            return Err(format_err(path, format!("vertex {i} has a non-finite position {p:?}")));
+        }
+        mesh.positions.push(p);
         if rgb {
             mesh.colors.push([buf[12], buf[13], buf[14]]);
         }
