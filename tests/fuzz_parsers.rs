@@ -5,7 +5,7 @@
 //!
 //! Each parser gets mutants of valid seed files (bit flips, interesting bytes and words, NaN/Inf
 //! bit patterns, truncation, insertion, deletion, duplicated ranges, and for text formats
-//! numbers replaced by extreme ones). Every mutant must give `Ok` or `Err` — never a panic or a
+//! numbers replaced by extreme ones, PLY headers included). Every mutant must give `Ok` or `Err` — never a panic or a
 //! hang (a watchdog fails the test if one parse runs for minutes) — and an `Ok` must hold only
 //! finite values where the format's values are checked on load. A failing mutant is saved under
 //! `target/fuzz-failures/` and the seed printed, so it reproduces:
@@ -282,7 +282,7 @@ fn gaussian_ply_parsers_survive_mutants() {
     if io::save_surfel_ply(&p, &surfels, None).is_ok() {
         seeds.push(std::fs::read(&p).unwrap());
     }
-    fuzz("ply", seeds, false, move |bytes| {
+    fuzz("ply", seeds, true, move |bytes| {
         let p = scratch.write("m.ply", bytes);
         io::load_ply_auto(&p).map(|l| scene_values(&l.scene)).map_err(to_string)
     });
@@ -299,7 +299,7 @@ fn mesh_ply_parser_survives_mutants() {
     let p = scratch.0.join("seed.ply");
     io::save_mesh_ply(&p, &mesh).unwrap();
     let seeds = vec![std::fs::read(&p).unwrap()];
-    fuzz("mesh_ply", seeds, false, move |bytes| {
+    fuzz("mesh_ply", seeds, true, move |bytes| {
         let p = scratch.write("m.ply", bytes);
         io::load_mesh_ply(&p).map(|m| m.positions.iter().flatten().map(|&x| f64::from(x)).collect()).map_err(to_string)
     });
