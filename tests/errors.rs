@@ -171,3 +171,56 @@ fn a_timed_out_submission_keeps_what_it_uses_alive() {
     assert!(msgs.is_empty(), "objects destroyed while in use:\n{}", msgs.join("\n"));
     drop(ctx); // waits for the pending work at most one fence timeout, then leaks
 }
+
+/// Makes a call the validation layer reports (a buffer with no usage bits) on the calling thread.
+fn raw_invalid_call(ctx: &vksplat::vk::Context) {
+    use ash::vk;
+    let info = vk::BufferCreateInfo::default().size(16).usage(vk::BufferUsageFlags::empty());
+    // SAFETY: a valid device; the buffer, if the driver made one, is destroyed at once.
+    unsafe {
+        if let Ok(b) = ctx.device().create_buffer(&info, None) {
+            ctx.device().destroy_buffer(b, None);
+        }
+    }
+}
+
+#[test]
+fn validation_messages_from_other_threads_are_not_lost() {
+    // A context of its own: a message from a thread that never checks goes to whichever thread
+    // checks next, which on the shared context could be another test's.
+    let mut opts = vksplat::vk::ContextOptions::from_env();
+    opts.validation = true;
+    let ctx = std::sync::Arc::new(vksplat::vk::Context::with_options(&opts).unwrap());
+    assert!(ctx.take_validation_messages().is_empty());
+    // A thread that makes raw calls and never checks (as a driver's own thread would): its
+    // message reaches the next check here instead of dying with the thread.
+    let c = std::sync::Arc::clone(&ctx);
+    std::thread::spawn(move || raw_invalid_call(&c)).join().unwrap();
+    let got = ctx.take_validation_messages();
+    assert!(got.iter().any(|m| m.contains("usage")), "the other thread's message was lost: {got:?}");
+    assert!(ctx.check_validation().is_ok(), "taken once");
+    // A thread that uses the context through vksplat keeps its own messages.
+    let c = std::sync::Arc::clone(&ctx);
+    let (raised, checked) =
+        (std::sync::Arc::new(std::sync::Barrier::new(2)), std::sync::Arc::new(std::sync::Barrier::new(2)));
+    let (r2, k2) = (std::sync::Arc::clone(&raised), std::sync::Arc::clone(&checked));
+    let worker = std::thread::spawn(move || {
+        drop(Recorder::new(&c).unwrap());
+        raw_invalid_call(&c);
+        r2.wait();
+        k2.wait();
+        c.take_validation_messages()
+    });
+    raised.wait();
+    let here = ctx.take_validation_messages();
+    checked.wait();
+    let there = worker.join().unwrap();
+    assert!(here.is_empty(), "took another checking thread's message: {here:?}");
+    assert!(there.iter().any(|m| m.contains("usage")), "the worker's own message: {there:?}");
+    // A failing submit reports it: the message makes the next submit on the thread an Err.
+    raw_invalid_call(&ctx);
+    let buf = Buffer::with_len::<u32>(&ctx, "v", 4).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    rec.fill(&buf, 0, None).unwrap();
+    assert!(matches!(rec.submit_and_wait(), Err(Error::Validation(_))));
+}

@@ -656,9 +656,18 @@ impl Context {
     }
 
     /// Validation messages (errors and validation warnings) raised on this thread since the
-    /// last call. The messenger runs on the thread that made the offending Vulkan call.
+    /// last call, and those raised on threads that never check (a driver's own threads, an
+    /// application thread making raw calls on [`Context::device`]): see `vk::debug`.
     pub fn take_validation_messages(&self) -> Vec<String> {
-        super::debug::take_thread_messages()
+        self.debug.as_ref().map_or_else(Vec::new, |d| d.sink().take_for_current_thread())
+    }
+
+    /// Marks the calling thread as one whose validation messages it checks itself (recorders
+    /// and pipelines do this before their first call), so a check on another thread leaves them.
+    pub(crate) fn register_validation_thread(&self) {
+        if let Some(d) = &self.debug {
+            d.sink().register_current_thread();
+        }
     }
 
     /// Returns `Err(Error::Validation)` if this thread raised validation messages.

@@ -28,6 +28,7 @@ impl ComputePipeline {
     /// (u32 values; ids in [`crate::shaders::spec`]: `spec::WORKGROUP` is the workgroup size,
     /// `local_size_x_id = SPEC_WORKGROUP`).
     pub fn new(ctx: &Arc<Context>, name: &str, spirv: &[u8], spec: &[(u32, u32)]) -> Result<Self> {
+        ctx.register_validation_thread();
         let shader_err = |reason: String| Error::Shader { name: name.to_string(), reason };
         if !spirv.len().is_multiple_of(4) || spirv.len() < 20 {
             return Err(shader_err(format!("SPIR-V of {} bytes is not a whole module", spirv.len())));

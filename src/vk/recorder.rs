@@ -67,6 +67,7 @@ pub struct Recorder<'a> {
 
 impl<'a> Recorder<'a> {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        ctx.register_validation_thread();
         let device = &ctx.device;
         let mut r = Recorder {
             ctx: ctx.clone(),
