@@ -571,7 +571,7 @@ fn backward_timing() {
 /// visits only the pixel slots its box, outside which alpha < 1/255, touches) change no bit of
 /// the deterministic gradients: screen-space records and parameter gradients with the boxes on
 /// and off, depth and alpha gradients given (both passes of the blend backward), on a scene of
-/// large and small, opaque and faint Gaussians; in the device's shape and the GPU's.
+/// large and small, opaque and faint Gaussians; in the device's shape, 16 invocations and the GPU's.
 #[test]
 fn alpha_bounds_give_identical_gradients() {
     let mut rng = common::Rng::for_test("alpha_bounds_gradients");
@@ -595,7 +595,9 @@ fn alpha_bounds_give_identical_gradients() {
         use_alpha: true,
     };
     let mut r = renderer();
-    for shape in SHAPES {
+    // 16 invocations: two subgroups at lavapipe's 8, four at 4 (the walks were kept to one
+    // subgroup before 2026-12-17).
+    for shape in [SHAPES[0], Some(16), SHAPES[1]] {
         set_shape(&mut r, shape);
         let mut runs = Vec::new();
         for on in [true, false] {

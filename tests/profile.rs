@@ -186,7 +186,7 @@ fn cli_tune_and_info() {
 
     for (tune, needle) in [
         ("blend_wgg=16", "unknown key \"blend_wgg\"; keys: blend_wg, blend_backward_wg, alpha_bounds"),
-        ("blend_wg=0", "1..=256"),
+        ("blend_wg=0", "8..=256"),
         ("blend_wg", "expected key=value"),
         ("sort_variant=fast", "ballot or serial"),
         ("alpha_bounds=2", "on/off"),

@@ -7,6 +7,7 @@
 mod common;
 
 use common::{renderer, Gen};
+use std::path::Path;
 
 use glam::{Mat4, Vec3};
 use vksplat::camera::Camera;
@@ -455,12 +456,53 @@ fn one_gaussian(mean: [f32; 3], sigma: f32, opacity: f32, rgb: [f32; 3]) -> Gaus
 fn render_both(scene: &GaussianScene, cam: &Camera, bg: [f32; 3], what: &str) -> RenderOutputs {
     let ctx = common::ctx();
     let gpu_scene = GpuScene::upload(&ctx, scene).unwrap();
-    let out = renderer().render(&gpu_scene, cam, &poisoned(bg, None)).unwrap();
+    let (out, gpu_projection) = {
+        let mut r = renderer();
+        let out = r.render(&gpu_scene, cam, &poisoned(bg, None)).unwrap();
+        (out, r.project(&gpu_scene, cam, &poisoned(bg, None)).unwrap())
+    };
     let projected = reference::project(scene, cam, scene.sh_degree).unwrap();
     let want = reference::rasterize(&projected, cam.width, cam.height, f64s(bg), 16);
     // The projections differ in f32 rounding (~1e-6 relative), so knife edges are wider.
-    let edges = common::knife_edges(&projected, cam.width, cam.height, 1e-4);
-    compare_images(&out, &want, 1e-4, Some(&edges), 2 + want.rgb.len() / 1000, what);
+    let mut edges = common::knife_edges(&projected, cam.width, cam.height, 1e-4);
+    // A radius or tile-rectangle flip (f32 vs f64 on a truncation's knife edge, bounded in the
+    // projection tests) bins a Gaussian into a tile on one side only: the tile's pixels may then
+    // differ (its 3σ cut) and count the extra list entry in n_contrib; they are left out, beyond
+    // the knife-edge budget (seed 1797420936347662937 had a 761-pixel tile of such a flip).
+    let flipped = binning_differs(&gpu_projection, &projected, cam.width, cam.height);
+    let flipped_pixels = flipped.iter().filter(|&&f| f).count();
+    for (e, f) in edges.iter_mut().zip(&flipped) {
+        *e |= *f;
+    }
+    compare_images(&out, &want, 1e-4, Some(&edges), 2 + want.rgb.len() / 1000 + flipped_pixels, what);
+    out
+}
+
+/// Pixels of the tiles whose list of Gaussians (as sets) differs between the GPU's projection
+/// and the reference's.
+fn binning_differs(gpu: &GpuProjection, want: &[ProjectedGaussian], width: u32, height: u32) -> Vec<bool> {
+    let grid = reference::tile_grid(width, height, 16);
+    let lists = reference::tile_lists(want, grid);
+    let mut out = vec![false; (width * height) as usize];
+    for ty in 0..grid[1] {
+        for tx in 0..grid[0] {
+            let mut reference_set = lists[(ty * grid[0] + tx) as usize].clone();
+            reference_set.sort_unstable();
+            let gpu_set: Vec<usize> = (0..gpu.len())
+                .filter(|&i| {
+                    let [x0, y0, x1, y1] = gpu.tile_rects[i];
+                    gpu.tiles_touched[i] > 0 && (x0..x1).contains(&tx) && (y0..y1).contains(&ty)
+                })
+                .collect();
+            if gpu_set != reference_set {
+                for y in ty * 16..((ty + 1) * 16).min(height) {
+                    for x in tx * 16..((tx + 1) * 16).min(width) {
+                        out[(y * width + x) as usize] = true;
+                    }
+                }
+            }
+        }
+    }
     out
 }
 
@@ -707,7 +749,10 @@ fn blend_workgroup_shapes_give_identical_images() {
 /// pixels that would skip it: every output is the same bits with them off. Scenes: the
 /// awkward mix (tiny to huge, degenerate, non-finite, on tile borders) and a dense one of small,
 /// faint (opacities from below 1/255 up) and needle-like Gaussians, where most (pixel, Gaussian)
-/// pairs are left out; in the device's shape and two more with several pixels per invocation.
+/// pairs are left out; and the real donut from the golden view at 64×48, where the walks of
+/// 2026-12-16 (a dynamic slot index) stopped two pixels early in one subgroup and left the
+/// second subgroup of a 16-invocation workgroup NaN on lavapipe. In the device's shape and
+/// workgroups of 16, 32 and 64 (one to sixteen subgroups, several pixels per invocation).
 #[test]
 fn alpha_bounds_give_identical_images() {
     let ctx = common::ctx();
@@ -731,10 +776,15 @@ fn alpha_bounds_give_identical_images() {
         }
         dense.opacity_logits[i] = g.range(-6.5, 6.0); // opacity 0.0015 .. 0.9975
     }
+    let donut_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/3dgs-ply-donut-sh0/donut_fused.ply");
+    let donut = vksplat::io::load_ply(&donut_path).unwrap_or_else(|e| panic!("{e}")).scene;
+    let donut_cam = donut.orbit_camera(64, 48, 30.0, 20.0);
     let mut r = Renderer::new(&ctx).unwrap();
-    for (what, scene, cam) in [("awkward", &awkward, &cam), ("dense", &dense, &dense_cam)] {
+    for (what, scene, cam) in
+        [("awkward", &awkward, &cam), ("dense", &dense, &dense_cam), ("donut", &donut, &donut_cam)]
+    {
         let gpu_scene = GpuScene::upload(&ctx, scene).unwrap();
-        for wg in [None, Some(32), Some(64)] {
+        for wg in [None, Some(16), Some(32), Some(64)] {
             r.set_blend_workgroup(wg).unwrap();
             let mut images = Vec::new();
             for on in [true, false] {

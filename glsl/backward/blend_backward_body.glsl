@@ -423,14 +423,16 @@ void main() {
             for (uint q = 0; q < KG; ++q) sums[q] = 0.0;
             bool touched = false;
             // The Gaussian's slots (uniform); without BOUNDS every slot, constant bounds (SPR 1).
+            // Every slot k is tested, in a loop of constant bounds (alpha_bound.glsl's slot_in_walk).
 #ifdef SURFEL
-            const uint slots = 0u, k_lo = 0u, k_end = PIXELS;
+            const bool walk = false;
+            const uint slots = 0u;
 #else
-            const uint slots = BOUNDS != 0u ? s_slots[j] : 0u;
-            const uint k_lo = slots & 0xffu, k_end = BOUNDS != 0u ? (slots >> 8) & 0xffu : PIXELS;
+            const bool walk = BOUNDS != 0u;
+            const uint slots = walk ? s_slots[j] : 0u;
 #endif
-            for (uint k = k_lo; k < k_end; k = BOUNDS != 0u ? next_slot(k, slots, SPR) : k + 1u) {
-                if (position >= last[k]) continue;
+            for (uint k = 0u; k < PIXELS; ++k) {
+                if ((walk && !slot_in_walk(k, slots, SPR)) || position >= last[k]) continue;
                 const vec2 d = xy - centre[k];
 #ifdef SURFEL
                 // The forward's evaluation (lib/splat.glsl, as blend_2dgs.comp).

@@ -37,7 +37,8 @@ ivec2 centre_span(float lo, float hi) {
 // the tile's origin at `origin` (pixels), packed as bytes (first slot, end, first segment s0,
 // last segment s1): with `spr` > 1 slots per tile row (wg < 16 dividing 16) the slots are rows
 // r0..r1 times segments s0..s1 of each row (walk k = r0 spr + s0 .. r1 spr + s1, jumping from
-// segment s1 to s0 of the next row); with spr = 1 every slot in the range. Empty: end 0.
+// segment s1 to s0 of the next row: slot_in_walk); with spr = 1 every slot in the range.
+// Empty: end 0.
 uint alpha_slots(vec2 xy, vec2 half_extent, vec2 origin, uint wg, uint spr, uint pixels) {
     const vec2 o = xy - origin;
     const ivec2 cols = centre_span(o.x - half_extent.x, o.x + half_extent.x);
@@ -53,10 +54,17 @@ uint alpha_slots(vec2 xy, vec2 half_extent, vec2 origin, uint wg, uint spr, uint
     return lo | (min(hi + 1u, pixels) << 8);
 }
 
-// The next slot of the walk over `slots` (alpha_slots) after slot k.
-uint next_slot(uint k, uint slots, uint spr) {
+// Whether the walk over `slots` (alpha_slots) visits pixel slot k: k in [first, end) and, with
+// `spr` > 1 slots per row, its segment k % spr in [s0, s1]. The walks test every slot k of a
+// loop with constant bounds instead of stepping k through the walk: a per-pixel array indexed
+// by a k that is not a compile-time constant after unrolling stays in memory on lavapipe, and
+// Mesa 22.3 computed such walks wrongly (the second subgroup of a 16-invocation workgroup NaN;
+// one subgroup: a pixel stopping early), while this form is bit-identical to no walk at all.
+bool slot_in_walk(uint k, uint slots, uint spr) {
+    const uint first = slots & 0xffu, end = (slots >> 8) & 0xffu;
     const uint s0 = (slots >> 16) & 0xffu, s1 = slots >> 24;
-    return k % spr == s1 ? k + spr - s1 + s0 : k + 1u;
+    const uint s = k % spr;
+    return k >= first && k < end && (spr == 1u || (s >= s0 && s <= s1));
 }
 
 #endif

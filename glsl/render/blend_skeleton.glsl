@@ -21,11 +21,12 @@
 // Slot walks (BOUNDS = 1, the CPU shape: few invocations with many pixels each): pixel slot k of
 // every invocation together covers tile pixels [k wg, (k + 1) wg), a row segment or a few rows.
 // At staging each splat gets the slots that hold a pixel of its BLEND_HALF box (alpha_slots), and
-// each splat visits only those. A pixel left out could only have skipped it (alpha < 1/255), so
-// every pixel blends the same splats in the same order and the image is the same bit for bit
-// as without; on lavapipe, where a branch costs both sides, the shorter uniform walk is what is
-// saved (most splats of a tile touch a few rows of it). Each invocation counts its pixels still
-// active for the early exit.
+// each splat blends only those (a uniform test per slot, slot_in_walk: a loop of constant bounds,
+// so the per-pixel arrays keep constant indices). A pixel left out could only have skipped it
+// (alpha < 1/255), so every pixel blends the same splats in the same order and the image is the
+// same bit for bit as without; on lavapipe, where a divergent branch costs both sides, the
+// uniformly skipped evaluations are what is saved (most splats of a tile touch a few rows of
+// it). Each invocation counts its pixels still active for the early exit.
 // Macros, not functions, so the per-pixel arrays stay function-local (and blend.comp's SPIR-V is
 // what it was before the split).
 #ifndef VKSPLAT_BLEND_SKELETON_GLSL
@@ -101,9 +102,8 @@ void main() {
             for (uint j = 0; j < count && n_active != 0u; ++j) {
                 BLEND_LOAD(j)
                 const uint slots = s_slots[j];
-                const uint k_end = (slots >> 8) & 0xffu;
-                for (uint k = slots & 0xffu; k < k_end; k = next_slot(k, slots, SPR)) {
-                    if (done[k]) continue;
+                for (uint k = 0; k < PIXELS; ++k) {
+                    if (!slot_in_walk(k, slots, SPR) || done[k]) continue;
                     // The pixel step's `continue`s leave the do-while, then the count follows.
                     do {
                         BLEND_PIXEL(j, k)

@@ -139,9 +139,9 @@ impl ForwardPasses {
         let spec = KindSpec::of(kind);
         let blend_wg = shapes.blend_workgroup(info);
         let constants = if spec.alpha_bounds {
-            blend_specialisation(blend_wg, shapes.alpha_bounds, info.subgroup_size)
+            blend_specialisation(blend_wg, shapes.alpha_bounds)
         } else {
-            blend_specialisation(blend_wg, false, 0)
+            blend_specialisation(blend_wg, false)
         };
         let shared = BATCH * (spec.blend_staged_floats + CHANNELS) * 4 + 8 + blend_list_bytes(&constants);
         if shared > info.max_shared_memory {

@@ -4,7 +4,7 @@
 
 use super::frame::{BATCH, CHANNELS, TILE_SIZE};
 use crate::shaders::spec;
-use crate::vk::{DeviceInfo, DeviceProfile};
+use crate::vk::{DeviceInfo, DeviceProfile, MIN_BLEND_WORKGROUP};
 
 /// The shapes a renderer runs its blends in: the profile it was built with and what
 /// [`Renderer::set_blend_workgroup`](super::Renderer::set_blend_workgroup) and
@@ -31,7 +31,7 @@ impl Shapes {
 }
 
 /// Workgroup size of the forward blends (one workgroup per 16×16 tile, each invocation blending
-/// 256 / size pixels): `wanted`, else the profile's `blend_wg`. On a GPU the whole tile (256
+/// 256 / size pixels): `wanted`, else the profile's `blend_wg`, at least [`MIN_BLEND_WORKGROUP`]. On a GPU the whole tile (256
 /// invocations, one pixel each). On a CPU device (lavapipe) one workgroup's subgroups run one
 /// after another as coroutines, so the per-batch barriers and the shared-memory staging are paid
 /// per subgroup: a small workgroup with many pixels per invocation is faster there (measured in
@@ -39,21 +39,20 @@ impl Shapes {
 /// invocation in list order), which `tests/render.rs` checks.
 pub(super) fn blend_workgroup(info: &DeviceInfo, profile: &DeviceProfile, wanted: Option<u32>) -> u32 {
     let wanted = wanted.unwrap_or(profile.blend_wg);
-    info.workgroup_size(wanted.clamp(1, TILE_SIZE * TILE_SIZE))
+    info.workgroup_size(wanted.clamp(MIN_BLEND_WORKGROUP, TILE_SIZE * TILE_SIZE))
 }
 
 /// Specialisation constants of a forward blend with workgroup size `wg`: workgroup, pixels per
 /// invocation, channels, batch, and the slot walks of `glsl/render/blend_skeleton.glsl` (on where the
 /// pass has a bound (`bounds`: 3DGS, unless [`Renderer::set_alpha_bounds`](super::Renderer::set_alpha_bounds)
 /// turned them off) and an invocation blends several pixels, the CPU shape): BOUNDS and the slots
-/// per tile row. The walks are also kept to workgroups of one subgroup (`subgroup_size` ≥ `wg`):
-/// on lavapipe (Mesa 22.3, measured) a workgroup of several subgroups, which it runs as coroutines
-/// switching at barriers, came out with the second subgroup's pixels NaN on one golden tile (donut
-/// 64×48 at wg 8 / subgroup 4 and wg 16 / subgroup 8) while one subgroup per workgroup is right at
-/// every width; the walk's dynamically indexed per-pixel arrays are the suspect.
-pub(super) fn blend_specialisation(wg: u32, bounds: bool, subgroup_size: u32) -> [(u32, u32); 6] {
+/// per tile row. Any number of subgroups per workgroup: the walks were kept to one until
+/// 2026-12-17, when lavapipe's wrong results with several (NaN in the second subgroup) turned out
+/// to come from stepping a dynamic index through the per-pixel arrays (`slot_in_walk` in
+/// `glsl/lib/alpha_bound.glsl` now tests every slot in a constant-bound loop).
+pub(super) fn blend_specialisation(wg: u32, bounds: bool) -> [(u32, u32); 6] {
     let pixels = (TILE_SIZE * TILE_SIZE).div_ceil(wg);
-    let bounds = bounds && pixels > 1 && wg <= subgroup_size;
+    let bounds = bounds && pixels > 1;
     [
         (spec::WORKGROUP, wg),
         (spec::PIXELS, pixels),

@@ -19,7 +19,9 @@ pub use buffer::{Buffer, Memory};
 pub use context::{Context, ContextOptions, DeviceInfo, ExternalDevice};
 pub use pipeline::ComputePipeline;
 pub(crate) use profile::{serial_sort_workgroup, tiled_scan_shared_bytes};
-pub use profile::{DeviceProfile, ProfileOverride, ProfileValue, ScanVariant, SortVariant, MAX_FEATURE_CHUNK};
+pub use profile::{
+    DeviceProfile, ProfileOverride, ProfileValue, ScanVariant, SortVariant, MAX_FEATURE_CHUNK, MIN_BLEND_WORKGROUP,
+};
 pub use recorder::{Recorder, Timings, MAX_BINDINGS};
 pub use reflect::{
     check_gpu_struct, check_spirv_structure, reflect, struct_layouts, BindingInfo, GpuStruct, Reflection, StructLayout,

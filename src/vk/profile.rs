@@ -21,6 +21,11 @@ use crate::error::{Error, Result};
 
 /// Pixels of one blend tile (16×16): the most invocations a blend workgroup may have.
 const TILE_PIXELS: u32 = 256;
+/// The smallest blend workgroup (forward and backward): at most 32 pixels per invocation. With
+/// 64 or more (workgroups of 4, 2 or 1) lavapipe (Mesa 22.3, measured 2026-12-17) left
+/// thousands of pixels of a real scene unwritten, alpha boxes on or off; 8 and up are right at
+/// every subgroup size.
+pub const MIN_BLEND_WORKGROUP: u32 = 8;
 /// Forward and backward blend workgroup on a CPU device (or one subgroup, if larger).
 const CPU_BLEND_WG: u32 = 8;
 /// Keys per workgroup tile of the serial-runs sort (items = this / workgroup, at least 16).
@@ -164,8 +169,8 @@ const fn count(key: &'static str, min: u32, max: u32, help: &'static str) -> Kno
 
 /// Every knob, in table order.
 const KNOBS: &[Knob] = &[
-    count("blend_wg", 1, TILE_PIXELS, "forward blend invocations per 16x16 tile"),
-    count("blend_backward_wg", 1, TILE_PIXELS, "blend backward invocations per 16x16 tile"),
+    count("blend_wg", MIN_BLEND_WORKGROUP, TILE_PIXELS, "forward blend invocations per 16x16 tile"),
+    count("blend_backward_wg", MIN_BLEND_WORKGROUP, TILE_PIXELS, "blend backward invocations per 16x16 tile"),
     Knob { key: "alpha_bounds", kind: Kind::Flag, help: "3DGS blends visit only each Gaussian's alpha box" },
     count("feature_chunk", 1, MAX_FEATURE_CHUNK, "channels per feature blend pass"),
     Knob { key: "sort_variant", kind: Kind::Sort, help: "radix sort shape: ballot (GPU) or serial (CPU)" },
@@ -329,8 +334,8 @@ impl DeviceProfile {
             p.set(o)?;
         }
         let given = |key: &str| overrides.iter().any(|o| o.key == key);
-        p.blend_wg = info.workgroup_size(p.blend_wg.clamp(1, TILE_PIXELS));
-        p.blend_backward_wg = info.workgroup_size(p.blend_backward_wg.clamp(1, TILE_PIXELS));
+        p.blend_wg = info.workgroup_size(p.blend_wg.clamp(MIN_BLEND_WORKGROUP, TILE_PIXELS));
+        p.blend_backward_wg = info.workgroup_size(p.blend_backward_wg.clamp(MIN_BLEND_WORKGROUP, TILE_PIXELS));
         p.scan_tiled_wg = info.workgroup_size(p.scan_tiled_wg);
         p.scan_serial_wg = info.workgroup_size(p.scan_serial_wg);
         p.scan_serial_items = p.scan_serial_items.div_ceil(4) * 4;

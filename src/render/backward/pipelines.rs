@@ -39,7 +39,7 @@ pub struct BlendBackwardShape {
 /// default is the profile's `blend_backward_wg`; `blend_wg` is what the caller asked for.
 fn blend_shape(ctx: &Arc<Context>, staged: u32, kg: u32, blend_wg: u32) -> Result<BlendBackwardShape> {
     let info = ctx.info();
-    let workgroup = info.workgroup_size(blend_wg.clamp(1, TILE_SIZE * TILE_SIZE));
+    let workgroup = info.workgroup_size(blend_wg.clamp(crate::vk::MIN_BLEND_WORKGROUP, TILE_SIZE * TILE_SIZE));
     let pixels_per_invocation = (TILE_SIZE * TILE_SIZE).div_ceil(workgroup);
     let budget = info.max_shared_memory.saturating_sub(64);
     let batch = BATCH.min(budget / staged);
@@ -82,9 +82,9 @@ pub(in crate::render) fn blend_pipelines<L: BindingLayout>(
     let shape = blend_shape(ctx, staged, kg, blend_wg)?;
     let BlendBackwardShape { workgroup, pixels_per_invocation, batch, det_batch, subgroups } = shape;
     // Slot walks (`Renderer::set_alpha_bounds`) where an invocation has several pixels (the CPU
-    // shape; the 2DGS passes ignore the constants), in workgroups of one subgroup (see
-    // render/shapes.rs `blend_specialisation`: lavapipe got several subgroups wrong in the forward).
-    let bounds = u32::from(bounds && pixels_per_invocation > 1 && subgroups == 1);
+    // shape; the 2DGS passes ignore the constants), at any number of subgroups (see
+    // render/shapes.rs `blend_specialisation`).
+    let bounds = u32::from(bounds && pixels_per_invocation > 1);
     let spr = slots_per_row(workgroup, bounds == 1);
     let constants = |batch: u32, det: u32, part: u32| {
         let mut c = vec![

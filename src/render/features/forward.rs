@@ -98,7 +98,7 @@ impl FeatureState {
         let kind_spec = KindSpec::of(kind);
         let wg = shapes.blend_workgroup(info);
         let bounds = kind_spec.alpha_bounds && shapes.alpha_bounds;
-        let mut constants = blend_specialisation(wg, bounds, info.subgroup_size);
+        let mut constants = blend_specialisation(wg, bounds);
         let list = blend_list_bytes(&constants) / BATCH; // bytes per staged splat of the slot walks
         let batch = forward_batch(info, kind_spec.feature_staged_bytes + 4 * chunk + list)?;
         for (id, value) in constants.iter_mut() {
