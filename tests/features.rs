@@ -296,7 +296,7 @@ fn signature(s: &GaussianScene, cam: &Camera, kind: SplatKind) -> Vec<u64> {
             for y in 0..cam.height {
                 for x in 0..cam.width {
                     let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
-                    let end = reference::render3dgs::walk_pixel(&p, list, x, y, |st| sig.push(st.gaussian as u64));
+                    let end = reference::render3dgs::walk_pixel(&p, list, x, y, |st| sig.push(st.splat as u64));
                     sig.push(u64::MAX - u64::from(end.n_contrib));
                 }
             }
@@ -316,7 +316,7 @@ fn signature(s: &GaussianScene, cam: &Camera, kind: SplatKind) -> Vec<u64> {
                     let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
                     let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
                     let end = render2dgs::walk_surfel_pixel(&p, list, centre, near, |st| {
-                        sig.push((st.surfel as u64) << 1 | u64::from(st.hit.rho3d <= st.hit.rho2d))
+                        sig.push((st.splat as u64) << 1 | u64::from(st.hit.rho3d <= st.hit.rho2d))
                     });
                     sig.push(u64::MAX - u64::from(end.n_contrib));
                 }
@@ -344,7 +344,7 @@ fn feature_gradients(s: &GaussianScene, cam: &Camera, kind: SplatKind, w: &Weigh
                 for x in 0..cam.width {
                     let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
                     let i = (y * cam.width + x) as usize;
-                    reference::render3dgs::walk_pixel(&pr, list, x, y, |st| add(i, st.gaussian, st.weight));
+                    reference::render3dgs::walk_pixel(&pr, list, x, y, |st| add(i, st.splat, st.weight));
                 }
             }
         }
@@ -356,7 +356,7 @@ fn feature_gradients(s: &GaussianScene, cam: &Camera, kind: SplatKind, w: &Weigh
                     let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
                     let i = (y * cam.width + x) as usize;
                     let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
-                    render2dgs::walk_surfel_pixel(&pr, list, centre, near, |st| add(i, st.surfel, st.weight));
+                    render2dgs::walk_surfel_pixel(&pr, list, centre, near, |st| add(i, st.splat, st.weight));
                 }
             }
         }

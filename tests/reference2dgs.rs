@@ -14,7 +14,7 @@ use vksplat::reference::render2dgs::{
 };
 use vksplat::reference::render3dgs::{rotation_from_quat, sigmoid};
 use vksplat::reference::sh::SH_C0;
-use vksplat::reference::CullReason;
+use vksplat::reference::{CullReason, Splat};
 use vksplat::scene::{GaussianScene, SplatKind};
 
 /// A camera at the origin looking down +z (world = camera frame).

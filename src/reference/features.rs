@@ -5,17 +5,20 @@
 //! A feature image of `C` channels is **channel-major** `[C × H × W]` (element
 //! `c·W·H + y·W + x`, the layout of a NumPy `(C, H, W)` array) and per pixel
 //! `F_c(p) = Σᵢ f_{i,c}·wᵢ + T_final(p)·bg_c` with the blend weights `wᵢ = αᵢ Tᵢ` and the order,
-//! tile lists, skip and stop rules of [`super::render3dgs::walk_pixel`] (3DGS) and
-//! [`super::render2dgs::walk_surfel_pixel`] (2DGS), the very walks the colour reference runs, so a
-//! feature matrix holding the Gaussians' colours renders the RGB reference image bit for bit.
+//! tile lists, skip and stop rules of [`super::raster::walk`] (run by
+//! [`super::render3dgs::walk_pixel`] for 3DGS and [`super::render2dgs::walk_surfel_pixel`] for
+//! 2DGS), the very walk the colour reference runs, so a feature matrix holding the Gaussians'
+//! colours renders the RGB reference image bit for bit. One blend serves both kinds
+//! ([`rasterize_splat_features`]).
 //!
 //! The per-Gaussian features are the scene's `features` attribute
 //! ([`crate::attributes::AttributeSpec::features`]): `[N × C]` row-major ([`scene_features`]).
 //! Culled Gaussians contribute nothing, whatever their features hold; a non-finite feature of a
 //! contributing Gaussian makes the pixels it covers non-finite (nothing is guarded).
 
-use super::render2dgs::{project_surfels, surfel_tile_lists, walk_surfel_pixel, ProjectedSurfel};
-use super::render3dgs::{project, tile_grid, tile_lists, walk_pixel, ProjectedGaussian};
+use super::raster::{self, pixel_centre, Splat};
+use super::render2dgs::{project_surfels, ProjectedSurfel};
+use super::render3dgs::{project, ProjectedGaussian};
 use crate::attributes::FEATURES;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
@@ -107,30 +110,8 @@ pub fn rasterize_features(
     background: &[f64],
     tile_size: u32,
 ) -> Result<FeatureImage> {
-    let bg = checked_background(projected.len(), features, channels, background)?;
-    let mut image = empty_image(channels, width, height)?;
-    if image.final_t.is_empty() || tile_size == 0 {
-        fill_background(&mut image, &bg);
-        return Ok(image);
-    }
-    let grid = tile_grid(width, height, tile_size);
-    let lists = tile_lists(projected, grid);
-    let c = channels as usize;
-    let mut acc = vec![0.0; c];
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / tile_size) as usize * grid[0] as usize + (x / tile_size) as usize;
-            acc.fill(0.0);
-            let end = walk_pixel(projected, &lists[tile], x, y, |step| {
-                let f = &features[step.gaussian * c..(step.gaussian + 1) * c];
-                for (a, v) in acc.iter_mut().zip(f) {
-                    *a += v * step.weight;
-                }
-            });
-            store_pixel(&mut image, x, y, &acc, end.transmittance, &bg);
-        }
-    }
-    Ok(image)
+    // Gaussians were culled at the near plane when projected; a pixel has no near test.
+    rasterize_splat_features(projected, width, height, features, channels, background, 0.0, tile_size)
 }
 
 /// [`render_features`] for surfels (2DGS).
@@ -159,30 +140,38 @@ pub fn rasterize_surfel_features(
     near: f64,
     tile_size: u32,
 ) -> Result<FeatureImage> {
+    rasterize_splat_features(projected, width, height, features, channels, background, near, tile_size)
+}
+
+/// The feature blend of either splat kind: per pixel the walk of [`raster::walk`] with the
+/// colour's weights, `F_c = Σ f_c w + T·bg_c`; every pixel is its background where nothing is
+/// blended (an empty frame or `tile_size` 0).
+#[allow(clippy::too_many_arguments)]
+pub fn rasterize_splat_features<S: Splat>(
+    projected: &[S],
+    width: u32,
+    height: u32,
+    features: &[f64],
+    channels: u32,
+    background: &[f64],
+    near: f64,
+    tile_size: u32,
+) -> Result<FeatureImage> {
     let bg = checked_background(projected.len(), features, channels, background)?;
     let mut image = empty_image(channels, width, height)?;
-    if image.final_t.is_empty() || tile_size == 0 {
-        fill_background(&mut image, &bg);
-        return Ok(image);
-    }
-    let grid = tile_grid(width, height, tile_size);
-    let lists = surfel_tile_lists(projected, grid);
+    fill_background(&mut image, &bg);
     let c = channels as usize;
     let mut acc = vec![0.0; c];
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / tile_size) as usize * grid[0] as usize + (x / tile_size) as usize;
-            acc.fill(0.0);
-            let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
-            let end = walk_surfel_pixel(projected, &lists[tile], centre, near, |step| {
-                let f = &features[step.surfel * c..(step.surfel + 1) * c];
-                for (a, v) in acc.iter_mut().zip(f) {
-                    *a += v * step.weight;
-                }
-            });
-            store_pixel(&mut image, x, y, &acc, end.transmittance, &bg);
-        }
-    }
+    raster::for_each_pixel(projected, width, height, tile_size, |x, y, list| {
+        acc.fill(0.0);
+        let end = raster::walk(projected, list, pixel_centre(x, y), near, |step| {
+            let f = &features[step.splat * c..(step.splat + 1) * c];
+            for (a, v) in acc.iter_mut().zip(f) {
+                *a += v * step.weight;
+            }
+        });
+        store_pixel(&mut image, x, y, &acc, end.transmittance, &bg);
+    });
     Ok(image)
 }
 
@@ -194,7 +183,7 @@ fn empty_image(channels: u32, width: u32, height: u32) -> Result<FeatureImage> {
     Ok(FeatureImage { channels, width, height, data: vec![0.0; len], final_t: vec![1.0; pixels] })
 }
 
-/// Nothing blended (an empty image or no tiles): every pixel is its background.
+/// Every pixel its background (what a pixel nothing is blended into keeps).
 fn fill_background(image: &mut FeatureImage, bg: &[f64]) {
     let plane = image.final_t.len();
     for (c, b) in bg.iter().enumerate() {

@@ -6,6 +6,8 @@
 //! deliberately differs (e.g. culling of non-finite Gaussians) so the GPU can mirror it.
 //!
 //! - [`sh`]: real spherical harmonics to degree 3, colour from SH.
+//! - [`raster`]: what both splat kinds share between projection and outputs: blend thresholds,
+//!   depth order, tile lists, the per-pixel weight walk and the pixel loop, behind [`Splat`].
 //! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
 //! - [`render2dgs`]: 2DGS (surfel) forward: ray-splat transform, ray-splat intersection,
 //!   normals, median depth and depth distortion.
@@ -23,6 +25,7 @@ pub mod feature_loss;
 pub mod features;
 pub mod gpu;
 pub mod loss;
+pub mod raster;
 pub mod render2dgs;
 pub mod render3dgs;
 pub mod sh;
@@ -34,6 +37,7 @@ pub use features::{
     FeatureImage,
 };
 pub use gpu::{gaussians_from_gpu, surfels_from_gpu};
+pub use raster::Splat;
 pub use render2dgs::{
     project_surfels, rasterize_surfels, render_surfels, surfels_from_3dgs, ProjectedSurfel, SurfelImage,
 };

@@ -76,16 +76,21 @@
 //! Non-finite inputs or intermediates beyond f32 range cull the surfel, as in
 //! [`super::render3dgs`] ([`CullReason::NonFinite`]).
 
-use super::render3dgs::{
-    check, check_all, rotation_from_quat, sigmoid, tile_grid, tile_rect, validate_options, View, WalkEnd,
-};
+use super::raster::{self, Composite, Splat, Step};
+use super::render3dgs::{check, check_all, rotation_from_quat, sigmoid, tile_grid, tile_rect, validate_options, View};
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use super::{CullReason, ReferenceOptions};
 use crate::camera::Camera;
 use crate::error::Result;
 use crate::scene::GaussianScene;
 
-pub use super::render3dgs::{ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_MIN};
+/// The blend's thresholds, its walk's end and its tile binning, shared with 3DGS
+/// ([`super::raster`]); surfels take the median depth from the last contributor that still saw
+/// `T >` [`MEDIAN_TRANSMITTANCE`].
+pub use super::raster::{
+    depth_order as surfel_depth_order, tile_lists as surfel_tile_lists, WalkEnd, ALPHA_MAX, ALPHA_MIN,
+    MEDIAN_TRANSMITTANCE, TRANSMITTANCE_MIN,
+};
 
 /// The bounding box covers the ellipse `u² + v² = CUTOFF²` (3σ).
 pub const CUTOFF: f64 = 3.0;
@@ -94,8 +99,6 @@ pub const CUTOFF: f64 = 3.0;
 pub const FILTER_INV_SQUARE: f64 = 2.0;
 /// Floor of the squared half extent of the bounding box (the reference's `max(1e-4, ...)`).
 pub const EXTENT_SQ_MIN: f64 = 1e-4;
-/// The median depth is taken from the last contributor that still saw `T > 0.5`.
-pub const MEDIAN_TRANSMITTANCE: f64 = 0.5;
 /// Near and far of the NDC-like depth the distortion is measured in (the reference's
 /// `near_n`, `far_n`).
 pub const DISTORTION_NEAR: f64 = 0.2;
@@ -143,10 +146,27 @@ impl ProjectedSurfel {
             opacity: 0.0,
         }
     }
+}
 
-    pub fn touches_tile(&self, tx: u32, ty: u32) -> bool {
-        let (min, max) = self.tile_rect;
-        self.visible && min[0] <= tx && tx < max[0] && min[1] <= ty && ty < max[1]
+impl Splat for ProjectedSurfel {
+    /// The ray-splat evaluation at the pixel.
+    type Hit = SurfelHit;
+
+    fn visible(&self) -> bool {
+        self.visible
+    }
+
+    fn depth(&self) -> f64 {
+        self.depth
+    }
+
+    fn tile_rect(&self) -> ([u32; 2], [u32; 2]) {
+        self.tile_rect
+    }
+
+    /// [`evaluate`], with its `raw_alpha` as the alpha.
+    fn hit(&self, centre: [f64; 2], near: f64) -> Option<(f64, SurfelHit)> {
+        evaluate(self, centre, near).map(|hit| (hit.raw_alpha, hit))
     }
 }
 
@@ -248,25 +268,6 @@ pub fn render_surfels(
     Ok(rasterize_surfels(&projected, camera.width, camera.height, background, f64::from(camera.near), 16))
 }
 
-/// Indices of the visible surfels in centre-depth order (ties by index).
-pub fn surfel_depth_order(projected: &[ProjectedSurfel]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].visible).collect();
-    order.sort_by(|&a, &b| projected[a].depth.total_cmp(&projected[b].depth));
-    order
-}
-
-/// Per tile (row-major), the surfels whose tile rectangle contains it, in depth order.
-pub fn surfel_tile_lists(projected: &[ProjectedSurfel], grid: [u32; 2]) -> Vec<Vec<usize>> {
-    let order = surfel_depth_order(projected);
-    let mut lists = Vec::with_capacity(grid[0] as usize * grid[1] as usize);
-    for ty in 0..grid[1] {
-        for tx in 0..grid[0] {
-            lists.push(order.iter().copied().filter(|&g| projected[g].touches_tile(tx, ty)).collect());
-        }
-    }
-    lists
-}
-
 /// Blends projected surfels into a `width × height` frame (usable on a GPU projection too).
 pub fn rasterize_surfels(
     projected: &[ProjectedSurfel],
@@ -291,133 +292,78 @@ pub fn rasterize_surfels(
         final_t: vec![1.0; pixels],
         sums: vec![[0.0; 4]; pixels],
     };
-    if pixels == 0 || tile_size == 0 {
-        return image;
-    }
-    let grid = tile_grid(width, height, tile_size);
-    let lists = surfel_tile_lists(projected, grid);
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / tile_size) as usize * grid[0] as usize + (x / tile_size) as usize;
-            let px = blend_pixel(projected, &lists[tile], [f64::from(x) + 0.5, f64::from(y) + 0.5], near);
-            let i = image.index(x, y);
-            image.rgb[i] = [0, 1, 2].map(|c| px.color[c] + px.t * background[c]);
-            image.alpha[i] = 1.0 - px.t;
-            image.depth[i] = if px.sums[0] > 0.0 { px.sums[3] / px.sums[0] } else { 0.0 };
-            image.median_depth[i] = px.median_depth;
-            image.normal[i] = px.normal;
-            image.distortion[i] = px.distortion;
-            image.n_contrib[i] = px.n_contrib;
-            image.median_contrib[i] = px.median_contrib;
-            image.final_t[i] = px.t;
-            image.sums[i] = px.sums;
-        }
-    }
+    raster::for_each_pixel(projected, width, height, tile_size, |x, y, list| {
+        let px = blend_pixel(projected, list, raster::pixel_centre(x, y), near);
+        let i = image.index(x, y);
+        image.rgb[i] = px.colour.rgb(px.end.transmittance, background);
+        image.alpha[i] = 1.0 - px.end.transmittance;
+        image.depth[i] = px.colour.depth();
+        image.median_depth[i] = px.median_depth;
+        image.normal[i] = px.normal;
+        image.distortion[i] = px.distortion;
+        image.n_contrib[i] = px.end.n_contrib;
+        image.median_contrib[i] = px.median_contrib;
+        image.final_t[i] = px.end.transmittance;
+        image.sums[i] = [px.colour.weight, px.m1, px.m2, px.colour.weighted_depth];
+    });
     image
 }
 
+/// What a surfel pixel accumulates beyond the walk's end.
 struct PixelState {
-    color: [f64; 3],
-    t: f64,
-    /// Σw, Σwm, Σwm², Σwz.
-    sums: [f64; 4],
+    /// `Σ w c`, `Σ w` and `Σ w z`.
+    colour: Composite,
+    /// `Σ w m` and `Σ w m²` of the distortion depth `m`.
+    m1: f64,
+    m2: f64,
     normal: [f64; 3],
     distortion: f64,
     median_depth: f64,
     median_contrib: u32,
-    n_contrib: u32,
+    end: WalkEnd,
 }
 
-/// One surfel's contribution to one pixel in the front-to-back blend ([`walk_surfel_pixel`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SurfelStep {
-    /// Position in the tile list (0-based; skipped entries count).
-    pub position: usize,
-    /// Index of the surfel in the projection.
-    pub surfel: usize,
-    /// The ray-splat evaluation at this pixel.
-    pub hit: SurfelHit,
-    /// `min(0.99, raw_alpha)`, at least 1/255.
-    pub alpha: f64,
-    /// Transmittance before this surfel, `Tᵢ`.
-    pub transmittance: f64,
-    /// Transmittance after it, `Tᵢ·(1 − αᵢ)`.
-    pub next_transmittance: f64,
-    /// The blend weight `wᵢ = αᵢ·Tᵢ`.
-    pub weight: f64,
-}
+/// One surfel's contribution to one pixel in the front-to-back blend ([`walk_surfel_pixel`]):
+/// `splat` is the surfel's index in the projection, `hit` its ray-splat evaluation there.
+pub type SurfelStep = Step<SurfelHit>;
 
-/// The per-pixel weight walk of the surfel blend, shared by every quantity the reference
-/// renders (colour, depths, normal, distortion, feature channels): front to back over `list`
-/// at pixel centre `x`, skipping what [`evaluate`] skips and α < 1/255, stopping before the
-/// surfel that would take T below 1e-4, calling `visit` once per contributor in blend order.
+/// The per-pixel weight walk of the surfel blend ([`raster::walk`]), shared by every quantity
+/// the reference renders (colour, depths, normal, distortion, feature channels): front to back
+/// over `list` at pixel centre `x`, skipping what [`evaluate`] skips and α < 1/255, stopping
+/// before the surfel that would take T below 1e-4, calling `visit` once per contributor in
+/// blend order.
 pub fn walk_surfel_pixel(
     projected: &[ProjectedSurfel],
     list: &[usize],
     x: [f64; 2],
     near: f64,
-    mut visit: impl FnMut(&SurfelStep),
+    visit: impl FnMut(&SurfelStep),
 ) -> WalkEnd {
-    let mut end = WalkEnd { transmittance: 1.0, n_contrib: 0 };
-    for (position, &g) in list.iter().enumerate() {
-        let Some(hit) = evaluate(&projected[g], x, near) else { continue };
-        let alpha = ALPHA_MAX.min(hit.raw_alpha);
-        if alpha < ALPHA_MIN {
-            continue;
-        }
-        let test_t = end.transmittance * (1.0 - alpha);
-        if test_t < TRANSMITTANCE_MIN {
-            break;
-        }
-        visit(&SurfelStep {
-            position,
-            surfel: g,
-            hit,
-            alpha,
-            transmittance: end.transmittance,
-            next_transmittance: test_t,
-            weight: alpha * end.transmittance,
-        });
-        end.transmittance = test_t;
-        end.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
-    }
-    end
+    raster::walk(projected, list, x, near, visit)
 }
 
 fn blend_pixel(projected: &[ProjectedSurfel], list: &[usize], x: [f64; 2], near: f64) -> PixelState {
-    let mut px = PixelState {
-        color: [0.0; 3],
-        t: 1.0,
-        sums: [0.0; 4],
-        normal: [0.0; 3],
-        distortion: 0.0,
-        median_depth: 0.0,
-        median_contrib: 0,
-        n_contrib: 0,
-    };
+    let mut colour = Composite::default();
+    let (mut m1, mut m2, mut normal, mut distortion) = (0.0, 0.0, [0.0; 3], 0.0);
+    let (mut median_depth, mut median_contrib) = (0.0, 0);
     let end = walk_surfel_pixel(projected, list, x, near, |step| {
-        let s = &projected[step.surfel];
+        let s = &projected[step.splat];
         let w = step.weight;
         let depth = step.hit.depth;
         let m = distortion_depth(depth);
-        let [a, m1, m2, _] = px.sums;
-        px.distortion += w * (m * m * a + m2 - 2.0 * m * m1);
-        px.sums[0] += w;
-        px.sums[1] += w * m;
-        px.sums[2] += w * m * m;
-        px.sums[3] += w * depth;
-        for c in 0..3 {
-            px.color[c] += s.color[c] * w;
-            px.normal[c] += s.normal[c] * w;
+        distortion += w * (m * m * colour.weight + m2 - 2.0 * m * m1);
+        m1 += w * m;
+        m2 += w * m * m;
+        colour.add(&s.color, depth, w);
+        for (value, n) in normal.iter_mut().zip(s.normal) {
+            *value += n * w;
         }
         if step.transmittance > MEDIAN_TRANSMITTANCE {
-            px.median_depth = depth;
-            px.median_contrib = u32::try_from(step.position + 1).unwrap_or(u32::MAX);
+            median_depth = depth;
+            median_contrib = u32::try_from(step.position + 1).unwrap_or(u32::MAX);
         }
     });
-    px.t = end.transmittance;
-    px.n_contrib = end.n_contrib;
-    px
+    PixelState { colour, m1, m2, normal, distortion, median_depth, median_contrib, end }
 }
 
 /// The screen-space box of the 3σ ellipse from the transform rows (module docs, step 4):

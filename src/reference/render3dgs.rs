@@ -8,7 +8,9 @@
 //!    `cov2d = T Σ Tᵀ + 0.3·I` with `T = J·W₃ₓ₃` and the 1.3× frustum-guard clamp inside `J`,
 //!    conic, 3σ radius, 16×16 tile rectangle, SH colour and sigmoid opacity.
 //! 2. [`render`]: visible Gaussians sorted by depth (ties by index), one list per tile, and
-//!    front-to-back alpha blending per pixel with Inria's thresholds and early stop.
+//!    front-to-back alpha blending per pixel with Inria's thresholds and early stop (the
+//!    machinery shared with surfels, [`super::raster`]; this module gives it the Gaussian's
+//!    alpha at a pixel and keeps colour, depth and median depth).
 //!
 //! ## Coordinates
 //! Pixel `(i, j)` has its centre at `(i + 0.5, j + 0.5)` (see [`crate::camera`]); a Gaussian's
@@ -27,20 +29,18 @@
 //! (`|x| <= f32::MAX`), because the GPU computes them in f32, where such a value would be Inf.
 //! A zero quaternion is non-finite (it cannot be normalised).
 
+use super::raster::{self, pixel_centre, Composite, Splat, Step};
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 pub use crate::scene::CullReason;
 use crate::scene::GaussianScene;
 
-/// Per-pixel alpha is capped at this value (Inria: `min(0.99, ...)`).
-pub const ALPHA_MAX: f64 = 0.99;
-/// A Gaussian whose alpha at a pixel is below this is skipped there.
-pub const ALPHA_MIN: f64 = 1.0 / 255.0;
-/// Blending stops before a Gaussian that would bring the transmittance below this.
-pub const TRANSMITTANCE_MIN: f64 = 1e-4;
-/// The median depth is the depth of the Gaussian after which transmittance drops below this.
-pub const MEDIAN_TRANSMITTANCE: f64 = 0.5;
+/// The blend's thresholds and its tile binning, shared with surfels. The median depth is the
+/// depth of the Gaussian after which transmittance drops below [`MEDIAN_TRANSMITTANCE`].
+pub use super::raster::{
+    depth_order, tile_grid, tile_lists, WalkEnd, ALPHA_MAX, ALPHA_MIN, MEDIAN_TRANSMITTANCE, TRANSMITTANCE_MIN,
+};
 /// Floor of the eigenvalue discriminant `mid² − det` (Inria: `max(0.1, ...)`).
 pub const EIGEN_DISCRIMINANT_MIN: f64 = 0.1;
 /// The radius covers this many standard deviations along the major axis.
@@ -111,11 +111,35 @@ impl ProjectedGaussian {
             opacity: 0.0,
         }
     }
+}
 
-    /// Whether the tile `(tx, ty)` lies in this Gaussian's tile rectangle.
-    pub fn touches_tile(&self, tx: u32, ty: u32) -> bool {
-        let (min, max) = self.tile_rect;
-        self.visible && min[0] <= tx && tx < max[0] && min[1] <= ty && ty < max[1]
+impl Splat for ProjectedGaussian {
+    /// A Gaussian's alpha is all it has at a pixel.
+    type Hit = ();
+
+    fn visible(&self) -> bool {
+        self.visible
+    }
+
+    fn depth(&self) -> f64 {
+        self.depth
+    }
+
+    fn tile_rect(&self) -> ([u32; 2], [u32; 2]) {
+        self.tile_rect
+    }
+
+    /// `o·exp(power)` with `power = −½ dᵀ conic d`, `d = mean2d − centre`; skipped where
+    /// `power > 0` (Inria's guard). The near plane only culls at projection.
+    fn hit(&self, centre: [f64; 2], _near: f64) -> Option<(f64, ())> {
+        let dx = self.mean2d[0] - centre[0];
+        let dy = self.mean2d[1] - centre[1];
+        let [ca, cb, cc] = self.conic;
+        let power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
+        if power > 0.0 {
+            return None;
+        }
+        Some((self.opacity * power.exp(), ()))
     }
 }
 
@@ -216,161 +240,45 @@ pub fn rasterize(
         n_contrib: vec![0; pixels],
         final_t: vec![1.0; pixels],
     };
-    if pixels == 0 || tile_size == 0 {
-        return image;
-    }
-    let grid = tile_grid(width, height, tile_size);
-    let lists = tile_lists(projected, grid);
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / tile_size) as usize * grid[0] as usize + (x / tile_size) as usize;
-            let px = blend_pixel(projected, &lists[tile], x, y);
-            let i = image.index(x, y);
-            image.rgb[i] = [0, 1, 2].map(|c| px.color[c] + px.transmittance * background[c]);
-            image.alpha[i] = 1.0 - px.transmittance;
-            image.depth[i] = if px.weight_sum > 0.0 { px.weighted_depth / px.weight_sum } else { 0.0 };
-            image.median_depth[i] = px.median_depth;
-            image.n_contrib[i] = px.n_contrib;
-            image.final_t[i] = px.transmittance;
-        }
-    }
+    raster::for_each_pixel(projected, width, height, tile_size, |x, y, list| {
+        let mut sums = Composite::default();
+        let mut median_depth = 0.0;
+        let end = walk_pixel(projected, list, x, y, |step| {
+            let gaussian = &projected[step.splat];
+            sums.add(&gaussian.color, gaussian.depth, step.weight);
+            if step.transmittance >= MEDIAN_TRANSMITTANCE && step.next_transmittance < MEDIAN_TRANSMITTANCE {
+                median_depth = gaussian.depth;
+            }
+        });
+        let i = image.index(x, y);
+        image.rgb[i] = sums.rgb(end.transmittance, background);
+        image.alpha[i] = 1.0 - end.transmittance;
+        image.depth[i] = sums.depth();
+        image.median_depth[i] = median_depth;
+        image.n_contrib[i] = end.n_contrib;
+        image.final_t[i] = end.transmittance;
+    });
     image
 }
 
-/// Number of tiles per axis: `(ceil(width / tile_size), ceil(height / tile_size))`.
-pub fn tile_grid(width: u32, height: u32, tile_size: u32) -> [u32; 2] {
-    if tile_size == 0 {
-        return [0, 0];
-    }
-    [width.div_ceil(tile_size), height.div_ceil(tile_size)]
-}
+/// One Gaussian's contribution to one pixel in the front-to-back blend ([`walk_pixel`]);
+/// `splat` is the Gaussian's index in the projection.
+pub type BlendStep = Step<()>;
 
-/// Indices of the visible Gaussians, sorted by depth ascending; equal depths keep index order.
-pub fn depth_order(projected: &[ProjectedGaussian]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].visible).collect();
-    // `sort_by` is stable, so ties stay in ascending index order.
-    order.sort_by(|&a, &b| projected[a].depth.total_cmp(&projected[b].depth));
-    order
-}
-
-/// Per tile (row-major over `grid`), the Gaussians whose tile rectangle contains it, in
-/// [`depth_order`]. This is what the GPU's sorted intersection list holds per tile range.
-pub fn tile_lists(projected: &[ProjectedGaussian], grid: [u32; 2]) -> Vec<Vec<usize>> {
-    let order = depth_order(projected);
-    let mut lists = Vec::with_capacity(grid[0] as usize * grid[1] as usize);
-    for ty in 0..grid[1] {
-        for tx in 0..grid[0] {
-            lists.push(order.iter().copied().filter(|&g| projected[g].touches_tile(tx, ty)).collect());
-        }
-    }
-    lists
-}
-
-/// One Gaussian's contribution to one pixel in the front-to-back blend ([`walk_pixel`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BlendStep {
-    /// Position in the tile list (0-based; skipped entries count).
-    pub position: usize,
-    /// Index of the Gaussian in the projection.
-    pub gaussian: usize,
-    /// `min(0.99, o·exp(power))`, at least 1/255.
-    pub alpha: f64,
-    /// Transmittance before this Gaussian, `Tᵢ`.
-    pub transmittance: f64,
-    /// Transmittance after it, `Tᵢ·(1 − αᵢ)`.
-    pub next_transmittance: f64,
-    /// The blend weight `wᵢ = αᵢ·Tᵢ`.
-    pub weight: f64,
-}
-
-/// What [`walk_pixel`] leaves behind: the final transmittance and Inria's `n_contrib`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WalkEnd {
-    pub transmittance: f64,
-    pub n_contrib: u32,
-}
-
-/// The per-pixel weight walk of the blend, shared by every quantity the reference renders
-/// (colour, depth, median depth, feature channels): front to back over `list` (Gaussian
-/// indices in depth order) at pixel `(x, y)`, with Inria's skip rules (power > 0, α < 1/255)
-/// and early stop (before the Gaussian that would take T below 1e-4), calling `visit` once per
-/// contributing Gaussian in blend order.
+/// The per-pixel weight walk of the blend ([`raster::walk`]) at pixel `(x, y)`, shared by every
+/// quantity the reference renders (colour, depth, median depth, feature channels): front to
+/// back over `list` (Gaussian indices in depth order) with Inria's skip rules (power > 0,
+/// α < 1/255) and early stop (before the Gaussian that would take T below 1e-4), calling
+/// `visit` once per contributing Gaussian in blend order.
 pub fn walk_pixel(
     projected: &[ProjectedGaussian],
     list: &[usize],
     x: u32,
     y: u32,
-    mut visit: impl FnMut(&BlendStep),
+    visit: impl FnMut(&BlendStep),
 ) -> WalkEnd {
-    let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
-    let mut end = WalkEnd { transmittance: 1.0, n_contrib: 0 };
-    for (position, &g) in list.iter().enumerate() {
-        let gaussian = &projected[g];
-        let dx = gaussian.mean2d[0] - centre[0];
-        let dy = gaussian.mean2d[1] - centre[1];
-        let [ca, cb, cc] = gaussian.conic;
-        let power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
-        if power > 0.0 {
-            continue;
-        }
-        let alpha = ALPHA_MAX.min(gaussian.opacity * power.exp());
-        if alpha < ALPHA_MIN {
-            continue;
-        }
-        let test_t = end.transmittance * (1.0 - alpha);
-        if test_t < TRANSMITTANCE_MIN {
-            // Stop *before* this Gaussian: it is not added and n_contrib does not move.
-            break;
-        }
-        visit(&BlendStep {
-            position,
-            gaussian: g,
-            alpha,
-            transmittance: end.transmittance,
-            next_transmittance: test_t,
-            weight: alpha * end.transmittance,
-        });
-        end.transmittance = test_t;
-        end.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
-    }
-    end
-}
-
-/// Accumulated state of one pixel after blending its tile's list.
-struct PixelState {
-    color: [f64; 3],
-    transmittance: f64,
-    weighted_depth: f64,
-    weight_sum: f64,
-    median_depth: f64,
-    n_contrib: u32,
-}
-
-/// Front-to-back blending of pixel `(x, y)` over `list` (Gaussian indices in depth order).
-fn blend_pixel(projected: &[ProjectedGaussian], list: &[usize], x: u32, y: u32) -> PixelState {
-    let mut color = [0.0; 3];
-    let mut weighted_depth = 0.0;
-    let mut weight_sum = 0.0;
-    let mut median_depth = 0.0;
-    let end = walk_pixel(projected, list, x, y, |step| {
-        let gaussian = &projected[step.gaussian];
-        for (c, value) in color.iter_mut().enumerate() {
-            *value += gaussian.color[c] * step.weight;
-        }
-        weighted_depth += gaussian.depth * step.weight;
-        weight_sum += step.weight;
-        if step.transmittance >= MEDIAN_TRANSMITTANCE && step.next_transmittance < MEDIAN_TRANSMITTANCE {
-            median_depth = gaussian.depth;
-        }
-    });
-    PixelState {
-        color,
-        transmittance: end.transmittance,
-        weighted_depth,
-        weight_sum,
-        median_depth,
-        n_contrib: end.n_contrib,
-    }
+    // Gaussians were culled at the near plane when projected; a pixel has no near test.
+    raster::walk(projected, list, pixel_centre(x, y), 0.0, visit)
 }
 
 /// The camera in f64, with what the projection needs precomputed.
