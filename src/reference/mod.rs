@@ -6,6 +6,8 @@
 //! deliberately differs (e.g. culling of non-finite Gaussians) so the GPU can mirror it.
 //!
 //! - [`sh`]: real spherical harmonics to degree 3, colour from SH.
+//! - [`projection`]: what both kinds' projections share: the camera in f64, the non-finite
+//!   checks, the near cull, the tile footprint, the SH colour, the per-scene loop.
 //! - [`raster`]: what both splat kinds share between projection and outputs: blend thresholds,
 //!   depth order, tile lists, the per-pixel weight walk and the pixel loop, behind [`Splat`].
 //! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
@@ -25,6 +27,7 @@ pub mod feature_loss;
 pub mod features;
 pub mod gpu;
 pub mod loss;
+pub mod projection;
 pub mod raster;
 pub mod render2dgs;
 pub mod render3dgs;

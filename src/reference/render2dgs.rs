@@ -76,9 +76,11 @@
 //! Non-finite inputs or intermediates beyond f32 range cull the surfel, as in
 //! [`super::render3dgs`] ([`CullReason::NonFinite`]).
 
+use super::projection::{
+    camera_point, check, check_all, project_scene, rotation_from_quat, sigmoid, tile_footprint, view_colour, Inputs,
+    View,
+};
 use super::raster::{self, Composite, Splat, Step};
-use super::render3dgs::{check, check_all, rotation_from_quat, sigmoid, tile_grid, tile_rect, validate_options, View};
-use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use super::{CullReason, ReferenceOptions};
 use crate::camera::Camera;
 use crate::error::Result;
@@ -248,13 +250,9 @@ pub fn project_surfels_with(
     active_sh_degree: u32,
     options: &ReferenceOptions,
 ) -> Result<Vec<ProjectedSurfel>> {
-    scene.validate()?;
-    validate_options(options)?;
-    let view = View::new(camera)?;
-    let degree = active_sh_degree.min(scene.sh_degree).min(MAX_SH_DEGREE);
-    Ok((0..scene.len())
-        .map(|i| project_one(scene, i, &view, degree, options.tile_size).unwrap_or_else(ProjectedSurfel::culled))
-        .collect())
+    project_scene(scene, camera, active_sh_degree, options, ProjectedSurfel::culled, |i, view, degree| {
+        project_one(scene, i, view, degree, options.tile_size)
+    })
 }
 
 /// Renders `scene` as surfels over `background`.
@@ -392,24 +390,12 @@ fn project_one(
     degree: u32,
     tile_size: u32,
 ) -> std::result::Result<ProjectedSurfel, CullReason> {
-    let mean = scene.means[i].map(f64::from);
-    let log_scale = [f64::from(scene.log_scales[i][0]), f64::from(scene.log_scales[i][1])];
-    let quat = scene.quats[i].map(f64::from);
-    let opacity_logit = f64::from(scene.opacity_logits[i]);
-    let sh = &scene.sh_of(i)[..3 * num_coeffs(degree)];
-    check_all(mean)?;
-    check_all(log_scale)?;
-    check_all(quat)?;
-    check(opacity_logit)?;
-    for &coeff in sh {
-        check(f64::from(coeff))?;
-    }
+    let input = Inputs::of(scene, i, degree)?;
+    // `log_scales[2]` is not a surfel's (module docs).
+    let log_scale = check_all([f64::from(scene.log_scales[i][0]), f64::from(scene.log_scales[i][1])])?;
 
-    let p_view = check_all(view.to_camera(mean))?;
-    if p_view[2] <= view.near {
-        return Err(CullReason::NearPlane);
-    }
-    let r = rotation_from_quat(quat).ok_or(CullReason::NonFinite)?;
+    let p_view = camera_point(view, input.mean)?;
+    let r = rotation_from_quat(input.quat).ok_or(CullReason::NonFinite)?;
     let scale = check_all(log_scale.map(f64::exp))?;
     // Camera-space tangents and normal: W₃ₓ₃ · R[:, k].
     let to_cam = |k: usize| [0, 1, 2].map(|row| (0..3).map(|c| view.rotation[row][c] * r[c][k]).sum::<f64>());
@@ -436,22 +422,8 @@ fn project_one(
     let extent = check_all(extent)?;
     let filter_radius = CUTOFF * (1.0 / FILTER_INV_SQUARE).sqrt();
     let radius = check(extent[0].max(extent[1]).max(filter_radius).ceil())?;
-    let grid = tile_grid(view.image[0], view.image[1], tile_size);
-    let tile_rect = tile_rect(mean2d, radius, grid, tile_size);
-    let (lo, hi) = tile_rect;
-    let tiles_touched = u64::from(hi[0] - lo[0]) * u64::from(hi[1] - lo[1]);
-    if tiles_touched == 0 {
-        return Err(CullReason::OutsideImage);
-    }
-
-    let to_surfel = [0, 1, 2].map(|k| mean[k] - view.centre[k]);
-    let length = check(to_surfel.iter().map(|v| v * v).sum::<f64>().sqrt())?;
-    if length <= 0.0 {
-        return Err(CullReason::NonFinite);
-    }
-    let dir = check_all(to_surfel.map(|v| v / length))?;
-    let raw = check_all(eval_sh(degree, sh, dir))?;
-    let (color, clamped) = color_from_sh(raw);
+    let (tile_rect, tiles_touched) = tile_footprint(mean2d, radius, view, tile_size)?;
+    let (color, clamped) = view_colour(input.mean, view, degree, input.sh)?;
 
     Ok(ProjectedSurfel {
         visible: true,
@@ -463,10 +435,10 @@ fn project_one(
         extent,
         radius: radius as u32,
         tile_rect,
-        tiles_touched: u32::try_from(tiles_touched).unwrap_or(u32::MAX),
+        tiles_touched,
         color,
         clamped,
-        opacity: sigmoid(opacity_logit),
+        opacity: sigmoid(input.opacity_logit),
     })
 }
 

@@ -29,13 +29,15 @@
 //! (`|x| <= f32::MAX`), because the GPU computes them in f32, where such a value would be Inf.
 //! A zero quaternion is non-finite (it cannot be normalised).
 
+use super::projection::{camera_point, check, check_all, project_scene, tile_footprint, view_colour, Inputs, View};
 use super::raster::{self, pixel_centre, Composite, Splat, Step};
-use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use crate::camera::Camera;
-use crate::error::{Error, Result};
+use crate::error::Result;
 pub use crate::scene::CullReason;
 use crate::scene::GaussianScene;
 
+/// The projection helpers shared with surfels ([`super::projection`]).
+pub use super::projection::{rotation_from_quat, sigmoid, tile_rect};
 /// The blend's thresholds and its tile binning, shared with surfels. The median depth is the
 /// depth of the Gaussian after which transmittance drops below [`MEDIAN_TRANSMITTANCE`].
 pub use super::raster::{
@@ -188,13 +190,9 @@ pub fn project_with(
     active_sh_degree: u32,
     options: &ReferenceOptions,
 ) -> Result<Vec<ProjectedGaussian>> {
-    scene.validate()?;
-    validate_options(options)?;
-    let view = View::new(camera)?;
-    let degree = active_sh_degree.min(scene.sh_degree).min(MAX_SH_DEGREE);
-    Ok((0..scene.len())
-        .map(|i| project_one(scene, i, &view, degree, options).unwrap_or_else(ProjectedGaussian::culled))
-        .collect())
+    project_scene(scene, camera, active_sh_degree, options, ProjectedGaussian::culled, |i, view, degree| {
+        project_one(scene, i, view, degree, options)
+    })
 }
 
 /// Renders `scene` with the default [`ReferenceOptions`] over `background`.
@@ -281,103 +279,6 @@ pub fn walk_pixel(
     raster::walk(projected, list, pixel_centre(x, y), 0.0, visit)
 }
 
-/// The camera in f64, with what the projection needs precomputed.
-pub(super) struct View {
-    /// Upper-left 3×3 of world→camera, row-major.
-    pub(super) rotation: [[f64; 3]; 3],
-    pub(super) translation: [f64; 3],
-    /// Camera centre in world space (from the inverse of the full matrix, like
-    /// `Camera::position`).
-    pub(super) centre: [f64; 3],
-    pub(super) fx: f64,
-    pub(super) fy: f64,
-    pub(super) cx: f64,
-    pub(super) cy: f64,
-    pub(super) near: f64,
-    /// `(width / (2 fx), height / (2 fy))`, as `Camera::tan_half_fov` but in f64.
-    pub(super) tan_half_fov: [f64; 2],
-    /// Image size in pixels.
-    pub(super) image: [u32; 2],
-}
-
-impl View {
-    pub(super) fn new(camera: &Camera) -> Result<Self> {
-        let w = camera.world_to_camera.as_dmat4();
-        let scalars = [camera.fx, camera.fy, camera.cx, camera.cy, camera.near];
-        if !scalars.iter().all(|v| v.is_finite()) || camera.fx <= 0.0 || camera.fy <= 0.0 {
-            return Err(Error::InvalidArgument(format!(
-                "camera: fx {} fy {} cx {} cy {} near {} (finite, positive focal lengths expected)",
-                camera.fx, camera.fy, camera.cx, camera.cy, camera.near
-            )));
-        }
-        if !w.is_finite() {
-            return Err(Error::InvalidArgument("camera: world_to_camera is not finite".into()));
-        }
-        let rotation = [0, 1, 2].map(|r| [0, 1, 2].map(|c| w.col(c)[r]));
-        let translation = [w.w_axis.x, w.w_axis.y, w.w_axis.z];
-        let c = w.inverse().w_axis;
-        let fx = f64::from(camera.fx);
-        let fy = f64::from(camera.fy);
-        Ok(Self {
-            rotation,
-            translation,
-            centre: [c.x, c.y, c.z],
-            fx,
-            fy,
-            cx: f64::from(camera.cx),
-            cy: f64::from(camera.cy),
-            near: f64::from(camera.near),
-            tan_half_fov: [f64::from(camera.width) / (2.0 * fx), f64::from(camera.height) / (2.0 * fy)],
-            image: [camera.width, camera.height],
-        })
-    }
-
-    /// `W·p` for a world point (the affine part only, as Inria's `transformPoint4x3`).
-    pub(super) fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
-        let mut out = self.translation;
-        for (r, value) in out.iter_mut().enumerate() {
-            for (c, coord) in p.iter().enumerate() {
-                *value += self.rotation[r][c] * coord;
-            }
-        }
-        out
-    }
-}
-
-pub(super) fn validate_options(options: &ReferenceOptions) -> Result<()> {
-    if options.tile_size == 0 {
-        return Err(Error::InvalidArgument("reference: tile_size 0".into()));
-    }
-    if !options.low_pass.is_finite() || !options.frustum_guard.is_finite() {
-        return Err(Error::InvalidArgument(format!(
-            "reference: low_pass {} / frustum_guard {} must be finite",
-            options.low_pass, options.frustum_guard
-        )));
-    }
-    Ok(())
-}
-
-/// Finite and representable in f32 (see the module docs).
-fn representable(x: f64) -> bool {
-    x.is_finite() && x.abs() <= f64::from(f32::MAX)
-}
-
-/// `Ok(x)` if `x` is [`representable`], else the Gaussian is culled as non-finite.
-pub(super) fn check(x: f64) -> std::result::Result<f64, CullReason> {
-    if representable(x) {
-        Ok(x)
-    } else {
-        Err(CullReason::NonFinite)
-    }
-}
-
-pub(super) fn check_all<const N: usize>(xs: [f64; N]) -> std::result::Result<[f64; N], CullReason> {
-    for x in xs {
-        check(x)?;
-    }
-    Ok(xs)
-}
-
 /// Projection of Gaussian `i`, or why it is culled.
 fn project_one(
     scene: &GaussianScene,
@@ -386,29 +287,15 @@ fn project_one(
     degree: u32,
     options: &ReferenceOptions,
 ) -> std::result::Result<ProjectedGaussian, CullReason> {
-    // Inputs.
-    let mean = scene.means[i].map(f64::from);
-    let log_scale = scene.log_scales[i].map(f64::from);
-    let quat = scene.quats[i].map(f64::from);
-    let opacity_logit = f64::from(scene.opacity_logits[i]);
-    let sh = &scene.sh_of(i)[..3 * num_coeffs(degree)];
-    check_all(mean)?;
-    check_all(log_scale)?;
-    check_all(quat)?;
-    check(opacity_logit)?;
-    for &coeff in sh {
-        check(f64::from(coeff))?;
-    }
+    let input = Inputs::of(scene, i, degree)?;
+    let log_scale = check_all(scene.log_scales[i].map(f64::from))?;
 
     // Camera space and near cull.
-    let p_view = check_all(view.to_camera(mean))?;
+    let p_view = camera_point(view, input.mean)?;
     let [x, y, z] = p_view;
-    if z <= view.near {
-        return Err(CullReason::NearPlane);
-    }
 
     // 3D and 2D covariance.
-    let sigma = covariance_3d(log_scale, quat)?;
+    let sigma = covariance_3d(log_scale, input.quat)?;
     let cov2d = project_covariance(&sigma, p_view, view, options)?;
     let [a, b, c] = cov2d;
     let det = check(a * c - b * b)?;
@@ -425,23 +312,10 @@ fn project_one(
     let discriminant = check(mid * mid - det)?;
     let lambda_max = check(mid + discriminant.max(EIGEN_DISCRIMINANT_MIN).sqrt())?;
     let radius = check((RADIUS_SIGMAS * lambda_max.sqrt()).ceil())?;
-    let grid = tile_grid(view.image[0], view.image[1], options.tile_size);
-    let tile_rect = tile_rect(mean2d, radius, grid, options.tile_size);
-    let (rect_min, rect_max) = tile_rect;
-    let tiles_touched = u64::from(rect_max[0] - rect_min[0]) * u64::from(rect_max[1] - rect_min[1]);
-    if tiles_touched == 0 {
-        return Err(CullReason::OutsideImage);
-    }
+    let (tile_rect, tiles_touched) = tile_footprint(mean2d, radius, view, options.tile_size)?;
 
     // Colour from SH in the world-space view direction.
-    let to_gaussian = [0, 1, 2].map(|k| mean[k] - view.centre[k]);
-    let length = check(to_gaussian.iter().map(|v| v * v).sum::<f64>().sqrt())?;
-    if length <= 0.0 {
-        return Err(CullReason::NonFinite);
-    }
-    let dir = check_all(to_gaussian.map(|v| v / length))?;
-    let raw = check_all(eval_sh(degree, sh, dir))?;
-    let (color, clamped) = color_from_sh(raw);
+    let (color, clamped) = view_colour(input.mean, view, degree, input.sh)?;
 
     Ok(ProjectedGaussian {
         visible: true,
@@ -453,30 +327,11 @@ fn project_one(
         // `as` saturates, which is the documented behaviour for absurd radii.
         radius: radius as u32,
         tile_rect,
-        tiles_touched: u32::try_from(tiles_touched).unwrap_or(u32::MAX),
+        tiles_touched,
         color,
         clamped,
-        opacity: sigmoid(opacity_logit),
+        opacity: sigmoid(input.opacity_logit),
     })
-}
-
-/// `1 / (1 + e^−x)`.
-pub fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// Rotation matrix (row-major) of the quaternion `(w, x, y, z)` after normalisation.
-pub fn rotation_from_quat(quat: [f64; 4]) -> Option<[[f64; 3]; 3]> {
-    let norm = quat.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if !(norm > 0.0 && norm.is_finite()) {
-        return None;
-    }
-    let [w, x, y, z] = quat.map(|v| v / norm);
-    Some([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
 }
 
 /// World-space covariance `Σ = R S Sᵀ Rᵀ`, `S = diag(exp(log_scale))`.
@@ -532,23 +387,4 @@ fn project_covariance(
         }
     }
     check_all([cov[0][0] + options.low_pass, cov[0][1], cov[1][1] + options.low_pass])
-}
-
-/// Inria's `getRect` on its integer-centred coordinates (`mean2d − 0.5`): per axis
-/// `min = clamp(trunc((m − r) / tile), 0, grid)`, `max = clamp(trunc((m + r + tile − 1) / tile),
-/// 0, grid)`, truncating toward zero like a C `int` cast.
-pub fn tile_rect(mean2d: [f64; 2], radius: f64, grid: [u32; 2], tile_size: u32) -> ([u32; 2], [u32; 2]) {
-    let tile = f64::from(tile_size);
-    let mut rect_min = [0u32; 2];
-    let mut rect_max = [0u32; 2];
-    for axis in 0..2 {
-        let m = mean2d[axis] - 0.5;
-        let limit = f64::from(grid[axis]);
-        let lo = ((m - radius) / tile).trunc();
-        let hi = ((m + radius + tile - 1.0) / tile).trunc();
-        // Clamped in f64 first, so the cast is exact (a NaN would become 0).
-        rect_min[axis] = lo.max(0.0).min(limit) as u32;
-        rect_max[axis] = hi.max(0.0).min(limit) as u32;
-    }
-    (rect_min, rect_max)
 }
