@@ -4,7 +4,7 @@
 //! loop that projects a whole scene. Each kind's own projection is in [`super::render3dgs`]
 //! (EWA covariance) and [`super::render2dgs`] (ray-splat transform).
 
-use super::raster::tile_grid;
+use super::raster::{tile_grid, TileRect};
 use super::render3dgs::ReferenceOptions;
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
 use crate::camera::Camera;
@@ -71,7 +71,7 @@ pub fn tile_footprint(
     radius: f64,
     view: &View,
     tile_size: u32,
-) -> std::result::Result<(([u32; 2], [u32; 2]), u32), CullReason> {
+) -> std::result::Result<(TileRect, u32), CullReason> {
     let grid = tile_grid(view.image[0], view.image[1], tile_size);
     let rect = tile_rect(mean2d, radius, grid, tile_size);
     let (lo, hi) = rect;
@@ -221,7 +221,7 @@ pub fn rotation_from_quat(quat: [f64; 4]) -> Option<[[f64; 3]; 3]> {
 /// Inria's `getRect` on its integer-centred coordinates (`mean2d − 0.5`): per axis
 /// `min = clamp(trunc((m − r) / tile), 0, grid)`, `max = clamp(trunc((m + r + tile − 1) / tile),
 /// 0, grid)`, truncating toward zero like a C `int` cast.
-pub fn tile_rect(mean2d: [f64; 2], radius: f64, grid: [u32; 2], tile_size: u32) -> ([u32; 2], [u32; 2]) {
+pub fn tile_rect(mean2d: [f64; 2], radius: f64, grid: [u32; 2], tile_size: u32) -> TileRect {
     let tile = f64::from(tile_size);
     let mut rect_min = [0u32; 2];
     let mut rect_max = [0u32; 2];

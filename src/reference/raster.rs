@@ -18,6 +18,9 @@ pub const TRANSMITTANCE_MIN: f64 = 1e-4;
 /// The median depth is taken where the transmittance crosses this (each kind states its rule).
 pub const MEDIAN_TRANSMITTANCE: f64 = 0.5;
 
+/// Tiles `[min, max)` per axis (x, y).
+pub type TileRect = ([u32; 2], [u32; 2]);
+
 /// A projected splat, as the shared blend sees it.
 pub trait Splat {
     /// What [`Splat::hit`] finds at a pixel besides the alpha (and hands to each [`Step`]).
@@ -30,7 +33,7 @@ pub trait Splat {
     fn depth(&self) -> f64;
 
     /// Tiles `[min, max)` per axis (x, y), clamped to the tile grid.
-    fn tile_rect(&self) -> ([u32; 2], [u32; 2]);
+    fn tile_rect(&self) -> TileRect;
 
     /// At pixel centre `centre`: the alpha before the [`ALPHA_MAX`] cap and what else the kind
     /// found, or `None` where the kind skips the splat before alpha. `near` is the camera's near

@@ -80,7 +80,7 @@ use super::projection::{
     camera_point, check, check_all, project_scene, rotation_from_quat, sigmoid, tile_footprint, view_colour, Inputs,
     View,
 };
-use super::raster::{self, Composite, Splat, Step};
+use super::raster::{self, Composite, Splat, Step, TileRect};
 use super::{CullReason, ReferenceOptions};
 use crate::camera::Camera;
 use crate::error::Result;
@@ -162,7 +162,7 @@ impl Splat for ProjectedSurfel {
         self.depth
     }
 
-    fn tile_rect(&self) -> ([u32; 2], [u32; 2]) {
+    fn tile_rect(&self) -> TileRect {
         self.tile_rect
     }
 

@@ -30,7 +30,7 @@
 //! A zero quaternion is non-finite (it cannot be normalised).
 
 use super::projection::{camera_point, check, check_all, project_scene, tile_footprint, view_colour, Inputs, View};
-use super::raster::{self, pixel_centre, Composite, Splat, Step};
+use super::raster::{self, pixel_centre, Composite, Splat, Step, TileRect};
 use crate::camera::Camera;
 use crate::error::Result;
 pub use crate::scene::CullReason;
@@ -127,7 +127,7 @@ impl Splat for ProjectedGaussian {
         self.depth
     }
 
-    fn tile_rect(&self) -> ([u32; 2], [u32; 2]) {
+    fn tile_rect(&self) -> TileRect {
         self.tile_rect
     }
 
