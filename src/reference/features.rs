@@ -17,7 +17,7 @@
 //! contributing Gaussian makes the pixels it covers non-finite (nothing is guarded).
 
 use super::raster::{self, pixel_centre, Splat};
-use super::render2dgs::{project_surfels, ProjectedSurfel};
+use super::render2dgs::project_surfels;
 use super::render3dgs::{project, ProjectedGaussian};
 use crate::attributes::FEATURES;
 use crate::camera::Camera;
@@ -128,20 +128,9 @@ pub fn render_surfel_features(
     rasterize_surfel_features(&projected, camera.width, camera.height, features, channels, background, near, 16)
 }
 
-/// [`rasterize_features`] for surfels: the feature twin of [`super::rasterize_surfels`].
-#[allow(clippy::too_many_arguments)]
-pub fn rasterize_surfel_features(
-    projected: &[ProjectedSurfel],
-    width: u32,
-    height: u32,
-    features: &[f64],
-    channels: u32,
-    background: &[f64],
-    near: f64,
-    tile_size: u32,
-) -> Result<FeatureImage> {
-    rasterize_splat_features(projected, width, height, features, channels, background, near, tile_size)
-}
+/// [`rasterize_features`] for surfels, the feature twin of [`super::rasterize_surfels`]: the
+/// shared feature blend, which on a surfel projection takes the camera's near plane.
+pub use self::rasterize_splat_features as rasterize_surfel_features;
 
 /// The feature blend of either splat kind: per pixel the walk of [`raster::walk`] with the
 /// colour's weights, `F_c = Σ f_c w + T·bg_c`; every pixel is its background where nothing is

@@ -21,19 +21,24 @@ pub const MEDIAN_TRANSMITTANCE: f64 = 0.5;
 /// Tiles `[min, max)` per axis (x, y).
 pub type TileRect = ([u32; 2], [u32; 2]);
 
+/// What tile binning reads of a projected splat.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Binning {
+    /// Whether the projection kept it (culled splats are in no tile list).
+    pub visible: bool,
+    /// The sort key (camera-space depth of the centre).
+    pub depth: f64,
+    /// Tiles `[min, max)` per axis (x, y), clamped to the tile grid.
+    pub tile_rect: TileRect,
+}
+
 /// A projected splat, as the shared blend sees it.
 pub trait Splat {
     /// What [`Splat::hit`] finds at a pixel besides the alpha (and hands to each [`Step`]).
     type Hit: Copy;
 
-    /// Whether the projection kept it (culled splats are in no tile list).
-    fn visible(&self) -> bool;
-
-    /// The sort key (camera-space depth of the centre).
-    fn depth(&self) -> f64;
-
-    /// Tiles `[min, max)` per axis (x, y), clamped to the tile grid.
-    fn tile_rect(&self) -> TileRect;
+    /// Visibility, depth and tile rectangle.
+    fn binning(&self) -> Binning;
 
     /// At pixel centre `centre`: the alpha before the [`ALPHA_MAX`] cap and what else the kind
     /// found, or `None` where the kind skips the splat before alpha. `near` is the camera's near
@@ -42,8 +47,8 @@ pub trait Splat {
 
     /// Whether tile `(tx, ty)` lies in the tile rectangle of a visible splat.
     fn touches_tile(&self, tx: u32, ty: u32) -> bool {
-        let (min, max) = self.tile_rect();
-        self.visible() && min[0] <= tx && tx < max[0] && min[1] <= ty && ty < max[1]
+        let Binning { visible, tile_rect: (min, max), .. } = self.binning();
+        visible && min[0] <= tx && tx < max[0] && min[1] <= ty && ty < max[1]
     }
 }
 
@@ -57,9 +62,9 @@ pub fn tile_grid(width: u32, height: u32, tile_size: u32) -> [u32; 2] {
 
 /// Indices of the visible splats, sorted by depth ascending; equal depths keep index order.
 pub fn depth_order<S: Splat>(projected: &[S]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].visible()).collect();
+    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].binning().visible).collect();
     // `sort_by` is stable, so ties stay in ascending index order.
-    order.sort_by(|&a, &b| projected[a].depth().total_cmp(&projected[b].depth()));
+    order.sort_by(|&a, &b| projected[a].binning().depth.total_cmp(&projected[b].binning().depth));
     order
 }
 

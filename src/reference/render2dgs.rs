@@ -80,7 +80,7 @@ use super::projection::{
     camera_point, check, check_all, project_scene, rotation_from_quat, sigmoid, tile_footprint, view_colour, Inputs,
     View,
 };
-use super::raster::{self, Composite, Splat, Step, TileRect};
+use super::raster::{self, Binning, Composite, Splat, Step};
 use super::{CullReason, ReferenceOptions};
 use crate::camera::Camera;
 use crate::error::Result;
@@ -154,16 +154,8 @@ impl Splat for ProjectedSurfel {
     /// The ray-splat evaluation at the pixel.
     type Hit = SurfelHit;
 
-    fn visible(&self) -> bool {
-        self.visible
-    }
-
-    fn depth(&self) -> f64 {
-        self.depth
-    }
-
-    fn tile_rect(&self) -> TileRect {
-        self.tile_rect
+    fn binning(&self) -> Binning {
+        Binning { visible: self.visible, depth: self.depth, tile_rect: self.tile_rect }
     }
 
     /// [`evaluate`], with its `raw_alpha` as the alpha.

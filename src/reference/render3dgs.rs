@@ -30,7 +30,7 @@
 //! A zero quaternion is non-finite (it cannot be normalised).
 
 use super::projection::{camera_point, check, check_all, project_scene, tile_footprint, view_colour, Inputs, View};
-use super::raster::{self, pixel_centre, Composite, Splat, Step, TileRect};
+use super::raster::{self, pixel_centre, Binning, Composite, Splat, Step};
 use crate::camera::Camera;
 use crate::error::Result;
 pub use crate::scene::CullReason;
@@ -119,16 +119,8 @@ impl Splat for ProjectedGaussian {
     /// A Gaussian's alpha is all it has at a pixel.
     type Hit = ();
 
-    fn visible(&self) -> bool {
-        self.visible
-    }
-
-    fn depth(&self) -> f64 {
-        self.depth
-    }
-
-    fn tile_rect(&self) -> TileRect {
-        self.tile_rect
+    fn binning(&self) -> Binning {
+        Binning { visible: self.visible, depth: self.depth, tile_rect: self.tile_rect }
     }
 
     /// `o·exp(power)` with `power = −½ dᵀ conic d`, `d = mean2d − centre`; skipped where
