@@ -8,7 +8,9 @@
 //!    `cov2d = T Σ Tᵀ + 0.3·I` with `T = J·W₃ₓ₃` and the 1.3× frustum-guard clamp inside `J`,
 //!    conic, 3σ radius, 16×16 tile rectangle, SH colour and sigmoid opacity.
 //! 2. [`render`]: visible Gaussians sorted by depth (ties by index), one list per tile, and
-//!    front-to-back alpha blending per pixel with Inria's thresholds and early stop.
+//!    front-to-back alpha blending per pixel with Inria's thresholds and early stop (the
+//!    machinery shared with surfels, [`super::raster`]; this module gives it the Gaussian's
+//!    alpha at a pixel and keeps colour, depth and median depth).
 //!
 //! ## Coordinates
 //! Pixel `(i, j)` has its centre at `(i + 0.5, j + 0.5)` (see [`crate::camera`]); a Gaussian's
@@ -27,20 +29,20 @@
 //! (`|x| <= f32::MAX`), because the GPU computes them in f32, where such a value would be Inf.
 //! A zero quaternion is non-finite (it cannot be normalised).
 
-use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
+use super::projection::{camera_point, check, check_all, project_scene, tile_footprint, view_colour, Inputs, View};
+use super::raster::{self, pixel_centre, Binning, Composite, Splat, Step};
 use crate::camera::Camera;
-use crate::error::{Error, Result};
+use crate::error::Result;
 pub use crate::scene::CullReason;
 use crate::scene::GaussianScene;
 
-/// Per-pixel alpha is capped at this value (Inria: `min(0.99, ...)`).
-pub const ALPHA_MAX: f64 = 0.99;
-/// A Gaussian whose alpha at a pixel is below this is skipped there.
-pub const ALPHA_MIN: f64 = 1.0 / 255.0;
-/// Blending stops before a Gaussian that would bring the transmittance below this.
-pub const TRANSMITTANCE_MIN: f64 = 1e-4;
-/// The median depth is the depth of the Gaussian after which transmittance drops below this.
-pub const MEDIAN_TRANSMITTANCE: f64 = 0.5;
+/// The projection helpers shared with surfels ([`super::projection`]).
+pub use super::projection::{rotation_from_quat, sigmoid, tile_rect};
+/// The blend's thresholds and its tile binning, shared with surfels. The median depth is the
+/// depth of the Gaussian after which transmittance drops below [`MEDIAN_TRANSMITTANCE`].
+pub use super::raster::{
+    depth_order, tile_grid, tile_lists, WalkEnd, ALPHA_MAX, ALPHA_MIN, MEDIAN_TRANSMITTANCE, TRANSMITTANCE_MIN,
+};
 /// Floor of the eigenvalue discriminant `mid² − det` (Inria: `max(0.1, ...)`).
 pub const EIGEN_DISCRIMINANT_MIN: f64 = 0.1;
 /// The radius covers this many standard deviations along the major axis.
@@ -111,11 +113,27 @@ impl ProjectedGaussian {
             opacity: 0.0,
         }
     }
+}
 
-    /// Whether the tile `(tx, ty)` lies in this Gaussian's tile rectangle.
-    pub fn touches_tile(&self, tx: u32, ty: u32) -> bool {
-        let (min, max) = self.tile_rect;
-        self.visible && min[0] <= tx && tx < max[0] && min[1] <= ty && ty < max[1]
+impl Splat for ProjectedGaussian {
+    /// A Gaussian's alpha is all it has at a pixel.
+    type Hit = ();
+
+    fn binning(&self) -> Binning {
+        Binning { visible: self.visible, depth: self.depth, tile_rect: self.tile_rect }
+    }
+
+    /// `o·exp(power)` with `power = −½ dᵀ conic d`, `d = mean2d − centre`; skipped where
+    /// `power > 0` (Inria's guard). The near plane only culls at projection.
+    fn hit(&self, centre: [f64; 2], _near: f64) -> Option<(f64, ())> {
+        let dx = self.mean2d[0] - centre[0];
+        let dy = self.mean2d[1] - centre[1];
+        let [ca, cb, cc] = self.conic;
+        let power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
+        if power > 0.0 {
+            return None;
+        }
+        Some((self.opacity * power.exp(), ()))
     }
 }
 
@@ -164,13 +182,9 @@ pub fn project_with(
     active_sh_degree: u32,
     options: &ReferenceOptions,
 ) -> Result<Vec<ProjectedGaussian>> {
-    scene.validate()?;
-    validate_options(options)?;
-    let view = View::new(camera)?;
-    let degree = active_sh_degree.min(scene.sh_degree).min(MAX_SH_DEGREE);
-    Ok((0..scene.len())
-        .map(|i| project_one(scene, i, &view, degree, options).unwrap_or_else(ProjectedGaussian::culled))
-        .collect())
+    project_scene(scene, camera, active_sh_degree, options, ProjectedGaussian::culled, |i, view, degree| {
+        project_one(scene, i, view, degree, options)
+    })
 }
 
 /// Renders `scene` with the default [`ReferenceOptions`] over `background`.
@@ -216,258 +230,45 @@ pub fn rasterize(
         n_contrib: vec![0; pixels],
         final_t: vec![1.0; pixels],
     };
-    if pixels == 0 || tile_size == 0 {
-        return image;
-    }
-    let grid = tile_grid(width, height, tile_size);
-    let lists = tile_lists(projected, grid);
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / tile_size) as usize * grid[0] as usize + (x / tile_size) as usize;
-            let px = blend_pixel(projected, &lists[tile], x, y);
-            let i = image.index(x, y);
-            image.rgb[i] = [0, 1, 2].map(|c| px.color[c] + px.transmittance * background[c]);
-            image.alpha[i] = 1.0 - px.transmittance;
-            image.depth[i] = if px.weight_sum > 0.0 { px.weighted_depth / px.weight_sum } else { 0.0 };
-            image.median_depth[i] = px.median_depth;
-            image.n_contrib[i] = px.n_contrib;
-            image.final_t[i] = px.transmittance;
-        }
-    }
+    raster::for_each_pixel(projected, width, height, tile_size, |x, y, list| {
+        let mut sums = Composite::default();
+        let mut median_depth = 0.0;
+        let end = walk_pixel(projected, list, x, y, |step| {
+            let gaussian = &projected[step.splat];
+            sums.add(&gaussian.color, gaussian.depth, step.weight);
+            if step.transmittance >= MEDIAN_TRANSMITTANCE && step.next_transmittance < MEDIAN_TRANSMITTANCE {
+                median_depth = gaussian.depth;
+            }
+        });
+        let i = image.index(x, y);
+        image.rgb[i] = sums.rgb(end.transmittance, background);
+        image.alpha[i] = 1.0 - end.transmittance;
+        image.depth[i] = sums.depth();
+        image.median_depth[i] = median_depth;
+        image.n_contrib[i] = end.n_contrib;
+        image.final_t[i] = end.transmittance;
+    });
     image
 }
 
-/// Number of tiles per axis: `(ceil(width / tile_size), ceil(height / tile_size))`.
-pub fn tile_grid(width: u32, height: u32, tile_size: u32) -> [u32; 2] {
-    if tile_size == 0 {
-        return [0, 0];
-    }
-    [width.div_ceil(tile_size), height.div_ceil(tile_size)]
-}
+/// One Gaussian's contribution to one pixel in the front-to-back blend ([`walk_pixel`]);
+/// `splat` is the Gaussian's index in the projection.
+pub type BlendStep = Step<()>;
 
-/// Indices of the visible Gaussians, sorted by depth ascending; equal depths keep index order.
-pub fn depth_order(projected: &[ProjectedGaussian]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..projected.len()).filter(|&i| projected[i].visible).collect();
-    // `sort_by` is stable, so ties stay in ascending index order.
-    order.sort_by(|&a, &b| projected[a].depth.total_cmp(&projected[b].depth));
-    order
-}
-
-/// Per tile (row-major over `grid`), the Gaussians whose tile rectangle contains it, in
-/// [`depth_order`]. This is what the GPU's sorted intersection list holds per tile range.
-pub fn tile_lists(projected: &[ProjectedGaussian], grid: [u32; 2]) -> Vec<Vec<usize>> {
-    let order = depth_order(projected);
-    let mut lists = Vec::with_capacity(grid[0] as usize * grid[1] as usize);
-    for ty in 0..grid[1] {
-        for tx in 0..grid[0] {
-            lists.push(order.iter().copied().filter(|&g| projected[g].touches_tile(tx, ty)).collect());
-        }
-    }
-    lists
-}
-
-/// One Gaussian's contribution to one pixel in the front-to-back blend ([`walk_pixel`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BlendStep {
-    /// Position in the tile list (0-based; skipped entries count).
-    pub position: usize,
-    /// Index of the Gaussian in the projection.
-    pub gaussian: usize,
-    /// `min(0.99, o·exp(power))`, at least 1/255.
-    pub alpha: f64,
-    /// Transmittance before this Gaussian, `Tᵢ`.
-    pub transmittance: f64,
-    /// Transmittance after it, `Tᵢ·(1 − αᵢ)`.
-    pub next_transmittance: f64,
-    /// The blend weight `wᵢ = αᵢ·Tᵢ`.
-    pub weight: f64,
-}
-
-/// What [`walk_pixel`] leaves behind: the final transmittance and Inria's `n_contrib`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WalkEnd {
-    pub transmittance: f64,
-    pub n_contrib: u32,
-}
-
-/// The per-pixel weight walk of the blend, shared by every quantity the reference renders
-/// (colour, depth, median depth, feature channels): front to back over `list` (Gaussian
-/// indices in depth order) at pixel `(x, y)`, with Inria's skip rules (power > 0, α < 1/255)
-/// and early stop (before the Gaussian that would take T below 1e-4), calling `visit` once per
-/// contributing Gaussian in blend order.
+/// The per-pixel weight walk of the blend ([`raster::walk`]) at pixel `(x, y)`, shared by every
+/// quantity the reference renders (colour, depth, median depth, feature channels): front to
+/// back over `list` (Gaussian indices in depth order) with Inria's skip rules (power > 0,
+/// α < 1/255) and early stop (before the Gaussian that would take T below 1e-4), calling
+/// `visit` once per contributing Gaussian in blend order.
 pub fn walk_pixel(
     projected: &[ProjectedGaussian],
     list: &[usize],
     x: u32,
     y: u32,
-    mut visit: impl FnMut(&BlendStep),
+    visit: impl FnMut(&BlendStep),
 ) -> WalkEnd {
-    let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
-    let mut end = WalkEnd { transmittance: 1.0, n_contrib: 0 };
-    for (position, &g) in list.iter().enumerate() {
-        let gaussian = &projected[g];
-        let dx = gaussian.mean2d[0] - centre[0];
-        let dy = gaussian.mean2d[1] - centre[1];
-        let [ca, cb, cc] = gaussian.conic;
-        let power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy;
-        if power > 0.0 {
-            continue;
-        }
-        let alpha = ALPHA_MAX.min(gaussian.opacity * power.exp());
-        if alpha < ALPHA_MIN {
-            continue;
-        }
-        let test_t = end.transmittance * (1.0 - alpha);
-        if test_t < TRANSMITTANCE_MIN {
-            // Stop *before* this Gaussian: it is not added and n_contrib does not move.
-            break;
-        }
-        visit(&BlendStep {
-            position,
-            gaussian: g,
-            alpha,
-            transmittance: end.transmittance,
-            next_transmittance: test_t,
-            weight: alpha * end.transmittance,
-        });
-        end.transmittance = test_t;
-        end.n_contrib = u32::try_from(position + 1).unwrap_or(u32::MAX);
-    }
-    end
-}
-
-/// Accumulated state of one pixel after blending its tile's list.
-struct PixelState {
-    color: [f64; 3],
-    transmittance: f64,
-    weighted_depth: f64,
-    weight_sum: f64,
-    median_depth: f64,
-    n_contrib: u32,
-}
-
-/// Front-to-back blending of pixel `(x, y)` over `list` (Gaussian indices in depth order).
-fn blend_pixel(projected: &[ProjectedGaussian], list: &[usize], x: u32, y: u32) -> PixelState {
-    let mut color = [0.0; 3];
-    let mut weighted_depth = 0.0;
-    let mut weight_sum = 0.0;
-    let mut median_depth = 0.0;
-    let end = walk_pixel(projected, list, x, y, |step| {
-        let gaussian = &projected[step.gaussian];
-        for (c, value) in color.iter_mut().enumerate() {
-            *value += gaussian.color[c] * step.weight;
-        }
-        weighted_depth += gaussian.depth * step.weight;
-        weight_sum += step.weight;
-        if step.transmittance >= MEDIAN_TRANSMITTANCE && step.next_transmittance < MEDIAN_TRANSMITTANCE {
-            median_depth = gaussian.depth;
-        }
-    });
-    PixelState {
-        color,
-        transmittance: end.transmittance,
-        weighted_depth,
-        weight_sum,
-        median_depth,
-        n_contrib: end.n_contrib,
-    }
-}
-
-/// The camera in f64, with what the projection needs precomputed.
-pub(super) struct View {
-    /// Upper-left 3×3 of world→camera, row-major.
-    pub(super) rotation: [[f64; 3]; 3],
-    pub(super) translation: [f64; 3],
-    /// Camera centre in world space (from the inverse of the full matrix, like
-    /// `Camera::position`).
-    pub(super) centre: [f64; 3],
-    pub(super) fx: f64,
-    pub(super) fy: f64,
-    pub(super) cx: f64,
-    pub(super) cy: f64,
-    pub(super) near: f64,
-    /// `(width / (2 fx), height / (2 fy))`, as `Camera::tan_half_fov` but in f64.
-    pub(super) tan_half_fov: [f64; 2],
-    /// Image size in pixels.
-    pub(super) image: [u32; 2],
-}
-
-impl View {
-    pub(super) fn new(camera: &Camera) -> Result<Self> {
-        let w = camera.world_to_camera.as_dmat4();
-        let scalars = [camera.fx, camera.fy, camera.cx, camera.cy, camera.near];
-        if !scalars.iter().all(|v| v.is_finite()) || camera.fx <= 0.0 || camera.fy <= 0.0 {
-            return Err(Error::InvalidArgument(format!(
-                "camera: fx {} fy {} cx {} cy {} near {} (finite, positive focal lengths expected)",
-                camera.fx, camera.fy, camera.cx, camera.cy, camera.near
-            )));
-        }
-        if !w.is_finite() {
-            return Err(Error::InvalidArgument("camera: world_to_camera is not finite".into()));
-        }
-        let rotation = [0, 1, 2].map(|r| [0, 1, 2].map(|c| w.col(c)[r]));
-        let translation = [w.w_axis.x, w.w_axis.y, w.w_axis.z];
-        let c = w.inverse().w_axis;
-        let fx = f64::from(camera.fx);
-        let fy = f64::from(camera.fy);
-        Ok(Self {
-            rotation,
-            translation,
-            centre: [c.x, c.y, c.z],
-            fx,
-            fy,
-            cx: f64::from(camera.cx),
-            cy: f64::from(camera.cy),
-            near: f64::from(camera.near),
-            tan_half_fov: [f64::from(camera.width) / (2.0 * fx), f64::from(camera.height) / (2.0 * fy)],
-            image: [camera.width, camera.height],
-        })
-    }
-
-    /// `W·p` for a world point (the affine part only, as Inria's `transformPoint4x3`).
-    pub(super) fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
-        let mut out = self.translation;
-        for (r, value) in out.iter_mut().enumerate() {
-            for (c, coord) in p.iter().enumerate() {
-                *value += self.rotation[r][c] * coord;
-            }
-        }
-        out
-    }
-}
-
-pub(super) fn validate_options(options: &ReferenceOptions) -> Result<()> {
-    if options.tile_size == 0 {
-        return Err(Error::InvalidArgument("reference: tile_size 0".into()));
-    }
-    if !options.low_pass.is_finite() || !options.frustum_guard.is_finite() {
-        return Err(Error::InvalidArgument(format!(
-            "reference: low_pass {} / frustum_guard {} must be finite",
-            options.low_pass, options.frustum_guard
-        )));
-    }
-    Ok(())
-}
-
-/// Finite and representable in f32 (see the module docs).
-fn representable(x: f64) -> bool {
-    x.is_finite() && x.abs() <= f64::from(f32::MAX)
-}
-
-/// `Ok(x)` if `x` is [`representable`], else the Gaussian is culled as non-finite.
-pub(super) fn check(x: f64) -> std::result::Result<f64, CullReason> {
-    if representable(x) {
-        Ok(x)
-    } else {
-        Err(CullReason::NonFinite)
-    }
-}
-
-pub(super) fn check_all<const N: usize>(xs: [f64; N]) -> std::result::Result<[f64; N], CullReason> {
-    for x in xs {
-        check(x)?;
-    }
-    Ok(xs)
+    // Gaussians were culled at the near plane when projected; a pixel has no near test.
+    raster::walk(projected, list, pixel_centre(x, y), 0.0, visit)
 }
 
 /// Projection of Gaussian `i`, or why it is culled.
@@ -478,29 +279,15 @@ fn project_one(
     degree: u32,
     options: &ReferenceOptions,
 ) -> std::result::Result<ProjectedGaussian, CullReason> {
-    // Inputs.
-    let mean = scene.means[i].map(f64::from);
-    let log_scale = scene.log_scales[i].map(f64::from);
-    let quat = scene.quats[i].map(f64::from);
-    let opacity_logit = f64::from(scene.opacity_logits[i]);
-    let sh = &scene.sh_of(i)[..3 * num_coeffs(degree)];
-    check_all(mean)?;
-    check_all(log_scale)?;
-    check_all(quat)?;
-    check(opacity_logit)?;
-    for &coeff in sh {
-        check(f64::from(coeff))?;
-    }
+    let input = Inputs::of(scene, i, degree)?;
+    let log_scale = check_all(scene.log_scales[i].map(f64::from))?;
 
     // Camera space and near cull.
-    let p_view = check_all(view.to_camera(mean))?;
+    let p_view = camera_point(view, input.mean)?;
     let [x, y, z] = p_view;
-    if z <= view.near {
-        return Err(CullReason::NearPlane);
-    }
 
     // 3D and 2D covariance.
-    let sigma = covariance_3d(log_scale, quat)?;
+    let sigma = covariance_3d(log_scale, input.quat)?;
     let cov2d = project_covariance(&sigma, p_view, view, options)?;
     let [a, b, c] = cov2d;
     let det = check(a * c - b * b)?;
@@ -517,23 +304,10 @@ fn project_one(
     let discriminant = check(mid * mid - det)?;
     let lambda_max = check(mid + discriminant.max(EIGEN_DISCRIMINANT_MIN).sqrt())?;
     let radius = check((RADIUS_SIGMAS * lambda_max.sqrt()).ceil())?;
-    let grid = tile_grid(view.image[0], view.image[1], options.tile_size);
-    let tile_rect = tile_rect(mean2d, radius, grid, options.tile_size);
-    let (rect_min, rect_max) = tile_rect;
-    let tiles_touched = u64::from(rect_max[0] - rect_min[0]) * u64::from(rect_max[1] - rect_min[1]);
-    if tiles_touched == 0 {
-        return Err(CullReason::OutsideImage);
-    }
+    let (tile_rect, tiles_touched) = tile_footprint(mean2d, radius, view, options.tile_size)?;
 
     // Colour from SH in the world-space view direction.
-    let to_gaussian = [0, 1, 2].map(|k| mean[k] - view.centre[k]);
-    let length = check(to_gaussian.iter().map(|v| v * v).sum::<f64>().sqrt())?;
-    if length <= 0.0 {
-        return Err(CullReason::NonFinite);
-    }
-    let dir = check_all(to_gaussian.map(|v| v / length))?;
-    let raw = check_all(eval_sh(degree, sh, dir))?;
-    let (color, clamped) = color_from_sh(raw);
+    let (color, clamped) = view_colour(input.mean, view, degree, input.sh)?;
 
     Ok(ProjectedGaussian {
         visible: true,
@@ -545,30 +319,11 @@ fn project_one(
         // `as` saturates, which is the documented behaviour for absurd radii.
         radius: radius as u32,
         tile_rect,
-        tiles_touched: u32::try_from(tiles_touched).unwrap_or(u32::MAX),
+        tiles_touched,
         color,
         clamped,
-        opacity: sigmoid(opacity_logit),
+        opacity: sigmoid(input.opacity_logit),
     })
-}
-
-/// `1 / (1 + e^−x)`.
-pub fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// Rotation matrix (row-major) of the quaternion `(w, x, y, z)` after normalisation.
-pub fn rotation_from_quat(quat: [f64; 4]) -> Option<[[f64; 3]; 3]> {
-    let norm = quat.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if !(norm > 0.0 && norm.is_finite()) {
-        return None;
-    }
-    let [w, x, y, z] = quat.map(|v| v / norm);
-    Some([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
 }
 
 /// World-space covariance `Σ = R S Sᵀ Rᵀ`, `S = diag(exp(log_scale))`.
@@ -624,23 +379,4 @@ fn project_covariance(
         }
     }
     check_all([cov[0][0] + options.low_pass, cov[0][1], cov[1][1] + options.low_pass])
-}
-
-/// Inria's `getRect` on its integer-centred coordinates (`mean2d − 0.5`): per axis
-/// `min = clamp(trunc((m − r) / tile), 0, grid)`, `max = clamp(trunc((m + r + tile − 1) / tile),
-/// 0, grid)`, truncating toward zero like a C `int` cast.
-pub fn tile_rect(mean2d: [f64; 2], radius: f64, grid: [u32; 2], tile_size: u32) -> ([u32; 2], [u32; 2]) {
-    let tile = f64::from(tile_size);
-    let mut rect_min = [0u32; 2];
-    let mut rect_max = [0u32; 2];
-    for axis in 0..2 {
-        let m = mean2d[axis] - 0.5;
-        let limit = f64::from(grid[axis]);
-        let lo = ((m - radius) / tile).trunc();
-        let hi = ((m + radius + tile - 1.0) / tile).trunc();
-        // Clamped in f64 first, so the cast is exact (a NaN would become 0).
-        rect_min[axis] = lo.max(0.0).min(limit) as u32;
-        rect_max[axis] = hi.max(0.0).min(limit) as u32;
-    }
-    (rect_min, rect_max)
 }
