@@ -27,6 +27,9 @@ pub const OPACITY_LOGITS: &str = "opacity_logits";
 pub const SH: &str = "sh";
 /// The extra attribute of rendered feature vectors (`feat_0 … feat_{C-1}` in PLY files).
 pub const FEATURES: &str = "features";
+/// The extra attribute of per-Gaussian identity codes (Gaussian Grouping; `obj_dc_0 …
+/// obj_dc_{D-1}` in PLY files).
+pub const IDENTITY: &str = "identity";
 
 /// The core attributes' names in schema order.
 pub const CORE: [&str; 5] = [MEANS, LOG_SCALES, QUATS, OPACITY_LOGITS, SH];
@@ -122,6 +125,14 @@ impl AttributeSpec {
     /// `feat_0 … feat_{C−1}`, copied by densification, starting at 0.
     pub fn features(channels: u32) -> Self {
         Self::trained(FEATURES, channels, 1e-3, "feat")
+    }
+
+    /// Gaussian Grouping's identity codes: `dim` floats, learning rate 2.5e-3 (the reference's
+    /// `feature_lr`), PLY `obj_dc_0 … obj_dc_{D−1}`, copied by densification (clones and split
+    /// children keep the parent's code, as colour). A new run draws the starting values itself
+    /// ([`crate::train::identity::initial_identity`]); `init` (0) is only the fallback.
+    pub fn identity(dim: u32) -> Self {
+        Self::trained(IDENTITY, dim, 2.5e-3, "obj_dc")
     }
 
     /// The PLY property names of this attribute (empty for the Inria layout and `None`).
@@ -366,10 +377,12 @@ pub struct AttributeData {
 }
 
 /// The attribute a PLY property family `<prefix>_<i>` is read as, for the families the engine
-/// knows (`feat`: [`AttributeSpec::features`]). Others are skipped as unknown properties.
+/// knows (`feat`: [`AttributeSpec::features`]; `obj_dc`: [`AttributeSpec::identity`], Gaussian
+/// Grouping's PLY). Others are skipped as unknown properties.
 pub fn known_ply_family(prefix: &str, width: u32) -> Option<AttributeSpec> {
     match prefix {
         "feat" => Some(AttributeSpec::features(width)),
+        "obj_dc" => Some(AttributeSpec::identity(width)),
         _ => None,
     }
 }
@@ -395,6 +408,9 @@ mod tests {
         clash.ply = PlyNames::Indexed("tag".into());
         clash.optimizer = adam(groups::POSITION, 1.0);
         assert!(Schema::core(0).with(clash).is_err(), "group clash");
+        let s = s.with(AttributeSpec::identity(16)).expect("identity beside features");
+        assert_eq!(s.get(IDENTITY).map(|a| a.ply_names()[15].clone()), Some("obj_dc_15".to_string()));
+        assert_eq!(known_ply_family("obj_dc", 8), Some(AttributeSpec::identity(8)));
         let json = serde_json::to_string(&s).expect("serialise");
         let back: Schema = serde_json::from_str(&json).expect("deserialise");
         assert_eq!(Schema::validated(back.attributes().to_vec()).expect("valid"), s);

@@ -11,7 +11,7 @@ use common::train::{lego, out_dir, Record};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use vksplat::attributes::{AttributeSpec, DensifyRule, LearningRates, Optimizer, FEATURES};
+use vksplat::attributes::{AttributeSpec, DensifyRule, LearningRates, Optimizer, FEATURES, IDENTITY};
 use vksplat::camera::Camera;
 use vksplat::io::{load_ply_expecting, save_ply, save_surfel_ply};
 use vksplat::render::{GpuScene, RenderOptions};
@@ -35,7 +35,8 @@ fn marker() -> AttributeSpec {
 }
 
 /// `n` Gaussians in front of a camera at the origin looking down +z, SH degree 1; tag row i is
-/// (i, i + ¼, i + ½) so every row names its parent, marker row i is −i, features random.
+/// (i, i + ¼, i + ½) so every row names its parent, marker row i is −i, features and identity
+/// codes (Gaussian Grouping's `obj_dc_*`) random.
 fn scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
     let mut g = common::Gen(rng);
     let mut s = GaussianScene { sh_degree: 1, ..GaussianScene::default() };
@@ -53,6 +54,8 @@ fn scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
     s.add_attribute(marker(), (0..n).map(|i| -(i as f32)).collect()).unwrap();
     let features = (0..5 * n).map(|_| g.range(-1.0, 1.0)).collect();
     s.add_attribute(AttributeSpec::features(5), features).unwrap();
+    let codes = (0..4 * n).map(|_| g.range(-1.7, 1.7)).collect();
+    s.add_attribute(AttributeSpec::identity(4), codes).unwrap();
     s
 }
 
@@ -66,11 +69,14 @@ fn attributes_round_trip_through_ply_files() {
     save_ply(&path, &s, None).unwrap();
     let loaded = load_ply_expecting(&path, &[tag(), marker()]).unwrap();
     assert_eq!(loaded.scene, s, "PLY round trip");
-    // Features are a family every loader knows: found without being asked for; the others
-    // are skipped like any unknown property.
+    // Features and identity codes (`obj_dc_*`, as a Gaussian Grouping PLY has them) are
+    // families every loader knows: found without being asked for; the others are skipped like
+    // any unknown property.
     let plain = vksplat::io::load_ply(&path).unwrap().scene;
-    assert_eq!(plain.extra.iter().map(|a| a.spec.name.as_str()).collect::<Vec<_>>(), [FEATURES]);
+    assert_eq!(plain.extra.iter().map(|a| a.spec.name.as_str()).collect::<Vec<_>>(), [FEATURES, IDENTITY]);
     assert_eq!(plain.attribute(FEATURES), s.attribute(FEATURES));
+    assert_eq!(plain.attribute(IDENTITY), s.attribute(IDENTITY));
+    assert_eq!(plain.schema().get(IDENTITY), Some(&AttributeSpec::identity(4)));
     // The 2DGS layout carries them the same way.
     let mut surfels = s.clone();
     for ls in &mut surfels.log_scales {
@@ -107,7 +113,7 @@ fn densification_copies_or_fills_every_attribute() {
     assert_eq!(out.schema(), gpu.schema());
     let got = out.download().unwrap();
     let moments = out_m.download().unwrap();
-    assert_eq!(out_v.download().unwrap().extra.len(), 3);
+    assert_eq!(out_v.download().unwrap().extra.len(), 4);
     let densified = (0..n).filter(|i| i % 3 == 0).count();
     assert_eq!(report.pruned, 1);
     assert_eq!(report.cloned + report.split, densified as u32);
@@ -119,6 +125,8 @@ fn densification_copies_or_fills_every_attribute() {
         let parent = tags[3 * row] as usize;
         assert_eq!(&tags[3 * row..3 * row + 3], &s.attribute("tag").unwrap()[3 * parent..3 * parent + 3], "row {row}");
         assert_eq!(&features[5 * row..5 * row + 5], &s.attribute(FEATURES).unwrap()[5 * parent..5 * parent + 5]);
+        let codes = got.attribute(IDENTITY).unwrap();
+        assert_eq!(&codes[4 * row..4 * row + 4], &s.attribute(IDENTITY).unwrap()[4 * parent..4 * parent + 4]);
         children[parent] += 1;
         let kept = row < report.kept as usize;
         // Kept rows keep their values and moments; new rows get the fill value and zero moments.
@@ -162,7 +170,7 @@ fn adam_trains_each_attribute_with_its_own_group() {
     step.grads.attribute("marker").unwrap().upload(&vec![1.0f32; n]).unwrap();
     let mut lrs = LearningRates::new();
     lrs.set("tag", 0.125);
-    let view = StepView { camera: &camera, target: &target, mask: None, features: None };
+    let view = StepView { camera: &camera, target: &target, mask: None, features: None, objects: None };
     step.run(&gpu, &m, &v, &view, &RenderOptions::default(), 0.2, &lrs, 1).unwrap();
     let after = gpu.download().unwrap();
     // Adam's first step moves every float by lr · g / |g| (bias-corrected m / √v = sign g).

@@ -18,7 +18,10 @@ pub use npy::{
     feature_npy_path, feature_pca, feature_pca_rgb, load_feature_npy, npy_f32_bytes, read_feature_npy_info,
     save_feature_npy, save_feature_pca_png, save_npy_f32, FeatureMap, FeatureNpyInfo, FeaturePca,
 };
-pub use npz::{gsplat_test_scene, load_npz, resized_camera, GsplatSceneOptions, NpyArray, NpyData, Npz};
+pub use npz::{
+    gsplat_test_scene, load_npz, npz_f32_bytes, resized_camera, save_npz_f32, GsplatSceneOptions, NpyArray, NpyData,
+    Npz,
+};
 pub use ply::{
     load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,
 };

@@ -166,6 +166,60 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<Npz> {
     Ok(npz)
 }
 
+/// A `.npz` (an uncompressed zip, as `numpy.savez` writes) of float32 arrays `(name, shape,
+/// values)`; each is stored as `<name>.npy`. Fails on a shape that does not hold its values or an
+/// archive too large for a plain (non-zip64) zip.
+pub fn npz_f32_bytes(arrays: &[(&str, &[usize], &[f32])]) -> Result<Vec<u8>> {
+    let too_big = || crate::error::Error::InvalidArgument("npz archive over 4 GiB (zip64 is not written)".into());
+    let mut out = Vec::new();
+    let mut central = Vec::new();
+    for (name, shape, values) in arrays {
+        let data = super::npy::npy_f32_bytes(shape, values)?;
+        let file = format!("{name}.npy");
+        let (crc, size) = (crc32(&data), u32::try_from(data.len()).map_err(|_| too_big())?);
+        let offset = u32::try_from(out.len()).map_err(|_| too_big())?;
+        let name_len = u16::try_from(file.len()).map_err(|_| too_big())?;
+        // Version 2.0, no flags, stored, DOS time/date 1980-01-01 00:00, sizes, name.
+        let common = |v: &mut Vec<u8>| {
+            v.extend_from_slice(&[20, 0, 0, 0, 0, 0, 0, 0, 0x21, 0]);
+            v.extend_from_slice(&crc.to_le_bytes());
+            v.extend_from_slice(&size.to_le_bytes());
+            v.extend_from_slice(&size.to_le_bytes());
+            v.extend_from_slice(&name_len.to_le_bytes());
+            v.extend_from_slice(&0u16.to_le_bytes());
+        };
+        out.extend_from_slice(&0x0403_4b50u32.to_le_bytes());
+        common(&mut out);
+        out.extend_from_slice(file.as_bytes());
+        out.extend_from_slice(&data);
+        central.extend_from_slice(&0x0201_4b50u32.to_le_bytes());
+        central.extend_from_slice(&[20, 0]); // made by: version 2.0
+        common(&mut central);
+        central.extend_from_slice(&[0; 8]); // comment length, disk, internal and external attributes
+        central.extend_from_slice(&[0; 2]);
+        central.extend_from_slice(&offset.to_le_bytes());
+        central.extend_from_slice(file.as_bytes());
+    }
+    let entries = u16::try_from(arrays.len()).map_err(|_| too_big())?;
+    let cd_offset = u32::try_from(out.len()).map_err(|_| too_big())?;
+    let cd_size = u32::try_from(central.len()).map_err(|_| too_big())?;
+    out.extend_from_slice(&central);
+    out.extend_from_slice(&0x0605_4b50u32.to_le_bytes());
+    out.extend_from_slice(&[0; 4]); // this disk, the central directory's disk
+    out.extend_from_slice(&entries.to_le_bytes());
+    out.extend_from_slice(&entries.to_le_bytes());
+    out.extend_from_slice(&cd_size.to_le_bytes());
+    out.extend_from_slice(&cd_offset.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    Ok(out)
+}
+
+/// Writes [`npz_f32_bytes`] of `arrays` to `path`, atomically.
+pub fn save_npz_f32(path: impl AsRef<Path>, arrays: &[(&str, &[usize], &[f32])]) -> Result<()> {
+    let bytes = npz_f32_bytes(arrays)?;
+    super::write_atomic(path.as_ref(), |w| std::io::Write::write_all(w, &bytes))
+}
+
 /// Parses one `.npy` file; the error is the reason only (the caller adds file and entry).
 pub fn parse_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
     if !bytes.starts_with(b"\x93NUMPY") {
@@ -419,6 +473,20 @@ mod tests {
     #[test]
     fn crc_of_check_string() {
         assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    }
+
+    #[test]
+    fn written_npz_reads_back() {
+        let (w, b) = ([1.5f32, -2.0, 3.25, 0.0, 7.0, -0.5], [0.125f32, 9.0]);
+        let bytes = npz_f32_bytes(&[("weight", &[2, 3], &w), ("bias", &[2], &b)]).expect("write");
+        let npz = parse_npz(Path::new("mem.npz"), &bytes).expect("read back");
+        let weight = npz.get("weight").expect("weight");
+        assert_eq!(weight.shape, vec![2, 3]);
+        assert!(matches!(&weight.data, NpyData::F32(v) if v == &w));
+        let bias = npz.get("bias").expect("bias");
+        assert_eq!(bias.shape, vec![2]);
+        assert!(matches!(&bias.data, NpyData::F32(v) if v == &b));
+        assert!(npz_f32_bytes(&[("x", &[3], &w)]).is_err(), "shape that does not hold the values");
     }
 
     #[test]

@@ -9,6 +9,7 @@ mod feature_decoder;
 mod feature_loss;
 mod fill;
 mod gather;
+mod identity_loss;
 mod loss;
 mod radix_sort;
 mod scan;
@@ -26,6 +27,10 @@ pub use feature_loss::{
 };
 pub use fill::Fill;
 pub use gather::Gather;
+pub use identity_loss::{
+    check_classes, ClassifierParams, GpuClassifier, IdentityLoss, IdentityLossOutput, IdentityLossScratch,
+    CLASSIFIER_LR, MAX_IDENTITY_CLASSES,
+};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};

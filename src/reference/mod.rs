@@ -12,6 +12,7 @@
 //! - [`features`]: N-channel feature rendering (Feature 3DGS) for both splat kinds, with the
 //!   colour blend's weights.
 //! - [`feature_loss`]: feature-map loss (bilinear resize, L1 / cosine) and the 1×1 decoder.
+//! - [`identity_loss`]: Gaussian Grouping's identity classifier and cross-entropy loss.
 //! - [`loss`]: L1 + SSIM photometric loss and its gradient.
 //! - [`surface`]: 2DGS surface regularizers (normal from depth, normal consistency, depth
 //!   distortion) and their gradients.
@@ -22,6 +23,7 @@
 pub mod feature_loss;
 pub mod features;
 pub mod gpu;
+pub mod identity_loss;
 pub mod loss;
 pub mod render2dgs;
 pub mod render3dgs;

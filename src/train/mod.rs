@@ -1,11 +1,12 @@
 //! Training and evaluation on top of the renderer: metrics, evaluation of a scene on a
 //! dataset's views, scene initialisation from points, learning-rate schedules, feature
-//! distillation (`features`).
+//! distillation (`features`), identity training with object masks (`identity`, Gaussian Grouping).
 
 pub mod checkpoint;
 pub mod densify;
 pub mod eval;
 pub mod features;
+pub mod identity;
 pub mod init;
 pub mod metrics;
 pub mod outdir;
@@ -22,11 +23,15 @@ pub use features::{
     check_feature_targets, load_feature_decoder, load_feature_targets, save_feature_decoder, FeatureTraining,
     FEATURE_DECODER_FILE,
 };
+pub use identity::{
+    initial_identity, load_classifier, load_object_masks, save_classifier, IdentityTraining, ObjectMask, ObjectMasks,
+    CLASSIFIER_FILE,
+};
 pub use init::{scene_from_points, surfels_from_points};
 pub use metrics::{psnr, psnr_masked};
 pub use outdir::{inspect_output_dir, plan_output_dir, prepare_output_dir, EarlierRun, OutputPlan, OutputPolicy};
 pub use output::{write_cameras, write_cfg_args, write_point_cloud, write_point_cloud_as};
 pub use resume::{check_resume, dataset_identity, ResumeState};
 pub use schedule::ExponentialLr;
-pub use step::{StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, DECODER_GROUP};
+pub use step::{StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, CLASSIFIER_GROUP, DECODER_GROUP};
 pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainProfile, TrainSummary};

@@ -22,16 +22,25 @@
 //! `Renderer::backward_with_features` with the feature loss's dL/dF (the features' gradient goes
 //! to the `features` attribute's gradient buffer, what they send through alpha to the geometry),
 //! and Adam steps the decoder beside the schema's groups. One more readback (the feature loss).
+//!
+//! With identity training on ([`TrainStep::enable_identity`], Gaussian Grouping) the frame
+//! blends the scene's `identity` attribute the same way (background 0), the loss submission adds
+//! `kernels::IdentityLoss` (1×1 classifier, softmax cross-entropy against the view's object ids)
+//! on the renderer's feature buffer, its dL/dE goes through `backward_with_features` (to the
+//! codes and, through alpha, the geometry), and Adam steps the classifier (group
+//! [`CLASSIFIER_GROUP`]). Features and identity are one or the other in a step: the renderer
+//! blends one feature attribute per frame.
 
 use std::sync::Arc;
 
-use crate::attributes::{LearningRates, Optimizer, FEATURES};
+use crate::attributes::{LearningRates, Optimizer, FEATURES, IDENTITY};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::kernels::{
-    finite_loss, Adam, AdamStep, FeatureLoss, FeatureLossConfig, FeatureLossScratch, FeatureLossShape,
-    GpuFeatureDecoder, LossMask, LossScratch, PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss,
-    SurfaceMaps, SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps, DECODER_LR,
+    finite_loss, Adam, AdamStep, FeatureLoss, FeatureLossConfig, FeatureLossScratch, FeatureLossShape, GpuClassifier,
+    GpuFeatureDecoder, IdentityLoss, IdentityLossScratch, LossMask, LossScratch, PhotometricLoss, SurfaceGrads,
+    SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps,
+    CLASSIFIER_LR, DECODER_LR,
 };
 use crate::render::{
     BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, MemoryReport, MemoryScale,
@@ -50,6 +59,9 @@ pub struct StepView<'a> {
     pub mask: Option<LossMask<'a>>,
     /// Required exactly when the step has features on ([`TrainStep::enable_features`]).
     pub features: Option<StepFeatureTarget<'a>>,
+    /// The view's object ids, `u32` per pixel at the camera's size, each below the classifier's
+    /// `K`: required exactly when identity training is on ([`TrainStep::enable_identity`]).
+    pub objects: Option<&'a Buffer>,
 }
 
 /// A view's feature target on the GPU: `[channels × height × width]` f32, channel-major, at any
@@ -65,6 +77,23 @@ pub struct StepFeatureTarget<'a> {
 /// The Adam group name of the feature decoder's parameters in [`LearningRates`] (default
 /// [`DECODER_LR`]).
 pub const DECODER_GROUP: &str = "feature_decoder";
+
+/// The Adam group name of the identity classifier's parameters in [`LearningRates`] (default
+/// [`CLASSIFIER_LR`]).
+pub const CLASSIFIER_GROUP: &str = "identity_classifier";
+
+/// The identity-training state of a step: the loss, the classifier, dL/d rendered identity, the
+/// loss output and a loss scratch per pixel count.
+struct IdentityState {
+    dim: u32,
+    lambda: f32,
+    loss: IdentityLoss,
+    classifier: GpuClassifier,
+    /// dL/d rendered identity, `[D × max_pixels]`.
+    grad_render: Buffer,
+    out: Buffer,
+    scratch: Vec<IdentityLossScratch>,
+}
 
 /// The feature-distillation state of a step: the loss, the optional decoder, the gradient of
 /// the rendered features and the loss output, and a loss scratch per (render, target) shape.
@@ -155,6 +184,9 @@ pub struct StepResult {
     pub mse: f32,
     /// With features on: the unweighted feature loss (`total` holds λ times it); else 0.
     pub feature_loss: f32,
+    /// With identity training on: the unweighted identity loss (`total` holds λ times it);
+    /// else 0.
+    pub identity_loss: f32,
     /// The render (interleaved RGB, as `RenderOutputs::rgb`) with the host round trip on,
     /// else empty.
     pub rgb: Vec<f32>,
@@ -186,6 +218,8 @@ pub struct TrainStep {
     pub surface_step: SurfaceStep,
     /// Feature distillation (built by [`enable_features`](Self::enable_features)).
     features: Option<FeatureState>,
+    /// Identity training (built by [`enable_identity`](Self::enable_identity)).
+    identity: Option<IdentityState>,
 }
 
 fn ms_between(t: &Timings, from: &str, to: &str) -> f64 {
@@ -246,6 +280,7 @@ impl TrainStep {
             },
             surface_step: SurfaceStep::default(),
             features: None,
+            identity: None,
         })
     }
 
@@ -261,6 +296,11 @@ impl TrainStep {
     ) -> Result<()> {
         if !(config.lambda.is_finite() && config.lambda >= 0.0) {
             return Err(Error::InvalidArgument(format!("training step: feature loss weight {}", config.lambda)));
+        }
+        if self.identity.is_some() {
+            return Err(Error::InvalidArgument(
+                "training step: features and identity training cannot both be on (one feature render per frame)".into(),
+            ));
         }
         if let Some(d) = &decoder {
             if d.in_channels != channels {
@@ -281,6 +321,37 @@ impl TrainStep {
             scratch: Vec::new(),
         });
         Ok(())
+    }
+
+    /// Turns identity training on: every later step renders the scene's `identity` attribute
+    /// (`classifier.in_channels` wide, background 0), adds the identity loss (weight `lambda`)
+    /// of `classifier`'s logits against the view's [`StepView::objects`] and steps the
+    /// classifier's Adam (group [`CLASSIFIER_GROUP`]) after the scene's.
+    pub fn enable_identity(&mut self, lambda: f32, classifier: GpuClassifier) -> Result<()> {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(Error::InvalidArgument(format!("training step: identity loss weight {lambda}")));
+        }
+        if self.features.is_some() {
+            return Err(Error::InvalidArgument(
+                "training step: features and identity training cannot both be on (one feature render per frame)".into(),
+            ));
+        }
+        let dim = classifier.in_channels;
+        self.identity = Some(IdentityState {
+            dim,
+            lambda,
+            loss: IdentityLoss::new(&self.ctx)?,
+            classifier,
+            grad_render: Buffer::with_len::<f32>(&self.ctx, "identity: dL/dE", dim as usize * self.max_pixels)?,
+            out: Buffer::with_len::<f32>(&self.ctx, "identity: loss", 2)?,
+            scratch: Vec::new(),
+        });
+        Ok(())
+    }
+
+    /// The identity classifier trained by the steps (identity training only).
+    pub fn identity_classifier(&self) -> Option<&GpuClassifier> {
+        self.identity.as_ref().map(|i| &i.classifier)
     }
 
     /// The feature decoder trained by the steps (feature distillation with a decoder only).
@@ -360,8 +431,34 @@ impl TrainStep {
                 return Err(Error::InvalidArgument("training step: features are on, the view has no target".into()))
             }
         };
-        let feature_input = match &self.features {
-            Some(fs) => {
+        match (&self.identity, view.objects) {
+            (None, None) | (Some(_), Some(_)) => {}
+            (None, Some(_)) => {
+                return Err(Error::InvalidArgument(
+                    "training step: the view has object ids, but identity training is off (enable_identity)".into(),
+                ))
+            }
+            (Some(_), None) => {
+                return Err(Error::InvalidArgument(
+                    "training step: identity training is on, the view has no object ids".into(),
+                ))
+            }
+        }
+        let feature_input = match (&self.features, &self.identity) {
+            (None, Some(is)) => {
+                let (spec, buffer) = scene.attributes().find(|(a, _)| a.name == IDENTITY).ok_or_else(|| {
+                    Error::InvalidArgument("training step: the scene has no identity attribute".into())
+                })?;
+                if spec.width != is.dim {
+                    return Err(Error::InvalidArgument(format!(
+                        "training step: the scene's identity codes are {} wide, the classifier reads {}",
+                        spec.width, is.dim
+                    )));
+                }
+                Some(FeatureInput { features: buffer, channels: is.dim, background: &[] })
+            }
+            (None, None) => None,
+            (Some(fs), _) => {
                 let input = FeatureInput::of_scene(scene)?;
                 if input.channels != fs.channels {
                     return Err(Error::InvalidArgument(format!(
@@ -371,12 +468,18 @@ impl TrainStep {
                 }
                 Some(input)
             }
-            None => None,
         };
         if let (Some(fs), Some((shape, _))) = (self.features.as_mut(), feature_target) {
             if !fs.scratch.iter().any(|s| s.shape() == shape) {
                 let scratch = fs.loss.scratch(&ctx, shape, fs.decoder.as_ref())?;
                 fs.scratch.push(scratch);
+            }
+        }
+        if let Some(is) = self.identity.as_mut() {
+            let pixels = width * height;
+            if !is.scratch.iter().any(|s| s.shape().0 == pixels) {
+                let scratch = is.loss.scratch(&ctx, &is.classifier, pixels)?;
+                is.scratch.push(scratch);
             }
         }
         let host = self.rendered.as_ref().filter(|_| self.host_roundtrip);
@@ -521,6 +624,24 @@ impl TrainStep {
                     &fs.out,
                 )?;
             }
+            if let (Some(is), Some(objects)) = (self.identity.as_ref(), view.objects) {
+                let pixels = width * height;
+                let scratch = is
+                    .scratch
+                    .iter()
+                    .find(|s| s.shape().0 == pixels)
+                    .ok_or_else(|| Error::InvalidArgument("identity loss scratch".into()))?;
+                is.loss.record(
+                    &mut rec,
+                    self.renderer.feature_buffer()?,
+                    objects,
+                    &is.classifier,
+                    is.lambda,
+                    scratch,
+                    &is.grad_render,
+                    &is.out,
+                )?;
+            }
             rec.timestamp("end")?;
             let t = rec.submit_and_wait()?;
             if self.profile {
@@ -549,6 +670,20 @@ impl TrainStep {
             }
             None => (0.0, total),
         };
+        let (identity_loss, total) = match &self.identity {
+            Some(is) => {
+                let v = is.out.download::<f32>(2)?;
+                let (weighted, raw) = finite_loss(&v).map_err(|_| {
+                    Error::InvalidArgument(format!(
+                        "iteration {iteration}: the identity loss is {} (the rendered identity or the classifier holds \
+                         NaN or Inf)",
+                        v[1]
+                    ))
+                })?;
+                (raw, total + weighted)
+            }
+            None => (0.0, total),
+        };
         if !total.is_finite() {
             return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
         }
@@ -568,8 +703,17 @@ impl TrainStep {
             },
             _ => PixelGradients::rgb(&self.pixel_grad),
         };
-        let backward_ms = match &self.features {
-            Some(fs) => {
+        let backward_ms = match (&self.features, &self.identity) {
+            (None, Some(is)) => {
+                let missing = || Error::InvalidArgument("training step: the scene has no identity attribute".into());
+                let fg = FeatureGradients {
+                    features: scene.attribute(IDENTITY).ok_or_else(missing)?,
+                    pixels: &is.grad_render,
+                    out: self.grads.attribute(IDENTITY).ok_or_else(missing)?,
+                };
+                self.renderer.backward_with_features(scene, &pixel_grads, &fg, &self.grads, &self.backward)?
+            }
+            (Some(fs), _) => {
                 let missing = || Error::InvalidArgument("training step: the scene has no features attribute".into());
                 let fg = FeatureGradients {
                     features: scene.attribute(FEATURES).ok_or_else(missing)?,
@@ -578,7 +722,7 @@ impl TrainStep {
                 };
                 self.renderer.backward_with_features(scene, &pixel_grads, &fg, &self.grads, &self.backward)?
             }
-            None => self.renderer.backward(scene, &pixel_grads, &self.grads, &self.backward)?,
+            (None, None) => self.renderer.backward(scene, &pixel_grads, &self.grads, &self.backward)?,
         };
         if self.profile {
             passes.extend(self.renderer.last_backward_passes().iter().map(|(k, v)| (format!("backward: {k}"), *v)));
@@ -586,7 +730,18 @@ impl TrainStep {
             passes.push(("backward".into(), backward_ms));
         }
         passes.push(("adam".into(), self.adam_step(scene, exp_avg, exp_avg_sq, lrs, iteration)?));
-        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, feature_loss, rgb: out.rgb, passes })
+        Ok(StepResult {
+            l1,
+            ssim,
+            total,
+            normal_loss,
+            dist_loss,
+            mse,
+            feature_loss,
+            identity_loss,
+            rgb: out.rgb,
+            passes,
+        })
     }
 
     /// Adam over every trained attribute of the scene's schema, each with its group's rate
@@ -625,6 +780,10 @@ impl TrainStep {
         if let Some(d) = self.feature_decoder() {
             rec.no_barrier_next();
             d.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(DECODER_GROUP, DECODER_LR), iteration))?;
+        }
+        if let Some(c) = self.identity_classifier() {
+            rec.no_barrier_next();
+            c.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
         }
         rec.timestamp("end")?;
         let t = rec.submit_and_wait()?;
@@ -669,6 +828,15 @@ impl TrainStep {
                 let bytes = d.params.size() + d.grads.size() + d.exp_avg.size() + d.exp_avg_sq.size();
                 r.add(MemoryScale::Fixed, "features: decoder, gradient, moments", bytes, 0);
             }
+        }
+        if let Some(is) = &self.identity {
+            r.add(MemoryScale::Pixel, is.grad_render.name().to_string(), is.grad_render.size(), px);
+            for s in &is.scratch {
+                r.add(MemoryScale::Pixel, "identity: loss scratch", s.bytes(), u64::from(s.shape().0));
+            }
+            let c = &is.classifier;
+            let bytes = c.params.size() + c.grads.size() + c.exp_avg.size() + c.exp_avg_sq.size();
+            r.add(MemoryScale::Fixed, "identity: classifier, gradient, moments, loss output", bytes + is.out.size(), 0);
         }
         r
     }

@@ -668,6 +668,7 @@ pub fn train(
                 height: f.height,
                 width: f.width,
             }),
+            objects: None,
         };
         let result =
             stepper.run(&scene, &exp_avg, &exp_avg_sq, &step_view, &options, config.ssim_lambda, &lrs, iteration)?;
