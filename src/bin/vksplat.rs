@@ -222,6 +222,22 @@ struct TrainArgs {
     /// lr 1e-4; Feature 3DGS's speed-up mode); saved beside each PLY as feature_decoder.npy.
     #[arg(long, value_name = "C", requires = "features")]
     feature_decoder: Option<u32>,
+    /// Identity training (Gaussian Grouping): DIR holds one <image stem>.png object mask per
+    /// training view (8-bit grey or palette PNG, value = object id, 0 = background; at the
+    /// training resolution or an integer multiple, downscaled by the top-left pixel of each
+    /// block). Default with --identity-dim, --num-classes or --lambda-identity: <dataset>/object_mask.
+    /// The PLY gains obj_dc_0 .. obj_dc_{D-1}, classifier.npz is saved beside it.
+    #[arg(long, value_name = "DIR")]
+    objects: Option<PathBuf>,
+    /// Width D of the per-Gaussian identity codes (default 16).
+    #[arg(long, value_name = "D")]
+    identity_dim: Option<u32>,
+    /// Classes K of the identity classifier (default: the largest id in the masks + 1, at least 2; at most 256).
+    #[arg(long, value_name = "K")]
+    num_classes: Option<u32>,
+    /// Weight of the identity loss (cross-entropy over ln K) beside the photometric loss (default 1).
+    #[arg(long, value_name = "λ")]
+    lambda_identity: Option<f32>,
 }
 
 /// `--feature-loss`.
@@ -837,7 +853,10 @@ impl ProgressObserver {
 impl vksplat::train::TrainObserver for ProgressObserver {
     fn step(&mut self, info: &vksplat::train::StepInfo) {
         self.bar.set_position(u64::from(info.iteration));
-        let feature = info.feature_loss.map(|f| format!(" feat {f:.4}")).unwrap_or_default();
+        let mut feature = info.feature_loss.map(|f| format!(" feat {f:.4}")).unwrap_or_default();
+        if let Some(i) = info.identity_loss {
+            feature.push_str(&format!(" id {i:.4}"));
+        }
         let status = format!("loss {:.4}{feature} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
         if info.iteration.is_multiple_of(10) || info.iteration == 1 {
             self.bar.set_message(status.clone());
@@ -911,8 +930,38 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_feature.unwrap_or(1.0),
         decoder_channels: args.feature_decoder,
     });
+    let semantics = args.identity_dim.is_some() || args.num_classes.is_some() || args.lambda_identity.is_some();
+    let objects_dir = match (&args.objects, semantics) {
+        (Some(dir), _) => Some(dir.clone()),
+        (None, true) => {
+            let dataset_dir = if args.dataset.is_dir() {
+                args.dataset.clone()
+            } else {
+                vksplat::io::guard::parent_dir(&args.dataset)
+            };
+            let dir = dataset_dir.join(vksplat::train::identity::DEFAULT_OBJECTS_DIR);
+            if !dir.is_dir() {
+                return Err(format!(
+                    "--identity-dim / --num-classes / --lambda-identity need object masks: give --objects DIR (the \
+                     default {} does not exist)",
+                    dir.display()
+                )
+                .into());
+            }
+            Some(dir)
+        }
+        (None, false) => None,
+    };
+    let identity = objects_dir.map(|dir| vksplat::train::IdentityTraining {
+        dir,
+        dim: args.identity_dim.unwrap_or(vksplat::train::identity::DEFAULT_IDENTITY_DIM),
+        num_classes: args.num_classes,
+        lambda: args.lambda_identity.unwrap_or(1.0),
+        ..Default::default()
+    });
     let config = vksplat::train::TrainConfig {
         features,
+        identity,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -987,6 +1036,22 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
             }
         );
     }
+    if let Some(i) = &config.identity {
+        if vksplat::io::guard::same_file(&args.output, &i.dir) {
+            return Err(
+                format!("-o {}: is the --objects folder; write the run elsewhere", args.output.display()).into()
+            );
+        }
+        // Every view's mask read and checked (format, size, ids) before the folder is touched.
+        let masks = vksplat::train::load_object_masks(i, &dataset)?;
+        say!(
+            "identity: {} object masks from {}, {} classes, {}-dimensional codes",
+            masks.masks.len(),
+            i.dir.display(),
+            masks.classes,
+            i.dim
+        );
+    }
     let resume_step = match &args.resume {
         Some(path) => {
             let header = vksplat::train::Checkpoint::read_header(path)?;
@@ -1058,6 +1123,12 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     }
     if let Some(d) = &summary.feature_decoder {
         say!("feature decoder -> {}", d.display());
+    }
+    if let Some(l) = summary.identity_loss {
+        say!("identity loss (mean over the last pass over the training views, unweighted) {l:.5}");
+    }
+    if let Some(c) = &summary.classifier {
+        say!("identity classifier -> {}", c.display());
     }
     if let Some(p) = &summary.profile {
         print_profile(p, summary.seconds);

@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use crate::dataset::{Dataset, DatasetView};
 use crate::error::{Error, Result};
 use crate::io::{load_npz, save_npz_f32, NpyData};
-use crate::kernels::{ClassifierParams, MAX_IDENTITY_CLASSES};
+use crate::kernels::{ClassifierParams, CLASSIFIER_LR, MAX_IDENTITY_CLASSES};
 use crate::render::MAX_FEATURE_CHANNELS;
 use crate::rng::SplitMix64;
 
@@ -46,11 +46,20 @@ pub struct IdentityTraining {
     pub num_classes: Option<u32>,
     /// Weight of the identity loss (`--lambda-identity`, 1).
     pub lambda: f32,
+    /// Adam learning rate of the classifier (Gaussian Grouping's 5e-4,
+    /// [`crate::kernels::CLASSIFIER_LR`]).
+    pub classifier_lr: f32,
 }
 
 impl Default for IdentityTraining {
     fn default() -> Self {
-        Self { dir: PathBuf::new(), dim: DEFAULT_IDENTITY_DIM, num_classes: None, lambda: 1.0 }
+        Self {
+            dir: PathBuf::new(),
+            dim: DEFAULT_IDENTITY_DIM,
+            num_classes: None,
+            lambda: 1.0,
+            classifier_lr: CLASSIFIER_LR,
+        }
     }
 }
 
@@ -61,6 +70,12 @@ impl IdentityTraining {
             return Err(Error::InvalidArgument(format!(
                 "--lambda-identity {}: must be a finite number ≥ 0",
                 self.lambda
+            )));
+        }
+        if !(self.classifier_lr.is_finite() && self.classifier_lr >= 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "identity classifier learning rate {}: must be a finite number ≥ 0",
+                self.classifier_lr
             )));
         }
         if !(1..=MAX_FEATURE_CHANNELS).contains(&self.dim) {

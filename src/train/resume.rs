@@ -62,6 +62,34 @@ fn check_features(extra: &Value, config: &TrainConfig) -> std::result::Result<()
     }
 }
 
+/// Identity training must be on or off as it was (`extra.identity`), with the same code width
+/// `D` and, when `--num-classes` is given, the same `K` (a `K` from the masks is checked by the
+/// trainer once it has read them).
+fn check_identity(extra: &Value, config: &TrainConfig) -> std::result::Result<(), String> {
+    let saved = extra.get("identity");
+    let (saved, want) = match (saved, &config.identity) {
+        (None, None) => return Ok(()),
+        (Some(_), None) => {
+            return Err("the checkpoint was trained with object masks (--objects DIR); resume it with --objects".into())
+        }
+        (None, Some(_)) => {
+            return Err("the checkpoint was trained without object masks; --objects cannot be added on resume".into())
+        }
+        (Some(s), Some(w)) => (s, w),
+    };
+    let dim = saved.get("dim").and_then(Value::as_u64).unwrap_or(0);
+    if dim != u64::from(want.dim) {
+        return Err(format!("the checkpoint's identity codes are {dim} wide; resume it with --identity-dim {dim}"));
+    }
+    let classes = saved.get("classes").and_then(Value::as_u64).unwrap_or(0);
+    match want.num_classes {
+        Some(k) if u64::from(k) != classes => {
+            Err(format!("the checkpoint's classifier has {classes} classes; resume it with --num-classes {classes}"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The state a resumed run continues with.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResumeState {
@@ -93,6 +121,7 @@ pub fn check_resume(
         )));
     }
     check_features(extra, config).map_err(bad)?;
+    check_identity(extra, config).map_err(bad)?;
     let here: Vec<(&str, u32, u32)> =
         dataset.train_views().map(|v| (v.name.as_str(), v.camera.width, v.camera.height)).collect();
     let mut notes = Vec::new();

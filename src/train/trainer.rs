@@ -5,7 +5,10 @@
 //! scene is evaluated, saved and checkpointed. Defaults are the 3DGS paper's
 //! ([`TrainConfig::surfels`]: hbb1/2d-gaussian-splatting's). With [`TrainConfig::features`]
 //! (Feature 3DGS distillation, [`super::features`]) every step also renders the `features`
-//! attribute and adds the feature loss against the view's target.
+//! attribute and adds the feature loss against the view's target. With
+//! [`TrainConfig::identity`] (Gaussian Grouping, [`super::identity`]) every step renders the
+//! `identity` codes instead and adds the identity loss of a trained 1×1 classifier against the
+//! view's object mask.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,9 +27,10 @@ use super::features::{
     decoder_state_from_json, decoder_state_json, load_feature_targets, save_feature_decoder, FeatureTraining,
     FEATURE_DECODER_FILE,
 };
+use super::identity::{initial_identity, load_object_masks, save_classifier, IdentityTraining, CLASSIFIER_FILE};
 use super::step::{StepFeatureTarget, StepView, SurfaceStep, TrainStep};
-use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES};
-use crate::kernels::{FeatureDecoderParams, FeatureLossConfig, GpuFeatureDecoder};
+use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES, IDENTITY};
+use crate::kernels::{ClassifierParams, FeatureDecoderParams, FeatureLossConfig, GpuClassifier, GpuFeatureDecoder};
 
 use super::checkpoint::Checkpoint;
 use super::densify::{Densifier, DensifyParams, DensifyStats};
@@ -110,6 +114,11 @@ pub struct TrainConfig {
     /// ([`AttributeSpec::features`], starting at 0, lr 1e-3) itself, as wide as the targets (or
     /// the decoder's input); `extra_attributes` need not list it.
     pub features: Option<FeatureTraining>,
+    /// Identity training (Gaussian Grouping): per-view object masks, the identity codes
+    /// ([`AttributeSpec::identity`], added by the trainer, drawn as
+    /// [`super::identity::initial_identity`]) and a 1×1 classifier trained beside them. Not
+    /// together with `features`.
+    pub identity: Option<IdentityTraining>,
 }
 
 impl TrainConfig {
@@ -161,6 +170,7 @@ impl Default for TrainConfig {
             depth_ratio: 0.0,
             extra_attributes: Vec::new(),
             features: None,
+            identity: None,
         }
     }
 }
@@ -234,6 +244,14 @@ impl TrainConfig {
         if let Some(f) = &self.features {
             f.validate()?;
         }
+        if let Some(i) = &self.identity {
+            i.validate()?;
+            if self.features.is_some() {
+                return Err(Error::InvalidArgument(
+                    "--features and --objects cannot be combined yet (one feature render per step)".into(),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -251,6 +269,18 @@ impl TrainConfig {
                     return Err(Error::InvalidArgument(format!(
                         "extra attribute features is {} wide, the feature targets need {c} rendered channels",
                         a.width
+                    )))
+                }
+            }
+        }
+        if let Some(i) = &self.identity {
+            match specs.iter().find(|a| a.name == IDENTITY) {
+                None => specs.push(AttributeSpec::identity(i.dim)),
+                Some(a) if a.width == i.dim => {}
+                Some(a) => {
+                    return Err(Error::InvalidArgument(format!(
+                        "extra attribute identity is {} wide, --identity-dim is {}",
+                        a.width, i.dim
                     )))
                 }
             }
@@ -295,6 +325,9 @@ pub struct StepInfo {
     pub dist_loss: f32,
     /// With features: the unweighted feature loss of the step (`loss` includes λ times it).
     pub feature_loss: Option<f32>,
+    /// With identity training: the unweighted identity loss of the step (`loss` includes λ
+    /// times it).
+    pub identity_loss: Option<f32>,
 }
 
 /// What the caller hears about while training.
@@ -324,6 +357,11 @@ pub struct TrainSummary {
     pub feature_loss: Option<f32>,
     /// With a feature decoder: its file beside the final PLY.
     pub feature_decoder: Option<PathBuf>,
+    /// With identity training: the mean unweighted identity loss of the run's last pass over
+    /// the training views (`None` when no step ran).
+    pub identity_loss: Option<f32>,
+    /// With identity training: the classifier file beside the final PLY.
+    pub classifier: Option<PathBuf>,
 }
 
 /// Per-pass GPU times summed over a run and the device memory at the run's largest point.
@@ -382,6 +420,8 @@ struct ViewData {
     index: usize,
     target: Buffer,
     features: Option<FeatureTargetData>,
+    /// The object ids (`u32` per pixel) of identity training.
+    objects: Option<Buffer>,
     /// The loss mask (1.0 keep / 0.0 exclude per pixel) and its kept pixel count.
     mask: Option<(Buffer, u32)>,
     width: u32,
@@ -436,6 +476,7 @@ pub fn train(
             index,
             target: Buffer::from_slice(ctx, "target", &image.rgb)?,
             features: None,
+            objects: None,
             mask,
             width: image.width,
             height: image.height,
@@ -461,16 +502,40 @@ pub fn train(
         }
         None => None,
     };
+    // Object masks: every file read up front (missing, wrong size or format, an id ≥ K fail
+    // here, naming the file), on the GPU as u32 ids for the run.
+    let classes = match &config.identity {
+        Some(opts) => {
+            observer.message(&format!("loading {} object masks from {}", views.len(), opts.dir.display()));
+            let masks = load_object_masks(opts, dataset)?;
+            for (view, mask) in views.iter_mut().zip(&masks.masks) {
+                if (mask.width, mask.height) != (view.width, view.height) {
+                    return Err(Error::InvalidArgument(format!(
+                        "object mask of {}×{} for a training image of {}×{}",
+                        mask.width, mask.height, view.width, view.height
+                    )));
+                }
+                view.objects = Some(Buffer::from_slice(ctx, "object ids", &mask.ids)?);
+            }
+            observer.message(&format!("identity: {} classes, {}-dimensional codes", masks.classes, opts.dim));
+            Some(masks.classes)
+        }
+        None => None,
+    };
     let extra_specs = config.run_attributes(target_channels)?;
 
     // Scene, moments, step: from a checkpoint or from the dataset's points.
     let mut order: Vec<usize> = Vec::new();
     let mut saved_decoder: Option<(FeatureDecoderParams, Vec<f32>, Vec<f32>)> = None;
+    let mut saved_classifier: Option<(ClassifierParams, Vec<f32>, Vec<f32>)> = None;
     let (mut host_scene, mut step, m_host, v_host, mut rng) = match resume {
         Some(path) => {
             let c = Checkpoint::load(path)?;
             if let Some(d) = c.extra.get("feature_decoder") {
                 saved_decoder = Some(decoder_state_from_json(path, d)?);
+            }
+            if let Some(d) = c.extra.get("identity_classifier") {
+                saved_classifier = Some(decoder_state_from_json(path, d)?);
             }
             let state = check_resume(path, c.step, &c.extra, dataset, config)?;
             for note in &state.notes {
@@ -517,7 +582,11 @@ pub fn train(
                 SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
             };
             for spec in &extra_specs {
-                let values = vec![spec.init; scene.len() * spec.width as usize];
+                let values = if spec.name == IDENTITY && config.identity.is_some() {
+                    initial_identity(scene.len(), spec.width, config.seed ^ 0x1D_C0DE)
+                } else {
+                    vec![spec.init; scene.len() * spec.width as usize]
+                };
                 scene.add_attribute(spec.clone(), values)?;
             }
             (scene, 0, None, None, Rng(config.seed ^ 0x5EED))
@@ -589,6 +658,31 @@ pub fn train(
         };
         stepper.enable_features(c, FeatureLossConfig { kind: f.loss, lambda: f.lambda }, decoder)?;
     }
+    if let (Some(opts), Some(k)) = (&config.identity, classes) {
+        let classifier = match saved_classifier {
+            None if resume.is_some() => {
+                return Err(Error::InvalidArgument("the checkpoint holds no identity classifier".into()))
+            }
+            None => {
+                // torch's Conv2d(D, K, 1) initialisation, seeded by the run's seed.
+                let params = ClassifierParams::kaiming_uniform(opts.dim, k, config.seed ^ 0xC1A5_5000)?;
+                GpuClassifier::upload(ctx, &params)?
+            }
+            Some((params, m, v)) => {
+                if (params.in_channels, params.out_channels) != (opts.dim, k) {
+                    return Err(Error::InvalidArgument(format!(
+                        "the checkpoint's classifier maps {} → {} classes, this run needs {} → {k} (--identity-dim,                          the masks' ids or --num-classes)",
+                        params.in_channels, params.out_channels, opts.dim
+                    )));
+                }
+                let c = GpuClassifier::upload(ctx, &params)?;
+                c.exp_avg.upload(&m)?;
+                c.exp_avg_sq.upload(&v)?;
+                c
+            }
+        };
+        stepper.enable_identity(opts.lambda, classifier)?;
+    }
     let mut profile = config.profile.then(TrainProfile::default);
     let targets_memory = {
         let mut r = MemoryReport::default();
@@ -603,6 +697,10 @@ pub fn train(
         if features > 0 {
             r.add(MemoryScale::DatasetPixel, "feature targets", features, pixels);
         }
+        let objects: u64 = views.iter().filter_map(|v| v.objects.as_ref()).map(Buffer::size).sum();
+        if objects > 0 {
+            r.add(MemoryScale::DatasetPixel, "object masks", objects, pixels);
+        }
         r
     };
     let position_lr = ExponentialLr::new(
@@ -613,6 +711,7 @@ pub fn train(
     let mut interrupted = false;
     // The unweighted feature losses of the last pass over the views.
     let mut recent_feature_losses: std::collections::VecDeque<f32> = std::collections::VecDeque::new();
+    let mut recent_identity_losses: std::collections::VecDeque<f32> = std::collections::VecDeque::new();
 
     while step < config.iterations {
         if stop.load(Ordering::Relaxed) {
@@ -651,6 +750,9 @@ pub fn train(
                 }
             }
         }
+        if let Some(opts) = &config.identity {
+            lrs.set(super::step::CLASSIFIER_GROUP, opts.classifier_lr);
+        }
         if config.mode == SplatKind::Surfel2d {
             stepper.surface_step = SurfaceStep {
                 lambda_normal: if iteration > config.normal_from { config.lambda_normal } else { 0.0 },
@@ -668,7 +770,7 @@ pub fn train(
                 height: f.height,
                 width: f.width,
             }),
-            objects: None,
+            objects: view.objects.as_ref(),
         };
         let result =
             stepper.run(&scene, &exp_avg, &exp_avg_sq, &step_view, &options, config.ssim_lambda, &lrs, iteration)?;
@@ -692,7 +794,14 @@ pub fn train(
             normal_loss: result.normal_loss,
             dist_loss: result.dist_loss,
             feature_loss: config.features.is_some().then_some(result.feature_loss),
+            identity_loss: config.identity.is_some().then_some(result.identity_loss),
         });
+        if config.identity.is_some() {
+            if recent_identity_losses.len() == views.len() {
+                recent_identity_losses.pop_front();
+            }
+            recent_identity_losses.push_back(result.identity_loss);
+        }
         if config.features.is_some() {
             if recent_feature_losses.len() == views.len() {
                 recent_feature_losses.pop_front();
@@ -773,6 +882,8 @@ pub fn train(
     let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, &state)?;
     let feature_decoder =
         stepper.feature_decoder().map(|_| final_ply.with_file_name(FEATURE_DECODER_FILE)).filter(|p| p.is_file());
+    let classifier =
+        stepper.identity_classifier().map(|_| final_ply.with_file_name(CLASSIFIER_FILE)).filter(|p| p.is_file());
     host_scene = scene.download()?;
     // A stop request after the last step (a signal during the final save) skips the evaluation.
     let eval = if interrupted || stop.load(Ordering::Relaxed) {
@@ -794,6 +905,9 @@ pub fn train(
         feature_loss: (!recent_feature_losses.is_empty())
             .then(|| recent_feature_losses.iter().sum::<f32>() / recent_feature_losses.len() as f32),
         feature_decoder,
+        identity_loss: (!recent_identity_losses.is_empty())
+            .then(|| recent_identity_losses.iter().sum::<f32>() / recent_identity_losses.len() as f32),
+        classifier,
     })
 }
 
@@ -825,7 +939,8 @@ struct SaveState<'a> {
     stepper: &'a TrainStep,
 }
 
-/// Writes the PLY of `iteration` (with a feature decoder, also `feature_decoder.npy` beside it)
+/// Writes the PLY of `iteration` (with a feature decoder, also `feature_decoder.npy` beside it;
+/// with identity training, `classifier.npz`)
 /// and `out_dir/ckpt` (the checkpoint `--resume` reads; it holds the decoder and its moments).
 /// The densification accumulators are not saved: a resumed run continues bit-compatibly when
 /// the checkpoint was taken at a densification step or outside the densification window (saves
@@ -856,6 +971,14 @@ fn save(
         save_feature_decoder(ply.with_file_name(FEATURE_DECODER_FILE), &params)?;
         extra["features"]["target_channels"] = serde_json::json!(params.out_channels);
         extra["feature_decoder"] = decoder_state_json(&params, &m, &v);
+    }
+    if let Some(c) = state.stepper.identity_classifier() {
+        let params = c.download()?;
+        let n = c.param_count() as usize;
+        let (m, v) = (c.exp_avg.download::<f32>(n)?, c.exp_avg_sq.download::<f32>(n)?);
+        save_classifier(ply.with_file_name(CLASSIFIER_FILE), &params)?;
+        extra["identity"] = serde_json::json!({ "dim": params.in_channels, "classes": params.out_channels });
+        extra["identity_classifier"] = decoder_state_json(&params, &m, &v);
     }
     Checkpoint {
         step: iteration,

@@ -1,0 +1,295 @@
+//! Identity training (Gaussian Grouping) on the real lego subset (100×100 views), each view's
+//! alpha > 0.5 as a one-object mask (id 1 on the object, 0 background; even views as 8-bit
+//! grey PNGs at the full 800×800, so the trainer downscales them, odd views as palette PNGs at
+//! the training size): the identity loss falls, the PLY carries `obj_dc_*` and
+//! `classifier.npz` is written; `--deterministic` runs are bit-identical (PLY and classifier)
+//! and a resumed run equals an uninterrupted one; bad mask folders are errors naming the file,
+//! before anything is written.
+
+mod common;
+
+use common::train::{lego, out_dir, Record};
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use vksplat::attributes::{AttributeSpec, IDENTITY};
+use vksplat::dataset::{load_image, Dataset};
+use vksplat::scene::GaussianScene;
+use vksplat::train::identity::object_mask_path;
+use vksplat::train::{load_classifier, train, Checkpoint, IdentityTraining, TrainConfig, CLASSIFIER_FILE};
+
+fn small_config(iterations: u32) -> TrainConfig {
+    TrainConfig {
+        iterations,
+        random_init_points: 1500,
+        densify_from: 9,
+        densify_every: 10,
+        densify_until: 25,
+        opacity_reset_every: 20,
+        seed: 5,
+        ..TrainConfig::default()
+    }
+}
+
+/// Writes an 8-bit PNG of `ids` (`w × h`): grey, or palette (index = id) with DEVA-like colours.
+fn write_ids(path: &Path, w: u32, h: u32, ids: &[u8], palette: bool) {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut enc = png::Encoder::new(file, w, h);
+    enc.set_depth(png::BitDepth::Eight);
+    if palette {
+        enc.set_color(png::ColorType::Indexed);
+        let mut pal = vec![0u8; 3 * 256];
+        for i in 1..256 {
+            pal[3 * i] = (i * 97 % 256) as u8;
+            pal[3 * i + 1] = (i * 57 % 256) as u8;
+            pal[3 * i + 2] = 128;
+        }
+        enc.set_palette(pal);
+    } else {
+        enc.set_color(png::ColorType::Grayscale);
+    }
+    let mut writer = enc.write_header().unwrap();
+    writer.write_image_data(ids).unwrap();
+}
+
+/// One-object masks from the views' alpha into a fresh folder.
+fn alpha_masks(dataset: &Dataset, name: &str) -> PathBuf {
+    let dir = out_dir(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    for (k, v) in dataset.train_views().enumerate() {
+        let path = object_mask_path(&dir, v);
+        if k % 2 == 0 {
+            let full = image::open(&v.image_path).unwrap().to_rgba8();
+            let ids: Vec<u8> = full.pixels().map(|p| u8::from(p.0[3] > 127)).collect();
+            write_ids(&path, full.width(), full.height(), &ids, false);
+        } else {
+            let image = load_image(v, dataset.background).unwrap();
+            let alpha = image.alpha.expect("lego views have alpha");
+            let ids: Vec<u8> = alpha.iter().map(|a| u8::from(*a > 0.5)).collect();
+            write_ids(&path, image.width, image.height, &ids, true);
+        }
+    }
+    dir
+}
+
+fn identity(dir: &Path) -> Option<IdentityTraining> {
+    Some(IdentityTraining { dir: dir.to_path_buf(), ..IdentityTraining::default() })
+}
+
+fn codes(scene: &GaussianScene) -> Option<(u32, &[f32])> {
+    scene.extra.iter().find(|a| a.spec.name == IDENTITY).map(|a| (a.spec.width, &a.values[..]))
+}
+
+#[test]
+fn identity_training_lowers_the_identity_loss_and_writes_codes_and_classifier() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let masks = alpha_masks(&dataset, "alpha-masks");
+    let out = out_dir("learn");
+    // Gaussian Grouping's rates (codes 2.5e-3, classifier 5e-4) are made for 30k steps: in 60
+    // the loss falls by ~2 % (0.93 → 0.915 in a trial), less than it varies between views.
+    // 2e-2 and 1e-2 show the fall within the test's few steps.
+    let fast = AttributeSpec {
+        optimizer: vksplat::attributes::Optimizer::Adam { group: IDENTITY.into(), lr: 2e-2 },
+        ..AttributeSpec::identity(16)
+    };
+    let opts = IdentityTraining { classifier_lr: 1e-2, ..identity(&masks).unwrap() };
+    let config =
+        TrainConfig { identity: Some(opts), extra_attributes: vec![fast], deterministic: true, ..small_config(60) };
+    let mut rec = Record::default();
+    let summary = train(&ctx, &dataset, &out, &config, None, &AtomicBool::new(false), &mut rec).unwrap();
+    let losses: Vec<f32> = rec.steps.iter().map(|s| s.identity_loss.expect("an identity loss every step")).collect();
+    assert!(losses.iter().all(|v| v.is_finite() && *v >= 0.0), "{losses:?}");
+    let views = dataset.train_views().count();
+    let mean = |s: &[f32]| s.iter().sum::<f32>() / s.len() as f32;
+    // One pass over the views at the start and one at the end: the same views, so the mean
+    // compares like with like.
+    let (first, last) = (mean(&losses[..views]), mean(&losses[losses.len() - views..]));
+    eprintln!("identity loss per step: {losses:?}\nmean of the first pass {first}, of the last {last}");
+    assert!(last < 0.8 * first, "identity loss did not fall: first pass {first}, last pass {last}");
+    assert!(rec.steps.iter().all(|s| s.loss >= s.identity_loss.unwrap_or(0.0)));
+    assert_eq!(summary.identity_loss, Some(last), "the summary's mean is over the last pass");
+    let classifier_path = summary.final_ply.with_file_name(CLASSIFIER_FILE);
+    assert_eq!(summary.classifier.as_deref(), Some(classifier_path.as_path()));
+    let classifier = load_classifier(&classifier_path).unwrap();
+    assert_eq!((classifier.in_channels, classifier.out_channels), (16, 2), "K = largest id + 1 = 2");
+    let scene = vksplat::io::load_ply(&summary.final_ply).unwrap().scene;
+    let (width, values) = codes(&scene).expect("the PLY has obj_dc_*");
+    assert_eq!(width, 16);
+    assert_eq!(values.len(), 16 * scene.len(), "densified: every Gaussian has its code");
+    assert!(values.iter().all(|v| v.is_finite()));
+    for d in [masks, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn deterministic_identity_runs_are_bit_identical_and_resume_exactly() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let masks = alpha_masks(&dataset, "det-masks");
+    // Densifies at 10 and 20; stopped at 20 (after its densification), resumed to 30.
+    let (iterations, stop_at) = (30, 20);
+    let opts = IdentityTraining { dim: 5, num_classes: Some(3), lambda: 0.5, ..identity(&masks).unwrap() };
+    let config = TrainConfig {
+        deterministic: true,
+        save_every: stop_at,
+        identity: Some(opts.clone()),
+        ..small_config(iterations)
+    };
+    let never = AtomicBool::new(false);
+    let (a, b, c) = (out_dir("det-a"), out_dir("det-b"), out_dir("det-c"));
+    let ra = train(&ctx, &dataset, &a, &config, None, &never, &mut Record::default()).unwrap();
+    let rb = train(&ctx, &dataset, &b, &config, None, &never, &mut Record::default()).unwrap();
+    let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let (pa, ca) = (read(&ra.final_ply), read(&ra.final_ply.with_file_name(CLASSIFIER_FILE)));
+    assert_eq!(pa, read(&rb.final_ply), "two deterministic runs differ (PLY)");
+    assert_eq!(ca, read(&rb.final_ply.with_file_name(CLASSIFIER_FILE)), "classifiers differ");
+    let classifier = load_classifier(ra.final_ply.with_file_name(CLASSIFIER_FILE)).unwrap();
+    assert_eq!((classifier.in_channels, classifier.out_channels), (5, 3), "--num-classes 3");
+
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut rec = Record { stop_at: Some((stop_at, flag.clone())), ..Record::default() };
+    let part = train(&ctx, &dataset, &c, &config, None, &flag, &mut rec).unwrap();
+    assert!(part.interrupted && part.iterations == stop_at);
+    let ckpt = Checkpoint::load(c.join("ckpt")).unwrap();
+    assert!(ckpt.extra.get("identity_classifier").is_some());
+    let resumed = train(&ctx, &dataset, &c, &config, Some(&c.join("ckpt")), &never, &mut Record::default()).unwrap();
+    assert_eq!(resumed.iterations, iterations);
+    assert_eq!(pa, read(&resumed.final_ply), "resumed run differs from the uninterrupted one (PLY)");
+    assert_eq!(ca, read(&resumed.final_ply.with_file_name(CLASSIFIER_FILE)), "resumed classifier differs");
+
+    // Resuming without masks, with another code width or class count is refused.
+    let ck = c.join("ckpt");
+    for (bad, needle) in [
+        (TrainConfig { identity: None, ..config.clone() }, "--objects"),
+        (
+            TrainConfig { identity: Some(IdentityTraining { dim: 4, ..opts.clone() }), ..config.clone() },
+            "--identity-dim 5",
+        ),
+        (
+            TrainConfig { identity: Some(IdentityTraining { num_classes: Some(4), ..opts.clone() }), ..config.clone() },
+            "--num-classes 3",
+        ),
+        (
+            TrainConfig { identity: Some(IdentityTraining { num_classes: None, ..opts.clone() }), ..config.clone() },
+            "classes",
+        ),
+    ] {
+        let err = train(&ctx, &dataset, &c, &bad, Some(&ck), &never, &mut Record::default()).unwrap_err().to_string();
+        assert!(err.contains(needle), "{err}");
+    }
+    for d in [a, b, c, masks] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// Spoils one view's mask in a copy of the folder; returns the file it spoiled.
+type Spoil<'a> = Box<dyn Fn(&Path) -> PathBuf + 'a>;
+
+#[test]
+fn bad_object_masks_are_errors_naming_the_file() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let never = AtomicBool::new(false);
+    let views: Vec<_> = dataset.train_views().collect();
+    let (w, h) = (views[0].camera.width, views[0].camera.height);
+    let setups: Vec<(&str, Spoil, &str)> = vec![
+        (
+            "missing",
+            Box::new(|dir: &Path| {
+                let p = object_mask_path(dir, views[3]);
+                std::fs::remove_file(&p).unwrap();
+                p
+            }),
+            "missing",
+        ),
+        (
+            "size",
+            Box::new(|dir: &Path| {
+                let p = object_mask_path(dir, views[5]);
+                write_ids(&p, w + w / 2, h + h / 2, &vec![0; ((w + w / 2) * (h + h / 2)) as usize], false);
+                p
+            }),
+            "integer multiple",
+        ),
+        (
+            "rgb",
+            Box::new(|dir: &Path| {
+                let p = object_mask_path(dir, views[2]);
+                vksplat::io::save_png_rgb(&p, w, h, &vec![0.5; (3 * w * h) as usize]).unwrap();
+                p
+            }),
+            "8-bit grey or 8-bit palette",
+        ),
+        (
+            "id",
+            Box::new(|dir: &Path| {
+                let p = object_mask_path(dir, views[7]);
+                let mut ids = vec![0u8; (w * h) as usize];
+                ids[17] = 9;
+                write_ids(&p, w, h, &ids, true);
+                p
+            }),
+            "--num-classes 4",
+        ),
+        (
+            "garbage",
+            Box::new(|dir: &Path| {
+                let p = object_mask_path(dir, views[1]);
+                std::fs::write(&p, b"\x89PNG not really").unwrap();
+                p
+            }),
+            "PNG",
+        ),
+    ];
+    for (name, break_it, needle) in setups {
+        let dir = out_dir(&format!("bad-{name}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for v in &views {
+            write_ids(&object_mask_path(&dir, v), w, h, &vec![1; (w * h) as usize], false);
+        }
+        let culprit = break_it(&dir);
+        let file = culprit.file_name().unwrap().to_string_lossy().into_owned();
+        let opts = IdentityTraining { num_classes: Some(4), ..identity(&dir).unwrap() };
+        // What the CLI runs before the output folder finds it already.
+        let err = vksplat::train::load_object_masks(&opts, &dataset).unwrap_err().to_string();
+        assert!(err.contains(&file) && err.contains(needle), "{name}: {err}");
+        let out = out_dir(&format!("bad-{name}-out"));
+        let config = TrainConfig { identity: Some(opts), ..small_config(2) };
+        let err = train(&ctx, &dataset, &out, &config, None, &never, &mut Record::default()).unwrap_err().to_string();
+        assert!(err.contains(&file) && err.contains(needle), "{name}: {err}");
+        assert!(!out.join("ckpt").exists() && !out.join("cameras.json").exists(), "{name}: wrote before failing");
+        for d in [dir, out] {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+    // Options: a negative weight, a code width of 0, K = 1 or 257, a folder that is not one,
+    // features and identity together.
+    let dir = out_dir("bad-options");
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = identity(&dir).unwrap();
+    for (i, needle) in [
+        (IdentityTraining { lambda: -1.0, ..base.clone() }, "--lambda-identity"),
+        (IdentityTraining { dim: 0, ..base.clone() }, "--identity-dim"),
+        (IdentityTraining { num_classes: Some(1), ..base.clone() }, "--num-classes"),
+        (IdentityTraining { num_classes: Some(257), ..base.clone() }, "--num-classes"),
+        (IdentityTraining { dir: dir.join("nope"), ..base.clone() }, "not a folder"),
+    ] {
+        let config = TrainConfig { identity: Some(i), ..small_config(2) };
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains(needle), "{err}");
+    }
+    let both = TrainConfig {
+        identity: Some(base),
+        features: Some(vksplat::train::FeatureTraining { dir: dir.clone(), ..Default::default() }),
+        ..small_config(2)
+    };
+    assert!(both.validate().unwrap_err().to_string().contains("cannot be combined"));
+    let _ = std::fs::remove_dir_all(dir);
+    common::assert_validation_clean(&ctx);
+}
