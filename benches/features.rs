@@ -228,7 +228,7 @@ fn train_step(
     let mut plain = TrainStep::new(ctx, &plain_scene, p, false)?;
     let mut with = TrainStep::new(ctx, &feature_scene, p, false)?;
     with.enable_features(TRAIN_CHANNELS, FeatureLossConfig { kind: FeatureLossKind::L1, lambda: 1.0 }, None)?;
-    let plain_view = StepView { camera: &camera, target: &target, mask: None, features: None };
+    let plain_view = StepView { camera: &camera, target: &target, mask: None, features: None, objects: None };
     let ftarget = StepFeatureTarget { target: &feature_target, channels: TRAIN_CHANNELS, height: th, width: tw };
     let feature_view = StepView { features: Some(ftarget), ..plain_view };
     let lrs = LearningRates::new();

@@ -147,7 +147,7 @@ fn run() -> vksplat::Result<()> {
         let options = RenderOptions::default();
         // The paper's rates: every attribute's declared default.
         let lrs = LearningRates::new();
-        let view = StepView { camera: &camera, target: &target, mask: None, features: None };
+        let view = StepView { camera: &camera, target: &target, mask: None, features: None, objects: None };
         let mut iteration = 0u32;
         let mut one_step = |step: &mut TrainStep| {
             iteration += 1;

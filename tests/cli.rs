@@ -368,3 +368,63 @@ fn train_features_cli_writes_the_decoder_and_checks_the_folder_first() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("/no/such/features"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An 8-bit grey PNG of `ids` (`w × h`).
+fn write_grey_png(path: &Path, w: u32, h: u32, ids: &[u8]) {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut enc = png::Encoder::new(file, w, h);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.write_header().unwrap().write_image_data(ids).unwrap();
+}
+
+/// `train --objects DIR --identity-dim D`: the run writes obj_dc_* and classifier.npz, prints
+/// the identity loss; a mask of the wrong size is an error naming it before the output folder
+/// is touched; identity options without masks are an error naming the default folder.
+#[test]
+fn train_objects_cli_writes_the_classifier_and_checks_the_masks_first() {
+    let lego = format!("{DATA}/nerf-synthetic-lego-subset");
+    let opts = vksplat::dataset::DatasetOptions { downscale: 8, ..Default::default() };
+    let dataset = vksplat::dataset::load_dataset(&lego, &opts).unwrap();
+    let dir = tmp("object-masks");
+    std::fs::create_dir_all(&dir).unwrap();
+    // Three vertical bands: ids 0, 1, 2 (K = 3).
+    let ids: Vec<u8> = (0..100 * 100).map(|i| ((i % 100) / 34) as u8).collect();
+    let views: Vec<_> = dataset.train_views().collect();
+    for v in &views {
+        write_grey_png(&vksplat::train::identity::object_mask_path(&dir, v), 100, 100, &ids);
+    }
+    let out = tmp("train-objects");
+    let _ = std::fs::remove_dir_all(&out);
+    let (out_s, dir_s) = (out.to_str().unwrap(), dir.to_str().unwrap());
+    let base = ["train", lego.as_str(), "-o", out_s, "--downscale", "8", "--iters", "3", "--init-points", "300"];
+    let run = vksplat(&[&base[..], &["--objects", dir_s, "--identity-dim", "4", "--lambda-identity", "0.5"]].concat());
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("identity loss") && stdout.contains("classifier.npz"), "{stdout}");
+    assert!(stdout.contains("3 classes"), "{stdout}");
+    let iteration = out.join("point_cloud/iteration_3");
+    let classifier = vksplat::train::load_classifier(iteration.join("classifier.npz")).unwrap();
+    assert_eq!((classifier.in_channels, classifier.out_channels), (4, 3));
+    let scene = vksplat::io::load_ply(iteration.join("point_cloud.ply")).unwrap().scene;
+    assert_eq!(scene.extra.iter().find(|a| a.spec.name == "identity").map(|a| a.spec.width), Some(4));
+    let _ = std::fs::remove_dir_all(&out);
+
+    // A mask of the wrong size: named, exit 1, no output folder.
+    let odd = vksplat::train::identity::object_mask_path(&dir, views[3]);
+    write_grey_png(&odd, 37, 37, &[0; 37 * 37]);
+    let r = vksplat(&[&base[..], &["--objects", dir_s]].concat());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    let name = odd.file_name().unwrap().to_string_lossy().into_owned();
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("error:") && stderr.contains(&name) && stderr.contains("integer multiple"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!out.exists(), "the output folder was created before the check");
+    // Identity options without --objects: the default folder, which lego does not have.
+    let r = vksplat(&[&base[..], &["--identity-dim", "4"]].concat());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("object_mask"), "{stderr}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
