@@ -379,7 +379,7 @@ fn write_grey_png(path: &Path, w: u32, h: u32, ids: &[u8]) {
 }
 
 /// `train --objects DIR --identity-dim D`: the run writes obj_dc_* and classifier.npz, prints
-/// the identity loss; a mask of the wrong size is an error naming it before the output folder
+/// the identity loss, and `segment` labels its views; a mask of the wrong size is an error naming it before the output folder
 /// is touched; identity options without masks are an error naming the default folder.
 #[test]
 fn train_objects_cli_writes_the_classifier_and_checks_the_masks_first() {
@@ -408,6 +408,37 @@ fn train_objects_cli_writes_the_classifier_and_checks_the_masks_first() {
     assert_eq!((classifier.in_channels, classifier.out_channels), (4, 3));
     let scene = vksplat::io::load_ply(iteration.join("point_cloud.ply")).unwrap().scene;
     assert_eq!(scene.extra.iter().find(|a| a.spec.name == "identity").map(|a| a.spec.width), Some(4));
+    // `segment` the trained scene from its first camera: ids < 3, a colour picture.
+    let ply = iteration.join("point_cloud.ply");
+    let (ids, vis) = (tmp("segment-ids.png"), tmp("segment-vis.png"));
+    let cams = out.join("cameras.json");
+    let seg = [
+        "segment",
+        ply.to_str().unwrap(),
+        "--camera",
+        cams.to_str().unwrap(),
+        "--camera-index",
+        "1",
+        "-o",
+        ids.to_str().unwrap(),
+        "--color",
+        vis.to_str().unwrap(),
+    ];
+    let r = vksplat(&seg);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let (w, h, got) = vksplat::train::read_ids_for_test(&ids);
+    assert_eq!((w, h), (100, 100));
+    assert!(got.iter().all(|&id| id < 3), "ids of a 3-class classifier");
+    assert!(vis.is_file());
+    // Without the classifier beside the scene: an error naming the file it looked for.
+    std::fs::remove_file(iteration.join("classifier.npz")).unwrap();
+    let r = vksplat(&seg);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("classifier.npz") && !stderr.contains("panicked"), "{stderr}");
+    for f in [ids, vis] {
+        let _ = std::fs::remove_file(f);
+    }
     let _ = std::fs::remove_dir_all(&out);
 
     // A mask of the wrong size: named, exit 1, no output folder.

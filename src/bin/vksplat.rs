@@ -87,11 +87,36 @@ enum Command {
     /// Extract a mesh: render the median depth of every view, fuse it into a TSDF volume on the
     /// GPU, marching cubes, write a binary PLY mesh with vertex colours.
     Mesh(MeshArgs),
+    /// Per-pixel object ids of a scene trained with --objects: the identity codes rendered from
+    /// a camera, the classifier (classifier.npz beside the scene) per pixel, the argmax id
+    /// (0 where the accumulated alpha is below 0.5), written as an 8-bit grey PNG.
+    Segment(SegmentArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(clap::Args)]
+struct SegmentArgs {
+    /// The scene: a PLY with identity codes (obj_dc_0 ...), e.g. OUTDIR/point_cloud/iteration_N/point_cloud.ply.
+    scene: PathBuf,
+    /// A 3DGS cameras.json (e.g. OUTDIR/cameras.json).
+    #[arg(long, visible_alias = "cameras")]
+    camera: PathBuf,
+    /// Which camera of --camera to use (0-based position in the list).
+    #[arg(long, visible_alias = "view", default_value_t = 0)]
+    camera_index: usize,
+    /// The ids: an 8-bit grey PNG, value = object id.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Also a picture of the ids (a distinct hue per id, black for 0), 8-bit RGB PNG.
+    #[arg(long, value_name = "FILE")]
+    color: Option<PathBuf>,
+    /// The classifier (default: classifier.npz beside the scene).
+    #[arg(long, value_name = "FILE")]
+    classifier: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -799,6 +824,69 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
+fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let classifier_path = match &args.classifier {
+        Some(p) => p.clone(),
+        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
+    };
+    let inputs: Vec<(&str, &Path)> = vec![
+        ("scene", args.scene.as_path()),
+        ("--camera file", args.camera.as_path()),
+        ("classifier", classifier_path.as_path()),
+    ];
+    for (flag, path) in [("-o", Some(&args.output)), ("--color", args.color.as_ref())] {
+        let Some(path) = path else { continue };
+        if !has_extension(path, "png") {
+            return Err(format!("{flag} {}: the file must end in .png", path.display()).into());
+        }
+        check_output_as(path, flag, &inputs)?;
+    }
+    if let Some(c) = &args.color {
+        vksplat::io::guard::refuse_overwriting_inputs(c, "--color", &[("-o output", args.output.as_path())])?;
+    }
+    if !classifier_path.is_file() {
+        return Err(format!(
+            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
+            classifier_path.display()
+        )
+        .into());
+    }
+    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let loaded = load_scene(&args.scene, None, false)?;
+    let cams = load_cameras_json(&args.camera)?;
+    let n = cams.len();
+    let named = cams.into_iter().nth(args.camera_index).ok_or_else(|| {
+        format!(
+            "--camera-index {}: {} holds {n} cameras (0..{})",
+            args.camera_index,
+            args.camera.display(),
+            n.saturating_sub(1)
+        )
+    })?;
+    let gpu_scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
+    let mut renderer = Renderer::new(ctx)?;
+    let seg = vksplat::train::segment(ctx, &mut renderer, &gpu_scene, &named.camera, &classifier)
+        .map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    vksplat::train::save_ids_png(&args.output, &seg)?;
+    let mut present: Vec<u32> = seg.ids.clone();
+    present.sort_unstable();
+    present.dedup();
+    say!(
+        "segmented {}x{} from camera {} ({:?}): ids {:?}; wrote {}",
+        seg.width,
+        seg.height,
+        args.camera_index,
+        named.name,
+        present,
+        args.output.display()
+    );
+    if let Some(c) = &args.color {
+        vksplat::io::save_png_rgb(c, seg.width, seg.height, &vksplat::train::id_colors(&seg))?;
+        say!("wrote {}", c.display());
+    }
+    Ok(())
+}
+
 /// `vksplat info SCENE.ply`: count, SH degree, bounds of the finite means, robust centre/radius.
 fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
     let loaded = load_ply_detect(path)?;
@@ -1336,6 +1424,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Eval(args) => eval(&ctx, args)?,
         Command::Train(args) => train(&ctx, args)?,
         Command::Mesh(args) => mesh(&ctx, args)?,
+        Command::Segment(args) => segment(&ctx, args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

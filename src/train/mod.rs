@@ -13,6 +13,7 @@ pub mod outdir;
 pub mod output;
 pub mod resume;
 pub mod schedule;
+pub mod segment;
 pub mod step;
 pub mod trainer;
 
@@ -33,5 +34,6 @@ pub use outdir::{inspect_output_dir, plan_output_dir, prepare_output_dir, Earlie
 pub use output::{write_cameras, write_cfg_args, write_point_cloud, write_point_cloud_as};
 pub use resume::{check_resume, dataset_identity, ResumeState};
 pub use schedule::ExponentialLr;
+pub use segment::{id_colors, read_ids_for_test, save_ids_png, segment, Segmentation};
 pub use step::{StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, CLASSIFIER_GROUP, DECODER_GROUP};
 pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainProfile, TrainSummary};
