@@ -87,11 +87,36 @@ enum Command {
     /// Extract a mesh: render the median depth of every view, fuse it into a TSDF volume on the
     /// GPU, marching cubes, write a binary PLY mesh with vertex colours.
     Mesh(MeshArgs),
+    /// Per-pixel object ids of a scene trained with --objects: the identity codes rendered from
+    /// a camera, the classifier (classifier.npz beside the scene) per pixel, the argmax id
+    /// (0 where the accumulated alpha is below 0.5), written as an 8-bit grey PNG.
+    Segment(SegmentArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(clap::Args)]
+struct SegmentArgs {
+    /// The scene: a PLY with identity codes (obj_dc_0 ...), e.g. OUTDIR/point_cloud/iteration_N/point_cloud.ply.
+    scene: PathBuf,
+    /// A 3DGS cameras.json (e.g. OUTDIR/cameras.json).
+    #[arg(long, visible_alias = "cameras")]
+    camera: PathBuf,
+    /// Which camera of --camera to use (0-based position in the list).
+    #[arg(long, visible_alias = "view", default_value_t = 0)]
+    camera_index: usize,
+    /// The ids: an 8-bit grey PNG, value = object id.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Also a picture of the ids (a distinct hue per id, black for 0), 8-bit RGB PNG.
+    #[arg(long, value_name = "FILE")]
+    color: Option<PathBuf>,
+    /// The classifier (default: classifier.npz beside the scene).
+    #[arg(long, value_name = "FILE")]
+    classifier: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -222,6 +247,22 @@ struct TrainArgs {
     /// lr 1e-4; Feature 3DGS's speed-up mode); saved beside each PLY as feature_decoder.npy.
     #[arg(long, value_name = "C", requires = "features")]
     feature_decoder: Option<u32>,
+    /// Identity training (Gaussian Grouping): DIR holds one <image stem>.png object mask per
+    /// training view (8-bit grey or palette PNG, value = object id, 0 = background; at the
+    /// training resolution or an integer multiple, downscaled by the top-left pixel of each
+    /// block). Default with --identity-dim, --num-classes or --lambda-identity: <dataset>/object_mask.
+    /// The PLY gains obj_dc_0 .. obj_dc_{D-1}, classifier.npz is saved beside it.
+    #[arg(long, value_name = "DIR")]
+    objects: Option<PathBuf>,
+    /// Width D of the per-Gaussian identity codes (default 16).
+    #[arg(long, value_name = "D")]
+    identity_dim: Option<u32>,
+    /// Classes K of the identity classifier (default: the largest id in the masks + 1, at least 2; at most 256).
+    #[arg(long, value_name = "K")]
+    num_classes: Option<u32>,
+    /// Weight of the identity loss (cross-entropy over ln K) beside the photometric loss (default 1).
+    #[arg(long, value_name = "λ")]
+    lambda_identity: Option<f32>,
 }
 
 /// `--feature-loss`.
@@ -783,6 +824,69 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
+fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let classifier_path = match &args.classifier {
+        Some(p) => p.clone(),
+        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
+    };
+    let inputs: Vec<(&str, &Path)> = vec![
+        ("scene", args.scene.as_path()),
+        ("--camera file", args.camera.as_path()),
+        ("classifier", classifier_path.as_path()),
+    ];
+    for (flag, path) in [("-o", Some(&args.output)), ("--color", args.color.as_ref())] {
+        let Some(path) = path else { continue };
+        if !has_extension(path, "png") {
+            return Err(format!("{flag} {}: the file must end in .png", path.display()).into());
+        }
+        check_output_as(path, flag, &inputs)?;
+    }
+    if let Some(c) = &args.color {
+        vksplat::io::guard::refuse_overwriting_inputs(c, "--color", &[("-o output", args.output.as_path())])?;
+    }
+    if !classifier_path.is_file() {
+        return Err(format!(
+            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
+            classifier_path.display()
+        )
+        .into());
+    }
+    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let loaded = load_scene(&args.scene, None, false)?;
+    let cams = load_cameras_json(&args.camera)?;
+    let n = cams.len();
+    let named = cams.into_iter().nth(args.camera_index).ok_or_else(|| {
+        format!(
+            "--camera-index {}: {} holds {n} cameras (0..{})",
+            args.camera_index,
+            args.camera.display(),
+            n.saturating_sub(1)
+        )
+    })?;
+    let gpu_scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
+    let mut renderer = Renderer::new(ctx)?;
+    let seg = vksplat::train::segment(ctx, &mut renderer, &gpu_scene, &named.camera, &classifier)
+        .map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    vksplat::train::save_ids_png(&args.output, &seg)?;
+    let mut present: Vec<u32> = seg.ids.clone();
+    present.sort_unstable();
+    present.dedup();
+    say!(
+        "segmented {}x{} from camera {} ({:?}): ids {:?}; wrote {}",
+        seg.width,
+        seg.height,
+        args.camera_index,
+        named.name,
+        present,
+        args.output.display()
+    );
+    if let Some(c) = &args.color {
+        vksplat::io::save_png_rgb(c, seg.width, seg.height, &vksplat::train::id_colors(&seg))?;
+        say!("wrote {}", c.display());
+    }
+    Ok(())
+}
+
 /// `vksplat info SCENE.ply`: count, SH degree, bounds of the finite means, robust centre/radius.
 fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
     let loaded = load_ply_detect(path)?;
@@ -837,7 +941,10 @@ impl ProgressObserver {
 impl vksplat::train::TrainObserver for ProgressObserver {
     fn step(&mut self, info: &vksplat::train::StepInfo) {
         self.bar.set_position(u64::from(info.iteration));
-        let feature = info.feature_loss.map(|f| format!(" feat {f:.4}")).unwrap_or_default();
+        let mut feature = info.feature_loss.map(|f| format!(" feat {f:.4}")).unwrap_or_default();
+        if let Some(i) = info.identity_loss {
+            feature.push_str(&format!(" id {i:.4}"));
+        }
         let status = format!("loss {:.4}{feature} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
         if info.iteration.is_multiple_of(10) || info.iteration == 1 {
             self.bar.set_message(status.clone());
@@ -911,8 +1018,38 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_feature.unwrap_or(1.0),
         decoder_channels: args.feature_decoder,
     });
+    let semantics = args.identity_dim.is_some() || args.num_classes.is_some() || args.lambda_identity.is_some();
+    let objects_dir = match (&args.objects, semantics) {
+        (Some(dir), _) => Some(dir.clone()),
+        (None, true) => {
+            let dataset_dir = if args.dataset.is_dir() {
+                args.dataset.clone()
+            } else {
+                vksplat::io::guard::parent_dir(&args.dataset)
+            };
+            let dir = dataset_dir.join(vksplat::train::identity::DEFAULT_OBJECTS_DIR);
+            if !dir.is_dir() {
+                return Err(format!(
+                    "--identity-dim / --num-classes / --lambda-identity need object masks: give --objects DIR (the \
+                     default {} does not exist)",
+                    dir.display()
+                )
+                .into());
+            }
+            Some(dir)
+        }
+        (None, false) => None,
+    };
+    let identity = objects_dir.map(|dir| vksplat::train::IdentityTraining {
+        dir,
+        dim: args.identity_dim.unwrap_or(vksplat::train::identity::DEFAULT_IDENTITY_DIM),
+        num_classes: args.num_classes,
+        lambda: args.lambda_identity.unwrap_or(1.0),
+        ..Default::default()
+    });
     let config = vksplat::train::TrainConfig {
         features,
+        identity,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -987,6 +1124,22 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
             }
         );
     }
+    if let Some(i) = &config.identity {
+        if vksplat::io::guard::same_file(&args.output, &i.dir) {
+            return Err(
+                format!("-o {}: is the --objects folder; write the run elsewhere", args.output.display()).into()
+            );
+        }
+        // Every view's mask read and checked (format, size, ids) before the folder is touched.
+        let masks = vksplat::train::load_object_masks(i, &dataset)?;
+        say!(
+            "identity: {} object masks from {}, {} classes, {}-dimensional codes",
+            masks.masks.len(),
+            i.dir.display(),
+            masks.classes,
+            i.dim
+        );
+    }
     let resume_step = match &args.resume {
         Some(path) => {
             let header = vksplat::train::Checkpoint::read_header(path)?;
@@ -1058,6 +1211,12 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     }
     if let Some(d) = &summary.feature_decoder {
         say!("feature decoder -> {}", d.display());
+    }
+    if let Some(l) = summary.identity_loss {
+        say!("identity loss (mean over the last pass over the training views, unweighted) {l:.5}");
+    }
+    if let Some(c) = &summary.classifier {
+        say!("identity classifier -> {}", c.display());
     }
     if let Some(p) = &summary.profile {
         print_profile(p, summary.seconds);
@@ -1265,6 +1424,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Eval(args) => eval(&ctx, args)?,
         Command::Train(args) => train(&ctx, args)?,
         Command::Mesh(args) => mesh(&ctx, args)?,
+        Command::Segment(args) => segment(&ctx, args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());
