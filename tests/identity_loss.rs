@@ -214,7 +214,7 @@ fn signature(s: &GaussianScene, cam: &Camera) -> Vec<u64> {
     for y in 0..cam.height {
         for x in 0..cam.width {
             let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
-            let end = reference::render3dgs::walk_pixel(&p, list, x, y, |st| sig.push(st.gaussian as u64));
+            let end = reference::render3dgs::walk_pixel(&p, list, x, y, |st| sig.push(st.splat as u64));
             sig.push(u64::MAX - u64::from(end.n_contrib));
         }
     }
