@@ -7,37 +7,73 @@ use ash::vk;
 use vksplat::kernels::RadixSort;
 use vksplat::vk::{Context, ExternalDevice};
 
+/// The application's own instance and device (the first physical device, its first compute
+/// queue family, one queue), made with plain ash as an application would.
+struct AppDevice {
+    entry: ash::Entry,
+    instance: ash::Instance,
+    physical: vk::PhysicalDevice,
+    family: u32,
+    device: ash::Device,
+    queue: vk::Queue,
+}
+
+impl AppDevice {
+    /// SAFETY (caller): destroy the device, then the instance, after every user is gone.
+    unsafe fn new() -> Self {
+        // SAFETY: plain Vulkan object creation on a loaded entry.
+        unsafe {
+            let entry = ash::Entry::load().expect("Vulkan loader");
+            let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
+            let instance =
+                entry.create_instance(&vk::InstanceCreateInfo::default().application_info(&app), None).unwrap();
+            let physical = instance.enumerate_physical_devices().unwrap()[0];
+            let family = instance
+                .get_physical_device_queue_family_properties(physical)
+                .iter()
+                .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
+                .unwrap() as u32;
+            let priorities = [1.0f32];
+            let queues =
+                [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
+            let device = instance
+                .create_device(physical, &vk::DeviceCreateInfo::default().queue_create_infos(&queues), None)
+                .unwrap();
+            let queue = device.get_device_queue(family, 0);
+            Self { entry, instance, physical, family, device, queue }
+        }
+    }
+
+    /// What vksplat is handed (no optional features enabled by the app).
+    fn external(
+        entry: &ash::Entry,
+        instance: &ash::Instance,
+        physical: vk::PhysicalDevice,
+        family: u32,
+        device: &ash::Device,
+        queue: vk::Queue,
+    ) -> ExternalDevice {
+        ExternalDevice {
+            entry: entry.clone(),
+            instance: instance.clone(),
+            physical_device: physical,
+            device: device.clone(),
+            queue_family: family,
+            queue,
+            subgroup_size_control_enabled: false,
+            float32_atomic_add_enabled: false,
+        }
+    }
+}
+
 #[test]
 fn external_device_runs_passes_and_stays_owned_by_the_app() {
     // SAFETY (whole test): plain Vulkan object creation and destruction in the right order.
     unsafe {
-        let entry = ash::Entry::load().expect("Vulkan loader");
-        let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
-        let instance = entry.create_instance(&vk::InstanceCreateInfo::default().application_info(&app), None).unwrap();
-        let physical = instance.enumerate_physical_devices().unwrap()[0];
-        let family = instance
-            .get_physical_device_queue_family_properties(physical)
-            .iter()
-            .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
-            .unwrap() as u32;
-        let priorities = [1.0f32];
-        let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
-        let device = instance
-            .create_device(physical, &vk::DeviceCreateInfo::default().queue_create_infos(&queues), None)
-            .unwrap();
-        let queue = device.get_device_queue(family, 0);
+        let AppDevice { entry, instance, physical, family, device, queue } = AppDevice::new();
         {
             let ctx = Context::from_external(
-                ExternalDevice {
-                    entry: entry.clone(),
-                    instance: instance.clone(),
-                    physical_device: physical,
-                    device: device.clone(),
-                    queue_family: family,
-                    queue,
-                    subgroup_size_control_enabled: false,
-                    float32_atomic_add_enabled: false,
-                },
+                AppDevice::external(&entry, &instance, physical, family, &device, queue),
                 Duration::from_secs(60),
             )
             .unwrap();
@@ -131,21 +167,7 @@ fn features_and_gradients_live_in_the_applications_buffers() {
     // SAFETY (whole test): plain Vulkan object creation and destruction in the right order; the
     // wrapped buffers outlive every vksplat object that uses them (dropped in the inner block).
     unsafe {
-        let entry = ash::Entry::load().expect("Vulkan loader");
-        let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_3);
-        let instance = entry.create_instance(&vk::InstanceCreateInfo::default().application_info(&app), None).unwrap();
-        let physical = instance.enumerate_physical_devices().unwrap()[0];
-        let family = instance
-            .get_physical_device_queue_family_properties(physical)
-            .iter()
-            .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
-            .unwrap() as u32;
-        let priorities = [1.0f32];
-        let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
-        let device = instance
-            .create_device(physical, &vk::DeviceCreateInfo::default().queue_create_infos(&queues), None)
-            .unwrap();
-        let queue = device.get_device_queue(family, 0);
+        let AppDevice { entry, instance, physical, family, device, queue } = AppDevice::new();
         // A small scene: a grid of Gaussians in front of the camera, C features each.
         let mut scene = vksplat::scene::GaussianScene { sh_degree: 0, ..Default::default() };
         for i in 0..40 {
@@ -171,16 +193,7 @@ fn features_and_gradients_live_in_the_applications_buffers() {
         let app_dl_df = AppBuffer::new(&instance, physical, &device, &dl_df);
         let (grads_app, features_app) = {
             let ctx = Context::from_external(
-                ExternalDevice {
-                    entry: entry.clone(),
-                    instance: instance.clone(),
-                    physical_device: physical,
-                    device: device.clone(),
-                    queue_family: family,
-                    queue,
-                    subgroup_size_control_enabled: false,
-                    float32_atomic_add_enabled: false,
-                },
+                AppDevice::external(&entry, &instance, physical, family, &device, queue),
                 Duration::from_secs(120),
             )
             .unwrap();
