@@ -15,7 +15,7 @@ export VKSPLAT_VALIDATION=1
 cache_root="${VKSPLAT_TEST_SHADER_CACHE:-$PWD/target/mesa-shader-cache}"
 
 # The binaries run at every width: what a subgroup size can change.
-subgroup_sensitive=(sort scan profile render render2dgs golden embed backward backward2dgs loss surface_loss feature_loss features identity_loss densify errors)
+subgroup_sensitive=(sort scan profile render render2dgs golden embed backward backward2dgs loss surface_loss feature_loss features identity_loss loop_limit densify errors)
 
 run_width() {
   local width=$1

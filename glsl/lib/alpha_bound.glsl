@@ -56,10 +56,10 @@ uint alpha_slots(vec2 xy, vec2 half_extent, vec2 origin, uint wg, uint spr, uint
 
 // Whether the walk over `slots` (alpha_slots) visits pixel slot k: k in [first, end) and, with
 // `spr` > 1 slots per row, its segment k % spr in [s0, s1]. The walks test every slot k of a
-// loop with constant bounds instead of stepping k through the walk: a per-pixel array indexed
-// by a k that is not a compile-time constant after unrolling stays in memory on lavapipe, and
-// Mesa 22.3 computed such walks wrongly (the second subgroup of a 16-invocation workgroup NaN;
-// one subgroup: a pixel stopping early), while this form is bit-identical to no walk at all.
+// loop with constant bounds (unrolled: no loop left) instead of stepping k through the walk:
+// lavapipe leaves every loop of an invocation once its loops together have made 65,535 passes
+// (gallivm's loop limiter, silently; tests/loop_limit.rs), and a stepped walk adds up to PIXELS
+// passes per splat, so dense tiles stopped blending part-way (docs/slot-walks.md).
 bool slot_in_walk(uint k, uint slots, uint spr) {
     const uint first = slots & 0xffu, end = (slots >> 8) & 0xffu;
     const uint s0 = (slots >> 16) & 0xffu, s1 = slots >> 24;

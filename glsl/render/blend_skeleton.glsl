@@ -22,7 +22,8 @@
 // every invocation together covers tile pixels [k wg, (k + 1) wg), a row segment or a few rows.
 // At staging each splat gets the slots that hold a pixel of its BLEND_HALF box (alpha_slots), and
 // each splat blends only those (a uniform test per slot, slot_in_walk: a loop of constant bounds,
-// so the per-pixel arrays keep constant indices). A pixel left out could only have skipped it
+// unrolled, so it spends none of lavapipe's 65,535 loop passes per invocation; a stepped walk did,
+// and cut dense tiles short). A pixel left out could only have skipped it
 // (alpha < 1/255), so every pixel blends the same splats in the same order and the image is the
 // same bit for bit as without; on lavapipe, where a divergent branch costs both sides, the
 // uniformly skipped evaluations are what is saved (most splats of a tile touch a few rows of

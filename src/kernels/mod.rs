@@ -10,6 +10,7 @@ mod feature_loss;
 mod fill;
 mod gather;
 mod identity_loss;
+mod loop_probe;
 mod loss;
 mod radix_sort;
 mod scan;
@@ -31,6 +32,7 @@ pub use identity_loss::{
     check_classes, ClassifierParams, GpuClassifier, IdentityLoss, IdentityLossOutput, IdentityLossScratch,
     CLASSIFIER_LR, MAX_IDENTITY_CLASSES,
 };
+pub use loop_probe::{LoopProbe, LOOP_PROBE_ITERATIONS};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
