@@ -46,10 +46,10 @@ struct CrossEntropyPush {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ReducePush {
-    num_partials: u32,
-    lambda: f32,
-    inv_count: f32,
+pub(super) struct ReducePush {
+    pub num_partials: u32,
+    pub lambda: f32,
+    pub inv_count: f32,
 }
 
 crate::bindings! {
@@ -64,7 +64,7 @@ crate::bindings! {
 
 crate::bindings! {
     /// glsl/train/feature_loss_reduce.comp.
-    struct ReduceBindings {
+    pub(super) struct ReduceBindings {
         partials: "Partials",
         loss_out: "LossOut",
     }

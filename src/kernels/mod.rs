@@ -9,6 +9,7 @@ mod feature_decoder;
 mod feature_loss;
 mod fill;
 mod gather;
+mod identity_consistency;
 mod identity_loss;
 mod loss;
 mod radix_sort;
@@ -27,6 +28,10 @@ pub use feature_loss::{
 };
 pub use fill::Fill;
 pub use gather::Gather;
+pub use identity_consistency::{
+    sample_consistency, ConsistencyBuffers, ConsistencyOutput, ConsistencySample, IdentityConsistency, CONSISTENCY_K,
+    CONSISTENCY_MAX_POINTS, CONSISTENCY_QUERIES, MAX_CONSISTENCY_K, NO_NEIGHBOUR,
+};
 pub use identity_loss::{
     check_classes, ClassifierParams, GpuClassifier, IdentityLoss, IdentityLossOutput, IdentityLossScratch,
     CLASSIFIER_LR, MAX_IDENTITY_CLASSES,

@@ -27,6 +27,7 @@
 pub mod feature_loss;
 pub mod features;
 pub mod gpu;
+pub mod identity_consistency;
 pub mod identity_loss;
 pub mod loss;
 pub mod projection;
