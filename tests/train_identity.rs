@@ -95,7 +95,9 @@ fn identity_training_lowers_the_identity_loss_and_writes_codes_and_classifier() 
         optimizer: vksplat::attributes::Optimizer::Adam { group: IDENTITY.into(), lr: 2e-2 },
         ..AttributeSpec::identity(16)
     };
-    let opts = IdentityTraining { classifier_lr: 1e-2, ..identity(&masks).unwrap() };
+    // The 3D term off: it pulls neighbouring codes together (λ 2), which in 60 steps slows the
+    // 2D loss's fall (0.88 → 0.72 with it, short of the 20 % this test asks); it has its own test.
+    let opts = IdentityTraining { classifier_lr: 1e-2, every_3d: 0, ..identity(&masks).unwrap() };
     let config =
         TrainConfig { identity: Some(opts), extra_attributes: vec![fast], deterministic: true, ..small_config(60) };
     let mut rec = Record::default();
@@ -123,6 +125,43 @@ fn identity_training_lowers_the_identity_loss_and_writes_codes_and_classifier() 
     for d in [masks, out] {
         let _ = std::fs::remove_dir_all(d);
     }
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn the_3d_consistency_term_runs_every_n_iterations_and_can_be_off() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let masks = alpha_masks(&dataset, "alpha-masks-3d");
+    let mut ran = Vec::new();
+    for every in [3u32, 0] {
+        let out = out_dir(&format!("consistency-{every}"));
+        let opts = IdentityTraining { every_3d: every, lambda_3d: 2.0, ..identity(&masks).unwrap() };
+        let config = TrainConfig { identity: Some(opts), deterministic: true, ..small_config(13) };
+        let mut rec = Record::default();
+        train(&ctx, &dataset, &out, &config, None, &AtomicBool::new(false), &mut rec).unwrap();
+        let at: Vec<u32> = rec.steps.iter().filter(|s| s.identity_3d_loss.is_some()).map(|s| s.iteration).collect();
+        let want: Vec<u32> =
+            if every == 0 { vec![] } else { (1..=13u32).filter(|i| i.is_multiple_of(every)).collect() };
+        assert_eq!(at, want, "every {every}");
+        for s in &rec.steps {
+            if let Some(l) = s.identity_3d_loss {
+                // KL ≥ 0 and the step's loss includes it.
+                assert!(l.is_finite() && l >= 0.0, "iteration {}: {l}", s.iteration);
+                assert!(s.loss >= l + s.identity_loss.unwrap_or(0.0) - 1e-6, "iteration {}", s.iteration);
+            }
+        }
+        ran.push(rec.steps.iter().filter_map(|s| s.identity_3d_loss).collect::<Vec<_>>());
+        let _ = std::fs::remove_dir_all(out);
+    }
+    eprintln!("3D term every 3 iterations: {:?}", ran[0]);
+    assert!(ran[0].iter().any(|&l| l > 0.0), "random codes disagree between neighbours: the term is > 0");
+    let bad = TrainConfig {
+        identity: Some(IdentityTraining { lambda_3d: f32::NAN, ..identity(&masks).unwrap() }),
+        ..small_config(2)
+    };
+    assert!(bad.validate().unwrap_err().to_string().contains("--lambda-identity-3d"));
+    let _ = std::fs::remove_dir_all(masks);
     common::assert_validation_clean(&ctx);
 }
 

@@ -263,6 +263,13 @@ struct TrainArgs {
     /// Weight of the identity loss (cross-entropy over ln K) beside the photometric loss (default 1).
     #[arg(long, value_name = "λ")]
     lambda_identity: Option<f32>,
+    /// With --objects: Gaussian Grouping's 3D consistency term (KL between the classifier's softmaxes of each of 1,000
+    /// sampled Gaussians and its 5 nearest by centre) every N iterations (default 5; 0 = off).
+    #[arg(long, value_name = "N")]
+    identity_3d_every: Option<u32>,
+    /// Weight of the 3D consistency term (default 2).
+    #[arg(long, value_name = "λ")]
+    lambda_identity_3d: Option<f32>,
 }
 
 /// `--feature-loss`.
@@ -1018,7 +1025,11 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_feature.unwrap_or(1.0),
         decoder_channels: args.feature_decoder,
     });
-    let semantics = args.identity_dim.is_some() || args.num_classes.is_some() || args.lambda_identity.is_some();
+    let semantics = args.identity_dim.is_some()
+        || args.num_classes.is_some()
+        || args.lambda_identity.is_some()
+        || args.identity_3d_every.is_some()
+        || args.lambda_identity_3d.is_some();
     let objects_dir = match (&args.objects, semantics) {
         (Some(dir), _) => Some(dir.clone()),
         (None, true) => {
@@ -1045,6 +1056,8 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         dim: args.identity_dim.unwrap_or(vksplat::train::identity::DEFAULT_IDENTITY_DIM),
         num_classes: args.num_classes,
         lambda: args.lambda_identity.unwrap_or(1.0),
+        every_3d: args.identity_3d_every.unwrap_or(vksplat::train::identity_3d::DEFAULT_EVERY_3D),
+        lambda_3d: args.lambda_identity_3d.unwrap_or(vksplat::train::identity_3d::DEFAULT_LAMBDA_3D),
         ..Default::default()
     });
     let config = vksplat::train::TrainConfig {

@@ -49,6 +49,10 @@ pub struct IdentityTraining {
     /// Adam learning rate of the classifier (Gaussian Grouping's 5e-4,
     /// [`crate::kernels::CLASSIFIER_LR`]).
     pub classifier_lr: f32,
+    /// The 3D consistency term every this many iterations (`--identity-3d-every`, 5; 0 = off).
+    pub every_3d: u32,
+    /// Its weight (`--lambda-identity-3d`, 2).
+    pub lambda_3d: f32,
 }
 
 impl Default for IdentityTraining {
@@ -59,6 +63,8 @@ impl Default for IdentityTraining {
             num_classes: None,
             lambda: 1.0,
             classifier_lr: CLASSIFIER_LR,
+            every_3d: super::identity_3d::DEFAULT_EVERY_3D,
+            lambda_3d: super::identity_3d::DEFAULT_LAMBDA_3D,
         }
     }
 }
@@ -70,6 +76,12 @@ impl IdentityTraining {
             return Err(Error::InvalidArgument(format!(
                 "--lambda-identity {}: must be a finite number ≥ 0",
                 self.lambda
+            )));
+        }
+        if !(self.lambda_3d.is_finite() && self.lambda_3d >= 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "--lambda-identity-3d {}: must be a finite number ≥ 0",
+                self.lambda_3d
             )));
         }
         if !(self.classifier_lr.is_finite() && self.classifier_lr >= 0.0) {

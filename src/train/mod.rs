@@ -7,6 +7,7 @@ pub mod densify;
 pub mod eval;
 pub mod features;
 pub mod identity;
+pub mod identity_3d;
 pub mod init;
 pub mod metrics;
 pub mod outdir;

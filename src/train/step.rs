@@ -93,6 +93,8 @@ struct IdentityState {
     grad_render: Buffer,
     out: Buffer,
     scratch: Vec<IdentityLossScratch>,
+    /// The 3D consistency term ([`TrainStep::enable_identity_consistency`]).
+    consistency: Option<super::identity_3d::Consistency3d>,
 }
 
 /// The feature-distillation state of a step: the loss, the optional decoder, the gradient of
@@ -187,6 +189,8 @@ pub struct StepResult {
     /// With identity training on: the unweighted identity loss (`total` holds λ times it);
     /// else 0.
     pub identity_loss: f32,
+    /// The weighted 3D identity consistency term at the iterations it ran (in `total`).
+    pub identity_3d_loss: Option<f32>,
     /// The render (interleaved RGB, as `RenderOutputs::rgb`) with the host round trip on,
     /// else empty.
     pub rgb: Vec<f32>,
@@ -345,7 +349,20 @@ impl TrainStep {
             grad_render: Buffer::with_len::<f32>(&self.ctx, "identity: dL/dE", dim as usize * self.max_pixels)?,
             out: Buffer::with_len::<f32>(&self.ctx, "identity: loss", 2)?,
             scratch: Vec::new(),
+            consistency: None,
         });
+        Ok(())
+    }
+
+    /// Adds the 3D identity consistency term (after the backward, before Adam, at the
+    /// iterations it is due); identity training must be on.
+    pub fn enable_identity_consistency(&mut self, term: super::identity_3d::Consistency3d) -> Result<()> {
+        let is = self.identity.as_mut().ok_or_else(|| {
+            Error::InvalidArgument(
+                "training step: the 3D identity term needs identity training (enable_identity)".into(),
+            )
+        })?;
+        is.consistency = Some(term);
         Ok(())
     }
 
@@ -729,6 +746,15 @@ impl TrainStep {
         } else {
             passes.push(("backward".into(), backward_ms));
         }
+        let mut identity_3d_loss = None;
+        if let Some((is, c)) = self.identity.as_ref().and_then(|is| Some(is).zip(is.consistency.as_ref())) {
+            let t = std::time::Instant::now();
+            if let Some(out) = c.apply(&ctx, scene, &self.grads, &is.classifier, iteration)? {
+                identity_3d_loss = Some(out.loss);
+                passes.push(("identity 3D (host clock)".into(), t.elapsed().as_secs_f64() * 1e3));
+            }
+        }
+        let total = total + identity_3d_loss.unwrap_or(0.0);
         passes.push(("adam".into(), self.adam_step(scene, exp_avg, exp_avg_sq, lrs, iteration)?));
         Ok(StepResult {
             l1,
@@ -739,6 +765,7 @@ impl TrainStep {
             mse,
             feature_loss,
             identity_loss,
+            identity_3d_loss,
             rgb: out.rgb,
             passes,
         })

@@ -328,6 +328,9 @@ pub struct StepInfo {
     /// With identity training: the unweighted identity loss of the step (`loss` includes λ
     /// times it).
     pub identity_loss: Option<f32>,
+    /// With identity training, at the iterations the 3D consistency term ran: its weighted
+    /// value (in `loss`).
+    pub identity_3d_loss: Option<f32>,
 }
 
 /// What the caller hears about while training.
@@ -682,6 +685,10 @@ pub fn train(
             }
         };
         stepper.enable_identity(opts.lambda, classifier)?;
+        if opts.every_3d > 0 {
+            let term = super::identity_3d::Consistency3d::new(ctx, opts.every_3d, opts.lambda_3d, config.seed)?;
+            stepper.enable_identity_consistency(term)?;
+        }
     }
     let mut profile = config.profile.then(TrainProfile::default);
     let targets_memory = {
@@ -794,6 +801,7 @@ pub fn train(
             normal_loss: result.normal_loss,
             dist_loss: result.dist_loss,
             feature_loss: config.features.is_some().then_some(result.feature_loss),
+            identity_3d_loss: result.identity_3d_loss,
             identity_loss: config.identity.is_some().then_some(result.identity_loss),
         });
         if config.identity.is_some() {
