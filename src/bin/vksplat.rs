@@ -91,6 +91,9 @@ enum Command {
     /// a camera, the classifier (classifier.npz beside the scene) per pixel, the argmax id
     /// (0 where the accumulated alpha is below 0.5), written as an 8-bit grey PNG.
     Segment(SegmentArgs),
+    /// Object extraction from a scene trained with --objects: keep (or with --remove drop) the Gaussians whose
+    /// classifier probability summed over --ids exceeds --threshold; writes a PLY.
+    Extract(ExtractArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -114,6 +117,27 @@ struct SegmentArgs {
     /// Also a picture of the ids (a distinct hue per id, black for 0), 8-bit RGB PNG.
     #[arg(long, value_name = "FILE")]
     color: Option<PathBuf>,
+    /// The classifier (default: classifier.npz beside the scene).
+    #[arg(long, value_name = "FILE")]
+    classifier: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct ExtractArgs {
+    /// The scene: a PLY with identity codes (obj_dc_0 ...).
+    scene: PathBuf,
+    /// Object ids, comma-separated (e.g. 4,5).
+    #[arg(long, value_delimiter = ',', required = true)]
+    ids: Vec<u32>,
+    /// A Gaussian is selected when its probability summed over --ids is above this.
+    #[arg(long, default_value_t = vksplat::train::extract::DEFAULT_EXTRACT_THRESHOLD)]
+    threshold: f32,
+    /// Keep the Gaussians that are not selected (object removal).
+    #[arg(long)]
+    remove: bool,
+    /// The output PLY.
+    #[arg(short, long)]
+    output: PathBuf,
     /// The classifier (default: classifier.npz beside the scene).
     #[arg(long, value_name = "FILE")]
     classifier: Option<PathBuf>,
@@ -831,6 +855,48 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
+fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let classifier_path = match &args.classifier {
+        Some(p) => p.clone(),
+        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
+    };
+    let inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path()), ("classifier", classifier_path.as_path())];
+    if !has_extension(&args.output, "ply") {
+        return Err(format!("-o {}: the file must end in .ply", args.output.display()).into());
+    }
+    check_output_as(&args.output, "-o", &inputs)?;
+    if !classifier_path.is_file() {
+        return Err(format!(
+            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
+            classifier_path.display()
+        )
+        .into());
+    }
+    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let loaded = load_scene(&args.scene, None, false)?;
+    let options = vksplat::train::extract::ExtractOptions {
+        ids: args.ids.clone(),
+        threshold: args.threshold,
+        remove: args.remove,
+    };
+    let out = vksplat::train::extract::extract(&loaded.scene, &classifier, &options)
+        .map_err(|e| format!("{} with {}: {e}", args.scene.display(), classifier_path.display()))?;
+    match loaded.kind {
+        SplatKind::Surfel2d => vksplat::io::save_surfel_ply(&args.output, &out, None)?,
+        SplatKind::Gaussian3d => vksplat::io::save_ply(&args.output, &out, None)?,
+    }
+    say!(
+        "{} {} of {} Gaussians (ids {:?}, threshold {}); wrote {}",
+        if args.remove { "kept" } else { "extracted" },
+        out.len(),
+        loaded.scene.len(),
+        args.ids,
+        args.threshold,
+        args.output.display()
+    );
+    Ok(())
+}
+
 fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
     let classifier_path = match &args.classifier {
         Some(p) => p.clone(),
@@ -1438,6 +1504,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Train(args) => train(&ctx, args)?,
         Command::Mesh(args) => mesh(&ctx, args)?,
         Command::Segment(args) => segment(&ctx, args)?,
+        Command::Extract(args) => extract(args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

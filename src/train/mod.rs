@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod densify;
 pub mod eval;
+pub mod extract;
 pub mod features;
 pub mod identity;
 pub mod identity_3d;

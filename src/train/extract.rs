@@ -1,0 +1,96 @@
+//! Object extraction from a scene trained with identity codes (`vksplat extract`, Gaussian
+//! Grouping's object selection and removal): a Gaussian is **selected** when
+//! `p(ids) = Σ_{i ∈ ids} softmax(W·e + b)_i > threshold` for its identity code `e` (host, f64:
+//! one pass over the scene); `--remove` keeps the complement instead. Gaussian Grouping's
+//! convex-hull growth of the selection (`--hull`) is not implemented yet.
+
+use crate::attributes::IDENTITY;
+use crate::error::{Error, Result};
+use crate::kernels::ClassifierParams;
+use crate::reference::identity_consistency::classify;
+use crate::scene::GaussianScene;
+
+/// Gaussian Grouping's selection threshold.
+pub const DEFAULT_EXTRACT_THRESHOLD: f32 = 0.3;
+
+/// What to extract.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExtractOptions {
+    /// Object ids, each below the classifier's `K`, at least one.
+    pub ids: Vec<u32>,
+    /// Selected when `p(ids) > threshold` (in `[0, 1)`).
+    pub threshold: f32,
+    /// Keep the Gaussians that are **not** selected.
+    pub remove: bool,
+}
+
+/// `p(ids)` of every Gaussian of `scene` (which must have identity codes as wide as the
+/// classifier reads).
+pub fn object_probabilities(scene: &GaussianScene, classifier: &ClassifierParams, ids: &[u32]) -> Result<Vec<f64>> {
+    let codes = scene.extra.iter().find(|a| a.spec.name == IDENTITY).ok_or_else(|| {
+        Error::InvalidArgument("the scene has no identity codes (obj_dc_* properties): train with --objects".into())
+    })?;
+    if codes.spec.width != classifier.in_channels {
+        return Err(Error::InvalidArgument(format!(
+            "the scene's identity codes are {} wide, the classifier reads {}",
+            codes.spec.width, classifier.in_channels
+        )));
+    }
+    if let Some(id) = ids.iter().find(|&&i| i >= classifier.out_channels) {
+        return Err(Error::InvalidArgument(format!(
+            "--ids: object id {id}, the classifier knows ids 0..{}",
+            classifier.out_channels - 1
+        )));
+    }
+    let w: Vec<f64> = classifier.weight.iter().map(|&v| f64::from(v)).collect();
+    let b: Vec<f64> = classifier.bias.iter().map(|&v| f64::from(v)).collect();
+    let dim = codes.spec.width as usize;
+    Ok(codes
+        .values
+        .chunks_exact(dim)
+        .map(|e| {
+            let e: Vec<f64> = e.iter().map(|&v| f64::from(v)).collect();
+            let p = classify(&w, &b, &e);
+            ids.iter().map(|&i| p[i as usize]).sum()
+        })
+        .collect())
+}
+
+/// The indices of the Gaussians `options` keeps, ascending; an empty result is an error.
+pub fn extract_indices(
+    scene: &GaussianScene,
+    classifier: &ClassifierParams,
+    options: &ExtractOptions,
+) -> Result<Vec<usize>> {
+    if options.ids.is_empty() {
+        return Err(Error::InvalidArgument("--ids: give at least one object id".into()));
+    }
+    if !(options.threshold.is_finite() && (0.0..1.0).contains(&options.threshold)) {
+        return Err(Error::InvalidArgument(format!("--threshold {}: must be in [0, 1)", options.threshold)));
+    }
+    let p = object_probabilities(scene, classifier, &options.ids)?;
+    let t = f64::from(options.threshold);
+    let keep: Vec<usize> = (0..p.len()).filter(|&i| (p[i] > t) != options.remove).collect();
+    if keep.is_empty() {
+        let best = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        return Err(Error::InvalidArgument(if options.remove {
+            format!("removing ids {:?} at threshold {t} leaves no Gaussian (all {} selected)", options.ids, p.len())
+        } else {
+            format!(
+                "no Gaussian has p(ids {:?}) > {t} (the largest is {best:.4} among {}): nothing to extract",
+                options.ids,
+                p.len()
+            )
+        }));
+    }
+    Ok(keep)
+}
+
+/// The extracted scene.
+pub fn extract(
+    scene: &GaussianScene,
+    classifier: &ClassifierParams,
+    options: &ExtractOptions,
+) -> Result<GaussianScene> {
+    Ok(scene.select(&extract_indices(scene, classifier, options)?))
+}
