@@ -13,7 +13,7 @@ use common::{Gen, Rng};
 use vksplat::attributes::{AttributeSpec, IDENTITY};
 use vksplat::kernels::ClassifierParams;
 use vksplat::scene::{sh_coeffs, GaussianScene};
-use vksplat::train::extract::{extract, extract_indices, ExtractOptions};
+use vksplat::train::extract::{extract, extract_indices, inside_dop, ExtractOptions};
 use vksplat::train::{save_classifier, CLASSIFIER_FILE};
 
 const DIM: usize = 3;
@@ -61,7 +61,7 @@ fn selection_follows_the_probabilities_exactly() {
     for (ids, threshold) in [(vec![1u32], 0.3f32), (vec![2, 3], 0.5), (vec![0], 0.05), (vec![1, 2, 3], 0.9)] {
         let want: Vec<usize> =
             (0..s.len()).filter(|&i| p_ids(&codes(&s)[i * DIM..(i + 1) * DIM], &ids) > f64::from(threshold)).collect();
-        let opts = ExtractOptions { ids: ids.clone(), threshold, remove: false };
+        let opts = ExtractOptions { ids: ids.clone(), threshold, remove: false, hull: false };
         let got = extract_indices(&s, &c, &opts).expect("selection");
         assert_eq!(got, want, "ids {ids:?} threshold {threshold}");
         let removed = extract_indices(&s, &c, &ExtractOptions { remove: true, ..opts.clone() }).expect("removal");
@@ -73,7 +73,7 @@ fn selection_follows_the_probabilities_exactly() {
     }
     // Errors: an id ≥ K, no ids, a threshold outside [0, 1), nothing selected, nothing left.
     let bad = |ids: Vec<u32>, threshold: f32, remove: bool| {
-        extract_indices(&s, &c, &ExtractOptions { ids, threshold, remove }).expect_err("error").to_string()
+        extract_indices(&s, &c, &ExtractOptions { ids, threshold, remove, hull: false }).expect_err("error").to_string()
     };
     assert!(bad(vec![4], 0.3, false).contains("--ids: object id 4"));
     assert!(bad(vec![], 0.3, false).contains("--ids"));
@@ -96,8 +96,12 @@ fn cli_extract_and_remove_write_plys() {
     let ply = dir.join("point_cloud.ply");
     vksplat::io::save_ply(&ply, &s, None).expect("save");
     save_classifier(dir.join(CLASSIFIER_FILE), &classifier()).expect("classifier");
-    let want = extract_indices(&s, &classifier(), &ExtractOptions { ids: vec![2, 3], threshold: 0.3, remove: false })
-        .expect("selection");
+    let want = extract_indices(
+        &s,
+        &classifier(),
+        &ExtractOptions { ids: vec![2, 3], threshold: 0.3, remove: false, hull: false },
+    )
+    .expect("selection");
     let (sel, rem) = (dir.join("object.ply"), dir.join("removed.ply"));
     let p = |p: &std::path::Path| p.to_str().expect("utf-8 path").to_string();
     let o = vksplat(&["extract", &p(&ply), "--ids", "2,3", "-o", &p(&sel)]);
@@ -126,4 +130,44 @@ fn cli_extract_and_remove_write_plys() {
     let o = vksplat(&["extract", &p(&ply), "--ids", "1", "-o", &p(&dir.join("x.txt"))]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(".ply"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn hull_takes_what_lies_inside_the_selection() {
+    // A tetrahedron's corners: inside and on it is taken, beyond any face is not (the
+    // (1, 1, 1) direction cuts the slanted face exactly).
+    let mut points = vec![[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let probes: [([f32; 3], bool); 7] = [
+        ([0.2, 0.2, 0.2], true),
+        ([0.45, 0.45, 0.05], true),
+        ([0.5, 0.5, 0.0], true),
+        ([0.6, 0.6, 0.6], false),
+        ([0.5, 0.5, -0.01], false),
+        ([1.01, 0.0, 0.0], false),
+        ([-0.1, 0.5, 0.2], false),
+    ];
+    points.extend(probes.iter().map(|(p, _)| *p));
+    let inside = inside_dop(&points, &[0, 1, 2, 3]);
+    assert!(inside[..4].iter().all(|&b| b), "the corners themselves");
+    for (k, (p, want)) in probes.iter().enumerate() {
+        assert_eq!(inside[4 + k], *want, "{p:?}");
+    }
+    // Through extract: the corners selected by the classifier (class 1), interior points not,
+    // yet taken with hull; removal with hull drops them too.
+    let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
+    for p in &points {
+        s.means.push(*p);
+        s.log_scales.push([-2.0; 3]);
+        s.quats.push([1.0, 0.0, 0.0, 0.0]);
+        s.opacity_logits.push(0.0);
+        s.sh.extend([0.0; 3]);
+    }
+    let codes: Vec<f32> = (0..points.len()).flat_map(|i| if i < 4 { [3.0, -3.0, -3.0] } else { [-3.0; 3] }).collect();
+    s.add_attribute(AttributeSpec::identity(DIM as u32), codes).expect("identity");
+    let opts = ExtractOptions { ids: vec![1], threshold: 0.3, remove: false, hull: false };
+    assert_eq!(extract_indices(&s, &classifier(), &opts).expect("plain"), vec![0, 1, 2, 3]);
+    let with_hull = extract_indices(&s, &classifier(), &ExtractOptions { hull: true, ..opts.clone() }).expect("hull");
+    assert_eq!(with_hull, vec![0, 1, 2, 3, 4, 5, 6]);
+    let removed = extract_indices(&s, &classifier(), &ExtractOptions { hull: true, remove: true, ..opts }).expect("rm");
+    assert_eq!(removed, vec![7, 8, 9, 10]);
 }

@@ -135,6 +135,10 @@ struct ExtractArgs {
     /// Keep the Gaussians that are not selected (object removal).
     #[arg(long)]
     remove: bool,
+    /// Also select the Gaussians inside the selection's hull (a 26-DOP of the selected centres, which contains their
+    /// convex hull).
+    #[arg(long)]
+    hull: bool,
     /// The output PLY.
     #[arg(short, long)]
     output: PathBuf,
@@ -878,6 +882,7 @@ fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
         ids: args.ids.clone(),
         threshold: args.threshold,
         remove: args.remove,
+        hull: args.hull,
     };
     let out = vksplat::train::extract::extract(&loaded.scene, &classifier, &options)
         .map_err(|e| format!("{} with {}: {e}", args.scene.display(), classifier_path.display()))?;

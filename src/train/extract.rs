@@ -1,8 +1,14 @@
 //! Object extraction from a scene trained with identity codes (`vksplat extract`, Gaussian
 //! Grouping's object selection and removal): a Gaussian is **selected** when
 //! `p(ids) = Σ_{i ∈ ids} softmax(W·e + b)_i > threshold` for its identity code `e` (host, f64:
-//! one pass over the scene); `--remove` keeps the complement instead. Gaussian Grouping's
-//! convex-hull growth of the selection (`--hull`) is not implemented yet.
+//! one pass over the scene); `--remove` keeps the complement instead.
+//!
+//! `--hull` (Gaussian Grouping's object removal also takes what lies inside the object) adds
+//! every Gaussian whose centre is inside the **26-DOP** of the selected centres: their extent
+//! along the 13 directions of the axes, the face diagonals and the body diagonals (in f64).
+//! That polytope contains their convex hull, so every Gaussian inside the hull is taken; it is
+//! no quickhull, and may also take a few just outside the hull in the DOP's corners (over-
+//! removal rather than a leftover inside the object).
 
 use crate::attributes::IDENTITY;
 use crate::error::{Error, Result};
@@ -22,6 +28,43 @@ pub struct ExtractOptions {
     pub threshold: f32,
     /// Keep the Gaussians that are **not** selected.
     pub remove: bool,
+    /// Also select the Gaussians inside the selection's 26-DOP (module docs).
+    pub hull: bool,
+}
+
+/// The 13 directions of the 26-DOP.
+const DOP_DIRECTIONS: [[f64; 3]; 13] = [
+    [1.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, 1.0],
+    [1.0, 1.0, 0.0],
+    [1.0, -1.0, 0.0],
+    [1.0, 0.0, 1.0],
+    [1.0, 0.0, -1.0],
+    [0.0, 1.0, 1.0],
+    [0.0, 1.0, -1.0],
+    [1.0, 1.0, 1.0],
+    [1.0, 1.0, -1.0],
+    [1.0, -1.0, 1.0],
+    [-1.0, 1.0, 1.0],
+];
+
+/// Which of `points` lie inside (or on) the 26-DOP of `selected` (non-empty).
+pub fn inside_dop(points: &[[f32; 3]], selected: &[usize]) -> Vec<bool> {
+    let dot = |p: &[f32; 3], d: &[f64; 3]| (0..3).map(|i| f64::from(p[i]) * d[i]).sum::<f64>();
+    let bounds: Vec<(f64, f64)> = DOP_DIRECTIONS
+        .iter()
+        .map(|d| {
+            selected.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+                let v = dot(&points[i], d);
+                (lo.min(v), hi.max(v))
+            })
+        })
+        .collect();
+    points
+        .iter()
+        .map(|p| DOP_DIRECTIONS.iter().zip(&bounds).all(|(d, &(lo, hi))| (lo..=hi).contains(&dot(p, d))))
+        .collect()
 }
 
 /// `p(ids)` of every Gaussian of `scene` (which must have identity codes as wide as the
@@ -70,7 +113,16 @@ pub fn extract_indices(
     }
     let p = object_probabilities(scene, classifier, &options.ids)?;
     let t = f64::from(options.threshold);
-    let keep: Vec<usize> = (0..p.len()).filter(|&i| (p[i] > t) != options.remove).collect();
+    let mut selected: Vec<bool> = p.iter().map(|&v| v > t).collect();
+    if options.hull {
+        let chosen: Vec<usize> = (0..p.len()).filter(|&i| selected[i]).collect();
+        if !chosen.is_empty() {
+            for (s, inside) in selected.iter_mut().zip(inside_dop(&scene.means, &chosen)) {
+                *s |= inside;
+            }
+        }
+    }
+    let keep: Vec<usize> = (0..p.len()).filter(|&i| selected[i] != options.remove).collect();
     if keep.is_empty() {
         let best = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         return Err(Error::InvalidArgument(if options.remove {
