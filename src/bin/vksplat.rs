@@ -859,24 +859,34 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
+/// `explicit`, else `classifier.npz` beside `scene`.
+fn scene_classifier_path(scene: &Path, explicit: Option<&Path>) -> PathBuf {
+    match explicit {
+        Some(p) => p.to_path_buf(),
+        None => vksplat::io::guard::parent_dir(scene).join(vksplat::train::CLASSIFIER_FILE),
+    }
+}
+
+/// The classifier at `path`; a missing file is an error saying where it comes from.
+fn load_scene_classifier(path: &Path) -> Result<vksplat::kernels::ClassifierParams, Box<dyn std::error::Error>> {
+    if !path.is_file() {
+        return Err(format!(
+            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
+            path.display()
+        )
+        .into());
+    }
+    Ok(vksplat::train::load_classifier(path)?)
+}
+
 fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let classifier_path = match &args.classifier {
-        Some(p) => p.clone(),
-        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
-    };
+    let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
     let inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path()), ("classifier", classifier_path.as_path())];
     if !has_extension(&args.output, "ply") {
         return Err(format!("-o {}: the file must end in .ply", args.output.display()).into());
     }
     check_output_as(&args.output, "-o", &inputs)?;
-    if !classifier_path.is_file() {
-        return Err(format!(
-            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
-            classifier_path.display()
-        )
-        .into());
-    }
-    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let classifier = load_scene_classifier(&classifier_path)?;
     let loaded = load_scene(&args.scene, None, false)?;
     let options = vksplat::train::extract::ExtractOptions {
         ids: args.ids.clone(),
@@ -903,10 +913,7 @@ fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let classifier_path = match &args.classifier {
-        Some(p) => p.clone(),
-        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
-    };
+    let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
     let inputs: Vec<(&str, &Path)> = vec![
         ("scene", args.scene.as_path()),
         ("--camera file", args.camera.as_path()),
@@ -922,14 +929,7 @@ fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<
     if let Some(c) = &args.color {
         vksplat::io::guard::refuse_overwriting_inputs(c, "--color", &[("-o output", args.output.as_path())])?;
     }
-    if !classifier_path.is_file() {
-        return Err(format!(
-            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
-            classifier_path.display()
-        )
-        .into());
-    }
-    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let classifier = load_scene_classifier(&classifier_path)?;
     let loaded = load_scene(&args.scene, None, false)?;
     let cams = load_cameras_json(&args.camera)?;
     let n = cams.len();
