@@ -91,6 +91,9 @@ enum Command {
     /// a camera, the classifier (classifier.npz beside the scene) per pixel, the argmax id
     /// (0 where the accumulated alpha is below 0.5), written as an 8-bit grey PNG.
     Segment(SegmentArgs),
+    /// Object extraction from a scene trained with --objects: keep (or with --remove drop) the Gaussians whose
+    /// classifier probability summed over --ids exceeds --threshold; writes a PLY.
+    Extract(ExtractArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -114,6 +117,31 @@ struct SegmentArgs {
     /// Also a picture of the ids (a distinct hue per id, black for 0), 8-bit RGB PNG.
     #[arg(long, value_name = "FILE")]
     color: Option<PathBuf>,
+    /// The classifier (default: classifier.npz beside the scene).
+    #[arg(long, value_name = "FILE")]
+    classifier: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct ExtractArgs {
+    /// The scene: a PLY with identity codes (obj_dc_0 ...).
+    scene: PathBuf,
+    /// Object ids, comma-separated (e.g. 4,5).
+    #[arg(long, value_delimiter = ',', required = true)]
+    ids: Vec<u32>,
+    /// A Gaussian is selected when its probability summed over --ids is above this.
+    #[arg(long, default_value_t = vksplat::train::extract::DEFAULT_EXTRACT_THRESHOLD)]
+    threshold: f32,
+    /// Keep the Gaussians that are not selected (object removal).
+    #[arg(long)]
+    remove: bool,
+    /// Also select the Gaussians inside the selection's hull (a 26-DOP of the selected centres, which contains their
+    /// convex hull).
+    #[arg(long)]
+    hull: bool,
+    /// The output PLY.
+    #[arg(short, long)]
+    output: PathBuf,
     /// The classifier (default: classifier.npz beside the scene).
     #[arg(long, value_name = "FILE")]
     classifier: Option<PathBuf>,
@@ -263,6 +291,13 @@ struct TrainArgs {
     /// Weight of the identity loss (cross-entropy over ln K) beside the photometric loss (default 1).
     #[arg(long, value_name = "λ")]
     lambda_identity: Option<f32>,
+    /// With --objects: Gaussian Grouping's 3D consistency term (KL between the classifier's softmaxes of each of 1,000
+    /// sampled Gaussians and its 5 nearest by centre) every N iterations (default 5; 0 = off).
+    #[arg(long, value_name = "N")]
+    identity_3d_every: Option<u32>,
+    /// Weight of the 3D consistency term (default 2).
+    #[arg(long, value_name = "λ")]
+    lambda_identity_3d: Option<f32>,
 }
 
 /// `--feature-loss`.
@@ -824,11 +859,61 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     Ok(())
 }
 
-fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let classifier_path = match &args.classifier {
-        Some(p) => p.clone(),
-        None => vksplat::io::guard::parent_dir(&args.scene).join(vksplat::train::CLASSIFIER_FILE),
+/// `explicit`, else `classifier.npz` beside `scene`.
+fn scene_classifier_path(scene: &Path, explicit: Option<&Path>) -> PathBuf {
+    match explicit {
+        Some(p) => p.to_path_buf(),
+        None => vksplat::io::guard::parent_dir(scene).join(vksplat::train::CLASSIFIER_FILE),
+    }
+}
+
+/// The classifier at `path`; a missing file is an error saying where it comes from.
+fn load_scene_classifier(path: &Path) -> Result<vksplat::kernels::ClassifierParams, Box<dyn std::error::Error>> {
+    if !path.is_file() {
+        return Err(format!(
+            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
+            path.display()
+        )
+        .into());
+    }
+    Ok(vksplat::train::load_classifier(path)?)
+}
+
+fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
+    let inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path()), ("classifier", classifier_path.as_path())];
+    if !has_extension(&args.output, "ply") {
+        return Err(format!("-o {}: the file must end in .ply", args.output.display()).into());
+    }
+    check_output_as(&args.output, "-o", &inputs)?;
+    let classifier = load_scene_classifier(&classifier_path)?;
+    let loaded = load_scene(&args.scene, None, false)?;
+    let options = vksplat::train::extract::ExtractOptions {
+        ids: args.ids.clone(),
+        threshold: args.threshold,
+        remove: args.remove,
+        hull: args.hull,
     };
+    let out = vksplat::train::extract::extract(&loaded.scene, &classifier, &options)
+        .map_err(|e| format!("{} with {}: {e}", args.scene.display(), classifier_path.display()))?;
+    match loaded.kind {
+        SplatKind::Surfel2d => vksplat::io::save_surfel_ply(&args.output, &out, None)?,
+        SplatKind::Gaussian3d => vksplat::io::save_ply(&args.output, &out, None)?,
+    }
+    say!(
+        "{} {} of {} Gaussians (ids {:?}, threshold {}); wrote {}",
+        if args.remove { "kept" } else { "extracted" },
+        out.len(),
+        loaded.scene.len(),
+        args.ids,
+        args.threshold,
+        args.output.display()
+    );
+    Ok(())
+}
+
+fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
     let inputs: Vec<(&str, &Path)> = vec![
         ("scene", args.scene.as_path()),
         ("--camera file", args.camera.as_path()),
@@ -844,14 +929,7 @@ fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<
     if let Some(c) = &args.color {
         vksplat::io::guard::refuse_overwriting_inputs(c, "--color", &[("-o output", args.output.as_path())])?;
     }
-    if !classifier_path.is_file() {
-        return Err(format!(
-            "{}: no classifier (train with --objects, which writes classifier.npz beside each PLY, or give --classifier)",
-            classifier_path.display()
-        )
-        .into());
-    }
-    let classifier = vksplat::train::load_classifier(&classifier_path)?;
+    let classifier = load_scene_classifier(&classifier_path)?;
     let loaded = load_scene(&args.scene, None, false)?;
     let cams = load_cameras_json(&args.camera)?;
     let n = cams.len();
@@ -1018,7 +1096,11 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_feature.unwrap_or(1.0),
         decoder_channels: args.feature_decoder,
     });
-    let semantics = args.identity_dim.is_some() || args.num_classes.is_some() || args.lambda_identity.is_some();
+    let semantics = args.identity_dim.is_some()
+        || args.num_classes.is_some()
+        || args.lambda_identity.is_some()
+        || args.identity_3d_every.is_some()
+        || args.lambda_identity_3d.is_some();
     let objects_dir = match (&args.objects, semantics) {
         (Some(dir), _) => Some(dir.clone()),
         (None, true) => {
@@ -1045,6 +1127,8 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         dim: args.identity_dim.unwrap_or(vksplat::train::identity::DEFAULT_IDENTITY_DIM),
         num_classes: args.num_classes,
         lambda: args.lambda_identity.unwrap_or(1.0),
+        every_3d: args.identity_3d_every.unwrap_or(vksplat::train::identity_3d::DEFAULT_EVERY_3D),
+        lambda_3d: args.lambda_identity_3d.unwrap_or(vksplat::train::identity_3d::DEFAULT_LAMBDA_3D),
         ..Default::default()
     });
     let config = vksplat::train::TrainConfig {
@@ -1425,6 +1509,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Train(args) => train(&ctx, args)?,
         Command::Mesh(args) => mesh(&ctx, args)?,
         Command::Segment(args) => segment(&ctx, args)?,
+        Command::Extract(args) => extract(args)?,
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

@@ -5,8 +5,10 @@
 pub mod checkpoint;
 pub mod densify;
 pub mod eval;
+pub mod extract;
 pub mod features;
 pub mod identity;
+pub mod identity_3d;
 pub mod init;
 pub mod metrics;
 pub mod outdir;
