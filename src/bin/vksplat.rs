@@ -182,6 +182,14 @@ struct TrainArgs {
     /// --max-gaussians).
     #[arg(long, default_value_t = 100_000)]
     init_points: usize,
+    /// `random:N`: start from N random points in the training cameras' joint view volume even
+    /// when the dataset has SfM points (the sparse-view papers' random initialisation).
+    #[arg(long, value_name = "random:N", value_parser = parse_init)]
+    init: Option<usize>,
+    /// Train on K views picked evenly from the sorted training views (FSGS / DNGaussian's LLFF
+    /// protocol: 3, after the every-8th held-out split); the other training views are dropped.
+    #[arg(long, value_name = "K")]
+    train_views: Option<usize>,
     /// After the first opacity reset, prune Gaussians whose screen radius exceeded PX pixels
     /// since the last densification (0 = off, as Inria's released code behaves; the paper states 20).
     #[arg(long, value_name = "PX", default_value_t = 0.0)]
@@ -492,6 +500,14 @@ fn main() -> ExitCode {
         Ok(()) if signal > 0 => ExitCode::from((128 + signal).clamp(0, 255) as u8),
         Ok(()) => ExitCode::SUCCESS,
     }
+}
+
+/// `--init random:N` (N ≥ 1).
+fn parse_init(s: &str) -> Result<usize, String> {
+    s.strip_prefix("random:")
+        .and_then(|n| n.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .ok_or_else(|| format!("--init {s:?}: expected random:N with N ≥ 1 (e.g. random:10000)"))
 }
 
 /// `--downscale`: the factors the image pipeline and the help promise.
@@ -967,6 +983,23 @@ impl vksplat::train::TrainObserver for ProgressObserver {
     }
 }
 
+/// `--train-views K` and `--init random:N` applied to the loaded dataset.
+fn sparse_views(
+    mut dataset: vksplat::dataset::Dataset,
+    args: &TrainArgs,
+) -> vksplat::Result<vksplat::dataset::Dataset> {
+    if let Some(k) = args.train_views {
+        vksplat::dataset::keep_sparse_train_views(&mut dataset, k)?;
+        let names: Vec<&str> = dataset.train_views().map(|v| v.name.as_str()).collect();
+        note!("--train-views {k}: training on {}", names.join(", "));
+    }
+    if args.init.is_some() {
+        // The trainer then starts from `random_init_points` (= N) random points.
+        dataset.points = None;
+    }
+    Ok(dataset)
+}
+
 /// Loads a dataset for `train` / `eval`, printing its warnings.
 fn open_dataset(
     path: &std::path::Path,
@@ -1066,7 +1099,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         densify_every: args.densify_every,
         densify_from: args.densify_from,
         densify_until: args.densify_until,
-        random_init_points: args.init_points,
+        random_init_points: args.init.unwrap_or(args.init_points),
         max_screen_size: args.max_screen_size,
         profile: args.profile,
         sh_increase_every: args.sh_increase_every,
@@ -1090,6 +1123,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         args.allow_distortion,
         &args.masks,
     )?;
+    let dataset = sparse_views(dataset, args)?;
     config.validate_for(&dataset)?;
     let dataset_dir =
         if args.dataset.is_dir() { args.dataset.clone() } else { vksplat::io::guard::parent_dir(&args.dataset) };

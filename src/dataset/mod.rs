@@ -17,10 +17,12 @@ pub mod colmap;
 mod init;
 pub mod nerf_synthetic;
 mod pixels;
+mod sparse;
 pub mod transforms;
 
 pub use init::random_points_in_frusta;
 pub use pixels::{image_size, load_image, load_mask, Image};
+pub use sparse::{keep_sparse_train_views, sparse_view_indices};
 
 use std::path::{Path, PathBuf};
 
