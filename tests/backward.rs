@@ -16,7 +16,7 @@
 
 mod common;
 
-use common::fd::{self, gpu_values, scene_bits, slots, Difference, KINDS};
+use common::fd::{self, gpu_values, scene_bits, signature, signature_of, slots, Difference, KINDS};
 use common::{renderer, Gen};
 
 use glam::Vec3;
@@ -51,56 +51,6 @@ fn scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
         s.sh.extend((0..3 * k).map(|j| if j < 3 { g.range(-1.2, 1.2) } else { g.range(-0.3, 0.3) }));
     }
     s
-}
-
-/// Every discrete decision of the reference forward (see the module docs).
-fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
-    signature_of(&reference::project(scene, cam, 3).expect("project"), cam)
-}
-
-fn signature_of(projected: &[reference::ProjectedGaussian], cam: &Camera) -> Vec<u64> {
-    let mut sig = Vec::new();
-    for p in projected {
-        let (lo, hi) = p.tile_rect;
-        sig.push(u64::from(p.visible) | (u64::from(p.clamped[0]) << 1) | (u64::from(p.clamped[1]) << 2));
-        sig.push(
-            u64::from(p.clamped[2]) | (u64::from(lo[0]) << 8) | (u64::from(lo[1]) << 24) | (u64::from(hi[0]) << 40),
-        );
-        sig.push(u64::from(hi[1]));
-    }
-    sig.extend(reference::depth_order(projected).into_iter().map(|i| i as u64));
-    let grid = reference::tile_grid(cam.width, cam.height, 16);
-    let lists = reference::tile_lists(projected, grid);
-    for y in 0..cam.height {
-        for x in 0..cam.width {
-            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
-            let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
-            let mut t = 1.0f64;
-            for &gi in list {
-                let g = &projected[gi];
-                let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
-                let [a, b, c] = g.conic;
-                let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-                let alpha = (g.opacity * power.exp()).min(0.99);
-                let code = if power > 0.0 || alpha < 1.0 / 255.0 {
-                    1
-                } else if t * (1.0 - alpha) < 1e-4 {
-                    2
-                } else {
-                    3
-                };
-                sig.push((gi as u64) << 2 | code);
-                if code == 2 {
-                    break;
-                }
-                if code == 3 {
-                    t *= 1.0 - alpha;
-                }
-            }
-            sig.push(u64::MAX);
-        }
-    }
-    sig
 }
 
 struct Weights {

@@ -3,6 +3,7 @@
 //! every saver uses.
 
 pub mod cameras_json;
+pub mod depth_map;
 pub mod guard;
 pub mod image;
 pub mod mesh_ply;
@@ -12,6 +13,7 @@ pub mod ply;
 pub mod render;
 
 pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
+pub use depth_map::{depth_map_path, load_depth_map, DepthMap};
 pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 pub use mesh_ply::{load_mesh_ply, save_mesh_ply};
 pub use npy::{

@@ -15,6 +15,7 @@
 //!   normals, median depth and depth distortion.
 //! - [`features`]: N-channel feature rendering (Feature 3DGS) for both splat kinds, with the
 //!   colour blend's weights.
+//! - [`depth_loss`]: depth-prior losses (Pearson, patch Pearson, aligned inverse-depth L1).
 //! - [`feature_loss`]: feature-map loss (bilinear resize, L1 / cosine) and the 1×1 decoder.
 //! - [`identity_loss`]: Gaussian Grouping's identity classifier and cross-entropy loss.
 //! - [`loss`]: L1 + SSIM photometric loss and its gradient.
@@ -24,6 +25,7 @@
 //! - [`gpu`]: the GPU renderer's projections as these records (what the GPU-vs-reference tests
 //!   blend).
 
+pub mod depth_loss;
 pub mod feature_loss;
 pub mod features;
 pub mod gpu;

@@ -3,6 +3,8 @@
 //! the GPU gradients flattened per kind, and central differences of a loss over every
 //! parameter, skipped where a step changes a discrete decision.
 
+use vksplat::camera::Camera;
+use vksplat::reference;
 use vksplat::scene::{sh_coeffs, GaussianScene};
 
 /// The parameter kinds compared.
@@ -111,4 +113,55 @@ pub fn scene_bits(s: &GaussianScene) -> Vec<u32> {
     v.extend(s.opacity_logits.iter().map(|x| x.to_bits()));
     v.extend(s.sh.iter().map(|x| x.to_bits()));
     v
+}
+
+/// Every discrete decision of the reference forward (tests/backward.rs's module docs): per Gaussian visibility, tile
+/// rectangle and clamp mask, the depth order, per pixel each Gaussian's skip / blend / stop.
+pub fn signature(scene: &GaussianScene, cam: &Camera) -> Vec<u64> {
+    signature_of(&reference::project(scene, cam, 3).expect("project"), cam)
+}
+
+pub fn signature_of(projected: &[reference::ProjectedGaussian], cam: &Camera) -> Vec<u64> {
+    let mut sig = Vec::new();
+    for p in projected {
+        let (lo, hi) = p.tile_rect;
+        sig.push(u64::from(p.visible) | (u64::from(p.clamped[0]) << 1) | (u64::from(p.clamped[1]) << 2));
+        sig.push(
+            u64::from(p.clamped[2]) | (u64::from(lo[0]) << 8) | (u64::from(lo[1]) << 24) | (u64::from(hi[0]) << 40),
+        );
+        sig.push(u64::from(hi[1]));
+    }
+    sig.extend(reference::depth_order(projected).into_iter().map(|i| i as u64));
+    let grid = reference::tile_grid(cam.width, cam.height, 16);
+    let lists = reference::tile_lists(projected, grid);
+    for y in 0..cam.height {
+        for x in 0..cam.width {
+            let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
+            let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+            let mut t = 1.0f64;
+            for &gi in list {
+                let g = &projected[gi];
+                let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
+                let [a, b, c] = g.conic;
+                let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+                let alpha = (g.opacity * power.exp()).min(0.99);
+                let code = if power > 0.0 || alpha < 1.0 / 255.0 {
+                    1
+                } else if t * (1.0 - alpha) < 1e-4 {
+                    2
+                } else {
+                    3
+                };
+                sig.push((gi as u64) << 2 | code);
+                if code == 2 {
+                    break;
+                }
+                if code == 3 {
+                    t *= 1.0 - alpha;
+                }
+            }
+            sig.push(u64::MAX);
+        }
+    }
+    sig
 }
