@@ -240,6 +240,24 @@ struct TrainArgs {
     /// expected depth, for unbounded scenes; 1 = median depth, for objects).
     #[arg(long, value_name = "r")]
     depth_ratio: Option<f32>,
+    /// Depth priors: DIR holds one map per training view, <image stem>.png (16-bit grey),
+    /// .npy (float32 H×W) or .exr (channel Z, else Y), at the training resolution or resized to
+    /// it (bilinear); values ≤ 0 mark pixels without a prior. 3DGS only.
+    #[arg(long, value_name = "DIR")]
+    depth: Option<PathBuf>,
+    /// What the maps hold: disparity (relative inverse depth, as monocular estimators give) or
+    /// depth.
+    #[arg(long, value_enum, requires = "depth", default_value = "disparity")]
+    depth_kind: DepthKindArg,
+    /// pearson (FSGS), patch-pearson (DNGaussian / SparseGS: 5-17 px patches plus the global
+    /// term) or aligned (Inria 2024: inverse-depth L1 after a per-image scale and offset from
+    /// sparse/0/depth_params.json, else fitted to the SfM points; weight 1 -> 0.01).
+    #[arg(long, value_enum, requires = "depth", default_value = "pearson")]
+    depth_loss: DepthLossArg,
+    /// Weight of the depth loss (default: pearson 0.05, patch-pearson 1 times 0.05 global +
+    /// 0.15 local, aligned 1).
+    #[arg(long, value_name = "λ", requires = "depth")]
+    lambda_depth: Option<f32>,
     /// Feature distillation (Feature 3DGS): DIR holds one <image stem>.npy per training view,
     /// float32 or float16 of shape (C, h, w) at any resolution (the render is resized to it
     /// bilinearly, align_corners=True). The PLY gains feat_0 .. feat_{C-1}.
@@ -271,6 +289,21 @@ struct TrainArgs {
     /// Weight of the identity loss (cross-entropy over ln K) beside the photometric loss (default 1).
     #[arg(long, value_name = "λ")]
     lambda_identity: Option<f32>,
+}
+
+/// `--depth-kind`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DepthKindArg {
+    Disparity,
+    Depth,
+}
+
+/// `--depth-loss`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DepthLossArg {
+    Pearson,
+    PatchPearson,
+    Aligned,
 }
 
 /// `--feature-loss`.
@@ -1080,9 +1113,23 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_identity.unwrap_or(1.0),
         ..Default::default()
     });
+    let depth = args.depth.clone().map(|dir| {
+        use vksplat::train::depth::{DepthLossKind, DepthTraining};
+        let loss = match args.depth_loss {
+            DepthLossArg::Pearson => DepthLossKind::Pearson,
+            DepthLossArg::PatchPearson => DepthLossKind::PatchPearson,
+            DepthLossArg::Aligned => DepthLossKind::Aligned,
+        };
+        let kind = match args.depth_kind {
+            DepthKindArg::Disparity => vksplat::reference::depth_loss::PriorKind::Disparity,
+            DepthKindArg::Depth => vksplat::reference::depth_loss::PriorKind::Depth,
+        };
+        DepthTraining { dir, kind, loss, lambda: args.lambda_depth.unwrap_or(loss.default_lambda()) }
+    });
     let config = vksplat::train::TrainConfig {
         features,
         identity,
+        depth,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -1125,6 +1172,10 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
     )?;
     let dataset = sparse_views(dataset, args)?;
     config.validate_for(&dataset)?;
+    if let Some(d) = &config.depth {
+        // Every map read and checked before the output folder is touched.
+        vksplat::train::depth::load_depth_priors(d, &dataset)?;
+    }
     let dataset_dir =
         if args.dataset.is_dir() { args.dataset.clone() } else { vksplat::io::guard::parent_dir(&args.dataset) };
     if vksplat::io::guard::same_file(&args.output, &dataset_dir) {

@@ -4,6 +4,7 @@
 
 pub mod checkpoint;
 pub mod densify;
+pub mod depth;
 pub mod eval;
 pub mod features;
 pub mod identity;

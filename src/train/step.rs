@@ -216,6 +216,9 @@ pub struct TrainStep {
     surface: Option<SurfaceState>,
     /// The surface terms of the next steps (surfel scenes; ignored for 3DGS).
     pub surface_step: SurfaceStep,
+    /// Depth priors (`super::depth`): the term the trainer turns on, and the view's prior it
+    /// sets before each step.
+    pub depth: Option<super::depth::DepthStep>,
     /// Feature distillation (built by [`enable_features`](Self::enable_features)).
     features: Option<FeatureState>,
     /// Identity training (built by [`enable_identity`](Self::enable_identity)).
@@ -279,6 +282,7 @@ impl TrainStep {
                 SplatKind::Gaussian3d => None,
             },
             surface_step: SurfaceStep::default(),
+            depth: None,
             features: None,
             identity: None,
         })
@@ -494,6 +498,8 @@ impl TrainStep {
                 rendered.upload(&out.rgb)?;
                 out
             }
+            // Depth priors read the frame's depth and alpha on the host (super::depth).
+            (None, None) if self.depth.is_some() => self.renderer.render(scene, view.camera, options)?,
             (None, None) => self.renderer.render_on_gpu(scene, view.camera, options)?,
             (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
@@ -684,6 +690,10 @@ impl TrainStep {
             }
             None => (0.0, total),
         };
+        let total = match self.depth.as_mut() {
+            Some(ds) => total + ds.evaluate(&out, iteration)?,
+            None => total,
+        };
         if !total.is_finite() {
             return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
         }
@@ -701,7 +711,11 @@ impl TrainStep {
                     &st.grad_depth
                 }),
             },
-            _ => PixelGradients::rgb(&self.pixel_grad),
+            _ => PixelGradients {
+                depth: self.depth.as_ref().map(|d| &d.grad_depth),
+                alpha: self.depth.as_ref().map(|d| &d.grad_alpha),
+                ..PixelGradients::rgb(&self.pixel_grad)
+            },
         };
         let backward_ms = match (&self.features, &self.identity) {
             (None, Some(is)) => {

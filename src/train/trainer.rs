@@ -119,6 +119,9 @@ pub struct TrainConfig {
     /// [`super::identity::initial_identity`]) and a 1×1 classifier trained beside them. Not
     /// together with `features`.
     pub identity: Option<IdentityTraining>,
+    /// Depth priors (`super::depth`): per-view maps and the depth loss. 3DGS only, not
+    /// together with `features` or `identity` yet.
+    pub depth: Option<super::depth::DepthTraining>,
 }
 
 impl TrainConfig {
@@ -171,6 +174,7 @@ impl Default for TrainConfig {
             extra_attributes: Vec::new(),
             features: None,
             identity: None,
+            depth: None,
         }
     }
 }
@@ -249,6 +253,14 @@ impl TrainConfig {
             if self.features.is_some() {
                 return Err(Error::InvalidArgument(
                     "--features and --objects cannot be combined yet (one feature render per step)".into(),
+                ));
+            }
+        }
+        if let Some(d) = &self.depth {
+            d.validate()?;
+            if self.features.is_some() || self.identity.is_some() || self.mode != SplatKind::Gaussian3d {
+                return Err(Error::InvalidArgument(
+                    "--depth works with 3DGS training without --features / --objects (not combined yet)".into(),
                 ));
             }
         }
@@ -483,6 +495,15 @@ pub fn train(
         });
     }
 
+    // Depth priors: every map read whole up front (super::depth), in the views' order.
+    let depth_priors = match &config.depth {
+        Some(d) => {
+            observer.message(&format!("loading {} depth maps from {}", views.len(), d.dir.display()));
+            Some(super::depth::load_depth_priors(d, dataset)?.into_iter().map(Arc::new).collect::<Vec<_>>())
+        }
+        None => None,
+    };
+
     // Feature targets: every file read whole up front (a missing, mis-shaped or non-finite one
     // fails here, naming it), on the GPU for the run.
     let target_channels = match &config.features {
@@ -622,6 +643,9 @@ pub fn train(
     let densifier = Densifier::new(ctx)?;
     let max_pixels = views.iter().map(|v| v.width as usize * v.height as usize).max().unwrap_or(1);
     let mut stepper = TrainStep::new(ctx, &scene, max_pixels, config.deterministic)?;
+    if let Some(d) = &config.depth {
+        stepper.depth = Some(super::depth::DepthStep::new(ctx, d.clone(), config.iterations, config.seed, max_pixels)?);
+    }
     stepper.set_profile(config.profile);
     if let (Some(f), Some(k)) = (&config.features, target_channels) {
         let c = f.rendered_channels(k);
@@ -727,7 +751,11 @@ pub fn train(
                 order.swap(i, j);
             }
         }
-        let view = &views[order.pop().unwrap_or(0)];
+        let view_index = order.pop().unwrap_or(0);
+        let view = &views[view_index];
+        if let (Some(ds), Some(p)) = (stepper.depth.as_mut(), &depth_priors) {
+            ds.prior = p.get(view_index).cloned();
+        }
         let camera = &dataset.cameras[view.index].camera;
 
         // Forward, loss, backward, Adam.

@@ -1,0 +1,170 @@
+//! Depth priors in training: a bad depth folder fails before training, naming the view; and
+//! depth priors help a 3-view run. The second builds a synthetic dataset: a known random
+//! scene rendered from the lego subset's cameras (100×100; images, and the renderer's own
+//! normalised depth as ground truth), priors = an affine transform of its disparity plus noise
+//! (valid where the scene covers the pixel), 3 training views (`--train-views 3` after the
+//! every-8th split), random init; the held-out views' depth error (mean |D − D_gt| / D_gt over
+//! the pixels the scene covers, 1 where the run renders nothing) with the prior must be lower
+//! than without.
+
+mod common;
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use common::train::{lego, out_dir, Record, DATA};
+use vksplat::dataset::{keep_sparse_train_views, load_dataset, Dataset, DatasetOptions};
+use vksplat::io::{load_ply, save_npy_f32, save_png_rgb};
+use vksplat::reference::depth_loss::PriorKind;
+use vksplat::render::{GpuScene, RenderOptions};
+use vksplat::scene::GaussianScene;
+use vksplat::train::depth::{load_depth_priors, DepthLossKind, DepthTraining};
+use vksplat::train::{train, TrainConfig};
+
+#[test]
+fn a_missing_depth_map_names_the_view() {
+    let ds = lego();
+    let dir = out_dir("missing");
+    std::fs::create_dir_all(&dir).expect("mkdir");
+    let first = ds.train_views().next().expect("views").name.clone();
+    let opts =
+        DepthTraining { dir: dir.clone(), kind: PriorKind::Disparity, loss: DepthLossKind::Pearson, lambda: 0.05 };
+    let err = load_depth_priors(&opts, &ds).expect_err("no maps").to_string();
+    assert!(err.contains(&first) && err.contains(&dir.display().to_string()), "{err}");
+    // A map of the wrong aspect ratio names its file.
+    let (w, h) = (ds.cameras[0].camera.width, ds.cameras[0].camera.height);
+    for v in ds.train_views() {
+        let stem = Path::new(&v.name).file_stem().expect("stem").to_string_lossy().to_string();
+        let shape = if v.name == first { [h as usize, 2 * w as usize] } else { [h as usize, w as usize] };
+        save_npy_f32(dir.join(format!("{stem}.npy")), &shape, &vec![1.0; shape[0] * shape[1]]).expect("npy");
+    }
+    let err = load_depth_priors(&opts, &ds).expect_err("aspect").to_string();
+    assert!(err.contains(".npy") && err.contains("aspect"), "{err}");
+    let bad = DepthTraining { lambda: f32::NAN, ..opts };
+    assert!(bad.validate().is_err());
+}
+
+/// A random scene of `n` Gaussians in the unit box (seeded).
+fn known_scene(n: usize, seed: u64) -> GaussianScene {
+    let mut g = vksplat::rng::SplitMix64(seed);
+    let mut u = move || (g.next_u32() >> 8) as f32 / (1u32 << 24) as f32;
+    let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
+    for _ in 0..n {
+        s.means.push([0; 3].map(|_| 1.6 * u() - 0.8));
+        s.log_scales.push([0; 3].map(|_| (0.06 + 0.12 * u()).ln()));
+        s.quats.push([0; 4].map(|_| 2.0 * u() - 1.0));
+        s.opacity_logits.push(2.0);
+        s.sh.extend((0..3).map(|_| 3.0 * u() - 1.5));
+    }
+    s
+}
+
+/// The synthetic dataset in `dir` (module docs); returns the ground-truth depth and alpha of
+/// every view, by name.
+fn make_dataset(dir: &Path, scene: &GaussianScene) -> Vec<(String, Vec<f32>, Vec<f32>)> {
+    let ctx = common::ctx();
+    let src = lego();
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{DATA}/nerf-synthetic-lego-subset/transforms_train.json")).expect("json"),
+    )
+    .expect("parse");
+    std::fs::create_dir_all(dir.join("train")).expect("mkdir");
+    std::fs::create_dir_all(dir.join("depth")).expect("mkdir");
+    std::fs::write(dir.join("transforms_train.json"), serde_json::to_string(&json).expect("json")).expect("write");
+    let gpu = GpuScene::upload(&ctx, scene).expect("upload");
+    let mut r = common::renderer();
+    let mut noise = vksplat::rng::SplitMix64(99);
+    let mut out = Vec::new();
+    for v in &src.cameras {
+        let img = r.render(&gpu, &v.camera, &RenderOptions::default()).expect("render");
+        let (w, h) = (img.width, img.height);
+        save_png_rgb(dir.join(&v.name), w, h, &img.rgb).expect("png");
+        let stem = Path::new(&v.name).file_stem().expect("stem").to_string_lossy().to_string();
+        let prior: Vec<f32> = img
+            .depth
+            .iter()
+            .zip(&img.alpha)
+            .map(|(&d, &a)| {
+                let n = (noise.next_u32() >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+                if a > 0.5 && d > 0.0 {
+                    2.5 / d + 0.3 + 0.02 * n
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        save_npy_f32(dir.join("depth").join(format!("{stem}.npy")), &[h as usize, w as usize], &prior).expect("npy");
+        out.push((v.name.clone(), img.depth, img.alpha));
+    }
+    out
+}
+
+/// Mean |D − D_gt| / D_gt over the held-out pixels the known scene covers.
+fn held_out_depth_error(dataset: &Dataset, ply: &Path, truth: &[(String, Vec<f32>, Vec<f32>)]) -> f64 {
+    let ctx = common::ctx();
+    let scene = load_ply(ply).expect("ply").scene;
+    let gpu = GpuScene::upload(&ctx, &scene).expect("upload");
+    let mut r = common::renderer();
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for v in dataset.eval_views() {
+        let img = r.render(&gpu, &v.camera, &RenderOptions::default()).expect("render");
+        let (_, d_gt, a_gt) = truth.iter().find(|(name, _, _)| *name == v.name).expect("truth");
+        for i in 0..d_gt.len() {
+            if a_gt[i] > 0.5 && d_gt[i] > 0.0 {
+                let d = f64::from(img.depth[i]);
+                let e = if img.alpha[i] > 0.0 && d > 0.0 {
+                    (d - f64::from(d_gt[i])).abs() / f64::from(d_gt[i])
+                } else {
+                    1.0
+                };
+                sum += e.min(1.0);
+                n += 1;
+            }
+        }
+    }
+    sum / n.max(1) as f64
+}
+
+/// About 170 s on lavapipe (2 cores; 57 s plain, 108 s with the host-side depth loss), over
+/// the 2-minute CI budget, so ignored: `cargo test --test train_depth -- --ignored`. Measured:
+/// held-out depth error 0.536 without the prior, 0.131 with it (Pearson, λ 0.5, 300 iterations).
+#[test]
+#[ignore]
+fn depth_priors_lower_the_held_out_depth_error_of_a_3_view_run() {
+    let ctx = common::ctx();
+    let dir = out_dir("synthetic");
+    let truth = make_dataset(&dir, &known_scene(400, 7));
+    let mut ds = load_dataset(&dir, &DatasetOptions::default()).expect("synthetic dataset");
+    keep_sparse_train_views(&mut ds, 3).expect("3 views");
+    let base = TrainConfig {
+        iterations: 300,
+        random_init_points: 3000,
+        densify_every: 0,
+        seed: 5,
+        eval_images: false,
+        ..TrainConfig::default()
+    };
+    let never = AtomicBool::new(false);
+    let mut errors = Vec::new();
+    for (name, depth) in [
+        ("plain", None),
+        (
+            "pearson",
+            Some(DepthTraining {
+                dir: dir.join("depth"),
+                kind: PriorKind::Disparity,
+                loss: DepthLossKind::Pearson,
+                lambda: 0.5,
+            }),
+        ),
+    ] {
+        let config = TrainConfig { depth, ..base.clone() };
+        let out = out_dir(name);
+        let t = std::time::Instant::now();
+        let summary = train(&ctx, &ds, &out, &config, None, &never, &mut Record::default()).expect("train");
+        let err = held_out_depth_error(&ds, &summary.final_ply, &truth);
+        eprintln!("{name}: held-out depth error {err:.4} ({:.1} s)", t.elapsed().as_secs_f64());
+        errors.push(err);
+    }
+    assert!(errors[1] < errors[0], "with the prior {:.4}, without {:.4}", errors[1], errors[0]);
+}
