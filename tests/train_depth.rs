@@ -125,11 +125,10 @@ fn held_out_depth_error(dataset: &Dataset, ply: &Path, truth: &[(String, Vec<f32
     sum / n.max(1) as f64
 }
 
-/// About 170 s on lavapipe (2 cores; 57 s plain, 108 s with the host-side depth loss), over
-/// the 2-minute CI budget, so ignored: `cargo test --test train_depth -- --ignored`. Measured:
-/// held-out depth error 0.536 without the prior, 0.131 with it (Pearson, λ 0.5, 300 iterations).
+/// About 85 s on lavapipe (2 shared cores: 36 s plain, 47 s with the host-side depth loss).
+/// Measured: held-out depth error 0.420 without the prior, 0.181 with it (Pearson, λ 0.5,
+/// 150 iterations; at 300 iterations 0.536 and 0.131).
 #[test]
-#[ignore]
 fn depth_priors_lower_the_held_out_depth_error_of_a_3_view_run() {
     let ctx = common::ctx();
     let dir = out_dir("synthetic");
@@ -137,8 +136,8 @@ fn depth_priors_lower_the_held_out_depth_error_of_a_3_view_run() {
     let mut ds = load_dataset(&dir, &DatasetOptions::default()).expect("synthetic dataset");
     keep_sparse_train_views(&mut ds, 3).expect("3 views");
     let base = TrainConfig {
-        iterations: 300,
-        random_init_points: 3000,
+        iterations: 150,
+        random_init_points: 2000,
         densify_every: 0,
         seed: 5,
         eval_images: false,
