@@ -70,3 +70,51 @@ fn sparse_views_of_a_dataset_keep_the_eval_split() {
     let err = keep_sparse_train_views(&mut full.clone(), 18).expect_err("too many").to_string();
     assert!(err.contains("17 training views"), "{err}");
 }
+
+fn vksplat(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_vksplat"))
+        .arg("--validation")
+        .args(args)
+        .output()
+        .expect("run vksplat")
+}
+
+#[test]
+fn cli_train_views_and_random_init() {
+    let lego = format!("{DATA}/nerf-synthetic-lego-subset");
+    let out = common::train::out_dir("cli");
+    let o = out.to_string_lossy().to_string();
+    // Bad values: errors, the output folder untouched.
+    for (args, want) in [
+        (vec!["--init", "random:0"], "random:N with N ≥ 1"),
+        (vec!["--init", "sfm"], "random:N"),
+        (vec!["--train-views", "18"], "--train-views 18"),
+        (vec!["--train-views", "0"], "--train-views 0"),
+    ] {
+        let mut a = vec!["train", lego.as_str(), "-o", o.as_str(), "--downscale", "8", "--iters", "1"];
+        a.extend(args.iter().copied());
+        let run = vksplat(&a);
+        let err = String::from_utf8_lossy(&run.stderr).to_string();
+        assert!(!run.status.success() && err.contains(want), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} touched the output folder");
+    }
+    // 3 views from N random points: the run names its views and starts from N Gaussians.
+    let run = vksplat(&[
+        "train",
+        &lego,
+        "-o",
+        &o,
+        "--downscale",
+        "8",
+        "--iters",
+        "2",
+        "--train-views",
+        "3",
+        "--init",
+        "random:321",
+    ]);
+    let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(run.status.success(), "{text}");
+    assert!(text.contains("--train-views 3: training on train/r_1"), "{text}");
+    assert!(text.contains("321 random points") && text.contains("gaussians 321"), "{text}");
+}
