@@ -167,3 +167,24 @@ fn depth_priors_lower_the_held_out_depth_error_of_a_3_view_run() {
     }
     assert!(errors[1] < errors[0], "with the prior {:.4}, without {:.4}", errors[1], errors[0]);
 }
+
+#[test]
+fn the_loss_mask_leaves_pixels_out_of_the_depth_term() {
+    let opts = DatasetOptions { downscale: 8, alpha_mask: true, ..Default::default() };
+    let ds = load_dataset(format!("{DATA}/nerf-synthetic-lego-subset"), &opts).expect("lego");
+    let dir = out_dir("masked");
+    std::fs::create_dir_all(&dir).expect("mkdir");
+    for v in ds.train_views() {
+        let stem = Path::new(&v.name).file_stem().expect("stem").to_string_lossy().to_string();
+        let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+        save_npy_f32(dir.join(format!("{stem}.npy")), &[h, w], &vec![1.0; w * h]).expect("npy");
+    }
+    let opts = DepthTraining { dir, kind: PriorKind::Disparity, loss: DepthLossKind::Pearson, lambda: 0.05 };
+    let priors = load_depth_priors(&opts, &ds).expect("priors");
+    for (v, p) in ds.train_views().zip(&priors) {
+        let image = vksplat::dataset::load_image(v, ds.background).expect("image");
+        let keep = vksplat::dataset::load_mask(v, &image, true).expect("mask").expect("alpha mask");
+        assert_eq!(p.valid, keep, "{}", v.name);
+        assert!(keep.iter().any(|k| !k), "the lego alpha leaves pixels out");
+    }
+}

@@ -4,7 +4,8 @@
 //!
 //! Maps are checked whole before training (every training view has one, readable, finite, of
 //! the view's aspect ratio; resized bilinearly to the training size), so the CLI refuses a bad
-//! folder before it touches the output folder.
+//! folder before it touches the output folder. A pixel is in the depth term where its prior is
+//! > 0 and the dataset's loss mask (`--masks`, `--alpha-mask`) keeps it.
 //!
 //! **Where the loss runs.** The depth term is evaluated on the host, in f64, with
 //! [`crate::reference::depth_loss`] (the definitions and the rendered quantity are documented
@@ -20,7 +21,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::dataset::Dataset;
+use crate::dataset::{load_image, load_mask, Dataset};
 use crate::error::{Error, Result};
 use crate::io::{depth_map_path, load_depth_map};
 use crate::reference::depth_loss::{
@@ -96,7 +97,16 @@ pub fn load_depth_priors(opts: &DepthTraining, dataset: &Dataset) -> Result<Vec<
             ))
         })?;
         let map = load_depth_map(&path)?.resized(view.camera.width, view.camera.height, &path)?;
-        let valid: Vec<bool> = map.data.iter().map(|&v| v > 0.0).collect();
+        let mut valid: Vec<bool> = map.data.iter().map(|&v| v > 0.0).collect();
+        if view.mask_path.is_some() || dataset.alpha_mask {
+            // The dataset's loss mask also leaves pixels out of the depth term.
+            let image = load_image(view, dataset.background)?;
+            if let Some(keep) = load_mask(view, &image, dataset.alpha_mask)? {
+                for (v, k) in valid.iter_mut().zip(keep) {
+                    *v &= k;
+                }
+            }
+        }
         let mut values: Vec<f64> = map.data.iter().map(|&v| f64::from(v)).collect();
         if opts.kind == PriorKind::Depth && opts.loss == DepthLossKind::Aligned {
             // aligned compares inverse depth: a depth prior becomes one.
