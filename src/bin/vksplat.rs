@@ -210,6 +210,14 @@ struct TrainArgs {
     /// --max-gaussians).
     #[arg(long, default_value_t = 100_000)]
     init_points: usize,
+    /// `random:N`: start from N random points in the training cameras' joint view volume even
+    /// when the dataset has SfM points (the sparse-view papers' random initialisation).
+    #[arg(long, value_name = "random:N", value_parser = parse_init)]
+    init: Option<usize>,
+    /// Train on K views picked evenly from the sorted training views (FSGS / DNGaussian's LLFF
+    /// protocol: 3, after the every-8th held-out split); the other training views are dropped.
+    #[arg(long, value_name = "K")]
+    train_views: Option<usize>,
     /// After the first opacity reset, prune Gaussians whose screen radius exceeded PX pixels
     /// since the last densification (0 = off, as Inria's released code behaves; the paper states 20).
     #[arg(long, value_name = "PX", default_value_t = 0.0)]
@@ -260,6 +268,24 @@ struct TrainArgs {
     /// expected depth, for unbounded scenes; 1 = median depth, for objects).
     #[arg(long, value_name = "r")]
     depth_ratio: Option<f32>,
+    /// Depth priors: DIR holds one map per training view, <image stem>.png (16-bit grey),
+    /// .npy (float32 H×W) or .exr (channel Z, else Y), at the training resolution or resized to
+    /// it (bilinear); values ≤ 0 mark pixels without a prior. 3DGS only.
+    #[arg(long, value_name = "DIR")]
+    depth: Option<PathBuf>,
+    /// What the maps hold: disparity (relative inverse depth, as monocular estimators give) or
+    /// depth.
+    #[arg(long, value_enum, requires = "depth", default_value = "disparity")]
+    depth_kind: DepthKindArg,
+    /// pearson (FSGS), patch-pearson (DNGaussian / SparseGS: 5-17 px patches plus the global
+    /// term) or aligned (Inria 2024: inverse-depth L1 after a per-image scale and offset from
+    /// sparse/0/depth_params.json, else fitted to the SfM points; weight 1 -> 0.01).
+    #[arg(long, value_enum, requires = "depth", default_value = "pearson")]
+    depth_loss: DepthLossArg,
+    /// Weight of the depth loss (default: pearson 0.05, patch-pearson 1 times 0.05 global +
+    /// 0.15 local, aligned 1).
+    #[arg(long, value_name = "λ", requires = "depth")]
+    lambda_depth: Option<f32>,
     /// Feature distillation (Feature 3DGS): DIR holds one <image stem>.npy per training view,
     /// float32 or float16 of shape (C, h, w) at any resolution (the render is resized to it
     /// bilinearly, align_corners=True). The PLY gains feat_0 .. feat_{C-1}.
@@ -298,6 +324,21 @@ struct TrainArgs {
     /// Weight of the 3D consistency term (default 2).
     #[arg(long, value_name = "λ")]
     lambda_identity_3d: Option<f32>,
+}
+
+/// `--depth-kind`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DepthKindArg {
+    Disparity,
+    Depth,
+}
+
+/// `--depth-loss`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DepthLossArg {
+    Pearson,
+    PatchPearson,
+    Aligned,
 }
 
 /// `--feature-loss`.
@@ -527,6 +568,14 @@ fn main() -> ExitCode {
         Ok(()) if signal > 0 => ExitCode::from((128 + signal).clamp(0, 255) as u8),
         Ok(()) => ExitCode::SUCCESS,
     }
+}
+
+/// `--init random:N` (N ≥ 1).
+fn parse_init(s: &str) -> Result<usize, String> {
+    s.strip_prefix("random:")
+        .and_then(|n| n.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .ok_or_else(|| format!("--init {s:?}: expected random:N with N ≥ 1 (e.g. random:10000)"))
 }
 
 /// `--downscale`: the factors the image pipeline and the help promise.
@@ -1045,6 +1094,23 @@ impl vksplat::train::TrainObserver for ProgressObserver {
     }
 }
 
+/// `--train-views K` and `--init random:N` applied to the loaded dataset.
+fn sparse_views(
+    mut dataset: vksplat::dataset::Dataset,
+    args: &TrainArgs,
+) -> vksplat::Result<vksplat::dataset::Dataset> {
+    if let Some(k) = args.train_views {
+        vksplat::dataset::keep_sparse_train_views(&mut dataset, k)?;
+        let names: Vec<&str> = dataset.train_views().map(|v| v.name.as_str()).collect();
+        note!("--train-views {k}: training on {}", names.join(", "));
+    }
+    if args.init.is_some() {
+        // The trainer then starts from `random_init_points` (= N) random points.
+        dataset.points = None;
+    }
+    Ok(dataset)
+}
+
 /// Loads a dataset for `train` / `eval`, printing its warnings.
 fn open_dataset(
     path: &std::path::Path,
@@ -1131,9 +1197,23 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda_3d: args.lambda_identity_3d.unwrap_or(vksplat::train::identity_3d::DEFAULT_LAMBDA_3D),
         ..Default::default()
     });
+    let depth = args.depth.clone().map(|dir| {
+        use vksplat::train::depth::{DepthLossKind, DepthTraining};
+        let loss = match args.depth_loss {
+            DepthLossArg::Pearson => DepthLossKind::Pearson,
+            DepthLossArg::PatchPearson => DepthLossKind::PatchPearson,
+            DepthLossArg::Aligned => DepthLossKind::Aligned,
+        };
+        let kind = match args.depth_kind {
+            DepthKindArg::Disparity => vksplat::reference::depth_loss::PriorKind::Disparity,
+            DepthKindArg::Depth => vksplat::reference::depth_loss::PriorKind::Depth,
+        };
+        DepthTraining { dir, kind, loss, lambda: args.lambda_depth.unwrap_or(loss.default_lambda()) }
+    });
     let config = vksplat::train::TrainConfig {
         features,
         identity,
+        depth,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -1150,7 +1230,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         densify_every: args.densify_every,
         densify_from: args.densify_from,
         densify_until: args.densify_until,
-        random_init_points: args.init_points,
+        random_init_points: args.init.unwrap_or(args.init_points),
         max_screen_size: args.max_screen_size,
         profile: args.profile,
         sh_increase_every: args.sh_increase_every,
@@ -1174,7 +1254,12 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         args.allow_distortion,
         &args.masks,
     )?;
+    let dataset = sparse_views(dataset, args)?;
     config.validate_for(&dataset)?;
+    if let Some(d) = &config.depth {
+        // Every map read and checked before the output folder is touched.
+        vksplat::train::depth::load_depth_priors(d, &dataset)?;
+    }
     let dataset_dir =
         if args.dataset.is_dir() { args.dataset.clone() } else { vksplat::io::guard::parent_dir(&args.dataset) };
     if vksplat::io::guard::same_file(&args.output, &dataset_dir) {
