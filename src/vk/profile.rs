@@ -527,8 +527,8 @@ mod tests {
         for (text, needle) in [
             ("blend_wgg=8", "unknown key \"blend_wgg\"; keys: blend_wg, blend_backward_wg"),
             ("blend_wg", "expected key=value"),
-            ("blend_wg=0", "1..=256"),
-            ("blend_wg=300", "1..=256"),
+            ("blend_wg=0", "8..=256"),
+            ("blend_wg=300", "8..=256"),
             ("blend_wg=x", "whole number"),
             ("alpha_bounds=maybe", "on/off"),
             ("sort_variant=fast", "ballot or serial"),
