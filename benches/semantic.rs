@@ -26,7 +26,7 @@
 //!
 //! Then the kNN of the 3D term alone (`IdentityConsistency::knn`: 1,000 queries, k = 5) at
 //! 200,000 candidates (seeded centres in a box) and at the scene's own Gaussians: WALL time of
-//! the call (candidate/query upload, the 7 chunked dispatches, the readback; the call records no
+//! the call (candidate/query upload, the chunked dispatches, 7 at 200,000, the readback; it records no
 //! timestamps), 1 warm-up and `VKSPLAT_BENCH_KNN_RUNS` calls (default 5, 2 with
 //! `VKSPLAT_BENCH_QUICK=1`: about 10 s per call on lavapipe). Writes target/bench/semantic.json.
 
