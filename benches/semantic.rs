@@ -7,7 +7,8 @@
 //! Rows, each its own `train::TrainStep` on its own copy of the scene and Adam moments, run in
 //! alternating steps (one step of every row per repetition, the order rotated by one row each
 //! repetition so no row always follows another; 2 warm-up repetitions, then
-//! `VKSPLAT_BENCH_RUNS`, default 20, 10 with `VKSPLAT_BENCH_QUICK=1`):
+//! `VKSPLAT_BENCH_RUNS`, default 20, 10 with `VKSPLAT_BENCH_QUICK=1`; each copy trains on, so the
+//! rows' scenes drift apart a little over the steps):
 //! - `plain`: photometric loss only (L1 + 0.2·D-SSIM);
 //! - `identity`: identity codes D = 16 (`AttributeSpec::identity`, `initial_identity`), the
 //!   1×1 classifier and the cross-entropy against object ids from the view's alpha (0 where
