@@ -2,7 +2,10 @@
 //! against the f64 reference (reference identity render, classifier, argmax, alpha < 0.5 → 0),
 //! pixels within a hair of alpha 0.5, or of a tie between the two best logits where alpha ≥ 0.5,
 //! exempt; and the
-//! ids PNG reads back as written.
+//! ids PNG reads back as written. `vksplat eval --objects`: a tiny trained lego run scored
+//! against its alpha masks (mIoU and accuracy in [0, 1]) and against its own segmentation
+//! (exactly 1, every pixel correct); a missing mask, classifier or identity codes are errors
+//! naming the file; `segmentation_metrics` on hand-worked arrays.
 
 mod common;
 
@@ -13,7 +16,23 @@ use vksplat::kernels::ClassifierParams;
 use vksplat::reference::{self, feature_loss::decode};
 use vksplat::render::GpuScene;
 use vksplat::scene::{sh_coeffs, GaussianScene};
-use vksplat::train::{read_ids_for_test, save_ids_png, segment};
+use vksplat::train::identity::object_mask_path;
+use vksplat::train::{read_ids_for_test, save_ids_png, segment, Segmentation};
+
+use std::path::Path;
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
+
+fn vksplat(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_vksplat")).arg("--validation").args(args).output().expect("run")
+}
+
+/// The value after `key=` in `text` (a float).
+fn field(text: &str, key: &str) -> f64 {
+    let at = text.find(&format!(" {key}=")).unwrap_or_else(|| panic!("no {key}= in {text}"));
+    let rest = &text[at + key.len() + 2..];
+    rest.split_whitespace().next().unwrap().parse().unwrap_or_else(|e| panic!("{key}: {e} in {text}"))
+}
 
 fn scene(g: &mut Gen, n: usize, dim: u32) -> GaussianScene {
     let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
@@ -83,4 +102,190 @@ fn segmentation_matches_the_reference() {
     eprintln!("{compared} pixels compared ({labelled} with an object id), {exempt} exempt");
     assert!(labelled > 100, "too few labelled pixels to test anything: {labelled}");
     common::assert_validation_clean(&ctx);
+}
+
+/// `vksplat eval OUT DATASET --objects DIR` on a 3-iteration lego run (100×100, alpha > 0.5 as
+/// object 1): mIoU and pixel accuracy in [0, 1] against the alpha masks; against masks that are
+/// the model's own segmentation of the held-out views, mIoU and accuracy exactly 1 (every pixel
+/// counted correct); the errors name the missing mask, the missing classifier and the scene
+/// without identity codes, without a panic.
+#[test]
+fn eval_objects_reports_miou_and_pixel_accuracy() {
+    let lego = format!("{DATA}/nerf-synthetic-lego-subset");
+    let opts = vksplat::dataset::DatasetOptions { downscale: 8, ..Default::default() };
+    let dataset = vksplat::dataset::load_dataset(&lego, &opts).expect("lego");
+    let root = std::env::temp_dir().join(format!("vksplat-segment-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (alpha_dir, own_dir, out) = (root.join("alpha"), root.join("own"), root.join("run"));
+    for d in [&alpha_dir, &own_dir] {
+        std::fs::create_dir_all(d).expect("tmp");
+    }
+    for v in &dataset.cameras {
+        let image = vksplat::dataset::load_image(v, dataset.background).expect("image");
+        let ids = image.alpha.expect("lego has alpha").iter().map(|&a| u32::from(a > 0.5)).collect();
+        let seg = Segmentation { width: image.width, height: image.height, ids };
+        save_ids_png(&object_mask_path(&alpha_dir, v), &seg).expect("mask");
+    }
+    let (out_s, alpha_s) = (out.to_str().unwrap(), alpha_dir.to_str().unwrap());
+    let train = [
+        "train",
+        &lego,
+        "-o",
+        out_s,
+        "--downscale",
+        "8",
+        "--iters",
+        "3",
+        "--init-points",
+        "60",
+        "--objects",
+        alpha_s,
+        "--identity-dim",
+        "4",
+    ];
+    let r = vksplat(&train);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+
+    let eval = |dir: &Path, extra: &[&str]| {
+        let d = dir.to_str().unwrap();
+        vksplat(&[&["eval", out_s, &lego, "--downscale", "8", "--objects", d][..], extra].concat())
+    };
+    let r = eval(&alpha_dir, &[]);
+    let stdout = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
+    eprintln!("{stdout}");
+    let line = stdout.lines().find(|l| l.starts_with("eval views=")).expect("summary line");
+    let views: Vec<_> = dataset.cameras.iter().filter(|v| v.is_eval).collect();
+    assert!(line.starts_with(&format!("eval views={} ", views.len())) && !views.is_empty(), "{line}");
+    let (miou, acc) = (field(line, "miou"), field(line, "pixel_acc"));
+    assert!((0.0..=1.0).contains(&miou) && (0.0..=1.0).contains(&acc), "{line}");
+    assert!(line.contains("psnr=") && line.contains("ssim="), "{line}");
+    assert!(stdout.contains(&format!("of {} pixels correct", views.len() * 100 * 100)), "{stdout}");
+
+    // The model's own segmentation of the held-out views as the masks: exactly 1.
+    let ply = vksplat::train::find_scene_ply(&out).expect("ply");
+    let classifier = vksplat::train::load_classifier(ply.with_file_name("classifier.npz")).expect("classifier");
+    let ctx = common::ctx();
+    let scene = vksplat::io::load_ply(&ply).expect("load").scene;
+    let gpu = GpuScene::upload(&ctx, &scene).expect("upload");
+    let mut labelled = 0;
+    {
+        let mut r = renderer();
+        for v in &views {
+            let seg = segment(&ctx, &mut r, &gpu, &v.camera, &classifier).expect("segment");
+            labelled += seg.ids.iter().filter(|&&id| id != 0).count();
+            save_ids_png(&object_mask_path(&own_dir, v), &seg).expect("save");
+        }
+        let masks: Vec<_> =
+            views.iter().map(|v| vksplat::train::load_view_object_mask(&own_dir, v).expect("mask").0).collect();
+        let m = vksplat::train::evaluate_segmentation(&ctx, &mut r, &gpu, &classifier, &views, &masks).expect("eval");
+        assert_eq!((m.total.mean_iou(), m.total.pixel_accuracy()), (1.0, 1.0), "{m:?}");
+        assert_eq!(m.total.correct, (views.len() * 100 * 100) as u64);
+    }
+    eprintln!("own segmentation: {labelled} labelled pixels");
+    let r = eval(&own_dir, &[]);
+    let stdout = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
+    let line = stdout.lines().find(|l| l.starts_with("eval views=")).expect("summary line");
+    assert_eq!((field(line, "miou"), field(line, "pixel_acc")), (1.0, 1.0), "{line}");
+    let n = views.len() * 100 * 100;
+    assert!(stdout.contains(&format!("segmentation: {n} of {n} pixels correct")), "{stdout}");
+
+    // One 10×10 block of the first view's mask set to id 3, which a K = 2 classifier never
+    // predicts: exactly 100 pixels fewer correct, and the printed mIoU is the library's over
+    // the same arrays (class 3 adds an IoU of 0).
+    let (mut mask0, _) = vksplat::train::load_view_object_mask(&own_dir, views[0]).expect("mask");
+    let (w0, h0) = (mask0.width, mask0.height);
+    for y in 0..10 {
+        for x in 0..10 {
+            mask0.ids[(y * w0 + x) as usize] = 3;
+        }
+    }
+    save_ids_png(&object_mask_path(&own_dir, views[0]), &Segmentation { width: w0, height: h0, ids: mask0.ids })
+        .expect("save");
+    let mut expected = vksplat::train::SegmentationMetrics::default();
+    {
+        let mut r = renderer();
+        for v in &views {
+            let seg = segment(&ctx, &mut r, &gpu, &v.camera, &classifier).expect("segment");
+            let truth = vksplat::train::load_view_object_mask(&own_dir, v).expect("mask").0;
+            expected.merge(&vksplat::train::segmentation_metrics(&seg.ids, &truth.ids).expect("metrics"));
+        }
+    }
+    assert_eq!(expected.correct, (n - 100) as u64);
+    assert_eq!(expected.classes[&3], (0, 100));
+    let r = eval(&own_dir, &[]);
+    let stdout = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
+    let line = stdout.lines().find(|l| l.starts_with("eval views=")).expect("summary line");
+    assert!(line.contains(&format!(" miou={:.4} ", expected.mean_iou())), "{line} vs {expected:?}");
+    assert!(line.ends_with(&format!(" pixel_acc={:.4}", (n - 100) as f64 / n as f64)), "{line}");
+    assert!(stdout.contains(&format!("segmentation: {} of {n} pixels correct", n - 100)), "{stdout}");
+    assert!(stdout.contains(" 3:0.0000"), "{stdout}");
+
+    // Errors name the file and never panic.
+    let fails = |r: std::process::Output, wants: &[&str]| {
+        let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        for w in wants {
+            assert!(stderr.contains(w), "{w:?} not in {stderr}");
+        }
+    };
+    let gone = object_mask_path(&own_dir, views[0]);
+    std::fs::remove_file(&gone).expect("rm");
+    fails(eval(&own_dir, &[]), &[gone.file_name().unwrap().to_str().unwrap(), "missing"]);
+    let bare = root.join("bare.ply");
+    std::fs::copy(&ply, &bare).expect("copy");
+    let r = vksplat(&["eval", bare.to_str().unwrap(), &lego, "--downscale", "8", "--objects", alpha_s]);
+    fails(r, &["classifier.npz"]);
+    let plain = format!("{DATA}/3dgs-ply-pc-short-truncated/pc_short.ply");
+    let cls = ply.with_file_name("classifier.npz");
+    let r = vksplat(&[
+        "eval",
+        &plain,
+        &lego,
+        "--downscale",
+        "8",
+        "--objects",
+        alpha_s,
+        "--classifier",
+        cls.to_str().unwrap(),
+    ]);
+    fails(r, &["pc_short.ply", "identity codes"]);
+    let _ = std::fs::remove_dir_all(&root);
+    common::assert_validation_clean(&ctx);
+}
+
+/// `segmentation_metrics` on hand-worked arrays: pred `[0 0 1 1 2 0]`, truth `[0 1 1 1 0 3]`:
+/// class 0: ∧ 1 (pixel 0), ∨ 4 (pixels 0 1 4 5); class 1: ∧ 2 (2 3), ∨ 3 (1 2 3); class 2: ∧ 0,
+/// ∨ 1 (4); class 3: ∧ 0, ∨ 1 (5). IoU 1/4, 2/3, 0, 0 → mean 11/48; accuracy 3/6.
+#[test]
+fn segmentation_metrics_hand_worked() {
+    use vksplat::train::{segmentation_metrics, SegmentationMetrics};
+    let m = segmentation_metrics(&[0, 0, 1, 1, 2, 0], &[0, 1, 1, 1, 0, 3]).expect("metrics");
+    let classes: Vec<(u32, (u64, u64))> = m.classes.iter().map(|(&c, &v)| (c, v)).collect();
+    assert_eq!(classes, [(0, (1, 4)), (1, (2, 3)), (2, (0, 1)), (3, (0, 1))]);
+    assert_eq!(m.class_iou(), [(0, 0.25), (1, 2.0 / 3.0), (2, 0.0), (3, 0.0)]);
+    assert_eq!(m.mean_iou(), (0.25 + 2.0 / 3.0) / 4.0);
+    assert!((m.mean_iou() - 11.0 / 48.0).abs() < 1e-15);
+    assert_eq!((m.correct, m.pixels, m.pixel_accuracy()), (3, 6, 0.5));
+    // Views accumulate counts, not means: a second view [5 5] vs [5 0] adds class 5 (∧ 1, ∨ 2)
+    // and one union pixel of class 0 (∨ 5): IoU 1/5, 2/3, 0, 0, 1/2.
+    let mut total = m.clone();
+    total.merge(&segmentation_metrics(&[5, 5], &[5, 0]).expect("second"));
+    assert_eq!(total.classes[&0], (1, 5));
+    assert_eq!(total.classes[&5], (1, 2));
+    assert_eq!((total.correct, total.pixels), (4, 8));
+    assert_eq!(total.mean_iou(), (0.2 + 2.0 / 3.0 + 0.0 + 0.0 + 0.5) / 5.0);
+    let mut added = m.clone();
+    added.add(&[5, 5], &[5, 0]).expect("add");
+    assert_eq!(added, total, "add and merge agree");
+    // Identical ids: every IoU and the accuracy exactly 1.
+    let same = segmentation_metrics(&[0, 2, 2, 7], &[0, 2, 2, 7]).expect("same");
+    assert_eq!((same.mean_iou(), same.pixel_accuracy()), (1.0, 1.0));
+    // Nothing counted: NaN; unequal lengths: an error.
+    assert!(SegmentationMetrics::default().mean_iou().is_nan());
+    assert!(SegmentationMetrics::default().pixel_accuracy().is_nan());
+    assert!(segmentation_metrics(&[1, 2], &[1]).is_err());
 }

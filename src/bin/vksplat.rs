@@ -82,7 +82,8 @@ enum Command {
     Render(RenderArgs),
     /// Train a 3DGS scene (or, with --mode 2dgs, 2DGS surfels) on a dataset; writes the original trainer's output layout.
     Train(TrainArgs),
-    /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean.
+    /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean; with
+    /// --objects also the segmentation's mean IoU (background 0 included) and pixel accuracy.
     Eval(EvalArgs),
     /// Extract a mesh: render the median depth of every view, fuse it into a TSDF volume on the
     /// GPU, marching cubes, write a binary PLY mesh with vertex colours.
@@ -384,6 +385,16 @@ struct EvalArgs {
     allow_distortion: bool,
     #[command(flatten)]
     masks: MaskArgs,
+    /// Also score the segmentation (as `segment`: the argmax of the classifier over the rendered
+    /// identity, 0 where the alpha is below 0.5) against DIR's object masks (one <image stem>.png
+    /// per evaluated view, as for `train --objects`, downscaled the same way): mean IoU over the
+    /// ids present in the predictions or the masks, background 0 included, each IoU counted over
+    /// all evaluated pixels; and pixel accuracy. The scene needs identity codes and a classifier.
+    #[arg(long, value_name = "DIR")]
+    objects: Option<PathBuf>,
+    /// The classifier for --objects (default: classifier.npz beside the scene's PLY).
+    #[arg(long, value_name = "FILE", requires = "objects")]
+    classifier: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -1441,20 +1452,75 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     if views.is_empty() {
         return Err("no views in the chosen split (try --split all)".into());
     }
+    // --objects: the classifier, the codes and every view's mask checked before any rendering.
+    let segmentation = match &args.objects {
+        None => None,
+        Some(dir) => {
+            if !dir.is_dir() {
+                return Err(format!(
+                    "--objects {}: not a folder (it holds one <image stem>.png object mask per evaluated view)",
+                    dir.display()
+                )
+                .into());
+            }
+            let classifier_path = scene_classifier_path(&ply, args.classifier.as_deref());
+            let classifier = load_scene_classifier(&classifier_path)?;
+            vksplat::train::segment::check_identity(&loaded.scene, &classifier)
+                .map_err(|e| format!("{} with {}: {e}", ply.display(), classifier_path.display()))?;
+            let masks = views
+                .iter()
+                .map(|v| vksplat::train::load_view_object_mask(dir, v).map(|(m, _)| m))
+                .collect::<vksplat::Result<Vec<_>>>()?;
+            Some((classifier, masks))
+        }
+    };
     let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
     let mut renderer = Renderer::new(ctx)?;
-    let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views)?;
-    say!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1");
-    for v in &report.views {
-        say!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1);
+    let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views.iter().copied())?;
+    let seg = match &segmentation {
+        Some((classifier, masks)) => Some(
+            vksplat::train::evaluate_segmentation(ctx, &mut renderer, &scene, classifier, &views, masks)
+                .map_err(|e| format!("{}: {e}", ply.display()))?,
+        ),
+        None => None,
+    };
+    match &seg {
+        None => say!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1"),
+        Some(_) => say!("{:<32} {:>8} {:>8} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1", "mIoU", "acc"),
     }
+    for (i, v) in report.views.iter().enumerate() {
+        match seg.as_ref().and_then(|s| s.views.get(i)) {
+            None => say!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1),
+            Some((_, m)) => say!(
+                "{:<32} {:>8.3} {:>8.4} {:>8.4} {:>8.4} {:>8.4}",
+                v.name,
+                v.psnr,
+                v.ssim,
+                v.l1,
+                m.mean_iou(),
+                m.pixel_accuracy()
+            ),
+        }
+    }
+    let seg_summary = seg.as_ref().map_or(String::new(), |s| {
+        format!(" miou={:.4} pixel_acc={:.4}", s.total.mean_iou(), s.total.pixel_accuracy())
+    });
     say!(
-        "eval views={} psnr={:.3} ssim={:.4} l1={:.4}",
+        "eval views={} psnr={:.3} ssim={:.4} l1={:.4}{seg_summary}",
         report.views.len(),
         report.mean_psnr(),
         report.mean_ssim(),
         report.mean_l1()
     );
+    if let Some(s) = &seg {
+        let per_id: Vec<String> = s.total.class_iou().iter().map(|(c, v)| format!("{c}:{v:.4}")).collect();
+        say!(
+            "segmentation: {} of {} pixels correct; IoU per id (the mean includes background 0) {}",
+            s.total.correct,
+            s.total.pixels,
+            per_id.join(" ")
+        );
+    }
     Ok(())
 }
 

@@ -184,6 +184,23 @@ fn load_mask(path: &Path, width: u32, height: u32) -> Result<ObjectMask> {
     Ok(ObjectMask { width, height, ids })
 }
 
+/// The mask of one `view` (training or held-out) in `dir` at the view's resolution
+/// (`view.camera`'s size, downscaled as the module docs say), with the path it came from; a
+/// missing file is an error naming it.
+pub fn load_view_object_mask(dir: &Path, view: &DatasetView) -> Result<(ObjectMask, PathBuf)> {
+    let path = object_mask_path(dir, view);
+    if !path.is_file() {
+        return Err(Error::InvalidArgument(format!(
+            "{}: missing: the object mask of view {:?} (--objects {} holds one <image stem>.png per view)",
+            path.display(),
+            view.name,
+            dir.display()
+        )));
+    }
+    let mask = load_mask(&path, view.camera.width, view.camera.height)?;
+    Ok((mask, path))
+}
+
 /// Every training view's mask, in the trainer's order, at the training resolution, and `K`:
 /// the checks of the module docs, each error naming the file.
 pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Result<ObjectMasks> {
@@ -191,17 +208,7 @@ pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Resul
     let mut masks = Vec::new();
     let mut largest: Option<(u32, PathBuf)> = None;
     for view in dataset.train_views() {
-        let path = object_mask_path(dir, view);
-        if !path.is_file() {
-            return Err(Error::InvalidArgument(format!(
-                "{}: missing: the object mask of training view {:?} (--objects {} holds one <image stem>.png per \
-                 training view)",
-                path.display(),
-                view.name,
-                dir.display()
-            )));
-        }
-        let mask = load_mask(&path, view.camera.width, view.camera.height)?;
+        let (mask, path) = load_view_object_mask(dir, view)?;
         let top = mask.ids.iter().copied().max().unwrap_or(0);
         if largest.as_ref().is_none_or(|(l, _)| top > *l) {
             largest = Some((top, path.clone()));

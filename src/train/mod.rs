@@ -28,8 +28,8 @@ pub use features::{
     FEATURE_DECODER_FILE,
 };
 pub use identity::{
-    initial_identity, load_classifier, load_object_masks, save_classifier, IdentityTraining, ObjectMask, ObjectMasks,
-    CLASSIFIER_FILE,
+    initial_identity, load_classifier, load_object_masks, load_view_object_mask, save_classifier, IdentityTraining,
+    ObjectMask, ObjectMasks, CLASSIFIER_FILE,
 };
 pub use init::{scene_from_points, surfels_from_points};
 pub use metrics::{psnr, psnr_masked};
@@ -37,6 +37,9 @@ pub use outdir::{inspect_output_dir, plan_output_dir, prepare_output_dir, Earlie
 pub use output::{write_cameras, write_cfg_args, write_point_cloud, write_point_cloud_as};
 pub use resume::{check_resume, dataset_identity, ResumeState};
 pub use schedule::ExponentialLr;
-pub use segment::{id_colors, read_ids_for_test, save_ids_png, segment, Segmentation};
+pub use segment::{
+    evaluate_segmentation, id_colors, read_ids_for_test, save_ids_png, segment, segmentation_metrics, Segmentation,
+    SegmentationEval, SegmentationMetrics,
+};
 pub use step::{StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, CLASSIFIER_GROUP, DECODER_GROUP};
 pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainProfile, TrainSummary};

@@ -2,15 +2,20 @@
 //! `identity` attribute rendered like features (background 0), the classifier's logits per
 //! pixel (the 1×1 decoder pass on the GPU, glsl/train/feature_decode.comp), the argmax over
 //! the classes on the host (ties: the lowest id), and 0 where the accumulated alpha is below
-//! 0.5 (nothing there to label). Also a picture of the ids, a distinct hue per id.
+//! 0.5 (nothing there to label). Also a picture of the ids, a distinct hue per id, and the
+//! segmentation metrics of `vksplat eval --objects` (mean IoU and pixel accuracy against
+//! per-view object masks, [`SegmentationMetrics`], [`evaluate_segmentation`]).
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use crate::attributes::IDENTITY;
 use crate::camera::Camera;
+use crate::dataset::DatasetView;
 use crate::error::{Error, Result};
 use crate::kernels::{ClassifierParams, FeatureDecoder, GpuClassifier};
 use crate::render::{FeatureInput, GpuScene, RenderOptions, Renderer};
+use crate::scene::GaussianScene;
 use crate::vk::{Buffer, Context, Recorder};
 
 /// Pixels whose accumulated alpha is below this are background (id 0).
@@ -40,6 +45,143 @@ pub fn pixel_id(logits: impl Iterator<Item = f32>, alpha: f32) -> u32 {
         }
     }
     best.map_or(0, |(k, _)| k)
+}
+
+/// Pixel counts of a segmentation against the true ids, accumulated over any number of views.
+/// Per class `c` present in the predictions or the truth: `|pred = c ∧ true = c|` and
+/// `|pred = c ∨ true = c|`; IoU_c is their ratio, the mean IoU the mean over those classes,
+/// background 0 included (as any other id); the pixel accuracy the fraction of pixels with
+/// `pred == true`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SegmentationMetrics {
+    /// Per id: (intersection, union) pixel counts; every id here has a union ≥ 1.
+    pub classes: BTreeMap<u32, (u64, u64)>,
+    /// Pixels with `pred == true`.
+    pub correct: u64,
+    /// All pixels counted.
+    pub pixels: u64,
+}
+
+impl SegmentationMetrics {
+    /// Adds one view's pixels (`pred` and `truth` of equal length, same order).
+    pub fn add(&mut self, pred: &[u32], truth: &[u32]) -> Result<()> {
+        if pred.len() != truth.len() {
+            return Err(Error::InvalidArgument(format!(
+                "segmentation metrics: {} predicted ids against {} true ids",
+                pred.len(),
+                truth.len()
+            )));
+        }
+        for (&p, &t) in pred.iter().zip(truth) {
+            if p == t {
+                let e = self.classes.entry(p).or_default();
+                e.0 += 1;
+                e.1 += 1;
+                self.correct += 1;
+            } else {
+                self.classes.entry(p).or_default().1 += 1;
+                self.classes.entry(t).or_default().1 += 1;
+            }
+        }
+        self.pixels += pred.len() as u64;
+        Ok(())
+    }
+
+    /// Adds the counts of `other` (e.g. one more view).
+    pub fn merge(&mut self, other: &SegmentationMetrics) {
+        for (&c, &(i, u)) in &other.classes {
+            let e = self.classes.entry(c).or_default();
+            e.0 += i;
+            e.1 += u;
+        }
+        self.correct += other.correct;
+        self.pixels += other.pixels;
+    }
+
+    /// IoU per present id, in increasing id order.
+    pub fn class_iou(&self) -> Vec<(u32, f64)> {
+        self.classes.iter().map(|(&c, &(i, u))| (c, i as f64 / u as f64)).collect()
+    }
+
+    /// The mean of [`Self::class_iou`] (background 0 included); NaN without pixels.
+    pub fn mean_iou(&self) -> f64 {
+        let iou = self.class_iou();
+        if iou.is_empty() {
+            return f64::NAN;
+        }
+        iou.iter().map(|(_, v)| v).sum::<f64>() / iou.len() as f64
+    }
+
+    /// `correct / pixels`; NaN without pixels.
+    pub fn pixel_accuracy(&self) -> f64 {
+        if self.pixels == 0 {
+            f64::NAN
+        } else {
+            self.correct as f64 / self.pixels as f64
+        }
+    }
+}
+
+/// The [`SegmentationMetrics`] of one array of predicted ids against the true ones (pure host
+/// code; an error when the lengths differ).
+pub fn segmentation_metrics(pred: &[u32], truth: &[u32]) -> Result<SegmentationMetrics> {
+    let mut m = SegmentationMetrics::default();
+    m.add(pred, truth)?;
+    Ok(m)
+}
+
+/// Checks that `scene` can be segmented by `classifier`: it has identity codes as wide as the
+/// classifier's input (what [`segment`] checks, before any rendering).
+pub fn check_identity(scene: &GaussianScene, classifier: &ClassifierParams) -> Result<()> {
+    let spec = scene.extra.iter().find(|a| a.spec.name == IDENTITY).map(|a| a.spec.width).ok_or_else(|| {
+        Error::InvalidArgument("the scene has no identity codes (obj_dc_* properties): train with --objects".into())
+    })?;
+    if spec != classifier.in_channels {
+        return Err(Error::InvalidArgument(format!(
+            "the scene's identity codes are {spec} wide, the classifier reads {}",
+            classifier.in_channels
+        )));
+    }
+    Ok(())
+}
+
+/// Per-view and total segmentation metrics of [`evaluate_segmentation`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SegmentationEval {
+    /// Each view's name and its own counts.
+    pub views: Vec<(String, SegmentationMetrics)>,
+    /// The counts summed over all views (the reported mean IoU and pixel accuracy).
+    pub total: SegmentationMetrics,
+}
+
+/// Segments `scene` from each of `views` ([`segment`]) and compares the ids with the view's
+/// object mask (`masks[i]` for `views[i]`, e.g. from
+/// [`super::identity::load_view_object_mask`], at the view's resolution).
+pub fn evaluate_segmentation(
+    ctx: &Arc<Context>,
+    renderer: &mut Renderer,
+    scene: &GpuScene,
+    classifier: &ClassifierParams,
+    views: &[&DatasetView],
+    masks: &[super::identity::ObjectMask],
+) -> Result<SegmentationEval> {
+    if views.len() != masks.len() {
+        return Err(Error::InvalidArgument(format!("{} views but {} object masks", views.len(), masks.len())));
+    }
+    let mut out = SegmentationEval::default();
+    for (view, mask) in views.iter().zip(masks) {
+        let seg = segment(ctx, renderer, scene, &view.camera, classifier)?;
+        if (seg.width, seg.height) != (mask.width, mask.height) {
+            return Err(Error::InvalidArgument(format!(
+                "view {}: segmented {}×{} but the object mask is {}×{}",
+                view.name, seg.width, seg.height, mask.width, mask.height
+            )));
+        }
+        let m = segmentation_metrics(&seg.ids, &mask.ids)?;
+        out.total.merge(&m);
+        out.views.push((view.name.clone(), m));
+    }
+    Ok(out)
 }
 
 /// Segments `scene` (which must have an `identity` attribute as wide as the classifier's
