@@ -58,8 +58,12 @@ fn densify_matches_cpu_rules() {
         (301, u32::MAX, 20.0, 0.2),
         (300, 330, 20.0, 0.2),
     ];
-    for &(n, cap, screen_limit, world_limit) in &cases {
+    // Each case also with an eligibility mask (`run_masked`, target-specific training): the
+    // Gaussians left out are pruned, the others follow the rules as before.
+    let cases = cases.iter().flat_map(|&c| [(c, false), (c, true)]);
+    for ((n, cap, screen_limit, world_limit), masked) in cases {
         let scene = random_scene(&mut rng, n);
+        let eligible: Vec<bool> = (0..n).map(|i| !masked || i % 4 != 1).collect();
         // Mean gradient either clearly above or below the 2e-4 threshold.
         let count: Vec<u32> = (0..n).map(|i| (i % 3) as u32).collect();
         let accum: Vec<f32> = (0..n).map(|i| count[i] as f32 * if rng.below(2) == 0 { 5e-4 } else { 5e-5 }).collect();
@@ -86,7 +90,11 @@ fn densify_matches_cpu_rules() {
             prune_world_scale: world_limit,
             ..DensifyParams::paper_defaults(1.0)
         };
-        let (out, out_m, _out_v, report) = dens.run(&ctx, &gpu, &m, &v, &stats, &params).unwrap();
+        let (out, out_m, _out_v, report) = if masked {
+            dens.run_masked(&ctx, &gpu, &m, &v, &stats, &params, Some(&eligible)).unwrap()
+        } else {
+            dens.run(&ctx, &gpu, &m, &v, &stats, &params).unwrap()
+        };
 
         // CPU model.
         let mut keep = vec![];
@@ -97,7 +105,8 @@ fn densify_matches_cpu_rules() {
             let big = scene.log_scales[i].iter().fold(f32::MIN, |a, b| a.max(*b)).exp();
             let opacity = 1.0 / (1.0 + (-f64::from(scene.opacity_logits[i])).exp());
             // Inria's big_points_vs (max_radii2D > max_screen_size) and big_points_ws.
-            let prune = opacity < 0.005
+            let prune = !eligible[i]
+                || opacity < 0.005
                 || (screen_limit > 0.0 && radii[i] > screen_limit)
                 || (world_limit > 0.0 && big > world_limit);
             let dense = g >= 2e-4;
@@ -125,7 +134,13 @@ fn densify_matches_cpu_rules() {
         rows.extend(&split[..n_split]);
         assert_eq!(report.after as usize, rows.len(), "n={n} cap={cap}: {report:?}");
         let pruned = n - keep.len() - split.len();
-        assert_eq!(report.pruned as usize, pruned, "n={n} screen {screen_limit} world {world_limit}");
+        assert_eq!(report.pruned as usize, pruned, "n={n} screen {screen_limit} world {world_limit} masked {masked}");
+        if masked && n > 1 {
+            let left_out = eligible.iter().filter(|&&e| !e).count();
+            assert!(left_out > 0 && pruned >= left_out, "every Gaussian left out is pruned: {pruned} < {left_out}");
+            let short = dens.run_masked(&ctx, &gpu, &m, &v, &stats, &params, Some(&eligible[..1]));
+            assert!(short.is_err(), "a mask of the wrong length is an error");
+        }
         if tracked {
             let by_size = (0..n).filter(|&i| radii[i] > screen_limit).count();
             assert!(by_size > 0 && pruned > by_size / 2, "the size rules prune: {pruned} of {n}");

@@ -4,7 +4,9 @@
 //! the training size): the identity loss falls, the PLY carries `obj_dc_*` and
 //! `classifier.npz` is written; `--deterministic` runs are bit-identical (PLY and classifier)
 //! and a resumed run equals an uninterrupted one; bad mask folders are errors naming the file,
-//! before anything is written.
+//! before anything is written. Target-specific training (`targets`): masks and images mapped
+//! exactly, bad targets refused, and semantic densification prunes the Gaussians of low target
+//! probability.
 
 mod common;
 
@@ -18,7 +20,9 @@ use vksplat::attributes::{AttributeSpec, IDENTITY};
 use vksplat::dataset::{load_image, Dataset};
 use vksplat::scene::GaussianScene;
 use vksplat::train::identity::object_mask_path;
-use vksplat::train::{load_classifier, train, Checkpoint, IdentityTraining, TrainConfig, CLASSIFIER_FILE};
+use vksplat::train::{
+    load_classifier, load_object_masks, train, Checkpoint, IdentityTraining, TrainConfig, CLASSIFIER_FILE,
+};
 
 fn small_config(iterations: u32) -> TrainConfig {
     TrainConfig {
@@ -330,5 +334,185 @@ fn bad_object_masks_are_errors_naming_the_file() {
     };
     assert!(both.validate().unwrap_err().to_string().contains("cannot be combined"));
     let _ = std::fs::remove_dir_all(dir);
+    common::assert_validation_clean(&ctx);
+}
+
+/// Two-object masks from the views' alpha: the object's left half id 1, its right half id 2, 0
+/// elsewhere, at the training size (8-bit grey).
+fn two_object_masks(dataset: &Dataset, name: &str) -> PathBuf {
+    let dir = out_dir(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    for v in dataset.train_views() {
+        let image = load_image(v, dataset.background).unwrap();
+        let alpha = image.alpha.expect("lego views have alpha");
+        let w = image.width as usize;
+        let ids: Vec<u8> = alpha
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| {
+                if a <= 0.5 {
+                    0
+                } else if i % w < w / 2 {
+                    1
+                } else {
+                    2
+                }
+            })
+            .collect();
+        write_ids(&object_mask_path(&dir, v), image.width, image.height, &ids, false);
+    }
+    dir
+}
+
+/// Every progress message of a run.
+#[derive(Default)]
+struct Messages(Vec<String>);
+
+impl vksplat::train::TrainObserver for Messages {
+    fn message(&mut self, text: &str) {
+        self.0.push(text.to_owned());
+    }
+}
+
+/// `--targets` (TSGaussian): ids not listed become 0 in the masks, K still covers ids up to
+/// the largest target; non-target pixels of an image become the background colour exactly,
+/// target pixels stay bit-identical; an id in no mask, id 0, a target ≥ --num-classes,
+/// `--targets` without `--objects` are errors naming the option / id, before the output
+/// folder exists.
+#[test]
+fn targets_map_masks_and_images_and_bad_targets_are_errors() {
+    let dataset = lego();
+    let dir = two_object_masks(&dataset, "targets-masks");
+    let plain = load_object_masks(&identity(&dir).unwrap(), &dataset).unwrap();
+    assert_eq!(plain.classes, 3);
+    for (targets, classes) in [(vec![2], 3), (vec![1], 2), (vec![1, 2], 3)] {
+        let opts = IdentityTraining { targets: targets.clone(), ..identity(&dir).unwrap() };
+        let masks = load_object_masks(&opts, &dataset).unwrap();
+        assert_eq!(masks.classes, classes, "targets {targets:?}: K covers ids up to the largest target");
+        for (m, p) in masks.masks.iter().zip(&plain.masks) {
+            for (&got, &was) in m.ids.iter().zip(&p.ids) {
+                assert_eq!(got, if targets.contains(&was) { was } else { 0 }, "targets {targets:?}");
+            }
+        }
+    }
+    // Hand-worked mapping and image preprocessing.
+    let mut ids = vec![0, 1, 2, 3, 2, 5];
+    vksplat::train::identity::apply_targets(&mut ids, &[2, 5]);
+    assert_eq!(ids, [0, 0, 2, 0, 2, 5]);
+    let mut rgb = vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+    vksplat::train::identity::background_non_targets(&mut rgb, &[0, 4, 0], [1.0, 0.5, 0.25]).unwrap();
+    assert_eq!(rgb, [1.0, 0.5, 0.25, 0.4, 0.5, 0.6, 1.0, 0.5, 0.25]);
+    assert!(vksplat::train::identity::background_non_targets(&mut rgb, &[0, 4], [0.0; 3]).is_err());
+    // On a real view with target 2: the left half of the object and the background become
+    // the background colour, the right half is unchanged, bit for bit.
+    let opts = IdentityTraining { targets: vec![2], ..identity(&dir).unwrap() };
+    let masks = load_object_masks(&opts, &dataset).unwrap();
+    let view = dataset.train_views().next().unwrap();
+    let original = load_image(view, [0.0; 3]).unwrap().rgb;
+    let mut rgb = original.clone();
+    let bg = [0.25, 0.5, 0.75];
+    vksplat::train::identity::background_non_targets(&mut rgb, &masks.masks[0].ids, bg).unwrap();
+    let (mut kept, mut replaced) = (0, 0);
+    for (i, &id) in masks.masks[0].ids.iter().enumerate() {
+        let (got, was) = (&rgb[3 * i..3 * i + 3], &original[3 * i..3 * i + 3]);
+        if id == 0 {
+            assert_eq!(got, bg, "pixel {i}");
+            replaced += 1;
+        } else {
+            assert_eq!(
+                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                was.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            kept += 1;
+        }
+    }
+    assert!(kept > 100 && replaced > kept, "kept {kept}, replaced {replaced}");
+
+    // Bad targets.
+    for (opts, needle) in [
+        (IdentityTraining { targets: vec![1, 7], ..identity(&dir).unwrap() }, "--targets 7"),
+        (IdentityTraining { targets: vec![2], num_classes: Some(2), ..identity(&dir).unwrap() }, "--targets 2"),
+        (IdentityTraining { targets: vec![0, 1], ..identity(&dir).unwrap() }, "--targets 0"),
+    ] {
+        let err = opts.validate().and_then(|_| load_object_masks(&opts, &dataset).map(|_| ())).unwrap_err().to_string();
+        assert!(err.contains(needle), "{err}");
+    }
+    let cli = |extra: &[&str]| {
+        let lego_dir = format!("{}/nerf-synthetic-lego-subset", common::train::DATA);
+        let out = out_dir("targets-cli");
+        let o = out.to_str().unwrap().to_owned();
+        let base = ["train", lego_dir.as_str(), "-o", o.as_str(), "--downscale", "8", "--iters", "2"];
+        let r = std::process::Command::new(env!("CARGO_BIN_EXE_vksplat"))
+            .args(base)
+            .args(extra)
+            .output()
+            .expect("run vksplat");
+        let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!out.exists(), "the output folder was made before the error: {stderr}");
+        stderr
+    };
+    let d = dir.to_str().unwrap();
+    assert!(cli(&["--targets", "1"]).contains("--targets needs --objects"));
+    let e = cli(&["--objects", d, "--targets", "1,9"]);
+    assert!(e.contains("--targets 9") && e.contains("no object mask"), "{e}");
+    assert!(cli(&["--objects", d, "--semantic-densify-from", "5"]).contains("--semantic-densify-from needs --targets"));
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Semantic densification: target 1 (the object's left half), from iteration 10 with
+/// densification at 10 and 20. At both steps the Gaussians with p(1) ≤ 0.3 are pruned (some
+/// are, some survive), and the scene saved right after the step at 20 holds only Gaussians
+/// whose p(1) (softmax of the classifier saved with it) is above 0.3.
+#[test]
+fn semantic_densification_prunes_gaussians_of_low_target_probability() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let dir = two_object_masks(&dataset, "semantic-masks");
+    let out = out_dir("semantic");
+    let opts = IdentityTraining { targets: vec![1], semantic_densify_from: 10, every_3d: 0, ..identity(&dir).unwrap() };
+    let config = TrainConfig { identity: Some(opts), save_every: 20, ..small_config(21) };
+    let mut log = Messages::default();
+    train(&ctx, &dataset, &out, &config, None, &AtomicBool::new(false), &mut log).unwrap();
+    let numbers = |line: &str| -> Vec<u64> {
+        line.split(|c: char| !c.is_ascii_digit()).filter(|s| !s.is_empty()).filter_map(|s| s.parse().ok()).collect()
+    };
+    let mut after_20 = None;
+    for it in [10u32, 20] {
+        let sem = log
+            .0
+            .iter()
+            .find(|m| m.starts_with(&format!("iteration {it}: semantic densification:")))
+            .unwrap_or_else(|| panic!("no semantic densification at {it}: {:#?}", log.0));
+        let dens = log.0.iter().find(|m| m.starts_with(&format!("iteration {it}: densified"))).unwrap();
+        eprintln!("{sem}\n{dens}");
+        // "iteration I: semantic densification: A of N Gaussians with p(target) > 0.3, B others pruned"
+        let s = numbers(sem);
+        let (kept, n, others) = (s[1], s[2], s[5]);
+        assert_eq!(kept + others, n);
+        assert!(kept > 0 && others > 0, "{sem}");
+        // "iteration I: densified N -> M (cloned C, split S, pruned P)"
+        let d = numbers(dens);
+        assert_eq!(d[1], n);
+        assert!(d[5] >= others, "every low-probability Gaussian is among the pruned: {dens}");
+        assert!(d[2] <= kept + d[3] + d[4], "only eligible Gaussians survive or grow: {dens}");
+        after_20 = Some(d[2]);
+    }
+    assert!(!log.0.iter().any(|m| m.starts_with("iteration 9: semantic") || m.contains("no Gaussian has")));
+    let at = out.join("point_cloud/iteration_20");
+    let scene = vksplat::io::load_ply(at.join("point_cloud.ply")).unwrap().scene;
+    let classifier = load_classifier(at.join(CLASSIFIER_FILE)).unwrap();
+    assert_eq!(classifier.out_channels, 2, "K covers ids up to target 1");
+    assert_eq!(Some(scene.len() as u64), after_20);
+    let (dim, values) = codes(&scene).unwrap();
+    let p = vksplat::train::extract::target_probabilities(values, dim, &classifier, &[1]).unwrap();
+    let low = p.iter().filter(|&&p| p <= 0.3).count();
+    let min = p.iter().copied().fold(f64::INFINITY, f64::min);
+    eprintln!("{} Gaussians after the step at 20, smallest p(target) {min:.4}", p.len());
+    assert_eq!(low, 0, "survivors with p(target) <= 0.3 (smallest {min})");
+    for d in [dir, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
     common::assert_validation_clean(&ctx);
 }

@@ -81,7 +81,7 @@ enum Command {
     /// distortion; f32) or .png (8-bit RGB).
     Render(RenderArgs),
     /// Train a 3DGS scene (or, with --mode 2dgs, 2DGS surfels) on a dataset; writes the original trainer's output layout.
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean; with
     /// --objects also the segmentation's mean IoU (background 0 included) and pixel accuracy.
     Eval(EvalArgs),
@@ -325,6 +325,17 @@ struct TrainArgs {
     /// Weight of the 3D consistency term (default 2).
     #[arg(long, value_name = "λ")]
     lambda_identity_3d: Option<f32>,
+    /// Target-specific training (TSGaussian; needs --objects): object ids, comma-separated (e.g.
+    /// 4,5,8), each present in some mask. Other ids become background 0, the images' non-target
+    /// pixels the background colour (only the targets are learnt; K still covers ids up to the
+    /// largest target), and from --semantic-densify-from only Gaussians whose classifier
+    /// probability of some target is above 0.3 are densified, the others pruned at each
+    /// densification step.
+    #[arg(long, value_delimiter = ',', value_name = "IDS")]
+    targets: Vec<u32>,
+    /// With --targets: the first iteration of semantic densification (default 3000).
+    #[arg(long, value_name = "N")]
+    semantic_densify_from: Option<u32>,
 }
 
 /// `--depth-kind`.
@@ -1178,6 +1189,12 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         || args.lambda_identity.is_some()
         || args.identity_3d_every.is_some()
         || args.lambda_identity_3d.is_some();
+    if !args.targets.is_empty() && args.objects.is_none() {
+        return Err("--targets needs --objects DIR (the object masks the target ids refer to)".into());
+    }
+    if args.semantic_densify_from.is_some() && args.targets.is_empty() {
+        return Err("--semantic-densify-from needs --targets (and --objects)".into());
+    }
     let objects_dir = match (&args.objects, semantics) {
         (Some(dir), _) => Some(dir.clone()),
         (None, true) => {
@@ -1206,6 +1223,10 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         lambda: args.lambda_identity.unwrap_or(1.0),
         every_3d: args.identity_3d_every.unwrap_or(vksplat::train::identity_3d::DEFAULT_EVERY_3D),
         lambda_3d: args.lambda_identity_3d.unwrap_or(vksplat::train::identity_3d::DEFAULT_LAMBDA_3D),
+        targets: args.targets.clone(),
+        semantic_densify_from: args
+            .semantic_densify_from
+            .unwrap_or(vksplat::train::identity::DEFAULT_SEMANTIC_DENSIFY_FROM),
         ..Default::default()
     });
     let depth = args.depth.clone().map(|dir| {

@@ -150,7 +150,34 @@ impl Densifier {
         stats: &DensifyStats<'_>,
         params: &DensifyParams,
     ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyReport)> {
+        self.run_masked(ctx, scene, exp_avg, exp_avg_sq, stats, params, None)
+    }
+
+    /// [`run`](Self::run) where only the Gaussians with `eligible[i]` may be kept, cloned or
+    /// split: every other one is pruned (target-specific training's semantic densification,
+    /// `IdentityTraining::targets`). With a mask the decisions make a round trip through the
+    /// host (three flag arrays down, masked, up): densification steps are rare, so this costs
+    /// little beside a step.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_masked(
+        &self,
+        ctx: &Arc<Context>,
+        scene: &GpuScene,
+        exp_avg: &GpuScene,
+        exp_avg_sq: &GpuScene,
+        stats: &DensifyStats<'_>,
+        params: &DensifyParams,
+        eligible: Option<&[bool]>,
+    ) -> Result<(GpuScene, GpuScene, GpuScene, DensifyReport)> {
         let n = scene.len();
+        if let Some(e) = eligible {
+            if e.len() != n as usize {
+                return Err(Error::InvalidArgument(format!(
+                    "densify: an eligibility mask of {} for {n} Gaussians",
+                    e.len()
+                )));
+            }
+        }
         // Surfels (2DGS): the largest scale, the split samples and their shrink use the two
         // tangent axes only (the reference samples the split with std 0 along the normal), so
         // the ignored third log-scale is never read nor changed.
@@ -209,6 +236,21 @@ impl Densifier {
                     split_flags: &flags[2],
                 };
                 rec.dispatch(&self.decide, &bindings, bytemuck::bytes_of(&push), groups)?;
+            }
+            if let (Some(mask), true) = (eligible, n > 0) {
+                rec.timestamp("end")?;
+                gpu_ns += rec.submit_and_wait()?.between("start", "end").unwrap_or(0.0);
+                for f in &flags {
+                    let mut v = f.download::<u32>(n as usize)?;
+                    for (flag, &ok) in v.iter_mut().zip(mask) {
+                        if !ok {
+                            *flag = 0;
+                        }
+                    }
+                    f.upload(&v)?;
+                }
+                rec = Recorder::new(ctx)?;
+                rec.timestamp("start")?;
             }
             for i in 0..3 {
                 self.compact.record(&mut rec, &flags[i], n, &lists[i], &counts[i], &scratch)?;

@@ -73,11 +73,35 @@ pub fn object_probabilities(scene: &GaussianScene, classifier: &ClassifierParams
     let codes = scene.extra.iter().find(|a| a.spec.name == IDENTITY).ok_or_else(|| {
         Error::InvalidArgument("the scene has no identity codes (obj_dc_* properties): train with --objects".into())
     })?;
-    if codes.spec.width != classifier.in_channels {
+    probabilities_with(&codes.values, codes.spec.width, classifier, ids, |p| ids.iter().map(|&i| p[i as usize]).sum())
+}
+
+/// `max over ids of p(id)` of every Gaussian of the identity `codes` (`[N × dim]`): the test of
+/// target-specific training's semantic densification (`IdentityTraining::targets`), on the host
+/// in f64 like [`object_probabilities`].
+pub fn target_probabilities(codes: &[f32], dim: u32, classifier: &ClassifierParams, ids: &[u32]) -> Result<Vec<f64>> {
+    probabilities_with(codes, dim, classifier, ids, |p| {
+        ids.iter().map(|&i| p[i as usize]).fold(f64::NEG_INFINITY, f64::max)
+    })
+}
+
+/// `combine(softmax(W·e + b))` per code `e` of `codes` (`[N × dim]`), after checking the widths
+/// and that every id of `ids` is below `K`.
+fn probabilities_with(
+    codes: &[f32],
+    dim: u32,
+    classifier: &ClassifierParams,
+    ids: &[u32],
+    combine: impl Fn(&[f64]) -> f64,
+) -> Result<Vec<f64>> {
+    if dim != classifier.in_channels {
         return Err(Error::InvalidArgument(format!(
-            "the scene's identity codes are {} wide, the classifier reads {}",
-            codes.spec.width, classifier.in_channels
+            "the scene's identity codes are {dim} wide, the classifier reads {}",
+            classifier.in_channels
         )));
+    }
+    if dim == 0 || !codes.len().is_multiple_of(dim as usize) {
+        return Err(Error::InvalidArgument(format!("{} identity values are no whole codes of {dim}", codes.len())));
     }
     if let Some(id) = ids.iter().find(|&&i| i >= classifier.out_channels) {
         return Err(Error::InvalidArgument(format!(
@@ -87,14 +111,11 @@ pub fn object_probabilities(scene: &GaussianScene, classifier: &ClassifierParams
     }
     let w: Vec<f64> = classifier.weight.iter().map(|&v| f64::from(v)).collect();
     let b: Vec<f64> = classifier.bias.iter().map(|&v| f64::from(v)).collect();
-    let dim = codes.spec.width as usize;
     Ok(codes
-        .values
-        .chunks_exact(dim)
+        .chunks_exact(dim as usize)
         .map(|e| {
             let e: Vec<f64> = e.iter().map(|&v| f64::from(v)).collect();
-            let p = classify(&w, &b, &e);
-            ids.iter().map(|&i| p[i as usize]).sum()
+            combine(&classify(&w, &b, &e))
         })
         .collect())
 }

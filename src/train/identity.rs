@@ -18,6 +18,10 @@
 //! `(K, D)`: torch's `Conv2d(D, K, 1).weight[:, :, 0, 0]`) and `bias` (float32, `(K,)`); the
 //! logits of a pixel are `W·E + b` for its rendered identity `E`. The checkpoint holds the
 //! classifier and its Adam moments bit-exactly in its header.
+//!
+//! **Targets** (`--targets`, TSGaussian's target-specific training): see
+//! [`IdentityTraining::targets`]; the masks' other ids become 0 here ([`load_object_masks`],
+//! which also refuses a target that no mask holds), the images are changed by the trainer.
 
 use std::path::{Path, PathBuf};
 
@@ -34,6 +38,12 @@ pub const CLASSIFIER_FILE: &str = "classifier.npz";
 pub const DEFAULT_IDENTITY_DIM: u32 = 16;
 /// The default mask folder inside a dataset.
 pub const DEFAULT_OBJECTS_DIR: &str = "object_mask";
+/// Target-specific training (`--targets`): semantic densification starts at this iteration
+/// (`--semantic-densify-from`).
+pub const DEFAULT_SEMANTIC_DENSIFY_FROM: u32 = 3000;
+/// Target-specific training: a Gaussian is a target's when `max over targets of p(id)` is above
+/// this (softmax of the classifier over its identity code), as Gaussian Grouping's selection.
+pub const TARGET_PROBABILITY: f64 = 0.3;
 
 /// Identity training options of a run ([`super::TrainConfig::identity`]).
 #[derive(Clone, Debug, PartialEq)]
@@ -53,6 +63,14 @@ pub struct IdentityTraining {
     pub every_3d: u32,
     /// Its weight (`--lambda-identity-3d`, 2).
     pub lambda_3d: f32,
+    /// Target-specific training (TSGaussian, `--targets`; empty = off): mask ids not listed
+    /// become background 0 ([`apply_targets`]), the training images' non-target pixels become
+    /// the background colour ([`background_non_targets`]), and from
+    /// [`Self::semantic_densify_from`] densification only clones / splits Gaussians whose
+    /// `max over targets of p(id)` is above [`TARGET_PROBABILITY`], pruning all the others.
+    pub targets: Vec<u32>,
+    /// The first iteration of semantic densification (`--semantic-densify-from`, 3000).
+    pub semantic_densify_from: u32,
 }
 
 impl Default for IdentityTraining {
@@ -65,6 +83,8 @@ impl Default for IdentityTraining {
             classifier_lr: CLASSIFIER_LR,
             every_3d: super::identity_3d::DEFAULT_EVERY_3D,
             lambda_3d: super::identity_3d::DEFAULT_LAMBDA_3D,
+            targets: Vec::new(),
+            semantic_densify_from: DEFAULT_SEMANTIC_DENSIFY_FROM,
         }
     }
 }
@@ -99,6 +119,19 @@ impl IdentityTraining {
         if let Some(k) = self.num_classes {
             if !(2..=MAX_IDENTITY_CLASSES).contains(&k) {
                 return Err(Error::InvalidArgument(format!("--num-classes {k}: must be 2..={MAX_IDENTITY_CLASSES}")));
+            }
+        }
+        if self.targets.contains(&0) {
+            return Err(Error::InvalidArgument(
+                "--targets 0: id 0 is the background, not an object (list object ids ≥ 1)".into(),
+            ));
+        }
+        if let (Some(k), Some(&t)) = (self.num_classes, self.targets.iter().max()) {
+            if t >= k {
+                return Err(Error::InvalidArgument(format!(
+                    "--targets {t}: above --num-classes {k}, which allows ids 0..{}",
+                    k - 1
+                )));
             }
         }
         if !self.dir.is_dir() {
@@ -207,8 +240,27 @@ pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Resul
     let dir = &options.dir;
     let mut masks = Vec::new();
     let mut largest: Option<(u32, PathBuf)> = None;
+    let mut loaded = Vec::new();
     for view in dataset.train_views() {
-        let (mask, path) = load_view_object_mask(dir, view)?;
+        loaded.push(load_view_object_mask(dir, view)?);
+    }
+    if !options.targets.is_empty() {
+        let mut present = std::collections::BTreeSet::new();
+        for (mask, _) in &loaded {
+            present.extend(mask.ids.iter().copied());
+        }
+        if let Some(t) = options.targets.iter().find(|t| !present.contains(t)) {
+            return Err(Error::InvalidArgument(format!(
+                "--targets {t}: no object mask in {} holds id {t} (ids present: {:?})",
+                dir.display(),
+                present
+            )));
+        }
+        for (mask, _) in &mut loaded {
+            apply_targets(&mut mask.ids, &options.targets);
+        }
+    }
+    for (mask, path) in loaded {
         let top = mask.ids.iter().copied().max().unwrap_or(0);
         if largest.as_ref().is_none_or(|(l, _)| top > *l) {
             largest = Some((top, path.clone()));
@@ -227,6 +279,33 @@ pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Resul
         None => (top + 1).max(2),
     };
     Ok(ObjectMasks { masks, classes })
+}
+
+/// Target-specific training: every id of `ids` not in `targets` becomes background 0.
+pub fn apply_targets(ids: &mut [u32], targets: &[u32]) {
+    for id in ids {
+        if !targets.contains(id) {
+            *id = 0;
+        }
+    }
+}
+
+/// Target-specific training: the pixels of `rgb` (interleaved RGB) whose id in `ids` (after
+/// [`apply_targets`]) is 0 become `background`; target pixels are left as they are.
+pub fn background_non_targets(rgb: &mut [f32], ids: &[u32], background: [f32; 3]) -> Result<()> {
+    if rgb.len() != 3 * ids.len() {
+        return Err(Error::InvalidArgument(format!(
+            "target-specific image: {} colour values for {} mask pixels",
+            rgb.len(),
+            ids.len()
+        )));
+    }
+    for (px, &id) in rgb.chunks_exact_mut(3).zip(ids) {
+        if id == 0 {
+            px.copy_from_slice(&background);
+        }
+    }
+    Ok(())
 }
 
 /// Gaussian Grouping's initial identity codes: `(U(0, 1) − 0.5) / 0.28209` per value (its

@@ -27,7 +27,10 @@ use super::features::{
     decoder_state_from_json, decoder_state_json, load_feature_targets, save_feature_decoder, FeatureTraining,
     FEATURE_DECODER_FILE,
 };
-use super::identity::{initial_identity, load_object_masks, save_classifier, IdentityTraining, CLASSIFIER_FILE};
+use super::identity::{
+    background_non_targets, initial_identity, load_object_masks, save_classifier, IdentityTraining, CLASSIFIER_FILE,
+    TARGET_PROBABILITY,
+};
 use super::step::{StepFeatureTarget, StepView, SurfaceStep, TrainStep};
 use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES, IDENTITY};
 use crate::kernels::{ClassifierParams, FeatureDecoderParams, FeatureLossConfig, GpuClassifier, GpuFeatureDecoder};
@@ -540,6 +543,21 @@ pub fn train(
                     )));
                 }
                 view.objects = Some(Buffer::from_slice(ctx, "object ids", &mask.ids)?);
+                if !opts.targets.is_empty() {
+                    // Target-specific training: the masks hold only the targets' ids (the rest
+                    // is 0), and the image keeps only their pixels, the rest the background.
+                    let pixels = mask.ids.len();
+                    let mut rgb = view.target.download::<f32>(3 * pixels)?;
+                    background_non_targets(&mut rgb, &mask.ids, background)?;
+                    view.target.upload(&rgb)?;
+                }
+            }
+            if !opts.targets.is_empty() {
+                observer.message(&format!(
+                    "targets {:?}: other ids are background, their pixels the background colour; semantic \
+                     densification from iteration {}",
+                    opts.targets, opts.semantic_densify_from
+                ));
             }
             observer.message(&format!("identity: {} classes, {}-dimensional codes", masks.classes, opts.dim));
             Some(masks.classes)
@@ -866,7 +884,39 @@ pub fn train(
                 grad_count: &grads.visible_count,
                 max_radii: Some(&grads.max_radii),
             };
-            let (s, m, v, report) = densifier.run(ctx, &scene, &exp_avg, &exp_avg_sq, &stats, &params)?;
+            // Target-specific training: from `semantic_densify_from`, only the Gaussians with
+            // max over targets of p(id) > 0.3 may be kept, cloned or split; the others are pruned.
+            // Computed on the host from the downloaded codes and classifier (f64, as `extract`):
+            // densification steps are rare, so the readback costs little.
+            let eligible = match (&config.identity, stepper.identity_classifier()) {
+                (Some(opts), Some(c)) if !opts.targets.is_empty() && iteration >= opts.semantic_densify_from => {
+                    let (spec, codes) = scene.attributes().find(|(a, _)| a.name == IDENTITY).ok_or_else(|| {
+                        Error::InvalidArgument("target-specific training: the scene has no identity codes".into())
+                    })?;
+                    let codes = codes.download::<f32>(scene.len() as usize * spec.width as usize)?;
+                    let p = super::extract::target_probabilities(&codes, spec.width, &c.download()?, &opts.targets)?;
+                    let eligible: Vec<bool> = p.iter().map(|&p| p > TARGET_PROBABILITY).collect();
+                    let kept = eligible.iter().filter(|&&e| e).count();
+                    if kept == 0 {
+                        observer.message(&format!(
+                            "iteration {iteration}: semantic densification: no Gaussian has p(target) > \
+                             {TARGET_PROBABILITY} yet; nothing pruned for it"
+                        ));
+                        None
+                    } else {
+                        observer.message(&format!(
+                            "iteration {iteration}: semantic densification: {kept} of {} Gaussians with p(target) > \
+                             {TARGET_PROBABILITY}, {} others pruned",
+                            eligible.len(),
+                            eligible.len() - kept
+                        ));
+                        Some(eligible)
+                    }
+                }
+                _ => None,
+            };
+            let (s, m, v, report) =
+                densifier.run_masked(ctx, &scene, &exp_avg, &exp_avg_sq, &stats, &params, eligible.as_deref())?;
             scene = s;
             exp_avg = m;
             exp_avg_sq = v;
