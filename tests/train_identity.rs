@@ -376,7 +376,8 @@ impl vksplat::train::TrainObserver for Messages {
 
 /// `--targets` (TSGaussian): ids not listed become 0 in the masks, K still covers ids up to
 /// the largest target; non-target pixels of an image become the background colour exactly,
-/// target pixels stay bit-identical; an id in no mask, id 0, a target ≥ --num-classes,
+/// target pixels stay bit-identical, and the trainer's first step sees the changed image (its
+/// L1 differs from the same step without targets); an id in no mask, id 0, a target ≥ --num-classes,
 /// `--targets` without `--objects` are errors naming the option / id, before the output
 /// folder exists.
 #[test]
@@ -427,6 +428,21 @@ fn targets_map_masks_and_images_and_bad_targets_are_errors() {
         }
     }
     assert!(kept > 100 && replaced > kept, "kept {kept}, replaced {replaced}");
+    // The trainer steps on the changed images: one deterministic step from the same start has
+    // another photometric L1 with the target than without.
+    let ctx = common::ctx();
+    let mut l1 = Vec::new();
+    for targets in [vec![], vec![2]] {
+        let out = out_dir(&format!("targets-step-{}", targets.len()));
+        let opts = IdentityTraining { targets, every_3d: 0, ..identity(&dir).unwrap() };
+        let config = TrainConfig { identity: Some(opts), deterministic: true, eval_every: 0, ..small_config(1) };
+        let mut rec = Record::default();
+        train(&ctx, &dataset, &out, &config, None, &AtomicBool::new(false), &mut rec).unwrap();
+        l1.push(rec.steps[0].l1);
+        let _ = std::fs::remove_dir_all(out);
+    }
+    eprintln!("first-step L1 without / with --targets 2: {l1:?}");
+    assert!(l1.iter().all(|v| v.is_finite()) && l1[0] != l1[1], "{l1:?}");
 
     // Bad targets.
     for (opts, needle) in [
