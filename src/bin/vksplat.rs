@@ -41,7 +41,7 @@ fn note_line(args: std::fmt::Arguments) {
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
-use vksplat::io::{load_cameras_json, load_ply_as, load_ply_auto, load_ply_detect, resized_camera, LoadedPly};
+use vksplat::io::{load_cameras_json, load_ply_detect, resized_camera, LoadedPly};
 use vksplat::render::{GpuScene, RenderOptions, Renderer};
 use vksplat::scene::SplatKind;
 use vksplat::vk::{Context, ContextOptions, ProfileOverride};
@@ -95,6 +95,15 @@ enum Command {
     /// Object extraction from a scene trained with --objects: keep (or with --remove drop) the Gaussians whose
     /// classifier probability summed over --ids exceeds --threshold; writes a PLY.
     Extract(ExtractArgs),
+    /// Convert a scene file by extension: .ply (Inria 3DGS or 2DGS), .splat (antimatter15) or .spz
+    /// (Niantic SPZ, written as version 3). .splat keeps SH degree 0 only; extra attributes are
+    /// dropped (a note says so); a 2DGS scene can only be written as .ply. Needs no device.
+    Convert {
+        /// The scene to read (.ply, .splat or .spz).
+        input: PathBuf,
+        /// The file to write (.ply, .splat or .spz).
+        output: PathBuf,
+    },
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -792,8 +801,8 @@ fn load_scene(path: &std::path::Path, mode: Option<Mode>, from_3dgs: bool) -> Re
         (None, false) => None,
     };
     let loaded = match kind {
-        Some(kind) => load_ply_as(path, kind, from_3dgs),
-        None => load_ply_auto(path),
+        Some(kind) => vksplat::io::load_scene_as(path, kind, from_3dgs),
+        None => vksplat::io::load_scene(path),
     }
     .map_err(|e| e.to_string())?;
     for w in &loaded.warnings {
@@ -953,8 +962,8 @@ fn load_scene_classifier(path: &Path) -> Result<vksplat::kernels::ClassifierPara
 fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
     let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
     let inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path()), ("classifier", classifier_path.as_path())];
-    if !has_extension(&args.output, "ply") {
-        return Err(format!("-o {}: the file must end in .ply", args.output.display()).into());
+    if !["ply", "splat", "spz"].iter().any(|e| has_extension(&args.output, e)) {
+        return Err(format!("-o {}: the file must end in .ply, .splat or .spz", args.output.display()).into());
     }
     check_output_as(&args.output, "-o", &inputs)?;
     let classifier = load_scene_classifier(&classifier_path)?;
@@ -967,9 +976,8 @@ fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let out = vksplat::train::extract::extract(&loaded.scene, &classifier, &options)
         .map_err(|e| format!("{} with {}: {e}", args.scene.display(), classifier_path.display()))?;
-    match loaded.kind {
-        SplatKind::Surfel2d => vksplat::io::save_surfel_ply(&args.output, &out, None)?,
-        SplatKind::Gaussian3d => vksplat::io::save_ply(&args.output, &out, None)?,
+    for n in vksplat::io::save_scene(&args.output, &out, loaded.kind)? {
+        note!("note: {}: {n}", args.output.display());
     }
     say!(
         "{} {} of {} Gaussians (ids {:?}, threshold {}); wrote {}",
@@ -1036,9 +1044,33 @@ fn segment(ctx: &std::sync::Arc<Context>, args: &SegmentArgs) -> Result<(), Box<
     Ok(())
 }
 
+/// `vksplat convert IN OUT`: reads IN and writes OUT, each in the format of its extension.
+fn convert(input: &Path, output: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    check_output_as(output, "output", &[("input", input)])?;
+    let loaded = vksplat::io::load_scene(input)?;
+    for w in &loaded.warnings {
+        note!("warning: {}: {w}", input.display());
+    }
+    for n in vksplat::io::save_scene(output, &loaded.scene, loaded.kind)? {
+        note!("note: {}: {n}", output.display());
+    }
+    say!(
+        "converted {} {} ({}) to {} ({})",
+        loaded.scene.len(),
+        if loaded.kind == SplatKind::Surfel2d { "surfels" } else { "Gaussians" },
+        input.display(),
+        output.display(),
+        vksplat::io::SceneFormat::of(output).name()
+    );
+    Ok(())
+}
+
 /// `vksplat info SCENE.ply`: count, SH degree, bounds of the finite means, robust centre/radius.
 fn scene_info(path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
-    let loaded = load_ply_detect(path)?;
+    let loaded = match vksplat::io::SceneFormat::of(path) {
+        vksplat::io::SceneFormat::Ply => load_ply_detect(path)?,
+        _ => vksplat::io::load_scene(path)?,
+    };
     for w in &loaded.warnings {
         note!("warning: {}: {w}", path.display());
     }
@@ -1453,7 +1485,7 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     check_downscale(args.downscale)?;
     let ply = vksplat::train::find_scene_ply(&args.scene)?;
     // The kind comes from the file: a 2DGS PLY (no scale_2) is evaluated as surfels.
-    let loaded = load_ply_auto(&ply)?;
+    let loaded = vksplat::io::load_scene(&ply)?;
     for w in &loaded.warnings {
         note!("warning: {}: {w}", ply.display());
     }
@@ -1667,6 +1699,9 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     if let Command::Info { scene: Some(path) } = &cli.command {
         scene_info(path)?; // the scene first: it needs no device
     }
+    if let Command::Convert { input, output } = &cli.command {
+        return convert(input, output);
+    }
     let ctx = context(&cli)?;
     match &cli.command {
         Command::Info { .. } => {
@@ -1682,6 +1717,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Mesh(args) => mesh(&ctx, args)?,
         Command::Segment(args) => segment(&ctx, args)?,
         Command::Extract(args) => extract(args)?,
+        Command::Convert { .. } => unreachable!("converted above, without a device"),
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

@@ -1,4 +1,5 @@
-//! File formats on the host: the Inria 3DGS PLY (`ply`), the original trainer's
+//! File formats on the host: the Inria 3DGS PLY (`ply`), the antimatter15 `.splat` (`splat_format`) and
+//! Niantic's SPZ (`spz`), chosen by extension in `scene_file`, the original trainer's
 //! `cameras.json` (`cameras_json`), EXR/PNG images (`image`), NumPy `.npz` (`npz`, and gsplat's test scene), feature maps as `.npy` and their PCA pictures (`npy`), triangle-mesh PLY (`mesh_ply`), rendered frames (`render`: `save_render`), plus the atomic-write helper
 //! every saver uses.
 
@@ -11,6 +12,9 @@ pub mod npy;
 pub mod npz;
 pub mod ply;
 pub mod render;
+pub mod scene_file;
+pub mod splat_format;
+pub mod spz;
 
 pub use cameras_json::{load_cameras_json, save_cameras_json, NamedCamera};
 pub use depth_map::{depth_map_path, load_depth_map, DepthMap};
@@ -28,6 +32,9 @@ pub use ply::{
     load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,
 };
 pub use render::{render_channels, save_render, save_render_png};
+pub use scene_file::{load_scene, load_scene_as, save_scene, SceneFormat};
+pub use splat_format::{decode_splat, encode_splat, load_splat, save_splat, LoadedSplat};
+pub use spz::{decode_spz, encode_spz, load_spz, save_spz, LoadedSpz};
 
 use std::fs::File;
 use std::io::{BufWriter, Write};

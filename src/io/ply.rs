@@ -553,7 +553,7 @@ pub fn load_ply_as(path: impl AsRef<Path>, kind: SplatKind, from_3dgs: bool) -> 
 
 /// The first surfel of `scene` with a zero-area disk (a tangent scale that underflows), as an
 /// error naming it.
-fn check_surfel_area(path: &Path, scene: &GaussianScene) -> Result<()> {
+pub(crate) fn check_surfel_area(path: &Path, scene: &GaussianScene) -> Result<()> {
     for (i, ls) in scene.log_scales.iter().enumerate() {
         for (axis, &l) in ls[..2].iter().enumerate() {
             let s = l.exp();
