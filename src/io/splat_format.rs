@@ -5,9 +5,10 @@
 //!
 //! What does not survive: SH beyond the DC term (the format has none), colours outside [0, 1],
 //! extra attributes. Values are rounded to the nearest byte (antimatter15's `convert.py`
-//! truncates; rounding makes decode → encode reproduce the bytes). Decoding keeps the
-//! quaternion as stored, `(b − 128)/128`, not renormalised (the renderer normalises), so a
-//! decoded file encodes back to the same rotation bytes.
+//! truncates; rounding keeps decode → encode close to the bytes). Decoding keeps the
+//! quaternion as stored, `(b − 128)/128`, not renormalised (the renderer normalises); encoding
+//! normalises, so a rotation byte can move by one on a round trip, and a scale float by an ulp
+//! or two (ln, exp). A file has no header: a cut at a record boundary cannot be detected.
 //!
 //! A file of 0 bytes (no splats) is refused, as is saving an empty scene (same as the PLY
 //! saver: an empty scene is almost certainly a mistake).
@@ -79,7 +80,7 @@ pub fn decode_splat(path: &Path, bytes: &[u8]) -> Result<LoadedSplat> {
             return Err(format_err(path, format!("splat {i}: scale {scale:?} must be finite and positive")));
         }
         scene.means.push(mean);
-        scene.log_scales.push(scale.map(f32::ln));
+        scene.log_scales.push(scale.map(|s| (s as f64).ln() as f32));
         for &c in &r[24..27] {
             scene.sh.push((c as f32 / 255.0 - 0.5) / SH_C0);
         }
@@ -118,7 +119,7 @@ pub fn encode_splat(scene: &GaussianScene, kind: SplatKind) -> Result<Vec<u8>> {
             out.extend_from_slice(&v.to_le_bytes());
         }
         for l in scene.log_scales[i] {
-            out.extend_from_slice(&l.exp().to_le_bytes());
+            out.extend_from_slice(&((l as f64).exp() as f32).to_le_bytes());
         }
         let dc = &scene.sh[i * coeffs * 3..i * coeffs * 3 + 3];
         for &d in dc {
