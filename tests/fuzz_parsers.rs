@@ -1,5 +1,5 @@
 //! Seeded mutation fuzzing of every file parser (issue 16, item 8): PLY (Inria 3DGS, 2DGS and
-//! meshes), COLMAP binary and text models, `cameras.json`, NeRF-synthetic / instant-ngp
+//! meshes), `.splat` and SPZ scenes, COLMAP binary and text models, `cameras.json`, NeRF-synthetic / instant-ngp
 //! `transforms*.json` datasets, checkpoints (damaged, and damaged then re-sealed with a valid
 //! CRC so the value checks are reached), `.npz` and feature `.npy` files, EXR images.
 //!
@@ -285,6 +285,28 @@ fn gaussian_ply_parsers_survive_mutants() {
     fuzz("ply", seeds, true, move |bytes| {
         let p = scratch.write("m.ply", bytes);
         io::load_ply_auto(&p).map(|l| scene_values(&l.scene)).map_err(to_string)
+    });
+}
+
+#[test]
+fn splat_and_spz_parsers_survive_mutants() {
+    use vksplat::scene::SplatKind;
+    let fixtures = data().join("splat-format-fixtures-synthetic");
+    let read = |name: &str| std::fs::read(fixtures.join(name)).unwrap();
+    let scene = small_scene(5, 2, 3);
+    let splat_seeds = vec![io::encode_splat(&scene, SplatKind::Gaussian3d).unwrap(), read("minimal.splat")];
+    fuzz("splat", splat_seeds, false, |bytes| {
+        io::decode_splat(Path::new("m.splat"), bytes).map(|l| scene_values(&l.scene)).map_err(to_string)
+    });
+    let spz_seeds = vec![
+        io::encode_spz(&scene, SplatKind::Gaussian3d).unwrap(),
+        read("minimal-v2.spz"),
+        read("minimal-v3.spz"),
+        read("minimal-v4.spz"),
+        read("minimal-raw.spz"),
+    ];
+    fuzz("spz", spz_seeds, false, |bytes| {
+        io::decode_spz(Path::new("m.spz"), bytes).map(|l| scene_values(&l.scene)).map_err(to_string)
     });
 }
 
