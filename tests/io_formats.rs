@@ -155,6 +155,11 @@ fn spz_v3_fixture_reencodes_to_the_same_payload() {
     assert_eq!(io::spz::spz_payload(&ours).unwrap(), io::spz::spz_payload(&file).unwrap());
     // And our encoder is deterministic.
     assert_eq!(ours, io::encode_spz(&s, SplatKind::Gaussian3d).unwrap());
+    // The antialiased flag is read and warned about (the renderer has no mip filter).
+    let mut raw = io::spz::spz_payload(&file).unwrap();
+    raw[14] = 1;
+    let l = io::decode_spz(Path::new("aa.spz"), &gzip(&raw)).unwrap();
+    assert!(l.antialiased && l.warnings.iter().any(|w| w.contains("antialiased")), "{:?}", l.warnings);
 }
 
 #[test]
@@ -416,6 +421,10 @@ fn cli_convert_both_ways_and_render_spz() {
     assert!(!dir.join("surf.splat").exists());
     let out = vksplat(&["convert", &p("missing.spz"), &p("x.ply")]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.spz"));
+    // info describes a .spz.
+    let out = vksplat(&["info", &p("b.spz")]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && stdout.contains("b.spz") && stdout.contains("3dgs"), "{stdout}");
     // render reads .spz: the same image as from the PLY it converts to (one decode path).
     let mut pngs = Vec::new();
     for scene in ["b.spz", "b.ply"] {

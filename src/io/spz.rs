@@ -185,6 +185,9 @@ pub fn decode_spz(path: &Path, bytes: &[u8]) -> Result<LoadedSpz> {
         return Err(format_err(path, "not an SPZ file (neither a gzip stream nor the NGSP magic)"));
     };
     let scene = unpack(&header, &payload, &mut warnings)?;
+    if header.flags & 1 != 0 {
+        warnings.push("the file is flagged antialiased (trained with a mip filter); rendered without one".to_string());
+    }
     Ok(LoadedSpz {
         scene,
         version: header.version,
