@@ -73,10 +73,10 @@ enum Command {
     /// atomics, and its kernel profile (the shapes `--tune` overrides); with a scene, first its
     /// kind (3DGS or 2DGS), Gaussian count, SH degree and bounds.
     Info {
-        /// A 3DGS (Inria) or 2DGS (surfel) PLY to describe.
+        /// A 3DGS (Inria) or 2DGS (surfel) PLY, a .splat or an .spz to describe.
         scene: Option<PathBuf>,
     },
-    /// Render a 3DGS or 2DGS (surfel) PLY to an image: .exr (R, G, B, A, Z = expected depth,
+    /// Render a 3DGS or 2DGS (surfel) PLY, a .splat or an .spz to an image: .exr (R, G, B, A, Z = expected depth,
     /// Zmed = median depth; for surfels also N.x, N.y, N.z = camera-frame rendered normal and
     /// distortion; f32) or .png (8-bit RGB).
     Render(RenderArgs),
@@ -494,7 +494,7 @@ enum Mode {
 
 #[derive(clap::Args)]
 struct RenderArgs {
-    /// The scene: an Inria 3DGS PLY or a 2DGS PLY (no scale_2).
+    /// The scene: an Inria 3DGS PLY, a 2DGS PLY (no scale_2), a .splat or an .spz (by extension).
     scene: PathBuf,
     /// Render as 3D Gaussians (3dgs) or as 2DGS surfels (2dgs). Default: what the PLY holds.
     #[arg(long, value_enum)]
