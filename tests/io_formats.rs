@@ -190,6 +190,27 @@ fn biker_spz_matches_its_inria_ply_decode() {
     assert!(da <= 1.0 / 255.0, "alphas within one step: {da}");
     // Smallest-three: components to 1/511 of √½, an angle well below 0.01 rad.
     assert!(dq >= (0.005f32).cos(), "rotations within the quantisation angle: {dq}");
+    // Re-encoded as v3 (gzip), the whole scene decodes to exactly the same values.
+    let v3 = io::encode_spz(s, SplatKind::Gaussian3d).unwrap();
+    let back = io::decode_spz(Path::new("biker-v3.spz"), &v3).unwrap();
+    assert_eq!((back.version, back.fractional_bits), (3, 12));
+    let b = &back.scene;
+    let diff = |f: &dyn Fn(usize) -> bool| (0..s.len()).filter(|&i| f(i)).count();
+    let counts = [
+        diff(&|i| b.means[i] != s.means[i]),
+        diff(&|i| b.log_scales[i] != s.log_scales[i]),
+        diff(&|i| b.quats[i] != s.quats[i]),
+        diff(&|i| b.opacity_logits[i] != s.opacity_logits[i]),
+        diff(&|i| b.sh[i * 3..i * 3 + 3] != s.sh[i * 3..i * 3 + 3]),
+    ];
+    // Quaternions: exact but where two components are within a step of each other in
+    // magnitude, so the derived largest one is re-chosen (3 of 152,746 here); same rotation.
+    assert_eq!([counts[0], counts[1], counts[3], counts[4]], [0; 4], "means, scales, opacity, colour changed");
+    assert!(counts[2] <= 10, "{} quaternions changed", counts[2]);
+    for i in 0..s.len() {
+        assert!(quat_dot(b.quats[i], s.quats[i]) > 0.99999, "point {i}: {:?} vs {:?}", b.quats[i], s.quats[i]);
+    }
+    println!("biker v4 -> v3: {} of {} quaternions re-chose their largest component", counts[2], s.len());
 }
 
 #[test]
