@@ -437,8 +437,23 @@ const TINY: f64 = 1e-2;
 
 #[test]
 fn feature_gradients_match_finite_differences() {
+    check_feature_gradients(None, "features_fd");
+}
+
+/// The same cases in the 256-invocation (GPU) blend backward shape. tools/test.sh runs it at the
+/// default subgroup size only: lavapipe's 4 and 16 say little about a shape meant for GPUs'
+/// 32 and 64 (tests/backward.rs covers that shape's colour backward at every width).
+#[test]
+fn feature_gradients_match_finite_differences_at_256_invocations() {
+    check_feature_gradients(Some(256), "features_fd_256");
+}
+
+/// Feature and parameter gradients of five cases (both kinds, C = 1 to 64) against the exact
+/// feature weights and f64 central differences, in every accumulation mode, at one blend
+/// backward shape (`None`: the device's own).
+fn check_feature_gradients(shape: Option<u32>, seed_name: &str) {
     let ctx = common::ctx();
-    let mut rng = common::Rng::for_test("features_fd");
+    let mut rng = common::Rng::for_test(seed_name);
     let modes: Vec<BackwardMode> = if ctx.info().float32_atomic_add {
         vec![BackwardMode::FloatAtomic, BackwardMode::CasLoop, BackwardMode::Deterministic]
     } else {
@@ -469,19 +484,23 @@ fn feature_gradients_match_finite_differences() {
         skipped_total += skipped;
         let want_features = feature_gradients(&s, &cam, kind, &w);
         let mut r = renderer();
-        for shape in [None, Some(256)] {
+        {
             r.set_blend_backward_workgroup(shape).expect("backward pipelines");
             for &mode in &modes {
                 let (grads, got_features) = run_backward(&mut r, &s, &cam, kind, &w, mode);
                 let what = |s: &str| format!("{kind:?} n={n} C={channels} rgb={use_rgb} {mode:?} shape {shape:?}: {s}");
-                // Features: exact weights.
+                // Features: exact weights. Surfels' f32 ray-splat weights differ from the f64
+                // reference's by up to ~2e-4 of a gradient (worst of 40 seeds of the C = 33 case
+                // at subgroup 4: 1.7e-4, the same in every accumulation mode, so the forward's
+                // rounding and not the accumulation); 3DGS stays within 1e-4.
+                let feature_tolerance = if kind == SplatKind::Surfel2d { 5e-4 } else { 1e-4 };
                 let largest = want_features.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 for (i, (&g, &f)) in got_features.iter().zip(&want_features).enumerate() {
                     let g = f64::from(g);
                     assert!(g.is_finite(), "{}", what(&format!("feature gradient {i} is {g}")));
                     let err = (g - f).abs() / f.abs().max(TINY * largest).max(1e-30);
                     worst[4] = worst[4].max(err);
-                    assert!(err <= 1e-4, "{}", what(&format!("feature {i}: gpu {g:e} want {f:e}")));
+                    assert!(err <= feature_tolerance, "{}", what(&format!("feature {i}: gpu {g:e} want {f:e}")));
                 }
                 // Means, scales, quaternions, opacity: finite differences (SH has no
                 // feature term; with the colour term it is checked too).

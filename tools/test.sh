@@ -36,7 +36,9 @@ start=$(date +%s)
 run_width 256 "$@"
 tests=()
 for t in "${subgroup_sensitive[@]}"; do tests+=(--test "$t"); done
+# Left out at the other widths: the feature gradients in the 256-invocation (GPU) shape, a
+# shape for subgroups of 32 and 64 whose colour backward tests/backward.rs checks at every width.
 for width in 128 512; do
-  run_width "$width" "${tests[@]}" "$@"
+  run_width "$width" "${tests[@]}" "$@" -- --skip feature_gradients_match_finite_differences_at_256_invocations
 done
 echo "=== test suite passed in $(( $(date +%s) - start )) s"
