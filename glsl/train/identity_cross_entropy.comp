@@ -8,7 +8,7 @@
 //        lambda / (P ln K)), and partials[group] = the workgroup's sum of -log softmax_label,
 //        which feature_loss_reduce sums in a fixed order (deterministic: no float atomics).
 // One invocation per pixel looping over the K classes (three passes over the pixel's logits:
-// max, sum of exp, gradient), because the softmax needs the whole logit vector of a pixel and
+// max, sum of exp beside the max's, gradient), because the softmax needs the whole logit vector of a pixel and
 // K <= 256 keeps the loop short; the logits are re-read rather than held in an array. The
 // workgroup sum is subgroup adds, then the subgroups' sums in order from shared memory (any
 // subgroup size).
@@ -33,6 +33,14 @@ layout(push_constant) uniform Push {
 
 shared float s_sum[MAX_SUBGROUPS];
 
+// log(1 + x) for x >= 0 to a few ulps (Goldberg's trick: the rounding of 1 + x cancels; `precise`
+// keeps the compiler from folding (1 + x) - 1 into x, which would undo it).
+float log1p_accurate(float x) {
+    precise const float u = 1.0 + x;
+    precise const float d = u - 1.0;
+    return u == 1.0 ? x : log(u) * (x / d);
+}
+
 void main() {
     const uint group = flat_workgroup_id();
     const uint p = group * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
@@ -40,19 +48,29 @@ void main() {
     if (p < pc.pixels) {
         const uint y = labels[p];
         float m = logits[p];
+        uint k_max = 0u;
         bool bad = !finite1(m);
         for (uint k = 1; k < pc.classes; ++k) {
             const float z = logits[k * pc.pixels + p];
             bad = bad || !finite1(z);
-            m = max(m, z);
+            if (z > m) {
+                m = z;
+                k_max = k;
+            }
         }
-        float s = 0.0;
-        for (uint k = 0; k < pc.classes; ++k) s += exp(logits[k * pc.pixels + p] - m);
-        const float lse = m + log(s);
+        // s = 1 + rest: the largest logit contributes exactly 1, so log(s) = log1p(rest), kept
+        // accurate when the pixel is classified confidently (rest << 1, where log(1 + rest)
+        // would lose the digits of rest: a loss of 3e-4 came out 1.3e-3 off relative).
+        float rest = 0.0;
+        for (uint k = 0; k < pc.classes; ++k) {
+            if (k != k_max) rest += exp(logits[k * pc.pixels + p] - m);
+        }
+        const float log_s = log1p_accurate(rest);
+        const float lse = m + log_s;
         if (bad || y >= pc.classes) {
             term = uintBitsToFloat(0x7fc00000u);
         } else {
-            term = lse - logits[y * pc.pixels + p];
+            term = (m - logits[y * pc.pixels + p]) + log_s;
         }
         for (uint k = 0; k < pc.classes; ++k) {
             const float q = exp(logits[k * pc.pixels + p] - lse);
