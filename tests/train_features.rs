@@ -238,8 +238,9 @@ fn deterministic_and_resumed(mode: SplatKind, iterations: u32, stop_at: u32, tag
 
 #[test]
 fn deterministic_feature_runs_are_bit_identical_and_resume_exactly() {
-    // Densifies at 10 and 20; stopped at 20 (after its densification), resumed to 30.
-    deterministic_and_resumed(SplatKind::Gaussian3d, 30, 20, "det3d");
+    // Densifies at 10; stopped at 10 (after its densification), resumed to 16 (tests/train.rs
+    // resumes across an opacity reset).
+    deterministic_and_resumed(SplatKind::Gaussian3d, 16, 10, "det3d");
 }
 
 #[test]

@@ -174,8 +174,9 @@ fn deterministic_identity_runs_are_bit_identical_and_resume_exactly() {
     let ctx = common::ctx();
     let dataset = lego();
     let masks = alpha_masks(&dataset, "det-masks");
-    // Densifies at 10 and 20; stopped at 20 (after its densification), resumed to 30.
-    let (iterations, stop_at) = (30, 20);
+    // Densifies at 10; stopped at 10 (after its densification), resumed to 16 (tests/train.rs
+    // resumes across an opacity reset).
+    let (iterations, stop_at) = (16, 10);
     let opts = IdentityTraining { dim: 5, num_classes: Some(3), lambda: 0.5, ..identity(&masks).unwrap() };
     let config = TrainConfig {
         deterministic: true,
