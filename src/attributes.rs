@@ -30,6 +30,9 @@ pub const FEATURES: &str = "features";
 /// The extra attribute of per-Gaussian identity codes (Gaussian Grouping; `obj_dc_0 …
 /// obj_dc_{D-1}` in PLY files).
 pub const IDENTITY: &str = "identity";
+/// Mip-Splatting's 3D smoothing filter: per Gaussian the standard deviation of an isotropic
+/// Gaussian convolved with it (`filter_3D` in PLY files, Mip-Splatting's own name).
+pub const FILTER_3D: &str = "filter_3d";
 
 /// The core attributes' names in schema order.
 pub const CORE: [&str; 5] = [MEANS, LOG_SCALES, QUATS, OPACITY_LOGITS, SH];
@@ -68,6 +71,8 @@ pub enum PlyNames {
     Inria,
     /// `<prefix>_0 … <prefix>_{width − 1}` (float), written after the Inria properties.
     Indexed(String),
+    /// One float property of this name (an attribute of width 1), after the Inria properties.
+    Single(String),
     /// Not stored in PLY files.
     None,
 }
@@ -135,10 +140,27 @@ impl AttributeSpec {
         Self::trained(IDENTITY, dim, 2.5e-3, "obj_dc")
     }
 
+    /// Mip-Splatting's 3D filter (one float, the filter's standard deviation in world units;
+    /// [`crate::train::filter_3d`]): not trained (recomputed from the training cameras), PLY
+    /// property `filter_3D`, copied by densification (and recomputed right after), checkpointed.
+    pub fn filter_3d() -> Self {
+        Self {
+            name: FILTER_3D.to_string(),
+            width: 1,
+            activation: Activation::Identity,
+            optimizer: Optimizer::Frozen,
+            ply: PlyNames::Single("filter_3D".to_string()),
+            densify: DensifyRule::Copy,
+            checkpoint: true,
+            init: 0.0,
+        }
+    }
+
     /// The PLY property names of this attribute (empty for the Inria layout and `None`).
     pub fn ply_names(&self) -> Vec<String> {
         match &self.ply {
             PlyNames::Indexed(prefix) => (0..self.width).map(|i| format!("{prefix}_{i}")).collect(),
+            PlyNames::Single(name) => vec![name.clone()],
             PlyNames::Inria | PlyNames::None => Vec::new(),
         }
     }
@@ -228,6 +250,9 @@ impl Schema {
         }
         if spec.ply == PlyNames::Inria {
             return bad("only the core attributes use the Inria PLY layout".into());
+        }
+        if matches!(spec.ply, PlyNames::Single(_)) && spec.width != 1 {
+            return bad(format!("a single PLY property holds one float, not {}", spec.width));
         }
         let taken: Vec<String> = self.attributes.iter().flat_map(|a| a.ply_names()).collect();
         if let Some(clash) = spec.ply_names().into_iter().find(|n| taken.contains(n) || is_inria_property(n)) {
@@ -383,6 +408,15 @@ pub fn known_ply_family(prefix: &str, width: u32) -> Option<AttributeSpec> {
     match prefix {
         "feat" => Some(AttributeSpec::features(width)),
         "obj_dc" => Some(AttributeSpec::identity(width)),
+        _ => None,
+    }
+}
+
+/// The single-property attribute stored as PLY property `name`, if the engine knows one
+/// (`filter_3D`: Mip-Splatting's 3D filter).
+pub fn known_ply_single(name: &str) -> Option<AttributeSpec> {
+    match name {
+        "filter_3D" => Some(AttributeSpec::filter_3d()),
         _ => None,
     }
 }

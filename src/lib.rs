@@ -1,7 +1,7 @@
 //! vksplat: Gaussian splatting on raw Vulkan compute.
 //!
 //! Layers (each talks only to the one below): `kernels` (one typed wrapper per GLSL pass)
-//! over `vk` (the only place raw `ash` lives). See README.md for the picture.
+//! over `vk` (the only place raw `ash` lives). See docs/architecture.md for the picture.
 
 pub mod attributes;
 pub mod bench;
@@ -20,3 +20,9 @@ pub mod train;
 pub mod vk;
 
 pub use error::{Error, Result};
+
+/// The README's Rust example, compiled by `cargo test` (its doc tests) so the guide cannot drift
+/// from the API.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

@@ -1,5 +1,5 @@
 //! `GaussianScene`: a 3DGS scene on the host, in the engine's raw (pre-activation) SoA layout,
-//! the same layout the GPU buffers, gradients and Adam moments use (see DESIGN in README); and
+//! the same layout the GPU buffers, gradients and Adam moments use (see docs/architecture.md); and
 //! the vocabulary the renderers share: [`SplatKind`], [`CullReason`].
 
 use crate::attributes::{AttributeData, AttributeSpec, Schema};
@@ -157,6 +157,34 @@ impl GaussianScene {
     pub fn attribute(&self, name: &str) -> Option<&[f32]> {
         let i = self.schema().index(name)?;
         Some(self.attribute_values()[i])
+    }
+
+    /// This scene with Mip-Splatting's 3D filter (its `filter_3d` attribute) folded into the core
+    /// parameters and the attribute removed: log-scales `½·ln(s² + f²)`, opacity logits of
+    /// `sigmoid(l)·Π s / sqrt(s² + f²)` (in f64), so any 3DGS renderer draws what the filter does
+    /// (up to rounding; a factor that rounds to opacity 0 gets the logit of the smallest positive
+    /// f32). `None` when the scene has no such attribute.
+    pub fn baked_filter_3d(&self) -> Option<Self> {
+        let filter = self.attribute(crate::attributes::FILTER_3D)?;
+        let mut out = self.clone();
+        out.extra.retain(|a| a.spec.name != crate::attributes::FILTER_3D);
+        for (i, &f) in filter.iter().enumerate() {
+            let f = f64::from(f);
+            if f == 0.0 || !f.is_finite() {
+                continue;
+            }
+            let mut factor = 1.0f64;
+            for ls in &mut out.log_scales[i] {
+                let s = f64::from(*ls).exp();
+                let smoothed = (s * s + f * f).sqrt();
+                factor *= s / smoothed;
+                *ls = smoothed.ln() as f32;
+            }
+            let logit = f64::from(out.opacity_logits[i]);
+            let o = (1.0 / (1.0 + (-logit).exp()) * factor).max(f64::from(f32::MIN_POSITIVE));
+            out.opacity_logits[i] = (o / (1.0 - o)).ln() as f32;
+        }
+        Some(out)
     }
 
     /// The rows of the Gaussians `keep` (in that order): every attribute, core and extra.

@@ -131,7 +131,7 @@ fn run_backward(
 ) -> (GaussianScene, GpuGradients) {
     let ctx = common::ctx();
     let gpu = GpuScene::upload(&ctx, scene).expect("upload");
-    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
     let depth = w.use_depth.then_some(w.depth.as_slice());
@@ -336,7 +336,7 @@ fn accumulators_and_culled_gaussians() {
     let ctx = common::ctx();
     let gpu = GpuScene::upload(&ctx, &scene).expect("upload");
     let mut r = renderer();
-    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, &cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
     let opts = BackwardOptions::default();

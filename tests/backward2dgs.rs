@@ -279,7 +279,7 @@ fn run_backward(
 ) -> (GaussianScene, GpuGradients) {
     let ctx = common::ctx();
     let gpu = GpuScene::upload_as(&ctx, scene, SplatKind::Surfel2d).expect("upload");
-    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradient buffers");
     for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {
@@ -535,7 +535,7 @@ fn accumulators_and_culled_surfels() {
     let ctx = common::ctx();
     let gpu = GpuScene::upload_as(&ctx, &scene, SplatKind::Surfel2d).expect("upload");
     let mut r = renderer();
-    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: w.background, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, &cam, &options).expect("render");
     let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
     for b in [grads.means(), grads.log_scales(), grads.quats(), grads.opacity_logits(), grads.sh()] {

@@ -271,8 +271,12 @@ fn losses_through_the_renderer_match_finite_differences() {
             fd::finite_differences(&s, Difference::Central, total, |sc| signature(sc, &cam) == base_sig);
         let (_, gd, ga) = eval(loss, kind, &base.depth, &base.alpha, &p);
         let gpu = GpuScene::upload(&ctx, &s).expect("upload");
-        r.render(&gpu, &cam, &RenderOptions { background: [0.0; 3], active_sh_degree: None, poison: true })
-            .expect("render");
+        r.render(
+            &gpu,
+            &cam,
+            &RenderOptions { background: [0.0; 3], active_sh_degree: None, poison: true, antialiased: false },
+        )
+        .expect("render");
         let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
         let zero_rgb = vec![0.0f32; 3 * (width * height) as usize];
         let (gd, ga): (Vec<f32>, Vec<f32>) =

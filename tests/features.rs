@@ -64,7 +64,7 @@ fn upload(s: &GaussianScene, kind: SplatKind) -> GpuScene {
 }
 
 fn poisoned(background: [f32; 3]) -> RenderOptions {
-    RenderOptions { background, active_sh_degree: None, poison: true }
+    RenderOptions { background, active_sh_degree: None, poison: true, antialiased: false }
 }
 
 /// Renders `s` with its features over `feature_bg`.

@@ -188,13 +188,13 @@ fn surfel_golden_set() -> Vec<(GaussianScene, Vec<GoldenView>)> {
 
 fn render_surfels(r: &mut Renderer, scene: &GaussianScene, cam: &Camera) -> RenderOutputs {
     let gpu = GpuScene::upload_as(r.context(), scene, SplatKind::Surfel2d).unwrap();
-    let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, cam, &options).unwrap()
 }
 
 fn render(r: &mut Renderer, scene: &GaussianScene, cam: &Camera) -> RenderOutputs {
     let gpu = GpuScene::upload(r.context(), scene).unwrap();
-    let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: BACKGROUND, active_sh_degree: None, poison: true, antialiased: false };
     r.render(&gpu, cam, &options).unwrap()
 }
 

@@ -247,7 +247,7 @@ fn chain_through_the_renderer_matches_finite_differences() {
     let gpu = GpuScene::upload(&ctx, &s).expect("upload");
     let codes_buf = gpu.attribute(IDENTITY).expect("identity");
     let input = FeatureInput { features: codes_buf, channels: dim, background: &[] };
-    let options = RenderOptions { background: [0.0; 3], active_sh_degree: None, poison: true };
+    let options = RenderOptions { background: [0.0; 3], active_sh_degree: None, poison: true, antialiased: false };
     let out = r.render_features(&gpu, &cam, &options, &input).expect("render");
     let l = loss().run(&ctx, &out.features, &labels, &cls, 1.0).expect("loss");
     let want_loss = chain_loss(&s, &cam, dim, &labels, &cls);

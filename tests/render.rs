@@ -17,7 +17,7 @@ use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 
 /// One renderer per test binary (pipelines are built once); tests take turns.
 fn poisoned(background: [f32; 3], degree: Option<u32>) -> RenderOptions {
-    RenderOptions { background, active_sh_degree: degree, poison: true }
+    RenderOptions { background, active_sh_degree: degree, poison: true, antialiased: false }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ use vksplat::render::{GpuProjection, GpuScene, RenderOptions, RenderOutputs};
 use vksplat::scene::{sh_coeffs, GaussianScene, SplatKind};
 
 fn poisoned(background: [f32; 3]) -> RenderOptions {
-    RenderOptions { background, active_sh_degree: None, poison: true }
+    RenderOptions { background, active_sh_degree: None, poison: true, antialiased: false }
 }
 
 fn upload(scene: &GaussianScene) -> GpuScene {

@@ -162,6 +162,56 @@ fn eval_objects_reports_miou_and_pixel_accuracy() {
     assert!(line.contains("psnr=") && line.contains("ssim="), "{line}");
     assert!(stdout.contains(&format!("of {} pixels correct", views.len() * 100 * 100)), "{stdout}");
 
+    // --targets 1: PSNR over the object's pixels (alpha > 0.5), against the same computed here
+    // from renders of the trained PLY (f64 over the kept pixels, render clamped, mean over views).
+    let r = eval(&alpha_dir, &["--targets", "1"]);
+    let stdout = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
+    assert!(stdout.contains("over the pixels of target ids 1"), "{stdout}");
+    let line = stdout.lines().find(|l| l.starts_with("eval views=")).expect("summary line");
+    let target_psnr = field(line, "psnr");
+    let whole_psnr = {
+        let all = eval(&alpha_dir, &[]);
+        let out = String::from_utf8_lossy(&all.stdout).into_owned();
+        field(out.lines().find(|l| l.starts_with("eval views=")).expect("summary"), "psnr")
+    };
+    let expected = {
+        let ply = vksplat::train::find_scene_ply(&out).expect("ply");
+        let ctx = common::ctx();
+        let gpu = GpuScene::upload(&ctx, &vksplat::io::load_ply(&ply).expect("load").scene).expect("upload");
+        let mut r = renderer();
+        let mut sum = 0.0;
+        for v in &views {
+            let frame = r.render(&gpu, &v.camera, &Default::default()).expect("render");
+            let image = vksplat::dataset::load_image(v, dataset.background).expect("image");
+            let alpha = image.alpha.as_ref().expect("alpha");
+            let (mut se, mut n) = (0.0f64, 0usize);
+            for (p, &a) in alpha.iter().enumerate() {
+                if a > 0.5 {
+                    for c in 0..3 {
+                        let d = f64::from(frame.rgb[3 * p + c].clamp(0.0, 1.0)) - f64::from(image.rgb[3 * p + c]);
+                        se += d * d;
+                        n += 1;
+                    }
+                }
+            }
+            sum += 10.0 * (n as f64 / se).log10();
+        }
+        sum / views.len() as f64
+    };
+    eprintln!("--targets 1: psnr {target_psnr} (expected {expected:.3}), whole image {whole_psnr}");
+    assert!((target_psnr - expected).abs() < 2e-3, "{line}: expected {expected}");
+    assert!((target_psnr - whole_psnr).abs() > 1e-2, "the target metrics should differ from the whole image's");
+    let r = eval(&alpha_dir, &["--targets", "7"]);
+    assert_eq!(r.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("id 7 occurs in none"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    let r = vksplat(&["eval", out_s, &lego, "--downscale", "8", "--targets", "1"]);
+    assert_eq!(r.status.code(), Some(2), "--targets without --objects is a usage error");
+
     // The model's own segmentation of the held-out views as the masks: exactly 1.
     let ply = vksplat::train::find_scene_ply(&out).expect("ply");
     let classifier = vksplat::train::load_classifier(ply.with_file_name("classifier.npz")).expect("classifier");

@@ -21,9 +21,21 @@
 // fx lim / z^2 (Inria's code applies 2 fx tx / z^3 there, which is not the derivative of its
 // forward). R is from the normalised quaternion: dL/dq = (g - q_n (q_n . g)) / |q|; scales are
 // exp(log-scales); opacity = sigmoid(logit): dL/dlogit = dL/do o (1 - o).
+// Antialiased mode (params.modes.x = 1): the blend's opacity is o' = sigmoid(logit) k with
+// k = sqrt(det(cov - h I) / det(cov)) = sqrt(det(I - h Q)) = sqrt(1 - h (Qa + Qc) + h^2 det Q)
+// (h the low-pass, Q the forward's conic). dL/dlogit = dL/do' k o (1 - o); dL/dk = dL/do' o
+// reaches the conic through d(k^2)/dQ = (h^2 Qc - h, -2 h^2 Qb, h^2 Qa - h) / (2 k) and then the
+// covariance chain above (k = 0: no gradient, the ratio is clamped there). k is recomputed from
+// this pass's M exactly as project.comp computes it; o from the opacity logit (binding 16).
+// Mip-Splatting's 3D filter (params.modes.y = 1, filter_3d bound at 17): the covariance chain
+// runs on the smoothed scales e_k = sqrt(s_k^2 + f^2), so dL/dlog s_k = (dL/dlog e_k)(s_k^2 /
+// e_k^2); the opacity factor F = prod s_k / e_k adds dL/do' o k F f^2 / e_k^2 to each
+// log-scale, and multiplies the logit's and k's gradients (o' = o F k). The filter itself is
+// not trained.
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/quat.glsl"
+#include "lib/compensated.glsl"
 #include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -45,6 +57,9 @@ layout(std430, set = 0, binding = 12) buffer Grad2dAccum { float grad2d_accum[];
 layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[]; };
 layout(std430, set = 0, binding = 14) buffer VisibleCount { uint visible_count[]; };
 layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
+layout(std430, set = 0, binding = 16) readonly buffer OpacityLogits { float opacity_logits[]; };
+// Read only when params.modes.y = 1 (otherwise any buffer is bound).
+layout(std430, set = 0, binding = 17) readonly buffer Filter3d { float filter_3d[]; };
 
 const uint KG = GAUSS_LEN;
 
@@ -61,7 +76,19 @@ void main() {
                                    grad2d[i * KG + 4], grad2d[i * KG + 5], grad2d[i * KG + 6], grad2d[i * KG + 7],
                                    grad2d[i * KG + 8], grad2d[i * KG + 9], grad2d[i * KG + 10], grad2d[i * KG + 11]);
     const vec3 mean = vec3(means[3 * i], means[3 * i + 1], means[3 * i + 2]);
-    const vec3 s = exp(vec3(log_scales[3 * i], log_scales[3 * i + 1], log_scales[3 * i + 2]));
+    const vec3 s_raw = exp(vec3(log_scales[3 * i], log_scales[3 * i + 1], log_scales[3 * i + 2]));
+    vec3 s = s_raw;
+    float filter_factor = 1.0;
+    vec3 filter_share = vec3(0.0); // f^2 / e_k^2
+    vec3 scale_share = vec3(1.0);  // s_k^2 / e_k^2 (= 1 - filter_share, without the cancellation)
+    const float f = params.modes.y != 0u ? filter_3d[i] : 0.0;
+    if (f != 0.0) {
+        const vec3 smoothed = sqrt(s_raw * s_raw + f * f);
+        filter_factor = (s_raw.x / smoothed.x) * (s_raw.y / smoothed.y) * (s_raw.z / smoothed.z);
+        filter_share = (f * f) / (smoothed * smoothed);
+        scale_share = (s_raw * s_raw) / (smoothed * smoothed);
+        s = smoothed;
+    }
     const vec4 q_raw = vec4(quats[4 * i], quats[4 * i + 1], quats[4 * i + 2], quats[4 * i + 3]);
     const vec4 co = conic_opacity[i];
 
@@ -89,9 +116,26 @@ void main() {
     const vec3 m0 = vec3(dot(t0, RS[0]), dot(t0, RS[1]), dot(t0, RS[2]));
     const vec3 m1 = vec3(dot(t1, RS[0]), dot(t1, RS[1]), dot(t1, RS[2]));
 
+    // Opacity: sigmoid(logit) times the 3D filter's factor and, in antialiased mode, the 2D
+    // compensation k_2d.
+    const float o = sigmoid(opacity_logits[i]);
+    float k_2d = 1.0;
+    vec3 g_conic = vec3(gr[GAUSS_CONIC], gr[GAUSS_CONIC + 1u], gr[GAUSS_CONIC + 2u]);
+    if (params.modes.x != 0u) {
+        const float h = params.clip.w;
+        const float a0 = dot(m0, m0), c0 = dot(m1, m1);
+        const vec3 minors = vec3(m0.x * m1.y - m0.y * m1.x, m0.x * m1.z - m0.z * m1.x, m0.y * m1.z - m0.z * m1.y);
+        const float det0 = dot(minors, minors);
+        k_2d = sqrt(det0 / (det0 + h * (a0 + c0) + h * h));
+        if (k_2d > 0.0) {
+            const float g_k2 = gr[GAUSS_OPACITY] * o * filter_factor / (2.0 * k_2d);
+            g_conic += g_k2 * vec3(h * h * co.z - h, -2.0 * h * h * co.y, h * h * co.x - h);
+        }
+    }
+
     // Conic -> covariance.
     const mat2 Q = mat2(co.x, co.y, co.y, co.z);
-    const mat2 Gq = mat2(gr[GAUSS_CONIC], 0.5 * gr[GAUSS_CONIC + 1u], 0.5 * gr[GAUSS_CONIC + 1u], gr[GAUSS_CONIC + 2u]);
+    const mat2 Gq = mat2(g_conic.x, 0.5 * g_conic.y, 0.5 * g_conic.y, g_conic.z);
     const mat2 dcov = -(Q * Gq * Q);
     // dL/dM = 2 dcov M (rows m0, m1).
     const vec3 gm0 = 2.0 * (dcov[0][0] * m0 + dcov[1][0] * m1);
@@ -103,7 +147,9 @@ void main() {
     vec3 g_log;
     for (int k = 0; k < 3; ++k) {
         const vec3 g_rs = gm0[k] * t0 + gm1[k] * t1;
-        g_log[k] = dot(g_rs, R[k]) * s[k];
+        // dL/dlog e_k times s_k^2 / e_k^2, plus the 3D filter's opacity factor (0 without it).
+        g_log[k] = dot(g_rs, R[k]) * s[k] * scale_share[k]
+                   + gr[GAUSS_OPACITY] * o * k_2d * filter_factor * filter_share[k];
         gR[k] = g_rs * s[k]; // column k of dL/dR
     }
     const vec4 gq = quat_backward(q, q_norm, gR);
@@ -136,7 +182,7 @@ void main() {
         grad_log_scales[3 * i + c] = g_log[c];
     }
     for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = gq[c];
-    grad_opacity_logits[i] = gr[GAUSS_OPACITY] * co.w * (1.0 - co.w);
+    grad_opacity_logits[i] = gr[GAUSS_OPACITY] * k_2d * filter_factor * o * (1.0 - o);
 
     const vec2 ndc = 0.5 * vec2(params.image.xy);
     grad2d_accum[i] += length(g_mean2d * ndc);

@@ -17,6 +17,10 @@ struct FrameParams {
     vec4 background; // rgb over which the image is composited; w unused
     uvec4 image;     // width, height, tiles_x, tiles_y
     uvec4 counts;    // n Gaussians, active SH degree, SH coefficients per Gaussian, channels
+    uvec4 modes;     // x: 1 = antialiased (3DGS: opacity x sqrt(det(cov) / det(cov + low-pass)),
+                     //    Mip-Splatting's 2D filter); y: 1 = the scene has Mip-Splatting's 3D
+                     //    filter (filter_3d bound: scales sqrt(s^2 + f^2), opacity x prod s /
+                     //    sqrt(s^2 + f^2)); z, w unused (0)
 };
 
 const uint TILE = 16u;

@@ -13,6 +13,13 @@
 // lambda_max = mid + sqrt(max(0.1, mid^2 - det)), Inria's getRect on u - 0.5 coordinates, and
 // every input or intermediate that is not finite culls (checked on the bit pattern). SH inputs
 // and the colour are checked by sh_color, which runs next and may cull as well.
+// Antialiased mode (params.modes.x = 1; Mip-Splatting's 2D filter, gsplat's "antialiased"): the
+// opacity written is sigmoid(logit) * sqrt(det(M M^T) / det(M M^T + low-pass I)), the filter's
+// energy compensation, so the dilation stops inflating Gaussians smaller than a pixel; both
+// determinants come from the Cauchy-Binet minors below (no cancellation for flat Gaussians).
+// Mip-Splatting's 3D filter (params.modes.y = 1, filter_3d[N] bound): the scales become
+// sqrt(s^2 + f^2) and the opacity is multiplied by prod_k s_k / sqrt(s_k^2 + f^2) (a product of
+// ratios, so no over- or underflow); a non-finite f culls as non-finite input.
 // Numerics, chosen so f32 tracks the f64 reference closely: the 2D covariance is M M^T with
 // M = T R S (never forming the 3D covariance's products twice), its determinant comes from
 // Cauchy-Binet (a sum of squared 2x2 minors plus the low-pass terms) instead of a*c - b*b, and
@@ -50,6 +57,8 @@ layout(std430, set = 0, binding = 9) writeonly buffer TileRects { uvec4 tile_rec
 layout(std430, set = 0, binding = 10) writeonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 11) writeonly buffer CullReasons { uint cull_reasons[]; };
 layout(std430, set = 0, binding = 12) writeonly buffer DepthKeysLo { uint depth_keys_lo[]; };
+// Read only when params.modes.y = 1 (otherwise any buffer is bound).
+layout(std430, set = 0, binding = 13) readonly buffer Filter3d { float filter_3d[]; };
 
 void cull(uint i, uint reason) {
     depths[i] = 0.0;
@@ -70,7 +79,8 @@ void main() {
     const vec3 log_scale = vec3(log_scales[3 * i], log_scales[3 * i + 1], log_scales[3 * i + 2]);
     const vec4 q_raw = vec4(quats[4 * i], quats[4 * i + 1], quats[4 * i + 2], quats[4 * i + 3]);
     const float logit = opacity_logits[i];
-    if (!(finite3(mean) && finite3(log_scale) && finite4(q_raw) && finite1(logit))) {
+    const float filter_sd = params.modes.y != 0u ? filter_3d[i] : 0.0;
+    if (!(finite3(mean) && finite3(log_scale) && finite4(q_raw) && finite1(logit) && finite1(filter_sd))) {
         cull(i, CULL_NON_FINITE);
         return;
     }
@@ -95,7 +105,13 @@ void main() {
     }
     const vec4 q = normalize(q_raw / q_max);
     const mat3 R = rotation_from_unit_quat(q);
-    const vec3 s = exp(log_scale);
+    vec3 s = exp(log_scale);
+    float filter_factor = 1.0;
+    if (params.modes.y != 0u && filter_sd != 0.0) {
+        const vec3 smoothed = sqrt(s * s + filter_sd * filter_sd);
+        filter_factor = (s.x / smoothed.x) * (s.y / smoothed.y) * (s.z / smoothed.z);
+        s = smoothed;
+    }
     const mat3 RS = mat3(R[0] * s.x, R[1] * s.y, R[2] * s.z);
     // The reference culls when an entry of Sigma = (RS)(RS)^T leaves f32 range.
     const mat3 sigma = RS * transpose(RS);
@@ -153,9 +169,15 @@ void main() {
         return;
     }
 
+    float opacity = sigmoid(logit) * filter_factor;
+    if (params.modes.x != 0u) {
+        // det(M M^T) >= 0 exactly as a sum of squares; det >= it, so the ratio is in [0, 1].
+        opacity *= sqrt(dot(minors, minors) / det);
+    }
+
     depths[i] = p.z;
     means2d[i] = mean2d;
-    conic_opacity[i] = vec4(conic, sigmoid(logit));
+    conic_opacity[i] = vec4(conic, opacity);
     radii[i] = radius_u32(radius);
     tile_rects[i] = rect;
     tiles_touched[i] = touched;

@@ -104,6 +104,10 @@ enum Command {
         /// The file to write (.ply, .splat or .spz).
         output: PathBuf,
     },
+    /// Lift 2D feature maps into the Gaussians (GeoNVS): each Gaussian's feature is the
+    /// blend-weight-weighted mean of the features of the pixels it contributes to over the views,
+    /// L2-normalised; the PLY gains feat_0 .. feat_{C-1} (render them with render --features).
+    LiftFeatures(LiftArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -261,6 +265,11 @@ struct TrainArgs {
     /// below; the output PLY has scale_0, scale_1 and no scale_2).
     #[arg(long, value_enum, default_value = "3dgs")]
     mode: Mode,
+    /// Antialiased mode (Mip-Splatting's 2D filter, gsplat's rasterize_mode="antialiased"):
+    /// opacities compensated for the 0.3 px low-pass dilation, so zoomed-out views do not
+    /// bloat. Render and evaluate the result with --antialiased too. 3DGS only.
+    #[arg(long)]
+    antialiased: bool,
     /// 2DGS: weight of the normal-consistency loss (default 0.05).
     #[arg(long, value_name = "λ")]
     lambda_normal: Option<f32>,
@@ -384,6 +393,28 @@ struct MaskArgs {
 }
 
 #[derive(clap::Args)]
+struct LiftArgs {
+    /// The scene: a 3DGS or 2DGS PLY, a .splat or an .spz.
+    scene: PathBuf,
+    /// The views: a dataset (COLMAP, NeRF-synthetic, transforms.json; its training views, or all
+    /// with --views all) or a 3DGS cameras.json (every camera).
+    dataset: PathBuf,
+    /// One <image stem>.npy per view: float32 or float16 of shape (C, h, w), any resolution (each
+    /// view is rendered at its map's size).
+    #[arg(long, value_name = "DIR")]
+    features: PathBuf,
+    /// The PLY to write (the scene plus feat_0 .. feat_{C-1}; existing features are replaced).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Which dataset views: train (the trainer's split) or all.
+    #[arg(long, value_enum, default_value_t = MeshViews::Train)]
+    views: MeshViews,
+    /// Load cameras with lens distortion as if they were pinhole (approximate).
+    #[arg(long)]
+    allow_distortion: bool,
+}
+
+#[derive(clap::Args)]
 struct EvalArgs {
     /// A 3DGS or 2DGS PLY (the kind is read from the file), or a training output folder (its
     /// latest point_cloud/iteration_<N>/point_cloud.ply).
@@ -403,6 +434,9 @@ struct EvalArgs {
     /// Load cameras with lens distortion as if they were pinhole (approximate).
     #[arg(long)]
     allow_distortion: bool,
+    /// Render in antialiased mode (for scenes trained with --antialiased; 3D Gaussians only).
+    #[arg(long)]
+    antialiased: bool,
     #[command(flatten)]
     masks: MaskArgs,
     /// Also score the segmentation (as `segment`: the argmax of the classifier over the rendered
@@ -415,6 +449,11 @@ struct EvalArgs {
     /// The classifier for --objects (default: classifier.npz beside the scene's PLY).
     #[arg(long, value_name = "FILE", requires = "objects")]
     classifier: Option<PathBuf>,
+    /// TSGaussian's target evaluation: PSNR, SSIM and L1 over the pixels whose --objects mask id
+    /// is one of these (comma-separated, e.g. 4,5; each present in some evaluated view's mask),
+    /// on top of any --masks; views showing none of them are left out and listed.
+    #[arg(long, value_delimiter = ',', value_name = "IDS", requires = "objects")]
+    targets: Vec<u32>,
 }
 
 #[derive(clap::Args)]
@@ -543,6 +582,10 @@ struct RenderArgs {
     /// PNG output: RGBA with alpha = 1 - final transmittance (default: RGB).
     #[arg(long)]
     png_alpha: bool,
+    /// Antialiased mode (Mip-Splatting's 2D filter; for scenes trained with --antialiased).
+    /// 3D Gaussians only.
+    #[arg(long)]
+    antialiased: bool,
     /// Also render the scene's `features` attribute (feat_0 .. feat_{C-1} in the PLY): an .exr
     /// output gains the channels feat.0 .. feat.{C-1}; with a .png output give --features-npy or
     /// --features-png.
@@ -891,7 +934,8 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
     }
     let gpu_scene = GpuScene::upload_as(ctx, &scene, kind)?;
     let mut renderer = Renderer::new(ctx)?;
-    let options = RenderOptions { background, active_sh_degree: args.sh_degree, poison: false };
+    let options =
+        RenderOptions { background, active_sh_degree: args.sh_degree, poison: false, antialiased: args.antialiased };
     if let Some(c) = feature_channels.filter(|_| want_features) {
         say!("features: {c} channels");
     }
@@ -1278,6 +1322,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         features,
         identity,
         depth,
+        antialiased: args.antialiased,
         lambda_normal: args.lambda_normal.unwrap_or(base.lambda_normal),
         lambda_dist: args.lambda_dist.unwrap_or(base.lambda_dist),
         normal_from: args.normal_from.unwrap_or(base.normal_from),
@@ -1527,9 +1572,33 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
             Some((classifier, masks))
         }
     };
+    // --targets: the pixels of the target ids in each view's object mask.
+    let keep: Option<Vec<Vec<bool>>> = match (&segmentation, args.targets.is_empty()) {
+        (Some((_, masks)), false) => {
+            for &t in &args.targets {
+                if t == 0 {
+                    return Err("--targets: 0 is the background, not an object id".into());
+                }
+                if !masks.iter().any(|m| m.ids.contains(&t)) {
+                    return Err(format!("--targets: id {t} occurs in none of the evaluated views' object masks").into());
+                }
+            }
+            Some(masks.iter().map(|m| m.ids.iter().map(|id| args.targets.contains(id)).collect()).collect())
+        }
+        _ => None,
+    };
     let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
     let mut renderer = Renderer::new(ctx)?;
-    let report = vksplat::train::evaluate(ctx, &mut renderer, &scene, &dataset, views.iter().copied())?;
+    let options = vksplat::train::EvalOptions { image_dir: None, antialiased: args.antialiased, keep: keep.as_deref() };
+    let report =
+        vksplat::train::evaluate_with_images(ctx, &mut renderer, &scene, &dataset, views.iter().copied(), &options)?;
+    if keep.is_some() {
+        let ids: Vec<String> = args.targets.iter().map(|t| t.to_string()).collect();
+        say!("PSNR, SSIM and L1 over the pixels of target ids {}", ids.join(","));
+        for name in &report.skipped {
+            note!("note: view {name} shows no target pixel; left out of the target metrics");
+        }
+    }
     let seg = match &segmentation {
         Some((classifier, masks)) => Some(
             vksplat::train::evaluate_segmentation(ctx, &mut renderer, &scene, classifier, &views, masks)
@@ -1541,8 +1610,8 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
         None => say!("{:<32} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1"),
         Some(_) => say!("{:<32} {:>8} {:>8} {:>8} {:>8} {:>8}", "view", "PSNR", "SSIM", "L1", "mIoU", "acc"),
     }
-    for (i, v) in report.views.iter().enumerate() {
-        match seg.as_ref().and_then(|s| s.views.get(i)) {
+    for v in &report.views {
+        match seg.as_ref().and_then(|s| s.views.iter().find(|(name, _)| name == &v.name)) {
             None => say!("{:<32} {:>8.3} {:>8.4} {:>8.4}", v.name, v.psnr, v.ssim, v.l1),
             Some((_, m)) => say!(
                 "{:<32} {:>8.3} {:>8.4} {:>8.4} {:>8.4} {:>8.4}",
@@ -1574,6 +1643,80 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
             per_id.join(" ")
         );
     }
+    Ok(())
+}
+
+/// `vksplat lift-features`: every view's feature map checked before any rendering, then lifted.
+fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let ply = vksplat::train::find_scene_ply(&args.scene)?;
+    check_output(&args.output, &[("scene", ply.as_path()), ("dataset", args.dataset.as_path())])?;
+    if !args.features.is_dir() {
+        return Err(format!(
+            "--features {}: not a folder (it holds one <image stem>.npy per view)",
+            args.features.display()
+        )
+        .into());
+    }
+    let mut loaded = vksplat::io::load_scene(&ply)?;
+    for w in &loaded.warnings {
+        note!("warning: {}: {w}", ply.display());
+    }
+    let is_cameras_json = args.dataset.is_file()
+        && std::fs::read(&args.dataset)
+            .map(|b| b.iter().find(|c| !c.is_ascii_whitespace()) == Some(&b'['))
+            .unwrap_or(false);
+    let cameras: Vec<(String, Camera)> = if is_cameras_json {
+        load_cameras_json(&args.dataset)?.into_iter().map(|c| (c.name, c.camera)).collect()
+    } else {
+        let no_masks = MaskArgs { masks: None, alpha_mask: false };
+        let dataset = open_dataset(&args.dataset, 1, 8, false, args.allow_distortion, &no_masks)?;
+        dataset
+            .cameras
+            .iter()
+            .filter(|v| args.views == MeshViews::All || !v.is_eval)
+            .map(|v| (v.name.clone(), v.camera))
+            .collect()
+    };
+    if cameras.is_empty() {
+        return Err(format!("{}: no views to lift from", args.dataset.display()).into());
+    }
+    let mut maps = Vec::with_capacity(cameras.len());
+    for (name, _) in &cameras {
+        let path = vksplat::io::feature_npy_path(&args.features, Path::new(name));
+        if !path.is_file() {
+            return Err(format!("{}: missing: the feature map of view {name:?}", path.display()).into());
+        }
+        let map = vksplat::io::load_feature_npy(&path)?;
+        if let Some(first) = maps.first().map(|(_, m): &(PathBuf, vksplat::io::FeatureMap)| m.channels) {
+            if map.channels != first {
+                return Err(format!("{}: {} channels, the first map has {first}", path.display(), map.channels).into());
+            }
+        }
+        if map.data.iter().any(|v| !v.is_finite()) {
+            return Err(format!("{}: holds NaN or Inf", path.display()).into());
+        }
+        maps.push((path, map));
+    }
+    let c = maps[0].1.channels;
+    say!("scene: {} ({} splats); lifting {c} channels from {} views", ply.display(), loaded.scene.len(), maps.len());
+    let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
+    let mut renderer = Renderer::new(ctx)?;
+    let views: Vec<(Camera, &vksplat::io::FeatureMap)> =
+        cameras.iter().zip(&maps).map(|((_, cam), (_, map))| (*cam, map)).collect();
+    let lifted = vksplat::train::lift::lift_features(ctx, &mut renderer, &scene, &views, &RenderOptions::default())?;
+    if lifted.untouched > 0 {
+        note!(
+            "note: {} of {} splats contribute to no pixel of any view; their features are 0",
+            lifted.untouched,
+            loaded.scene.len()
+        );
+    }
+    loaded.scene.extra.retain(|a| a.spec.name != vksplat::attributes::FEATURES);
+    loaded.scene.add_attribute(vksplat::attributes::AttributeSpec::features(c), lifted.features)?;
+    for n in vksplat::io::save_scene(&args.output, &loaded.scene, loaded.kind)? {
+        note!("note: {}: {n}", args.output.display());
+    }
+    say!("wrote {} ({} splats, feat_0 .. feat_{})", args.output.display(), loaded.scene.len(), c - 1);
     Ok(())
 }
 
@@ -1717,6 +1860,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Mesh(args) => mesh(&ctx, args)?,
         Command::Segment(args) => segment(&ctx, args)?,
         Command::Extract(args) => extract(args)?,
+        Command::LiftFeatures(args) => lift_features(&ctx, args)?,
         Command::Convert { .. } => unreachable!("converted above, without a device"),
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {

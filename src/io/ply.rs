@@ -32,7 +32,7 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
 
 use super::{format_err, io_err, write_atomic};
-use crate::attributes::{known_ply_family, AttributeData, AttributeSpec};
+use crate::attributes::{known_ply_family, known_ply_single, AttributeData, AttributeSpec};
 use crate::error::{Error, Result};
 use crate::scene::{sh_coeffs, GaussianScene, SplatKind};
 
@@ -349,6 +349,13 @@ fn extra_attributes(vertex: &Element, path: &Path, expected: &[AttributeSpec]) -
         })
         .collect::<Result<_>>()?;
     out.extend(known);
+    for p in &vertex.props {
+        if let Some(spec) = known_ply_single(&p.name) {
+            if !out.iter().any(|s| s.name == spec.name) {
+                out.push(spec);
+            }
+        }
+    }
     Ok(out)
 }
 

@@ -110,13 +110,22 @@ pub fn save_scene(path: impl AsRef<Path>, scene: &GaussianScene, kind: SplatKind
             }
             Ok(Vec::new())
         }
-        SceneFormat::Splat => {
-            save_splat(path, scene, kind)?;
-            Ok(splat_dropped(scene))
-        }
-        SceneFormat::Spz => {
-            save_spz(path, scene, kind)?;
-            Ok(spz_dropped(scene))
+        SceneFormat::Splat | SceneFormat::Spz => {
+            // Neither format has a 3D filter: fold it into the scales and opacities instead.
+            let baked = scene.baked_filter_3d();
+            let mut notes = Vec::new();
+            if baked.is_some() {
+                notes.push("Mip-Splatting's 3D filter (filter_3D) folded into the scales and opacities".to_string());
+            }
+            let scene = baked.as_ref().unwrap_or(scene);
+            if SceneFormat::of(path) == SceneFormat::Splat {
+                save_splat(path, scene, kind)?;
+                notes.extend(splat_dropped(scene));
+            } else {
+                save_spz(path, scene, kind)?;
+                notes.extend(spz_dropped(scene));
+            }
+            Ok(notes)
         }
     }
 }

@@ -235,13 +235,17 @@ pub fn project_surfels(scene: &GaussianScene, camera: &Camera, active_sh_degree:
     project_surfels_with(scene, camera, active_sh_degree, &ReferenceOptions::default())
 }
 
-/// [`project_surfels`] with explicit options (only `tile_size` matters for surfels).
+/// [`project_surfels`] with explicit options (only `tile_size` matters for surfels; the
+/// antialiased mode is for 3D Gaussians and an error here).
 pub fn project_surfels_with(
     scene: &GaussianScene,
     camera: &Camera,
     active_sh_degree: u32,
     options: &ReferenceOptions,
 ) -> Result<Vec<ProjectedSurfel>> {
+    if options.antialiased {
+        return Err(crate::error::Error::InvalidArgument("reference: antialiased mode is for 3D Gaussians".into()));
+    }
     project_scene(scene, camera, active_sh_degree, options, ProjectedSurfel::culled, |i, view, degree| {
         project_one(scene, i, view, degree, options.tile_size)
     })

@@ -58,11 +58,22 @@ pub struct ReferenceOptions {
     pub frustum_guard: f64,
     /// Tile edge in pixels, 16.
     pub tile_size: u32,
+    /// Antialiased mode (Mip-Splatting's 2D filter, gsplat's `rasterize_mode="antialiased"`):
+    /// the opacity is `sigmoid(logit)·sqrt(max(0, det(cov) / det(cov + low_pass·I)))`, the
+    /// filter's energy compensation. Off (Inria) by default.
+    pub antialiased: bool,
 }
 
 impl Default for ReferenceOptions {
     fn default() -> Self {
-        Self { low_pass: 0.3, frustum_guard: 1.3, tile_size: 16 }
+        Self { low_pass: 0.3, frustum_guard: 1.3, tile_size: 16, antialiased: false }
+    }
+}
+
+impl ReferenceOptions {
+    /// Inria's settings in antialiased mode.
+    pub fn antialiased() -> Self {
+        Self { antialiased: true, ..Self::default() }
     }
 }
 
@@ -91,7 +102,8 @@ pub struct ProjectedGaussian {
     pub color: [f64; 3],
     /// Which colour channels were clamped at 0.
     pub clamped: [bool; 3],
-    /// `sigmoid(opacity_logit)`.
+    /// `sigmoid(opacity_logit)`, times the 3D filter's factor (where the scene has a
+    /// `filter_3d` attribute) and the 2D compensation (in antialiased mode).
     pub opacity: f64,
 }
 
@@ -281,13 +293,26 @@ fn project_one(
 ) -> std::result::Result<ProjectedGaussian, CullReason> {
     let input = Inputs::of(scene, i, degree)?;
     let log_scale = check_all(scene.log_scales[i].map(f64::from))?;
+    let filter = scene.attribute(crate::attributes::FILTER_3D).map(|f| check(f64::from(f[i]))).transpose()?;
 
     // Camera space and near cull.
     let p_view = camera_point(view, input.mean)?;
     let [x, y, z] = p_view;
 
+    // Mip-Splatting's 3D filter, where the scene has one: the scales convolved with an
+    // isotropic Gaussian of standard deviation f, the opacity times Π s / sqrt(s² + f²).
+    let mut scale = check_all(log_scale.map(f64::exp))?;
+    let mut filter_factor = 1.0;
+    if let Some(f) = filter {
+        for s in &mut scale {
+            let smoothed = (*s * *s + f * f).sqrt();
+            filter_factor *= *s / smoothed;
+            *s = smoothed;
+        }
+    }
+
     // 3D and 2D covariance.
-    let sigma = covariance_3d(log_scale, input.quat)?;
+    let sigma = covariance_3d(scale, input.quat)?;
     let cov2d = project_covariance(&sigma, p_view, view, options)?;
     let [a, b, c] = cov2d;
     let det = check(a * c - b * b)?;
@@ -322,14 +347,25 @@ fn project_one(
         tiles_touched,
         color,
         clamped,
-        opacity: sigmoid(input.opacity_logit),
+        opacity: sigmoid(input.opacity_logit) * filter_factor * compensation(cov2d, options),
     })
 }
 
-/// World-space covariance `Σ = R S Sᵀ Rᵀ`, `S = diag(exp(log_scale))`.
-fn covariance_3d(log_scale: [f64; 3], quat: [f64; 4]) -> std::result::Result<[[f64; 3]; 3], CullReason> {
+/// The antialiased mode's opacity factor for the dilated covariance `cov2d`:
+/// `sqrt(max(0, det(cov2d − h·I) / det(cov2d)))`, 1 outside that mode.
+fn compensation(cov2d: [f64; 3], options: &ReferenceOptions) -> f64 {
+    if !options.antialiased {
+        return 1.0;
+    }
+    let [a, b, c] = cov2d;
+    let h = options.low_pass;
+    let det0 = (a - h) * (c - h) - b * b;
+    (det0 / (a * c - b * b)).max(0.0).sqrt()
+}
+
+/// World-space covariance `Σ = R S Sᵀ Rᵀ`, `S = diag(scale)`.
+fn covariance_3d(scale: [f64; 3], quat: [f64; 4]) -> std::result::Result<[[f64; 3]; 3], CullReason> {
     let r = rotation_from_quat(quat).ok_or(CullReason::NonFinite)?;
-    let scale = check_all(log_scale.map(f64::exp))?;
     let mut sigma = [[0.0; 3]; 3];
     for (row, sigma_row) in sigma.iter_mut().enumerate() {
         for (col, entry) in sigma_row.iter_mut().enumerate() {

@@ -19,6 +19,7 @@ crate::bindings! {
         tiles_touched: "TilesTouched",
         cull_reasons: "CullReasons",
         depth_keys_lo: "DepthKeysLo",
+        filter_3d: "Filter3d",
     }
 }
 
@@ -220,6 +221,8 @@ crate::bindings! {
         absgrad_accum: "AbsgradAccum",
         visible_count: "VisibleCount",
         max_radii: "MaxRadii",
+        opacity_logits: "OpacityLogits",
+        filter_3d: "Filter3d",
     }
 }
 

@@ -46,11 +46,17 @@ pub struct RenderOptions {
     /// Testing aid: fill every per-frame buffer with NaN bits (0x7FC00000) before the passes
     /// run, so any value a pass fails to write shows up in the outputs.
     pub poison: bool,
+    /// Antialiased mode (Mip-Splatting's 2D filter, gsplat's `rasterize_mode="antialiased"`):
+    /// each Gaussian's opacity is multiplied by `sqrt(det(Σ₂ᴅ) / det(Σ₂ᴅ + 0.3·I))`, so the
+    /// low-pass dilation no longer makes small or distant Gaussians bigger and brighter than they
+    /// are. A scene trained with it must be rendered with it. 3D Gaussians only (an error for
+    /// surfels); the backward differentiates it.
+    pub antialiased: bool,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { background: [0.0; 3], active_sh_degree: None, poison: false }
+        Self { background: [0.0; 3], active_sh_degree: None, poison: false, antialiased: false }
     }
 }
 
@@ -110,6 +116,17 @@ pub(super) fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOp
     if !options.background.iter().all(|v| v.is_finite()) {
         return Err(Error::InvalidArgument(format!("background {:?} is not finite", options.background)));
     }
+    if options.antialiased && scene.kind() == SplatKind::Surfel2d {
+        return Err(Error::InvalidArgument(
+            "antialiased mode is for 3D Gaussians; a 2DGS surfel scene cannot be rendered antialiased".into(),
+        ));
+    }
+    let filter_3d = scene.attribute(crate::attributes::FILTER_3D).is_some();
+    if filter_3d && scene.kind() == SplatKind::Surfel2d {
+        return Err(Error::InvalidArgument(
+            "the scene has a Mip-Splatting 3D filter (filter_3D), which is for 3D Gaussians, not surfels".into(),
+        ));
+    }
     let w = camera.world_to_camera.as_dmat4();
     let centre = w.inverse().w_axis;
     if !centre.is_finite() {
@@ -130,5 +147,6 @@ pub(super) fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOp
         background: [bg[0], bg[1], bg[2], 0.0],
         image: [camera.width, camera.height, camera.width.div_ceil(TILE_SIZE), camera.height.div_ceil(TILE_SIZE)],
         counts: [scene.len(), degree, scene.sh_coeffs(), CHANNELS],
+        modes: [u32::from(options.antialiased), u32::from(filter_3d), 0, 0],
     })
 }

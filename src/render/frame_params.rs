@@ -22,6 +22,9 @@ crate::gpu_struct! {
         image: [u32; 4],
         /// Gaussians, active SH degree, SH coefficients per Gaussian, channels.
         counts: [u32; 4],
+        /// x: 1 = antialiased (the opacity compensation of the 2D filter, 3DGS only); y: 1 = the
+        /// scene's `filter_3d` attribute is bound (Mip-Splatting's 3D filter); z, w 0.
+        modes: [u32; 4],
     }
 }
 

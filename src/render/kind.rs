@@ -189,6 +189,8 @@ impl ForwardPasses {
                     tiles_touched: &g.tiles_touched,
                     cull_reasons: &g.cull_reasons,
                     depth_keys_lo: &g.depth_keys_lo,
+                    // Read only when the scene has one (FrameParams::modes.y).
+                    filter_3d: scene.attribute(crate::attributes::FILTER_3D).unwrap_or(scene.opacity_logits()),
                 };
                 rec.dispatch(project, &bindings, &[], groups)
             }
@@ -421,6 +423,8 @@ impl BackwardPasses {
                     absgrad_accum: &grads.absgrad_accum,
                     visible_count: &grads.visible_count,
                     max_radii: &grads.max_radii,
+                    opacity_logits: scene.opacity_logits(),
+                    filter_3d: scene.attribute(crate::attributes::FILTER_3D).unwrap_or(scene.opacity_logits()),
                 };
                 rec.dispatch(project, &bindings, &[], groups)
             }

@@ -35,7 +35,7 @@ impl Shapes {
 /// invocations, one pixel each). On a CPU device (lavapipe) one workgroup's subgroups run one
 /// after another as coroutines, so the per-batch barriers and the shared-memory staging are paid
 /// per subgroup: a small workgroup with many pixels per invocation is faster there (measured in
-/// the README). The result per pixel does not depend on it (each pixel is blended by one
+/// docs/benchmarks.md). The result per pixel does not depend on it (each pixel is blended by one
 /// invocation in list order), which `tests/render.rs` checks.
 pub(super) fn blend_workgroup(info: &DeviceInfo, profile: &DeviceProfile, wanted: Option<u32>) -> u32 {
     let wanted = wanted.unwrap_or(profile.blend_wg);

@@ -26,6 +26,9 @@ pub struct ViewMetrics {
 #[derive(Clone, Debug, Default)]
 pub struct EvalReport {
     pub views: Vec<ViewMetrics>,
+    /// Views left out because `EvalOptions::keep` (with the dataset's masks) kept none of their
+    /// pixels (a held-out view that does not show the target objects).
+    pub skipped: Vec<String>,
 }
 
 impl EvalReport {
@@ -57,7 +60,7 @@ pub fn evaluate<'v>(
     dataset: &Dataset,
     views: impl IntoIterator<Item = &'v DatasetView>,
 ) -> Result<EvalReport> {
-    evaluate_with_images(ctx, renderer, scene, dataset, views, None)
+    evaluate_with_images(ctx, renderer, scene, dataset, views, &EvalOptions::default())
 }
 
 /// The PNG name of a view's side-by-side image: its name with '/' and '\\' as '_', and .png.
@@ -67,23 +70,36 @@ pub fn eval_image_name(view_name: &str) -> String {
     format!("{stem}.png")
 }
 
-/// [`evaluate`], and with `image_dir` also writes per view an 8-bit PNG of the render (left)
-/// next to the ground truth (right), named by [`eval_image_name`] (written atomically).
+/// How [`evaluate_with_images`] renders and scores.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EvalOptions<'a> {
+    /// Also write per view an 8-bit PNG of the render (left) next to the ground truth (right)
+    /// into this folder, named by [`eval_image_name`] (written atomically).
+    pub image_dir: Option<&'a Path>,
+    /// Render in antialiased mode (`RenderOptions::antialiased`, for scenes trained in it).
+    pub antialiased: bool,
+    /// Per evaluated view (in order), the pixels to score (row-major), on top of the dataset's
+    /// own masks (kept where both keep): e.g. the target objects' pixels of `eval --targets`.
+    pub keep: Option<&'a [Vec<bool>]>,
+}
+
+/// [`evaluate`] with [`EvalOptions`].
 pub fn evaluate_with_images<'v>(
     ctx: &Arc<Context>,
     renderer: &mut Renderer,
     scene: &GpuScene,
     dataset: &Dataset,
     views: impl IntoIterator<Item = &'v DatasetView>,
-    image_dir: Option<&Path>,
+    eval: &EvalOptions<'_>,
 ) -> Result<EvalReport> {
+    let (image_dir, antialiased) = (eval.image_dir, eval.antialiased);
     if let Some(dir) = image_dir {
         std::fs::create_dir_all(dir).map_err(|e| Error::Io { path: dir.to_path_buf(), source: e })?;
     }
     let loss = PhotometricLoss::new(ctx)?;
-    let options = RenderOptions { background: dataset.background, ..RenderOptions::default() };
+    let options = RenderOptions { background: dataset.background, antialiased, ..RenderOptions::default() };
     let mut report = EvalReport::default();
-    for view in views {
+    for (index, view) in views.into_iter().enumerate() {
         let target = load_image(view, dataset.background)?;
         let out = renderer.render(scene, &view.camera, &options)?;
         if (out.width, out.height) != (target.width, target.height) {
@@ -101,7 +117,29 @@ pub fn evaluate_with_images<'v>(
             }
             save_png_rgb(dir.join(eval_image_name(&view.name)), 2 * out.width, out.height, &side)?;
         }
-        let mask = load_mask(view, &target, dataset.alpha_mask)?;
+        let mut mask = load_mask(view, &target, dataset.alpha_mask)?;
+        if let Some(keep) = eval.keep {
+            let extra = keep.get(index).ok_or_else(|| {
+                Error::InvalidArgument(format!("evaluation: no pixel selection for view {} (#{index})", view.name))
+            })?;
+            if extra.len() != (out.width * out.height) as usize {
+                return Err(Error::InvalidArgument(format!(
+                    "evaluation: the pixel selection of view {} has {} pixels, the view {}",
+                    view.name,
+                    extra.len(),
+                    out.width * out.height
+                )));
+            }
+            let combined: Vec<bool> = match mask {
+                Some(m) => m.iter().zip(extra).map(|(&a, &b)| a && b).collect(),
+                None => extra.clone(),
+            };
+            if !combined.iter().any(|&k| k) {
+                report.skipped.push(view.name.clone());
+                continue;
+            }
+            mask = Some(combined);
+        }
         let clamped: Vec<f32> = out.rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         let ([l1, ssim, _], _) =
             loss.run_masked(ctx, &clamped, &target.rgb, mask.as_deref(), out.width, out.height, 1.0)?;

@@ -8,9 +8,11 @@ pub mod depth;
 pub mod eval;
 pub mod extract;
 pub mod features;
+pub mod filter_3d;
 pub mod identity;
 pub mod identity_3d;
 pub mod init;
+pub mod lift;
 pub mod metrics;
 pub mod outdir;
 pub mod output;
@@ -22,7 +24,7 @@ pub mod trainer;
 
 pub use checkpoint::Checkpoint;
 pub use densify::{Densifier, DensifyParams, DensifyReport, DensifyStats};
-pub use eval::{eval_image_name, evaluate, evaluate_with_images, find_scene_ply, EvalReport, ViewMetrics};
+pub use eval::{eval_image_name, evaluate, evaluate_with_images, find_scene_ply, EvalOptions, EvalReport, ViewMetrics};
 pub use features::{
     check_feature_targets, load_feature_decoder, load_feature_targets, save_feature_decoder, FeatureTraining,
     FEATURE_DECODER_FILE,

@@ -1,4 +1,4 @@
-//! What a checkpoint must agree with to be resumed: the splat kind, the run's length, and the
+//! What a checkpoint must agree with to be resumed: the splat kind, the antialiased mode, the run's length, and the
 //! dataset it was trained on (its training views' names and sizes, recorded by the trainer in
 //! the checkpoint's `extra.dataset` since checkpoint version 3), plus a valid saved view order
 //! and RNG state. Checked from the header alone, so the CLI can refuse a bad resume before it
@@ -113,6 +113,14 @@ pub fn check_resume(
     let saved_kind = extra.get("kind").and_then(Value::as_str).unwrap_or("3dgs");
     if saved_kind != kind_name(config.mode) {
         return Err(bad(format!("the checkpoint holds a {saved_kind} scene; resume it with --mode {saved_kind}")));
+    }
+    let saved_antialiased = extra.get("antialiased").and_then(Value::as_bool).unwrap_or(false);
+    if saved_antialiased != config.antialiased {
+        return Err(bad(if saved_antialiased {
+            "the checkpoint was trained with --antialiased; resume it with --antialiased".to_string()
+        } else {
+            "the checkpoint was trained without --antialiased; resume it without".to_string()
+        }));
     }
     if step > config.iterations {
         return Err(bad(format!(

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use crate::camera::Camera;
 use crate::dataset::{load_image, load_mask, random_points_in_frusta, Dataset};
 use crate::error::{Error, Result};
 use crate::kernels::{mask_values, LossMask};
@@ -32,12 +33,13 @@ use super::identity::{
     TARGET_PROBABILITY,
 };
 use super::step::{StepFeatureTarget, StepView, SurfaceStep, TrainStep};
-use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES, IDENTITY};
+use crate::attributes::{groups, AttributeSpec, LearningRates, Optimizer, FEATURES, FILTER_3D, IDENTITY};
 use crate::kernels::{ClassifierParams, FeatureDecoderParams, FeatureLossConfig, GpuClassifier, GpuFeatureDecoder};
 
 use super::checkpoint::Checkpoint;
 use super::densify::{Densifier, DensifyParams, DensifyStats};
-use super::eval::{evaluate_with_images, EvalReport};
+use super::eval::{evaluate_with_images, EvalOptions, EvalReport};
+use super::filter_3d::compute_filter_3d;
 use super::init::{scene_from_points, surfels_from_points};
 use super::output::{write_cameras, write_cfg_args, write_point_cloud_as};
 use super::resume::{check_resume, dataset_identity, kind_name};
@@ -93,6 +95,13 @@ pub struct TrainConfig {
     pub profile: bool,
     /// What is trained: 3D Gaussians (3DGS) or 2DGS surfels ([`TrainConfig::surfels`]).
     pub mode: SplatKind,
+    /// Antialiased mode (Mip-Splatting, gsplat's "antialiased"): the 2D filter's opacity
+    /// compensation (`RenderOptions::antialiased`) in every training and evaluation render, and
+    /// Mip-Splatting's 3D filter (`super::filter_3d`, the `filter_3d` attribute, saved in the PLY
+    /// as `filter_3D`) computed from the training cameras at the start, after every
+    /// densification and every 100 iterations after `densify_until` (not in the last 100);
+    /// 3DGS only.
+    pub antialiased: bool,
     /// 2DGS: weight of the normal-consistency loss, on after iteration `normal_from` (0.05).
     pub lambda_normal: f32,
     /// 2DGS: weight of the depth-distortion loss, on after iteration `dist_from` (0: the
@@ -169,6 +178,7 @@ impl Default for TrainConfig {
             white_background: false,
             profile: false,
             mode: SplatKind::Gaussian3d,
+            antialiased: false,
             lambda_normal: 0.05,
             lambda_dist: 0.0,
             normal_from: 7000,
@@ -188,6 +198,9 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         if self.iterations == 0 {
             return Err(Error::InvalidArgument("--iters must be at least 1".into()));
+        }
+        if self.antialiased && self.mode == SplatKind::Surfel2d {
+            return Err(Error::InvalidArgument("--antialiased is for 3DGS; it does not go with --mode 2dgs".into()));
         }
         if self.sh_increase_every == 0 {
             return Err(Error::InvalidArgument("--sh-increase-every must be at least 1".into()));
@@ -299,6 +312,9 @@ impl TrainConfig {
                     )))
                 }
             }
+        }
+        if self.antialiased && !specs.iter().any(|a| a.name == FILTER_3D) {
+            specs.push(AttributeSpec::filter_3d());
         }
         Ok(specs)
     }
@@ -475,6 +491,7 @@ pub fn train(
     std::fs::create_dir_all(out_dir).map_err(|e| Error::Io { path: out_dir.to_path_buf(), source: e })?;
     let background = if config.white_background { [1.0; 3] } else { [0.0; 3] };
     let extent = dataset.normalization.radius;
+    let train_cameras: Vec<Camera> = train_views.iter().map(|&i| dataset.cameras[i].camera).collect();
 
     // Targets live on the GPU for the whole run (every image is read up front, so a broken
     // one fails before training starts).
@@ -626,6 +643,8 @@ pub fn train(
             for spec in &extra_specs {
                 let values = if spec.name == IDENTITY && config.identity.is_some() {
                     initial_identity(scene.len(), spec.width, config.seed ^ 0x1D_C0DE)
+                } else if spec.name == FILTER_3D && config.antialiased {
+                    compute_filter_3d(&scene.means, &train_cameras)
                 } else {
                     vec![spec.init; scene.len() * spec.width as usize]
                 };
@@ -784,7 +803,12 @@ pub fn train(
         let camera = &dataset.cameras[view.index].camera;
 
         // Forward, loss, backward, Adam.
-        let options = RenderOptions { background, active_sh_degree: Some(active_sh), ..RenderOptions::default() };
+        let options = RenderOptions {
+            background,
+            active_sh_degree: Some(active_sh),
+            antialiased: config.antialiased,
+            ..RenderOptions::default()
+        };
         let mut lrs = LearningRates::new();
         lrs.set(groups::POSITION, position_lr.at(step) as f32)
             .set(groups::SCALE, config.lr_scale)
@@ -920,6 +944,9 @@ pub fn train(
             scene = s;
             exp_avg = m;
             exp_avg_sq = v;
+            if config.antialiased {
+                refresh_filter_3d(&scene, &train_cameras)?;
+            }
             stepper.reset_for(&scene)?;
             if let Some(p) = profile.as_mut() {
                 p.add("densify", densifier.last_gpu_ms());
@@ -928,6 +955,15 @@ pub fn train(
                 "iteration {iteration}: densified {} -> {} (cloned {}, split {}, pruned {})",
                 report.before, report.after, report.cloned, report.split, report.pruned
             ));
+        }
+        // Mip-Splatting's train.py: after densification ends, the 3D filter follows the centres
+        // every 100 iterations, but not in the last 100.
+        if config.antialiased
+            && iteration.is_multiple_of(100)
+            && iteration > densify_until
+            && iteration + 100 < config.iterations
+        {
+            refresh_filter_3d(&scene, &train_cameras)?;
         }
         // Never on the last iteration: a run that ends on a reset would save washed-out opacities.
         // As Inria's train.py: every `opacity_reset_every` while densifying, and once at
@@ -949,13 +985,19 @@ pub fn train(
 
         let last = iteration == config.iterations;
         if config.eval_every > 0 && iteration % config.eval_every == 0 && !last {
-            let images = config.eval_images;
-            if let Some(report) = eval_views(ctx, &mut stepper.renderer, &scene, dataset, out_dir, iteration, images)? {
+            if let Some(report) = eval_views(ctx, &mut stepper.renderer, &scene, dataset, out_dir, iteration, config)? {
                 observer.eval(iteration, &report);
             }
         }
         if config.save_every > 0 && iteration % config.save_every == 0 && !last {
-            let state = SaveState { rng, order: &order, kind: kind_name(config.mode), dataset, stepper: &stepper };
+            let state = SaveState {
+                rng,
+                order: &order,
+                kind: kind_name(config.mode),
+                antialiased: config.antialiased,
+                dataset,
+                stepper: &stepper,
+            };
             save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, &state)?;
             observer.message(&format!("iteration {iteration}: saved"));
         }
@@ -964,7 +1006,14 @@ pub fn train(
     if interrupted {
         observer.message(&format!("interrupted at iteration {step}: saving the checkpoint and the PLY"));
     }
-    let state = SaveState { rng, order: &order, kind: kind_name(config.mode), dataset, stepper: &stepper };
+    let state = SaveState {
+        rng,
+        order: &order,
+        kind: kind_name(config.mode),
+        antialiased: config.antialiased,
+        dataset,
+        stepper: &stepper,
+    };
     let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, &state)?;
     let feature_decoder =
         stepper.feature_decoder().map(|_| final_ply.with_file_name(FEATURE_DECODER_FILE)).filter(|p| p.is_file());
@@ -975,7 +1024,7 @@ pub fn train(
     let eval = if interrupted || stop.load(Ordering::Relaxed) {
         None
     } else {
-        eval_views(ctx, &mut stepper.renderer, &scene, dataset, out_dir, step, config.eval_images)?
+        eval_views(ctx, &mut stepper.renderer, &scene, dataset, out_dir, step, config)?
     };
     if let Some(r) = &eval {
         observer.eval(step, r);
@@ -997,7 +1046,16 @@ pub fn train(
     })
 }
 
-/// Evaluates on the held-out views; with `images`, writes the side-by-side PNGs under
+/// Recomputes the scene's 3D filter (its `filter_3d` attribute) from its current centres.
+fn refresh_filter_3d(scene: &GpuScene, cameras: &[Camera]) -> Result<()> {
+    let buffer = scene
+        .attribute(FILTER_3D)
+        .ok_or_else(|| Error::InvalidArgument("antialiased training: the scene has no filter_3d attribute".into()))?;
+    let means: Vec<[f32; 3]> = scene.means().download(scene.len() as usize)?;
+    buffer.upload(&compute_filter_3d(&means, cameras))
+}
+
+/// Evaluates on the held-out views (antialiased if the run is); with `config.eval_images`, writes the side-by-side PNGs under
 /// `out_dir/eval/iteration_<N>/`.
 fn eval_views(
     ctx: &Arc<Context>,
@@ -1006,13 +1064,14 @@ fn eval_views(
     dataset: &Dataset,
     out_dir: &Path,
     iteration: u32,
-    images: bool,
+    config: &TrainConfig,
 ) -> Result<Option<EvalReport>> {
     if dataset.eval_views().next().is_none() {
         return Ok(None);
     }
-    let dir = images.then(|| out_dir.join("eval").join(format!("iteration_{iteration}")));
-    Ok(Some(evaluate_with_images(ctx, renderer, scene, dataset, dataset.eval_views(), dir.as_deref())?))
+    let dir = config.eval_images.then(|| out_dir.join("eval").join(format!("iteration_{iteration}")));
+    let eval = EvalOptions { image_dir: dir.as_deref(), antialiased: config.antialiased, keep: None };
+    Ok(Some(evaluate_with_images(ctx, renderer, scene, dataset, dataset.eval_views(), &eval)?))
 }
 
 /// What a save needs beside the scene and its moments.
@@ -1020,6 +1079,8 @@ struct SaveState<'a> {
     rng: Rng,
     order: &'a [usize],
     kind: &'static str,
+    /// Trained in antialiased mode: recorded (`"antialiased": true`) so a resume must agree.
+    antialiased: bool,
     dataset: &'a Dataset,
     /// Its feature decoder (if any) is saved beside the PLY and in the checkpoint.
     stepper: &'a TrainStep,
@@ -1047,6 +1108,9 @@ fn save(
         "kind": state.kind,
         "dataset": dataset_identity(state.dataset),
     });
+    if state.antialiased {
+        extra["antialiased"] = serde_json::json!(true);
+    }
     if let Some(c) = state.stepper.feature_channels() {
         extra["features"] = serde_json::json!({ "channels": c });
     }

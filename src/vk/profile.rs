@@ -93,7 +93,7 @@ impl ScanVariant {
 }
 
 /// The kernel shapes of one device. [`DeviceProfile::for_device`] gives the defaults (the
-/// shapes measured best on each device type, see README "Devices, environment"); every field
+/// shapes measured best on each device type, see docs/architecture.md, "Devices, environment"); every field
 /// may be changed (directly, or by `key=value` with [`DeviceProfile::for_device_with`]).
 /// Kernels built from a profile round workgroup sizes to the device's limits and whole
 /// subgroups; [`for_device_with`](Self::for_device_with) stores them already rounded, so the
