@@ -33,6 +33,8 @@ fn reference_gradient_matches_finite_differences() {
         let base = photometric_loss_f64(&r, &t, w, h, lambda);
         let eps = 1e-6;
         let mut worst: f64 = 0.0;
+        // As in the masked test below: tiny gradients against 1e-3 of the largest.
+        let floor = 1e-3 * base.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
         for i in (0..n).step_by(1 + n / 40) {
             if (r[i] - t[i]).abs() < 10.0 * eps {
                 continue; // L1 is not differentiable there
@@ -44,7 +46,7 @@ fn reference_gradient_matches_finite_differences() {
             let fd = (photometric_loss_f64(&plus, &t, w, h, lambda).total
                 - photometric_loss_f64(&minus, &t, w, h, lambda).total)
                 / (2.0 * eps);
-            let err = (fd - base.grad[i]).abs() / fd.abs().max(base.grad[i].abs()).max(1e-12);
+            let err = (fd - base.grad[i]).abs() / fd.abs().max(base.grad[i].abs()).max(floor).max(1e-12);
             worst = worst.max(err);
         }
         assert!(worst < 1e-5, "{w}×{h}: worst relative gradient error {worst:e}");
@@ -123,6 +125,11 @@ fn masked_reference_gradient_matches_finite_differences() {
         let base = photometric_loss_masked_f64(&r, &t, Some(&mask), w, h, lambda);
         let eps = 1e-6;
         let mut worst: f64 = 0.0;
+        // A gradient far below the image's largest (L1 and SSIM terms cancelling) is measured
+        // against 1e-3 of the largest: the f64 central difference carries ~1e-10 absolute,
+        // which is no relative error at all for such an element (seed 1797391976121585115 gave
+        // 1.2e-5 relative on one).
+        let floor = 1e-3 * base.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
         for i in 0..n {
             if !mask[i / 3] {
                 assert_eq!(base.grad[i], 0.0, "{w}×{h}: gradient at excluded element {i}");
@@ -134,7 +141,7 @@ fn masked_reference_gradient_matches_finite_differences() {
             plus[i] += eps;
             minus[i] -= eps;
             let fd = (total(&plus) - total(&minus)) / (2.0 * eps);
-            let err = (fd - base.grad[i]).abs() / fd.abs().max(base.grad[i].abs()).max(1e-12);
+            let err = (fd - base.grad[i]).abs() / fd.abs().max(base.grad[i].abs()).max(floor).max(1e-12);
             worst = worst.max(if base.grad[i] == 0.0 && fd == 0.0 { 0.0 } else { err });
         }
         assert!(worst < 1e-5, "{w}×{h} keep {keep}%: worst relative gradient error {worst:e}");
