@@ -205,7 +205,7 @@ fn eval_objects_reports_miou_and_pixel_accuracy() {
     let r = eval(&alpha_dir, &["--targets", "7"]);
     assert_eq!(r.status.code(), Some(1));
     assert!(
-        String::from_utf8_lossy(&r.stderr).contains("id 7 occurs in none"),
+        String::from_utf8_lossy(&r.stderr).contains("--targets 7: no object mask in"),
         "{}",
         String::from_utf8_lossy(&r.stderr)
     );

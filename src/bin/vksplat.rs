@@ -1573,17 +1573,11 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
         }
     };
     // --targets: the pixels of the target ids in each view's object mask.
-    let keep: Option<Vec<Vec<bool>>> = match (&segmentation, args.targets.is_empty()) {
-        (Some((_, masks)), false) => {
-            for &t in &args.targets {
-                if t == 0 {
-                    return Err("--targets: 0 is the background, not an object id".into());
-                }
-                if !masks.iter().any(|m| m.ids.contains(&t)) {
-                    return Err(format!("--targets: id {t} occurs in none of the evaluated views' object masks").into());
-                }
-            }
-            Some(masks.iter().map(|m| m.ids.iter().map(|id| args.targets.contains(id)).collect()).collect())
+    let keep: Option<Vec<Vec<bool>>> = match (&segmentation, &args.objects, args.targets.is_empty()) {
+        (Some((_, masks)), Some(dir), false) => {
+            let views: Vec<&vksplat::train::ObjectMask> = masks.iter().collect();
+            vksplat::train::identity::check_targets_present(&args.targets, &views, dir)?;
+            Some(masks.iter().map(|m| vksplat::train::identity::target_pixels(&m.ids, &args.targets)).collect())
         }
         _ => None,
     };
@@ -1661,11 +1655,7 @@ fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), B
     for w in &loaded.warnings {
         note!("warning: {}: {w}", ply.display());
     }
-    let is_cameras_json = args.dataset.is_file()
-        && std::fs::read(&args.dataset)
-            .map(|b| b.iter().find(|c| !c.is_ascii_whitespace()) == Some(&b'['))
-            .unwrap_or(false);
-    let cameras: Vec<(String, Camera)> = if is_cameras_json {
+    let cameras: Vec<(String, Camera)> = if is_cameras_json(&args.dataset) {
         load_cameras_json(&args.dataset)?.into_iter().map(|c| (c.name, c.camera)).collect()
     } else {
         let no_masks = MaskArgs { masks: None, alpha_mask: false };
@@ -1720,13 +1710,15 @@ fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), B
     Ok(())
 }
 
+/// Whether `path` is a 3DGS cameras.json (a file holding a JSON list) rather than a dataset.
+fn is_cameras_json(path: &Path) -> bool {
+    path.is_file()
+        && std::fs::read(path).map(|b| b.iter().find(|c| !c.is_ascii_whitespace()) == Some(&b'[')).unwrap_or(false)
+}
+
 /// The cameras of `path`: a 3DGS cameras.json (a JSON list) or a dataset.
 fn mesh_cameras(args: &MeshArgs) -> Result<Vec<Camera>, Box<dyn std::error::Error>> {
-    let is_cameras_json = args.dataset.is_file()
-        && std::fs::read(&args.dataset)
-            .map(|b| b.iter().find(|c| !c.is_ascii_whitespace()) == Some(&b'['))
-            .unwrap_or(false);
-    if is_cameras_json {
+    if is_cameras_json(&args.dataset) {
         let cams = load_cameras_json(&args.dataset)?;
         if args.views == MeshViews::Train {
             say!("views: all {} cameras of {} (a cameras.json has no split)", cams.len(), args.dataset.display());

@@ -245,17 +245,8 @@ pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Resul
         loaded.push(load_view_object_mask(dir, view)?);
     }
     if !options.targets.is_empty() {
-        let mut present = std::collections::BTreeSet::new();
-        for (mask, _) in &loaded {
-            present.extend(mask.ids.iter().copied());
-        }
-        if let Some(t) = options.targets.iter().find(|t| !present.contains(t)) {
-            return Err(Error::InvalidArgument(format!(
-                "--targets {t}: no object mask in {} holds id {t} (ids present: {:?})",
-                dir.display(),
-                present
-            )));
-        }
+        let views: Vec<&ObjectMask> = loaded.iter().map(|(m, _)| m).collect();
+        check_targets_present(&options.targets, &views, dir)?;
         for (mask, _) in &mut loaded {
             apply_targets(&mut mask.ids, &options.targets);
         }
@@ -282,6 +273,33 @@ pub fn load_object_masks(options: &IdentityTraining, dataset: &Dataset) -> Resul
 }
 
 /// Target-specific training: every id of `ids` not in `targets` becomes background 0.
+/// `--targets` against the masks they select from (training's views, or `eval`'s): none is the
+/// background 0, and each occurs in some mask of `dir`; the error lists the ids present.
+pub fn check_targets_present(targets: &[u32], masks: &[&ObjectMask], dir: &Path) -> Result<()> {
+    if targets.contains(&0) {
+        return Err(Error::InvalidArgument(
+            "--targets 0: id 0 is the background, not an object (list object ids ≥ 1)".into(),
+        ));
+    }
+    let mut present = std::collections::BTreeSet::new();
+    for mask in masks {
+        present.extend(mask.ids.iter().copied());
+    }
+    if let Some(t) = targets.iter().find(|t| !present.contains(t)) {
+        return Err(Error::InvalidArgument(format!(
+            "--targets {t}: no object mask in {} holds id {t} (ids present: {:?})",
+            dir.display(),
+            present
+        )));
+    }
+    Ok(())
+}
+
+/// The pixels of `ids` whose id is one of `targets` (`eval --targets`'s selection).
+pub fn target_pixels(ids: &[u32], targets: &[u32]) -> Vec<bool> {
+    ids.iter().map(|id| targets.contains(id)).collect()
+}
+
 pub fn apply_targets(ids: &mut [u32], targets: &[u32]) {
     for id in ids {
         if !targets.contains(id) {

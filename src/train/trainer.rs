@@ -990,14 +990,7 @@ pub fn train(
             }
         }
         if config.save_every > 0 && iteration % config.save_every == 0 && !last {
-            let state = SaveState {
-                rng,
-                order: &order,
-                kind: kind_name(config.mode),
-                antialiased: config.antialiased,
-                dataset,
-                stepper: &stepper,
-            };
+            let state = SaveState::of(config, rng, &order, dataset, &stepper);
             save(out_dir, iteration, &scene, &exp_avg, &exp_avg_sq, &state)?;
             observer.message(&format!("iteration {iteration}: saved"));
         }
@@ -1006,14 +999,7 @@ pub fn train(
     if interrupted {
         observer.message(&format!("interrupted at iteration {step}: saving the checkpoint and the PLY"));
     }
-    let state = SaveState {
-        rng,
-        order: &order,
-        kind: kind_name(config.mode),
-        antialiased: config.antialiased,
-        dataset,
-        stepper: &stepper,
-    };
+    let state = SaveState::of(config, rng, &order, dataset, &stepper);
     let final_ply = save(out_dir, step, &scene, &exp_avg, &exp_avg_sq, &state)?;
     let feature_decoder =
         stepper.feature_decoder().map(|_| final_ply.with_file_name(FEATURE_DECODER_FILE)).filter(|p| p.is_file());
@@ -1084,6 +1070,12 @@ struct SaveState<'a> {
     dataset: &'a Dataset,
     /// Its feature decoder (if any) is saved beside the PLY and in the checkpoint.
     stepper: &'a TrainStep,
+}
+
+impl<'a> SaveState<'a> {
+    fn of(config: &TrainConfig, rng: Rng, order: &'a [usize], dataset: &'a Dataset, stepper: &'a TrainStep) -> Self {
+        Self { rng, order, kind: kind_name(config.mode), antialiased: config.antialiased, dataset, stepper }
+    }
 }
 
 /// Writes the PLY of `iteration` (with a feature decoder, also `feature_decoder.npy` beside it;
