@@ -1,8 +1,65 @@
-//! `Camera`: a pinhole camera in the OpenCV convention (x right, y down, z forward).
-//! Pixel (i, j) has its centre at (i + 0.5, j + 0.5); a camera-space point (x, y, z) lands at
-//! (fx·x/z + cx, fy·y/z + cy).
+//! `Camera`: a camera in the OpenCV convention (x right, y down, z forward) with one of three
+//! projections ([`CameraModel`]). Pixel (i, j) has its centre at (i + 0.5, j + 0.5); a
+//! camera-space point (x, y, z) lands at
+//! - pinhole: (fx·x/z + cx, fy·y/z + cy);
+//! - orthographic: (fx·x + cx, fy·y + cy) (fx, fy in pixels per world unit; z only orders);
+//! - fisheye (Kannala–Brandt, COLMAP's `OPENCV_FISHEYE`): θ = atan2(r, z) with r = |(x, y)|,
+//!   θ_d = θ·(1 + k1·θ² + k2·θ⁴ + k3·θ⁶ + k4·θ⁸), (fx·θ_d·x/r + cx, fy·θ_d·y/r + cy).
+//!
+//! Every model culls points with z at or below `near`.
 
-use glam::{Mat3, Mat4, Vec3};
+use glam::{Mat3, Mat4, Vec2, Vec3};
+
+/// How a camera maps camera-space points to pixels (the module docs give the formulas).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum CameraModel {
+    /// The perspective camera of 3DGS.
+    #[default]
+    Pinhole,
+    /// Parallel projection along the camera's z axis; `fx`, `fy` are pixels per world unit.
+    Orthographic,
+    /// Kannala–Brandt fisheye with radial coefficients `k = [k1, k2, k3, k4]` (all zero: the
+    /// equidistant fisheye, θ_d = θ).
+    Fisheye { k: [f32; 4] },
+}
+
+impl CameraModel {
+    /// The name used in `cameras.json` and on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Pinhole => "pinhole",
+            Self::Orthographic => "orthographic",
+            Self::Fisheye { .. } => "fisheye",
+        }
+    }
+
+    /// The shaders' code for the model (`FrameParams::modes.z`).
+    pub fn code(&self) -> u32 {
+        match self {
+            Self::Pinhole => 0,
+            Self::Orthographic => 1,
+            Self::Fisheye { .. } => 2,
+        }
+    }
+
+    /// The fisheye's radial coefficients (zero for the other models).
+    pub fn distortion(&self) -> [f32; 4] {
+        match self {
+            Self::Fisheye { k } => *k,
+            _ => [0.0; 4],
+        }
+    }
+}
+
+/// Kannala–Brandt's distorted angle θ_d = θ·(1 + k1·θ² + k2·θ⁴ + k3·θ⁶ + k4·θ⁸) and its
+/// derivative dθ_d/dθ, in f64.
+pub fn fisheye_distort(theta: f64, k: [f32; 4]) -> (f64, f64) {
+    let [k1, k2, k3, k4] = k.map(f64::from);
+    let t2 = theta * theta;
+    let poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)));
+    let slope = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
+    (theta * poly, slope)
+}
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
@@ -17,6 +74,8 @@ pub struct Camera {
     /// Gaussians with camera-space z below `near` are culled (0.2 as in 3DGS).
     pub near: f32,
     pub far: f32,
+    /// The projection (pinhole unless set).
+    pub model: CameraModel,
 }
 
 impl Camera {
@@ -32,7 +91,41 @@ impl Camera {
             world_to_camera,
             near: 0.2,
             far: 1000.0,
+            model: CameraModel::Pinhole,
         }
+    }
+
+    /// The same camera with projection `model`.
+    pub fn with_model(self, model: CameraModel) -> Self {
+        Self { model, ..self }
+    }
+
+    /// The pixel position (centres at +0.5) of camera-space point `q`, or `None` at or behind
+    /// the near plane, or where a fisheye's distortion folds back (dθ_d/dθ ≤ 0). Computed in
+    /// f64 as the reference renderer does, rounded to f32.
+    pub fn pixel_of(&self, q: Vec3) -> Option<Vec2> {
+        let [x, y, z] = q.to_array().map(f64::from);
+        if z.is_nan() || z <= f64::from(self.near) {
+            return None;
+        }
+        let (fx, fy, cx, cy) = (f64::from(self.fx), f64::from(self.fy), f64::from(self.cx), f64::from(self.cy));
+        let (u, v) = match self.model {
+            CameraModel::Pinhole => (fx * x / z + cx, fy * y / z + cy),
+            CameraModel::Orthographic => (fx * x + cx, fy * y + cy),
+            CameraModel::Fisheye { k } => {
+                let r = x.hypot(y);
+                let theta = r.atan2(z);
+                let (distorted, slope) = fisheye_distort(theta, k);
+                if slope.is_nan() || slope <= 0.0 {
+                    return None;
+                }
+                // θ_d / r, with its limit 1/z (times the polynomial's 1) on the axis.
+                let g = if r > 0.0 { distorted / r } else { 1.0 / z };
+                (fx * g * x + cx, fy * g * y + cy)
+            }
+        };
+        let pixel = Vec2::new(u as f32, v as f32);
+        pixel.is_finite().then_some(pixel)
     }
 
     /// Focal length in pixels for a horizontal field of view (radians) over `width` pixels.
@@ -83,7 +176,7 @@ impl Camera {
         self.world_to_camera.inverse().w_axis.truncate()
     }
 
-    /// Half-FoV tangents (x, y), used by the EWA clamp.
+    /// Half-FoV tangents (x, y), used by the pinhole EWA clamp.
     pub fn tan_half_fov(&self) -> (f32, f32) {
         (self.width as f32 / (2.0 * self.fx), self.height as f32 / (2.0 * self.fy))
     }

@@ -21,6 +21,9 @@
 // fx lim / z^2 (Inria's code applies 2 fx tx / z^3 there, which is not the derivative of its
 // forward). R is from the normalised quaternion: dL/dq = (g - q_n (q_n . g)) / |q|; scales are
 // exp(log-scales); opacity = sigmoid(logit): dL/dlogit = dL/do o (1 - o).
+// Orthographic and fisheye cameras (params.modes.z): T = J W with the projection's exact
+// Jacobian J (orthographic: constant; fisheye: lib/camera.glsl's fisheye_jacobian_backward
+// gives dL/dp through J), and dL/dp += J^T dL/dmean2d.
 // Antialiased mode (params.modes.x = 1): the blend's opacity is o' = sigmoid(logit) k with
 // k = sqrt(det(cov - h I) / det(cov)) = sqrt(det(I - h Q)) = sqrt(1 - h (Qa + Qc) + h^2 det Q)
 // (h the low-pass, Q the forward's conic). dL/dlogit = dL/do' k o (1 - o); dL/dk = dL/do' o
@@ -37,6 +40,7 @@
 #include "lib/quat.glsl"
 #include "lib/compensated.glsl"
 #include "lib/records.glsl"
+#include "lib/camera.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
@@ -103,6 +107,7 @@ void main() {
     const mat3 RS = mat3(R[0] * s.x, R[1] * s.y, R[2] * s.z); // columns R[:, k] s_k
 
     const float fx = params.focal.x, fy = params.focal.y;
+    const uint camera_model = params.modes.z;
     const float lim_x = params.clip.y, lim_y = params.clip.z;
     const float rz = 1.0 / p.z, rz2 = rz * rz;
     const float ux = p.x * rz, uy = p.y * rz;
@@ -110,9 +115,24 @@ void main() {
     const bool clamp_y = uy < -lim_y || uy > lim_y;
     const float sx = clamp_x ? clamp(ux, -lim_x, lim_x) : ux; // tx / z
     const float sy = clamp_y ? clamp(uy, -lim_y, lim_y) : uy;
-    const float j00 = fx * rz, j02 = -fx * sx * rz, j11 = fy * rz, j12 = -fy * sy * rz;
-    const vec3 t0 = j00 * w0 + j02 * w2;
-    const vec3 t1 = j11 * w1 + j12 * w2;
+    // The projection's Jacobian rows (pinhole: the clamped EWA J; others: the exact one).
+    vec3 j0 = vec3(fx * rz, 0.0, -fx * sx * rz), j1 = vec3(0.0, fy * rz, -fy * sy * rz);
+    FisheyeTerms ft;
+    if (camera_model == CAMERA_ORTHOGRAPHIC) {
+        j0 = vec3(fx, 0.0, 0.0);
+        j1 = vec3(0.0, fy, 0.0);
+    } else if (camera_model == CAMERA_FISHEYE) {
+        ft = fisheye_terms(p, params.distortion, params.focal);
+        fisheye_jacobian(p, ft, params.focal.xy, j0, j1);
+    }
+    vec3 t0, t1;
+    if (camera_model == CAMERA_PINHOLE) {
+        t0 = j0.x * w0 + j0.z * w2;
+        t1 = j1.y * w1 + j1.z * w2;
+    } else {
+        t0 = j0.x * w0 + j0.y * w1 + j0.z * w2;
+        t1 = j1.x * w0 + j1.y * w1 + j1.z * w2;
+    }
     const vec3 m0 = vec3(dot(t0, RS[0]), dot(t0, RS[1]), dot(t0, RS[2]));
     const vec3 m1 = vec3(dot(t1, RS[0]), dot(t1, RS[1]), dot(t1, RS[2]));
 
@@ -155,26 +175,37 @@ void main() {
     const vec4 gq = quat_backward(q, q_norm, gR);
 
     // T = J W -> J entries -> camera-space position.
-    const float gj00 = dot(gt0, w0), gj02 = dot(gt0, w2), gj11 = dot(gt1, w1), gj12 = dot(gt1, w2);
-    vec3 gp = vec3(0.0);
-    gp.z += -fx * rz2 * gj00 - fy * rz2 * gj11;
-    if (clamp_x) {
-        gp.z += fx * sx * rz2 * gj02; // J02 = -fx sx / z with sx constant
-    } else {
-        gp.x += -fx * rz2 * gj02;
-        gp.z += 2.0 * fx * ux * rz2 * gj02; // J02 = -fx x / z^2
-    }
-    if (clamp_y) {
-        gp.z += fy * sy * rz2 * gj12;
-    } else {
-        gp.y += -fy * rz2 * gj12;
-        gp.z += 2.0 * fy * uy * rz2 * gj12;
-    }
-    // mean2d and depth.
     const vec2 g_mean2d = vec2(gr[GAUSS_MEAN2D], gr[GAUSS_MEAN2D + 1u]);
-    gp.x += fx * rz * g_mean2d.x;
-    gp.y += fy * rz * g_mean2d.y;
-    gp.z += -fx * ux * rz * g_mean2d.x - fy * uy * rz * g_mean2d.y + gr[GAUSS_DEPTH];
+    vec3 gp = vec3(0.0);
+    if (camera_model == CAMERA_PINHOLE) {
+        const float gj00 = dot(gt0, w0), gj02 = dot(gt0, w2), gj11 = dot(gt1, w1), gj12 = dot(gt1, w2);
+        gp.z += -fx * rz2 * gj00 - fy * rz2 * gj11;
+        if (clamp_x) {
+            gp.z += fx * sx * rz2 * gj02; // J02 = -fx sx / z with sx constant
+        } else {
+            gp.x += -fx * rz2 * gj02;
+            gp.z += 2.0 * fx * ux * rz2 * gj02; // J02 = -fx x / z^2
+        }
+        if (clamp_y) {
+            gp.z += fy * sy * rz2 * gj12;
+        } else {
+            gp.y += -fy * rz2 * gj12;
+            gp.z += 2.0 * fy * uy * rz2 * gj12;
+        }
+        // mean2d = (fx x/z + cx, fy y/z + cy) at the unclamped x/z, y/z.
+        gp.x += fx * rz * g_mean2d.x;
+        gp.y += fy * rz * g_mean2d.y;
+        gp.z += -fx * ux * rz * g_mean2d.x - fy * uy * rz * g_mean2d.y + gr[GAUSS_DEPTH];
+    } else {
+        if (camera_model == CAMERA_FISHEYE) {
+            const vec3 gj0 = vec3(dot(gt0, w0), dot(gt0, w1), dot(gt0, w2));
+            const vec3 gj1 = vec3(dot(gt1, w0), dot(gt1, w1), dot(gt1, w2));
+            gp += fisheye_jacobian_backward(p, ft, params.focal.xy, gj0, gj1);
+        }
+        // Orthographic J is constant; both models' mean2d has Jacobian J itself.
+        gp += g_mean2d.x * j0 + g_mean2d.y * j1;
+        gp.z += gr[GAUSS_DEPTH];
+    }
     const vec3 gmean = gp.x * w0 + gp.y * w1 + gp.z * w2;
 
     for (uint c = 0; c < 3; ++c) {

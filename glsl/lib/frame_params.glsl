@@ -20,8 +20,14 @@ struct FrameParams {
     uvec4 modes;     // x: 1 = antialiased (3DGS: opacity x sqrt(det(cov) / det(cov + low-pass)),
                      //    Mip-Splatting's 2D filter); y: 1 = the scene has Mip-Splatting's 3D
                      //    filter (filter_3d bound: scales sqrt(s^2 + f^2), opacity x prod s /
-                     //    sqrt(s^2 + f^2)); z, w unused (0)
+                     //    sqrt(s^2 + f^2)); z: camera model (CAMERA_* below); w unused (0)
+    vec4 distortion; // the fisheye's k1..k4 (0 for the other models)
 };
+
+// Camera models (FrameParams.modes.z), as CameraModel::code.
+const uint CAMERA_PINHOLE = 0u;
+const uint CAMERA_ORTHOGRAPHIC = 1u;
+const uint CAMERA_FISHEYE = 2u;
 
 const uint TILE = 16u;
 

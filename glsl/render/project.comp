@@ -13,6 +13,9 @@
 // lambda_max = mid + sqrt(max(0.1, mid^2 - det)), Inria's getRect on u - 0.5 coordinates, and
 // every input or intermediate that is not finite culls (checked on the bit pattern). SH inputs
 // and the colour are checked by sh_color, which runs next and may cull as well.
+// Camera models (params.modes.z): pinhole as above; orthographic (mean2d = f xy + c, J = [[fx,
+// 0, 0], [0, fy, 0]]) and Kannala-Brandt fisheye (lib/camera.glsl; a point where the
+// distortion folds back is culled as outside) use their exact Jacobian, unclamped.
 // Antialiased mode (params.modes.x = 1; Mip-Splatting's 2D filter, gsplat's "antialiased"): the
 // opacity written is sigmoid(logit) * sqrt(det(M M^T) / det(M M^T + low-pass I)), the filter's
 // energy compensation, so the dilation stops inflating Gaussians smaller than a pixel; both
@@ -120,14 +123,36 @@ void main() {
         return;
     }
 
-    // EWA: T = J W with J evaluated at the clamped x/z, y/z.
+    // EWA: T = J W. Pinhole: J evaluated at the clamped x/z, y/z (Inria); orthographic and
+    // fisheye: the projection's own Jacobian at p (lib/camera.glsl).
     const float fx = params.focal.x, fy = params.focal.y;
-    const float lim_x = params.clip.y, lim_y = params.clip.z;
-    const float tx = min(lim_x, max(-lim_x, p.x / p.z)) * p.z;
-    const float ty = min(lim_y, max(-lim_y, p.y / p.z)) * p.z;
-    const float zz = p.z * p.z;
-    const vec3 t0 = (fx / p.z) * params.w2c_row0.xyz + (-fx * tx / zz) * params.w2c_row2.xyz;
-    const vec3 t1 = (fy / p.z) * params.w2c_row1.xyz + (-fy * ty / zz) * params.w2c_row2.xyz;
+    vec3 t0, t1;
+    vec2 mean2d;
+    const uint camera_model = params.modes.z;
+    if (camera_model == CAMERA_PINHOLE) {
+        const float lim_x = params.clip.y, lim_y = params.clip.z;
+        const float tx = min(lim_x, max(-lim_x, p.x / p.z)) * p.z;
+        const float ty = min(lim_y, max(-lim_y, p.y / p.z)) * p.z;
+        const float zz = p.z * p.z;
+        t0 = (fx / p.z) * params.w2c_row0.xyz + (-fx * tx / zz) * params.w2c_row2.xyz;
+        t1 = (fy / p.z) * params.w2c_row1.xyz + (-fy * ty / zz) * params.w2c_row2.xyz;
+        mean2d = vec2(fma(fx, p.x / p.z, params.focal.z), fma(fy, p.y / p.z, params.focal.w));
+    } else if (camera_model == CAMERA_ORTHOGRAPHIC) {
+        t0 = fx * params.w2c_row0.xyz;
+        t1 = fy * params.w2c_row1.xyz;
+        mean2d = vec2(fma(fx, p.x, params.focal.z), fma(fy, p.y, params.focal.w));
+    } else {
+        const FisheyeTerms ft = fisheye_terms(p, params.distortion, params.focal);
+        if (!(ft.slope > 0.0)) {
+            cull(i, CULL_OUTSIDE); // the distortion folds back: no valid projection
+            return;
+        }
+        vec3 j0, j1;
+        fisheye_jacobian(p, ft, params.focal.xy, j0, j1);
+        t0 = j0.x * params.w2c_row0.xyz + j0.y * params.w2c_row1.xyz + j0.z * params.w2c_row2.xyz;
+        t1 = j1.x * params.w2c_row0.xyz + j1.y * params.w2c_row1.xyz + j1.z * params.w2c_row2.xyz;
+        mean2d = ft.uv;
+    }
     // M = T R S (2x3): row r, column k = dot(t_r, RS column k).
     const vec3 m0 = vec3(dot(t0, RS[0]), dot(t0, RS[1]), dot(t0, RS[2]));
     const vec3 m1 = vec3(dot(t1, RS[0]), dot(t1, RS[1]), dot(t1, RS[2]));
@@ -146,7 +171,6 @@ void main() {
         return;
     }
     const vec3 conic = vec3(c / det, -b / det, a / det);
-    const vec2 mean2d = vec2(fma(fx, p.x / p.z, params.focal.z), fma(fy, p.y / p.z, params.focal.w));
     if (!(finite3(conic) && finite2(mean2d))) {
         cull(i, CULL_NON_FINITE);
         return;

@@ -7,7 +7,7 @@
 use super::raster::{tile_grid, TileRect};
 use super::render3dgs::ReferenceOptions;
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
-use crate::camera::Camera;
+use crate::camera::{fisheye_distort, Camera, CameraModel};
 use crate::error::{Error, Result};
 use crate::scene::{CullReason, GaussianScene};
 
@@ -117,6 +117,8 @@ pub struct View {
     pub tan_half_fov: [f64; 2],
     /// Image size in pixels.
     pub image: [u32; 2],
+    /// The camera's projection.
+    pub model: CameraModel,
 }
 
 impl View {
@@ -131,6 +133,12 @@ impl View {
         }
         if !w.is_finite() {
             return Err(Error::InvalidArgument("camera: world_to_camera is not finite".into()));
+        }
+        if !camera.model.distortion().iter().all(|k| k.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "camera: fisheye coefficients {:?} are not finite",
+                camera.model.distortion()
+            )));
         }
         let rotation = [0, 1, 2].map(|r| [0, 1, 2].map(|c| w.col(c)[r]));
         let translation = [w.w_axis.x, w.w_axis.y, w.w_axis.z];
@@ -148,7 +156,49 @@ impl View {
             near: f64::from(camera.near),
             tan_half_fov: [f64::from(camera.width) / (2.0 * fx), f64::from(camera.height) / (2.0 * fy)],
             image: [camera.width, camera.height],
+            model: camera.model,
         })
+    }
+
+    /// The pixel position of camera-space point `p` (z > near) and the Jacobian of that map,
+    /// ∂(u, v)/∂(x, y, z), for the orthographic and fisheye models (the pinhole's EWA Jacobian is
+    /// [`super::render3dgs`]'s, with Inria's frustum clamp). A fisheye point where the
+    /// distortion folds back (dθ_d/dθ ≤ 0) is [`CullReason::OutsideImage`].
+    ///
+    /// Fisheye, with r = |(x, y)|, ρ = |p|, θ = atan2(r, z), g = θ_d / r, D = θ_d'(θ) / ρ² and
+    /// H = h(θ) / ρ³, h = (θ_d' sin θ cos θ − θ_d) / sin³ θ:
+    /// `J = [[fx (g + x² H), fx x y H, −fx x D], [fy x y H, fy (g + y² H), −fy y D]]`.
+    /// Below θ = 1e-4, h is its series 2k1 − 2/3 + (4k2 − k1 − 1/5) θ².
+    pub fn model_jacobian(&self, p: [f64; 3]) -> std::result::Result<([f64; 2], [[f64; 3]; 2]), CullReason> {
+        let [x, y, z] = p;
+        let (fx, fy) = (self.fx, self.fy);
+        let (uv, j) = match self.model {
+            CameraModel::Pinhole => {
+                let j = [[fx / z, 0.0, -fx * x / (z * z)], [0.0, fy / z, -fy * y / (z * z)]];
+                ([fx * x / z + self.cx, fy * y / z + self.cy], j)
+            }
+            CameraModel::Orthographic => ([fx * x + self.cx, fy * y + self.cy], [[fx, 0.0, 0.0], [0.0, fy, 0.0]]),
+            CameraModel::Fisheye { k } => {
+                let r = x.hypot(y);
+                let rho2 = r * r + z * z;
+                let rho = rho2.sqrt();
+                let theta = r.atan2(z);
+                let (distorted, slope) = fisheye_distort(theta, k);
+                if slope.is_nan() || slope <= 0.0 {
+                    return Err(CullReason::OutsideImage);
+                }
+                let g = if r > 0.0 { distorted / r } else { 1.0 / z };
+                let h = fisheye_h(theta, distorted, slope, k);
+                let hh = h / (rho2 * rho);
+                let dd = slope / rho2;
+                let j = [
+                    [fx * (g + x * x * hh), fx * x * y * hh, -fx * x * dd],
+                    [fy * x * y * hh, fy * (g + y * y * hh), -fy * y * dd],
+                ];
+                ([fx * g * x + self.cx, fy * g * y + self.cy], j)
+            }
+        };
+        Ok((check_all(uv)?, [check_all(j[0])?, check_all(j[1])?]))
     }
 
     /// `W·p` for a world point (the affine part only, as Inria's `transformPoint4x3`).
@@ -161,6 +211,16 @@ impl View {
         }
         out
     }
+}
+
+/// h(θ) = (θ_d' sin θ cos θ − θ_d) / sin³ θ of [`View::model_jacobian`], by its series near 0.
+fn fisheye_h(theta: f64, distorted: f64, slope: f64, k: [f32; 4]) -> f64 {
+    let [k1, k2, ..] = k.map(f64::from);
+    if theta < 1e-4 {
+        return 2.0 * k1 - 2.0 / 3.0 + (4.0 * k2 - k1 - 0.2) * theta * theta;
+    }
+    let (s, c) = theta.sin_cos();
+    (slope * s * c - distorted) / (s * s * s)
 }
 
 /// Tile size positive, low-pass and frustum guard finite.

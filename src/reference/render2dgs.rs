@@ -236,7 +236,7 @@ pub fn project_surfels(scene: &GaussianScene, camera: &Camera, active_sh_degree:
 }
 
 /// [`project_surfels`] with explicit options (only `tile_size` matters for surfels; the
-/// antialiased mode is for 3D Gaussians and an error here).
+/// antialiased mode is for 3D Gaussians and an error here, as is a camera other than a pinhole).
 pub fn project_surfels_with(
     scene: &GaussianScene,
     camera: &Camera,
@@ -245,6 +245,12 @@ pub fn project_surfels_with(
 ) -> Result<Vec<ProjectedSurfel>> {
     if options.antialiased {
         return Err(crate::error::Error::InvalidArgument("reference: antialiased mode is for 3D Gaussians".into()));
+    }
+    if camera.model != crate::camera::CameraModel::Pinhole {
+        return Err(crate::error::Error::InvalidArgument(format!(
+            "reference: surfels are rendered with pinhole cameras only, not {}",
+            camera.model.name()
+        )));
     }
     project_scene(scene, camera, active_sh_degree, options, ProjectedSurfel::culled, |i, view, degree| {
         project_one(scene, i, view, degree, options.tile_size)

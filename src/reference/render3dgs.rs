@@ -31,7 +31,7 @@
 
 use super::projection::{camera_point, check, check_all, project_scene, tile_footprint, view_colour, Inputs, View};
 use super::raster::{self, pixel_centre, Binning, Composite, Splat, Step};
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::Result;
 pub use crate::scene::CullReason;
 use crate::scene::GaussianScene;
@@ -313,16 +313,21 @@ fn project_one(
 
     // 3D and 2D covariance.
     let sigma = covariance_3d(scale, input.quat)?;
-    let cov2d = project_covariance(&sigma, p_view, view, options)?;
+    let (mean2d, jacobian) = match view.model {
+        // Inria's EWA Jacobian with the frustum clamp; the centre at the unclamped x/z, y/z.
+        CameraModel::Pinhole => (
+            check_all([view.fx * x / z + view.cx, view.fy * y / z + view.cy])?,
+            pinhole_jacobian(p_view, view, options),
+        ),
+        _ => view.model_jacobian(p_view)?,
+    };
+    let cov2d = project_covariance(&sigma, &jacobian, view, options)?;
     let [a, b, c] = cov2d;
     let det = check(a * c - b * b)?;
     if det <= 0.0 {
         return Err(CullReason::DegenerateCovariance);
     }
     let conic = check_all([c / det, -b / det, a / det])?;
-
-    // Centre in pixels (unclamped x/z, y/z).
-    let mean2d = check_all([view.fx * x / z + view.cx, view.fy * y / z + view.cy])?;
 
     // Radius from the larger eigenvalue, then the tile rectangle.
     let mid = check(0.5 * (a + c))?;
@@ -379,21 +384,26 @@ fn covariance_3d(scale: [f64; 3], quat: [f64; 4]) -> std::result::Result<[[f64; 
     Ok(sigma)
 }
 
-/// EWA projection of `sigma` at camera-space `p_view`: `T Σ Tᵀ + low_pass·I` with
-/// `T = J·W₃ₓ₃`, returned as `(a, b, c)`.
-fn project_covariance(
-    sigma: &[[f64; 3]; 3],
-    p_view: [f64; 3],
-    view: &View,
-    options: &ReferenceOptions,
-) -> std::result::Result<[f64; 3], CullReason> {
+/// Inria's pinhole EWA Jacobian at camera-space `p_view`, evaluated at x/z, y/z clamped to the
+/// frustum guard.
+fn pinhole_jacobian(p_view: [f64; 3], view: &View, options: &ReferenceOptions) -> [[f64; 3]; 2] {
     let [x, y, z] = p_view;
     let lim_x = options.frustum_guard * view.tan_half_fov[0];
     let lim_y = options.frustum_guard * view.tan_half_fov[1];
     // Written as Inria's min(lim, max(−lim, v)); `f64::clamp` would panic on a bad limit.
     let tx = lim_x.min((-lim_x).max(x / z)) * z;
     let ty = lim_y.min((-lim_y).max(y / z)) * z;
-    let jacobian = [[view.fx / z, 0.0, -view.fx * tx / (z * z)], [0.0, view.fy / z, -view.fy * ty / (z * z)]];
+    [[view.fx / z, 0.0, -view.fx * tx / (z * z)], [0.0, view.fy / z, -view.fy * ty / (z * z)]]
+}
+
+/// EWA projection of `sigma` with the projection's Jacobian `jacobian` (2×3, camera space):
+/// `T Σ Tᵀ + low_pass·I` with `T = J·W₃ₓ₃`, returned as `(a, b, c)`.
+fn project_covariance(
+    sigma: &[[f64; 3]; 3],
+    jacobian: &[[f64; 3]; 2],
+    view: &View,
+    options: &ReferenceOptions,
+) -> std::result::Result<[f64; 3], CullReason> {
     // T = J · W (2×3).
     let mut t = [[0.0; 3]; 2];
     for (r, t_row) in t.iter_mut().enumerate() {

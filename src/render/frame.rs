@@ -4,7 +4,7 @@
 
 use super::frame_params::FrameParams;
 use super::GpuScene;
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
 use crate::scene::SplatKind;
 
@@ -121,6 +121,17 @@ pub(super) fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOp
             "antialiased mode is for 3D Gaussians; a 2DGS surfel scene cannot be rendered antialiased".into(),
         ));
     }
+    if camera.model != CameraModel::Pinhole && scene.kind() == SplatKind::Surfel2d {
+        return Err(Error::InvalidArgument(format!(
+            "2DGS surfels are rendered with pinhole cameras only; this camera is {}",
+            camera.model.name()
+        )));
+    }
+    if let CameraModel::Fisheye { k } = camera.model {
+        if !k.iter().all(|v| v.is_finite()) {
+            return Err(Error::InvalidArgument(format!("camera: fisheye coefficients {k:?} are not finite")));
+        }
+    }
     let filter_3d = scene.attribute(crate::attributes::FILTER_3D).is_some();
     if filter_3d && scene.kind() == SplatKind::Surfel2d {
         return Err(Error::InvalidArgument(
@@ -147,6 +158,7 @@ pub(super) fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOp
         background: [bg[0], bg[1], bg[2], 0.0],
         image: [camera.width, camera.height, camera.width.div_ceil(TILE_SIZE), camera.height.div_ceil(TILE_SIZE)],
         counts: [scene.len(), degree, scene.sh_coeffs(), CHANNELS],
-        modes: [u32::from(options.antialiased), u32::from(filter_3d), 0, 0],
+        modes: [u32::from(options.antialiased), u32::from(filter_3d), camera.model.code(), 0],
+        distortion: camera.model.distortion(),
     })
 }

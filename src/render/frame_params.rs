@@ -23,8 +23,11 @@ crate::gpu_struct! {
         /// Gaussians, active SH degree, SH coefficients per Gaussian, channels.
         counts: [u32; 4],
         /// x: 1 = antialiased (the opacity compensation of the 2D filter, 3DGS only); y: 1 = the
-        /// scene's `filter_3d` attribute is bound (Mip-Splatting's 3D filter); z, w 0.
+        /// scene's `filter_3d` attribute is bound (Mip-Splatting's 3D filter); z: the camera
+        /// model (`CameraModel::code`: 0 pinhole, 1 orthographic, 2 fisheye); w 0.
         modes: [u32; 4],
+        /// The fisheye's k1..k4 (zero for the other models).
+        distortion: [f32; 4],
     }
 }
 

@@ -1,0 +1,312 @@
+//! Orthographic and fisheye (Kannala–Brandt, COLMAP `OPENCV_FISHEYE`) cameras for 3D Gaussians
+//! (`CameraModel`; formulas in `vksplat::camera`).
+//!
+//! - The f64 reference's Jacobians against central differences of its own projection, on the
+//!   axis (r = 0), next to it (across the series threshold of h(θ)), and out to θ = 1.4 rad,
+//!   with random distortion coefficients; `Camera::pixel_of` agrees with it.
+//! - The GPU projection (centres, conics, opacities, depths) and the rendered image against the
+//!   reference for both models on random scenes (0, 1 and many Gaussians, outputs poisoned).
+//! - The backward against f64 central finite differences of the reference for both models,
+//!   every parameter kind (as tests/antialiased.rs and tests/backward.rs).
+//! - Surfels refuse the models with an error naming them.
+
+mod common;
+
+use common::fd::{self, gpu_values, signature_of, slots, Difference, KINDS};
+use common::{renderer, Gen};
+
+use glam::{Mat4, Vec3};
+use vksplat::camera::{Camera, CameraModel};
+use vksplat::reference;
+use vksplat::reference::projection::View;
+use vksplat::render::{BackwardMode, BackwardOptions, GpuGradients, GpuScene, RenderOptions};
+use vksplat::scene::{sh_coeffs, GaussianScene};
+
+fn options(background: [f32; 3]) -> RenderOptions {
+    RenderOptions { background, active_sh_degree: None, poison: true, antialiased: false }
+}
+
+fn random_fisheye(g: &mut Gen) -> CameraModel {
+    CameraModel::Fisheye {
+        k: [g.range(-0.05, 0.1), g.range(-0.02, 0.02), g.range(-0.005, 0.005), g.range(-0.002, 0.002)],
+    }
+}
+
+/// A camera of `model` on an orbit: orthographic at 4 units with the pinhole's image scale at
+/// the origin; fisheye at 2.2 units with a 2.2..2.8 rad equidistant field of view, so the scene
+/// reaches far off the axis.
+fn camera(g: &mut Gen, model: CameraModel, width: u32, height: u32) -> Camera {
+    let theta = g.range(0.0, std::f32::consts::TAU);
+    let phi = g.range(-0.8, 0.8);
+    let dir = Vec3::new(phi.cos() * theta.cos(), phi.sin(), phi.cos() * theta.sin());
+    match model {
+        CameraModel::Orthographic => {
+            let dist = 4.0;
+            let f = Camera::focal_from_fov(g.range(0.7, 1.1), width) / dist;
+            Camera::look_at(width, height, f, f * g.range(0.95, 1.05), dir * dist, Vec3::ZERO, Vec3::Y)
+                .with_model(model)
+        }
+        _ => {
+            let f = width as f32 / g.range(2.2, 2.8);
+            Camera::look_at(width, height, f, f * g.range(0.95, 1.05), dir * 2.2, Vec3::ZERO, Vec3::Y).with_model(model)
+        }
+    }
+}
+
+/// Gaussians in a box of half-size `extent` (ordinary scales, a third flat).
+fn scene(g: &mut Gen, n: usize, degree: u32, extent: f32) -> GaussianScene {
+    let mut s = GaussianScene { sh_degree: degree, ..GaussianScene::default() };
+    let k = sh_coeffs(degree);
+    for i in 0..n {
+        s.means.push([0; 3].map(|_| g.range(-extent, extent)));
+        let mut ls = [0; 3].map(|_| g.range(0.05f32.ln(), 0.3f32.ln()));
+        if i % 3 == 2 {
+            ls[g.below(3) as usize] -= 30f32.ln();
+        }
+        s.log_scales.push(ls);
+        s.quats.push([0; 4].map(|_| g.range(-1.0, 1.0)));
+        let o = g.range(0.2, 0.95);
+        s.opacity_logits.push((o / (1.0 - o)).ln());
+        s.sh.extend((0..3 * k).map(|j| if j < 3 { g.range(-1.2, 1.2) } else { g.range(-0.3, 0.3) }));
+    }
+    s
+}
+
+#[test]
+fn reference_jacobians_are_the_derivatives_of_the_projection() {
+    let mut rng = common::Rng::for_test("camera_models_jacobian");
+    let mut g = Gen(&mut rng);
+    let base = Camera { near: 0.01, ..Camera::new(64, 48, 40.0, 38.0, Mat4::IDENTITY) };
+    let mut worst = 0.0f64;
+    let mut points: Vec<[f64; 3]> = vec![[0.0, 0.0, 2.0], [1e-9, -2e-9, 1.5], [3e-5, 1e-5, 0.5], [2e-4, 0.0, 1.0]];
+    for _ in 0..200 {
+        let theta = f64::from(g.range(0.0, 1.4));
+        let phi = f64::from(g.range(0.0, std::f32::consts::TAU));
+        let rho = f64::from(g.range(0.5, 8.0));
+        points.push([rho * theta.sin() * phi.cos(), rho * theta.sin() * phi.sin(), rho * theta.cos()]);
+    }
+    for (m, model) in [CameraModel::Orthographic, CameraModel::Fisheye { k: [0.0; 4] }].into_iter().enumerate() {
+        for (n, p) in points.iter().enumerate() {
+            let model = if m == 1 && n % 2 == 1 { random_fisheye(&mut g) } else { model };
+            let cam = base.with_model(model);
+            let view = View::new(&cam).expect("view");
+            let (uv, j) = view.model_jacobian(*p).expect("visible");
+            let px = cam.pixel_of(Vec3::from_array(p.map(|v| v as f32))).expect("pixel");
+            for k in 0..2 {
+                // pixel_of works on the f32 point: agree to f32 rounding of p.
+                let scale = 1e-5 * (1.0 + uv[k].abs());
+                assert!((f64::from(px[k]) - uv[k]).abs() <= scale, "{model:?} {p:?}: pixel_of {px} vs {uv:?}");
+            }
+            let largest = j.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+            let rho = p.iter().map(|v| v * v).sum::<f64>().sqrt();
+            for axis in 0..3 {
+                let h = 1e-5 * rho;
+                let mut plus = *p;
+                let mut minus = *p;
+                plus[axis] += h;
+                minus[axis] -= h;
+                let (up, _) = view.model_jacobian(plus).expect("visible");
+                let (um, _) = view.model_jacobian(minus).expect("visible");
+                for row in 0..2 {
+                    let fd = (up[row] - um[row]) / (plus[axis] - minus[axis]);
+                    let err = (fd - j[row][axis]).abs() / largest;
+                    worst = worst.max(err);
+                    assert!(err <= 1e-7, "{model:?} at {p:?}: J[{row}][{axis}] {} vs fd {fd} ({err:e})", j[row][axis]);
+                }
+            }
+        }
+    }
+    // A fisheye whose distortion folds back within the view culls there.
+    let folded = View::new(&base.with_model(CameraModel::Fisheye { k: [-0.5, 0.0, 0.0, 0.0] })).expect("view");
+    assert!(folded.model_jacobian([2.0, 0.0, 1.0]).is_err(), "θ_d' < 0 at 63° with k1 = -0.5");
+    eprintln!("camera-model Jacobians: max error against central differences {worst:.1e} of the largest entry");
+}
+
+#[test]
+fn projection_and_image_match_the_reference() {
+    let mut rng = common::Rng::for_test("camera_models_forward");
+    let mut g = Gen(&mut rng);
+    let mut r = renderer();
+    let ctx = common::ctx();
+    let mut compared = 0usize;
+    let mut worst_centre = 0.0f64;
+    for model in [CameraModel::Orthographic, CameraModel::Fisheye { k: [0.0; 4] }] {
+        for &(n, width, height) in &[(0usize, 17u32, 9u32), (1, 33, 20), (40, 64, 48), (300, 97, 61)] {
+            let model =
+                if matches!(model, CameraModel::Fisheye { .. }) && n > 1 { random_fisheye(&mut g) } else { model };
+            let extent = if model == CameraModel::Orthographic { 0.9 } else { 1.6 };
+            let s = scene(&mut g, n, 2, extent);
+            let cam = camera(&mut g, model, width, height);
+            let bg = [g.unit(), g.unit(), g.unit()];
+            let gpu_scene = GpuScene::upload(&ctx, &s).expect("upload");
+            let out = r.render(&gpu_scene, &cam, &options(bg)).expect("render");
+            common::assert_validation_clean(&ctx);
+            let gpu = r.download_projection().expect("projection");
+            let projected = reference::project(&s, &cam, 2).expect("reference projection");
+            for (i, p) in projected.iter().enumerate() {
+                assert_eq!(gpu.tiles_touched[i] > 0, p.visible, "{model:?} Gaussian {i}: visibility");
+                if !p.visible {
+                    continue;
+                }
+                for k in 0..2 {
+                    let err = (f64::from(gpu.means2d[i][k]) - p.mean2d[k]).abs();
+                    worst_centre = worst_centre.max(err);
+                    assert!(err <= 5e-5, "{model:?} Gaussian {i}: mean2d {:?} vs {:?}", gpu.means2d[i], p.mean2d);
+                }
+                let scale = p.conic.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for k in 0..3 {
+                    let err = (f64::from(gpu.conics[i][k]) - p.conic[k]).abs();
+                    assert!(err <= 1e-4 * scale, "{model:?} Gaussian {i}: conic {:?} vs {:?}", gpu.conics[i], p.conic);
+                }
+                assert!((f64::from(gpu.depths[i]) - p.depth).abs() <= 1e-5 * p.depth, "Gaussian {i}: depth");
+                assert!((f64::from(gpu.opacities[i]) - p.opacity).abs() <= 1e-6, "Gaussian {i}: opacity");
+            }
+            let image = reference::render(&s, &cam, bg.map(f64::from), 2).expect("reference render");
+            let edges = common::knife_edges(&projected, width, height, 1e-4);
+            for (px, &edge) in edges.iter().enumerate() {
+                for c in 0..3 {
+                    let got = out.rgb[3 * px + c];
+                    assert!(got.is_finite(), "pixel {px}: rgb {got}");
+                    if !edge {
+                        let want = image.rgb[px][c];
+                        assert!(
+                            (f64::from(got) - want).abs() <= 2e-4,
+                            "{model:?} pixel {px} channel {c}: gpu {got} reference {want}"
+                        );
+                    }
+                }
+                if !edge {
+                    compared += 1;
+                }
+            }
+            if n == 300 {
+                let visible = projected.iter().filter(|p| p.visible).count();
+                assert!(visible > 50, "{model:?}: only {visible} of 300 visible");
+            }
+        }
+    }
+    eprintln!("camera models forward: mean2d max abs error {worst_centre:.1e} px, {compared} pixels compared");
+}
+
+struct Weights {
+    rgb: Vec<f32>,
+    depth: Vec<f32>,
+    alpha: Vec<f32>,
+    background: [f32; 3],
+}
+
+fn loss(s: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
+    let img = reference::render(s, cam, w.background.map(f64::from), 3).expect("render");
+    let mut l = 0.0;
+    for (i, px) in img.rgb.iter().enumerate() {
+        for (c, v) in px.iter().enumerate() {
+            l += f64::from(w.rgb[3 * i + c]) * v;
+        }
+        l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
+    }
+    l
+}
+
+fn signature(s: &GaussianScene, cam: &Camera) -> Vec<u64> {
+    signature_of(&reference::project(s, cam, 3).expect("project"), cam)
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    let mut rng = common::Rng::for_test("camera_models_fd");
+    let ctx = common::ctx();
+    let mode = if ctx.info().float32_atomic_add { BackwardMode::FloatAtomic } else { BackwardMode::CasLoop };
+    let mut r = renderer();
+    let (mut skipped_total, mut compared) = (0usize, 0usize);
+    let mut g0 = Gen(&mut rng);
+    let models = [CameraModel::Orthographic, random_fisheye(&mut g0), CameraModel::Fisheye { k: [0.0; 4] }];
+    for (case, model) in models.into_iter().enumerate() {
+        let mut worst = [0.0f64; 6];
+        let (width, height, n) = (32u32, 24u32, if case == 2 { 4usize } else { 8 });
+        let (s, cam, w) = {
+            let mut g = Gen(&mut rng);
+            let mut found = None;
+            for _ in 0..50 {
+                let mut cam = camera(&mut g, model, width, height);
+                let mut s = scene(&mut g, n, 3, if model == CameraModel::Orthographic { 0.9 } else { 1.4 });
+                if case == 2 {
+                    // On the optical axis and next to it (the fisheye's series branch).
+                    cam = Camera::new(width, height, 9.0, 9.5, Mat4::from_translation(Vec3::new(0.0, 0.0, 2.0)))
+                        .with_model(model);
+                    s.means = vec![[0.0, 0.0, 0.5], [2e-4, -1e-4, -0.3], [0.9, 0.3, 0.0], [-0.5, -0.8, 1.0]];
+                }
+                let projected = reference::project(&s, &cam, 3).expect("project");
+                if projected.iter().filter(|p| p.visible).count() < n / 2
+                    || common::knife_edges(&projected, width, height, 1e-4).iter().any(|&e| e)
+                {
+                    continue;
+                }
+                let p = (width * height) as usize;
+                let w = Weights {
+                    rgb: (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect(),
+                    depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
+                    alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
+                    background: [g.unit(), g.unit(), g.unit()],
+                };
+                found = Some((s, cam, w));
+                break;
+            }
+            found.expect("no scene clear of the blend thresholds in 50 tries")
+        };
+        let base = signature(&s, &cam);
+        let (fd, skipped) =
+            fd::finite_differences(&s, Difference::Central, |t| loss(t, &cam, &w), |t| signature(t, &cam) == base);
+        skipped_total += skipped;
+        let gpu = GpuScene::upload(&ctx, &s).expect("upload");
+        r.render(&gpu, &cam, &options(w.background)).expect("render");
+        let grads = GpuGradients::new(&ctx, &gpu).expect("gradients");
+        r.backward_host(&gpu, &w.rgb, Some(&w.depth), Some(&w.alpha), &grads, &BackwardOptions { mode })
+            .expect("backward");
+        common::assert_validation_clean(&ctx);
+        let got_scene = grads.download().expect("download");
+        for kind in 0..KINDS.len() {
+            let got = gpu_values(&got_scene, kind);
+            let want = &fd[kind];
+            let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (slot, (g, f)) in got.iter().zip(want).enumerate() {
+                let Some(f) = f else { continue };
+                compared += 1;
+                let at = || {
+                    format!(
+                        "{model:?} {} Gaussian {} slot {}: gpu {g:e} fd {f:e}",
+                        KINDS[kind],
+                        slot / slots(kind, 3),
+                        slot % slots(kind, 3)
+                    )
+                };
+                assert!(g.is_finite(), "{}", at());
+                let err = (g - f).abs() / f.abs().max(1e-2 * largest).max(1e-30);
+                worst[kind] = worst[kind].max(err);
+                assert!(err <= 1e-3, "relative error {err:e}: {}", at());
+            }
+        }
+        for (kind, e) in KINDS.iter().zip(worst) {
+            eprintln!("{} backward: max relative error {kind}: {e:.1e}", model.name());
+        }
+    }
+    eprintln!("finite differences skipped {skipped_total}, compared {compared}");
+}
+
+#[test]
+fn surfels_refuse_other_models() {
+    let mut rng = common::Rng::for_test("camera_models_surfels");
+    let mut g = Gen(&mut rng);
+    let s = scene(&mut g, 3, 0, 0.5);
+    let ctx = common::ctx();
+    let mut r = renderer();
+    for model in [CameraModel::Orthographic, CameraModel::Fisheye { k: [0.0; 4] }] {
+        let cam = camera(&mut g, model, 16, 16);
+        let err = reference::render2dgs::project_surfels(&s, &cam, 0).unwrap_err().to_string();
+        assert!(err.contains(model.name()), "{err}");
+        let gpu = GpuScene::upload_as(&ctx, &s, vksplat::scene::SplatKind::Surfel2d).expect("upload");
+        let Err(err) = r.render(&gpu, &cam, &options([0.0; 3])) else { panic!("{model:?}: surfels rendered") };
+        let err = err.to_string();
+        assert!(err.contains(model.name()) && err.contains("pinhole"), "{err}");
+    }
+    common::assert_validation_clean(&ctx);
+}
