@@ -102,16 +102,23 @@ impl Camera {
 
     /// The pixel position (centres at +0.5) of camera-space point `q`, or `None` at or behind
     /// the near plane, or where a fisheye's distortion folds back (dθ_d/dθ ≤ 0). Computed in
-    /// f64 as the reference renderer does, rounded to f32.
+    /// f64 ([`Camera::project_f64`]), rounded to f32.
     pub fn pixel_of(&self, q: Vec3) -> Option<Vec2> {
-        let [x, y, z] = q.to_array().map(f64::from);
+        let [u, v] = self.project_f64(q.to_array().map(f64::from))?;
+        let pixel = Vec2::new(u as f32, v as f32);
+        pixel.is_finite().then_some(pixel)
+    }
+
+    /// [`Camera::pixel_of`] in f64, for camera-space `q` in f64.
+    pub fn project_f64(&self, q: [f64; 3]) -> Option<[f64; 2]> {
+        let [x, y, z] = q;
         if z.is_nan() || z <= f64::from(self.near) {
             return None;
         }
         let (fx, fy, cx, cy) = (f64::from(self.fx), f64::from(self.fy), f64::from(self.cx), f64::from(self.cy));
-        let (u, v) = match self.model {
-            CameraModel::Pinhole => (fx * x / z + cx, fy * y / z + cy),
-            CameraModel::Orthographic => (fx * x + cx, fy * y + cy),
+        match self.model {
+            CameraModel::Pinhole => Some([fx * x / z + cx, fy * y / z + cy]),
+            CameraModel::Orthographic => Some([fx * x + cx, fy * y + cy]),
             CameraModel::Fisheye { k } => {
                 let r = x.hypot(y);
                 let theta = r.atan2(z);
@@ -121,11 +128,9 @@ impl Camera {
                 }
                 // θ_d / r, with its limit 1/z (times the polynomial's 1) on the axis.
                 let g = if r > 0.0 { distorted / r } else { 1.0 / z };
-                (fx * g * x + cx, fy * g * y + cy)
+                Some([fx * g * x + cx, fy * g * y + cy])
             }
-        };
-        let pixel = Vec2::new(u as f32, v as f32);
-        pixel.is_finite().then_some(pixel)
+        }
     }
 
     /// Focal length in pixels for a horizontal field of view (radians) over `width` pixels.

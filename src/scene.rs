@@ -3,7 +3,7 @@
 //! the vocabulary the renderers share: [`SplatKind`], [`CullReason`].
 
 use crate::attributes::{AttributeData, AttributeSpec, Schema};
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
 
 /// What the splats of a scene are. Both kinds share [`GaussianScene`]'s SoA layout.
@@ -320,6 +320,33 @@ impl GaussianScene {
         elevation_deg: f32,
         distance: Option<f32>,
     ) -> std::result::Result<Camera, String> {
+        self.framed_orbit_camera_with(width, height, azimuth_deg, elevation_deg, distance, 60.0, CameraModel::Pinhole)
+    }
+
+    /// [`framed_orbit_camera`](Self::framed_orbit_camera) with a horizontal field of view of
+    /// `fov_deg` degrees and projection `model`: a pinhole's `fx = (w/2) / tan(fov/2)`; an
+    /// orthographic camera shows what that pinhole shows at the scene centre's depth
+    /// (`fx / distance` pixels per unit); a fisheye's field of view is equidistant
+    /// (`fx = (w/2) / (fov/2)`, so 180° reaches the image edge at 90° off the axis).
+    #[allow(clippy::too_many_arguments)]
+    pub fn framed_orbit_camera_with(
+        &self,
+        width: u32,
+        height: u32,
+        azimuth_deg: f32,
+        elevation_deg: f32,
+        distance: Option<f32>,
+        fov_deg: f32,
+        model: CameraModel,
+    ) -> std::result::Result<Camera, String> {
+        let fov = fov_deg.to_radians();
+        let fov_limit = if matches!(model, CameraModel::Fisheye { .. }) { 360.0 } else { 180.0 };
+        if !(fov_deg > 0.0 && fov_deg < fov_limit) {
+            return Err(format!(
+                "field of view {fov_deg}°: must be in (0, {fov_limit}) degrees for a {} camera",
+                model.name()
+            ));
+        }
         let finite: Vec<[f32; 3]> = self.means.iter().copied().filter(|m| m.iter().all(|v| v.is_finite())).collect();
         let (centre, radius) = if finite.is_empty() {
             ([0.0f64; 3], 1.0f64)
@@ -356,7 +383,15 @@ impl GaussianScene {
             azimuth_deg.to_radians(),
             elevation_deg.to_radians(),
         );
-        if !camera.world_to_camera.is_finite() {
+        let focal = match model {
+            CameraModel::Pinhole => Camera::focal_from_fov(fov, width) as f64,
+            CameraModel::Orthographic => Camera::focal_from_fov(fov, width) as f64 / dist,
+            CameraModel::Fisheye { .. } => f64::from(width) / f64::from(fov),
+        };
+        camera.fx = focal as f32;
+        camera.fy = focal as f32;
+        camera.model = model;
+        if !(camera.world_to_camera.is_finite() && camera.fx.is_finite() && camera.fx > 0.0) {
             return Err("no finite orbit camera frames these positions".into());
         }
         let w = camera.world_to_camera.as_dmat4();

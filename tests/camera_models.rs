@@ -310,3 +310,150 @@ fn surfels_refuse_other_models() {
     }
     common::assert_validation_clean(&ctx);
 }
+
+use common::train as train_common;
+
+/// A synthetic COLMAP capture seen through one Kannala–Brandt camera: `views` renders of
+/// `truth` (64×48, fx ≈ 137° equidistant field of view, from 0.3 units off the centre looking
+/// outwards) written as PNGs, the camera as OPENCV_FISHEYE, the poses in images.txt and the
+/// Gaussian centres as points3D.
+fn fisheye_capture(dir: &std::path::Path, truth: &GaussianScene, model: CameraModel, views: usize) {
+    let (w, h) = (64u32, 48u32);
+    let f = w as f32 / 2.4;
+    std::fs::create_dir_all(dir.join("sparse/0")).unwrap();
+    std::fs::create_dir_all(dir.join("images")).unwrap();
+    let ctx = common::ctx();
+    let mut r = renderer();
+    let gpu = GpuScene::upload(&ctx, truth).expect("upload");
+    let k = model.distortion();
+    let cameras = format!("1 OPENCV_FISHEYE {w} {h} {f} {f} 32 24 {} {} {} {}\n", k[0], k[1], k[2], k[3]);
+    let mut images = String::new();
+    for v in 0..views {
+        let az = std::f32::consts::TAU * v as f32 / views as f32;
+        let eye = Vec3::new(az.cos(), 0.3 * (v % 3) as f32 - 0.3, az.sin()) * 0.3;
+        let cam = Camera::look_at(w, h, f, f, eye, eye * 2.0, Vec3::NEG_Y).with_model(model);
+        let out = r.render(&gpu, &cam, &options([0.0; 3])).expect("render");
+        let bytes: Vec<u8> = out.rgb.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        image::RgbImage::from_raw(w, h, bytes).unwrap().save(dir.join(format!("images/v{v:02}.png"))).unwrap();
+        let m = cam.world_to_camera;
+        let q = glam::Quat::from_mat4(&m);
+        let t = m.w_axis;
+        images.push_str(&format!(
+            "{} {} {} {} {} {} {} {} 1 v{v:02}.png\n\n",
+            v + 1,
+            q.w,
+            q.x,
+            q.y,
+            q.z,
+            t.x,
+            t.y,
+            t.z
+        ));
+    }
+    let mut points = String::new();
+    for (i, m) in truth.means.iter().enumerate() {
+        points.push_str(&format!("{} {} {} {} 128 128 128 0.5 1 0\n", i + 1, m[0], m[1], m[2]));
+    }
+    std::fs::write(dir.join("sparse/0/cameras.txt"), cameras).unwrap();
+    std::fs::write(dir.join("sparse/0/images.txt"), images).unwrap();
+    std::fs::write(dir.join("sparse/0/points3D.txt"), points).unwrap();
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn a_fisheye_capture_trains_better_as_a_fisheye_and_keeps_its_model() {
+    let mut rng = common::Rng::for_test("camera_models_train");
+    let mut g = Gen(&mut rng);
+    // Gaussians on a shell of radius 2..3 around the cameras, so the views are full of them
+    // out to the edge of the fisheye's field.
+    let mut truth = scene(&mut g, 600, 0, 1.0);
+    for m in &mut truth.means {
+        let d = Vec3::from_array(*m).normalize_or(Vec3::X);
+        *m = (d * g.range(2.0, 3.0)).to_array();
+    }
+    let model = CameraModel::Fisheye { k: [0.05, -0.01, 0.0, 0.0] };
+    let dir = train_common::out_dir("fisheye_capture");
+    fisheye_capture(&dir, &truth, model, 16);
+    let dataset = vksplat::dataset::load_dataset(&dir, &vksplat::dataset::DatasetOptions::default()).expect("load");
+    assert!(dataset.cameras.iter().all(|v| v.camera.model == model));
+    let config = vksplat::train::TrainConfig { iterations: 300, densify_every: 0, seed: 5, ..Default::default() };
+    let ctx = common::ctx();
+    let run = |dataset: &vksplat::dataset::Dataset, name: &str| {
+        let out = train_common::out_dir(name);
+        let mut rec = train_common::Record::default();
+        let summary =
+            vksplat::train::train(&ctx, dataset, &out, &config, None, &Default::default(), &mut rec).expect("train");
+        (summary.eval.expect("held-out views").mean_psnr(), out)
+    };
+    let (psnr, out) = run(&dataset, "fisheye_run");
+    // The same photographs taken for pinhole ones: the model is what fits them.
+    let mut as_pinhole = dataset.clone();
+    for v in &mut as_pinhole.cameras {
+        v.camera.model = CameraModel::Pinhole;
+    }
+    let (psnr_pinhole, out_pinhole) = run(&as_pinhole, "pinhole_run");
+    eprintln!("fisheye capture: held-out PSNR {psnr:.2} dB as a fisheye, {psnr_pinhole:.2} dB as a pinhole");
+    assert!(psnr > psnr_pinhole + 3.0, "fisheye {psnr} vs pinhole {psnr_pinhole}");
+    // cameras.json keeps the model, and `render --camera` of it is the library's render.
+    let cams = vksplat::io::load_cameras_json(out.join("cameras.json")).expect("cameras.json");
+    assert!(cams.iter().all(|c| c.camera.model == model));
+    let ply = out.join("point_cloud/iteration_300/point_cloud.ply");
+    let exr = out.join("view0.exr");
+    let cli = std::process::Command::new(env!("CARGO_BIN_EXE_vksplat"))
+        .args(["--validation", "render", ply.to_str().unwrap(), "-o", exr.to_str().unwrap()])
+        .args(["--camera", out.join("cameras.json").to_str().unwrap(), "--view", "0"])
+        .output()
+        .expect("run vksplat");
+    assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
+    let got = vksplat::io::load_exr(&exr).expect("exr");
+    let trained = vksplat::io::load_ply(&ply).expect("ply").scene;
+    let want =
+        renderer().render(&GpuScene::upload(&ctx, &trained).expect("upload"), &cams[0].camera, &options([0.0; 3]));
+    let want = want.expect("render");
+    let red = got.channel("R").expect("R");
+    let worst = red.iter().enumerate().map(|(i, v)| (v - want.rgb[3 * i]).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-6, "CLI render differs from the library's by {worst}");
+    for d in [dir, out, out_pinhole] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+#[test]
+fn cli_orbit_projections_render_what_the_library_renders() {
+    let ply = std::path::Path::new(train_common::DATA).join("3dgs-ply-pc-short-truncated/pc_short.ply");
+    let scene = vksplat::io::load_ply(&ply).expect("ply").scene;
+    let dir = train_common::out_dir("orbit_projections");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ctx = common::ctx();
+    for (name, model, fov) in
+        [("orthographic", CameraModel::Orthographic, 60.0f32), ("fisheye", CameraModel::Fisheye { k: [0.0; 4] }, 190.0)]
+    {
+        let exr = dir.join(format!("{name}.exr"));
+        let fov_arg = fov.to_string();
+        let cli = std::process::Command::new(env!("CARGO_BIN_EXE_vksplat"))
+            .args(["--validation", "render", ply.to_str().unwrap(), "-o", exr.to_str().unwrap()])
+            .args(["--width", "48", "--height", "36", "--projection", name, "--fov", &fov_arg])
+            .output()
+            .expect("run vksplat");
+        assert!(cli.status.success(), "{name}: {}", String::from_utf8_lossy(&cli.stderr));
+        let got = vksplat::io::load_exr(&exr).expect("exr");
+        let cam = scene.framed_orbit_camera_with(48, 36, 30.0, 20.0, None, fov, model).expect("camera");
+        let want = renderer().render(&GpuScene::upload(&ctx, &scene).expect("upload"), &cam, &options([0.0; 3]));
+        let want = want.expect("render");
+        let alpha = got.channel("A").expect("A");
+        assert!(alpha.iter().any(|&a| a > 0.5), "{name}: nothing drawn");
+        let worst = alpha.iter().zip(&want.alpha).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-6, "{name}: CLI alpha differs from the library's by {worst}");
+    }
+    // A field of view the projection cannot have is a clear error.
+    let cli = std::process::Command::new(env!("CARGO_BIN_EXE_vksplat"))
+        .args(["render", ply.to_str().unwrap(), "-o", dir.join("x.exr").to_str().unwrap()])
+        .args(["--projection", "orthographic", "--fov", "200"])
+        .output()
+        .expect("run vksplat");
+    let err = String::from_utf8_lossy(&cli.stderr);
+    assert_eq!(cli.status.code(), Some(1), "{err}");
+    assert!(err.contains("field of view 200"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::{Mat3, Vec3};
+use vksplat::camera::CameraModel as Projection;
 use vksplat::dataset::colmap::{
     read_cameras_bin, read_cameras_txt, read_images_bin, read_images_txt, read_points3d_bin, read_points3d_txt,
     CameraModel,
@@ -554,11 +555,29 @@ fn colmap_bad_models_are_clear_errors() {
     // Zero distortion is a pinhole camera.
     let dir = write("radial0", "cameras.txt", "1 SIMPLE_RADIAL 8 6 10 4 3 0\n2 PINHOLE 8 6 9 9 4 3\n");
     assert_eq!(load(&dir).unwrap().cameras[0].camera.fx, 10.0);
-    // Fisheye stays refused even when distortion is allowed.
-    let dir = write("fisheye", "cameras.txt", "1 OPENCV_FISHEYE 8 6 10 10 4 3 0 0 0 0\n2 PINHOLE 8 6 9 9 4 3\n");
+    // Kannala-Brandt fisheyes load natively, with their coefficients.
+    let dir = write(
+        "fisheye",
+        "cameras.txt",
+        "1 OPENCV_FISHEYE 8 6 10 11 4 3 0.1 -0.02 0.003 -0.0004\n2 RADIAL_FISHEYE 8 6 9 4.5 3.5 0.2 0.01\n",
+    );
+    let loaded = load(&dir).unwrap();
+    let a = &loaded.cameras[0].camera;
+    assert_eq!((a.fx, a.fy, a.cx, a.cy), (10.0, 11.0, 4.0, 3.0));
+    assert_eq!(a.model, Projection::Fisheye { k: [0.1, -0.02, 0.003, -0.0004] });
+    let b = &loaded.cameras[1].camera;
+    assert_eq!((b.fx, b.fy, b.cx, b.cy), (9.0, 9.0, 4.5, 3.5));
+    assert_eq!(b.model, Projection::Fisheye { k: [0.2, 0.01, 0.0, 0.0] });
+    let dir = write("fisheye1", "cameras.txt", "1 SIMPLE_RADIAL_FISHEYE 8 6 10 4 3 0.05\n2 PINHOLE 8 6 9 9 4 3\n");
+    assert_eq!(load(&dir).unwrap().cameras[0].camera.model, Projection::Fisheye { k: [0.05, 0.0, 0.0, 0.0] });
+    // The FOV and thin-prism fisheyes are refused, even when distortion is allowed.
+    let dir = write("fov", "cameras.txt", "1 FOV 8 6 10 10 4 3 0.9\n2 PINHOLE 8 6 9 9 4 3\n");
     let opts = DatasetOptions { allow_distortion: true, ..Default::default() };
     let reason = format_reason(load_dataset(&dir, &opts), "cameras.txt");
-    assert!(reason.contains("OPENCV_FISHEYE") && reason.contains("not a pinhole"), "{reason}");
+    assert!(reason.contains("FOV") && reason.contains("does not project"), "{reason}");
+    let dir = write("fisheye_nan", "cameras.txt", "1 OPENCV_FISHEYE 8 6 10 10 4 3 nan 0 0 0\n2 PINHOLE 8 6 9 9 4 3\n");
+    let reason = format_reason(load(&dir), "cameras.txt");
+    assert!(reason.contains("camera 1") && reason.contains("not finite"), "{reason}");
 
     let dir = write("nan", "images.txt", &IMAGES_TXT.replace("1 1 0 0 0 0 0 5 1 a.png", "1 nan 0 0 0 0 0 5 1 a.png"));
     let reason = format_reason(load(&dir), "images.txt");
@@ -683,6 +702,21 @@ fn transforms_intrinsics_and_bad_inputs() {
     let opts = DatasetOptions { images_dir: Some("x".into()), ..no_eval.clone() };
     assert!(matches!(load_dataset(&dir, &opts), Err(Error::InvalidArgument(_))));
 
+    // A nerfstudio OPENCV_FISHEYE and an instant-ngp is_fisheye load as Kannala-Brandt
+    // cameras; a fisheye's camera_angle_x is equidistant (fx = w / angle).
+    let top = serde_json::json!({ "fl_x": 5, "camera_model": "OPENCV_FISHEYE", "k1": 0.1, "k2": -0.01, "k4": 0.002 });
+    let ds = load_dataset(transforms_dataset("ns_fisheye", top, identity()), &no_eval).unwrap();
+    assert_eq!(ds.cameras[0].camera.model, Projection::Fisheye { k: [0.1, -0.01, 0.0, 0.002] });
+    let top = serde_json::json!({ "camera_angle_x": 2.0, "is_fisheye": true });
+    let ds = load_dataset(transforms_dataset("ngp_fisheye", top, identity()), &no_eval).unwrap();
+    let c = &ds.cameras[0].camera;
+    assert_eq!(c.model, Projection::Fisheye { k: [0.0; 4] });
+    assert!((c.fx - 4.0).abs() < 1e-6, "fx {}", c.fx);
+    let top = serde_json::json!({ "fl_x": 5, "is_fisheye": true, "p1": 0.01 });
+    let reason =
+        format_reason(load_dataset(transforms_dataset("fisheye_p1", top, identity()), &no_eval), "transforms.json");
+    assert!(reason.contains("tangential"), "{reason}");
+
     // w/h that disagree with the image.
     let top = serde_json::json!({ "fl_x": 5, "fl_y": 6, "cx": 4, "cy": 3, "w": 16, "h": 12 });
     let dir = transforms_dataset("size", top, identity());
@@ -704,7 +738,12 @@ fn transforms_intrinsics_and_bad_inputs() {
             "last row",
         ),
         ("shape", serde_json::json!({ "camera_angle_x": 1.0 }), serde_json::json!([[1, 0, 0], [0, 1, 0]]), "4x4"),
-        ("fisheye", serde_json::json!({ "fl_x": 5, "camera_model": "OPENCV_FISHEYE" }), identity(), "OPENCV_FISHEYE"),
+        (
+            "equirect",
+            serde_json::json!({ "fl_x": 5, "camera_model": "EQUIRECTANGULAR" }),
+            identity(),
+            "EQUIRECTANGULAR",
+        ),
         ("strfocal", serde_json::json!({ "fl_x": "five" }), identity(), "'fl_x' (top level) is not a number"),
         ("distort", serde_json::json!({ "fl_x": 5, "k1": 0.0, "p2": 0.01 }), identity(), "p2=0.01"),
     ];

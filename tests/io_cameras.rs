@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Vec3};
-use vksplat::camera::Camera;
+use vksplat::camera::{Camera, CameraModel};
 use vksplat::io::{load_cameras_json, save_cameras_json, NamedCamera};
 use vksplat::Error;
 
@@ -177,6 +177,55 @@ fn look_at_camera_round_trips() {
     assert!(p.x.abs() < 1e-5 && p.y.abs() < 1e-5 && p.z > 0.0, "{p:?}");
     let diff = (b.world_to_camera - cam.world_to_camera).abs().to_cols_array();
     assert!(diff.iter().all(|&d| d < 1e-5), "{diff:?}");
+}
+
+#[test]
+fn orthographic_and_fisheye_cameras_round_trip() {
+    let dir = tmp_dir("models");
+    let base = Camera::look_at(64, 48, 50.0, 52.0, Vec3::new(1.0, -2.0, 3.0), Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0));
+    let models =
+        [CameraModel::Pinhole, CameraModel::Orthographic, CameraModel::Fisheye { k: [0.1, -0.02, 0.003, -0.0004] }];
+    let named: Vec<NamedCamera> = models
+        .iter()
+        .enumerate()
+        .map(|(i, &m)| NamedCamera { id: i as u64, name: format!("v{i}"), camera: base.with_model(m) })
+        .collect();
+    let out = dir.join("cameras.json");
+    save_cameras_json(&out, &named).unwrap();
+    let text = std::fs::read_to_string(&out).unwrap();
+    // A pinhole entry is the original trainer's shape; the others add camera_model (+ distortion).
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert!(json[0].get("camera_model").is_none() && json[0].get("distortion").is_none(), "{text}");
+    assert_eq!(json[1]["camera_model"], "ORTHOGRAPHIC");
+    assert_eq!(json[2]["camera_model"], "OPENCV_FISHEYE");
+    assert_eq!(json[2]["distortion"], serde_json::json!([0.1, -0.02, 0.003, -0.0004]));
+    let back = load_cameras_json(&out).unwrap();
+    for (b, m) in back.iter().zip(models) {
+        assert_eq!(b.camera.model, m);
+        assert_eq!((b.camera.fx, b.camera.fy), (50.0, 52.0));
+    }
+    // Bad model entries are errors naming the entry.
+    let entry = |extra: &str| {
+        format!(
+            "[{{\"id\": 0, \"img_name\": \"m\", \"width\": 8, \"height\": 6, \"position\": [0, 0, 0], \"rotation\": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], \"fy\": 5, \"fx\": 5{extra}}}]"
+        )
+    };
+    for (extra, want) in [
+        (", \"camera_model\": \"EQUIRECTANGULAR\"", "not one of"),
+        (", \"camera_model\": 3", "camera_model"),
+        (", \"distortion\": [0, 0, 0, 0]", "without camera_model"),
+        (", \"camera_model\": \"ORTHOGRAPHIC\", \"distortion\": [0, 0, 0, 0]", "only OPENCV_FISHEYE"),
+        (", \"camera_model\": \"OPENCV_FISHEYE\", \"distortion\": [0, 0, 0]", "distortion"),
+        (", \"camera_model\": \"OPENCV_FISHEYE\", \"distortion\": [0, 1e60, 0, 0]", "not a finite float"),
+    ] {
+        let p = dir.join("bad.json");
+        std::fs::write(&p, entry(extra)).unwrap();
+        assert_format_err(&p, &["entry 0", want]);
+    }
+    // Without distortion, OPENCV_FISHEYE is the equidistant fisheye.
+    let p = dir.join("equidistant.json");
+    std::fs::write(&p, entry(", \"camera_model\": \"OPENCV_FISHEYE\"")).unwrap();
+    assert_eq!(load_cameras_json(&p).unwrap()[0].camera.model, CameraModel::Fisheye { k: [0.0; 4] });
 }
 
 #[test]

@@ -521,6 +521,25 @@ enum Split {
 }
 
 /// `--mode`: what the splats are.
+/// The projection of orbit views (`render --projection`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Projection {
+    Pinhole,
+    Orthographic,
+    Fisheye,
+}
+
+impl Projection {
+    fn model(self) -> vksplat::camera::CameraModel {
+        use vksplat::camera::CameraModel;
+        match self {
+            Self::Pinhole => CameraModel::Pinhole,
+            Self::Orthographic => CameraModel::Orthographic,
+            Self::Fisheye => CameraModel::Fisheye { k: [0.0; 4] },
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum Mode {
     /// 3D Gaussians (3DGS).
@@ -573,6 +592,15 @@ struct RenderArgs {
     /// 90th-percentile radius). The near plane always lies below the scene's nearest Gaussians.
     #[arg(long, allow_negative_numbers = true, conflicts_with = "camera")]
     distance: Option<f32>,
+    /// Orbit view: the projection (3D Gaussians; a cameras.json view keeps its own).
+    /// orthographic shows the scene centre's plane at the pinhole's scale; fisheye is
+    /// equidistant (Kannala-Brandt without distortion).
+    #[arg(long, value_enum, default_value_t = Projection::Pinhole, conflicts_with = "camera")]
+    projection: Projection,
+    /// Orbit view: horizontal field of view in degrees (pinhole and orthographic below 180,
+    /// fisheye below 360).
+    #[arg(long, default_value_t = 60.0, conflicts_with = "camera")]
+    fov: f32,
     /// Background colour as r,g,b (0..1 each, e.g. 1,1,1 for white).
     #[arg(long, default_value = "0,0,0")]
     background: String,
@@ -797,11 +825,16 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
     if !(-90.0..=90.0).contains(&args.elevation) {
         return Err(format!("--elevation {}: must be -90..=90 degrees", args.elevation));
     }
-    let first = scene
-        .framed_orbit_camera(w, h, args.azimuth, args.elevation, args.distance)
-        .map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    let model = args.projection.model();
+    let orbit = |azimuth: f32| {
+        scene
+            .framed_orbit_camera_with(w, h, azimuth, args.elevation, args.distance, args.fov, model)
+            .map_err(|e| format!("{}: {e}", args.scene.display()))
+    };
+    let first = orbit(args.azimuth)?;
     say!(
-        "camera: {views} orbit view(s) around the scene centre from azimuth {}°, elevation {}°, {w}x{h}, near plane {}",
+        "camera: {views} {} orbit view(s) around the scene centre from azimuth {}°, elevation {}°, {w}x{h}, near plane {}",
+        model.name(),
         args.azimuth,
         args.elevation,
         first.near
@@ -810,8 +843,8 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
         .map(|k| {
             let azimuth = args.azimuth + 360.0 * k as f32 / views as f32;
             let path = view_path(&args.output, k, views);
-            let camera = scene.framed_orbit_camera(w, h, azimuth, args.elevation, args.distance);
-            camera.map(|c| (c, path)).map_err(|e| format!("{}: {e}", args.scene.display()))
+            let camera = orbit(azimuth);
+            camera.map(|c| (c, path))
         })
         .collect::<Result<Vec<_>, String>>()
 }

@@ -3,10 +3,13 @@
 //! into dataset views (`load`).
 //!
 //! The readers return the records exactly as stored, in file order, for any camera model; the
-//! conversion accepts only the pinhole models (`SIMPLE_PINHOLE`, `PINHOLE`, and radial /
-//! OpenCV models whose distortion coefficients are all zero). Images with real distortion are
-//! refused with a message that says to undistort them first, unless
-//! `DatasetOptions::allow_distortion` asks to load them as pinhole cameras (approximate).
+//! conversion accepts the pinhole models (`SIMPLE_PINHOLE`, `PINHOLE`, and radial / OpenCV
+//! models whose distortion coefficients are all zero) and the Kannala–Brandt fisheyes
+//! (`OPENCV_FISHEYE`, `SIMPLE_RADIAL_FISHEYE`, `RADIAL_FISHEYE`: θ_d = θ·(1 + k1·θ² + …), loaded
+//! natively as [`CameraModel::Fisheye`](crate::camera::CameraModel) cameras). Pinhole images with
+//! real distortion are refused with a message that says to undistort them first, unless
+//! `DatasetOptions::allow_distortion` asks to load them as pinhole cameras (approximate); the
+//! other fisheye models (`FOV`, the thin-prism ones) are refused.
 //!
 //! Conventions (see shared/data/SPECS.md §2): `(qvec, tvec)` is world-to-camera,
 //! X_cam = R(q)·X_world + t with q = (w, x, y, z); camera axes are OpenCV's; the centre of the
@@ -536,13 +539,25 @@ pub fn read_model(dir: impl AsRef<Path>) -> Result<ColmapModel> {
 // ---------------------------------------------------------------------------------------------
 // Conversion
 
-/// Pinhole intrinsics (fx, fy, cx, cy) of a camera, or why it cannot be used.
-fn pinhole(
+/// Intrinsics (fx, fy, cx, cy) and projection of a camera, or why it cannot be used.
+fn intrinsics(
     cam: &ColmapCamera,
     allow_distortion: bool,
     warnings: &mut Vec<String>,
-) -> std::result::Result<[f64; 4], String> {
+) -> std::result::Result<([f64; 4], crate::camera::CameraModel), String> {
     let p = &cam.params;
+    let fisheye = |k: [f64; 4]| -> std::result::Result<crate::camera::CameraModel, String> {
+        if k.iter().any(|v| !(*v as f32).is_finite()) {
+            return Err(format!("camera {}: fisheye coefficients {k:?} are not finite", cam.id));
+        }
+        Ok(crate::camera::CameraModel::Fisheye { k: k.map(|v| v as f32) })
+    };
+    match cam.model {
+        CameraModel::OpencvFisheye => return Ok(([p[0], p[1], p[2], p[3]], fisheye([p[4], p[5], p[6], p[7]])?)),
+        CameraModel::SimpleRadialFisheye => return Ok(([p[0], p[0], p[1], p[2]], fisheye([p[3], 0.0, 0.0, 0.0])?)),
+        CameraModel::RadialFisheye => return Ok(([p[0], p[0], p[1], p[2]], fisheye([p[3], p[4], 0.0, 0.0])?)),
+        _ => {}
+    }
     let (k, distortion): ([f64; 4], &[f64]) = match cam.model {
         CameraModel::SimplePinhole => ([p[0], p[0], p[1], p[2]], &[]),
         CameraModel::Pinhole => ([p[0], p[1], p[2], p[3]], &[]),
@@ -550,7 +565,7 @@ fn pinhole(
         CameraModel::Opencv | CameraModel::FullOpencv => ([p[0], p[1], p[2], p[3]], &p[4..]),
         other => {
             return Err(format!(
-                "camera {} uses the {} model, which is not a pinhole projection; undistort the images first (e.g. `colmap image_undistorter`, which writes a PINHOLE model) and load the undistorted folder",
+                "camera {} uses the {} model, which vksplat does not project (it loads the pinhole models and the OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE fisheyes); undistort the images first (e.g. `colmap image_undistorter`, which writes a PINHOLE model) and load the undistorted folder",
                 cam.id,
                 other.name()
             ))
@@ -571,7 +586,7 @@ fn pinhole(
             cam.model.name()
         ));
     }
-    Ok(k)
+    Ok((k, crate::camera::CameraModel::Pinhole))
 }
 
 /// World-to-camera matrix from a COLMAP pose; the quaternion is normalised.
@@ -616,9 +631,9 @@ pub(crate) fn load(root: &Path, model_dir: &Path, opts: &DatasetOptions) -> Resu
         }
     }
     // Intrinsics of every camera an image uses (checked once per camera).
-    let mut intrinsics: HashMap<u32, ([f64; 4], u32, u32)> = HashMap::new();
+    let mut camera_intrinsics: HashMap<u32, ([f64; 4], crate::camera::CameraModel, u32, u32)> = HashMap::new();
     for img in &model.images {
-        if intrinsics.contains_key(&img.camera_id) {
+        if camera_intrinsics.contains_key(&img.camera_id) {
             continue;
         }
         let cam = cams.get(&img.camera_id).ok_or_else(|| {
@@ -633,7 +648,8 @@ pub(crate) fn load(root: &Path, model_dir: &Path, opts: &DatasetOptions) -> Resu
                 ),
             )
         })?;
-        let k = pinhole(cam, opts.allow_distortion, &mut warnings).map_err(|e| format_err(&model.cameras_path, e))?;
+        let (k, projection) =
+            intrinsics(cam, opts.allow_distortion, &mut warnings).map_err(|e| format_err(&model.cameras_path, e))?;
         let size_ok = |v: u64| v > 0 && v <= u32::MAX as u64;
         if !size_ok(cam.width) || !size_ok(cam.height) {
             return Err(format_err(
@@ -650,7 +666,7 @@ pub(crate) fn load(root: &Path, model_dir: &Path, opts: &DatasetOptions) -> Resu
                 ),
             ));
         }
-        intrinsics.insert(cam.id, (k, cam.width as u32, cam.height as u32));
+        camera_intrinsics.insert(cam.id, (k, projection, cam.width as u32, cam.height as u32));
     }
 
     let folder = image_folder(root, opts);
@@ -665,8 +681,8 @@ pub(crate) fn load(root: &Path, model_dir: &Path, opts: &DatasetOptions) -> Resu
         }
         let w2c = pose_to_w2c(img.qvec, img.tvec)
             .map_err(|e| format_err(&model.images_path, format!("image {} ({:?}): {e}", img.id, img.name)))?;
-        let ([fx, fy, cx, cy], w, h) = intrinsics[&img.camera_id];
-        let mut camera = Camera::new(w, h, fx as f32, fy as f32, w2c);
+        let ([fx, fy, cx, cy], projection, w, h) = camera_intrinsics[&img.camera_id];
+        let mut camera = Camera::new(w, h, fx as f32, fy as f32, w2c).with_model(projection);
         camera.cx = cx as f32;
         camera.cy = cy as f32;
         views.push(RawView {

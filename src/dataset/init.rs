@@ -44,9 +44,7 @@ fn sees(cam: &Camera, p: Vec3) -> bool {
     if !(q.z > cam.near && q.z < cam.far) {
         return false;
     }
-    let u = cam.fx * q.x / q.z + cam.cx;
-    let v = cam.fy * q.y / q.z + cam.cy;
-    u >= 0.0 && v >= 0.0 && u < cam.width as f32 && v < cam.height as f32
+    cam.pixel_of(q).is_some_and(|p| p.x >= 0.0 && p.y >= 0.0 && p.x < cam.width as f32 && p.y < cam.height as f32)
 }
 
 /// `n` random points inside the training cameras' frusta (see the module doc), the same for

@@ -13,8 +13,10 @@
 //!
 //! OpenGL → OpenCV: the camera's y and z axes are negated (c2w columns 1 and 2, as 3DGS's
 //! `readCamerasFromTransforms` does), and world-to-camera is the rigid inverse [Rᵀ | −Rᵀt].
-//! Nonzero distortion or a fisheye model is refused unless `allow_distortion` is set (then
-//! distortion is ignored; fisheye stays refused).
+//! A fisheye (`camera_model` `OPENCV_FISHEYE`, or instant-ngp's `is_fisheye: true`) loads as a
+//! Kannala–Brandt [`CameraModel::Fisheye`](crate::camera::CameraModel) with `k1..k4`. For
+//! pinhole cameras nonzero distortion is refused unless `allow_distortion` is set (then it is
+//! ignored); other models (equirectangular) are refused.
 
 use std::path::{Path, PathBuf};
 
@@ -22,7 +24,7 @@ use glam::{Mat4, Vec4};
 use serde_json::{Map, Value};
 
 use super::{image_sizes, DatasetOptions, Loaded, RawView};
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
 use crate::io::{format_err, io_err};
 
@@ -127,8 +129,9 @@ fn frame_w2c(frame: &Obj) -> std::result::Result<Mat4, String> {
     Ok(Mat4::from_cols(col(0), col(1), col(2), Vec4::new(tt[0] as f32, tt[1] as f32, tt[2] as f32, 1.0)))
 }
 
-/// Refuses fisheye / non-pinhole models and (unless allowed) nonzero distortion, for the
-/// frame (`which` = "frame 3") or, with an empty frame object, the top level.
+/// The frame's projection (`which` = "frame 3"; with an empty frame object, the top level's):
+/// a Kannala–Brandt fisheye for `OPENCV_FISHEYE` / `is_fisheye`, else a pinhole, refused with
+/// (unless allowed) nonzero distortion; other models are refused.
 fn check_lens(
     frame: &Obj,
     top: &Obj,
@@ -137,19 +140,35 @@ fn check_lens(
     warned: &mut bool,
     warnings: &mut Vec<String>,
     path: &Path,
-) -> std::result::Result<(), String> {
+) -> std::result::Result<CameraModel, String> {
     let model = frame.get("camera_model").or_else(|| top.get("camera_model"));
+    let mut fisheye = false;
     if let Some(m) = model {
         let name = m.as_str().ok_or_else(|| format!("'camera_model' is not a string: {m}"))?;
-        if !matches!(name, "OPENCV" | "PINHOLE" | "SIMPLE_PINHOLE") {
+        fisheye = name == "OPENCV_FISHEYE";
+        if !matches!(name, "OPENCV" | "PINHOLE" | "SIMPLE_PINHOLE" | "OPENCV_FISHEYE") {
             return Err(format!(
-                "{which}: camera_model {name:?} is not supported (only pinhole cameras, OPENCV with distortion if allow_distortion is set); undistort the images into a pinhole dataset first"
+                "{which}: camera_model {name:?} is not supported (pinhole cameras, OPENCV with distortion if allow_distortion is set, and OPENCV_FISHEYE); undistort the images into a pinhole dataset first"
             ));
         }
     }
-    let fisheye = frame.get("is_fisheye").or_else(|| top.get("is_fisheye"));
-    if fisheye.and_then(Value::as_bool) == Some(true) {
-        return Err(format!("{which}: is_fisheye is true; fisheye cameras are not supported, undistort the images into a pinhole dataset first"));
+    let is_fisheye = frame.get("is_fisheye").or_else(|| top.get("is_fisheye"));
+    fisheye |= is_fisheye.and_then(Value::as_bool) == Some(true);
+    if fisheye {
+        let mut k = [0.0f32; 4];
+        for (slot, key) in k.iter_mut().zip(["k1", "k2", "k3", "k4"]) {
+            let v = number(frame, top, key)?.unwrap_or(0.0);
+            if !(v as f32).is_finite() {
+                return Err(format!("{which}: fisheye coefficient {key} = {v} is not a finite float"));
+            }
+            *slot = v as f32;
+        }
+        for key in ["p1", "p2"] {
+            if number(frame, top, key)?.is_some_and(|v| v != 0.0) {
+                return Err(format!("{which}: a fisheye with tangential distortion ({key}) is not supported"));
+            }
+        }
+        return Ok(CameraModel::Fisheye { k });
     }
     let mut nonzero = Vec::new();
     for key in DISTORTION_KEYS {
@@ -174,7 +193,7 @@ fn check_lens(
             ));
         }
     }
-    Ok(())
+    Ok(CameraModel::Pinhole)
 }
 
 /// `base/file_path`, trying `.png` then `.jpg` when the path has no extension and does not
@@ -200,6 +219,7 @@ struct Frame {
     name: String,
     path: PathBuf,
     w2c: Mat4,
+    model: CameraModel,
 }
 
 /// Reads one transforms file into views (cameras at full resolution) and image sizes; no points.
@@ -245,10 +265,11 @@ pub(crate) fn read_views(
             .ok_or_else(|| fail("missing 'file_path'".into()))?
             .as_str()
             .ok_or_else(|| fail("'file_path' is not a string".into()))?;
-        check_lens(obj, top, &format!("frame {i}"), opts, &mut warned, &mut warnings, path).map_err(fail)?;
+        let model =
+            check_lens(obj, top, &format!("frame {i}"), opts, &mut warned, &mut warnings, path).map_err(fail)?;
         let w2c = frame_w2c(obj).map_err(fail)?;
         let (img, name) = resolve(base, file_path);
-        parsed.push(Frame { obj: obj.clone(), name, path: img, w2c });
+        parsed.push(Frame { obj: obj.clone(), name, path: img, w2c, model });
     }
 
     let paths: Vec<&Path> = parsed.iter().map(|f| f.path.as_path()).collect();
@@ -265,6 +286,8 @@ pub(crate) fn read_views(
         let angle = |key: &str, px: u32| -> std::result::Result<Option<f64>, String> {
             match number(&f.obj, top, key)? {
                 None => Ok(None),
+                // A fisheye's field of view is equidistant (θ_d = θ at the image edge).
+                Some(a) if a > 0.0 && matches!(f.model, CameraModel::Fisheye { .. }) => Ok(Some(px as f64 / a)),
                 Some(a) if a > 0.0 && a < std::f64::consts::PI => Ok(Some(0.5 * px as f64 / (0.5 * a).tan())),
                 Some(a) => Err(format!("'{key}' = {a} is not a field of view in (0, π) radians")),
             }
@@ -284,7 +307,7 @@ pub(crate) fn read_views(
         }
         let cx = number(&f.obj, top, "cx").map_err(fail)?.unwrap_or(w as f64 / 2.0);
         let cy = number(&f.obj, top, "cy").map_err(fail)?.unwrap_or(h as f64 / 2.0);
-        let mut camera = Camera::new(w, h, fx as f32, fy as f32, f.w2c);
+        let mut camera = Camera::new(w, h, fx as f32, fy as f32, f.w2c).with_model(f.model);
         camera.cx = cx as f32;
         camera.cy = cy as f32;
         views.push(RawView {

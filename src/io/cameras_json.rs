@@ -4,6 +4,12 @@
 //! rotation R given row by row (OpenCV axes). The principal point is the image centre.
 //! `load_cameras_json` turns each entry into a `Camera` with world_to_camera = [Rᵀ | −Rᵀ·C];
 //! `save_cameras_json` writes the same shape back, atomically.
+//!
+//! Cameras other than pinholes add two keys the original trainer does not write (readers that
+//! look fields up by name ignore them): `camera_model`, `"ORTHOGRAPHIC"` (fx, fy in pixels per
+//! world unit) or `"OPENCV_FISHEYE"` (Kannala–Brandt, COLMAP's name), and for a fisheye
+//! `distortion`, `[k1, k2, k3, k4]`. An entry without `camera_model` (or with `"PINHOLE"`) is
+//! a pinhole.
 
 use std::io::Write;
 use std::path::Path;
@@ -13,7 +19,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 use super::{format_err, io_err, write_atomic};
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
 
 /// A camera with the trainer's id and image name.
@@ -38,6 +44,32 @@ struct Entry {
     rotation: [[f64; 3]; 3],
     fy: f64,
     fx: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    camera_model: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    distortion: Option<[f64; 4]>,
+}
+
+/// The projection an entry names, or why it cannot be read.
+fn entry_model(e: &Entry) -> std::result::Result<CameraModel, String> {
+    match (e.camera_model.as_deref(), e.distortion) {
+        (None | Some("PINHOLE"), None) => Ok(CameraModel::Pinhole),
+        (Some("ORTHOGRAPHIC"), None) => Ok(CameraModel::Orthographic),
+        (Some("OPENCV_FISHEYE"), k) => {
+            let k = k.unwrap_or([0.0; 4]);
+            for (i, v) in k.iter().enumerate() {
+                if !(*v as f32).is_finite() {
+                    return Err(format!("distortion[{i}] = {v:e} is not a finite float"));
+                }
+            }
+            Ok(CameraModel::Fisheye { k: k.map(|v| v as f32) })
+        }
+        (Some(m @ ("PINHOLE" | "ORTHOGRAPHIC")), Some(_)) => {
+            Err(format!("camera_model {m:?} with 'distortion': only OPENCV_FISHEYE has distortion coefficients"))
+        }
+        (None, Some(_)) => Err("'distortion' without camera_model \"OPENCV_FISHEYE\"".to_string()),
+        (Some(m), _) => Err(format!("camera_model {m:?} is not one of PINHOLE, ORTHOGRAPHIC, OPENCV_FISHEYE")),
+    }
 }
 
 /// Checks an entry's numbers; the error text is the problem alone.
@@ -85,6 +117,7 @@ fn check_entry(e: &Entry) -> std::result::Result<(), String> {
     if det < 0.0 {
         return Err("rotation is a reflection (determinant −1), not a rotation".to_string());
     }
+    entry_model(e)?;
     Ok(())
 }
 
@@ -100,7 +133,9 @@ fn entry_to_camera(e: &Entry) -> NamedCamera {
         id: e.id,
         name: e.img_name.clone(),
         // check_entry made sure the sizes fit u32.
-        camera: Camera::new(e.width as u32, e.height as u32, e.fx as f32, e.fy as f32, w2c),
+        // check_entry made sure the model reads.
+        camera: Camera::new(e.width as u32, e.height as u32, e.fx as f32, e.fy as f32, w2c)
+            .with_model(entry_model(e).unwrap_or_default()),
     }
 }
 
@@ -111,6 +146,17 @@ fn field<T: DeserializeOwned>(
 ) -> std::result::Result<T, String> {
     let v = obj.get(name).ok_or_else(|| format!("missing field '{name}'"))?;
     T::deserialize(v).map_err(|e| format!("field '{name}': {e}"))
+}
+
+/// Field `name` of a JSON object where present (`null` counts as absent).
+fn optional_field<T: DeserializeOwned>(
+    obj: &serde_json::Map<String, serde_json::Value>,
+    name: &str,
+) -> std::result::Result<Option<T>, String> {
+    match obj.get(name) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => T::deserialize(v).map(Some).map_err(|e| format!("field '{name}': {e}")),
+    }
 }
 
 fn parse_entry(v: &serde_json::Value) -> std::result::Result<Entry, String> {
@@ -124,6 +170,8 @@ fn parse_entry(v: &serde_json::Value) -> std::result::Result<Entry, String> {
         rotation: field(obj, "rotation")?,
         fy: field(obj, "fy")?,
         fx: field(obj, "fx")?,
+        camera_model: optional_field(obj, "camera_model")?,
+        distortion: optional_field(obj, "distortion")?,
     };
     check_entry(&entry)?;
     Ok(entry)
@@ -185,6 +233,15 @@ fn camera_to_entry(nc: &NamedCamera) -> std::result::Result<Entry, String> {
         rotation,
         fy: short(cam.fy),
         fx: short(cam.fx),
+        camera_model: match cam.model {
+            CameraModel::Pinhole => None,
+            CameraModel::Orthographic => Some("ORTHOGRAPHIC".into()),
+            CameraModel::Fisheye { .. } => Some("OPENCV_FISHEYE".into()),
+        },
+        distortion: match cam.model {
+            CameraModel::Fisheye { k } => Some(k.map(short)),
+            _ => None,
+        },
     };
     check_entry(&entry)?;
     Ok(entry)

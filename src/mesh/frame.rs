@@ -52,6 +52,12 @@ impl DepthFrame {
                 c.fx, c.fy
             )));
         }
+        if c.model != crate::camera::CameraModel::Pinhole {
+            return Err(Error::InvalidArgument(format!(
+                "meshing integrates depth through pinhole cameras; this view's camera is {}",
+                c.model.name()
+            )));
+        }
         Ok(())
     }
 

@@ -161,10 +161,8 @@ fn fit_to_sfm_points(dataset: &Dataset, priors: &mut [DepthPrior]) {
         let (mut p, mut t) = (Vec::new(), Vec::new());
         for pos in &points.positions {
             let q = cam.world_to_camera.transform_point3(glam::Vec3::from_array(*pos));
-            if q.z <= cam.near {
-                continue;
-            }
-            let (u, v) = (cam.fx * q.x / q.z + cam.cx, cam.fy * q.y / q.z + cam.cy);
+            let Some(pixel) = cam.pixel_of(q) else { continue };
+            let (u, v) = (pixel.x, pixel.y);
             if !(u >= 0.0 && v >= 0.0 && u < cam.width as f32 && v < cam.height as f32) {
                 continue;
             }

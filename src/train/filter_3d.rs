@@ -11,9 +11,12 @@
 //! seen; `f = distance / focal · sqrt(0.2)` with `focal` the largest `fx` of the cameras. Where
 //! the reference projects about the image centre, this uses the camera's principal point (the
 //! same for centred cameras). If no centre is seen at all every filter is 0 (the reference would
-//! fail); a non-finite centre gets 0.
+//! fail); a non-finite centre gets 0. Other camera models: a centre counts where the camera's
+//! own projection puts it (`Camera::project_f64`); a fisheye's distance is z, as a pinhole's
+//! (its sampling interval at the image centre); an orthographic camera samples every 1/fx
+//! whatever the depth, so its distance is `focal / fx`.
 
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 
 /// The filter's variance in pixels² (Mip-Splatting's `0.2`: `f = d / focal · sqrt(0.2)`).
 pub const FILTER_VARIANCE_PX: f64 = 0.2;
@@ -22,8 +25,8 @@ pub const FILTER_NEAR: f64 = 0.2;
 /// How far beyond the image a projected centre may fall and still count (15% per side).
 pub const FILTER_SCREEN_MARGIN: f64 = 0.15;
 
-/// A camera in f64: world-to-camera rows, (fx, fy, cx, cy), (width, height).
-type View = ([[f64; 4]; 3], [f64; 4], [f64; 2]);
+/// A camera in f64: world-to-camera rows, the camera, (width, height).
+type View<'a> = ([[f64; 4]; 3], &'a Camera, [f64; 2]);
 
 /// The 3D filter of every centre in `means` from `cameras` (see the module docs), in f64,
 /// rounded to f32.
@@ -34,8 +37,7 @@ pub fn compute_filter_3d(means: &[[f32; 3]], cameras: &[Camera]) -> Vec<f32> {
         .map(|c| {
             let m = c.world_to_camera.as_dmat4();
             let rows = [0, 1, 2].map(|r| [0, 1, 2, 3].map(|k| m.col(k)[r]));
-            let intr = [f64::from(c.fx), f64::from(c.fy), f64::from(c.cx), f64::from(c.cy)];
-            (rows, intr, [f64::from(c.width), f64::from(c.height)])
+            (rows, c, [f64::from(c.width), f64::from(c.height)])
         })
         .collect();
     let distance: Vec<Option<f64>> = means
@@ -46,14 +48,17 @@ pub fn compute_filter_3d(means: &[[f32; 3]], cameras: &[Camera]) -> Vec<f32> {
                 return None;
             }
             let mut best: Option<f64> = None;
-            for (rows, [fx, fy, cx, cy], [w, h]) in &views {
+            for (rows, camera, [w, h]) in &views {
                 let cam = rows.map(|r| r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + r[3]);
                 let z = cam[2];
                 if z.is_nan() || z <= FILTER_NEAR {
                     continue;
                 }
-                let x = cam[0] / z * fx + cx;
-                let y = cam[1] / z * fy + cy;
+                let Some([x, y]) = Camera { near: FILTER_NEAR as f32, ..**camera }.project_f64(cam) else { continue };
+                let z = match camera.model {
+                    CameraModel::Orthographic => focal / f64::from(camera.fx),
+                    _ => z,
+                };
                 let inside =
                     |v: f64, size: f64| v >= -FILTER_SCREEN_MARGIN * size && v <= (1.0 + FILTER_SCREEN_MARGIN) * size;
                 if inside(x, *w) && inside(y, *h) {

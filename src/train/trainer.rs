@@ -329,6 +329,15 @@ impl TrainConfig {
                 self.random_init_points, self.max_gaussians
             )));
         }
+        if self.mode == SplatKind::Surfel2d {
+            if let Some(v) = dataset.cameras.iter().find(|v| v.camera.model != crate::camera::CameraModel::Pinhole) {
+                return Err(Error::InvalidArgument(format!(
+                    "--mode 2dgs trains with pinhole cameras only; view {:?} has a {} camera (train it with --mode 3dgs, or undistort the images)",
+                    v.name,
+                    v.camera.model.name()
+                )));
+            }
+        }
         Ok(())
     }
 
