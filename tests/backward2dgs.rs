@@ -2,7 +2,8 @@
 //! against f64 central finite differences of the surfel reference forward
 //! (`reference::render2dgs`), for every parameter kind (centre, log scales, quaternion,
 //! opacity logit, SH DC and rest), with the loss on RGB, depth, alpha, normal, distortion and
-//! median depth separately and all together, in every accumulation mode; bit-identity of the
+//! median depth separately and all together, in every accumulation mode (all together through an
+//! orthographic camera too); bit-identity of the
 //! deterministic mode; the densification accumulators; misuse.
 //!
 //! The loss is `L = Σ w·rgb + Σ v·depth + Σ u·alpha + Σ a·normal + Σ b·distortion + Σ c·median`
@@ -38,6 +39,13 @@ fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     cam.cx += g.range(-2.0, 2.0);
     cam.cy += g.range(-2.0, 2.0);
     cam
+}
+
+/// [`camera`] as an orthographic camera showing the plane through the origin at its scale.
+fn orthographic_camera(g: &mut Gen, width: u32, height: u32) -> Camera {
+    let cam = camera(g, width, height);
+    let d = cam.world_to_camera.transform_point3(Vec3::ZERO).z;
+    Camera { fx: cam.fx / d, fy: cam.fy / d, ..cam.with_model(vksplat::camera::CameraModel::Orthographic) }
 }
 
 /// Well-behaved surfels: opacity in [0.1, 0.9], tangent scales 0.06..0.5, the ignored third
@@ -239,9 +247,21 @@ fn make_case(
     height: u32,
     terms: Terms,
 ) -> (GaussianScene, Camera, Weights) {
+    make_case_with(rng, n, width, height, terms, false)
+}
+
+/// [`make_case`], through an orthographic camera where `orthographic`.
+fn make_case_with(
+    rng: &mut common::Rng,
+    n: usize,
+    width: u32,
+    height: u32,
+    terms: Terms,
+    orthographic: bool,
+) -> (GaussianScene, Camera, Weights) {
     let mut g = Gen(rng);
     for _ in 0..400 {
-        let cam = camera(&mut g, width, height);
+        let cam = if orthographic { orthographic_camera(&mut g, width, height) } else { camera(&mut g, width, height) };
         let s = scene(&mut g, n, 3);
         let projected = project(&s, &cam);
         if projected.iter().filter(|p| p.visible).count() == 0 {
@@ -326,9 +346,12 @@ fn gradients_match_finite_differences() {
         (6, 40, 30, only(4)),
         (6, 40, 30, only(5)),
         (12, 40, 30, Terms([true; 6])),
+        // The last case through an orthographic camera.
+        (8, 32, 24, Terms([true; 6])),
     ];
     for (case, &(n, width, height, terms)) in cases.iter().enumerate() {
-        let (scene, cam, w) = make_case(&mut rng, n, width, height, terms);
+        let orthographic = case + 1 == cases.len();
+        let (scene, cam, w) = make_case_with(&mut rng, n, width, height, terms, orthographic);
         let (fd, skipped) = finite_differences(&scene, &cam, &w);
         total_skipped += skipped;
         let row = if terms.0.iter().all(|&t| t) { 6 } else { terms.0.iter().position(|&t| t).unwrap_or(0) };

@@ -8,7 +8,8 @@
 //!   reference for both models on random scenes (0, 1 and many Gaussians, outputs poisoned).
 //! - The backward against f64 central finite differences of the reference for both models,
 //!   every parameter kind (as tests/antialiased.rs and tests/backward.rs).
-//! - Surfels refuse the models with an error naming them.
+//! - Surfels refuse fisheye cameras (rendering) and both models (training) with errors naming
+//!   them; orthographic surfels are checked in tests/render2dgs.rs and tests/backward2dgs.rs.
 
 mod common;
 
@@ -293,21 +294,38 @@ fn gradients_match_finite_differences() {
 }
 
 #[test]
-fn surfels_refuse_other_models() {
+fn surfels_refuse_fisheye_cameras() {
     let mut rng = common::Rng::for_test("camera_models_surfels");
     let mut g = Gen(&mut rng);
     let s = scene(&mut g, 3, 0, 0.5);
     let ctx = common::ctx();
     let mut r = renderer();
-    for model in [CameraModel::Orthographic, CameraModel::Fisheye { k: [0.0; 4] }] {
-        let cam = camera(&mut g, model, 16, 16);
-        let err = reference::render2dgs::project_surfels(&s, &cam, 0).unwrap_err().to_string();
-        assert!(err.contains(model.name()), "{err}");
-        let gpu = GpuScene::upload_as(&ctx, &s, vksplat::scene::SplatKind::Surfel2d).expect("upload");
-        let Err(err) = r.render(&gpu, &cam, &options([0.0; 3])) else { panic!("{model:?}: surfels rendered") };
-        let err = err.to_string();
-        assert!(err.contains(model.name()) && err.contains("pinhole"), "{err}");
+    let model = CameraModel::Fisheye { k: [0.0; 4] };
+    let cam = camera(&mut g, model, 16, 16);
+    let err = reference::render2dgs::project_surfels(&s, &cam, 0).unwrap_err().to_string();
+    assert!(err.contains("fisheye"), "{err}");
+    let gpu = GpuScene::upload_as(&ctx, &s, vksplat::scene::SplatKind::Surfel2d).expect("upload");
+    let Err(err) = r.render(&gpu, &cam, &options([0.0; 3])) else { panic!("surfels rendered through a fisheye") };
+    let err = err.to_string();
+    assert!(err.contains("fisheye") && err.contains("orthographic"), "{err}");
+    // Orthographic surfels render (tests/render2dgs.rs and tests/backward2dgs.rs check them).
+    let cam = camera(&mut g, CameraModel::Orthographic, 16, 16);
+    r.render(&gpu, &cam, &options([0.0; 3])).expect("orthographic surfels");
+    drop(r); // fisheye_capture takes the shared renderer
+    // Training surfels needs pinholes (the depth-normal loss unprojects through one).
+    let mut dataset_err = None;
+    let config = vksplat::train::TrainConfig::surfels();
+    let dir = train_common::out_dir("surfel_fisheye");
+    fisheye_capture(&dir, &s, model, 2);
+    let dataset =
+        vksplat::dataset::load_dataset(&dir, &vksplat::dataset::DatasetOptions { eval_every: 0, ..Default::default() })
+            .expect("load");
+    if let Err(e) = config.validate_for(&dataset) {
+        dataset_err = Some(e.to_string());
     }
+    let err = dataset_err.expect("2dgs training on fisheye views refused");
+    assert!(err.contains("--mode 2dgs") && err.contains("fisheye"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
     common::assert_validation_clean(&ctx);
 }
 

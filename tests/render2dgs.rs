@@ -65,6 +65,12 @@ fn random_camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     cam
 }
 
+/// `cam` as an orthographic camera that shows the plane through the origin at the same scale.
+fn orthographic(cam: &Camera) -> Camera {
+    let d = cam.world_to_camera.transform_point3(Vec3::ZERO).z;
+    Camera { fx: cam.fx / d, fy: cam.fy / d, ..cam.with_model(vksplat::camera::CameraModel::Orthographic) }
+}
+
 fn camera_centre(cam: &Camera) -> Vec3 {
     cam.world_to_camera.inverse().transform_point3(Vec3::ZERO)
 }
@@ -297,16 +303,25 @@ fn surfel_projection_matches_reference_on_random_scenes() {
     let mut rng = common::Rng::for_test("surfel_projection_random");
     let mut g = Gen(&mut rng);
     let mut r = renderer();
-    let cases: &[(usize, u32, u32, u32)] =
-        &[(1, 64, 48, 0), (10, 64, 48, 1), (257, 100, 75, 2), (1000, 200, 150, 3), (5000, 97, 61, 0)];
+    // (surfels, width, height, SH degree, orthographic camera)
+    let cases: &[(usize, u32, u32, u32, bool)] = &[
+        (1, 64, 48, 0, false),
+        (10, 64, 48, 1, false),
+        (257, 100, 75, 2, false),
+        (1000, 200, 150, 3, false),
+        (5000, 97, 61, 0, false),
+        (1, 64, 48, 0, true),
+        (1000, 120, 90, 2, true),
+    ];
     let mut visible = 0;
-    for &(n, w, h, degree) in cases {
+    for &(n, w, h, degree, ortho) in cases {
         let cam = random_camera(&mut g, w, h);
+        let cam = if ortho { orthographic(&cam) } else { cam };
         let scene = random_scene(&mut g, n, degree, &cam, true);
         let got = r.project(&upload(&scene), &cam, &poisoned([0.0; 3])).unwrap();
         let want = project_surfels(&scene, &cam, degree).unwrap();
-        let st = compare_projection(&got, &want, &scene, &cam, &format!("n={n} {w}x{h} sh{degree}"));
-        eprintln!("n={n} {w}x{h}: {st:?}");
+        let st = compare_projection(&got, &want, &scene, &cam, &format!("n={n} {w}x{h} sh{degree} ortho {ortho}"));
+        eprintln!("n={n} {w}x{h} ortho {ortho}: {st:?}");
         visible += st.visible;
     }
     assert!(visible > 500, "too few visible surfels: {visible}");
@@ -474,11 +489,18 @@ fn surfel_render_matches_reference_end_to_end() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("surfel_end_to_end");
     let mut g = Gen(&mut rng);
-    let cases: &[(usize, u32, u32, u32, bool)] =
-        &[(1, 64, 48, 0, false), (200, 64, 48, 3, false), (1000, 160, 120, 3, false), (5000, 100, 75, 1, true)];
+    // (surfels, width, height, SH degree, awkward, orthographic camera)
+    let cases: &[(usize, u32, u32, u32, bool, bool)] = &[
+        (1, 64, 48, 0, false, false),
+        (200, 64, 48, 3, false, false),
+        (1000, 160, 120, 3, false, false),
+        (5000, 100, 75, 1, true, false),
+        (300, 96, 72, 2, false, true),
+    ];
     let (mut plain_edges, mut plain_pixels) = (0usize, 0usize);
-    for &(n, w, h, degree, awkward) in cases {
+    for &(n, w, h, degree, awkward, ortho) in cases {
         let cam = random_camera(&mut g, w, h);
+        let cam = if ortho { orthographic(&cam) } else { cam };
         let scene = random_scene(&mut g, n, degree, &cam, awkward);
         let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
         let out = renderer().render(&upload(&scene), &cam, &poisoned(bg)).unwrap();

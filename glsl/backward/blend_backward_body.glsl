@@ -61,7 +61,8 @@
 // J = [[k.x, k.y], [l.x, l.y]] (det q.z) and a = J^-T (gu, gv): dL/dTu = a.x P, dL/dTv = a.y P,
 // dL/dTw = (gz - x a.x - y a.y) P. (The reference's dL/dk = l x dL/dq, dL/dl = dL/dq x k is the
 // same in exact arithmetic but goes through k.z = x Tw.z - Tu.z and l.z, which cancel in f32:
-// 1.4e-2 off on a tilted surfel where this form is 2e-4 off.)
+// 1.4e-2 off on a tilted surfel where this form is 2e-4 off.) Orthographic cameras: M's
+// homogeneous row is (0, 0, 1) and Tw the depth row alone, so dL/dTw = gz P.
 // With rho = rho2 (low-pass fallback): rho2 = 2 |mean2d - x|^2 gives dL/dmean2d (pixels; the
 // reference's dL_dmean2D, nonzero only there) and the centre depth z = Tw.z gets gz. The median
 // depth (blend_2dgs: the depth of the last contributor that saw T > 0.5 before its own
@@ -266,6 +267,7 @@ void main() {
     const bool has_median = (pc.flags & 16u) != 0u;
 #endif
     const float near = params.clip.x;
+    const bool orthographic = params.modes.z == CAMERA_ORTHOGRAPHIC;
     vec4 dstate[PIXELS]; // final A, M1, M2 (of m - m0), m0
     float g_dist[PIXELS];
     uint median_at[PIXELS]; // list position + 1 of the median contributor (0: none / no gradient)
@@ -437,7 +439,7 @@ void main() {
 #ifdef SURFEL
                 // The forward's evaluation (lib/splat.glsl, as blend_2dgs.comp).
                 SurfelHit hit;
-                if (!surfel_hit(centre[k], d, tu, tv, tw, near, hit)) continue;
+                if (!surfel_hit(centre[k], d, tu, tv, tw, orthographic, near, hit)) continue;
                 const vec3 kk = hit.k, ll = hit.l;
                 const vec2 uv = hit.uv;
                 const bool on_splat = hit.on_splat;
@@ -505,7 +507,8 @@ void main() {
                     // dL/dk = l x dL/dq, dL/dl = dL/dq x k, without k.z and l.z.
                     const vec2 a = vec2(ll.y * gu - ll.x * gv, kk.x * gv - kk.y * gu) / hit.q.z;
                     const vec3 P = vec3(uv, 1.0);
-                    const vec3 gtw = (gz - centre[k].x * a.x - centre[k].y * a.y) * P;
+                    // Orthographic: Tw is the depth row alone (the homogeneous row is constant).
+                    const vec3 gtw = (orthographic ? gz : gz - centre[k].x * a.x - centre[k].y * a.y) * P;
                     for (uint c = 0; c < 3u; ++c) {
                         sums[REC_TU + c] += a.x * P[c];
                         sums[REC_TV + c] += a.y * P[c];

@@ -22,7 +22,8 @@
 // fx t_v.x + cx t_v.z, fx p.x + cx p.z), Tv likewise with fy, cy, Tw = (t_u.z, t_v.z, p.z) give
 // dL/dt_u, dL/dt_v, dL/dp; t_u = s_u W R0, t_v = s_v W R1, the normal = sign W R2 (sign: the
 // forward's facing flip), p = W mean + t. R is from the normalised quaternion (as
-// project_backward), s = exp(log scales), opacity = sigmoid(logit).
+// project_backward), s = exp(log scales), opacity = sigmoid(logit). Orthographic cameras
+// (project_2dgs.comp): the box centre is (Tu.z, Tv.z) and Tu, Tv carry no cx, cy terms.
 #include "lib/common.glsl"
 #include "lib/camera.glsl"
 #include "lib/quat.glsl"
@@ -69,19 +70,31 @@ void main() {
     vec3 gTv = vec3(gr[SURFEL_TV], gr[SURFEL_TV + 1u], gr[SURFEL_TV + 2u]);
     vec3 gTw = vec3(gr[SURFEL_TW], gr[SURFEL_TW + 1u], gr[SURFEL_TW + 2u]);
 
-    // Box centre -> transform rows.
-    const float d = dot(TT * Tw, Tw);
-    const vec2 c2 = vec2(dot(TT * Tu, Tw), dot(TT * Tv, Tw)) / d;
+    const bool orthographic = params.modes.z == CAMERA_ORTHOGRAPHIC;
     const vec2 gm = vec2(gr[SURFEL_MEAN2D], gr[SURFEL_MEAN2D + 1u]);
-    gTu += gm.x * TT * Tw / d;
-    gTv += gm.y * TT * Tw / d;
-    gTw += TT * (gm.x * Tu + gm.y * Tv) / d - 2.0 * dot(gm, c2) * TT * Tw / d;
-
-    // Rows -> camera-space tangents and centre.
     const float fx = params.focal.x, fy = params.focal.y, cx = params.focal.z, cy = params.focal.w;
-    const vec3 g_tu = vec3(fx * gTu.x, fy * gTv.x, cx * gTu.x + cy * gTv.x + gTw.x);
-    const vec3 g_tv = vec3(fx * gTu.y, fy * gTv.y, cx * gTu.y + cy * gTv.y + gTw.y);
-    const vec3 g_p = vec3(fx * gTu.z, fy * gTv.z, cx * gTu.z + cy * gTv.z + gTw.z);
+    vec3 g_tu, g_tv, g_p;
+    if (orthographic) {
+        // Box centre (Tu.z, Tv.z); Tu = (fx t_u.x, fx t_v.x, fx p.x + cx), Tv likewise, Tw the
+        // depth row (t_u.z, t_v.z, p.z).
+        gTu.z += gm.x;
+        gTv.z += gm.y;
+        g_tu = vec3(fx * gTu.x, fy * gTv.x, gTw.x);
+        g_tv = vec3(fx * gTu.y, fy * gTv.y, gTw.y);
+        g_p = vec3(fx * gTu.z, fy * gTv.z, gTw.z);
+    } else {
+        // Box centre -> transform rows.
+        const float d = dot(TT * Tw, Tw);
+        const vec2 c2 = vec2(dot(TT * Tu, Tw), dot(TT * Tv, Tw)) / d;
+        gTu += gm.x * TT * Tw / d;
+        gTv += gm.y * TT * Tw / d;
+        gTw += TT * (gm.x * Tu + gm.y * Tv) / d - 2.0 * dot(gm, c2) * TT * Tw / d;
+
+        // Rows -> camera-space tangents and centre.
+        g_tu = vec3(fx * gTu.x, fy * gTv.x, cx * gTu.x + cy * gTv.x + gTw.x);
+        g_tv = vec3(fx * gTu.y, fy * gTv.y, cx * gTu.y + cy * gTv.y + gTw.y);
+        g_p = vec3(fx * gTu.z, fy * gTv.z, cx * gTu.z + cy * gTv.z + gTw.z);
+    }
 
     const vec3 mean = vec3(means[3 * i], means[3 * i + 1], means[3 * i + 2]);
     const vec2 s = exp(vec2(log_scales[3 * i], log_scales[3 * i + 1]));
@@ -119,7 +132,8 @@ void main() {
     // dL/dTu.z, dL/dTv.z times the depth Tw.z is dL/d(centre pixel) for the splat moved parallel
     // to the image plane (Tu.z = x z); times (W/2, H/2) as Inria's NDC units, so 2DGS's 2e-4
     // threshold applies as in 3DGS. The low-pass gradient gm is not part of it (as there).
-    const vec2 ndc = 0.5 * vec2(params.image.xy) * Tw.z;
+    // (Orthographic: the centre pixel is Tu.z itself, no depth factor.)
+    const vec2 ndc = 0.5 * vec2(params.image.xy) * (orthographic ? 1.0 : Tw.z);
     grad2d_accum[i] += length(vec2(gr[SURFEL_TU + 2u], gr[SURFEL_TV + 2u]) * ndc);
     absgrad_accum[i] += length(vec2(gr[SURFEL_ABSGRAD], gr[SURFEL_ABSGRAD + 1u]) * ndc);
     visible_count[i] += 1u;

@@ -52,9 +52,12 @@ struct SurfelHit {
 // The intersection of the surfel with transform rows (tu, tv, tw) at pixel centre `centre`,
 // d = mean2d - centre. False where the surfel is skipped before its alpha: |q.z| < FLT_MIN (or
 // NaN), or a depth below `near` (or NaN). Its Gaussian factor is exp(-0.5 rho).
-bool surfel_hit(vec2 centre, vec2 d, vec3 tu, vec3 tv, vec3 tw, float near, out SurfelHit h) {
-    h.k = centre.x * tw - tu;
-    h.l = centre.y * tw - tv;
+bool surfel_hit(vec2 centre, vec2 d, vec3 tu, vec3 tv, vec3 tw, bool orthographic, float near, out SurfelHit h) {
+    // M's homogeneous row: Tw for a pinhole (w = z), (0, 0, 1) for an orthographic camera,
+    // whose Tw is the depth row alone (project_2dgs.comp).
+    const vec3 hw = orthographic ? vec3(0.0, 0.0, 1.0) : tw;
+    h.k = centre.x * hw - tu;
+    h.l = centre.y * hw - tv;
     h.q = cross(h.k, h.l);
     if (!(abs(h.q.z) >= FLT_MIN)) return false;
     h.uv = h.q.xy / h.q.z;

@@ -106,7 +106,7 @@ shared float s_features[BATCH * CHANNELS];
 #define BLEND_PIXEL(j, k) \
     thread_done = false; \
     SurfelHit hit; \
-    if (!surfel_hit(centre[k], xy - centre[k], tu, tv, tw, params.clip.x, hit)) continue; \
+    if (!surfel_hit(centre[k], xy - centre[k], tu, tv, tw, params.modes.z == CAMERA_ORTHOGRAPHIC, params.clip.x, hit)) continue; \
     const float depth = hit.depth; \
     const float alpha = splat_alpha(no.w, exp(-0.5 * hit.rho)); \
     if (alpha < ALPHA_MIN) continue; \

@@ -12,6 +12,10 @@
 //        Tu, Tv, Tw of the ray-splat transform M = K [t_u | t_v | p_view] (t_u, t_v the
 //        camera-space tangents scaled by s_u, s_v), so the homogeneous pixel of local (u, v) is
 //        M (u, v, 1) and Tw . (u, v, 1) is its camera depth. A culled surfel gets zeros.
+// Orthographic cameras (params.modes.z): Tu = (fx t_u.x, fx t_v.x, fx p.x + cx), Tv likewise,
+// Tw the depth row (t_u.z, t_v.z, p.z) alone and M's homogeneous row (0, 0, 1), which the box
+// uses (then centre = (Tu.z, Tv.z), half extent^2 = 9 |Tu.xy|^2, no cancellation); the facing
+// test uses the view axis. Fisheye cameras are refused on the host.
 // Culls: non-finite input or intermediate, centre z <= near, exactly edge-on (n . p = 0), a
 // degenerate box (d = 0), an empty tile rectangle.
 // Numerics: the centre is the compensated dot product of project.comp (same depth keys, same
@@ -107,16 +111,25 @@ void main() {
         return;
     }
     const float fx = params.focal.x, fy = params.focal.y, cx = params.focal.z, cy = params.focal.w;
-    const vec3 Tu = vec3(fx * t_u.x + cx * t_u.z, fx * t_v.x + cx * t_v.z, fx * p.x + cx * p.z);
-    const vec3 Tv = vec3(fy * t_u.y + cy * t_u.z, fy * t_v.y + cy * t_v.z, fy * p.y + cy * p.z);
+    const bool orthographic = params.modes.z == CAMERA_ORTHOGRAPHIC;
+    vec3 Tu, Tv;
+    if (orthographic) {
+        Tu = vec3(fx * t_u.x, fx * t_v.x, fma(fx, p.x, cx));
+        Tv = vec3(fy * t_u.y, fy * t_v.y, fma(fy, p.y, cy));
+    } else {
+        Tu = vec3(fx * t_u.x + cx * t_u.z, fx * t_v.x + cx * t_v.z, fx * p.x + cx * p.z);
+        Tv = vec3(fy * t_u.y + cy * t_u.z, fy * t_v.y + cy * t_v.z, fy * p.y + cy * p.z);
+    }
     const vec3 Tw = vec3(t_u.z, t_v.z, p.z);
+    // M's homogeneous row (w = z for a pinhole, 1 for an orthographic camera).
+    const vec3 Th = orthographic ? vec3(0.0, 0.0, 1.0) : Tw;
     if (!(finite3(Tu) && finite3(Tv) && finite3(Tw))) {
         cull(i, CULL_NON_FINITE);
         return;
     }
 
     // Normal facing the camera.
-    const float cosine = -dot(p, n);
+    const float cosine = orthographic ? -n.z : -dot(p, n);
     if (cosine == 0.0) {
         cull(i, CULL_DEGENERATE);
         return;
@@ -124,14 +137,14 @@ void main() {
     const vec3 normal = cosine > 0.0 ? n : -n;
 
     // 3 sigma bounding box (compute_aabb).
-    const float d = CUTOFF_SQ * (Tw.x * Tw.x + Tw.y * Tw.y) - Tw.z * Tw.z;
+    const float d = CUTOFF_SQ * (Th.x * Th.x + Th.y * Th.y) - Th.z * Th.z;
     if (d == 0.0) {
         cull(i, CULL_DEGENERATE);
         return;
     }
-    const vec2 centre = vec2(CUTOFF_SQ * (Tu.x * Tw.x + Tu.y * Tw.y) - Tu.z * Tw.z,
-                             CUTOFF_SQ * (Tv.x * Tw.x + Tv.y * Tw.y) - Tv.z * Tw.z) / d;
-    const vec2 extent = sqrt(max(vec2(EXTENT_SQ_MIN), vec2(half_extent_sq(Tu, Tw, d), half_extent_sq(Tv, Tw, d))));
+    const vec2 centre = vec2(CUTOFF_SQ * (Tu.x * Th.x + Tu.y * Th.y) - Tu.z * Th.z,
+                             CUTOFF_SQ * (Tv.x * Th.x + Tv.y * Th.y) - Tv.z * Th.z) / d;
+    const vec2 extent = sqrt(max(vec2(EXTENT_SQ_MIN), vec2(half_extent_sq(Tu, Th, d), half_extent_sq(Tv, Th, d))));
     const float radius = ceil(max(max(extent.x, extent.y), FILTER_RADIUS));
     if (!(finite1(d) && finite2(centre) && finite2(extent) && finite1(radius))) {
         cull(i, CULL_NON_FINITE);

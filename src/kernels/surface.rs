@@ -40,6 +40,8 @@ pub struct SurfaceIntrinsics {
 }
 
 impl SurfaceIntrinsics {
+    /// The camera's intrinsics, unprojected as a pinhole's whatever its model (the 2DGS trainer
+    /// refuses other models).
     pub fn from_camera(camera: &Camera) -> Self {
         Self { fx: camera.fx, fy: camera.fy, cx: camera.cx, cy: camera.cy }
     }

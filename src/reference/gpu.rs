@@ -58,6 +58,7 @@ pub fn surfels_from_gpu(p: &GpuProjection) -> Vec<ProjectedSurfel> {
                 depth: p.sort_depth(i),
                 mean2d: p.means2d[i].map(f64::from),
                 transform: [[t[0], t[1], t[2]], [t[3], t[4], t[5]], [t[6], t[7], t[8]]],
+                orthographic: p.camera_model == crate::camera::CameraModel::Orthographic,
                 normal: p.normals[i].map(f64::from),
                 extent: [0.0; 2],
                 radius: p.radii[i],

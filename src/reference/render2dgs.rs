@@ -21,6 +21,11 @@
 //!    homogeneous pixel of local `(u, v)` is `M·(u, v, 1)`. It is stored as its three **rows**
 //!    `Tu, Tv, Tw` (the reference's `T[0], T[1], T[2]`): `Tw = (t_u.z, t_v.z, p_view.z)`, so
 //!    `Tw·(u, v, 1)` is the camera-space depth of the point.
+//!    **Orthographic** cameras: a point (X, Y, Z) lands at (fx·X + cx, fy·Y + cy), so
+//!    `Tu = (fx t_u.x, fx t_v.x, fx p.x + cx)`, `Tv` likewise, `M`'s homogeneous row is
+//!    `(0, 0, 1)` instead of `Tw` ([`ProjectedSurfel::homogeneous`]) and `Tw` remains the depth
+//!    row; the box (step 4) and the ray (below) use the homogeneous row, the facing test the
+//!    view axis `(0, 0, 1)` instead of `p_view`. Fisheye cameras are refused.
 //! 3. The normal `n = W₃ₓ₃·R[:,2]` in the **camera frame**, flipped to face the camera
 //!    (`dot(n, p_view) < 0`); a surfel exactly edge-on (`dot(n, p_view) == 0`) is culled
 //!    ([`CullReason::DegenerateCovariance`]).
@@ -43,7 +48,7 @@
 //! Per pixel centre `x = (i + 0.5, j + 0.5)`, front to back over the tile list (centre-depth
 //! order, ties by index):
 //! - the ray through `x` is the intersection of the planes `k = x.x·Tw − Tu` and
-//!   `l = x.y·Tw − Tv` (homogeneous in `(u, v, 1)`), so `(u, v, 1) ∝ q = k × l`; skipped if
+//!   `l = x.y·Tw − Tv` (homogeneous in `(u, v, 1)`; orthographic: `(0, 0, 1)` for `Tw`), so `(u, v, 1) ∝ q = k × l`; skipped if
 //!   `|q.z|` is below the smallest normal f32 (parallel ray; f32 hardware flushes such values
 //!   to zero, so the reference does too);
 //! - `ρ₃ = u² + v²` with `(u, v) = (q.x, q.y)/q.z`, `ρ₂ = 2·|mean2d − x|²` (low-pass,
@@ -82,7 +87,7 @@ use super::projection::{
 };
 use super::raster::{self, Binning, Composite, Splat, Step};
 use super::{CullReason, ReferenceOptions};
-use crate::camera::Camera;
+use crate::camera::{Camera, CameraModel};
 use crate::error::Result;
 use crate::scene::GaussianScene;
 
@@ -115,8 +120,13 @@ pub struct ProjectedSurfel {
     pub depth: f64,
     /// Centre of the 3σ bounding box in pixels (centres at `i + 0.5`): the low-pass centre.
     pub mean2d: [f64; 2],
-    /// Rows `Tu, Tv, Tw` of the ray-splat transform `M = K·[t_u | t_v | p_view]`.
+    /// Rows `Tu, Tv, Tw` of the ray-splat transform `M = K·[t_u | t_v | p_view]`; `Tw·(u, v, 1)`
+    /// is the camera depth. For an orthographic camera `Tw` is that depth row
+    /// `(t_u.z, t_v.z, p_view.z)` alone and M's homogeneous row is `(0, 0, 1)`
+    /// ([`ProjectedSurfel::homogeneous`]).
     pub transform: [[f64; 3]; 3],
+    /// Seen through an orthographic camera (module docs).
+    pub orthographic: bool,
     /// Camera-frame unit normal, facing the camera.
     pub normal: [f64; 3],
     /// Half extent of the 3σ bounding box (pixels).
@@ -138,6 +148,7 @@ impl ProjectedSurfel {
             depth: 0.0,
             mean2d: [0.0; 2],
             transform: [[0.0; 3]; 3],
+            orthographic: false,
             normal: [0.0; 3],
             extent: [0.0; 2],
             radius: 0,
@@ -146,6 +157,18 @@ impl ProjectedSurfel {
             color: [0.0; 3],
             clamped: [false; 3],
             opacity: 0.0,
+        }
+    }
+}
+
+impl ProjectedSurfel {
+    /// The homogeneous row of `M`: `Tw` for a pinhole (w = z), `(0, 0, 1)` for an orthographic
+    /// camera (w = 1).
+    pub fn homogeneous(&self) -> [f64; 3] {
+        if self.orthographic {
+            [0.0, 0.0, 1.0]
+        } else {
+            self.transform[2]
         }
     }
 }
@@ -181,8 +204,9 @@ pub struct SurfelHit {
 /// The ray through pixel centre `x` against surfel `s` (see the module docs).
 pub fn evaluate(s: &ProjectedSurfel, x: [f64; 2], near: f64) -> Option<SurfelHit> {
     let [tu, tv, tw] = s.transform;
-    let k = [0, 1, 2].map(|a| x[0] * tw[a] - tu[a]);
-    let l = [0, 1, 2].map(|a| x[1] * tw[a] - tv[a]);
+    let h = s.homogeneous();
+    let k = [0, 1, 2].map(|a| x[0] * h[a] - tu[a]);
+    let l = [0, 1, 2].map(|a| x[1] * h[a] - tv[a]);
     let q = [k[1] * l[2] - k[2] * l[1], k[2] * l[0] - k[0] * l[2], k[0] * l[1] - k[1] * l[0]];
     if q[2].is_nan() || q[2].abs() < f64::from(f32::MIN_POSITIVE) {
         return None;
@@ -236,7 +260,7 @@ pub fn project_surfels(scene: &GaussianScene, camera: &Camera, active_sh_degree:
 }
 
 /// [`project_surfels`] with explicit options (only `tile_size` matters for surfels; the
-/// antialiased mode is for 3D Gaussians and an error here, as is a camera other than a pinhole).
+/// antialiased mode is for 3D Gaussians and an error here, as is a fisheye camera).
 pub fn project_surfels_with(
     scene: &GaussianScene,
     camera: &Camera,
@@ -246,9 +270,9 @@ pub fn project_surfels_with(
     if options.antialiased {
         return Err(crate::error::Error::InvalidArgument("reference: antialiased mode is for 3D Gaussians".into()));
     }
-    if camera.model != crate::camera::CameraModel::Pinhole {
+    if matches!(camera.model, CameraModel::Fisheye { .. }) {
         return Err(crate::error::Error::InvalidArgument(format!(
-            "reference: surfels are rendered with pinhole cameras only, not {}",
+            "reference: surfels are rendered with pinhole and orthographic cameras only, not {}",
             camera.model.name()
         )));
     }
@@ -366,10 +390,12 @@ fn blend_pixel(projected: &[ProjectedSurfel], list: &[usize], x: [f64; 2], near:
     PixelState { colour, m1, m2, normal, distortion, median_depth, median_contrib, end }
 }
 
-/// The screen-space box of the 3σ ellipse from the transform rows (module docs, step 4):
-/// `(centre, half extent)`, or `None` when `d == 0`.
-pub fn surfel_aabb(transform: &[[f64; 3]; 3]) -> Option<([f64; 2], [f64; 2])> {
-    let [tu, tv, tw] = transform;
+/// The screen-space box of the 3σ ellipse from the transform rows Tu, Tv and M's homogeneous
+/// row (module docs, step 4; `Tw` for a pinhole): `(centre, half extent)`, or `None` when
+/// `d == 0`.
+pub fn surfel_aabb(transform: &[[f64; 3]; 3], homogeneous: &[f64; 3]) -> Option<([f64; 2], [f64; 2])> {
+    let [tu, tv, _] = transform;
+    let tw = homogeneous;
     let c2 = CUTOFF * CUTOFF;
     let t = [c2, c2, -1.0];
     let dot3 = |a: &[f64; 3], b: &[f64; 3]| (0..3).map(|i| t[i] * a[i] * b[i]).sum::<f64>();
@@ -404,22 +430,34 @@ fn project_one(
     let t_u = check_all(to_cam(0).map(|v| v * scale[0]))?;
     let t_v = check_all(to_cam(1).map(|v| v * scale[1]))?;
     let n = to_cam(2);
-    // M = K · [t_u | t_v | p_view]; rows Tu, Tv, Tw.
-    let k_row = |col: [f64; 3]| [view.fx * col[0] + view.cx * col[2], view.fy * col[1] + view.cy * col[2], col[2]];
-    let cols = [k_row(t_u), k_row(t_v), k_row(p_view)];
+    // M = K · [t_u | t_v | p_view]; rows Tu, Tv, Tw. Orthographic: pixel = (fx·X + cx,
+    // fy·Y + cy) of the point (X, Y, Z), so Tu = (fx t_u.x, fx t_v.x, fx p.x + cx), likewise Tv,
+    // and Tw the depth row (t_u.z, t_v.z, p.z); M's homogeneous row is (0, 0, 1).
+    let orthographic = view.model == CameraModel::Orthographic;
+    let k_row = |col: [f64; 3], point: bool| {
+        if orthographic {
+            let w = if point { 1.0 } else { 0.0 };
+            [view.fx * col[0] + view.cx * w, view.fy * col[1] + view.cy * w, col[2]]
+        } else {
+            [view.fx * col[0] + view.cx * col[2], view.fy * col[1] + view.cy * col[2], col[2]]
+        }
+    };
+    let cols = [k_row(t_u, false), k_row(t_v, false), k_row(p_view, true)];
     let transform = [0, 1, 2].map(|row| [cols[0][row], cols[1][row], cols[2][row]]);
     for row in transform {
         check_all(row)?;
     }
 
-    // Facing the camera.
-    let cos = -(0..3).map(|a| p_view[a] * n[a]).sum::<f64>();
+    // Facing the camera (the view ray: from the centre through p, or the axis (0, 0, 1)).
+    let ray = if orthographic { [0.0, 0.0, 1.0] } else { p_view };
+    let cos = -(0..3).map(|a| ray[a] * n[a]).sum::<f64>();
     if cos == 0.0 {
         return Err(CullReason::DegenerateCovariance);
     }
     let normal = if cos > 0.0 { n } else { n.map(|v| -v) };
 
-    let (mean2d, extent) = surfel_aabb(&transform).ok_or(CullReason::DegenerateCovariance)?;
+    let homogeneous = if orthographic { [0.0, 0.0, 1.0] } else { transform[2] };
+    let (mean2d, extent) = surfel_aabb(&transform, &homogeneous).ok_or(CullReason::DegenerateCovariance)?;
     let mean2d = check_all(mean2d)?;
     let extent = check_all(extent)?;
     let filter_radius = CUTOFF * (1.0 / FILTER_INV_SQUARE).sqrt();
@@ -433,6 +471,7 @@ fn project_one(
         depth: p_view[2],
         mean2d,
         transform,
+        orthographic,
         normal,
         extent,
         radius: radius as u32,

@@ -203,6 +203,8 @@ pub(super) struct FrameBuffers {
     pub(super) last_n: Option<u32>,
     /// What the last prepared frame rendered.
     pub(super) last_kind: SplatKind,
+    /// The last frame's camera model.
+    pub(super) last_camera_model: crate::camera::CameraModel,
     /// The last frame `render` completed and its intersection count (what `backward` reads).
     pub(super) last_raster: Option<(Frame, u32)>,
 }
@@ -217,6 +219,7 @@ impl FrameBuffers {
             pixels: None,
             last_n: None,
             last_kind: SplatKind::Gaussian3d,
+            last_camera_model: crate::camera::CameraModel::Pinhole,
             last_raster: None,
         })
     }
@@ -260,6 +263,7 @@ impl FrameBuffers {
         self.params.mapped_mut()?.copy_from_slice(bytemuck::bytes_of(&params));
         self.last_n = None;
         self.last_kind = frame.kind;
+        self.last_camera_model = camera.model;
         self.last_raster = None;
         Ok(frame)
     }

@@ -121,9 +121,9 @@ pub(super) fn frame_params(camera: &Camera, scene: &GpuScene, options: &RenderOp
             "antialiased mode is for 3D Gaussians; a 2DGS surfel scene cannot be rendered antialiased".into(),
         ));
     }
-    if camera.model != CameraModel::Pinhole && scene.kind() == SplatKind::Surfel2d {
+    if matches!(camera.model, CameraModel::Fisheye { .. }) && scene.kind() == SplatKind::Surfel2d {
         return Err(Error::InvalidArgument(format!(
-            "2DGS surfels are rendered with pinhole cameras only; this camera is {}",
+            "2DGS surfels are rendered with pinhole and orthographic cameras only; this camera is {}",
             camera.model.name()
         )));
     }

@@ -98,6 +98,8 @@ pub struct GpuProjection {
     /// What was projected. For `Surfel2d`, `conics` is empty and the two fields below hold the
     /// surfel records (`means2d` is the 3σ box centre).
     pub kind: SplatKind,
+    /// The camera model the frame was projected with.
+    pub camera_model: crate::camera::CameraModel,
     /// 2DGS: camera-frame unit normals facing the camera.
     pub normals: Vec<[f32; 3]>,
     /// 2DGS: rows `Tu, Tv, Tw` of the ray-splat transform, row-major (`transforms` buffer).
@@ -234,6 +236,7 @@ impl Renderer {
             clamped: u32s(&g.clamped_mask, 1)?,
             cull_reasons: u32s(&g.cull_reasons, 1)?,
             kind,
+            camera_model: self.frames.last_camera_model,
             normals,
             transforms,
         })

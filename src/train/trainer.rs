@@ -332,7 +332,7 @@ impl TrainConfig {
         if self.mode == SplatKind::Surfel2d {
             if let Some(v) = dataset.cameras.iter().find(|v| v.camera.model != crate::camera::CameraModel::Pinhole) {
                 return Err(Error::InvalidArgument(format!(
-                    "--mode 2dgs trains with pinhole cameras only; view {:?} has a {} camera (train it with --mode 3dgs, or undistort the images)",
+                    "--mode 2dgs trains with pinhole cameras only (its depth-normal loss unprojects through one); view {:?} has a {} camera (train it with --mode 3dgs, or undistort the images)",
                     v.name,
                     v.camera.model.name()
                 )));

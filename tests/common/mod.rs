@@ -168,7 +168,9 @@ pub fn surfel_knife_edges(projected: &[ProjectedSurfel], width: u32, height: u32
             let mut edge = false;
             for &gi in list {
                 let s = &projected[gi];
-                let [tu, tv, tw] = s.transform;
+                let [tu, tv, _] = s.transform;
+                // The ray's homogeneous row (Tw, or (0, 0, 1) for an orthographic camera).
+                let tw = s.homogeneous();
                 let k = [0, 1, 2].map(|a| px[0] * tw[a] - tu[a]);
                 let l = [0, 1, 2].map(|a| px[1] * tw[a] - tv[a]);
                 let q = [k[1] * l[2] - k[2] * l[1], k[2] * l[0] - k[0] * l[2], k[0] * l[1] - k[1] * l[0]];
