@@ -503,9 +503,13 @@ fn surfel_render_matches_reference_end_to_end() {
         let cam = if ortho { orthographic(&cam) } else { cam };
         let scene = random_scene(&mut g, n, degree, &cam, awkward);
         let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
-        let out = renderer().render(&upload(&scene), &cam, &poisoned(bg)).unwrap();
+        // One lock for the frame and its projection: another test's frame in between would
+        // replace the projection (this made 92% of a view "knife edges" once).
+        let mut r = renderer();
+        let out = r.render(&upload(&scene), &cam, &poisoned(bg)).unwrap();
         let projected = project_surfels(&scene, &cam, degree).unwrap();
-        let gpu = surfels_from_gpu(&renderer().download_projection().unwrap());
+        let gpu = surfels_from_gpu(&r.download_projection().unwrap());
+        drop(r);
         let near = f64::from(cam.near);
         let want = rasterize_surfels(&projected, w, h, f64s(bg), near, 16);
         // The projections differ in f32 rounding and in knife-edge radii/rects/culls: pixels
