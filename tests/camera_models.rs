@@ -312,7 +312,7 @@ fn surfels_refuse_fisheye_cameras() {
     let cam = camera(&mut g, CameraModel::Orthographic, 16, 16);
     r.render(&gpu, &cam, &options([0.0; 3])).expect("orthographic surfels");
     drop(r); // fisheye_capture takes the shared renderer
-    // Training surfels needs pinholes (the depth-normal loss unprojects through one).
+             // Training surfels needs pinholes (the depth-normal loss unprojects through one).
     let mut dataset_err = None;
     let config = vksplat::train::TrainConfig::surfels();
     let dir = train_common::out_dir("surfel_fisheye");

@@ -1,6 +1,7 @@
 // render/blend_gaussian.glsl: the 3DGS blend (render/blend.comp's header says what it does and
 // why it is shaped so), included by blend.comp and, with FEATURE_PASS defined, by
-// blend_features.comp, so the feature channels are blended with exactly the colour's weights.
+// blend_features.comp, so the feature channels are blended with exactly the colour's weights,
+// and with CONTRIB_PASS by contributors.comp (the same walk, recording who contributes).
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
 #include "lib/common.glsl"
@@ -18,7 +19,10 @@ layout(std430, set = 0, binding = 1) readonly buffer TileRanges { uint tile_rang
 layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
-#ifdef FEATURE_PASS
+#if defined(CONTRIB_PASS)
+#define CONTRIB_BINDING 5
+#include "render/contributor_pass.glsl"
+#elif defined(FEATURE_PASS)
 #define FEATURE_BINDING 5
 #include "render/feature_pass.glsl"
 #else
@@ -36,7 +40,7 @@ const uint TILE_PIXELS = TILE * TILE;
 
 shared vec2 s_xy[BATCH];
 shared vec4 s_conic_opacity[BATCH];
-#ifndef FEATURE_PASS
+#if !defined(FEATURE_PASS) && !defined(CONTRIB_PASS)
 shared float s_depth[BATCH];
 #endif
 shared float s_features[BATCH * CHANNELS];
@@ -45,7 +49,15 @@ shared float s_features[BATCH * CHANNELS];
 // per-pixel step of the header's semantics (the Gaussian stops *before* T < 1e-4). The feature
 // pass (FEATURE_PASS, render/feature_pass.glsl) shares the evaluation and keeps only the
 // channel accumulation.
-#ifdef FEATURE_PASS
+#if defined(CONTRIB_PASS)
+#define BLEND_STATE CONTRIB_STATE
+#define BLEND_INIT(k) CONTRIB_INIT(k)
+#define BLEND_STAGE(l, g) \
+    s_xy[l] = means2d[g]; \
+    s_conic_opacity[l] = conic_opacity[g]; \
+    CONTRIB_STAGE(l, g)
+#define BLEND_ACCUMULATE(j, k, w) CONTRIB_ACCUMULATE(j, k, w)
+#elif defined(FEATURE_PASS)
 #define BLEND_STATE
 #define BLEND_INIT(k)
 #define BLEND_STAGE(l, g) \

@@ -14,6 +14,7 @@
 //   BLEND_WRITE(k, idx)  the extra outputs of pixel slot k at pixel index idx
 //   BLEND_WRITE_ALL(k, idx) (optional) replaces every output write of pixel slot k (the feature
 //                        passes write only their channels)
+//   TILE_ROW_OFFSET      (optional) the first tile row of a dispatch over a band of rows
 //   BLEND_HALF(l)        (optional; used where the pass sets BOUNDS) the half extents (x, y) in
 //                        pixels of a box around staged splat l outside which it cannot reach
 //                        alpha 1/255 (alpha_bound.glsl; +inf or NaN where no bound is known)
@@ -46,7 +47,11 @@ void main() {
     const uint wg = gl_WorkGroupSize.x;
     const uint lid = gl_LocalInvocationID.x;
     const uint width = params.image.x, height = params.image.y;
+#ifdef TILE_ROW_OFFSET
+    const uvec2 tile_xy = gl_WorkGroupID.xy + uvec2(0u, TILE_ROW_OFFSET); // a band of tile rows
+#else
     const uvec2 tile_xy = gl_WorkGroupID.xy;
+#endif
     const uint tile = tile_xy.y * params.image.z + tile_xy.x;
     const uint start = tile_ranges[2 * tile];
     const uint end = max(start, tile_ranges[2 * tile + 1]);

@@ -1,5 +1,6 @@
 // render/blend_surfel.glsl: the 2DGS blend (render/blend_2dgs.comp's header says what it does
-// and why it is shaped so), included by blend_2dgs.comp and, with FEATURE_PASS defined, by
+// and why it is shaped so), included by blend_2dgs.comp, by contributors_2dgs.comp (with
+// CONTRIB_PASS: the same walk, recording who contributes) and, with FEATURE_PASS defined, by
 // blend_2dgs_features.comp, so the feature channels are blended with exactly the colour's
 // weights.
 #extension GL_KHR_shader_subgroup_basic : require
@@ -19,7 +20,10 @@ layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint ise
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
 layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transforms[]; };
-#ifdef FEATURE_PASS
+#if defined(CONTRIB_PASS)
+#define CONTRIB_BINDING 6
+#include "render/contributor_pass.glsl"
+#elif defined(FEATURE_PASS)
 #define FEATURE_BINDING 6
 #include "render/feature_pass.glsl"
 #else
@@ -44,7 +48,15 @@ shared vec3 s_tv[BATCH];
 shared vec3 s_tw[BATCH];
 shared float s_features[BATCH * CHANNELS];
 
-#ifdef FEATURE_PASS
+#if defined(CONTRIB_PASS)
+#define BLEND_STATE CONTRIB_STATE
+#define BLEND_INIT(k) CONTRIB_INIT(k)
+#define BLEND_STAGE(l, g) \
+    SURFEL_STAGE(l, g) \
+    CONTRIB_STAGE(l, g)
+#define BLEND_ACCUMULATE(j, k, w) CONTRIB_ACCUMULATE(j, k, w)
+#define BLEND_ACCUMULATE_AFTER(j, k, w)
+#elif defined(FEATURE_PASS)
 #define BLEND_STATE
 #define BLEND_INIT(k)
 #define BLEND_STAGE(l, g) \

@@ -627,6 +627,11 @@ struct RenderArgs {
     /// 8-bit PNG; implies --features; with --orbit N > 1, <stem>_<kkk>.png per view).
     #[arg(long, value_name = "FILE")]
     features_png: Option<PathBuf>,
+    /// Also write each pixel's first K contributing splats (1..=256) beside the output:
+    /// <stem>.contrib_ids.npy (int32, H x W x K, the splat's index in the scene, -1 past the
+    /// last) and <stem>.contrib_weights.npy (float32, H x W x K, blend weight alpha T, 0 there).
+    #[arg(long, value_name = "K")]
+    contributors: Option<u32>,
 }
 
 #[derive(Subcommand)]
@@ -849,6 +854,13 @@ fn render_cameras(args: &RenderArgs, scene: &vksplat::scene::GaussianScene) -> R
         .collect::<Result<Vec<_>, String>>()
 }
 
+/// The contributor maps of the image `path`: `<stem>.contrib_ids.npy`, `<stem>.contrib_weights.npy`
+/// beside it.
+fn contributor_paths(path: &Path) -> [PathBuf; 2] {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    ["ids", "weights"].map(|what| path.with_file_name(format!("{stem}.contrib_{what}.npy")))
+}
+
 /// The file of view `k` of `views` for the output `path`: `path` itself for a single view, else
 /// `<stem>_<kkk>.<ext>` beside it.
 fn view_path(path: &Path, k: usize, views: usize) -> PathBuf {
@@ -965,6 +977,17 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             }
         }
     }
+    if let Some(k) = args.contributors {
+        if !(1..=vksplat::render::MAX_CONTRIBUTORS).contains(&k) {
+            return Err(format!("--contributors {k}: must be 1..={}", vksplat::render::MAX_CONTRIBUTORS).into());
+        }
+        for (_, path) in &views {
+            for file in contributor_paths(path) {
+                check_output_as(&file, "--contributors", &inputs)?;
+                vksplat::io::guard::refuse_overwriting_inputs(&file, "--contributors", &inputs)?;
+            }
+        }
+    }
     let gpu_scene = GpuScene::upload_as(ctx, &scene, kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let options =
@@ -992,6 +1015,21 @@ fn render(ctx: &std::sync::Arc<Context>, args: &RenderArgs) -> Result<(), Box<dy
             vksplat::io::save_render_png(path, &out, args.png_alpha)?;
         } else {
             vksplat::io::save_render(path, &out)?;
+        }
+        if let Some(k) = args.contributors {
+            let maps = renderer.contributors(k)?;
+            let shape = [maps.height as usize, maps.width as usize, k as usize];
+            let ids: Vec<i32> = maps.ids.iter().map(|&i| i32::try_from(i).unwrap_or(-1)).collect();
+            let [ids_path, weights_path] = contributor_paths(path);
+            vksplat::io::save_npy_i32(&ids_path, &shape, &ids)?;
+            vksplat::io::save_npy_f32(&weights_path, &shape, &maps.weights)?;
+            say!(
+                "wrote {} and {} ({} x {} x {k})",
+                ids_path.display(),
+                weights_path.display(),
+                maps.height,
+                maps.width
+            );
         }
         if npy.is_some() || fpng.is_some() {
             let map = vksplat::io::FeatureMap::new(out.feature_channels, out.height, out.width, out.features.clone())?;

@@ -22,7 +22,7 @@ pub use image::{load_exr, save_exr, save_png_rgb, save_png_rgba, ChannelImage};
 pub use mesh_ply::{load_mesh_ply, save_mesh_ply};
 pub use npy::{
     feature_npy_path, feature_pca, feature_pca_rgb, load_feature_npy, npy_f32_bytes, read_feature_npy_info,
-    save_feature_npy, save_feature_pca_png, save_npy_f32, FeatureMap, FeatureNpyInfo, FeaturePca,
+    save_feature_npy, save_feature_pca_png, save_npy_f32, save_npy_i32, FeatureMap, FeatureNpyInfo, FeaturePca,
 };
 pub use npz::{
     gsplat_test_scene, load_npz, npz_f32_bytes, resized_camera, save_npz_f32, GsplatSceneOptions, NpyArray, NpyData,

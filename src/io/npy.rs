@@ -248,30 +248,45 @@ pub fn feature_npy_bytes(map: &FeatureMap) -> Result<Vec<u8>> {
 /// The bytes of a format-1.0 `<f4` `.npy` of `data` in C order with `shape` (header padded to a
 /// multiple of 64 bytes, as NumPy writes it).
 pub fn npy_f32_bytes(shape: &[usize], data: &[f32]) -> Result<Vec<u8>> {
+    npy_bytes("<f4", shape, data.len(), data.iter().map(|v| v.to_le_bytes()))
+}
+
+/// [`npy_f32_bytes`] for `<i4` (int32) data.
+pub fn npy_i32_bytes(shape: &[usize], data: &[i32]) -> Result<Vec<u8>> {
+    npy_bytes("<i4", shape, data.len(), data.iter().map(|v| v.to_le_bytes()))
+}
+
+fn npy_bytes(descr: &str, shape: &[usize], len: usize, words: impl Iterator<Item = [u8; 4]>) -> Result<Vec<u8>> {
     let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
-    if count != Some(data.len()) {
-        return Err(Error::InvalidArgument(format!(".npy of shape {shape:?} with {} values", data.len())));
+    if count != Some(len) {
+        return Err(Error::InvalidArgument(format!(".npy of shape {shape:?} with {len} values")));
     }
     let dims: Vec<String> = shape.iter().map(ToString::to_string).collect();
     let tuple = match dims.len() {
         1 => format!("({},)", dims[0]),
         _ => format!("({})", dims.join(", ")),
     };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {tuple}, }}");
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple}, }}");
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
     }
     header.push('\n');
     let header_len = u16::try_from(header.len())
         .map_err(|_| Error::InvalidArgument(format!(".npy header for shape {shape:?} is too long")))?;
-    let mut out = Vec::with_capacity(10 + header.len() + 4 * data.len());
+    let mut out = Vec::with_capacity(10 + header.len() + 4 * len);
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&header_len.to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
+    for w in words {
+        out.extend_from_slice(&w);
     }
     Ok(out)
+}
+
+/// Writes `data` as an int32 `.npy` of `shape` (C order), atomically.
+pub fn save_npy_i32(path: impl AsRef<Path>, shape: &[usize], data: &[i32]) -> Result<()> {
+    let bytes = npy_i32_bytes(shape, data)?;
+    write_atomic(path.as_ref(), |w| w.write_all(&bytes))
 }
 
 /// Writes `data` as a float32 `.npy` of `shape` (C order), atomically.

@@ -324,3 +324,30 @@ crate::bindings! {
         grad_features: "GradFeatures",
     }
 }
+
+crate::bindings! {
+    /// glsl/render/contributors.comp (render/contributor_pass.glsl after the 3DGS splat data).
+    pub(super) struct ContributorsBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        conic_opacity: "ConicOpacity",
+        out_contrib_ids: "OutContribIds",
+        out_contrib_weights: "OutContribWeights",
+    }
+}
+
+crate::bindings! {
+    /// glsl/render/contributors_2dgs.comp (render/contributor_pass.glsl after the surfel data).
+    pub(super) struct Contributors2dgsBindings {
+        params: "Params",
+        tile_ranges: "TileRanges",
+        isect_gaussian_ids: "IsectGaussianIds",
+        means2d: "Means2d",
+        normal_opacity: "NormalOpacity",
+        transforms: "Transforms",
+        out_contrib_ids: "OutContribIds",
+        out_contrib_weights: "OutContribWeights",
+    }
+}

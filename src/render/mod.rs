@@ -36,6 +36,8 @@
 //!   dL/d(rgb, depth, alpha) (and, for 2DGS surfel frames, dL/d(normal, distortion, median
 //!   depth)) into [`GpuGradients`] in the [`GpuScene`] layout; its own state and pipelines.
 //! - `features`: N-channel feature blends over the frame's sort, forward and backward.
+//! - `contributors`: [`Renderer::contributors`], the first K contributors of every pixel of
+//!   the last frame and their weights (top-K contributor maps).
 //! - `memory`: [`MemoryReport`].
 //!
 //! The semantics are exactly those of the f64 reference (`reference::render3dgs`, Inria's
@@ -53,6 +55,7 @@
 mod backward;
 mod bindings;
 mod buffers;
+mod contributors;
 mod embed;
 mod features;
 mod forward;
@@ -69,6 +72,7 @@ pub use backward::{
     BackwardMode, BackwardOptions, BlendBackwardShape, GpuGradients, HostPixelGradients, PixelGradients,
     BACKWARD_STAGES, SCREEN_GRADIENT_LEN, SURFEL_SCREEN_GRADIENT_LEN,
 };
+pub use contributors::{ContributorMaps, MAX_CONTRIBUTORS, NO_CONTRIBUTOR};
 pub use embed::{FramePlan, FrameStatus};
 pub use features::{FeatureGradients, FeatureInput, MAX_FEATURE_CHANNELS};
 pub use frame::{RenderOptions, FRUSTUM_GUARD, LOW_PASS, STAGES, TILE_SIZE};

@@ -32,6 +32,8 @@ pub struct Renderer {
     pub(super) backward: Backward,
     /// Feature splatting's pipelines and buffers (render/features), built on first use.
     pub(super) features: FeatureState,
+    /// The contributor maps' pipelines (render/contributors), built on first use.
+    pub(super) contributors: super::contributors::ContributorState,
 }
 
 impl Renderer {
@@ -56,6 +58,7 @@ impl Renderer {
             shapes,
             backward: Backward::default(),
             features: FeatureState::default(),
+            contributors: Default::default(),
             ctx: ctx.clone(),
         })
     }
