@@ -592,9 +592,9 @@ struct RenderArgs {
     /// 90th-percentile radius). The near plane always lies below the scene's nearest Gaussians.
     #[arg(long, allow_negative_numbers = true, conflicts_with = "camera")]
     distance: Option<f32>,
-    /// Orbit view: the projection (3D Gaussians; a cameras.json view keeps its own).
-    /// orthographic shows the scene centre's plane at the pinhole's scale; fisheye is
-    /// equidistant (Kannala-Brandt without distortion).
+    /// Orbit view: the projection (a cameras.json view keeps its own). orthographic shows the
+    /// scene centre's plane at the pinhole's scale (3D Gaussians and surfels); fisheye is
+    /// equidistant (Kannala-Brandt without distortion; 3D Gaussians only).
     #[arg(long, value_enum, default_value_t = Projection::Pinhole, conflicts_with = "camera")]
     projection: Projection,
     /// Orbit view: horizontal field of view in degrees (pinhole and orthographic below 180,
