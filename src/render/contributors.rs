@@ -56,24 +56,41 @@ enum ContributorPass {
     Surfel(Pass<Contributors2dgsBindings<'static>>),
 }
 
-/// The contributor pipelines, by kind, built on first use.
+/// The contributor pipelines (by kind and blend shape, built on first use) and the band buffers
+/// (kept for the next call, grown when a band needs more).
 #[derive(Default)]
 pub(super) struct ContributorState {
-    passes: Vec<(SplatKind, ContributorPass)>,
+    passes: Vec<((SplatKind, u32, bool), ContributorPass)>,
+    buffers: Option<BandBuffers>,
+}
+
+/// One band's outputs and their readbacks, `bytes` each.
+struct BandBuffers {
+    bytes: u64,
+    ids: Buffer,
+    weights: Buffer,
+    ids_readback: Buffer,
+    weights_readback: Buffer,
+}
+
+impl BandBuffers {
+    fn new(ctx: &Arc<Context>, bytes: u64) -> Result<Self> {
+        Ok(Self {
+            bytes,
+            ids: Buffer::new(ctx, "contributor ids", bytes, Memory::Device)?,
+            weights: Buffer::new(ctx, "contributor weights", bytes, Memory::Device)?,
+            ids_readback: Buffer::new(ctx, "contributor ids readback", bytes, Memory::Download)?,
+            weights_readback: Buffer::new(ctx, "contributor weights readback", bytes, Memory::Download)?,
+        })
+    }
 }
 
 impl ContributorState {
     /// The kind's pass in the colour blend's shape (one zero channel, the batch the device's
     /// shared memory holds with the staged ids).
-    fn pass(
-        &mut self,
-        ctx: &Arc<Context>,
-        renderer_wg: u32,
-        bounds: bool,
-        kind: SplatKind,
-    ) -> Result<&ContributorPass> {
-        if let Some(i) = self.passes.iter().position(|(k, _)| *k == kind) {
-            return Ok(&self.passes[i].1);
+    fn ensure_pass(&mut self, ctx: &Arc<Context>, renderer_wg: u32, bounds: bool, kind: SplatKind) -> Result<()> {
+        if self.passes.iter().any(|(key, _)| *key == (kind, renderer_wg, bounds)) {
+            return Ok(());
         }
         let info = ctx.info();
         let kind_spec = KindSpec::of(kind);
@@ -98,8 +115,17 @@ impl ContributorState {
             SplatKind::Gaussian3d => ContributorPass::Gaussian(Pass::new(ctx, shaders::CONTRIBUTORS, &constants)?),
             SplatKind::Surfel2d => ContributorPass::Surfel(Pass::new(ctx, shaders::CONTRIBUTORS_2DGS, &constants)?),
         };
-        self.passes.push((kind, pass));
-        Ok(&self.passes[self.passes.len() - 1].1)
+        self.passes.push(((kind, renderer_wg, bounds), pass));
+        Ok(())
+    }
+
+    /// Band buffers of at least `bytes` each.
+    fn ensure_buffers(&mut self, ctx: &Arc<Context>, bytes: u64) -> Result<()> {
+        if self.buffers.as_ref().is_none_or(|b| b.bytes < bytes) {
+            self.buffers = None; // free the old ones first
+            self.buffers = Some(BandBuffers::new(ctx, bytes)?);
+        }
+        Ok(())
     }
 }
 
@@ -108,7 +134,8 @@ impl Renderer {
     /// rendered ([`render`](Self::render) or [`render_on_gpu`](Self::render_on_gpu)), in blend
     /// order, with their blend weights (module docs). Errors without a rendered frame, for `k`
     /// out of range, or where one row of 16-pixel tiles × `k` exceeds the device's
-    /// storage-buffer range.
+    /// storage-buffer range. The band buffers (two outputs and their readbacks, each at most
+    /// the storage-buffer range) stay with the renderer for the next call.
     pub fn contributors(&mut self, k: u32) -> Result<ContributorMaps> {
         if !(1..=MAX_CONTRIBUTORS).contains(&k) {
             return Err(Error::InvalidArgument(format!("contributors: k = {k} (1 ..= {MAX_CONTRIBUTORS})")));
@@ -142,13 +169,15 @@ impl Renderer {
         let tiles_y = frame.tiles[1];
         let band_rows = u32::try_from(max_range / tile_row_bytes).unwrap_or(u32::MAX).clamp(1, tiles_y);
         let band_bytes = tile_row_bytes * u64::from(band_rows);
-        let ids = Buffer::new(&self.ctx, "contributor ids", band_bytes, Memory::Device)?;
-        let weights = Buffer::new(&self.ctx, "contributor weights", band_bytes, Memory::Device)?;
-        let ids_rb = Buffer::new(&self.ctx, "contributor ids readback", band_bytes, Memory::Download)?;
-        let weights_rb = Buffer::new(&self.ctx, "contributor weights readback", band_bytes, Memory::Download)?;
         let wg = self.shapes.blend_workgroup(info);
         let bounds = self.shapes.alpha_bounds;
-        let pass = self.contributors.pass(&self.ctx, wg, bounds, frame.kind)?;
+        self.contributors.ensure_pass(&self.ctx, wg, bounds, frame.kind)?;
+        self.contributors.ensure_buffers(&self.ctx, band_bytes)?;
+        let state = &self.contributors;
+        let missing = || Error::InvalidArgument("contributor pass not prepared".into());
+        let pass = &state.passes.iter().find(|(key, _)| *key == (frame.kind, wg, bounds)).ok_or_else(missing)?.1;
+        let b = state.buffers.as_ref().ok_or_else(missing)?;
+        let (ids, weights, ids_rb, weights_rb) = (&b.ids, &b.weights, &b.ids_readback, &b.weights_readback);
         let v = self.frames.view(frame)?;
         let is = v.isect()?;
         let mut row0 = 0u32;
@@ -158,9 +187,9 @@ impl Renderer {
             let bytes = u64::from(width) * u64::from(pixel_rows) * u64::from(k) * 4;
             let mut rec = Recorder::new(&self.ctx)?;
             rec.timestamp("start")?;
-            rec.fill(&ids, NO_CONTRIBUTOR, Some(bytes))?;
+            rec.fill(ids, NO_CONTRIBUTOR, Some(bytes))?;
             rec.no_barrier_next();
-            rec.fill(&weights, 0, Some(bytes))?;
+            rec.fill(weights, 0, Some(bytes))?;
             let push = [k, row0];
             let push = bytemuck::cast_slice(&push);
             let groups = [frame.tiles[0], rows, 1];
@@ -172,8 +201,8 @@ impl Renderer {
                         isect_gaussian_ids: &is.gaussian_ids,
                         means2d: &v.gaussians.means2d,
                         conic_opacity: &v.gaussians.conic_opacity,
-                        out_contrib_ids: &ids,
-                        out_contrib_weights: &weights,
+                        out_contrib_ids: ids,
+                        out_contrib_weights: weights,
                     };
                     rec.dispatch(p, &b, push, groups)?;
                 }
@@ -185,16 +214,16 @@ impl Renderer {
                         means2d: &v.gaussians.means2d,
                         normal_opacity: &v.gaussians.conic_opacity,
                         transforms: v.splat_extra()?,
-                        out_contrib_ids: &ids,
-                        out_contrib_weights: &weights,
+                        out_contrib_ids: ids,
+                        out_contrib_weights: weights,
                     };
                     rec.dispatch(p, &b, push, groups)?;
                 }
             }
             rec.timestamp("contributors")?;
-            rec.copy_region(&ids, 0, &ids_rb, 0, bytes)?;
+            rec.copy_region(ids, 0, ids_rb, 0, bytes)?;
             rec.no_barrier_next();
-            rec.copy_region(&weights, 0, &weights_rb, 0, bytes)?;
+            rec.copy_region(weights, 0, weights_rb, 0, bytes)?;
             let timings = rec.submit_and_wait()?;
             maps.gpu_ms += timings.between("start", "contributors").unwrap_or(0.0) / 1e6;
             drop(rec);
