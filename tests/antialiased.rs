@@ -19,7 +19,7 @@
 
 mod common;
 
-use common::fd::{self, gpu_values, signature_of, slots, Difference, KINDS};
+use common::fd::{self, signature_of, Difference, PixelWeights, KINDS};
 use common::{renderer, Gen};
 
 use vksplat::camera::Camera;
@@ -142,24 +142,8 @@ fn projection_and_image_match_the_reference() {
     );
 }
 
-struct Weights {
-    rgb: Vec<f32>,
-    depth: Vec<f32>,
-    alpha: Vec<f32>,
-    background: [f32; 3],
-}
-
-fn loss(s: &GaussianScene, cam: &Camera, w: &Weights) -> f64 {
-    let img = reference::render_with(s, cam, w.background.map(f64::from), 3, &ReferenceOptions::antialiased())
-        .expect("render");
-    let mut l = 0.0;
-    for (i, px) in img.rgb.iter().enumerate() {
-        for (c, v) in px.iter().enumerate() {
-            l += f64::from(w.rgb[3 * i + c]) * v;
-        }
-        l += f64::from(w.depth[i]) * img.depth[i] + f64::from(w.alpha[i]) * img.alpha[i];
-    }
-    l
+fn loss(s: &GaussianScene, cam: &Camera, w: &PixelWeights) -> f64 {
+    w.loss(s, cam, &ReferenceOptions::antialiased())
 }
 
 fn signature(s: &GaussianScene, cam: &Camera) -> Vec<u64> {
@@ -194,13 +178,7 @@ fn gradients_match_finite_differences() {
                 {
                     continue;
                 }
-                let p = (width * height) as usize;
-                let w = Weights {
-                    rgb: (0..3 * p).map(|_| g.range(-1.0, 1.0)).collect(),
-                    depth: (0..p).map(|_| g.range(-0.2, 0.2)).collect(),
-                    alpha: (0..p).map(|_| g.range(-1.0, 1.0)).collect(),
-                    background: [g.unit(), g.unit(), g.unit()],
-                };
+                let w = PixelWeights::random(&mut g, (width * height) as usize);
                 found = Some((s, cam, w));
                 break;
             }
@@ -220,27 +198,8 @@ fn gradients_match_finite_differences() {
                     .expect("backward");
                 common::assert_validation_clean(&ctx);
                 let got_scene = grads.download().expect("download");
-                for kind in 0..KINDS.len() {
-                    let got = gpu_values(&got_scene, kind);
-                    let want = &fd[kind];
-                    let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-                    for (slot, (g, f)) in got.iter().zip(want).enumerate() {
-                        let Some(f) = f else { continue };
-                        compared += 1;
-                        let at = || {
-                            format!(
-                                "{mode:?} workgroup {shape:?} n={n} filter {filter} {} Gaussian {} slot {}: gpu {g:e} fd {f:e}",
-                                KINDS[kind],
-                                slot / slots(kind, 3),
-                                slot % slots(kind, 3)
-                            )
-                        };
-                        assert!(g.is_finite(), "{}", at());
-                        let err = (g - f).abs() / f.abs().max(1e-2 * largest).max(1e-30);
-                        worst[kind] = worst[kind].max(err);
-                        assert!(err <= 1e-3, "relative error {err:e}: {}", at());
-                    }
-                }
+                let what = format!("{mode:?} workgroup {shape:?} n={n} filter {filter}");
+                compared += fd::assert_gradients_match(&got_scene, &fd, &mut worst, &what);
             }
         }
         r.set_blend_backward_workgroup(None).expect("backward pipelines");

@@ -41,13 +41,6 @@ fn camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     cam
 }
 
-/// [`camera`] as an orthographic camera showing the plane through the origin at its scale.
-fn orthographic_camera(g: &mut Gen, width: u32, height: u32) -> Camera {
-    let cam = camera(g, width, height);
-    let d = cam.world_to_camera.transform_point3(Vec3::ZERO).z;
-    Camera { fx: cam.fx / d, fy: cam.fy / d, ..cam.with_model(vksplat::camera::CameraModel::Orthographic) }
-}
-
 /// Well-behaved surfels: opacity in [0.1, 0.9], tangent scales 0.06..0.5, the ignored third
 /// log-scale random too (its gradient must be 0).
 fn scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
@@ -261,7 +254,8 @@ fn make_case_with(
 ) -> (GaussianScene, Camera, Weights) {
     let mut g = Gen(rng);
     for _ in 0..400 {
-        let cam = if orthographic { orthographic_camera(&mut g, width, height) } else { camera(&mut g, width, height) };
+        let cam = camera(&mut g, width, height);
+        let cam = if orthographic { common::orthographic(&cam) } else { cam };
         let s = scene(&mut g, n, 3);
         let projected = project(&s, &cam);
         if projected.iter().filter(|p| p.visible).count() == 0 {

@@ -65,12 +65,6 @@ fn random_camera(g: &mut Gen, width: u32, height: u32) -> Camera {
     cam
 }
 
-/// `cam` as an orthographic camera that shows the plane through the origin at the same scale.
-fn orthographic(cam: &Camera) -> Camera {
-    let d = cam.world_to_camera.transform_point3(Vec3::ZERO).z;
-    Camera { fx: cam.fx / d, fy: cam.fy / d, ..cam.with_model(vksplat::camera::CameraModel::Orthographic) }
-}
-
 fn camera_centre(cam: &Camera) -> Vec3 {
     cam.world_to_camera.inverse().transform_point3(Vec3::ZERO)
 }
@@ -316,7 +310,7 @@ fn surfel_projection_matches_reference_on_random_scenes() {
     let mut visible = 0;
     for &(n, w, h, degree, ortho) in cases {
         let cam = random_camera(&mut g, w, h);
-        let cam = if ortho { orthographic(&cam) } else { cam };
+        let cam = if ortho { common::orthographic(&cam) } else { cam };
         let scene = random_scene(&mut g, n, degree, &cam, true);
         let got = r.project(&upload(&scene), &cam, &poisoned([0.0; 3])).unwrap();
         let want = project_surfels(&scene, &cam, degree).unwrap();
@@ -500,7 +494,7 @@ fn surfel_render_matches_reference_end_to_end() {
     let (mut plain_edges, mut plain_pixels) = (0usize, 0usize);
     for &(n, w, h, degree, awkward, ortho) in cases {
         let cam = random_camera(&mut g, w, h);
-        let cam = if ortho { orthographic(&cam) } else { cam };
+        let cam = if ortho { common::orthographic(&cam) } else { cam };
         let scene = random_scene(&mut g, n, degree, &cam, awkward);
         let bg = [g.range(0.0, 1.0), g.range(0.0, 1.0), g.range(0.0, 1.0)];
         // One lock for the frame and its projection: another test's frame in between would

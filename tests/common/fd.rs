@@ -165,3 +165,65 @@ pub fn signature_of(projected: &[reference::ProjectedGaussian], cam: &Camera) ->
     }
     sig
 }
+
+/// Random per-pixel loss weights on the colour, depth and alpha of a frame, over a random
+/// background: `L = Σ w·rgb + Σ v·depth + Σ u·alpha` (the antialiased and camera-model tests'
+/// loss; the weights are the pixel gradients handed to the backward).
+pub struct PixelWeights {
+    pub rgb: Vec<f32>,
+    pub depth: Vec<f32>,
+    pub alpha: Vec<f32>,
+    pub background: [f32; 3],
+}
+
+impl PixelWeights {
+    /// rgb and alpha weights in ±1, depth in ±0.2, background in [0, 1).
+    pub fn random(g: &mut super::Gen, pixels: usize) -> Self {
+        Self {
+            rgb: (0..3 * pixels).map(|_| g.range(-1.0, 1.0)).collect(),
+            depth: (0..pixels).map(|_| g.range(-0.2, 0.2)).collect(),
+            alpha: (0..pixels).map(|_| g.range(-1.0, 1.0)).collect(),
+            background: [g.unit(), g.unit(), g.unit()],
+        }
+    }
+
+    /// `L` of the f64 reference render of `s` (SH degree 3) with `options`.
+    pub fn loss(&self, s: &GaussianScene, cam: &Camera, options: &reference::ReferenceOptions) -> f64 {
+        let img = reference::render_with(s, cam, self.background.map(f64::from), 3, options).expect("render");
+        let mut l = 0.0;
+        for (i, px) in img.rgb.iter().enumerate() {
+            for (c, v) in px.iter().enumerate() {
+                l += f64::from(self.rgb[3 * i + c]) * v;
+            }
+            l += f64::from(self.depth[i]) * img.depth[i] + f64::from(self.alpha[i]) * img.alpha[i];
+        }
+        l
+    }
+}
+
+/// Holds the GPU gradients `got` to the finite differences `fd` (per kind, from
+/// [`finite_differences`]): every compared slot finite and within relative error 1e-3, the error
+/// `|gpu − fd| / max(|fd|, 1e-2 · largest |fd| of the kind)`; `worst` keeps the largest per
+/// kind. `what` labels a failure. Returns how many slots were compared.
+pub fn assert_gradients_match(got: &GaussianScene, fd: &[Vec<Option<f64>>], worst: &mut [f64; 6], what: &str) -> usize {
+    let mut compared = 0;
+    for kind in 0..KINDS.len() {
+        let values = gpu_values(got, kind);
+        let want = &fd[kind];
+        assert_eq!(values.len(), want.len(), "{what}: {} count", KINDS[kind]);
+        let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (slot, (g, f)) in values.iter().zip(want).enumerate() {
+            let Some(f) = f else { continue };
+            compared += 1;
+            let at = || {
+                let k = slots(kind, got.sh_degree);
+                format!("{what} {} splat {} slot {}: gpu {g:e} fd {f:e}", KINDS[kind], slot / k, slot % k)
+            };
+            assert!(g.is_finite(), "{}", at());
+            let err = (g - f).abs() / f.abs().max(1e-2 * largest).max(1e-30);
+            worst[kind] = worst[kind].max(err);
+            assert!(err <= 1e-3, "relative error {err:e}: {}", at());
+        }
+    }
+    compared
+}

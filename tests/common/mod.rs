@@ -64,6 +64,17 @@ pub fn orbit_camera(g: &mut Gen, width: u32, height: u32) -> vksplat::camera::Ca
     Camera::look_at(width, height, fx, fx * g.range(0.95, 1.05), eye, Vec3::ZERO, Vec3::Y)
 }
 
+/// `cam` as an orthographic camera that shows the plane through the world origin (at its depth
+/// in `cam`) at `cam`'s scale: fx, fy divided by that depth.
+pub fn orthographic(cam: &vksplat::camera::Camera) -> vksplat::camera::Camera {
+    let d = cam.world_to_camera.transform_point3(glam::Vec3::ZERO).z;
+    vksplat::camera::Camera {
+        fx: cam.fx / d,
+        fy: cam.fy / d,
+        ..cam.with_model(vksplat::camera::CameraModel::Orthographic)
+    }
+}
+
 /// Fails the test if validation reported anything on this thread.
 pub fn assert_validation_clean(ctx: &Context) {
     let msgs = ctx.take_validation_messages();
