@@ -51,6 +51,20 @@ impl CameraModel {
     }
 }
 
+/// What a Kannala–Brandt fisheye makes of camera-space (x, y, z): `(θ, θ_d, dθ_d/dθ, g)` with
+/// θ = atan2(|(x, y)|, z) and g = θ_d / |(x, y)| (its limit 1/z on the axis), so the pixel is
+/// `(fx·g·x + cx, fy·g·y + cy)`; `None` where the distortion folds back (dθ_d/dθ ≤ 0), in f64.
+pub fn fisheye_angles(x: f64, y: f64, z: f64, k: [f32; 4]) -> Option<(f64, f64, f64, f64)> {
+    let r = x.hypot(y);
+    let theta = r.atan2(z);
+    let (distorted, slope) = fisheye_distort(theta, k);
+    if slope.is_nan() || slope <= 0.0 {
+        return None;
+    }
+    let g = if r > 0.0 { distorted / r } else { 1.0 / z };
+    Some((theta, distorted, slope, g))
+}
+
 /// Kannala–Brandt's distorted angle θ_d = θ·(1 + k1·θ² + k2·θ⁴ + k3·θ⁶ + k4·θ⁸) and its
 /// derivative dθ_d/dθ, in f64.
 pub fn fisheye_distort(theta: f64, k: [f32; 4]) -> (f64, f64) {
@@ -120,14 +134,7 @@ impl Camera {
             CameraModel::Pinhole => Some([fx * x / z + cx, fy * y / z + cy]),
             CameraModel::Orthographic => Some([fx * x + cx, fy * y + cy]),
             CameraModel::Fisheye { k } => {
-                let r = x.hypot(y);
-                let theta = r.atan2(z);
-                let (distorted, slope) = fisheye_distort(theta, k);
-                if slope.is_nan() || slope <= 0.0 {
-                    return None;
-                }
-                // θ_d / r, with its limit 1/z (times the polynomial's 1) on the axis.
-                let g = if r > 0.0 { distorted / r } else { 1.0 / z };
+                let (_, _, _, g) = fisheye_angles(x, y, z, k)?;
                 Some([fx * g * x + cx, fy * g * y + cy])
             }
         }

@@ -7,7 +7,7 @@
 use super::raster::{tile_grid, TileRect};
 use super::render3dgs::ReferenceOptions;
 use super::sh::{color_from_sh, eval_sh, num_coeffs, MAX_SH_DEGREE};
-use crate::camera::{fisheye_distort, Camera, CameraModel};
+use crate::camera::{fisheye_angles, Camera, CameraModel};
 use crate::error::{Error, Result};
 use crate::scene::{CullReason, GaussianScene};
 
@@ -179,15 +179,9 @@ impl View {
             }
             CameraModel::Orthographic => ([fx * x + self.cx, fy * y + self.cy], [[fx, 0.0, 0.0], [0.0, fy, 0.0]]),
             CameraModel::Fisheye { k } => {
-                let r = x.hypot(y);
-                let rho2 = r * r + z * z;
+                let rho2 = x * x + y * y + z * z;
                 let rho = rho2.sqrt();
-                let theta = r.atan2(z);
-                let (distorted, slope) = fisheye_distort(theta, k);
-                if slope.is_nan() || slope <= 0.0 {
-                    return Err(CullReason::OutsideImage);
-                }
-                let g = if r > 0.0 { distorted / r } else { 1.0 / z };
+                let (theta, distorted, slope, g) = fisheye_angles(x, y, z, k).ok_or(CullReason::OutsideImage)?;
                 let h = fisheye_h(theta, distorted, slope, k);
                 let hh = h / (rho2 * rho);
                 let dd = slope / rho2;
