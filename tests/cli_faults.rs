@@ -482,6 +482,8 @@ fn out_of_range_options_and_misleading_inputs_are_clear_errors() {
         (train(&["--downscale", "8", "--init-points", "100000000"]), "--max-gaussians"),
         (train(&["--downscale", "8", "--max-gaussians", "0"]), "--max-gaussians"),
         (train(&["--downscale", "8", "--sh-degree", "4"]), "--sh-degree"),
+        (train(&["--downscale", "8", "--opacity-reg", "0.1"]), "needs --strategy mcmc"),
+        (train(&["--downscale", "8", "--strategy", "mcmc", "--scale-reg=-1"]), "--scale-reg"),
         (vec!["render", &ply, "-o", p, "--background", "2,2,2"], "[0, 1]"),
         (vec!["render", &ply, "-o", p, "--camera", c, "--azimuth", "10"], "--azimuth"),
         (vec!["render", &ply, "-o", p, "--elevation", "120"], "--elevation"),

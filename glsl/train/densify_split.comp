@@ -8,6 +8,7 @@
 // with std 0 along the normal) and the ignored third log-scale is left untouched.
 #include "lib/common.glsl"
 #include "lib/quat.glsl"
+#include "lib/random.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) buffer Means { float means[]; };
@@ -20,28 +21,13 @@ layout(push_constant) uniform Push {
     uint axes;
 } pc;
 
-// PCG-style integer hash (Jarzynski & Olano 2020), one step.
-uint hash_u32(uint v) {
-    uint state = v * 747796405u + 2891336453u;
-    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
-
-// Uniform in (0, 1]: never 0, so log() is finite.
-float uniform01(uint key) {
-    return (float(hash_u32(key) >> 8) + 1.0) * (1.0 / 16777216.0);
-}
-
 void main() {
     uint j = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (j >= pc.count) return;
     uint row = pc.first + j;
     uint key = hash_u32(pc.seed ^ hash_u32(row));
-    // Box-Muller: two uniforms give two normals; a third pair gives the third.
-    float u1 = uniform01(key), u2 = uniform01(key + 1u), u3 = uniform01(key + 2u), u4 = uniform01(key + 3u);
-    const float TAU = 6.28318530718;
-    float r1 = sqrt(-2.0 * log(u1)), r2 = sqrt(-2.0 * log(u3));
-    vec3 z = vec3(r1 * cos(TAU * u2), r1 * sin(TAU * u2), pc.axes == 3u ? r2 * cos(TAU * u4) : 0.0);
+    vec3 z = normal3(key);
+    if (pc.axes != 3u) z.z = 0.0;
     vec3 s = exp(vec3(log_scales[3 * row], log_scales[3 * row + 1], pc.axes == 3u ? log_scales[3 * row + 2] : 0.0));
     vec4 q = quats[row];
     q = q / max(length(q), 1e-30);

@@ -183,9 +183,25 @@ struct TrainArgs {
     /// Save a PLY and a checkpoint every K iterations (0 = at the end only).
     #[arg(long, default_value_t = 0)]
     save_every: u32,
-    /// Upper bound on the Gaussian count.
+    /// Upper bound on the Gaussian count (with --strategy mcmc: the budget the scene grows to,
+    /// 5 % per refinement).
     #[arg(long, default_value_t = 3_000_000)]
     max_gaussians: u32,
+    /// Densification strategy: default (3DGS: clone, split and prune by gradient, opacity
+    /// resets) or mcmc (3DGS as Markov chain Monte Carlo, gsplat's MCMCStrategy: dead Gaussians
+    /// relocated onto live ones, growth up to --max-gaussians, position noise, opacity and
+    /// scale regularisers; starts at opacity 0.5 and 0.1 × the kNN scale; refines until 25000).
+    #[arg(long, value_enum, default_value = "default")]
+    strategy: StrategyArg,
+    /// MCMC: weight of the mean opacity in the loss (default 0.01).
+    #[arg(long, value_name = "λ")]
+    opacity_reg: Option<f32>,
+    /// MCMC: weight of the mean scale in the loss (default 0.01).
+    #[arg(long, value_name = "λ")]
+    scale_reg: Option<f32>,
+    /// MCMC: position noise scale, times the position learning rate (default 5e5).
+    #[arg(long, value_name = "F")]
+    mcmc_noise_lr: Option<f32>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Continue from a checkpoint (OUTDIR/ckpt). It must come from the same dataset (views and
@@ -217,9 +233,10 @@ struct TrainArgs {
     /// reset at it, as Inria's trainer does).
     #[arg(long, default_value_t = 500)]
     densify_from: u32,
-    /// Densification and opacity resets stop before this iteration.
-    #[arg(long, default_value_t = 15_000)]
-    densify_until: u32,
+    /// Densification and opacity resets stop before this iteration (default 15000; with
+    /// --strategy mcmc 25000).
+    #[arg(long)]
+    densify_until: Option<u32>,
     /// Number of random initial points when the dataset has no SfM points (at most
     /// --max-gaussians).
     #[arg(long, default_value_t = 100_000)]
@@ -538,6 +555,12 @@ impl Projection {
             Self::Fisheye => CameraModel::Fisheye { k: [0.0; 4] },
         }
     }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum StrategyArg {
+    Default,
+    Mcmc,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -1322,6 +1345,28 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         }
         Mode::Surfel2d => vksplat::train::TrainConfig::surfels(),
     };
+    let mcmc_only = [
+        ("--opacity-reg", args.opacity_reg.is_some()),
+        ("--scale-reg", args.scale_reg.is_some()),
+        ("--mcmc-noise-lr", args.mcmc_noise_lr.is_some()),
+    ];
+    let base = match args.strategy {
+        StrategyArg::Default => {
+            if let Some((flag, _)) = mcmc_only.iter().find(|(_, given)| *given) {
+                return Err(format!("{flag} is an MCMC option; it needs --strategy mcmc").into());
+            }
+            base
+        }
+        StrategyArg::Mcmc => {
+            let mut b = base.with_mcmc();
+            if let Some(m) = b.mcmc.as_mut() {
+                m.opacity_reg = args.opacity_reg.unwrap_or(m.opacity_reg);
+                m.scale_reg = args.scale_reg.unwrap_or(m.scale_reg);
+                m.noise_lr = args.mcmc_noise_lr.unwrap_or(m.noise_lr);
+            }
+            b
+        }
+    };
     let features = args.features.as_ref().map(|dir| vksplat::train::FeatureTraining {
         dir: dir.clone(),
         loss: match args.feature_loss {
@@ -1409,7 +1454,7 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         white_background: args.white_background,
         densify_every: args.densify_every,
         densify_from: args.densify_from,
-        densify_until: args.densify_until,
+        densify_until: args.densify_until.unwrap_or(base.densify_until),
         random_init_points: args.init.unwrap_or(args.init_points),
         max_screen_size: args.max_screen_size,
         profile: args.profile,

@@ -20,6 +20,7 @@
 //! - [`feature_loss`]: feature-map loss (bilinear resize, L1 / cosine) and the 1×1 decoder.
 //! - [`identity_loss`]: Gaussian Grouping's identity classifier and cross-entropy loss.
 //! - [`loss`]: L1 + SSIM photometric loss and its gradient.
+//! - [`mcmc`]: MCMC densification's relocation formula, position noise and regularisers.
 //! - [`surface`]: 2DGS surface regularizers (normal from depth, normal consistency, depth
 //!   distortion) and their gradients.
 //! - [`tsdf`]: TSDF fusion of depth frames (Open3D semantics).
@@ -34,6 +35,7 @@ pub mod gpu;
 pub mod identity_consistency;
 pub mod identity_loss;
 pub mod loss;
+pub mod mcmc;
 pub mod projection;
 pub mod raster;
 pub mod render2dgs;

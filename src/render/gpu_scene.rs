@@ -133,6 +133,11 @@ impl GpuScene {
         self.schema.attributes().iter().zip(&self.buffers)
     }
 
+    /// Its buffers, one per attribute in schema order.
+    pub fn buffers(&self) -> &[Buffer] {
+        &self.buffers
+    }
+
     /// The buffer of attribute `name`, if the scene has it.
     pub fn attribute(&self, name: &str) -> Option<&Buffer> {
         self.schema.index(name).map(|i| &self.buffers[i])

@@ -13,6 +13,7 @@ pub mod identity;
 pub mod identity_3d;
 pub mod init;
 pub mod lift;
+pub mod mcmc;
 pub mod metrics;
 pub mod outdir;
 pub mod output;
@@ -34,6 +35,7 @@ pub use identity::{
     ObjectMask, ObjectMasks, CLASSIFIER_FILE,
 };
 pub use init::{scene_from_points, surfels_from_points};
+pub use mcmc::{Mcmc, McmcParams, McmcReport, McmcTraining};
 pub use metrics::{psnr, psnr_masked};
 pub use outdir::{inspect_output_dir, plan_output_dir, prepare_output_dir, EarlierRun, OutputPlan, OutputPolicy};
 pub use output::{write_cameras, write_cfg_args, write_point_cloud, write_point_cloud_as};
@@ -43,5 +45,7 @@ pub use segment::{
     evaluate_segmentation, id_colors, read_ids_for_test, save_ids_png, segment, segmentation_metrics, Segmentation,
     SegmentationEval, SegmentationMetrics,
 };
-pub use step::{StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, CLASSIFIER_GROUP, DECODER_GROUP};
+pub use step::{
+    McmcStep, StepFeatureTarget, StepResult, StepView, SurfaceStep, TrainStep, CLASSIFIER_GROUP, DECODER_GROUP,
+};
 pub use trainer::{train, Quiet, StepInfo, TrainConfig, TrainObserver, TrainProfile, TrainSummary};

@@ -122,6 +122,14 @@ pub fn check_resume(
             "the checkpoint was trained without --antialiased; resume it without".to_string()
         }));
     }
+    let saved_mcmc = extra.get("strategy").and_then(Value::as_str) == Some("mcmc");
+    if saved_mcmc != config.mcmc.is_some() {
+        return Err(bad(if saved_mcmc {
+            "the checkpoint was trained with --strategy mcmc; resume it with --strategy mcmc".to_string()
+        } else {
+            "the checkpoint was trained with the default strategy; resume it without --strategy mcmc".to_string()
+        }));
+    }
     if step > config.iterations {
         return Err(bad(format!(
             "the checkpoint is at iteration {step}, past --iters {}: raise --iters to continue it",

@@ -33,7 +33,7 @@
 
 use std::sync::Arc;
 
-use crate::attributes::{LearningRates, Optimizer, FEATURES, IDENTITY};
+use crate::attributes::{groups, LearningRates, Optimizer, FEATURES, IDENTITY};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::kernels::{
@@ -227,6 +227,17 @@ pub struct TrainStep {
     features: Option<FeatureState>,
     /// Identity training (built by [`enable_identity`](Self::enable_identity)).
     identity: Option<IdentityState>,
+    /// MCMC densification's per-step terms (regularisers before Adam, position noise after).
+    pub mcmc: Option<McmcStep>,
+}
+
+/// MCMC's per-step terms in a training step: the opacity and scale regularisers' gradients
+/// are added before Adam, the position noise follows Adam, in the same submission.
+pub struct McmcStep {
+    pub passes: super::mcmc::Mcmc,
+    pub opts: super::mcmc::McmcTraining,
+    /// Mixed with the iteration into each step's noise seed.
+    pub seed: u32,
 }
 
 fn ms_between(t: &Timings, from: &str, to: &str) -> f64 {
@@ -289,6 +300,7 @@ impl TrainStep {
             depth: None,
             features: None,
             identity: None,
+            mcmc: None,
         })
     }
 
@@ -803,6 +815,12 @@ impl TrainStep {
         }
         let mut rec = Recorder::new(&self.ctx)?;
         rec.timestamp("start")?;
+        // MCMC: the regularisers' gradients first (the first Adam dispatch keeps its barrier).
+        let mut after_regularize = false;
+        if let Some(ms) = &self.mcmc {
+            ms.passes.record_regularize(&mut rec, scene, &self.grads.params, ms.opts.opacity_reg, ms.opts.scale_reg)?;
+            after_regularize = ms.opts.opacity_reg > 0.0 || ms.opts.scale_reg > 0.0;
+        }
         let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
         for (((spec, p), (_, g)), ((_, m), (_, v))) in
             scene.attributes().zip(self.grads.params.attributes()).zip(moments)
@@ -815,7 +833,9 @@ impl TrainStep {
                     ..AdamStep::new(lrs.get(group, *lr), iteration)
                 },
             };
-            rec.no_barrier_next();
+            if !std::mem::take(&mut after_regularize) {
+                rec.no_barrier_next();
+            }
             self.adam.record(&mut rec, p, g, m, v, spec.width * n, step)?;
         }
         if let Some(d) = self.feature_decoder() {
@@ -825,6 +845,13 @@ impl TrainStep {
         if let Some(c) = self.identity_classifier() {
             rec.no_barrier_next();
             c.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
+        }
+        // MCMC: the position noise on the stepped parameters (gsplat: after optimizer.step()),
+        // scaled by this step's position learning rate.
+        if let Some(ms) = &self.mcmc {
+            let scaler = lrs.get(groups::POSITION, 0.0) * ms.opts.noise_lr;
+            let seed = crate::train::mcmc::hash_u32(ms.seed ^ crate::train::mcmc::hash_u32(iteration));
+            ms.passes.record_noise(&mut rec, scene, scaler, seed)?;
         }
         rec.timestamp("end")?;
         let t = rec.submit_and_wait()?;

@@ -134,6 +134,12 @@ pub struct TrainConfig {
     /// Depth priors (`super::depth`): per-view maps and the depth loss. 3DGS only, not
     /// together with `features` or `identity` yet.
     pub depth: Option<super::depth::DepthTraining>,
+    /// MCMC densification (`super::mcmc`, `--strategy mcmc`) instead of the 3DGS clone / split
+    /// / prune: at the densification schedule's iterations dead Gaussians are relocated and
+    /// the scene grows by 5 % up to `max_gaussians`; every step adds the opacity and scale
+    /// regularisers and the position noise; no opacity resets. A new run starts at the
+    /// strategy's initial opacity and scale.
+    pub mcmc: Option<super::mcmc::McmcTraining>,
 }
 
 impl TrainConfig {
@@ -142,6 +148,12 @@ impl TrainConfig {
     /// 7000, λ_dist 0 after 3000, depth ratio 0.
     pub fn surfels() -> Self {
         Self { mode: SplatKind::Surfel2d, lr_opacity: 0.05, prune_opacity: 0.05, ..Self::default() }
+    }
+
+    /// `self` with MCMC densification (gsplat's `MCMCStrategy` defaults: refinement up to
+    /// iteration 25,000, budget `max_gaussians`).
+    pub fn with_mcmc(self) -> Self {
+        Self { mcmc: Some(super::mcmc::McmcTraining::default()), densify_until: 25_000, ..self }
     }
 }
 
@@ -188,6 +200,7 @@ impl Default for TrainConfig {
             features: None,
             identity: None,
             depth: None,
+            mcmc: None,
         }
     }
 }
@@ -269,6 +282,14 @@ impl TrainConfig {
             if self.features.is_some() {
                 return Err(Error::InvalidArgument(
                     "--features and --objects cannot be combined yet (one feature render per step)".into(),
+                ));
+            }
+        }
+        if let Some(m) = &self.mcmc {
+            m.validate()?;
+            if self.identity.as_ref().is_some_and(|i| !i.targets.is_empty()) {
+                return Err(Error::InvalidArgument(
+                    "--targets (semantic densification) goes with the default strategy, not --strategy mcmc".into(),
                 ));
             }
         }
@@ -649,6 +670,18 @@ pub fn train(
                 SplatKind::Gaussian3d => scene_from_points(&points, config.sh_degree)?,
                 SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
             };
+            if let Some(m) = &config.mcmc {
+                // gsplat's MCMC preset: initial opacity 0.5, scales 0.1 × the kNN distance.
+                let logit = inverse_sigmoid(m.init_opacity);
+                let log_factor = m.init_scale.ln();
+                let axes = if config.mode == SplatKind::Surfel2d { 2 } else { 3 };
+                for (l, s) in scene.opacity_logits.iter_mut().zip(scene.log_scales.iter_mut()) {
+                    *l = logit;
+                    for v in &mut s[..axes] {
+                        *v += log_factor;
+                    }
+                }
+            }
             for spec in &extra_specs {
                 let values = if spec.name == IDENTITY && config.identity.is_some() {
                     initial_identity(scene.len(), spec.width, config.seed ^ 0x1D_C0DE)
@@ -696,6 +729,10 @@ pub fn train(
         stepper.depth = Some(super::depth::DepthStep::new(ctx, d.clone(), config.iterations, config.seed, max_pixels)?);
     }
     stepper.set_profile(config.profile);
+    if let Some(m) = &config.mcmc {
+        stepper.mcmc =
+            Some(super::step::McmcStep { passes: super::mcmc::Mcmc::new(ctx)?, opts: *m, seed: config.seed as u32 });
+    }
     if let (Some(f), Some(k)) = (&config.features, target_channels) {
         let c = f.rendered_channels(k);
         let decoder = match (f.decoder_channels, saved_decoder) {
@@ -900,7 +937,27 @@ pub fn train(
         // Inria's window (train.py): `iteration < densify_until_iter` and
         // `iteration > densify_from_iter`, both strict (from 500: first at 600, last at 14900).
         let densify_until = config.densify_until.min(config.iterations);
-        if config.densifies_at(iteration) {
+        if let (true, Some(ms)) = (config.densifies_at(iteration), stepper.mcmc.as_ref()) {
+            let mut params = super::mcmc::McmcParams::new(config.max_gaussians, (config.seed as u32) ^ iteration);
+            params.min_opacity = ms.opts.min_opacity;
+            params.growth = ms.opts.growth;
+            let (s, m, v, report) = ms.passes.refine(ctx, &scene, &exp_avg, &exp_avg_sq, &params)?;
+            let gpu_ms = ms.passes.last_gpu_ms();
+            scene = s;
+            exp_avg = m;
+            exp_avg_sq = v;
+            if config.antialiased {
+                refresh_filter_3d(&scene, &train_cameras)?;
+            }
+            stepper.reset_for(&scene)?;
+            if let Some(p) = profile.as_mut() {
+                p.add("densify", gpu_ms);
+            }
+            observer.message(&format!(
+                "iteration {iteration}: mcmc: relocated {} dead, added {}: {} -> {}",
+                report.relocated, report.added, report.before, report.after
+            ));
+        } else if config.densifies_at(iteration) {
             let after_reset = iteration > config.opacity_reset_every;
             let params = DensifyParams {
                 grad_threshold: config.densify_grad_threshold,
@@ -979,7 +1036,12 @@ pub fn train(
         // `densify_from` over a white background.
         let periodic = config.opacity_reset_every > 0 && iteration % config.opacity_reset_every == 0;
         let white_start = config.white_background && iteration == config.densify_from;
-        if (periodic || white_start) && iteration < densify_until && iteration < config.iterations {
+        // MCMC has no opacity resets (its regulariser and relocation take their place).
+        if (periodic || white_start)
+            && config.mcmc.is_none()
+            && iteration < densify_until
+            && iteration < config.iterations
+        {
             let mut logits = scene.opacity_logits().download::<f32>(scene.len() as usize)?;
             let cap = inverse_sigmoid(0.01);
             for l in &mut logits {
@@ -1076,6 +1138,8 @@ struct SaveState<'a> {
     kind: &'static str,
     /// Trained in antialiased mode: recorded (`"antialiased": true`) so a resume must agree.
     antialiased: bool,
+    /// Trained with MCMC densification: recorded (`"strategy": "mcmc"`) so a resume must agree.
+    mcmc: bool,
     dataset: &'a Dataset,
     /// Its feature decoder (if any) is saved beside the PLY and in the checkpoint.
     stepper: &'a TrainStep,
@@ -1083,7 +1147,15 @@ struct SaveState<'a> {
 
 impl<'a> SaveState<'a> {
     fn of(config: &TrainConfig, rng: Rng, order: &'a [usize], dataset: &'a Dataset, stepper: &'a TrainStep) -> Self {
-        Self { rng, order, kind: kind_name(config.mode), antialiased: config.antialiased, dataset, stepper }
+        Self {
+            rng,
+            order,
+            kind: kind_name(config.mode),
+            antialiased: config.antialiased,
+            mcmc: config.mcmc.is_some(),
+            dataset,
+            stepper,
+        }
     }
 }
 
@@ -1111,6 +1183,9 @@ fn save(
     });
     if state.antialiased {
         extra["antialiased"] = serde_json::json!(true);
+    }
+    if state.mcmc {
+        extra["strategy"] = serde_json::json!("mcmc");
     }
     if let Some(c) = state.stepper.feature_channels() {
         extra["features"] = serde_json::json!({ "channels": c });
