@@ -506,10 +506,13 @@ fn mcmc_trains_surfels_and_rejects_bad_options() {
         McmcTraining { scale_reg: -1.0, ..Default::default() },
         McmcTraining { min_opacity: 1.0, ..Default::default() },
         McmcTraining { growth: 0.5, ..Default::default() },
-        McmcTraining { init_opacity: 1.0, ..Default::default() },
     ] {
         let c = TrainConfig { mcmc: Some(bad), ..mcmc_config(1, 500) };
         assert!(c.validate().is_err(), "{bad:?} passed validation");
+    }
+    for (opacity, scale) in [(1.0, 1.0), (0.0, 1.0), (f32::NAN, 1.0), (0.5, 0.0), (0.5, f32::INFINITY)] {
+        let c = TrainConfig { init_opacity: opacity, init_scale: scale, ..mcmc_config(1, 500) };
+        assert!(c.validate().is_err(), "initial opacity {opacity}, scale {scale} passed validation");
     }
     assert_validation_clean(&ctx);
 }

@@ -183,16 +183,23 @@ struct TrainArgs {
     /// Save a PLY and a checkpoint every K iterations (0 = at the end only).
     #[arg(long, default_value_t = 0)]
     save_every: u32,
-    /// Upper bound on the Gaussian count (with --strategy mcmc: the budget the scene grows to,
-    /// 5 % per refinement).
-    #[arg(long, default_value_t = 3_000_000)]
-    max_gaussians: u32,
+    /// Upper bound on the Gaussian count (default 3000000; with --strategy mcmc the budget the
+    /// scene grows to, 5 % per refinement, default 1000000 as gsplat's cap_max).
+    #[arg(long)]
+    max_gaussians: Option<u32>,
     /// Densification strategy: default (3DGS: clone, split and prune by gradient, opacity
     /// resets) or mcmc (3DGS as Markov chain Monte Carlo, gsplat's MCMCStrategy: dead Gaussians
     /// relocated onto live ones, growth up to --max-gaussians, position noise, opacity and
     /// scale regularisers; starts at opacity 0.5 and 0.1 × the kNN scale; refines until 25000).
     #[arg(long, value_enum, default_value = "default")]
     strategy: StrategyArg,
+    /// Initial opacity of the Gaussians of a new run (default 0.1; with --strategy mcmc 0.5).
+    #[arg(long, value_name = "O")]
+    init_opacity: Option<f32>,
+    /// Initial scales of a new run as a factor of the mean distance to the 3 nearest points
+    /// (default 1; with --strategy mcmc 0.1).
+    #[arg(long, value_name = "F")]
+    init_scale: Option<f32>,
     /// MCMC: weight of the mean opacity in the loss (default 0.01).
     #[arg(long, value_name = "λ")]
     opacity_reg: Option<f32>,
@@ -1448,7 +1455,9 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         sh_degree: args.sh_degree,
         eval_every: args.eval_every,
         save_every: args.save_every,
-        max_gaussians: args.max_gaussians,
+        max_gaussians: args.max_gaussians.unwrap_or(base.max_gaussians),
+        init_opacity: args.init_opacity.unwrap_or(base.init_opacity),
+        init_scale: args.init_scale.unwrap_or(base.init_scale),
         seed: args.seed,
         deterministic: args.deterministic,
         white_background: args.white_background,

@@ -635,23 +635,11 @@ pub struct McmcTraining {
     pub min_opacity: f32,
     /// Growth per refinement (1.05).
     pub growth: f64,
-    /// A new run's initial opacity (gsplat's MCMC preset: 0.5; the default strategy's 0.1).
-    pub init_opacity: f32,
-    /// A new run's initial scales as a factor of the kNN distance (0.1; the default's 1).
-    pub init_scale: f32,
 }
 
 impl Default for McmcTraining {
     fn default() -> Self {
-        Self {
-            noise_lr: 5e5,
-            opacity_reg: 0.01,
-            scale_reg: 0.01,
-            min_opacity: 0.005,
-            growth: 1.05,
-            init_opacity: 0.5,
-            init_scale: 0.1,
-        }
+        Self { noise_lr: 5e5, opacity_reg: 0.01, scale_reg: 0.01, min_opacity: 0.005, growth: 1.05 }
     }
 }
 
@@ -666,15 +654,6 @@ impl McmcTraining {
         }
         if !(self.min_opacity.is_finite() && (0.0..1.0).contains(&self.min_opacity)) {
             return Err(Error::InvalidArgument(format!("mcmc min opacity {}: must be in [0, 1)", self.min_opacity)));
-        }
-        if !(self.init_opacity > 0.0 && self.init_opacity < 1.0) {
-            return Err(Error::InvalidArgument(format!(
-                "mcmc initial opacity {}: must be in (0, 1)",
-                self.init_opacity
-            )));
-        }
-        if !(self.init_scale.is_finite() && self.init_scale > 0.0) {
-            return Err(Error::InvalidArgument(format!("mcmc initial scale {}: must be positive", self.init_scale)));
         }
         if !(self.growth.is_finite() && self.growth >= 1.0) {
             return Err(Error::InvalidArgument(format!("mcmc growth {}: must be ≥ 1", self.growth)));

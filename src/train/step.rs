@@ -238,6 +238,10 @@ pub struct McmcStep {
     pub opts: super::mcmc::McmcTraining,
     /// Mixed with the iteration into each step's noise seed.
     pub seed: u32,
+    /// The scene extent (`Dataset::normalization.radius`): the noise and the scale
+    /// regulariser are computed in units of it, as gsplat computes them in its normalised world
+    /// (`normalize_world_space`, scene scale ≈ 1), so they do not depend on the capture's units.
+    pub extent: f32,
 }
 
 fn ms_between(t: &Timings, from: &str, to: &str) -> f64 {
@@ -818,7 +822,8 @@ impl TrainStep {
         // MCMC: the regularisers' gradients first (the first Adam dispatch keeps its barrier).
         let mut after_regularize = false;
         if let Some(ms) = &self.mcmc {
-            ms.passes.record_regularize(&mut rec, scene, &self.grads.params, ms.opts.opacity_reg, ms.opts.scale_reg)?;
+            let (opacity_reg, scale_reg) = (ms.opts.opacity_reg, ms.opts.scale_reg / ms.extent);
+            ms.passes.record_regularize(&mut rec, scene, &self.grads.params, opacity_reg, scale_reg)?;
             after_regularize = ms.opts.opacity_reg > 0.0 || ms.opts.scale_reg > 0.0;
         }
         let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
@@ -847,9 +852,10 @@ impl TrainStep {
             c.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
         }
         // MCMC: the position noise on the stepped parameters (gsplat: after optimizer.step()),
-        // scaled by this step's position learning rate.
+        // scaled by this step's position learning rate; in units of the extent (Σ / extent²,
+        // the learning rate's own extent factor cancelling gsplat's scene scale), then back.
         if let Some(ms) = &self.mcmc {
-            let scaler = lrs.get(groups::POSITION, 0.0) * ms.opts.noise_lr;
+            let scaler = lrs.get(groups::POSITION, 0.0) * ms.opts.noise_lr / (ms.extent * ms.extent);
             let seed = crate::train::mcmc::hash_u32(ms.seed ^ crate::train::mcmc::hash_u32(iteration));
             ms.passes.record_noise(&mut rec, scene, scaler, seed)?;
         }

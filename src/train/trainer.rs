@@ -140,6 +140,10 @@ pub struct TrainConfig {
     /// regularisers and the position noise; no opacity resets. A new run starts at the
     /// strategy's initial opacity and scale.
     pub mcmc: Option<super::mcmc::McmcTraining>,
+    /// A new run's initial opacity (3DGS: 0.1; gsplat's MCMC preset: 0.5).
+    pub init_opacity: f32,
+    /// A new run's initial scales as a factor of the kNN distance (3DGS: 1; MCMC preset: 0.1).
+    pub init_scale: f32,
 }
 
 impl TrainConfig {
@@ -151,9 +155,17 @@ impl TrainConfig {
     }
 
     /// `self` with MCMC densification (gsplat's `MCMCStrategy` defaults: refinement up to
-    /// iteration 25,000, budget `max_gaussians`).
+    /// iteration 25,000, a budget of 1,000,000 Gaussians, its `cap_max`; its simple_trainer's
+    /// MCMC preset: initial opacity 0.5 and scales 0.1 × the kNN distance).
     pub fn with_mcmc(self) -> Self {
-        Self { mcmc: Some(super::mcmc::McmcTraining::default()), densify_until: 25_000, ..self }
+        Self {
+            mcmc: Some(super::mcmc::McmcTraining::default()),
+            densify_until: 25_000,
+            max_gaussians: 1_000_000,
+            init_opacity: 0.5,
+            init_scale: 0.1,
+            ..self
+        }
     }
 }
 
@@ -201,6 +213,8 @@ impl Default for TrainConfig {
             identity: None,
             depth: None,
             mcmc: None,
+            init_opacity: 0.1,
+            init_scale: 1.0,
         }
     }
 }
@@ -284,6 +298,12 @@ impl TrainConfig {
                     "--features and --objects cannot be combined yet (one feature render per step)".into(),
                 ));
             }
+        }
+        if !(self.init_opacity > 0.0 && self.init_opacity < 1.0) {
+            return Err(Error::InvalidArgument(format!("--init-opacity {}: must be in (0, 1)", self.init_opacity)));
+        }
+        if !(self.init_scale.is_finite() && self.init_scale > 0.0) {
+            return Err(Error::InvalidArgument(format!("--init-scale {}: must be a positive number", self.init_scale)));
         }
         if let Some(m) = &self.mcmc {
             m.validate()?;
@@ -670,13 +690,14 @@ pub fn train(
                 SplatKind::Gaussian3d => scene_from_points(&points, config.sh_degree)?,
                 SplatKind::Surfel2d => surfels_from_points(&points, config.sh_degree, config.seed)?,
             };
-            if let Some(m) = &config.mcmc {
-                // gsplat's MCMC preset: initial opacity 0.5, scales 0.1 × the kNN distance.
-                let logit = inverse_sigmoid(m.init_opacity);
-                let log_factor = m.init_scale.ln();
+            // gsplat's init_opa / init_scale (the defaults leave the 3DGS initialisation as is).
+            if config.init_opacity != 0.1 {
+                scene.opacity_logits.fill(inverse_sigmoid(config.init_opacity));
+            }
+            if config.init_scale != 1.0 {
+                let log_factor = config.init_scale.ln();
                 let axes = if config.mode == SplatKind::Surfel2d { 2 } else { 3 };
-                for (l, s) in scene.opacity_logits.iter_mut().zip(scene.log_scales.iter_mut()) {
-                    *l = logit;
+                for s in &mut scene.log_scales {
                     for v in &mut s[..axes] {
                         *v += log_factor;
                     }
@@ -730,8 +751,12 @@ pub fn train(
     }
     stepper.set_profile(config.profile);
     if let Some(m) = &config.mcmc {
-        stepper.mcmc =
-            Some(super::step::McmcStep { passes: super::mcmc::Mcmc::new(ctx)?, opts: *m, seed: config.seed as u32 });
+        stepper.mcmc = Some(super::step::McmcStep {
+            passes: super::mcmc::Mcmc::new(ctx)?,
+            opts: *m,
+            seed: config.seed as u32,
+            extent: extent.max(1e-6),
+        });
     }
     if let (Some(f), Some(k)) = (&config.features, target_channels) {
         let c = f.rendered_channels(k);
