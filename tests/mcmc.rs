@@ -456,7 +456,7 @@ fn mcmc_config(iterations: u32, max_gaussians: u32) -> TrainConfig {
 }
 
 #[test]
-fn mcmc_training_grows_to_the_budget_and_repeats_bit_for_bit() {
+fn mcmc_training_grows_to_the_budget_repeats_bit_for_bit_and_resumes_exactly() {
     let ctx = ctx();
     let dataset = lego();
     let stop = AtomicBool::new(false);
@@ -478,6 +478,19 @@ fn mcmc_training_grows_to_the_budget_and_repeats_bit_for_bit() {
     // Bit for bit again, and the checkpoint names the strategy.
     let (_, _, again, _) = run("mcmc-b", &config);
     assert!(bytes == again, "two deterministic MCMC runs wrote different PLYs");
+    // Interrupted at iteration 22 (between refinements) and resumed to 40: the same PLY (the
+    // draws and the noise are seeded by the iteration; a refinement keeps no state).
+    let part_dir = out_dir("mcmc-part");
+    let flag = std::sync::Arc::new(AtomicBool::new(false));
+    let mut part_rec = Record { stop_at: Some((22, flag.clone())), ..Record::default() };
+    let part = train(&ctx, &dataset, &part_dir, &config, None, &flag, &mut part_rec).unwrap();
+    assert!(part.interrupted && part.iterations == 22);
+    let resumed =
+        train(&ctx, &dataset, &part_dir, &config, Some(&part_dir.join("ckpt")), &stop, &mut Record::default()).unwrap();
+    assert!(
+        bytes == std::fs::read(&resumed.final_ply).unwrap(),
+        "a resumed MCMC run differs from the uninterrupted one"
+    );
     let default_strategy = TrainConfig { mcmc: None, ..config.clone() };
     let resumed = train(
         &ctx,
