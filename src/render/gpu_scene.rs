@@ -75,6 +75,20 @@ impl GpuScene {
 
     /// A scene of `len` Gaussians of `schema` with every float 0 (the layout of Adam moments
     /// and gradients, which mirror the parameters).
+    /// One buffer per attribute of `schema` for `len` Gaussians, named `"{label} {attribute}"`,
+    /// contents unset (for passes that write every row, e.g. densification's gather).
+    pub fn buffer_set(ctx: &Arc<Context>, schema: &Schema, len: u32, label: &str) -> Result<Vec<Buffer>> {
+        schema
+            .attributes()
+            .iter()
+            .map(|spec| {
+                let count = u64::from(len) * u64::from(spec.width);
+                check_storage_range(ctx, &spec.name, count * 4)?;
+                Buffer::with_len::<f32>(ctx, &format!("{label} {}", spec.name), count.max(1) as usize)
+            })
+            .collect()
+    }
+
     pub fn zeros_with(ctx: &Arc<Context>, schema: &Schema, len: u32) -> Result<Self> {
         let buffers = schema
             .attributes()

@@ -272,19 +272,9 @@ impl Densifier {
 
         // Source index of every new row: [kept | clones | splits | splits].
         let source = Buffer::with_len::<u32>(ctx, "densify source ids", after.max(1) as usize)?;
-        let make_set = |label: &str| -> Result<Vec<Buffer>> {
-            schema
-                .attributes()
-                .iter()
-                .map(|spec| {
-                    let len = (u64::from(after) * u64::from(spec.width)).max(1) as usize;
-                    Buffer::with_len::<f32>(ctx, &format!("{label} {}", spec.name), len)
-                })
-                .collect()
-        };
-        let new_scene = make_set("scene")?;
-        let new_m = make_set("exp_avg")?;
-        let new_v = make_set("exp_avg_sq")?;
+        let new_scene = GpuScene::buffer_set(ctx, schema, after, "scene")?;
+        let new_m = GpuScene::buffer_set(ctx, schema, after, "exp_avg")?;
+        let new_v = GpuScene::buffer_set(ctx, schema, after, "exp_avg_sq")?;
         {
             let mut rec = Recorder::new(ctx)?;
             rec.timestamp("start")?;

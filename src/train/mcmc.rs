@@ -360,19 +360,6 @@ impl Mcmc {
         })
     }
 
-    /// Buffers shaped like `scene`'s schema for `rows` Gaussians.
-    fn new_set(ctx: &Arc<Context>, scene: &GpuScene, rows: u32, label: &str) -> Result<Vec<Buffer>> {
-        scene
-            .schema()
-            .attributes()
-            .iter()
-            .map(|spec| {
-                let len = (u64::from(rows) * u64::from(spec.width)).max(1) as usize;
-                Buffer::with_len::<f32>(ctx, &format!("{label} {}", spec.name), len)
-            })
-            .collect()
-    }
-
     /// Records the rebuild of `(scene, m, v)` into `rows` rows by the gather lists, then the
     /// relocation update of every drawn row.
     #[allow(clippy::too_many_arguments)]
@@ -450,9 +437,10 @@ impl Mcmc {
         let after = n + added;
         let mid_scenes: Option<[GpuScene; 3]> = if relocated > 0 {
             Some([
-                GpuScene::from_buffers(schema, Self::new_set(ctx, scene, n, "scene")?, n)?.with_kind(scene.kind()),
-                GpuScene::from_buffers(schema, Self::new_set(ctx, scene, n, "exp_avg")?, n)?,
-                GpuScene::from_buffers(schema, Self::new_set(ctx, scene, n, "exp_avg_sq")?, n)?,
+                GpuScene::from_buffers(schema, GpuScene::buffer_set(ctx, schema, n, "scene")?, n)?
+                    .with_kind(scene.kind()),
+                GpuScene::from_buffers(schema, GpuScene::buffer_set(ctx, schema, n, "exp_avg")?, n)?,
+                GpuScene::from_buffers(schema, GpuScene::buffer_set(ctx, schema, n, "exp_avg_sq")?, n)?,
             ])
         } else {
             None
@@ -471,9 +459,9 @@ impl Mcmc {
             Buffer::with_len::<u32>(ctx, "mcmc growth moment_src", after.max(1) as usize)?,
         ];
         let out = [
-            Self::new_set(ctx, scene, after, "scene")?,
-            Self::new_set(ctx, scene, after, "exp_avg")?,
-            Self::new_set(ctx, scene, after, "exp_avg_sq")?,
+            GpuScene::buffer_set(ctx, schema, after, "scene")?,
+            GpuScene::buffer_set(ctx, schema, after, "exp_avg")?,
+            GpuScene::buffer_set(ctx, schema, after, "exp_avg_sq")?,
         ];
         {
             let mut rec = Recorder::new(ctx)?;

@@ -962,26 +962,17 @@ pub fn train(
         // Inria's window (train.py): `iteration < densify_until_iter` and
         // `iteration > densify_from_iter`, both strict (from 500: first at 600, last at 14900).
         let densify_until = config.densify_until.min(config.iterations);
-        if let (true, Some(ms)) = (config.densifies_at(iteration), stepper.mcmc.as_ref()) {
+        // Either strategy gives the new scene, its moments, its GPU time and a progress line.
+        let densified = if let (true, Some(ms)) = (config.densifies_at(iteration), stepper.mcmc.as_ref()) {
             let mut params = super::mcmc::McmcParams::new(config.max_gaussians, (config.seed as u32) ^ iteration);
             params.min_opacity = ms.opts.min_opacity;
             params.growth = ms.opts.growth;
             let (s, m, v, report) = ms.passes.refine(ctx, &scene, &exp_avg, &exp_avg_sq, &params)?;
-            let gpu_ms = ms.passes.last_gpu_ms();
-            scene = s;
-            exp_avg = m;
-            exp_avg_sq = v;
-            if config.antialiased {
-                refresh_filter_3d(&scene, &train_cameras)?;
-            }
-            stepper.reset_for(&scene)?;
-            if let Some(p) = profile.as_mut() {
-                p.add("densify", gpu_ms);
-            }
-            observer.message(&format!(
+            let message = format!(
                 "iteration {iteration}: mcmc: relocated {} dead, added {}: {} -> {}",
                 report.relocated, report.added, report.before, report.after
-            ));
+            );
+            Some((s, m, v, ms.passes.last_gpu_ms(), message))
         } else if config.densifies_at(iteration) {
             let after_reset = iteration > config.opacity_reset_every;
             let params = DensifyParams {
@@ -1032,6 +1023,15 @@ pub fn train(
             };
             let (s, m, v, report) =
                 densifier.run_masked(ctx, &scene, &exp_avg, &exp_avg_sq, &stats, &params, eligible.as_deref())?;
+            let message = format!(
+                "iteration {iteration}: densified {} -> {} (cloned {}, split {}, pruned {})",
+                report.before, report.after, report.cloned, report.split, report.pruned
+            );
+            Some((s, m, v, densifier.last_gpu_ms(), message))
+        } else {
+            None
+        };
+        if let Some((s, m, v, gpu_ms, message)) = densified {
             scene = s;
             exp_avg = m;
             exp_avg_sq = v;
@@ -1040,12 +1040,9 @@ pub fn train(
             }
             stepper.reset_for(&scene)?;
             if let Some(p) = profile.as_mut() {
-                p.add("densify", densifier.last_gpu_ms());
+                p.add("densify", gpu_ms);
             }
-            observer.message(&format!(
-                "iteration {iteration}: densified {} -> {} (cloned {}, split {}, pruned {})",
-                report.before, report.after, report.cloned, report.split, report.pruned
-            ));
+            observer.message(&message);
         }
         // Mip-Splatting's train.py: after densification ends, the 3D filter follows the centres
         // every 100 iterations, but not in the last 100.
