@@ -116,38 +116,52 @@ impl Rng {
 /// Per pixel: whether blending it (as the reference does) passes within `rel` (relative) of
 /// one of the blend's thresholds: power = 0, alpha = 1/255, alpha = 0.99, T·(1 − alpha) = 1e-4
 /// or 0.5. There f32 and f64 may take different branches.
+///
+/// The margin grows with the conditioning of the power: f32 evaluates
+/// −½(a dx² + c dy²) − b dx dy with an absolute error of a few ε times the magnitudes of its
+/// terms, which for a thin splat seen across its axis is far above ε·|power| (seed
+/// 1797504582476049889 of tests/render.rs: terms of 470 cancelling to −5.52, the f32 power off
+/// by 2e-5, an alpha 7e-8 above 1/255 skipped). That error widens the margin on alpha and, through
+/// 1 − alpha, the margin on T for the rest of the walk.
 pub fn knife_edges(projected: &[ProjectedGaussian], width: u32, height: u32, rel: f64) -> Vec<bool> {
     let grid = reference::tile_grid(width, height, 16);
     let lists = reference::tile_lists(projected, grid);
-    let near = |v: f64, t: f64| (v - t).abs() <= rel * t.abs().max(1e-300);
+    let near_log = |v: f64, t: f64, margin: f64| v > 0.0 && (v.ln() - t.ln()).abs() <= margin;
+    // Four unit roundoffs of f32 per unit of the terms' magnitude.
+    let power_error = |terms: f64| 2.0 * f64::from(f32::EPSILON) * terms;
     let mut out = vec![false; (width * height) as usize];
     for y in 0..height {
         for x in 0..width {
             let list = &lists[((y / 16) * grid[0] + x / 16) as usize];
             let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
             let mut t = 1.0f64;
+            // Relative error that the f32 walk's T may carry so far.
+            let mut t_error = 0.0f64;
             let mut edge = false;
             for &gi in list {
                 let g = &projected[gi];
                 let (dx, dy) = (g.mean2d[0] - cx, g.mean2d[1] - cy);
                 let [a, b, c] = g.conic;
                 let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-                edge |= power.abs() <= rel;
+                let p_err = power_error(0.5 * (a * dx * dx).abs() + 0.5 * (c * dy * dy).abs() + (b * dx * dy).abs());
+                edge |= power.abs() <= rel + p_err;
                 if power > 0.0 {
                     continue;
                 }
                 let raw = g.opacity * power.exp();
-                edge |= near(raw, 1.0 / 255.0) || near(raw, 0.99);
+                edge |= near_log(raw, 1.0 / 255.0, rel + p_err) || near_log(raw, 0.99, rel + p_err);
                 let alpha = raw.min(0.99);
                 if alpha < 1.0 / 255.0 {
                     continue;
                 }
                 let test_t = t * (1.0 - alpha);
-                edge |= near(test_t, 1e-4) || near(test_t, 0.5);
+                let test_error = t_error + p_err * alpha / (1.0 - alpha);
+                edge |= near_log(test_t, 1e-4, rel + test_error) || near_log(test_t, 0.5, rel + test_error);
                 if test_t < 1e-4 {
                     break;
                 }
                 t = test_t;
+                t_error = test_error;
             }
             out[(y * width + x) as usize] = edge;
         }
