@@ -13,6 +13,7 @@ mod identity_consistency;
 mod identity_loss;
 mod loop_probe;
 mod loss;
+mod present_pack;
 mod radix_sort;
 mod scan;
 mod surface;
@@ -39,6 +40,7 @@ pub use identity_loss::{
 };
 pub use loop_probe::{LoopProbe, LOOP_PROBE_ITERATIONS};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
+pub use present_pack::{quantise_u8, PresentPack, TexelOrder};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
 pub use surface::{

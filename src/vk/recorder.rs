@@ -62,11 +62,22 @@ pub struct Recorder<'a> {
     skip_next_barrier: bool,
     dispatches: u32,
     profile: bool,
+    /// Records into the application's command buffer ([`Recorder::for_command_buffer`]): the
+    /// application begins, ends and submits it; `pool` and `fence` are null.
+    external: bool,
     _borrows: PhantomData<&'a ()>,
 }
 
 impl<'a> Recorder<'a> {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+        let mut r = Self::new_unbegun(ctx, false)?;
+        r.begin()?;
+        Ok(r)
+    }
+
+    /// The recorder's objects: the query pool, and unless `external` its command pool, command
+    /// buffer and fence.
+    fn new_unbegun(ctx: &Arc<Context>, external: bool) -> Result<Self> {
         ctx.register_validation_thread();
         let device = &ctx.device;
         let mut r = Recorder {
@@ -83,28 +94,31 @@ impl<'a> Recorder<'a> {
             skip_next_barrier: false,
             dispatches: 0,
             profile: ctx.profile().profile_dispatches,
+            external,
             _borrows: PhantomData,
         };
         // SAFETY (this block): plain object creation on a valid device; `r`'s Drop destroys
         // whatever was created if a later step fails.
         unsafe {
-            r.pool = device
-                .create_command_pool(
-                    &vk::CommandPoolCreateInfo::default()
-                        .queue_family_index(ctx.info().queue_family)
-                        .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
-                    None,
-                )
-                .vk_ctx("vkCreateCommandPool")?;
-            r.cmd = device
-                .allocate_command_buffers(
-                    &vk::CommandBufferAllocateInfo::default()
-                        .command_pool(r.pool)
-                        .level(vk::CommandBufferLevel::PRIMARY)
-                        .command_buffer_count(1),
-                )
-                .vk_ctx("vkAllocateCommandBuffers")?[0];
-            r.fence = device.create_fence(&vk::FenceCreateInfo::default(), None).vk_ctx("vkCreateFence")?;
+            if !external {
+                r.pool = device
+                    .create_command_pool(
+                        &vk::CommandPoolCreateInfo::default()
+                            .queue_family_index(ctx.info().queue_family)
+                            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
+                        None,
+                    )
+                    .vk_ctx("vkCreateCommandPool")?;
+                r.cmd = device
+                    .allocate_command_buffers(
+                        &vk::CommandBufferAllocateInfo::default()
+                            .command_pool(r.pool)
+                            .level(vk::CommandBufferLevel::PRIMARY)
+                            .command_buffer_count(1),
+                    )
+                    .vk_ctx("vkAllocateCommandBuffers")?[0];
+                r.fence = device.create_fence(&vk::FenceCreateInfo::default(), None).vk_ctx("vkCreateFence")?;
+            }
             if ctx.info().timestamp_valid_bits > 0 {
                 r.query_pool = device
                     .create_query_pool(
@@ -116,17 +130,90 @@ impl<'a> Recorder<'a> {
                     .vk_ctx("vkCreateQueryPool")?;
             }
         }
+        Ok(r)
+    }
+
+    /// A recorder that records into `cmd`, the application's command buffer, instead of one of
+    /// its own (an embedding renderer's frame: its semaphores, its fence, its submission).
+    /// The application begins `cmd` before and ends and submits it after; [`submit_and_wait`]
+    /// and [`reset`] are refused. Call [`barrier_after`](Self::barrier_after) before the
+    /// application's own commands that read what was recorded, and read [`timings`](Self::timings)
+    /// once the submission has finished.
+    ///
+    /// # Safety
+    /// `cmd` must be a primary command buffer of `ctx`'s device, allocated from a pool of
+    /// `ctx`'s queue family, in the recording state, and not be submitted before this recorder
+    /// has recorded into it. The submission must have finished before the recorder is dropped
+    /// or [`record_into`](Self::record_into) is called again (the descriptor sets it allocated
+    /// are destroyed then), and before any buffer it recorded is written by the host or dropped.
+    pub unsafe fn for_command_buffer(ctx: &Arc<Context>, cmd: vk::CommandBuffer) -> Result<Self> {
+        let mut r = Self::new_unbegun(ctx, true)?;
+        r.cmd = cmd;
         r.begin()?;
         Ok(r)
     }
 
-    fn begin(&mut self) -> Result<()> {
-        // SAFETY: the command buffer is not pending (we always wait before re-recording).
+    /// An external recorder ([`for_command_buffer`](Self::for_command_buffer)) starts over in
+    /// `cmd`, the application's next command buffer (or the same one, re-begun).
+    ///
+    /// # Safety
+    /// As [`for_command_buffer`](Self::for_command_buffer); the previous submission has finished.
+    pub unsafe fn record_into(&mut self, cmd: vk::CommandBuffer) -> Result<()> {
+        if !self.external {
+            return Err(Error::InvalidArgument(
+                "record_into: this recorder owns its command buffer; use reset()".into(),
+            ));
+        }
+        // SAFETY: the caller guarantees the previous submission finished.
         unsafe {
-            self.ctx
-                .device
-                .begin_command_buffer(self.cmd, &vk::CommandBufferBeginInfo::default())
-                .vk_ctx("vkBeginCommandBuffer")?;
+            for p in self.descriptor_pools.drain(..) {
+                self.ctx.device.destroy_descriptor_pool(p, None);
+            }
+        }
+        self.sets_in_last_pool = SETS_PER_POOL;
+        self.dispatches = 0;
+        self.cmd = cmd;
+        self.begin()
+    }
+
+    /// A barrier after everything recorded so far: its shader and transfer writes become
+    /// visible to later compute, transfer and host reads (an external recorder's application
+    /// commands, copies into its images, reading `frame_status` after its fence).
+    pub fn barrier_after(&mut self) -> Result<()> {
+        self.ensure_recording()?;
+        let barrier = vk::MemoryBarrier::default()
+            .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
+            .dst_access_mask(
+                vk::AccessFlags::SHADER_READ
+                    | vk::AccessFlags::TRANSFER_READ
+                    | vk::AccessFlags::TRANSFER_WRITE
+                    | vk::AccessFlags::HOST_READ,
+            );
+        let src = vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER;
+        let dst = src | vk::PipelineStageFlags::HOST;
+        // SAFETY: recording; the barrier struct outlives the call.
+        unsafe {
+            self.ctx.device.cmd_pipeline_barrier(self.cmd, src, dst, vk::DependencyFlags::empty(), &[barrier], &[], &[])
+        };
+        Ok(())
+    }
+
+    /// The timestamps of the last finished submission (for an external recorder, after the
+    /// application's fence signalled).
+    pub fn timings(&self) -> Result<Timings> {
+        self.read_timestamps()
+    }
+
+    fn begin(&mut self) -> Result<()> {
+        // SAFETY: the command buffer is not pending (we always wait before re-recording; an
+        // external one is in the recording state, its owner's promise).
+        unsafe {
+            if !self.external {
+                self.ctx
+                    .device
+                    .begin_command_buffer(self.cmd, &vk::CommandBufferBeginInfo::default())
+                    .vk_ctx("vkBeginCommandBuffer")?;
+            }
             if self.query_pool != vk::QueryPool::null() {
                 self.ctx.device.cmd_reset_query_pool(self.cmd, self.query_pool, 0, MAX_TIMESTAMPS);
             }
@@ -139,6 +226,11 @@ impl<'a> Recorder<'a> {
 
     /// Throws away what was recorded and starts a new recording.
     pub fn reset(&mut self) -> Result<()> {
+        if self.external {
+            return Err(Error::InvalidArgument(
+                "reset: this recorder records into the application's command buffer; use record_into()".into(),
+            ));
+        }
         if self.recording {
             // SAFETY: ending an open recording so the buffer can be reset.
             unsafe { self.ctx.device.end_command_buffer(self.cmd) }.vk_ctx("vkEndCommandBuffer")?;
@@ -490,6 +582,13 @@ impl<'a> Recorder<'a> {
     /// returns the timestamps. Validation messages raised while recording or executing make
     /// this return `Err(Error::Validation)`.
     pub fn submit_and_wait(&mut self) -> Result<Timings> {
+        if self.external {
+            return Err(Error::InvalidArgument(
+                "submit_and_wait: this recorder records into the application's command buffer, which the application \
+                 submits"
+                    .into(),
+            ));
+        }
         let device = &self.ctx.device;
         if self.recording {
             if self.commands > 0 {
