@@ -63,7 +63,7 @@ fn packs_like_the_png_writer() {
     let mut rng = common::Rng::for_test("present_pack");
     let mut g = common::Gen(&mut rng);
     let mut edges = edge_values();
-    while edges.len() % 3 != 0 {
+    while !edges.len().is_multiple_of(3) {
         edges.push(0.5);
     }
     for order in [TexelOrder::Rgba, TexelOrder::Bgra] {
