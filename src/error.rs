@@ -27,6 +27,9 @@ pub enum Error {
     Shader { name: String, reason: String },
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// The viewer could not open or drive its window (no display, no surface, no swapchain).
+    #[error("window: {0}")]
+    Window(String),
     /// A file could not be opened, read or written.
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },

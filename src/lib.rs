@@ -17,6 +17,8 @@ pub mod rng;
 pub mod scene;
 pub mod shaders;
 pub mod train;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 pub mod vk;
 
 pub use error::{Error, Result};

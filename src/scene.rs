@@ -304,6 +304,27 @@ impl GaussianScene {
             elevation_deg.to_radians(),
         )
     }
+    /// What the framed orbit views look at: the per-axis median of the finite centres, and the
+    /// 90th-percentile distance from it (the origin and 1 without finite centres).
+    pub fn framing(&self) -> ([f64; 3], f64) {
+        let finite: Vec<[f32; 3]> = self.means.iter().copied().filter(|m| m.iter().all(|v| v.is_finite())).collect();
+        Self::framing_of(&finite)
+    }
+
+    fn framing_of(finite: &[[f32; 3]]) -> ([f64; 3], f64) {
+        if finite.is_empty() {
+            return ([0.0f64; 3], 1.0f64);
+        }
+        let median = |mut v: Vec<f32>| {
+            v.sort_by(f32::total_cmp);
+            f64::from(v[v.len() / 2])
+        };
+        let c = [0, 1, 2].map(|a| median(finite.iter().map(|m| m[a]).collect()));
+        let mut d: Vec<f64> =
+            finite.iter().map(|m| (0..3).map(|a| (f64::from(m[a]) - c[a]).powi(2)).sum::<f64>().sqrt()).collect();
+        d.sort_by(f64::total_cmp);
+        (c, d[(d.len() - 1) * 9 / 10])
+    }
 
     /// An orbit camera that frames the scene whatever its size: [`orbit_camera`](Self::orbit_camera)'s
     /// direction and framing (the robust centre, 2.2× the robust radius at a 60° horizontal
@@ -348,19 +369,7 @@ impl GaussianScene {
             ));
         }
         let finite: Vec<[f32; 3]> = self.means.iter().copied().filter(|m| m.iter().all(|v| v.is_finite())).collect();
-        let (centre, radius) = if finite.is_empty() {
-            ([0.0f64; 3], 1.0f64)
-        } else {
-            let median = |mut v: Vec<f32>| {
-                v.sort_by(f32::total_cmp);
-                f64::from(v[v.len() / 2])
-            };
-            let c = [0, 1, 2].map(|a| median(finite.iter().map(|m| m[a]).collect()));
-            let mut d: Vec<f64> =
-                finite.iter().map(|m| (0..3).map(|a| (f64::from(m[a]) - c[a]).powi(2)).sum::<f64>().sqrt()).collect();
-            d.sort_by(f64::total_cmp);
-            (c, d[(d.len() - 1) * 9 / 10])
-        };
+        let (centre, radius) = Self::framing_of(&finite);
         let dist = match distance {
             Some(d) if !(d.is_finite() && d > 0.0) => return Err(format!("--distance {d}: must be a positive number")),
             Some(d) => f64::from(d),

@@ -80,6 +80,11 @@ enum Command {
     /// Zmed = median depth; for surfels also N.x, N.y, N.z = camera-frame rendered normal and
     /// distortion; f32) or .png (8-bit RGB).
     Render(RenderArgs),
+    /// Look at a scene (PLY, .splat or .spz) in a window: drag = orbit / look, right-drag = pan,
+    /// wheel = zoom, W A S D Q E = move, Tab = orbit <-> fly, N / P = next / previous cameras.json
+    /// view, 1-9 = view k, R = first camera, Esc = quit. The title shows the frame time.
+    #[cfg(feature = "viewer")]
+    View(ViewArgs),
     /// Train a 3DGS scene (or, with --mode 2dgs, 2DGS surfels) on a dataset; writes the original trainer's output layout.
     Train(Box<TrainArgs>),
     /// Render a scene from a dataset's views and report PSNR / SSIM / L1 per view and mean; with
@@ -580,6 +585,58 @@ enum Mode {
     Surfel2d,
 }
 
+#[cfg(feature = "viewer")]
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// The scene: an Inria 3DGS PLY, a 2DGS PLY, a .splat or an .spz (by extension).
+    scene: PathBuf,
+    /// Show as 3D Gaussians (3dgs) or as 2DGS surfels (2dgs). Default: what the PLY holds.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// Show a 3DGS PLY as surfels (implies --mode 2dgs).
+    #[arg(long)]
+    from_3dgs: bool,
+    /// A 3DGS cameras.json whose views N / P / 1-9 jump to (default: cameras.json beside the
+    /// scene or up to three folders above it, as the trainer lays them out).
+    #[arg(long, visible_alias = "camera")]
+    cameras: Option<PathBuf>,
+    /// Start at this view of the cameras (0-based; default: an orbit view framing the scene).
+    #[arg(long)]
+    view: Option<usize>,
+    /// Window width in pixels (default: the start view's, or 1280).
+    #[arg(long)]
+    width: Option<u32>,
+    /// Window height in pixels (default: the start view's, or 720).
+    #[arg(long)]
+    height: Option<u32>,
+    /// Orbit start: degrees around the up axis (world -y).
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
+    azimuth: f32,
+    /// Orbit start: degrees above the horizon (-90 ..= 90).
+    #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
+    elevation: f32,
+    /// Background colour as r,g,b (0..1 each).
+    #[arg(long, default_value = "0,0,0")]
+    background: String,
+    /// SH degree to evaluate (0..=3; default and maximum: the scene's).
+    #[arg(long)]
+    sh_degree: Option<u32>,
+    /// Antialiased mode (for scenes trained with --antialiased). 3D Gaussians only.
+    #[arg(long)]
+    antialiased: bool,
+    /// Close after N frames (tests, timing); with --screenshot the last one is saved.
+    #[arg(long, value_name = "N")]
+    frames: Option<u64>,
+    /// After the last of --frames, write the window's image (8-bit RGB PNG, as `vksplat render`
+    /// writes it; written atomically).
+    #[arg(long, value_name = "FILE", requires = "frames")]
+    screenshot: Option<PathBuf>,
+    /// Present without waiting for vertical sync (MAILBOX or IMMEDIATE where offered), to see
+    /// the frame time the engine alone takes.
+    #[arg(long)]
+    no_vsync: bool,
+}
+
 #[derive(clap::Args)]
 struct RenderArgs {
     /// The scene: an Inria 3DGS PLY, a 2DGS PLY (no scale_2), a .splat or an .spz (by extension).
@@ -781,6 +838,11 @@ fn check_output_as(path: &Path, what: &str, inputs: &[(&str, &Path)]) -> vksplat
 }
 
 fn context(cli: &Cli) -> vksplat::Result<std::sync::Arc<Context>> {
+    Context::with_options(&context_options(cli)?)
+}
+
+/// The device options: the environment's, then the global flags.
+fn context_options(cli: &Cli) -> vksplat::Result<ContextOptions> {
     let mut opts = ContextOptions::from_env();
     if cli.device.is_some() {
         opts.device = cli.device.clone();
@@ -803,7 +865,7 @@ fn context(cli: &Cli) -> vksplat::Result<std::sync::Arc<Context>> {
         }
         opts.fence_timeout = std::time::Duration::from_secs_f64(secs);
     }
-    Context::with_options(&opts)
+    Ok(opts)
 }
 
 /// `r,g,b` with three finite numbers.
@@ -1941,6 +2003,115 @@ fn mesh(ctx: &std::sync::Arc<Context>, args: &MeshArgs) -> Result<(), Box<dyn st
     Ok(())
 }
 
+/// `vksplat view`: the scene and its cameras from the files, then the window.
+#[cfg(feature = "viewer")]
+fn view(context: ContextOptions, args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let background = parse_background(&args.background)?;
+    if let Some(d) = args.sh_degree {
+        if d > 3 {
+            return Err(format!("--sh-degree {d}: must be 0..=3").into());
+        }
+    }
+    for (v, what) in [(args.width, "width"), (args.height, "height")] {
+        if let Some(n) = v.filter(|n| !(1..=16384).contains(n)) {
+            return Err(format!("--{what} {n}: must be 1..=16384").into());
+        }
+    }
+    if args.frames == Some(0) {
+        return Err("--frames 0: give at least one frame".into());
+    }
+    if !(-90.0..=90.0).contains(&args.elevation) || !args.azimuth.is_finite() {
+        return Err(format!(
+            "--azimuth {} / --elevation {}: finite degrees, elevation -90..=90",
+            args.azimuth, args.elevation
+        )
+        .into());
+    }
+    if let Some(shot) = &args.screenshot {
+        if !has_extension(shot, "png") {
+            return Err(format!("--screenshot {}: the file must end in .png", shot.display()).into());
+        }
+        check_output_as(shot, "--screenshot", &[("scene", args.scene.as_path())])?;
+    }
+    let loaded = load_scene(&args.scene, args.mode, args.from_3dgs)?;
+    let (kind, scene) = (loaded.kind, loaded.scene);
+    let cameras_path = match &args.cameras {
+        Some(p) => Some(p.clone()),
+        None => args.scene.ancestors().skip(1).take(4).map(|d| d.join("cameras.json")).find(|p| p.is_file()),
+    };
+    let cameras = match &cameras_path {
+        Some(p) => load_cameras_json(p)?,
+        None => Vec::new(),
+    };
+    if let Some(v) = args.view {
+        if cameras_path.is_none() {
+            return Err(format!("--view {v}: no cameras.json (give --cameras FILE)").into());
+        }
+        if v >= cameras.len() {
+            let p = cameras_path.as_deref().unwrap_or(Path::new("cameras.json"));
+            return Err(format!(
+                "--view {v}: {} holds {} cameras (0..{})",
+                p.display(),
+                cameras.len(),
+                cameras.len().saturating_sub(1)
+            )
+            .into());
+        }
+    }
+    let start = args.view.map(|v| &cameras[v].camera);
+    let (w, h) = match start {
+        Some(c) => (args.width.unwrap_or(c.width), args.height.unwrap_or(c.height)),
+        None => (args.width.unwrap_or(1280), args.height.unwrap_or(720)),
+    };
+    let orbit = scene
+        .framed_orbit_camera(w, h, args.azimuth, args.elevation, None)
+        .map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    say!(
+        "scene: {} ({} {}), {}",
+        args.scene.display(),
+        scene.len(),
+        if kind == SplatKind::Surfel2d { "surfels" } else { "Gaussians" },
+        match &cameras_path {
+            Some(p) => format!("{} views from {}", cameras.len(), p.display()),
+            None => "no cameras.json".into(),
+        }
+    );
+    let title = args.scene.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let options = vksplat::viewer::ViewOptions {
+        scene,
+        kind,
+        title,
+        cameras,
+        start_view: args.view,
+        orbit,
+        size: Some((w, h)),
+        render: RenderOptions {
+            background,
+            active_sh_degree: args.sh_degree,
+            poison: false,
+            antialiased: args.antialiased,
+        },
+        frames: args.frames,
+        screenshot: args.screenshot.clone(),
+        vsync: !args.no_vsync,
+        context,
+    };
+    let report = vksplat::viewer::run(options)?;
+    say!(
+        "viewed {} frames at {}x{} on {}: median {:.2} ms/frame{}",
+        report.frames,
+        report.size.0,
+        report.size.1,
+        report.device,
+        report.median_frame_ms,
+        report.median_gpu_ms.map(|g| format!(", GPU {g:.2} ms")).unwrap_or_default()
+    );
+    if let Some(shot) = &args.screenshot {
+        say!("wrote {}", shot.display());
+    }
+    Ok(())
+}
+
 /// `vksplat bench`: `--n` 1 ..= 2^28 elements, `--runs` 1 ..= 10000, a writable `--json`.
 fn bench_checks(n: usize, runs: usize, json: Option<&Path>) -> Result<(), Box<dyn std::error::Error>> {
     if !(1..=1 << 28).contains(&n) {
@@ -1956,6 +2127,11 @@ fn bench_checks(n: usize, runs: usize, json: Option<&Path>) -> Result<(), Box<dy
 }
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
+    #[cfg(feature = "viewer")]
+    if let Command::View(args) = &cli.command {
+        // The viewer makes its own device (with a window surface) and hands it to vksplat.
+        return view(context_options(&cli)?, args);
+    }
     if let Command::Info { scene: Some(path) } = &cli.command {
         scene_info(path)?; // the scene first: it needs no device
     }
@@ -1979,6 +2155,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Extract(args) => extract(args)?,
         Command::LiftFeatures(args) => lift_features(&ctx, args)?,
         Command::Convert { .. } => unreachable!("converted above, without a device"),
+        #[cfg(feature = "viewer")]
+        Command::View(_) => unreachable!("viewed above, on the viewer's own device"),
         Command::Bench { what: BenchWhat::Sort { n, bits, runs, json } } => {
             if !(1..=32).contains(bits) {
                 return Err(format!("--bits {bits}: must be 1..=32").into());

@@ -420,7 +420,10 @@ impl Context {
         &self.instance
     }
 
-    fn pick_device(instance: &ash::Instance, selector: Option<&str>) -> Result<(vk::PhysicalDevice, DeviceInfo)> {
+    pub(crate) fn pick_device(
+        instance: &ash::Instance,
+        selector: Option<&str>,
+    ) -> Result<(vk::PhysicalDevice, DeviceInfo)> {
         // SAFETY: plain query on a valid instance.
         let devices = unsafe { instance.enumerate_physical_devices() }.vk_ctx("vkEnumeratePhysicalDevices")?;
         if devices.is_empty() {
