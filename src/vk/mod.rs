@@ -17,6 +17,7 @@ pub mod reflect;
 pub use bindings::{check_bindings, BindingLayout, Pass};
 pub use buffer::{Buffer, Memory};
 pub use context::{Context, ContextOptions, DeviceInfo, ExternalDevice};
+#[cfg(feature = "viewer")]
 pub(crate) use debug::DebugMessenger;
 pub use pipeline::ComputePipeline;
 pub(crate) use profile::{serial_sort_workgroup, tiled_scan_shared_bytes};
