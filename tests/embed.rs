@@ -269,3 +269,82 @@ fn features_and_gradients_live_in_the_applications_buffers() {
         instance.destroy_instance(None);
     }
 }
+
+/// A renderer's frame: vksplat records into the application's command buffer
+/// (`Recorder::for_command_buffer`), the application ends, submits and waits for it with its own
+/// fence; the colour equals `Renderer::render`'s bit for bit, for two frames from two cameras
+/// through the same command buffer, and the recorder refuses to submit or reset itself.
+#[test]
+fn frame_recorded_into_the_applications_command_buffer_equals_render() {
+    use vksplat::render::{GpuScene, RenderOptions, Renderer};
+    use vksplat::vk::{Buffer, Recorder};
+    let scene = vksplat::io::load_scene("../shared/data/3dgs-ply-donut-sh0/donut_fused.ply").expect("donut").scene;
+    // SAFETY (whole test): plain Vulkan object creation, use and destruction in the right order;
+    // every submission is waited for before the recorder or a buffer it used goes.
+    unsafe {
+        let AppDevice { entry, instance, physical, family, device, queue } = AppDevice::new();
+        let pool = device
+            .create_command_pool(
+                &vk::CommandPoolCreateInfo::default()
+                    .queue_family_index(family)
+                    .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER),
+                None,
+            )
+            .unwrap();
+        let cmd = device
+            .allocate_command_buffers(
+                &vk::CommandBufferAllocateInfo::default().command_pool(pool).command_buffer_count(1),
+            )
+            .unwrap()[0];
+        let fence = device.create_fence(&vk::FenceCreateInfo::default(), None).unwrap();
+        {
+            let ctx = Context::from_external(
+                AppDevice::external(&entry, &instance, physical, family, &device, queue),
+                Duration::from_secs(60),
+            )
+            .unwrap();
+            let gpu_scene = GpuScene::upload(&ctx, &scene).unwrap();
+            let mut renderer = Renderer::new(&ctx).unwrap();
+            let options = RenderOptions { background: [0.1, 0.2, 0.3], ..Default::default() };
+            let cams =
+                [(30.0, 20.0), (-100.0, 50.0)].map(|(az, el)| scene.framed_orbit_camera(67, 45, az, el, None).unwrap());
+            let color = Buffer::with_len::<f32>(&ctx, "app frame colour", 3 * 67 * 45).unwrap();
+            for cam in &cams {
+                let want = renderer.render(&gpu_scene, cam, &options).unwrap();
+                let plan = renderer.prepare_frame(&gpu_scene, cam, &options, want.num_intersections + 7).unwrap();
+                device.reset_command_buffer(cmd, vk::CommandBufferResetFlags::empty()).unwrap();
+                device.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default()).unwrap();
+                let mut rec = Recorder::for_command_buffer(&ctx, cmd).unwrap();
+                let r = &mut rec;
+                r.timestamp("start").unwrap();
+                renderer.record_frame(r, &gpu_scene, &plan, &color, None).unwrap();
+                r.timestamp("end").unwrap();
+                r.barrier_after().unwrap();
+                assert!(r.submit_and_wait().is_err(), "an external recorder must not submit");
+                assert!(r.reset().is_err(), "an external recorder must not reset the application's buffer");
+                device.end_command_buffer(cmd).unwrap();
+                let cmds = [cmd];
+                device.queue_submit(queue, &[vk::SubmitInfo::default().command_buffers(&cmds)], fence).unwrap();
+                device.wait_for_fences(&[fence], true, 60_000_000_000).unwrap();
+                device.reset_fences(&[fence]).unwrap();
+                let status = renderer.frame_status(&plan).unwrap();
+                assert_eq!(status.num_intersections, want.num_intersections);
+                assert!(!status.overflowed);
+                let stamps = r.timings().unwrap();
+                assert!(
+                    ctx.info().timestamp_valid_bits == 0 || stamps.between("start", "end").is_some_and(|ns| ns > 0.0)
+                );
+                let got: Vec<f32> = color.download_all().unwrap();
+                assert_eq!(got.len(), want.rgb.len());
+                let differ = got.iter().zip(&want.rgb).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+                assert_eq!(differ, 0, "{differ} colour values differ from render");
+                drop(rec);
+            }
+        }
+        device.device_wait_idle().unwrap();
+        device.destroy_fence(fence, None);
+        device.destroy_command_pool(pool, None);
+        device.destroy_device(None);
+        instance.destroy_instance(None);
+    }
+}

@@ -144,36 +144,14 @@ impl<'a> Recorder<'a> {
     /// `cmd` must be a primary command buffer of `ctx`'s device, allocated from a pool of
     /// `ctx`'s queue family, in the recording state, and not be submitted before this recorder
     /// has recorded into it. The submission must have finished before the recorder is dropped
-    /// or [`record_into`](Self::record_into) is called again (the descriptor sets it allocated
-    /// are destroyed then), and before any buffer it recorded is written by the host or dropped.
+    /// (the descriptor sets it allocated are destroyed then), and before any buffer it recorded
+    /// is written by the host or dropped. One recorder per frame: it borrows what it records
+    /// (a `Renderer` among them) until it is dropped.
     pub unsafe fn for_command_buffer(ctx: &Arc<Context>, cmd: vk::CommandBuffer) -> Result<Self> {
         let mut r = Self::new_unbegun(ctx, true)?;
         r.cmd = cmd;
         r.begin()?;
         Ok(r)
-    }
-
-    /// An external recorder ([`for_command_buffer`](Self::for_command_buffer)) starts over in
-    /// `cmd`, the application's next command buffer (or the same one, re-begun).
-    ///
-    /// # Safety
-    /// As [`for_command_buffer`](Self::for_command_buffer); the previous submission has finished.
-    pub unsafe fn record_into(&mut self, cmd: vk::CommandBuffer) -> Result<()> {
-        if !self.external {
-            return Err(Error::InvalidArgument(
-                "record_into: this recorder owns its command buffer; use reset()".into(),
-            ));
-        }
-        // SAFETY: the caller guarantees the previous submission finished.
-        unsafe {
-            for p in self.descriptor_pools.drain(..) {
-                self.ctx.device.destroy_descriptor_pool(p, None);
-            }
-        }
-        self.sets_in_last_pool = SETS_PER_POOL;
-        self.dispatches = 0;
-        self.cmd = cmd;
-        self.begin()
     }
 
     /// A barrier after everything recorded so far: its shader and transfer writes become
@@ -228,7 +206,7 @@ impl<'a> Recorder<'a> {
     pub fn reset(&mut self) -> Result<()> {
         if self.external {
             return Err(Error::InvalidArgument(
-                "reset: this recorder records into the application's command buffer; use record_into()".into(),
+                "reset: this recorder records into the application's command buffer; make a new one per frame".into(),
             ));
         }
         if self.recording {
