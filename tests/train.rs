@@ -210,3 +210,45 @@ fn profiled_run_reports_passes_and_memory_and_changes_nothing() {
     }
     common::assert_validation_clean(&ctx);
 }
+
+/// `--lambda-hf`: the high-frequency loss (tests/hf_loss.rs checks the pass) is in every step's
+/// loss, finite and reported, and it pulls: the same run with it weighted 1 ends with less
+/// high-frequency error than with it weighted 1e-6 (reported, no effect); out-of-range weights
+/// and levels are errors.
+#[test]
+fn high_frequency_loss_trains_and_is_reported() {
+    let ctx = common::ctx();
+    let dataset = lego();
+    let out = out_dir("hf");
+    let mut tail = Vec::new();
+    for lambda_hf in [1e-6, 1.0] {
+        let mut rec = Record::default();
+        let config = TrainConfig { lambda_hf, hf_levels: 3, ..small_config(40) };
+        let summary = train(&ctx, &dataset, &out, &config, None, &AtomicBool::new(false), &mut rec).unwrap();
+        assert_eq!(summary.iterations, 40);
+        let hf: Vec<f32> = rec.steps.iter().map(|s| s.hf_loss.expect("reported with --lambda-hf")).collect();
+        assert!(hf.iter().all(|h| h.is_finite() && *h > 0.0), "{hf:?}");
+        // The step's loss holds lambda x the term on top of the photometric loss (>= 0).
+        assert!(rec.steps.iter().zip(&hf).all(|(s, h)| s.loss >= lambda_hf * h), "loss below its high-frequency part");
+        tail.push(hf[30..].iter().sum::<f32>() / 10.0);
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    assert!(
+        tail[1] < tail[0],
+        "high-frequency loss of the last 10 steps: {} without the term, {} with it",
+        tail[0],
+        tail[1]
+    );
+    for bad in [
+        TrainConfig { lambda_hf: f32::NAN, ..small_config(2) },
+        TrainConfig { lambda_hf: -1.0, ..small_config(2) },
+        TrainConfig { lambda_hf: 0.1, hf_levels: 9, ..small_config(2) },
+        TrainConfig { lambda_hf: 0.1, hf_levels: 0, ..small_config(2) },
+    ] {
+        let e = train(&ctx, &dataset, &out_dir("hf_bad"), &bad, None, &AtomicBool::new(false), &mut Record::default())
+            .expect_err("a bad high-frequency option must be an error")
+            .to_string();
+        assert!(e.contains("--lambda-hf") || e.contains("--hf-levels"), "{e}");
+    }
+    common::assert_validation_clean(&ctx);
+}

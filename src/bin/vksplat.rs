@@ -276,6 +276,14 @@ struct TrainArgs {
     /// Weight λ of the SSIM term: loss = (1 − λ) L1 + λ (1 − SSIM).
     #[arg(long, value_name = "λ", default_value_t = 0.2)]
     lambda_dssim: f32,
+    /// Weight of the high-frequency loss: an L1 between the Haar wavelet detail bands of render
+    /// and target (--hf-levels levels), added to the photometric loss; pulls training towards
+    /// the target's edges and texture. 0 = off.
+    #[arg(long, value_name = "λ", default_value_t = 0.0)]
+    lambda_hf: f32,
+    /// Levels of the high-frequency loss's Haar pyramid (1..=8).
+    #[arg(long, value_name = "L", default_value_t = 3)]
+    hf_levels: u32,
     /// Initial position learning rate (× scene extent), decayed exponentially to the final one.
     #[arg(long, default_value_t = 1.6e-4)]
     position_lr_init: f64,
@@ -1333,6 +1341,9 @@ impl vksplat::train::TrainObserver for ProgressObserver {
         if let Some(i) = info.identity_loss {
             feature.push_str(&format!(" id {i:.4}"));
         }
+        if let Some(h) = info.hf_loss {
+            feature.push_str(&format!(" hf {h:.4}"));
+        }
         let status = format!("loss {:.4}{feature} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
         if info.iteration.is_multiple_of(10) || info.iteration == 1 {
             self.bar.set_message(status.clone());
@@ -1531,6 +1542,8 @@ fn train(ctx: &std::sync::Arc<Context>, args: &TrainArgs) -> Result<(), Box<dyn 
         profile: args.profile,
         sh_increase_every: args.sh_increase_every,
         ssim_lambda: args.lambda_dssim,
+        lambda_hf: args.lambda_hf,
+        hf_levels: args.hf_levels,
         lr_position_init: args.position_lr_init,
         lr_position_final: args.position_lr_final,
         lr_position_max_steps: args.position_lr_max_steps,

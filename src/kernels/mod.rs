@@ -9,6 +9,7 @@ mod feature_decoder;
 mod feature_loss;
 mod fill;
 mod gather;
+mod hf_loss;
 mod identity_consistency;
 mod identity_loss;
 mod loop_probe;
@@ -30,6 +31,7 @@ pub use feature_loss::{
 };
 pub use fill::Fill;
 pub use gather::Gather;
+pub use hf_loss::{HfScratch, HighFrequencyLoss, HF_MAX_LEVELS};
 pub use identity_consistency::{
     sample_consistency, ConsistencyBuffers, ConsistencyOutput, ConsistencySample, IdentityConsistency, CONSISTENCY_K,
     CONSISTENCY_MAX_POINTS, CONSISTENCY_QUERIES, MAX_CONSISTENCY_K, NO_NEIGHBOUR,

@@ -18,6 +18,7 @@
 //!   colour blend's weights.
 //! - [`depth_loss`]: depth-prior losses (Pearson, patch Pearson, aligned inverse-depth L1).
 //! - [`feature_loss`]: feature-map loss (bilinear resize, L1 / cosine) and the 1×1 decoder.
+//! - [`hf_loss`]: the high-frequency (Haar detail band) L1 loss and its gradient.
 //! - [`identity_loss`]: Gaussian Grouping's identity classifier and cross-entropy loss.
 //! - [`loss`]: L1 + SSIM photometric loss and its gradient.
 //! - [`mcmc`]: MCMC densification's relocation formula, position noise and regularisers.
@@ -32,6 +33,7 @@ pub mod depth_loss;
 pub mod feature_loss;
 pub mod features;
 pub mod gpu;
+pub mod hf_loss;
 pub mod identity_consistency;
 pub mod identity_loss;
 pub mod loss;

@@ -38,9 +38,9 @@ use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::kernels::{
     finite_loss, Adam, AdamStep, FeatureLoss, FeatureLossConfig, FeatureLossScratch, FeatureLossShape, GpuClassifier,
-    GpuFeatureDecoder, IdentityLoss, IdentityLossScratch, LossMask, LossScratch, PhotometricLoss, SurfaceGrads,
-    SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceScratch, SurfaceWeights, SurfelFrameMaps, SurfelMaps,
-    CLASSIFIER_LR, DECODER_LR,
+    GpuFeatureDecoder, HfScratch, HighFrequencyLoss, IdentityLoss, IdentityLossScratch, LossMask, LossScratch,
+    PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceScratch, SurfaceWeights,
+    SurfelFrameMaps, SurfelMaps, CLASSIFIER_LR, DECODER_LR, HF_MAX_LEVELS,
 };
 use crate::render::{
     BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, MemoryReport, MemoryScale,
@@ -191,6 +191,8 @@ pub struct StepResult {
     pub identity_loss: f32,
     /// The weighted 3D identity consistency term at the iterations it ran (in `total`).
     pub identity_3d_loss: Option<f32>,
+    /// With the high-frequency loss on: its unweighted value (`total` holds λ times it); else 0.
+    pub hf_loss: f32,
     /// The render (interleaved RGB, as `RenderOutputs::rgb`) with the host round trip on,
     /// else empty.
     pub rgb: Vec<f32>,
@@ -229,6 +231,18 @@ pub struct TrainStep {
     identity: Option<IdentityState>,
     /// MCMC densification's per-step terms (regularisers before Adam, position noise after).
     pub mcmc: Option<McmcStep>,
+    /// The high-frequency loss (built by [`enable_high_frequency`](Self::enable_high_frequency)).
+    high_frequency: Option<HighFrequencyState>,
+}
+
+/// The high-frequency loss of a training step: weight, levels, the pass, its scratch for the
+/// current image size and its output.
+struct HighFrequencyState {
+    lambda: f32,
+    levels: u32,
+    loss: HighFrequencyLoss,
+    scratch: Option<HfScratch>,
+    out: Buffer,
 }
 
 /// MCMC's per-step terms in a training step: the opacity and scale regularisers' gradients
@@ -305,6 +319,7 @@ impl TrainStep {
             features: None,
             identity: None,
             mcmc: None,
+            high_frequency: None,
         })
     }
 
@@ -351,6 +366,27 @@ impl TrainStep {
     /// (`classifier.in_channels` wide, background 0), adds the identity loss (weight `lambda`)
     /// of `classifier`'s logits against the view's [`StepView::objects`] and steps the
     /// classifier's Adam (group [`CLASSIFIER_GROUP`]) after the scene's.
+    /// Adds the high-frequency loss (`reference::hf_loss`: L1 between the Haar detail bands of
+    /// render and target over `levels` levels) with weight `lambda`, in the loss submission.
+    pub fn enable_high_frequency(&mut self, lambda: f32, levels: u32) -> Result<()> {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(Error::InvalidArgument(format!("training step: high-frequency loss weight {lambda}")));
+        }
+        if !(1..=HF_MAX_LEVELS).contains(&levels) {
+            return Err(Error::InvalidArgument(format!(
+                "training step: {levels} high-frequency levels, must be 1..={HF_MAX_LEVELS}"
+            )));
+        }
+        self.high_frequency = Some(HighFrequencyState {
+            lambda,
+            levels,
+            loss: HighFrequencyLoss::new(&self.ctx)?,
+            scratch: None,
+            out: Buffer::with_len::<f32>(&self.ctx, "high-frequency: loss", 2)?,
+        });
+        Ok(())
+    }
+
     pub fn enable_identity(&mut self, lambda: f32, classifier: GpuClassifier) -> Result<()> {
         if !(lambda.is_finite() && lambda >= 0.0) {
             return Err(Error::InvalidArgument(format!("training step: identity loss weight {lambda}")));
@@ -567,6 +603,12 @@ impl TrainStep {
                 st.scratch = Some((width, height, st.loss.scratch(&ctx, width, height)?));
             }
         }
+        if let Some(hs) = self.high_frequency.as_mut() {
+            if hs.scratch.as_ref().is_none_or(|s| s.shape() != (width, height, hs.levels)) {
+                hs.scratch = None;
+                hs.scratch = Some(hs.loss.scratch(&ctx, width, height, hs.levels)?);
+            }
+        }
         let scratch = &self.loss_scratch.as_ref().ok_or_else(|| Error::InvalidArgument("loss scratch".into()))?.2;
         {
             let mut rec = Recorder::new(&ctx)?;
@@ -590,6 +632,20 @@ impl TrainStep {
                 scratch,
                 view.mask,
             )?;
+            if let Some(hs) = self.high_frequency.as_ref() {
+                // Adds its gradient to the photometric loss's, which the pass above wrote.
+                let hf_scratch = hs.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("hf scratch".into()))?;
+                hs.loss.record(
+                    &mut rec,
+                    rendered,
+                    view.target,
+                    view.mask,
+                    hs.lambda,
+                    hf_scratch,
+                    &self.pixel_grad,
+                    &hs.out,
+                )?;
+            }
             if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
                 // Renderer maps -> surface losses -> pixel gradients, all in this submission.
                 let fb = self.renderer.surfel_frame_buffers()?;
@@ -723,6 +779,19 @@ impl TrainStep {
             }
             None => (0.0, total),
         };
+        let (hf_loss, total) = match &self.high_frequency {
+            Some(hs) => {
+                let v = hs.out.download::<f32>(2)?;
+                if !(v[0].is_finite() && v[1].is_finite()) {
+                    return Err(Error::InvalidArgument(format!(
+                        "iteration {iteration}: the high-frequency loss is {} (the render or the target holds NaN or Inf)",
+                        v[1]
+                    )));
+                }
+                (v[1], total + v[0])
+            }
+            None => (0.0, total),
+        };
         let total = match self.depth.as_mut() {
             Some(ds) => total + ds.evaluate(&out, iteration)?,
             None => total,
@@ -796,6 +865,7 @@ impl TrainStep {
             feature_loss,
             identity_loss,
             identity_3d_loss,
+            hf_loss,
             rgb: out.rgb,
             passes,
         })

@@ -144,6 +144,11 @@ pub struct TrainConfig {
     pub init_opacity: f32,
     /// A new run's initial scales as a factor of the kNN distance (3DGS: 1; MCMC preset: 0.1).
     pub init_scale: f32,
+    /// Weight of the high-frequency loss (`reference::hf_loss`: L1 between the Haar detail
+    /// bands of render and target), 0 = off (the default).
+    pub lambda_hf: f32,
+    /// Levels of its Haar pyramid (1 ..= 8; default 3).
+    pub hf_levels: u32,
 }
 
 impl TrainConfig {
@@ -176,6 +181,8 @@ impl Default for TrainConfig {
             sh_degree: 3,
             sh_increase_every: 1000,
             ssim_lambda: 0.2,
+            lambda_hf: 0.0,
+            hf_levels: 3,
             lr_position_init: 1.6e-4,
             lr_position_final: 1.6e-6,
             lr_position_max_steps: 30_000,
@@ -234,6 +241,16 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.ssim_lambda) {
             return Err(Error::InvalidArgument(format!("--lambda-dssim {} must be in [0, 1]", self.ssim_lambda)));
+        }
+        if !(self.lambda_hf.is_finite() && self.lambda_hf >= 0.0) {
+            return Err(Error::InvalidArgument(format!("--lambda-hf {} must be finite and ≥ 0", self.lambda_hf)));
+        }
+        if !(1..=crate::kernels::HF_MAX_LEVELS).contains(&self.hf_levels) {
+            return Err(Error::InvalidArgument(format!(
+                "--hf-levels {} must be 1..={}",
+                self.hf_levels,
+                crate::kernels::HF_MAX_LEVELS
+            )));
         }
         let lrs = [self.lr_position_init, self.lr_position_final];
         let both_zero = lrs.iter().all(|&lr| lr == 0.0);
@@ -412,6 +429,8 @@ pub struct StepInfo {
     /// With identity training, at the iterations the 3D consistency term ran: its weighted
     /// value (in `loss`).
     pub identity_3d_loss: Option<f32>,
+    /// With the high-frequency loss on: its unweighted value (`loss` includes λ times it).
+    pub hf_loss: Option<f32>,
 }
 
 /// What the caller hears about while training.
@@ -746,6 +765,9 @@ pub fn train(
     let densifier = Densifier::new(ctx)?;
     let max_pixels = views.iter().map(|v| v.width as usize * v.height as usize).max().unwrap_or(1);
     let mut stepper = TrainStep::new(ctx, &scene, max_pixels, config.deterministic)?;
+    if config.lambda_hf > 0.0 {
+        stepper.enable_high_frequency(config.lambda_hf, config.hf_levels)?;
+    }
     if let Some(d) = &config.depth {
         stepper.depth = Some(super::depth::DepthStep::new(ctx, d.clone(), config.iterations, config.seed, max_pixels)?);
     }
@@ -944,6 +966,7 @@ pub fn train(
             feature_loss: config.features.is_some().then_some(result.feature_loss),
             identity_3d_loss: result.identity_3d_loss,
             identity_loss: config.identity.is_some().then_some(result.identity_loss),
+            hf_loss: (config.lambda_hf > 0.0).then_some(result.hf_loss),
         });
         if config.identity.is_some() {
             if recent_identity_losses.len() == views.len() {
