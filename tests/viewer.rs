@@ -1,7 +1,7 @@
 //! `vksplat view` under Xvfb with lavapipe (X11 surface, swapchain, validation on): the image
 //! the window shows equals `vksplat render` of the same camera byte for byte, read back from the
-//! swapchain image (`--screenshot`) and grabbed from the X server (`xwd`); bad arguments and a
-//! missing display are errors. Needs `Xvfb` and `xwd` (tools/setup.sh installs them).
+//! swapchain image (`--screenshot`, 3D Gaussians and surfels) and grabbed from the X server
+//! (`xwd`); bad arguments and a missing display are errors. Needs `Xvfb` and `xwd` (tools/setup.sh installs them).
 #![cfg(feature = "viewer")]
 
 use std::path::{Path, PathBuf};
@@ -130,8 +130,9 @@ fn screenshot_of_the_window_equals_render() {
     let dir = temp_dir("screenshot");
     let cameras = write_cameras(&dir);
     // A cameras.json view at its own size, then the same view in a window of another size (the
-    // intrinsics rescaled as `render --width --height` does), then the orbit view.
-    let cases: [(&str, Vec<String>, Vec<String>); 3] = [
+    // intrinsics rescaled as `render --width --height` does), the orbit view, and the scene as
+    // 2DGS surfels.
+    let cases: [(&str, Vec<String>, Vec<String>); 4] = [
         (
             "view 1",
             vec!["--cameras".into(), cameras.display().to_string(), "--view".into(), "1".into()],
@@ -154,6 +155,11 @@ fn screenshot_of_the_window_equals_render() {
             ["--width", "120", "--height", "90", "--azimuth", "200", "--background", "0.2,0.3,1"]
                 .map(String::from)
                 .to_vec(),
+        ),
+        (
+            "surfels",
+            ["--from-3dgs", "--width", "96", "--height", "64"].map(String::from).to_vec(),
+            ["--from-3dgs", "--width", "96", "--height", "64"].map(String::from).to_vec(),
         ),
     ];
     for (what, view_args, render_args) in cases {

@@ -291,6 +291,14 @@ impl App {
         match event {
             WindowEvent::CloseRequested => event_loop.exit(),
             WindowEvent::RedrawRequested => self.redraw(event_loop)?,
+            WindowEvent::Focused(false) => {
+                // Key releases are not delivered to an unfocused window: nothing stays held.
+                if let Some(r) = self.running.as_mut() {
+                    r.input.held.clear();
+                    r.input.rotating = false;
+                    r.input.panning = false;
+                }
+            }
             WindowEvent::Resized(_) => {
                 if let Some(r) = self.running.as_mut() {
                     r.recreate = true;
