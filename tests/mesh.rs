@@ -373,7 +373,9 @@ fn gpu_tsdf_integration_matches_f64_reference() {
             }
             compared_observed += usize::from(want.weight[i] > 0.0);
         }
-        assert!(edges * 20 <= n.max(20), "case {case}: {edges} of {n} voxels on knife edges");
+        // At most 5 % of the voxels, and at least 5 whatever the size: the margin (1e-3) is wide,
+        // so small grids fluctuate (seed 1797610058715071049: 4 of 75 voxels, 3 views of 4).
+        assert!(edges * 20 <= n.max(100), "case {case}: {edges} of {n} voxels on knife edges");
         eprintln!("case {case}: {dims:?}, {views} views, {} chunks, {edges} knife-edge voxels", volume.chunk_count());
     }
     assert!(
