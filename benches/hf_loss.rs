@@ -7,14 +7,12 @@
 //! `VKSPLAT_BENCH_QUICK=1` runs 648×420 only. Writes target/bench/hf_loss.json.
 
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
-use vksplat::bench::median;
 use vksplat::kernels::{HighFrequencyLoss, PhotometricLoss};
 use vksplat::reference::hf_loss::hf_loss;
 use vksplat::rng::SplitMix64;
-use vksplat::vk::{Buffer, Context, Recorder};
+use vksplat::vk::Buffer;
 
 mod common;
 
@@ -23,25 +21,6 @@ fn main() {
         eprintln!("benchmark failed: {e}");
         std::process::exit(1);
     }
-}
-
-fn time_gpu<'a>(
-    ctx: &Arc<Context>,
-    runs: usize,
-    record: impl FnOnce(&mut Recorder<'a>) -> vksplat::Result<()>,
-) -> vksplat::Result<f64> {
-    let mut rec = Recorder::new(ctx)?;
-    rec.timestamp("start")?;
-    record(&mut rec)?;
-    rec.timestamp("end")?;
-    let mut ms = Vec::new();
-    for i in 0..runs + 2 {
-        let t = rec.submit_and_wait()?;
-        if i >= 2 {
-            ms.push(t.between("start", "end").unwrap_or(f64::NAN) / 1e6);
-        }
-    }
-    Ok(median(&mut ms))
 }
 
 fn run() -> vksplat::Result<()> {
@@ -68,13 +47,14 @@ fn run() -> vksplat::Result<()> {
         let grad = Buffer::with_len::<f32>(&ctx, "bench grad", n)?;
         let out = Buffer::with_len::<f32>(&ctx, "bench loss", 4)?;
         let loss_scratch = photometric.scratch(&ctx, w, h)?;
-        let photo_ms = time_gpu(&ctx, runs, |rec| {
+        let photo_ms = common::time_recording(&ctx, runs, |rec| {
             photometric.record(rec, &img_buf, &target_buf, w, h, 0.2, &grad, &out, &loss_scratch, None)
         })?;
         for levels in [1, 3] {
             let scratch = hf.scratch(&ctx, w, h, levels)?;
-            let gpu_ms =
-                time_gpu(&ctx, runs, |rec| hf.record(rec, &img_buf, &target_buf, None, 1.0, &scratch, &grad, &out))?;
+            let gpu_ms = common::time_recording(&ctx, runs, |rec| {
+                hf.record(rec, &img_buf, &target_buf, None, 1.0, &scratch, &grad, &out)
+            })?;
             let got = out.download::<f32>(2)?[1];
             let t = Instant::now();
             let want = hf_loss(&img, &target, None, w as usize, h as usize, levels);

@@ -82,3 +82,24 @@ pub fn frustum_camera(width: u32, height: u32) -> Camera {
     // World axes are the camera's (OpenCV: x right, y down, z forward).
     Camera::new(width, height, f, f, Mat4::IDENTITY)
 }
+
+/// Median GPU milliseconds of what `record` records (once, between two timestamps) over `runs`
+/// submissions of that recording, after 2 warm-up submissions.
+pub fn time_recording<'a>(
+    ctx: &Arc<Context>,
+    runs: usize,
+    record: impl FnOnce(&mut vksplat::vk::Recorder<'a>) -> vksplat::Result<()>,
+) -> vksplat::Result<f64> {
+    let mut rec = vksplat::vk::Recorder::new(ctx)?;
+    rec.timestamp("start")?;
+    record(&mut rec)?;
+    rec.timestamp("end")?;
+    let mut ms = Vec::new();
+    for i in 0..runs + 2 {
+        let t = rec.submit_and_wait()?;
+        if i >= 2 {
+            ms.push(t.between("start", "end").unwrap_or(f64::NAN) / 1e6);
+        }
+    }
+    Ok(vksplat::bench::median(&mut ms))
+}
