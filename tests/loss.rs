@@ -221,3 +221,91 @@ fn all_keeping_mask_is_bit_identical_to_no_mask_and_bad_masks_are_refused() {
     assert_eq!((r.l1, r.ssim, r.total), (m.l1, m.ssim, m.total));
     common::assert_validation_clean(&ctx);
 }
+
+/// Both shapes of the SSIM passes (`ssim_fused`: one pass each way over bands of 8 rows, or
+/// the separable passes) against the f64 reference, masked and not, at sizes around the band
+/// height and the 11-tap window (heights under 5, a band's last rows past the image, one
+/// column, widths under the window), and against each other: they sum in the same order, so
+/// they agree to a few ulp (not bit for bit: the compiler may fuse multiply-adds differently).
+#[test]
+fn every_ssim_shape_matches_reference_masked_and_not() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("loss_shapes");
+    let sizes = [(1u32, 1u32), (1, 23), (23, 1), (5, 4), (13, 11), (40, 17), (9, 33), (70, 45)];
+    // (width, height, render, target, mask)
+    type Case = (u32, u32, Vec<f32>, Vec<f32>, Vec<bool>);
+    let images: Vec<Case> = sizes
+        .iter()
+        .map(|&(w, h)| {
+            let n = (w * h * 3) as usize;
+            let r: Vec<f32> = random_image(&mut rng, n).iter().map(|v| v * 1.4 - 0.2).collect();
+            let t: Vec<f32> =
+                r.iter().map(|v| (v * 0.7 + 0.3 * rng.below(1000) as f32 / 1000.0).clamp(0.0, 1.0)).collect();
+            let m = random_mask(&mut rng, (w * h) as usize, 60);
+            (w, h, r, t, m)
+        })
+        .collect();
+    let mut by_shape = Vec::new();
+    for fused in ["off", "on"] {
+        let o = vksplat::vk::ProfileOverride::parse_list(&format!("ssim_fused={fused}")).unwrap();
+        let loss = PhotometricLoss::with_profile(&ctx, &ctx.profile_with(&o).unwrap()).unwrap();
+        let mut outputs = Vec::new();
+        for (w, h, r, t, m) in &images {
+            for mask in [None, Some(m.as_slice())] {
+                let (out, grad) = loss.run_all(&ctx, r, t, mask, *w, *h, 0.2).unwrap();
+                let want = photometric_loss_masked(r, t, mask, *w as usize, *h as usize, 0.2);
+                let tag = format!("ssim_fused={fused} {w}×{h} mask {}", mask.is_some());
+                assert!((f64::from(out[1]) - want.ssim).abs() < 1e-5, "{tag}: SSIM {} vs {}", out[1], want.ssim);
+                assert!((f64::from(out[2]) - want.total).abs() < 1e-5, "{tag}: total {} vs {}", out[2], want.total);
+                let scale = want.grad.iter().fold(0.0f64, |a, g| a.max(g.abs())).max(1e-12);
+                for (i, (g, wg)) in grad.iter().zip(&want.grad).enumerate() {
+                    assert!(g.is_finite(), "{tag}: gradient {i} is {g} (unwritten?)");
+                    assert!((f64::from(*g) - wg).abs() / scale < 1e-4, "{tag}: gradient {i}: {g} vs {wg}");
+                }
+                outputs.push((out, grad));
+            }
+        }
+        by_shape.push((fused, outputs));
+    }
+    let (_, base) = &by_shape[0];
+    for (fused, outputs) in &by_shape[1..] {
+        for ((out, grad), (bout, bgrad)) in outputs.iter().zip(base) {
+            for (a, b) in out.iter().zip(bout) {
+                assert!((a - b).abs() <= 4.0 * f32::EPSILON * b.abs().max(1.0), "ssim_fused={fused}: {a} vs {b}");
+            }
+            let scale = bgrad.iter().fold(0.0f32, |a, g| a.max(g.abs())).max(1e-12);
+            for (a, b) in grad.iter().zip(bgrad) {
+                assert!((a - b).abs() <= 1e-5 * scale, "ssim_fused={fused}: gradient {a} vs {b}");
+            }
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// A scratch made for one image serves any image of at most as many elements, whatever its
+/// shape (a tall image after a wide one: the fused grid's partial count differs), and gives
+/// the same loss as a scratch of its own; a larger image is refused.
+#[test]
+fn loss_scratch_serves_any_shape_up_to_its_capacity() {
+    use vksplat::vk::{Buffer, Recorder};
+    let ctx = common::ctx();
+    let loss = PhotometricLoss::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("loss_scratch_shape");
+    let (w, h) = (3u32, 190u32); // 570 pixels, one column band group, 24 bands
+    let n = (w * h * 3) as usize;
+    let (a, b) = (random_image(&mut rng, n), random_image(&mut rng, n));
+    let (ab, bb) = (Buffer::from_slice(&ctx, "a", &a).unwrap(), Buffer::from_slice(&ctx, "b", &b).unwrap());
+    let grad = Buffer::with_len::<f32>(&ctx, "grad", n).unwrap();
+    let out = Buffer::with_len::<f32>(&ctx, "out", 4).unwrap();
+    let wide = loss.scratch(&ctx, 190, 3).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    loss.record(&mut rec, &ab, &bb, w, h, 0.2, &grad, &out, &wide, None).unwrap();
+    rec.submit_and_wait().unwrap();
+    let got = out.download::<f32>(4).unwrap();
+    let (want, _) = loss.run_all(&ctx, &a, &b, None, w, h, 0.2).unwrap();
+    assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want.map(f32::to_bits).to_vec());
+    let small = loss.scratch(&ctx, 10, 10).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    assert!(loss.record(&mut rec, &ab, &bb, w, h, 0.2, &grad, &out, &small, None).is_err(), "too small a scratch");
+    common::assert_validation_clean(&ctx);
+}

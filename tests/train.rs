@@ -184,7 +184,7 @@ fn profiled_run_reports_passes_and_memory_and_changes_nothing() {
     assert_eq!(p.iterations, 12);
     let names: Vec<&str> = p.passes.iter().map(|(k, _, _)| k.as_str()).collect();
     for want in
-        ["forward: project", "forward: blend", "loss: loss_ssim_v", "backward: project_backward", "adam", "densify"]
+        ["forward: project", "forward: blend", "loss: loss_ssim", "backward: project_backward", "adam", "densify"]
     {
         assert!(names.contains(&want), "{want} missing from {names:?}");
     }

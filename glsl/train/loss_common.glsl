@@ -5,6 +5,22 @@
 // Normalised 11-tap Gaussian, sigma 1.5 (the 2D window is its outer product), as 3DGS uses.
 const float SSIM_WINDOW[11] = float[11](0.001028380, 0.007598758, 0.036000772, 0.109360690, 0.213005538,
     0.266011725, 0.213005538, 0.109360690, 0.036000772, 0.007598758, 0.001028380);
+// The window zero-padded by 7 on both sides: SSIM_WINDOW_PADDED[k + 7] = SSIM_WINDOW[k] for
+// k in 0..10, else 0 (k in -7..17), so the fused passes read a band's weights without branches.
+const float SSIM_WINDOW_PADDED[25] = float[25](0, 0, 0, 0, 0, 0, 0, 0.001028380, 0.007598758, 0.036000772,
+    0.109360690, 0.213005538, 0.266011725, 0.213005538, 0.109360690, 0.036000772, 0.007598758, 0.001028380,
+    0, 0, 0, 0, 0, 0, 0);
+
+// Rows per invocation of the fused passes (loss_ssim, loss_ssim_back).
+const int SSIM_BAND_ROWS = 8;
+
+// The weights input row i (0 .. SSIM_BAND_ROWS + 9, image row y0 + i - 5) of a band at y0
+// carries into output rows first .. first + 3: tap i - o of output row o, 0 outside the window.
+vec4 ssim_band_weights(int i, int first) {
+    return vec4(SSIM_WINDOW_PADDED[i - first + 7], SSIM_WINDOW_PADDED[i - first + 6],
+        SSIM_WINDOW_PADDED[i - first + 5], SSIM_WINDOW_PADDED[i - first + 4]);
+}
+
 const float SSIM_C1 = 0.0001; // 0.01^2
 const float SSIM_C2 = 0.0009; // 0.03^2
 

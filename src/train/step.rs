@@ -297,7 +297,7 @@ impl TrainStep {
         Ok(Self {
             ctx: ctx.clone(),
             renderer: Renderer::with_profile(ctx, profile)?,
-            loss: PhotometricLoss::new(ctx)?,
+            loss: PhotometricLoss::with_profile(ctx, profile)?,
             adam: Adam::new(ctx)?,
             grads: GpuGradients::new(ctx, scene)?,
             rendered: None,

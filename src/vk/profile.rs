@@ -142,6 +142,10 @@ pub struct DeviceProfile {
     pub surface_pixels: u32,
     /// `tsdf_voxels`: voxels per invocation of the TSDF integration (8).
     pub tsdf_voxels: u32,
+    /// `ssim_fused`: the photometric loss's SSIM window in one pass each way (an element
+    /// column of a band of 8 rows per invocation, no intermediate maps). On by default; off =
+    /// the separable shape (horizontal and vertical passes each way), same loss to a few ulp.
+    pub ssim_fused: bool,
     /// `profile_dispatches`: every `Recorder` made on the context stamps a timestamp after
     /// every dispatch (per-pass GPU times; `Recorder::set_profile` overrides per recorder). Off.
     pub profile_dispatches: bool,
@@ -185,6 +189,7 @@ const KNOBS: &[Knob] = &[
     count("scan_serial_items", 1, 1 << 16, "serial scan: values per invocation (rounded up to 4)"),
     count("surface_pixels", 1, 64, "2DGS surface loss: pixels per invocation"),
     count("tsdf_voxels", 1, 1024, "TSDF integration: voxels per invocation"),
+    Knob { key: "ssim_fused", kind: Kind::Flag, help: "SSIM loss in one pass each way (off: separable passes)" },
     Knob { key: "profile_dispatches", kind: Kind::Flag, help: "timestamp after every dispatch (per-pass times)" },
 ];
 
@@ -328,6 +333,7 @@ impl DeviceProfile {
             scan_serial_items: 256,
             surface_pixels: 4,
             tsdf_voxels: 8,
+            ssim_fused: true,
             profile_dispatches: false,
         };
         for o in overrides {
@@ -381,6 +387,7 @@ impl DeviceProfile {
             ("scan_serial_items", Count(v)) => self.scan_serial_items = v,
             ("surface_pixels", Count(v)) => self.surface_pixels = v,
             ("tsdf_voxels", Count(v)) => self.tsdf_voxels = v,
+            ("ssim_fused", Flag(v)) => self.ssim_fused = v,
             ("profile_dispatches", Flag(v)) => self.profile_dispatches = v,
             (key, _) if KNOBS.iter().any(|k| k.key == key) => return Err(wrong()),
             (key, _) => {
@@ -410,6 +417,7 @@ impl DeviceProfile {
             "scan_serial_items" => Count(self.scan_serial_items),
             "surface_pixels" => Count(self.surface_pixels),
             "tsdf_voxels" => Count(self.tsdf_voxels),
+            "ssim_fused" => Flag(self.ssim_fused),
             "profile_dispatches" => Flag(self.profile_dispatches),
             _ => return None,
         })
