@@ -3,7 +3,7 @@
 // deterministic mode) and, with SURFEL defined, by their 2DGS twins blend_2dgs_backward.comp
 // and blend_2dgs_backward_cas.comp. See blend_backward.comp / blend_2dgs_backward.comp for
 // what they read and write. Everything below (traversal, T recovery, the channel recursion,
-// the depth's first pass, the subgroup reduction and the three accumulation modes) is common;
+// the depth's sums, the subgroup reduction and the three accumulation modes) is common;
 // only the per-pixel evaluation of a splat, the staged data and the record differ (SURFEL
 // sections at the end of this header).
 //
@@ -34,12 +34,14 @@
 // (Inria's renderCUDA backward). Channels: the CHANNELS colours, the depth z and a constant 1
 // (the weight sum W = sum w = 1 - T_final). The forward's depth is the normalised
 // D = sum(w z) / W; it is differentiated exactly, relative to a per-pixel reference depth z_r
-// (that of the pixel's last contributor): D = z_r + S / W with S = sum w (z - z_r), so
+// (that of the pixel's first contributor): D = z_r + S / W with S = sum w (z - z_r), so
 // dL/dS = gD / W on the channel z - z_r and dL/dW = -gD S / W^2 on the channel 1 (a given
-// dL/d(alpha output) adds to dL/dW). S and W come from a first back-to-front pass over the
-// pixel's Gaussians (run only when a depth gradient is given): computing z - D from the
+// dL/d(alpha output) adds to dL/dW). z_r, S and W are the forward's (depth_sums, written by the
+// blend as it composites; read only when a depth gradient is given): computing z - D from the
 // forward's rounded D instead leaves an ulp of D that the 1 / W factor blows up where W is
-// small (faint pixels), while S is exactly 0 where one Gaussian covers the pixel. Then
+// small (faint pixels), while S is exactly 0 where one Gaussian covers the pixel. (They used
+// to come from a first back-to-front pass over the pixel's Gaussians here, which cost as much
+// as the gradient pass itself.) Then
 //   dL/dc_i   = alpha_i T_i g_c,   dL/dz_i = alpha_i T_i gD / W,
 //   dL/dalpha = T_i sum_ch (f_i,ch - acc_ch) g_ch - T_final / (1 - alpha_i) sum_c bg_c g_c,
 // where acc_ch is the blend of what lies behind i. alpha = min(0.99, o G) is differentiated as
@@ -203,6 +205,11 @@ layout(std430, set = 0, binding = 15) readonly buffer GradNormal { float grad_no
 layout(std430, set = 0, binding = 16) readonly buffer GradDistortion { float grad_distortion[]; };
 layout(std430, set = 0, binding = 17) readonly buffer MedianContrib { uint median_contrib[]; };
 layout(std430, set = 0, binding = 18) readonly buffer GradMedianDepth { float grad_median_depth[]; };
+// The forward's per-pixel depth sums (z_r, S, W): blend_2dgs's out_depth_sums.
+layout(std430, set = 0, binding = 19) readonly buffer DepthSums { float depth_sums[]; };
+#else
+// The forward's per-pixel depth sums (z_r, S, W): blend's out_depth_sums.
+layout(std430, set = 0, binding = 14) readonly buffer DepthSums { float depth_sums[]; };
 #endif
 layout(push_constant) uniform Push {
     uint flags; // bit 0: grad_depth given, bit 1: grad_alpha given (SURFEL: bit 2 grad_normal,
@@ -285,9 +292,8 @@ void main() {
     float bg_dot[PIXELS];
     float g_depth[PIXELS];
     float z_ref[PIXELS];
-    float s_rel[PIXELS]; // sum w (z - z_ref), first pass
-    float w_sum[PIXELS]; // sum w, first pass
-    bool have_ref[PIXELS];
+    float s_rel[PIXELS]; // sum w (z - z_ref), from the forward
+    float w_sum[PIXELS]; // sum w, from the forward
     uint my_max = 0u;
     for (uint k = 0; k < PIXELS; ++k) {
         const uint p = lid + k * wg;
@@ -304,7 +310,6 @@ void main() {
         z_ref[k] = 0.0;
         s_rel[k] = 0.0;
         w_sum[k] = 0.0;
-        have_ref[k] = false;
         for (uint c = 0; c < CH; ++c) {
             g[k * CH + c] = 0.0;
             acc[k * CH + c] = 0.0;
@@ -329,7 +334,12 @@ void main() {
             g[k * CH + c] = grad_rgb[idx * CHANNELS + c];
             bg_dot[k] += bg[c] * g[k * CH + c];
         }
-        if (has_depth) g_depth[k] = grad_depth[idx];
+        if (has_depth) {
+            g_depth[k] = grad_depth[idx];
+            z_ref[k] = depth_sums[3u * idx];
+            s_rel[k] = depth_sums[3u * idx + 1u];
+            w_sum[k] = depth_sums[3u * idx + 2u];
+        }
         if (has_alpha) g[k * CH + CHANNELS + 1u] = grad_alpha[idx];
 #endif
 #if defined(SURFEL) && !defined(FEATURE_PASS)
@@ -356,12 +366,9 @@ void main() {
     const uint max_last = s_max_last; // uniform
 
     const uint rounds = (max_last + BATCH - 1) / BATCH;
-    // Pass 0 (only with a depth gradient): S and W per pixel. Pass 1: the gradients.
-    for (uint pass = has_depth ? 0u : 1u; pass < 2u; ++pass) {
 #ifndef FEATURE_PASS
-    if (pass == 1u && has_depth) {
+    if (has_depth) {
         for (uint k = 0; k < PIXELS; ++k) {
-            T[k] = T_final[k];
             if (w_sum[k] > 0.0) {
                 g[k * CH + CHANNELS] = g_depth[k] / w_sum[k];
                 g[k * CH + CHANNELS + 1u] -= g_depth[k] * (s_rel[k] / w_sum[k]) / w_sum[k];
@@ -464,15 +471,6 @@ void main() {
                 touched = true;
                 T[k] = T[k] / (1.0 - alpha);
                 const float w = alpha * T[k];
-#ifndef FEATURE_PASS
-                if (pass == 0u) {
-                    if (!have_ref[k]) z_ref[k] = f[CHANNELS];
-                    have_ref[k] = true;
-                    s_rel[k] += w * (f[CHANNELS] - z_ref[k]);
-                    w_sum[k] += w;
-                    continue;
-                }
-#endif
                 float dl_dalpha = 0.0;
                 for (uint c = 0; c < CH; ++c) {
                     const uint o = k * CH + c;
@@ -544,9 +542,7 @@ void main() {
 #endif
 #endif
             }
-            if (pass == 0u) {
-                // S and W only.
-            } else if (DETERMINISTIC != 0u) {
+            if (DETERMINISTIC != 0u) {
                 // Every subgroup writes its row (zeros if untouched): the fixed-order sum below
                 // reads all of them.
                 for (uint q = 0; q < KG; ++q) {
@@ -561,7 +557,7 @@ void main() {
                 }
             }
         }
-        if (DETERMINISTIC != 0u && pass == 1u) {
+        if (DETERMINISTIC != 0u) {
             barrier();
             for (uint l = lid; l < count * KG; l += wg) {
                 const uint j = l / KG, q = l % KG;
@@ -571,6 +567,5 @@ void main() {
             }
         }
         barrier();
-    }
     }
 }

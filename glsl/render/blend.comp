@@ -7,7 +7,10 @@
 //        out_alpha = 1 - T_final, out_depth = sum(w z) / sum(w) (0 where nothing contributed),
 //        out_median_depth (depth of the Gaussian after which T first drops below 0.5, else 0),
 //        out_n_contrib (Inria's last contributor: list position + 1 of the last Gaussian that
-//        was blended, 0 if none) and out_final_t (T after the last contribution).
+//        was blended, 0 if none), out_final_t (T after the last contribution) and
+//        out_depth_sums[3P] = (z_r, S = sum w (z - z_r), W = sum w), z_r the first
+//        contributor's depth (0, 0, 0 if none): what the blend backward differentiates the
+//        depth through (see blend_backward_body.glsl), so it needs no pass of its own for them.
 // Semantics (reference::render3dgs::blend_pixel): pixel centres at (x + 0.5, y + 0.5); per
 // Gaussian power = -0.5 (a dx^2 + c dy^2) - b dx dy, skipped if power > 0; alpha =
 // min(0.99, opacity exp(power)), skipped if alpha < 1/255; blending stops BEFORE the Gaussian

@@ -19,11 +19,12 @@
 //        out_normal_distortion[4P] = (sum w n: the rendered normal, camera frame, not
 //        normalised; the distortion sum_i sum_{j<i} w_i w_j (m_i - m_j)^2 with
 //        m = far/(far - near) (1 - near/z), the reference's near 0.2 / far 100; one vec4 per
-//        pixel, which also keeps the pass within 16 bindings), out_median_contrib[P] (list position + 1 of the
+//        pixel), out_median_contrib[P] (list position + 1 of the
 //        median contributor, 0 if none) and out_state[4P] = (sum w, sum w (m - m0),
 //        sum w (m - m0)^2, m0): the final prefix sums a backward pass needs, with m0 the first
 //        contributor's m (0 if none). The distortion's prefix form
 //        w_i (m_i^2 A + M2 - 2 m_i M1) cancels catastrophically in f32 when the m are close (a
 //        surface); m is shifted by m0 (the distortion is shift-invariant), so the error scales
-//        with the spread of depths, not with m^2.
+//        with the spread of depths, not with m^2. out_depth_sums[3P] = (z_r, sum w (z - z_r),
+//        sum w) with z_r the first contributor's depth, as blend.comp's, for the backward.
 #include "render/blend_surfel.glsl"

@@ -34,6 +34,7 @@ layout(std430, set = 0, binding = 9) writeonly buffer OutDepth { float out_depth
 layout(std430, set = 0, binding = 10) writeonly buffer OutMedianDepth { float out_median_depth[]; };
 layout(std430, set = 0, binding = 11) writeonly buffer OutNContrib { uint out_n_contrib[]; };
 layout(std430, set = 0, binding = 12) writeonly buffer OutFinalT { float out_final_t[]; };
+layout(std430, set = 0, binding = 13) writeonly buffer OutDepthSums { float out_depth_sums[]; };
 #endif
 
 const uint TILE_PIXELS = TILE * TILE;
@@ -69,24 +70,35 @@ shared float s_features[BATCH * CHANNELS];
 #define BLEND_STATE \
     float weighted_depth[PIXELS]; \
     float weight_sum[PIXELS]; \
-    float median[PIXELS];
+    float median[PIXELS]; \
+    float depth_ref[PIXELS]; \
+    float depth_rel[PIXELS];
 #define BLEND_INIT(k) \
     weighted_depth[k] = 0.0; \
     weight_sum[k] = 0.0; \
-    median[k] = 0.0;
+    median[k] = 0.0; \
+    depth_ref[k] = 0.0; \
+    depth_rel[k] = 0.0;
 #define BLEND_STAGE(l, g) \
     s_xy[l] = means2d[g]; \
     s_conic_opacity[l] = conic_opacity[g]; \
     s_depth[l] = depths[g]; \
     for (uint c = 0; c < CHANNELS; ++c) s_features[l * CHANNELS + c] = features[g * CHANNELS + c];
-// Depth, weight and median of pixel slot k, after the colour (test_t: T after this Gaussian).
+// Depth, weight and median of pixel slot k, after the colour (test_t: T after this Gaussian);
+// the depth sums relative to the first contributor's depth for the backward (w > 0, so
+// weight_sum is 0 only before the first).
 #define BLEND_ACCUMULATE(j, k, w) \
     weighted_depth[k] += s_depth[j] * w; \
+    if (weight_sum[k] == 0.0) depth_ref[k] = s_depth[j]; \
+    depth_rel[k] += w * (s_depth[j] - depth_ref[k]); \
     weight_sum[k] += w; \
     if (T[k] >= MEDIAN_TRANSMITTANCE && test_t < MEDIAN_TRANSMITTANCE) median[k] = s_depth[j];
 #define BLEND_WRITE(k, idx) \
     out_depth[idx] = weight_sum[k] > 0.0 ? weighted_depth[k] / weight_sum[k] : 0.0; \
-    out_median_depth[idx] = median[k];
+    out_median_depth[idx] = median[k]; \
+    out_depth_sums[3u * idx] = depth_ref[k]; \
+    out_depth_sums[3u * idx + 1u] = depth_rel[k]; \
+    out_depth_sums[3u * idx + 2u] = weight_sum[k];
 #endif
 #define BLEND_LOAD(j) \
     const vec2 xy = s_xy[j]; \

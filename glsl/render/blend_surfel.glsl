@@ -37,6 +37,7 @@ layout(std430, set = 0, binding = 12) writeonly buffer OutFinalT { float out_fin
 layout(std430, set = 0, binding = 13) writeonly buffer OutNormalDistortion { vec4 out_normal_distortion[]; };
 layout(std430, set = 0, binding = 14) writeonly buffer OutMedianContrib { uint out_median_contrib[]; };
 layout(std430, set = 0, binding = 15) writeonly buffer OutState { vec4 out_state[]; };
+layout(std430, set = 0, binding = 16) writeonly buffer OutDepthSums { float out_depth_sums[]; };
 #endif
 
 const uint TILE_PIXELS = TILE * TILE;
@@ -72,21 +73,29 @@ shared float s_features[BATCH * CHANNELS];
     float m0[PIXELS]; \
     float distortion[PIXELS]; \
     float median[PIXELS]; \
-    uint median_contrib[PIXELS];
+    uint median_contrib[PIXELS]; \
+    float depth_ref[PIXELS]; \
+    float depth_rel[PIXELS];
 #define BLEND_INIT(k) \
     normal_acc[k] = vec3(0.0); \
     sums[k] = vec4(0.0); \
     m0[k] = 0.0; \
     distortion[k] = 0.0; \
     median[k] = 0.0; \
-    median_contrib[k] = 0u;
+    median_contrib[k] = 0u; \
+    depth_ref[k] = 0.0; \
+    depth_rel[k] = 0.0;
 #define BLEND_STAGE(l, g) \
     SURFEL_STAGE(l, g) \
     for (uint c = 0; c < CHANNELS; ++c) s_features[l * CHANNELS + c] = features[g * CHANNELS + c];
 // The distortion, depth sums and normal before the colour; the median after it.
 #define BLEND_ACCUMULATE(j, k, w) \
     const float m_abs = distortion_m(depth); \
-    if (last[k] == 0u) m0[k] = m_abs; \
+    if (last[k] == 0u) { \
+        m0[k] = m_abs; \
+        depth_ref[k] = depth; \
+    } \
+    depth_rel[k] += w * (depth - depth_ref[k]); \
     const float m = m_abs - m0[k]; \
     distortion[k] += w * (m * m * sums[k].x + sums[k].z - 2.0 * m * sums[k].y); \
     sums[k] += w * vec4(1.0, m, m * m, depth); \
@@ -101,7 +110,10 @@ shared float s_features[BATCH * CHANNELS];
     out_median_depth[idx] = median[k]; \
     out_normal_distortion[idx] = vec4(normal_acc[k], distortion[k]); \
     out_median_contrib[idx] = median_contrib[k]; \
-    out_state[idx] = vec4(sums[k].xyz, m0[k]);
+    out_state[idx] = vec4(sums[k].xyz, m0[k]); \
+    out_depth_sums[3u * idx] = depth_ref[k]; \
+    out_depth_sums[3u * idx + 1u] = depth_rel[k]; \
+    out_depth_sums[3u * idx + 2u] = sums[k].x;
 #endif
 #define SURFEL_STAGE(l, g) \
     s_xy[l] = means2d[g]; \

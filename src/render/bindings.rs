@@ -98,6 +98,7 @@ crate::bindings! {
         out_median_depth: "OutMedianDepth",
         out_n_contrib: "OutNContrib",
         out_final_t: "OutFinalT",
+        out_depth_sums: "OutDepthSums",
     }
 }
 
@@ -120,6 +121,7 @@ crate::bindings! {
         out_normal_distortion: "OutNormalDistortion",
         out_median_contrib: "OutMedianContrib",
         out_state: "OutState",
+        out_depth_sums: "OutDepthSums",
     }
 }
 
@@ -141,6 +143,7 @@ crate::bindings! {
         grad_alpha: "GradAlpha",
         grad2d: "Grad2d",
         isect_partials: "IsectPartials",
+        depth_sums: "DepthSums",
     }
 }
 
@@ -168,6 +171,7 @@ crate::bindings! {
         grad_distortion: "GradDistortion",
         median_contrib: "MedianContrib",
         grad_median_depth: "GradMedianDepth",
+        depth_sums: "DepthSums",
     }
 }
 

@@ -129,6 +129,9 @@ pub(super) struct PixelBuffers {
     pub(super) median_depth: Buffer,
     pub(super) n_contrib: Buffer,
     pub(super) final_t: Buffer,
+    /// (z_r, Σ w (z − z_r), Σ w) per pixel, z_r the first contributor's depth: written by the
+    /// blend for the blend backward's depth gradient (never read back).
+    pub(super) depth_sums: Buffer,
     pub(super) tile_ranges: Buffer,
     pub(super) readback: Buffer,
     /// The kind's own outputs, allocated on its first frame.
@@ -152,6 +155,7 @@ impl PixelBuffers {
             median_depth: b("out_median_depth", p)?,
             n_contrib: b("out_n_contrib", p)?,
             final_t: b("out_final_t", p)?,
+            depth_sums: b("out_depth_sums", 3 * p)?,
             tile_ranges: b("tile_ranges", 2 * t)?,
             readback: Buffer::new(ctx, "render readback", 4 * (CHANNELS as u64 + 5) * p as u64, Memory::Download)?,
             extra: None,
@@ -359,7 +363,7 @@ impl FrameBuffers {
         }
         if let Some(px) = &self.pixels {
             let cap = u64::from(px.pixels.max(1));
-            for b in px.outputs().into_iter().chain([&px.tile_ranges, &px.readback]) {
+            for b in px.outputs().into_iter().chain([&px.depth_sums, &px.tile_ranges, &px.readback]) {
                 r.add(MemoryScale::Pixel, format!("render: {}", b.name()), b.size(), cap);
             }
         }

@@ -243,6 +243,7 @@ impl ForwardPasses {
                     out_median_depth,
                     out_n_contrib,
                     out_final_t,
+                    out_depth_sums: &px.depth_sums,
                 };
                 rec.dispatch(blend, &bindings, &[], groups)
             }
@@ -264,6 +265,7 @@ impl ForwardPasses {
                     out_normal_distortion: v.pixel_extra(0)?,
                     out_median_contrib: v.pixel_extra(1)?,
                     out_state: v.pixel_extra(2)?,
+                    out_depth_sums: &px.depth_sums,
                 };
                 rec.dispatch(blend, &bindings, &[], groups)
             }
@@ -362,6 +364,7 @@ impl BackwardPasses {
                     grad_alpha: pixel_grads.alpha.unwrap_or(rgb),
                     grad2d,
                     isect_partials: partials,
+                    depth_sums: &px.depth_sums,
                 };
                 rec.dispatch(blend.pick(mode).ok_or_else(missing)?, &bindings, push, groups)
             }
@@ -386,6 +389,7 @@ impl BackwardPasses {
                     grad_distortion: pixel_grads.distortion.unwrap_or(rgb),
                     median_contrib: v.pixel_extra(1)?,
                     grad_median_depth: pixel_grads.median_depth.unwrap_or(rgb),
+                    depth_sums: &px.depth_sums,
                 };
                 rec.dispatch(blend.pick(mode).ok_or_else(missing)?, &bindings, push, groups)
             }
