@@ -4,8 +4,8 @@
 //! of per-workgroup partial sums (deterministic: no float atomics). Two shapes, chosen by the
 //! device profile's `ssim_fused`: fused (default; one pass each way, an invocation owns an
 //! element column of a band of 8 rows, loss_ssim.comp / loss_ssim_back.comp) or separable
-//! (`ssim_fused=off`; horizontal and vertical passes each way with intermediate maps). An optional per-pixel mask
-//! excludes pixels: the loss is then that of the masked images with means over the kept
+//! (`ssim_fused=off`; horizontal and vertical passes each way with intermediate maps). An
+//! optional per-pixel mask excludes pixels: the loss is then that of the masked images with means over the kept
 //! elements (exactly as [`crate::reference::loss`] defines it), the gradient 0 where excluded.
 
 use std::sync::Arc;
