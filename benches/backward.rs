@@ -52,10 +52,7 @@ const OPENSPLAT_S: [(u32, f64); 2] = [(128, 0.134), (256, 0.400)];
 const RANDOM_GAUSSIANS: usize = 11_452;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 /// The random frustum scene ([`common::random_frustum_scene`]).
@@ -187,8 +184,8 @@ fn random_buffer(
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
     let info = ctx.info();
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(10);
     let wanted = std::env::var("VKSPLAT_BENCH_MODES").unwrap_or_else(|_| "cas,atomic,det".into());
     let mut modes = Vec::new();
     for m in wanted.split(',') {
@@ -409,9 +406,5 @@ fn run() -> vksplat::Result<()> {
             }
         }
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/backward.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("backward", &json)
 }

@@ -8,7 +8,6 @@
 //! `contributors` (GPU, readback of 2·P·K words and the host copy). Writes
 //! target/bench/contributors.json.
 
-use std::path::Path;
 use std::time::Instant;
 
 use vksplat::bench::median;
@@ -20,17 +19,14 @@ const GAUSSIANS: usize = 11_452;
 const KS: [u32; 3] = [1, 16, 256];
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
     let info = ctx.info();
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(10);
     let (w, h) = if quick { (128, 96) } else { (256, 192) };
     println!(
         "device: {} (subgroup {}), {w}x{h}, median of {runs} runs after 2 warm-ups",
@@ -76,9 +72,5 @@ fn run() -> vksplat::Result<()> {
             "wall_median_ms": wl, "profile": ctx.profile().summary(),
         }));
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/contributors.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("contributors", &json)
 }

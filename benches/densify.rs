@@ -8,7 +8,6 @@
 //! split. Printed: median GPU ms of each, the ratios to the baselines, and median wall ms
 //! (allocation and the small readbacks included). Writes target/bench/densify.json.
 
-use std::path::Path;
 use std::time::Instant;
 
 use vksplat::bench::median;
@@ -20,17 +19,14 @@ use vksplat::vk::{Buffer, Recorder};
 mod common;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
     let info = ctx.info();
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(5usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(5);
     let sizes: &[usize] = if quick { &[20_000] } else { &[100_000, 400_000] };
     println!("device: {} (subgroup {}), median of {runs} runs after 1 warm-up", info.name, info.subgroup_size);
     let mcmc = Mcmc::new(&ctx)?;
@@ -112,9 +108,5 @@ fn run() -> vksplat::Result<()> {
             "profile": ctx.profile().summary(),
         }));
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/densify.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("densify", &json)
 }

@@ -18,7 +18,6 @@
 //! Writes target/bench/features.json (one row per size and channel count, `"channels": 0` for
 //! RGB, and one `train_step_features` row per size).
 
-use std::path::Path;
 use std::time::Instant;
 
 use vksplat::attributes::{AttributeSpec, LearningRates};
@@ -37,10 +36,7 @@ const GAUSSIANS: usize = 11_452;
 const TRAIN_CHANNELS: u32 = 16;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn random_values(len: usize, seed: u64, scale: f64) -> Vec<f32> {
@@ -75,8 +71,8 @@ struct Samples {
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
     let info = ctx.info();
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(10);
     let channels: Vec<u32> = std::env::var("VKSPLAT_BENCH_CHANNELS")
         .unwrap_or_else(|_| "3,16,64,128".into())
         .split(',')
@@ -194,11 +190,7 @@ fn run() -> vksplat::Result<()> {
         }
         json.push(train_step(&ctx, &host, w, h, runs)?);
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/features.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("features", &json)
 }
 
 /// A training step with C = 16 features vs one without, alternating; returns the JSON row.

@@ -6,7 +6,6 @@
 //! the GPU result is checked against once. `VKSPLAT_BENCH_RUNS=R` sets the runs,
 //! `VKSPLAT_BENCH_QUICK=1` runs 648×420 only. Writes target/bench/hf_loss.json.
 
-use std::path::Path;
 use std::time::Instant;
 
 use vksplat::kernels::{HighFrequencyLoss, PhotometricLoss};
@@ -17,21 +16,14 @@ use vksplat::vk::Buffer;
 mod common;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
-    println!(
-        "device: {} (subgroup {}), median of {runs} runs after 2 warm-ups",
-        ctx.info().name,
-        ctx.info().subgroup_size
-    );
+    let quick = common::quick();
+    let runs = common::runs(10);
+    common::print_device(&ctx, runs);
     let hf = HighFrequencyLoss::new(&ctx)?;
     let photometric = PhotometricLoss::new(&ctx)?;
     let sizes: &[(u32, u32)] = if quick { &[(648, 420)] } else { &[(648, 420), (1296, 840)] };
@@ -76,9 +68,5 @@ fn run() -> vksplat::Result<()> {
             }));
         }
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/hf_loss.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("hf_loss", &json)
 }

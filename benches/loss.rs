@@ -8,8 +8,6 @@
 //! ratio's baseline; every variant's loss is checked against the first. `VKSPLAT_BENCH_RUNS=R`
 //! sets the runs, `VKSPLAT_BENCH_QUICK=1` runs 252×189 only. Writes target/bench/loss.json.
 
-use std::path::Path;
-
 use vksplat::kernels::PhotometricLoss;
 use vksplat::rng::SplitMix64;
 use vksplat::vk::Buffer;
@@ -17,22 +15,15 @@ use vksplat::vk::Buffer;
 mod common;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(10);
     let variants = common::variants(&ctx, "VKSPLAT_BENCH_VARIANTS", "ssim_fused=off;ssim_fused=on")?;
-    println!(
-        "device: {} (subgroup {}), median of {runs} runs after 2 warm-ups",
-        ctx.info().name,
-        ctx.info().subgroup_size
-    );
+    common::print_device(&ctx, runs);
     let losses = variants
         .iter()
         .map(|v| PhotometricLoss::with_profile(&ctx, &v.profile))
@@ -81,9 +72,5 @@ fn run() -> vksplat::Result<()> {
             }));
         }
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/loss.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("loss", &json)
 }

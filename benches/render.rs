@@ -26,10 +26,7 @@ mod common;
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data");
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 /// (name, scene, camera at 648×420).
@@ -45,13 +42,9 @@ fn scenes() -> vksplat::Result<Vec<(&'static str, GaussianScene, Camera)>> {
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
-    println!(
-        "device: {} (subgroup {}), median of {runs} runs after 2 warm-ups",
-        ctx.info().name,
-        ctx.info().subgroup_size
-    );
+    let quick = common::quick();
+    let runs = common::runs(10);
+    common::print_device(&ctx, runs);
     let mut renderer = Renderer::new(&ctx)?;
     let options = RenderOptions::default();
     let scales: &[u32] = if quick { &[1] } else { &[1, 2] };
@@ -146,11 +139,7 @@ fn run() -> vksplat::Result<()> {
             }));
         }
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/render.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("render", &json)
 }
 
 /// Medians of one configuration.

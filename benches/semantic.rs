@@ -62,10 +62,7 @@ const SEED: u64 = 0x5E3A_2026;
 const ITERATIONS: u32 = 30_000;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn env_usize(name: &str, default: usize) -> usize {
@@ -114,7 +111,7 @@ fn is_host_clock(pass: &str) -> bool {
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
     let info = ctx.info();
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
+    let quick = common::quick();
     let runs = env_usize("VKSPLAT_BENCH_RUNS", if quick { 10 } else { 20 });
     let knn_runs = env_usize("VKSPLAT_BENCH_KNN_RUNS", if quick { 2 } else { 5 });
     let gaussians = env_usize("VKSPLAT_BENCH_GAUSSIANS", GAUSSIANS);
@@ -333,11 +330,7 @@ fn run() -> vksplat::Result<()> {
             "wall_median_ms": med, "wall_ms": samples, "plain_step_wall_median_ms": plain_wall,
         }));
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/semantic.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("semantic", &json)
 }
 
 /// A row's column header in the per-pass table.

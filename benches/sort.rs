@@ -10,10 +10,7 @@ use vksplat::bench;
 mod common;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 /// `row` with the variant's label added.
@@ -24,7 +21,7 @@ fn with_variant(mut row: serde_json::Value, label: &str) -> serde_json::Value {
 
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
+    let quick = common::quick();
     let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10);
     println!("device: {} (subgroup {})", ctx.info().name, ctx.info().subgroup_size);
     let bw = bench::memcpy_bandwidth(5);
@@ -63,8 +60,5 @@ fn run() -> vksplat::Result<()> {
             json.push(with_variant(r.to_json(), &v.label));
         }
     }
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/sort.json");
-    bench::write_json(&path, &json).map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("sort", &json)
 }

@@ -7,65 +7,29 @@
 //! reference. `VKSPLAT_BENCH_RUNS=R` sets the runs, `VKSPLAT_BENCH_QUICK=1` runs 648×420 only.
 //! Writes target/bench/surface_loss.json.
 
-use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
-use vksplat::bench::{median, memcpy_bandwidth};
+use vksplat::bench::memcpy_bandwidth;
 use vksplat::kernels::{PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceWeights};
 use vksplat::reference::surface::{surface_loss, SurfaceInputs};
 use vksplat::rng::SplitMix64;
-use vksplat::vk::{Buffer, Context, Recorder};
+use vksplat::vk::Buffer;
 
 mod common;
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 fn uniform(rng: &mut SplitMix64, lo: f32, hi: f32) -> f32 {
     lo + (hi - lo) * (rng.next_u32() >> 8) as f32 / (1u32 << 24) as f32
 }
 
-/// Times `record` (called once into a recorder between two timestamps) over `runs` submissions.
-fn time_gpu<'a>(
-    ctx: &Arc<Context>,
-    runs: usize,
-    record: impl FnOnce(&mut Recorder<'a>) -> vksplat::Result<()>,
-) -> vksplat::Result<f64> {
-    let mut rec = Recorder::new(ctx)?;
-    // `VKSPLAT_BENCH_TUNE=profile_dispatches=on`: per-pass times of the last run too
-    // (timestamps between passes make the total a little slower; the recorder's default).
-    let profile = ctx.profile().profile_dispatches;
-    rec.timestamp("start")?;
-    record(&mut rec)?;
-    rec.timestamp("end")?;
-    let mut ms = Vec::new();
-    for i in 0..runs + 2 {
-        let t = rec.submit_and_wait()?;
-        if i >= 2 {
-            ms.push(t.between("start", "end").unwrap_or(f64::NAN) / 1e6);
-        }
-        if i == runs + 1 && profile {
-            let passes: Vec<String> = t.intervals().iter().map(|(l, ns)| format!("{l} {:.3}", ns / 1e6)).collect();
-            eprintln!("  passes (ms): {}", passes.join(", "));
-        }
-    }
-    Ok(median(&mut ms))
-}
-
 fn run() -> vksplat::Result<()> {
     let ctx = common::context()?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
-    println!(
-        "device: {} (subgroup {}), median of {runs} runs after 2 warm-ups",
-        ctx.info().name,
-        ctx.info().subgroup_size
-    );
+    let quick = common::quick();
+    let runs = common::runs(10);
+    common::print_device(&ctx, runs);
     let bw = memcpy_bandwidth(5);
     println!("host memcpy: {:.2} GB/s (read + write)", bw / 1e9);
     let surface = SurfaceLoss::new(&ctx)?;
@@ -110,7 +74,7 @@ fn run() -> vksplat::Result<()> {
             Buffer::with_len::<f32>(&ctx, "bench grad normal", 3 * n)?,
             Buffer::with_len::<f32>(&ctx, "bench grad distortion", n)?,
         ];
-        let out = Buffer::with_len::<f32>(&ctx, "bench loss", 3)?;
+        let out = Buffer::with_len::<f32>(&ctx, "bench loss", 4)?;
         let scratch = surface.scratch(&ctx, w, h)?;
 
         // Baseline: the photometric loss of an RGB image of the same size.
@@ -120,7 +84,7 @@ fn run() -> vksplat::Result<()> {
             (Buffer::from_slice(&ctx, "bench image", &img)?, Buffer::from_slice(&ctx, "bench target", &target)?);
         let img_grad = Buffer::with_len::<f32>(&ctx, "bench image grad", 3 * n)?;
         let loss_scratch = photometric.scratch(&ctx, w, h)?;
-        let photo_ms = time_gpu(&ctx, runs, |rec| {
+        let photo_ms = common::time_recording(&ctx, runs, |rec| {
             photometric.record(rec, &img_buf, &target_buf, w, h, 0.2, &img_grad, &out, &loss_scratch, None)
         })?;
 
@@ -131,8 +95,9 @@ fn run() -> vksplat::Result<()> {
         for (name, weights, bytes_per_pixel) in configs {
             let maps = SurfaceMaps { depth: &bufs[0], normal: &bufs[1], alpha: &bufs[2], distortion: Some(&bufs[3]) };
             let g = SurfaceGrads { depth: &grads[0], normal: &grads[1], distortion: Some(&grads[2]) };
-            let gpu_ms =
-                time_gpu(&ctx, runs, |rec| surface.record(rec, &maps, w, h, &k, &weights, &g, &out, &scratch))?;
+            let gpu_ms = common::time_recording(&ctx, runs, |rec| {
+                surface.record(rec, &maps, w, h, &k, &weights, &g, &out, &scratch)
+            })?;
             // The result is checked against the f64 reference once, so a fast wrong pass cannot
             // pass as a benchmark; its time is the CPU baseline.
             let got = out.download::<f32>(3)?;
@@ -182,9 +147,5 @@ fn run() -> vksplat::Result<()> {
             }));
         }
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/surface_loss.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("surface_loss", &json)
 }

@@ -19,7 +19,6 @@
 //! `VKSPLAT_BENCH_RUNS=R` sets the steps, `VKSPLAT_BENCH_QUICK=1` runs 128×96 only.
 //! Writes target/bench/train.json.
 
-use std::path::Path;
 use std::time::Instant;
 
 use glam::Vec3;
@@ -41,10 +40,7 @@ const GAUSSIANS: usize = 11_452;
 const CONFIGS: [(u32, u32, f64, Option<f64>); 2] = [(128, 96, 0.134, None), (256, 192, 0.400, Some(1.3e9))];
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("benchmark failed: {e}");
-        std::process::exit(1);
-    }
+    common::main_with(run);
 }
 
 /// `n` seeded Gaussians in the view frustum of a camera at the origin looking down +z (depth
@@ -113,8 +109,8 @@ fn run() -> vksplat::Result<()> {
     let baseline = baseline_overrides()?;
     let baseline_label = baseline.iter().map(ToString::to_string).collect::<Vec<_>>().join(",");
     let baseline_profile = ctx.profile_with(&baseline)?;
-    let quick = std::env::var_os("VKSPLAT_BENCH_QUICK").is_some();
-    let runs = std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(10usize).max(1);
+    let quick = common::quick();
+    let runs = common::runs(10);
     println!(
         "device: {} (subgroup {}); {GAUSSIANS} seeded Gaussians (SH 3); median of {runs} steps after 2 warm-ups",
         ctx.info().name,
@@ -318,9 +314,5 @@ fn run() -> vksplat::Result<()> {
             "bytes_per_gaussian": per_gaussian,
         }));
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench/train.json");
-    vksplat::bench::write_json(&path, &json)
-        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
-    println!("wrote {}", path.display());
-    Ok(())
+    common::write_report("train", &json)
 }

@@ -15,6 +15,42 @@ use vksplat::rng::SplitMix64;
 use vksplat::scene::{sh_coeffs, GaussianScene};
 use vksplat::vk::{Context, ContextOptions, DeviceProfile, ProfileOverride};
 
+/// A bench's `main`: runs `run`, and on an error prints it and exits with status 1.
+pub fn main_with(run: fn() -> vksplat::Result<()>) {
+    if let Err(e) = run() {
+        eprintln!("benchmark failed: {e}");
+        std::process::exit(1);
+    }
+}
+
+/// `VKSPLAT_BENCH_QUICK` is set (the bench's short configuration).
+pub fn quick() -> bool {
+    std::env::var_os("VKSPLAT_BENCH_QUICK").is_some()
+}
+
+/// `VKSPLAT_BENCH_RUNS` (at least 1), `default` when unset or not a number.
+pub fn runs(default: usize) -> usize {
+    std::env::var("VKSPLAT_BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(default).max(1)
+}
+
+/// Prints the device line most benches start with: name, subgroup size, the medians' runs.
+pub fn print_device(ctx: &Context, runs: usize) {
+    println!(
+        "device: {} (subgroup {}), median of {runs} runs after 2 warm-ups",
+        ctx.info().name,
+        ctx.info().subgroup_size
+    );
+}
+
+/// Writes a bench's JSON rows to target/bench/`name`.json and says where.
+pub fn write_report(name: &str, json: &[serde_json::Value]) -> vksplat::Result<()> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("target/bench/{name}.json"));
+    vksplat::bench::write_json(&path, json)
+        .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
 /// The bench's context: `ContextOptions::from_env()` plus `VKSPLAT_BENCH_TUNE`. Prints the
 /// device and the profile in use.
 pub fn context() -> vksplat::Result<Arc<Context>> {
@@ -91,6 +127,9 @@ pub fn time_recording<'a>(
     record: impl FnOnce(&mut vksplat::vk::Recorder<'a>) -> vksplat::Result<()>,
 ) -> vksplat::Result<f64> {
     let mut rec = vksplat::vk::Recorder::new(ctx)?;
+    // `VKSPLAT_BENCH_TUNE=profile_dispatches=on`: the last run's per-pass times too (timestamps
+    // between passes make the total a little slower).
+    let profile = ctx.profile().profile_dispatches;
     rec.timestamp("start")?;
     record(&mut rec)?;
     rec.timestamp("end")?;
@@ -99,6 +138,10 @@ pub fn time_recording<'a>(
         let t = rec.submit_and_wait()?;
         if i >= 2 {
             ms.push(t.between("start", "end").unwrap_or(f64::NAN) / 1e6);
+        }
+        if i == runs + 1 && profile {
+            let passes: Vec<String> = t.intervals().iter().map(|(l, ns)| format!("{l} {:.3}", ns / 1e6)).collect();
+            eprintln!("  passes (ms): {}", passes.join(", "));
         }
     }
     Ok(vksplat::bench::median(&mut ms))
