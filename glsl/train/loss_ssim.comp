@@ -12,14 +12,16 @@
 // Shape: an invocation owns one element column (x, c) of a band of 8 rows. It walks the 18
 // input rows the band's windows cover once, takes each row's horizontal 11-tap sums of the five
 // statistics straight from the images (zero outside, as 3DGS pads), and adds them into the
-// vertical sums of the 8 output rows, held as two vec4 per statistic (named, never indexed:
-// lavapipe lowers a dynamically indexed local array to select chains over every element), with
-// the per-row weights read from a zero-padded copy of the window. Each input value is read 18/8
-// times per output instead of the 11 + 55 reads (and a five-plane intermediate written and read
-// back) of separate horizontal and vertical passes. The taps are branch-free (an index clamped
-// into the row, weight 0 outside) so lavapipe's SIMD lanes never diverge. Adjacent invocations
-// hold adjacent elements of a row, so a GPU's loads stay coalesced. The sums run in the taps'
-// order, as the separable passes and the f64 reference do.
+// vertical sums of the 8 output rows, held as two vec4 per statistic; the row and tap loops are
+// unrolled, so every weight is a constant (see ssim_band_weights). Each input value is read
+// 18/8 times per output instead of the 11 + 55 reads (and a five-plane intermediate written
+// and read back) of separate horizontal and vertical passes; loads are what lavapipe pays for
+// (each is a gather). The taps are branch-free (an index clamped into the row, a select to 0
+// outside) so lavapipe's SIMD lanes never diverge, and the mask is read only with a mask (a
+// select would load it anyway). Adjacent invocations hold adjacent elements of a row, so a
+// GPU's loads stay coalesced. The sums run in the taps' order, as the separable passes and the
+// f64 reference do (zero weights add exact zeros; a non-finite input also reaches the band's
+// rows outside its window through them, where it is NaN instead of 0 x finite).
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_arithmetic : require
 #extension GL_EXT_control_flow_attributes : require

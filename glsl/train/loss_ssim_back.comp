@@ -7,7 +7,7 @@
 //        m x, m y, and excluded elements get a zero gradient). Writes grad_rendered.
 // sign(0) = 0. Shaped as loss_ssim (one element column of a band of 8 rows per invocation, each
 // input row's branch-free horizontal sums added into the vertical sums of the rows it reaches,
-// held in named vec4s) for the same reasons: each derivative value is read 18/8 times per
+// two vec4 per map, loops unrolled) for the same reasons: each derivative value is read 18/8 times per
 // output instead of 11 + 33 times with a three-plane intermediate.
 #extension GL_EXT_control_flow_attributes : require
 #include "lib/common.glsl"
