@@ -159,6 +159,7 @@ fn run() -> vksplat::Result<()> {
         // downloaded and uploaded again as the loss input), so both see the same machine load.
         let (mut wall, mut gpu) = (Vec::new(), Vec::new());
         let (mut rt_wall, mut rt_gpu) = (Vec::new(), Vec::new());
+        let mut counters = Vec::new();
         let mut passes: Vec<(String, Vec<f64>)> = Vec::new();
         let (mut base_wall, mut base_passes): (Vec<f64>, Vec<(String, Vec<f64>)>) = (Vec::new(), Vec::new());
         for _ in 0..runs {
@@ -172,9 +173,13 @@ fn run() -> vksplat::Result<()> {
             }
             for roundtrip in [false, true] {
                 step.set_host_roundtrip(roundtrip)?;
+                let before = ctx.submission_counters();
                 let t = Instant::now();
                 let r = one_step(&mut step)?;
                 let ms = t.elapsed().as_secs_f64() * 1e3;
+                if !roundtrip {
+                    counters.push(ctx.submission_counters() - before);
+                }
                 let gpu_sum = r.passes.iter().map(|(_, ms)| ms).sum::<f64>();
                 if roundtrip {
                     rt_wall.push(ms);
@@ -246,6 +251,12 @@ fn run() -> vksplat::Result<()> {
              wall, {rt_gpu_ms:.3} ms GPU; host time per step (wall - GPU, median) {overhead_ms:.3} ms now vs \
              {rt_overhead_ms:.3} ms before"
         );
+        let per_step = counters.last().copied().unwrap_or_default();
+        println!(
+            "  submissions per step {} (recorder object sets created {}, staging buffers created {}; the last \
+             timed step)",
+            per_step.submissions, per_step.recorder_objects_created, per_step.staging_buffers_created
+        );
         if let Some(bw) = base_wall_ms {
             println!(
                 "  same-run baseline step ({}; alternating steps): {bw:.3} ms wall -> this step is {:.2}x faster",
@@ -301,6 +312,9 @@ fn run() -> vksplat::Result<()> {
             "host_roundtrip_step_wall_median_ms": rt_wall_ms,
             "host_roundtrip_step_gpu_median_ms": rt_gpu_ms,
             "host_overhead_median_ms": overhead_ms,
+            "submissions_per_step": per_step.submissions,
+            "recorder_objects_created_per_step": per_step.recorder_objects_created,
+            "staging_buffers_created_per_step": per_step.staging_buffers_created,
             "host_roundtrip_host_overhead_median_ms": rt_overhead_ms,
             "pass_median_ms": to_map(&passes),
             "profiled_pass_median_ms": to_map(&fine),

@@ -29,6 +29,9 @@ pub struct Buffer {
     size: u64,
     memory: Memory,
     name: String,
+    /// A pooled staging buffer ([`Buffer::staging`]): the VkBuffer's real size, and its drop
+    /// hands the buffer and its memory back to the context (`vk::reuse`) instead of freeing.
+    staging_block: Option<u64>,
 }
 
 /// Allocations above this size get their own `VkDeviceMemory`, so one huge buffer does not
@@ -93,7 +96,39 @@ impl Buffer {
             size,
             memory,
             name: name.to_string(),
+            staging_block: None,
         })
+    }
+
+    /// A mapped staging buffer of `bytes` (`Upload` or `Download`) for a transfer: one the
+    /// context kept from an earlier transfer when there is one of the right size class
+    /// (powers of two from 4 KiB to 4 MiB), otherwise a new one, which goes back to the
+    /// context when dropped. Its contents are undefined.
+    pub(crate) fn staging(ctx: &Arc<Context>, bytes: u64, memory: Memory) -> Result<Self> {
+        let name = match memory {
+            Memory::Upload => "staging upload",
+            _ => "staging download",
+        };
+        let Some(block) = super::reuse::staging_block_size(bytes) else {
+            return Self::new(ctx, name, bytes, memory);
+        };
+        if let Some(b) = ctx.reuse.take_staging(block, memory) {
+            return Ok(Self {
+                ctx: ctx.clone(),
+                raw: b.raw,
+                allocation: Some(b.allocation),
+                owned: true,
+                size: bytes,
+                memory,
+                name: name.to_string(),
+                staging_block: Some(block),
+            });
+        }
+        ctx.reuse.count_staging_creation();
+        let mut b = Self::new(ctx, name, block, memory)?;
+        b.size = bytes;
+        b.staging_block = Some(block);
+        Ok(b)
     }
 
     /// Wraps the application's own device-local `raw` buffer of `size` bytes, so passes can read
@@ -120,6 +155,7 @@ impl Buffer {
             size,
             memory: Memory::Device,
             name: name.to_string(),
+            staging_block: None,
         })
     }
 
@@ -184,7 +220,7 @@ impl Buffer {
         if bytes.is_empty() {
             return Ok(());
         }
-        let mut staging = Buffer::new(&self.ctx, "staging upload", bytes.len() as u64, Memory::Upload)?;
+        let mut staging = Buffer::staging(&self.ctx, bytes.len() as u64, Memory::Upload)?;
         staging.mapped_mut()?.copy_from_slice(bytes);
         let mut rec = Recorder::new(&self.ctx)?;
         rec.copy(&staging, self, bytes.len() as u64)?;
@@ -204,7 +240,7 @@ impl Buffer {
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let staging = Buffer::new(&self.ctx, "staging download", bytes, Memory::Download)?;
+        let staging = Buffer::staging(&self.ctx, bytes, Memory::Download)?;
         let mut rec = Recorder::new(&self.ctx)?;
         rec.copy(self, &staging, bytes)?;
         rec.submit_and_wait()?;
@@ -232,6 +268,13 @@ impl Drop for Buffer {
         // SAFETY: Recorders borrow buffers for their whole life and wait for their work (a
         // timed-out one is `settled` above), so no GPU work using this buffer is pending when it
         // drops; an external one is not ours.
+        if let (Some(size), Some(allocation)) = (self.staging_block, self.allocation.take()) {
+            let block = super::reuse::StagingBlock { raw: self.raw, allocation, size, memory: self.memory };
+            match self.ctx.reuse.put_staging(block) {
+                None => return,
+                Some(back) => self.allocation = Some(back.allocation),
+            }
+        }
         if self.owned {
             unsafe { self.ctx.device.destroy_buffer(self.raw, None) };
         }

@@ -11,6 +11,7 @@ use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
 
 use super::debug::DebugMessenger;
 use super::profile::{DeviceProfile, ProfileOverride};
+use super::reuse::{Reuse, SubmissionCounters};
 use crate::error::{Error, Result, VkResultExt};
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
@@ -159,6 +160,8 @@ pub struct Context {
     /// the recorder's own objects, kept until the fence signals. While any is pending, buffers
     /// and pipelines that drop are leaked instead of freed (the GPU may still use them).
     pending: Mutex<Vec<PendingSubmission>>,
+    /// Recorder objects and staging buffers kept between submissions (`vk::reuse`).
+    pub(crate) reuse: Reuse,
     _entry: ash::Entry,
 }
 
@@ -351,6 +354,7 @@ impl Context {
             instance,
             owns_device: true,
             pending: Mutex::new(Vec::new()),
+            reuse: Reuse::default(),
             _entry: entry,
         }))
     }
@@ -411,6 +415,7 @@ impl Context {
             instance: ext.instance,
             owns_device: false,
             pending: Mutex::new(Vec::new()),
+            reuse: Reuse::default(),
             _entry: ext.entry,
         }))
     }
@@ -683,6 +688,12 @@ impl Context {
         }
     }
 
+    /// Submissions made so far and the recorder objects and staging buffers created for them
+    /// (the rest were reused); subtract two readings to count a step's.
+    pub fn submission_counters(&self) -> SubmissionCounters {
+        self.reuse.counters()
+    }
+
     /// Waits (bounded) until the device is idle.
     pub fn wait_idle(&self) -> Result<()> {
         let _q = self.queue();
@@ -703,6 +714,19 @@ impl Drop for Context {
         // no submission is pending, and the device is idled before destruction.
         unsafe {
             let _ = self.device.device_wait_idle();
+            let (slots, staging) = self.reuse.drain();
+            for s in slots {
+                for d in s.descriptor_pools {
+                    self.device.destroy_descriptor_pool(d, None);
+                }
+                self.device.destroy_query_pool(s.query_pool, None);
+                self.device.destroy_fence(s.fence, None);
+                self.device.destroy_command_pool(s.pool, None);
+            }
+            for b in staging {
+                self.device.destroy_buffer(b.raw, None);
+                let _ = self.allocator.lock().unwrap_or_else(|p| p.into_inner()).free(b.allocation);
+            }
             self.device.destroy_pipeline_cache(self.pipeline_cache, None);
             ManuallyDrop::drop(&mut self.allocator);
             if self.owns_device {

@@ -13,6 +13,7 @@ mod pipeline;
 mod profile;
 mod recorder;
 pub mod reflect;
+mod reuse;
 
 pub use bindings::{check_bindings, BindingLayout, Pass};
 pub use buffer::{Buffer, Memory};
@@ -28,3 +29,4 @@ pub use recorder::{Recorder, Timings, MAX_BINDINGS};
 pub use reflect::{
     check_gpu_struct, check_spirv_structure, reflect, struct_layouts, BindingInfo, GpuStruct, Reflection, StructLayout,
 };
+pub use reuse::SubmissionCounters;

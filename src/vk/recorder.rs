@@ -1,7 +1,9 @@
 //! `Recorder`: records dispatches, copies, fills and timestamps into one command buffer and
 //! submits it with a bounded fence wait. It borrows every buffer and pipeline it records
 //! (`'a`), so nothing it uses can be dropped while it lives; it is reusable: record once,
-//! `submit_and_wait` many times (benchmarks do this).
+//! `submit_and_wait` many times (benchmarks do this). Its command pool, command buffer,
+//! fence, query pool and descriptor pools come from the context's cache and go back to it
+//! when it drops (`vk::reuse`), so a new recorder per submission creates nothing.
 //!
 //! Every command is separated from the previous one by a full compute/transfer memory
 //! barrier. Passes in this engine are almost always dependent, so the simple rule costs
@@ -53,7 +55,10 @@ pub struct Recorder<'a> {
     pool: vk::CommandPool,
     cmd: vk::CommandBuffer,
     fence: vk::Fence,
+    /// Descriptor pools: the first `pools_used` hold this recording's sets (the last of them
+    /// `sets_in_last_pool`), the rest are reset and ready (kept from earlier recordings).
     descriptor_pools: Vec<vk::DescriptorPool>,
+    pools_used: usize,
     sets_in_last_pool: u32,
     query_pool: vk::QueryPool,
     labels: Vec<String>,
@@ -65,6 +70,8 @@ pub struct Recorder<'a> {
     /// Records into the application's command buffer ([`Recorder::for_command_buffer`]): the
     /// application begins, ends and submits it; `pool` and `fence` are null.
     external: bool,
+    /// Submitted and not yet seen finished (its objects must not be reset or reused).
+    in_flight: bool,
     _borrows: PhantomData<&'a ()>,
 }
 
@@ -86,6 +93,7 @@ impl<'a> Recorder<'a> {
             cmd: vk::CommandBuffer::null(),
             fence: vk::Fence::null(),
             descriptor_pools: Vec::new(),
+            pools_used: 0,
             sets_in_last_pool: SETS_PER_POOL,
             query_pool: vk::QueryPool::null(),
             labels: Vec::new(),
@@ -95,8 +103,20 @@ impl<'a> Recorder<'a> {
             dispatches: 0,
             profile: ctx.profile().profile_dispatches,
             external,
+            in_flight: false,
             _borrows: PhantomData,
         };
+        if !external {
+            if let Some(slot) = ctx.reuse.take_slot() {
+                r.pool = slot.pool;
+                r.cmd = slot.cmd;
+                r.fence = slot.fence;
+                r.query_pool = slot.query_pool;
+                r.descriptor_pools = slot.descriptor_pools;
+                return Ok(r);
+            }
+            ctx.reuse.count_slot_creation();
+        }
         // SAFETY (this block): plain object creation on a valid device; `r`'s Drop destroys
         // whatever was created if a later step fails.
         unsafe {
@@ -219,10 +239,14 @@ impl<'a> Recorder<'a> {
                 .device
                 .reset_command_buffer(self.cmd, vk::CommandBufferResetFlags::empty())
                 .vk_ctx("vkResetCommandBuffer")?;
-            for p in self.descriptor_pools.drain(..) {
-                self.ctx.device.destroy_descriptor_pool(p, None);
+            for p in &self.descriptor_pools[..self.pools_used] {
+                self.ctx
+                    .device
+                    .reset_descriptor_pool(*p, vk::DescriptorPoolResetFlags::empty())
+                    .vk_ctx("vkResetDescriptorPool")?;
             }
         }
+        self.pools_used = 0;
         self.sets_in_last_pool = SETS_PER_POOL;
         self.dispatches = 0;
         self.begin()
@@ -275,23 +299,26 @@ impl<'a> Recorder<'a> {
     fn allocate_set(&mut self, layout: vk::DescriptorSetLayout, n_bindings: u32) -> Result<vk::DescriptorSet> {
         let device = &self.ctx.device;
         if self.sets_in_last_pool >= SETS_PER_POOL {
-            let sizes = [
-                vk::DescriptorPoolSize::default()
-                    .ty(vk::DescriptorType::STORAGE_BUFFER)
-                    .descriptor_count(SETS_PER_POOL * MAX_BINDINGS),
-                vk::DescriptorPoolSize::default()
-                    .ty(vk::DescriptorType::UNIFORM_BUFFER)
-                    .descriptor_count(SETS_PER_POOL),
-            ];
-            // SAFETY: valid device and create info.
-            let pool = unsafe {
-                device.create_descriptor_pool(
-                    &vk::DescriptorPoolCreateInfo::default().max_sets(SETS_PER_POOL).pool_sizes(&sizes),
-                    None,
-                )
+            if self.pools_used == self.descriptor_pools.len() {
+                let sizes = [
+                    vk::DescriptorPoolSize::default()
+                        .ty(vk::DescriptorType::STORAGE_BUFFER)
+                        .descriptor_count(SETS_PER_POOL * MAX_BINDINGS),
+                    vk::DescriptorPoolSize::default()
+                        .ty(vk::DescriptorType::UNIFORM_BUFFER)
+                        .descriptor_count(SETS_PER_POOL),
+                ];
+                // SAFETY: valid device and create info.
+                let pool = unsafe {
+                    device.create_descriptor_pool(
+                        &vk::DescriptorPoolCreateInfo::default().max_sets(SETS_PER_POOL).pool_sizes(&sizes),
+                        None,
+                    )
+                }
+                .vk_ctx("vkCreateDescriptorPool")?;
+                self.descriptor_pools.push(pool);
             }
-            .vk_ctx("vkCreateDescriptorPool")?;
-            self.descriptor_pools.push(pool);
+            self.pools_used += 1;
             self.sets_in_last_pool = 0;
         }
         if n_bindings > MAX_BINDINGS {
@@ -299,7 +326,7 @@ impl<'a> Recorder<'a> {
                 "{n_bindings} bindings in one pass; at most {MAX_BINDINGS} are supported"
             )));
         }
-        let pool = *self.descriptor_pools.last().expect("pool was just ensured");
+        let pool = self.descriptor_pools[self.pools_used - 1];
         let layouts = [layout];
         // SAFETY: pool has room (max_sets and descriptor counts sized above).
         let set = unsafe {
@@ -599,6 +626,8 @@ impl<'a> Recorder<'a> {
             // SAFETY: the queue is externally synchronised by its mutex; the fence is unsignaled.
             unsafe { device.queue_submit(*queue, &submit, self.fence) }.vk_ctx("vkQueueSubmit")?;
         }
+        self.in_flight = true;
+        self.ctx.reuse.count_submission();
         let timeout = self.ctx.fence_timeout;
         // SAFETY: waiting on our own fence.
         let waited =
@@ -614,10 +643,13 @@ impl<'a> Recorder<'a> {
                     query_pool: std::mem::replace(&mut self.query_pool, vk::QueryPool::null()),
                     descriptor_pools: std::mem::take(&mut self.descriptor_pools),
                 });
+                self.pools_used = 0;
+                self.in_flight = false; // nothing of it is left here
                 return Err(Error::Timeout(timeout));
             }
             Err(r) => return Err(Error::vk("vkWaitForFences", r)),
         }
+        self.in_flight = false;
         // SAFETY: the fence is signaled and owned by us.
         unsafe { device.reset_fences(&[self.fence]) }.vk_ctx("vkResetFences")?;
         self.ctx.check_validation()?;
@@ -656,6 +688,32 @@ impl<'a> Recorder<'a> {
 impl Drop for Recorder<'_> {
     fn drop(&mut self) {
         let device = &self.ctx.device;
+        if !self.external && !self.in_flight && self.fence != vk::Fence::null() {
+            // Back to the context for the next recorder: command buffer and descriptor pools
+            // reset (the query pool is reset when the next recording begins; the fence is
+            // unsignaled: reset after every wait, or never submitted).
+            // SAFETY: nothing of this recorder is pending (never submitted, or waited for).
+            let reset = unsafe {
+                device.reset_command_pool(self.pool, vk::CommandPoolResetFlags::empty()).and_then(|()| {
+                    self.descriptor_pools[..self.pools_used]
+                        .iter()
+                        .try_for_each(|p| device.reset_descriptor_pool(*p, vk::DescriptorPoolResetFlags::empty()))
+                })
+            };
+            if reset.is_ok() {
+                let slot = super::reuse::SubmitSlot {
+                    pool: std::mem::replace(&mut self.pool, vk::CommandPool::null()),
+                    cmd: std::mem::replace(&mut self.cmd, vk::CommandBuffer::null()),
+                    fence: std::mem::replace(&mut self.fence, vk::Fence::null()),
+                    query_pool: std::mem::replace(&mut self.query_pool, vk::QueryPool::null()),
+                    descriptor_pools: std::mem::take(&mut self.descriptor_pools),
+                };
+                if let Some(back) = self.ctx.reuse.put_slot(slot) {
+                    (self.pool, self.fence, self.query_pool, self.descriptor_pools) =
+                        (back.pool, back.fence, back.query_pool, back.descriptor_pools);
+                }
+            }
+        }
         // SAFETY: every submission was waited for (or its objects leaked on timeout), so none
         // of these objects is in use. Null handles are ignored by Vulkan.
         unsafe {
