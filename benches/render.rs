@@ -2,9 +2,9 @@
 //! gsplat test garden (`io::gsplat_test_scene`, its camera 0) at 648×420 and 1296×840 on the
 //! default device. Per-stage GPU timestamps of `Renderer::render` (`render::STAGES`: project,
 //! SH colour, depth sort, scan (binning count), emit (binning), tile sort, tile ranges, blend),
-//! medians of >= 10 runs after 2 warm-ups, the frame's GPU time (both submissions, including the
-//! copy of the outputs into the readback buffer) and the wall time of `render` (submissions,
-//! fence waits, the one count readback, the output download). Gaussians/s and intersections/s
+//! medians of >= 10 runs after 2 warm-ups, the frame's GPU time (one submission once the warm-up
+//! has counted the frame's intersections, including the copy of the outputs into the readback
+//! buffer) and the wall time of `render` (the submission, the fence wait, the output download). Gaussians/s and intersections/s
 //! are per median GPU frame. `VKSPLAT_BENCH_RUNS=R` sets the runs, `VKSPLAT_BENCH_QUICK=1` runs
 //! 648×420 only. Writes target/bench/render.json.
 //!

@@ -7,8 +7,9 @@
 //! backward dispatch), a same-run baseline (the forward render alone, `Renderer::render`, so
 //! the step / forward ratio shows what the backward and the loss cost), the GPU memory held
 //! (bytes per Gaussian, per pixel, per intersection; summed from the buffers), the previous
-//! per-step path (render downloaded and uploaded again as the loss input) in alternating steps
-//! with its host time per step (wall − GPU), and the ratio
+//! per-step path (render downloaded and uploaded again as the loss input) and the separate
+//! submissions (`set_single_submission(false)`) in alternating steps with their host time per
+//! step (wall − GPU) and submissions per step, and the ratio
 //! against OpenSplat's numbers — QUOTED from the issue (0.134 s and 0.400 s per iteration,
 //! 1.3 GB peak at 256×192), not measured here.
 //! Same-run before/after: a second `TrainStep` built with the kernel profile overrides of
@@ -159,7 +160,8 @@ fn run() -> vksplat::Result<()> {
         // downloaded and uploaded again as the loss input), so both see the same machine load.
         let (mut wall, mut gpu) = (Vec::new(), Vec::new());
         let (mut rt_wall, mut rt_gpu) = (Vec::new(), Vec::new());
-        let mut counters = Vec::new();
+        let (mut sep_wall, mut sep_gpu) = (Vec::new(), Vec::new());
+        let (mut counters, mut sep_counters) = (Vec::new(), Vec::new());
         let mut passes: Vec<(String, Vec<f64>)> = Vec::new();
         let (mut base_wall, mut base_passes): (Vec<f64>, Vec<(String, Vec<f64>)>) = (Vec::new(), Vec::new());
         for _ in 0..runs {
@@ -171,16 +173,24 @@ fn run() -> vksplat::Result<()> {
                     push_pass(&mut base_passes, k, *ms);
                 }
             }
-            for roundtrip in [false, true] {
+            // The step as it runs (one submission), the separate submissions, the host round trip.
+            for (single, roundtrip) in [(true, false), (false, false), (true, true)] {
                 step.set_host_roundtrip(roundtrip)?;
+                step.set_single_submission(single);
                 let before = ctx.submission_counters();
                 let t = Instant::now();
                 let r = one_step(&mut step)?;
                 let ms = t.elapsed().as_secs_f64() * 1e3;
+                let gpu_sum = r.passes.iter().map(|(_, ms)| ms).sum::<f64>();
+                if !single {
+                    sep_counters.push(ctx.submission_counters() - before);
+                    sep_wall.push(ms);
+                    sep_gpu.push(gpu_sum);
+                    continue;
+                }
                 if !roundtrip {
                     counters.push(ctx.submission_counters() - before);
                 }
-                let gpu_sum = r.passes.iter().map(|(_, ms)| ms).sum::<f64>();
                 if roundtrip {
                     rt_wall.push(ms);
                     rt_gpu.push(gpu_sum);
@@ -194,6 +204,10 @@ fn run() -> vksplat::Result<()> {
             }
         }
         step.set_host_roundtrip(false)?;
+        step.set_single_submission(true);
+        let mut sep_overhead: Vec<f64> = sep_wall.iter().zip(&sep_gpu).map(|(w, g)| w - g).collect();
+        let sep_overhead_ms = median(&mut sep_overhead);
+        let (sep_wall_ms, sep_gpu_ms) = (median(&mut sep_wall), median(&mut sep_gpu));
         let mut overhead: Vec<f64> = wall.iter().zip(&gpu).map(|(w, g)| w - g).collect();
         let mut rt_overhead: Vec<f64> = rt_wall.iter().zip(&rt_gpu).map(|(w, g)| w - g).collect();
         let (overhead_ms, rt_overhead_ms) = (median(&mut overhead), median(&mut rt_overhead));
@@ -252,10 +266,19 @@ fn run() -> vksplat::Result<()> {
              {rt_overhead_ms:.3} ms before"
         );
         let per_step = counters.last().copied().unwrap_or_default();
+        let sep_per_step = sep_counters.last().copied().unwrap_or_default();
         println!(
-            "  submissions per step {} (recorder object sets created {}, staging buffers created {}; the last \
-             timed step)",
-            per_step.submissions, per_step.recorder_objects_created, per_step.staging_buffers_created
+            "  separate submissions (set_single_submission(false); alternating steps, same run): {sep_wall_ms:.3} ms \
+             wall, {sep_gpu_ms:.3} ms GPU; host time per step {sep_overhead_ms:.3} ms vs {overhead_ms:.3} ms in one \
+             submission"
+        );
+        println!(
+            "  submissions per step {} (separate: {}); recorder object sets created {}, staging buffers created {} \
+             (the last timed step)",
+            per_step.submissions,
+            sep_per_step.submissions,
+            per_step.recorder_objects_created,
+            per_step.staging_buffers_created
         );
         if let Some(bw) = base_wall_ms {
             println!(
@@ -313,6 +336,10 @@ fn run() -> vksplat::Result<()> {
             "host_roundtrip_step_gpu_median_ms": rt_gpu_ms,
             "host_overhead_median_ms": overhead_ms,
             "submissions_per_step": per_step.submissions,
+            "separate_submissions_per_step": sep_per_step.submissions,
+            "separate_step_wall_median_ms": sep_wall_ms,
+            "separate_step_gpu_median_ms": sep_gpu_ms,
+            "separate_host_overhead_median_ms": sep_overhead_ms,
             "recorder_objects_created_per_step": per_step.recorder_objects_created,
             "staging_buffers_created_per_step": per_step.staging_buffers_created,
             "host_roundtrip_host_overhead_median_ms": rt_overhead_ms,

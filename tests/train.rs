@@ -190,7 +190,14 @@ fn profiled_run_reports_passes_and_memory_and_changes_nothing() {
     }
     for (k, total, calls) in &p.passes {
         assert!(total.is_finite() && *total >= 0.0 && *calls > 0, "{k}: {total} ms in {calls} calls");
-        let expected = if k == "densify" { 1 } else { 12 }; // densified at 10 (20 is past the end)
+        // Densified at 10 (20 is past the end). The step gate runs in the single-submission
+        // steps: all but the first and the one after the densification, which count their
+        // intersections in separate submissions.
+        let expected = match k.as_str() {
+            "densify" => 1,
+            "step gate" => 10,
+            _ => 12,
+        };
         assert_eq!(*calls, expected, "{k}");
     }
     // Per Gaussian: parameters, two moments and the gradients hold (3 + 3 + 4 + 1 + 48) f32

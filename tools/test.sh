@@ -17,7 +17,7 @@ cache_root="${VKSPLAT_TEST_SHADER_CACHE:-$PWD/target/mesa-shader-cache}"
 
 # The binaries run at every width: what a subgroup size can change. (tests/embed.rs records the
 # same kernels into caller buffers; tests/render.rs checks that path at every width.)
-subgroup_sensitive=(sort scan profile render render2dgs golden backward backward2dgs loss surface_loss feature_loss features identity_loss loop_limit densify errors contributors)
+subgroup_sensitive=(sort scan profile render render2dgs golden backward backward2dgs loss surface_loss feature_loss features identity_loss loop_limit densify errors contributors single_submission)
 
 run_width() {
   local width=$1

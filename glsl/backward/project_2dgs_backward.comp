@@ -48,13 +48,16 @@ layout(std430, set = 0, binding = 12) buffer Grad2dAccum { float grad2d_accum[];
 layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[]; };
 layout(std430, set = 0, binding = 14) buffer VisibleCount { uint visible_count[]; };
 layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
+// A nonzero step_gate (the training step's gate, glsl/train/step_gate.comp: the frame overflowed its
+// intersection capacity or the loss is not finite) skips the whole pass, accumulators included.
+layout(std430, set = 0, binding = 16) readonly buffer StepGate { uint step_gate; };
 
 const uint KG = SURFEL_LEN;
 const vec3 TT = vec3(9.0, 9.0, -1.0); // (cutoff^2, cutoff^2, -1)
 
 void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
-    if (i >= params.counts.x) return;
+    if (i >= params.counts.x || step_gate != 0u) return;
     if (radii[i] == 0u) {
         for (uint c = 0; c < 3; ++c) grad_log_scales[3 * i + c] = 0.0;
         for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = 0.0;

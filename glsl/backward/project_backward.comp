@@ -64,12 +64,15 @@ layout(std430, set = 0, binding = 15) buffer MaxRadii { float max_radii[]; };
 layout(std430, set = 0, binding = 16) readonly buffer OpacityLogits { float opacity_logits[]; };
 // Read only when params.modes.y = 1 (otherwise any buffer is bound).
 layout(std430, set = 0, binding = 17) readonly buffer Filter3d { float filter_3d[]; };
+// A nonzero step_gate (the training step's gate, glsl/train/step_gate.comp: the frame overflowed its
+// intersection capacity or the loss is not finite) skips the whole pass, accumulators included.
+layout(std430, set = 0, binding = 18) readonly buffer StepGate { uint step_gate; };
 
 const uint KG = GAUSS_LEN;
 
 void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
-    if (i >= params.counts.x) return;
+    if (i >= params.counts.x || step_gate != 0u) return;
     if (tiles_touched[i] == 0u) {
         for (uint c = 0; c < 3; ++c) grad_log_scales[3 * i + c] = 0.0;
         for (uint c = 0; c < 4; ++c) grad_quats[4 * i + c] = 0.0;

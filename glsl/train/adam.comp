@@ -16,6 +16,9 @@ layout(std430, set = 0, binding = 0) buffer Params { float params[]; };
 layout(std430, set = 0, binding = 1) readonly buffer Grads { float grads[]; };
 layout(std430, set = 0, binding = 2) buffer ExpAvg { float exp_avg[]; };
 layout(std430, set = 0, binding = 3) buffer ExpAvgSq { float exp_avg_sq[]; };
+// Nonzero: skip the step (the training step's gate, glsl/train/step_gate.comp: its frame overflowed
+// the intersection capacity or its loss is not finite, so the step is rerun or refused).
+layout(std430, set = 0, binding = 4) readonly buffer StepGate { uint step_gate; };
 layout(push_constant) uniform Push {
     uint n;
     float lr;
@@ -31,7 +34,7 @@ layout(push_constant) uniform Push {
 
 void main() {
     uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
-    if (i >= pc.n) return;
+    if (i >= pc.n || step_gate != 0u) return;
     float g = grads[i];
     if (!finite1(g)) return;
     float m = pc.beta1 * exp_avg[i] + (1.0 - pc.beta1) * g;

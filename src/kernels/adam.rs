@@ -52,18 +52,22 @@ crate::bindings! {
         grads: "Grads",
         exp_avg: "ExpAvg",
         exp_avg_sq: "ExpAvgSq",
+        step_gate: "StepGate",
     }
 }
 
 pub struct Adam {
     pipeline: Pass<AdamBindings<'static>>,
     wg: u32,
+    /// A gate that is always 0 ([`record`](Adam::record): never skip).
+    open_gate: Buffer,
 }
 
 impl Adam {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        Ok(Self { pipeline: Pass::new(ctx, shaders::ADAM, &[(spec::WORKGROUP, wg)])?, wg })
+        let open_gate = Buffer::from_slice(ctx, "adam open gate", &[0u32])?;
+        Ok(Self { pipeline: Pass::new(ctx, shaders::ADAM, &[(spec::WORKGROUP, wg)])?, wg, open_gate })
     }
 
     /// Records one step over `params[0..n)` with `grads`, updating the moments in place.
@@ -77,6 +81,23 @@ impl Adam {
         exp_avg_sq: &'a Buffer,
         n: u32,
         step: AdamStep,
+    ) -> Result<()> {
+        self.record_gated(rec, params, grads, exp_avg, exp_avg_sq, n, step, &self.open_gate)
+    }
+
+    /// [`record`](Self::record), skipped on the GPU when `gate` (one u32) is nonzero when the
+    /// pass runs (the training step's gate, `GpuGradients::step_gate`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_gated<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &'a Buffer,
+        grads: &'a Buffer,
+        exp_avg: &'a Buffer,
+        exp_avg_sq: &'a Buffer,
+        n: u32,
+        step: AdamStep,
+        gate: &'a Buffer,
     ) -> Result<()> {
         if step.step == 0 {
             return Err(Error::InvalidArgument("Adam steps count from 1".into()));
@@ -108,7 +129,7 @@ impl Adam {
             lr_head,
         };
         let groups = groups_1d(self.pipeline.context().info(), n.div_ceil(self.wg) as u64)?;
-        let bindings = AdamBindings { params, grads, exp_avg, exp_avg_sq };
+        let bindings = AdamBindings { params, grads, exp_avg, exp_avg_sq, step_gate: gate };
         rec.dispatch(&self.pipeline, &bindings, bytemuck::bytes_of(&push), groups)
     }
 }

@@ -17,6 +17,7 @@ mod loss;
 mod present_pack;
 mod radix_sort;
 mod scan;
+mod step_gate;
 mod surface;
 mod surfel_maps;
 
@@ -45,6 +46,7 @@ pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
 pub use present_pack::{quantise_u8, PresentPack, TexelOrder};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
+pub use step_gate::{StepGate, GATE_NOT_FINITE, GATE_OVERFLOW};
 pub use surface::{
     SurfaceGrads, SurfaceHostMaps, SurfaceIntrinsics, SurfaceLoss, SurfaceLossOutput, SurfaceMaps, SurfaceScratch,
     SurfaceWeights,

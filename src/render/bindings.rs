@@ -227,6 +227,7 @@ crate::bindings! {
         max_radii: "MaxRadii",
         opacity_logits: "OpacityLogits",
         filter_3d: "Filter3d",
+        step_gate: "StepGate",
     }
 }
 
@@ -250,6 +251,7 @@ crate::bindings! {
         absgrad_accum: "AbsgradAccum",
         visible_count: "VisibleCount",
         max_radii: "MaxRadii",
+        step_gate: "StepGate",
     }
 }
 

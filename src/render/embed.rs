@@ -14,7 +14,7 @@ use crate::vk::{Buffer, Recorder};
 /// A frame prepared for recording into a caller's [`Recorder`] ([`Renderer::prepare_frame`]).
 #[derive(Clone, Copy, Debug)]
 pub struct FramePlan {
-    frame: Frame,
+    pub(super) frame: Frame,
     isect_capacity: u32,
     poison: bool,
 }
@@ -131,6 +131,49 @@ impl Renderer {
         let px = v.pixels;
         let outputs = [color, &px.alpha, depth.unwrap_or(&px.depth), &px.median_depth, &px.n_contrib, &px.final_t];
         self.forward.record_raster(rec, &v, plan.isect_capacity, true, outputs, &options, false)
+    }
+
+    /// The training step's frame ([`crate::train::TrainStep`], one submission per step):
+    /// [`prepare_frame`](Self::prepare_frame), and the planned frame becomes the one a later
+    /// [`backward`](Self::backward) differentiates, with the capacity as its intersection
+    /// count (entries past the real count are sentinel keys the tile ranges skip).
+    pub(crate) fn plan_gpu_frame(
+        &mut self,
+        scene: &GpuScene,
+        camera: &Camera,
+        options: &RenderOptions,
+        isect_capacity: u32,
+    ) -> Result<FramePlan> {
+        let plan = self.prepare_frame(scene, camera, options, isect_capacity)?;
+        self.features.last_channels = None;
+        self.frames.last_raster = Some((plan.frame, isect_capacity));
+        Ok(plan)
+    }
+
+    /// Records the frame [`plan_gpu_frame`](Self::plan_gpu_frame) planned into `rec`, into the
+    /// renderer's own outputs (what [`render_on_gpu`](Self::render_on_gpu) leaves:
+    /// [`color_buffer`](Self::color_buffer), the surfel maps, ...), with the stamps of
+    /// [`render`](Self::render) ("start", the [`super::STAGES`]); the intersection count is
+    /// read after the submission with [`frame_status`](Self::frame_status).
+    pub(crate) fn record_gpu_frame<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        scene: &'a GpuScene,
+        plan: &FramePlan,
+    ) -> Result<()> {
+        let frame = plan.frame;
+        if scene.len() != frame.n {
+            return Err(Error::InvalidArgument(format!(
+                "record_gpu_frame: the scene has {} Gaussians, the plan was made for {}",
+                scene.len(),
+                frame.n
+            )));
+        }
+        let v = self.frames.view(frame)?;
+        let options = RenderOptions { poison: plan.poison, ..RenderOptions::default() };
+        self.forward.record_projection(rec, &v, &self.frames.count, scene, &options, true)?;
+        let outputs = v.pixels.outputs();
+        self.forward.record_raster(rec, &v, plan.isect_capacity, true, outputs, &options, true)
     }
 
     /// Embedding, step 3 of 3 (after the caller's submission has completed): the frame's

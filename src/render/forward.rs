@@ -205,6 +205,11 @@ impl Forward {
         stamp(rec, "raster")?;
         let bits = if capacity_mode {
             rec.fill(&is.tile_keys, num_tiles, Some(4 * u64::from(isect_len)))?;
+            // Entries past the real count also name Gaussian n, past every real one: the
+            // deterministic backward sorts the list by Gaussian and reduces per Gaussian
+            // (their partials are 0, and sorted last they disturb no real Gaussian's run).
+            rec.no_barrier_next();
+            rec.fill(&is.gaussian_ids, frame.n, Some(4 * u64::from(isect_len)))?;
             tile_bits(num_tiles + 1)
         } else {
             tile_bits(num_tiles)

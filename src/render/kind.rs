@@ -429,6 +429,7 @@ impl BackwardPasses {
                     max_radii: &grads.max_radii,
                     opacity_logits: scene.opacity_logits(),
                     filter_3d: scene.attribute(crate::attributes::FILTER_3D).unwrap_or(scene.opacity_logits()),
+                    step_gate: &grads.step_gate,
                 };
                 rec.dispatch(project, &bindings, &[], groups)
             }
@@ -450,6 +451,7 @@ impl BackwardPasses {
                     absgrad_accum: &grads.absgrad_accum,
                     visible_count: &grads.visible_count,
                     max_radii: &grads.max_radii,
+                    step_gate: &grads.step_gate,
                 };
                 rec.dispatch(project, &bindings, &[], groups)
             }

@@ -17,6 +17,12 @@
 //!               ─► fill 0 + tile_ranges ─► blend (one workgroup per 16×16 tile) ─► copy out
 //! ```
 //!
+//! Once a frame has been counted, the next ones are one submission: both halves recorded
+//! together with an intersection capacity (the last count + ¼, at least + 1,024; entries past
+//! the real count are sentinel keys sorted behind every tile, Gaussian ids n), the count read
+//! after the fence; a frame that overflowed is rendered again the two-submission way. The
+//! images are the same bits ([`Renderer::set_single_submission`] turns it off).
+//!
 //! Modules, one job each:
 //! - `frame`: the constants ([`TILE_SIZE`], [`LOW_PASS`], [`FRUSTUM_GUARD`]), [`RenderOptions`],
 //!   what a frame is and its camera parameters (`frame_params`: the GLSL `FrameParams`);
@@ -26,7 +32,7 @@
 //!   backward, project backward and feature passes with their bindings, `bindings`); every
 //!   other stage is shared.
 //! - `forward`: the shared forward stages around the kind's project and blend; `renderer`: the
-//!   [`Renderer`] and its frame (two submissions, one readback).
+//!   [`Renderer`] and its frame (one submission, or two with one readback).
 //! - `outputs`: [`RenderOutputs`], [`GpuProjection`], [`SurfelFrameBuffers`] and their reads.
 //! - `embed`: recording a frame into a caller's [`Recorder`](crate::vk::Recorder)
 //!   ([`Renderer::prepare_frame`] + [`Renderer::record_frame`], with a caller-chosen
@@ -79,6 +85,7 @@ pub use frame::{RenderOptions, FRUSTUM_GUARD, LOW_PASS, STAGES, TILE_SIZE};
 pub use gpu_scene::GpuScene;
 pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use outputs::{GpuProjection, RenderOutputs, SurfelFrameBuffers};
+pub(crate) use renderer::isect_capacity_for;
 pub use renderer::Renderer;
 
 #[cfg(test)]

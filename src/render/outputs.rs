@@ -195,6 +195,12 @@ impl Renderer {
         }
     }
 
+    /// The buffer the frame's (tile, Gaussian) intersection count is written to (one u32,
+    /// host-visible), for passes that read it on the GPU (the training step's gate).
+    pub(crate) fn intersection_count_buffer(&self) -> &Buffer {
+        &self.frames.count
+    }
+
     /// The last surfel frame's maps on the GPU, for losses that read them without a download
     /// (the 2DGS training step): `[P×4]` Σwn + distortion, expected depth, median depth and
     /// alpha (`[P]` each), `P = width · height` of that frame.

@@ -1,7 +1,7 @@
 //! [`Renderer`]: owns the renderer's parts (the forward passes, the frame buffers, the backward
-//! and the feature passes, each in its module) and runs a forward frame: two submissions with one
-//! host readback between them (see [`crate::render`] for the pass sequence), then brings the
-//! images back.
+//! and the feature passes, each in its module) and runs a forward frame: one submission with an
+//! intersection capacity from the last frame's count, or two with one host readback between
+//! them (see [`crate::render`] for the pass sequence), then brings the images back.
 
 use std::sync::Arc;
 
@@ -34,6 +34,17 @@ pub struct Renderer {
     pub(super) features: FeatureState,
     /// The contributor maps' pipelines (render/contributors), built on first use.
     pub(super) contributors: super::contributors::ContributorState,
+    /// Frames in one submission ([`set_single_submission`](Self::set_single_submission)).
+    single_submission: bool,
+    /// The intersection capacity the next one-submission frame is recorded with (from the
+    /// last frame's count; `None` before the first frame).
+    isect_hint: Option<u32>,
+}
+
+/// The intersection capacity for a frame like one that had `count`: a quarter more, at least
+/// 1,024 more (another view of the same scene, a few steps of training).
+pub(crate) fn isect_capacity_for(count: u32) -> u32 {
+    count.saturating_add((count / 4).max(1024))
 }
 
 impl Renderer {
@@ -60,6 +71,8 @@ impl Renderer {
             features: FeatureState::default(),
             contributors: Default::default(),
             ctx: ctx.clone(),
+            single_submission: true,
+            isect_hint: None,
         })
     }
 
@@ -108,9 +121,12 @@ impl Renderer {
         r
     }
 
-    /// Renders `scene` from `camera`. Two submissions with one host readback between them (the
-    /// intersection count, which sizes the intersection buffers). `RenderOutputs::stage_ms`
-    /// holds the GPU time of every stage ([`STAGES`]).
+    /// Renders `scene` from `camera`. One submission when the frame fits the intersection
+    /// capacity the last frame suggested (its count + ¼, at least + 1,024; entries past the real
+    /// count are sentinels sorted behind every tile), else (the first frame, or one that
+    /// overflowed: rendered again) two submissions with one host readback between them (the
+    /// intersection count, which sizes the intersection buffers). The image is the same bits
+    /// either way. `RenderOutputs::stage_ms` holds the GPU time of every stage ([`STAGES`]).
     pub fn render(&mut self, scene: &GpuScene, camera: &Camera, options: &RenderOptions) -> Result<RenderOutputs> {
         self.render_frame(scene, camera, options, true, None)
     }
@@ -151,6 +167,11 @@ impl Renderer {
             self.frames.last_n = None;
             return Ok(RenderOutputs::empty(frame.width, frame.height));
         }
+        if let (true, None, Some(capacity)) = (self.single_submission, features, self.isect_hint) {
+            if let Some(out) = self.render_frame_single(scene, camera, options, read_back, capacity)? {
+                return Ok(out);
+            }
+        }
         if let Some(f) = features {
             let chunk = self.feature_chunk();
             self.features.prepare_forward(&self.ctx, &self.shapes, &frame, f, chunk)?;
@@ -171,6 +192,7 @@ impl Renderer {
             }
         }
         self.frames.last_raster = Some((frame, num_isect));
+        self.isect_hint = Some(isect_capacity_for(num_isect));
         out.num_intersections = num_isect;
         out.gpu_ms = (t1.between("start", "scan").unwrap_or(0.0) + t2.between("raster", "end").unwrap_or(0.0)) / 1e6;
         for (i, stage) in STAGES.into_iter().enumerate() {
@@ -186,6 +208,63 @@ impl Renderer {
             out.stage_ms.push(("features", t2.between("blend", "features").unwrap_or(0.0) / 1e6));
         }
         Ok(out)
+    }
+
+    /// Frames in one submission where the last frame's count gives a capacity (default on);
+    /// off: two submissions and the count readback every frame (the same images).
+    pub fn set_single_submission(&mut self, on: bool) {
+        self.single_submission = on;
+    }
+
+    /// [`render_frame`](Self::render_frame) as one submission with room for `capacity`
+    /// intersections; `None` if the frame overflowed it (the caller renders it again).
+    fn render_frame_single(
+        &mut self,
+        scene: &GpuScene,
+        camera: &Camera,
+        options: &RenderOptions,
+        read_back: bool,
+        capacity: u32,
+    ) -> Result<Option<RenderOutputs>> {
+        let plan = self.plan_gpu_frame(scene, camera, options, capacity)?;
+        let t = {
+            let mut rec = Recorder::new(&self.ctx)?;
+            if options.poison {
+                rec.fill(&self.frames.view(plan.frame)?.pixels.readback, POISON, None)?;
+            }
+            self.record_gpu_frame(&mut rec, scene, &plan)?;
+            self.record_output_copies(&mut rec, plan.frame, read_back)?;
+            rec.timestamp("end")?;
+            rec.submit_and_wait()?
+        };
+        let status = self.frame_status(&plan)?;
+        let count = status.num_intersections;
+        if status.overflowed {
+            self.isect_hint = Some(isect_capacity_for(count));
+            return Ok(None);
+        }
+        if count < capacity / 2 {
+            self.isect_hint = Some(isect_capacity_for(count)); // the sort runs over all of it
+        }
+        let frame = plan.frame;
+        let mut out = if read_back {
+            read_outputs(&self.frames, &frame)?
+        } else {
+            RenderOutputs::empty(frame.width, frame.height)
+        };
+        // The backward differentiates the real list (sentinels past `count` are never read).
+        self.frames.last_raster = Some((frame, capacity));
+        out.num_intersections = count;
+        out.gpu_ms = t.between("start", "end").unwrap_or(0.0) / 1e6;
+        for (i, stage) in STAGES.into_iter().enumerate() {
+            let prev = match i {
+                0 => "start",
+                4 => "raster",
+                _ => STAGES[i - 1],
+            };
+            out.stage_ms.push((stage, t.between(prev, stage).unwrap_or(0.0) / 1e6));
+        }
+        Ok(Some(out))
     }
 
     /// Checks the camera, writes the frame parameters, grows the buffers and builds the
@@ -232,6 +311,17 @@ impl Renderer {
         if let Some(f) = features {
             self.features.record_forward(&mut rec, &v, f, self.feature_chunk(), read_back, options.poison)?;
         }
+        self.record_output_copies(&mut rec, *frame, read_back)?;
+        rec.timestamp("end")?;
+        rec.submit_and_wait()
+    }
+
+    /// Records the copies of the frame's outputs to the readback buffer (`read_back`) and of
+    /// the kind's own outputs to theirs (always).
+    fn record_output_copies<'a>(&'a self, rec: &mut Recorder<'a>, frame: Frame, read_back: bool) -> Result<()> {
+        let v = self.frames.view(frame)?;
+        let px = v.pixels;
+        let outputs = px.outputs();
         let p = u64::from(frame.pixels()) * 4;
         let mut offset = 0;
         for (i, b) in outputs.into_iter().enumerate().filter(|_| read_back) {
@@ -251,7 +341,6 @@ impl Renderer {
                 offset += p * words;
             }
         }
-        rec.timestamp("end")?;
-        rec.submit_and_wait()
+        Ok(())
     }
 }

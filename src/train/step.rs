@@ -39,15 +39,16 @@ use crate::error::{Error, Result};
 use crate::kernels::{
     finite_loss, Adam, AdamStep, FeatureLoss, FeatureLossConfig, FeatureLossScratch, FeatureLossShape, GpuClassifier,
     GpuFeatureDecoder, HfScratch, HighFrequencyLoss, IdentityLoss, IdentityLossScratch, LossMask, LossScratch,
-    PhotometricLoss, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceScratch, SurfaceWeights,
-    SurfelFrameMaps, SurfelMaps, CLASSIFIER_LR, DECODER_LR, HF_MAX_LEVELS,
+    PhotometricLoss, StepGate, SurfaceGrads, SurfaceIntrinsics, SurfaceLoss, SurfaceMaps, SurfaceScratch,
+    SurfaceWeights, SurfelFrameMaps, SurfelMaps, CLASSIFIER_LR, DECODER_LR, GATE_NOT_FINITE, GATE_OVERFLOW,
+    HF_MAX_LEVELS,
 };
 use crate::render::{
-    BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, MemoryReport, MemoryScale,
-    PixelGradients, RenderOptions, Renderer,
+    isect_capacity_for, BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene,
+    MemoryReport, MemoryScale, PixelGradients, RenderOptions, Renderer, STAGES,
 };
 use crate::scene::SplatKind;
-use crate::vk::{Buffer, Context, DeviceProfile, Recorder, Timings};
+use crate::vk::{Buffer, Context, DeviceProfile, Memory, Recorder, Timings};
 
 /// The view one step trains on: its camera, its target image (interleaved RGB f32 on the GPU,
 /// `width × height` of the camera), optional loss mask and, for a step with features on, its
@@ -233,6 +234,86 @@ pub struct TrainStep {
     pub mcmc: Option<McmcStep>,
     /// The high-frequency loss (built by [`enable_high_frequency`](Self::enable_high_frequency)).
     high_frequency: Option<HighFrequencyState>,
+    /// One submission per step where it applies ([`set_single_submission`](Self::set_single_submission)).
+    single_submission: bool,
+    /// The intersection capacity the next single-submission frame is recorded with (`None`
+    /// until a step has counted its intersections).
+    isect_capacity: Option<u32>,
+    gate: StepGate,
+    /// Mapped: the gate and the loss values of the last single-submission step.
+    step_readback: Buffer,
+}
+
+/// The loss values a step read back: L1, SSIM, total, MSE; the surface losses' (normal,
+/// distortion, weighted sum); the high-frequency loss's (weighted, raw).
+struct LossReadings {
+    loss: [f32; 4],
+    surface: Option<[f32; 3]>,
+    hf: Option<[f32; 2]>,
+}
+
+impl LossReadings {
+    /// The step's losses ( `total` = photometric + surface + high-frequency; the rest left to
+    /// the caller).
+    fn result(&self, iteration: u32) -> Result<StepResult> {
+        let [l1, ssim, total, mse] = self.loss;
+        let (normal_loss, dist_loss, total) = match self.surface {
+            Some(v) => (v[0], v[1], total + v[2]),
+            None => (0.0, 0.0, total),
+        };
+        let (hf_loss, total) = match self.hf {
+            Some(v) if !(v[0].is_finite() && v[1].is_finite()) => {
+                return Err(Error::InvalidArgument(format!(
+                    "iteration {iteration}: the high-frequency loss is {} (the render or the target holds NaN or Inf)",
+                    v[1]
+                )))
+            }
+            Some(v) => (v[1], total + v[0]),
+            None => (0.0, total),
+        };
+        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, hf_loss, ..StepResult::default() })
+    }
+}
+
+/// The backward's pixel gradients: the loss's image gradient, and (surfels with the surface
+/// losses on) their depth, normal, distortion and median-depth gradients, or (depth priors) the
+/// prior's depth and alpha gradients. A function of the step's fields (not of the step), so
+/// the renderer can be borrowed mutably beside it.
+fn pixel_gradients<'s>(
+    pixel_grad: &'s Buffer,
+    surface: Option<&'s SurfaceState>,
+    depth: Option<&'s super::depth::DepthStep>,
+    ss: SurfaceStep,
+    surface_on: bool,
+) -> PixelGradients<'s> {
+    match (surface_on, surface) {
+        (true, Some(st)) => PixelGradients {
+            rgb: pixel_grad,
+            depth: (ss.lambda_normal > 0.0 && ss.depth_ratio < 1.0).then_some(&st.grad_depth),
+            alpha: None,
+            normal: (ss.lambda_normal > 0.0).then_some(&st.grad_normal),
+            distortion: (ss.lambda_dist > 0.0).then_some(&st.grad_distortion),
+            // r = 1: the surface depth is the median depth, its gradient unsplit.
+            median_depth: (ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0).then_some(if ss.depth_ratio < 1.0 {
+                &st.grad_median
+            } else {
+                &st.grad_depth
+            }),
+        },
+        _ => PixelGradients {
+            depth: depth.map(|d| &d.grad_depth),
+            alpha: depth.map(|d| &d.grad_alpha),
+            ..PixelGradients::rgb(pixel_grad)
+        },
+    }
+}
+
+/// Adds `ms` to the pass `key` of `passes` (appended if new).
+fn merge_pass(passes: &mut Vec<(String, f64)>, key: &str, ms: f64) {
+    match passes.iter_mut().find(|(k, _)| k == key) {
+        Some(e) => e.1 += ms,
+        None => passes.push((key.to_string(), ms)),
+    }
 }
 
 /// The high-frequency loss of a training step: weight, levels, the pass, its scratch for the
@@ -320,6 +401,10 @@ impl TrainStep {
             identity: None,
             mcmc: None,
             high_frequency: None,
+            single_submission: true,
+            isect_capacity: None,
+            gate: StepGate::new(ctx)?,
+            step_readback: Buffer::new(ctx, "step readback", 4 * 16, Memory::Download)?,
         })
     }
 
@@ -456,12 +541,28 @@ impl TrainStep {
     /// Fresh gradients and statistics for a new scene (after densification).
     pub fn reset_for(&mut self, scene: &GpuScene) -> Result<()> {
         self.grads = GpuGradients::new(&self.ctx, scene)?;
+        // The count changes with the scene: the next step counts it again.
+        self.isect_capacity = None;
         Ok(())
     }
 
     /// One iteration: render `view`, loss (weight `lambda` on 1 − SSIM), backward, and an Adam
     /// step of every parameter group of `scene` with moments `exp_avg`, `exp_avg_sq` at step
     /// `iteration` (from 1).
+    ///
+    /// In one submission where it can ([`set_single_submission`](Self::set_single_submission),
+    /// on by default): the frame recorded with an intersection capacity (the last step's count
+    /// with headroom) instead of a readback of the count, then the loss, the step gate, the
+    /// backward and Adam, and the loss values copied to mapped memory. When the frame
+    /// overflowed the capacity or a loss value is not finite the gate skips the project
+    /// backward's statistics and Adam on the GPU, so nothing changed: an overflowed step is
+    /// run again in separate submissions (which read the exact count and size the next
+    /// capacity), a non-finite one is an error as before. The first step, and steps with depth
+    /// priors, features, identity, MCMC or the host round trip,
+    /// use the separate submissions (2–3 for the frame, 1 each for the loss, the backward and
+    /// Adam, plus the loss readbacks). Both give the same results (bit for bit with the
+    /// deterministic backward: the intersection list past the real count holds sentinels that
+    /// sort behind every real entry).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -555,6 +656,17 @@ impl TrainStep {
                 is.scratch.push(scratch);
             }
         }
+        let surface_on = self.prepare_loss_scratch(scene, width, height)?;
+        let single = self.single_submission_applies(feature_input.is_some());
+        if let (true, Some(capacity)) = (single, self.isect_capacity) {
+            if let Some(r) =
+                self.run_single(scene, exp_avg, exp_avg_sq, view, options, lambda, lrs, iteration, capacity)?
+            {
+                return Ok(r);
+            }
+            // Overflowed (nothing was applied): the separate submissions below render the
+            // frame with its exact count and size the next capacity from it.
+        }
         let host = self.rendered.as_ref().filter(|_| self.host_roundtrip);
         let out = match (host, &feature_input) {
             (Some(rendered), None) => {
@@ -572,44 +684,11 @@ impl TrainStep {
             (None, None) => self.renderer.render_on_gpu(scene, view.camera, options)?,
             (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
+        if single {
+            self.isect_capacity = Some(isect_capacity_for(out.num_intersections));
+        }
         let mut passes: Vec<(String, f64)> =
             out.stage_ms.iter().map(|(stage, ms)| (format!("forward: {stage}"), *ms)).collect();
-        if self.loss_scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (width, height)) {
-            self.loss_scratch = None;
-            self.loss_scratch = Some((width, height, self.loss.scratch(&ctx, width, height)?));
-        }
-        let ss = self.surface_step;
-        let surface_on = scene.kind() == SplatKind::Surfel2d && (ss.lambda_normal > 0.0 || ss.lambda_dist > 0.0);
-        if scene.kind() == SplatKind::Surfel2d {
-            for (what, v) in [("lambda_normal", ss.lambda_normal), ("lambda_dist", ss.lambda_dist)] {
-                if !(v.is_finite() && v >= 0.0) {
-                    return Err(Error::InvalidArgument(format!("training step: {what} {v} must be finite and ≥ 0")));
-                }
-            }
-            if !(0.0..=1.0).contains(&ss.depth_ratio) {
-                return Err(Error::InvalidArgument(format!(
-                    "training step: depth ratio {} must be in [0, 1]",
-                    ss.depth_ratio
-                )));
-            }
-        }
-        if surface_on {
-            let st = match self.surface.as_mut() {
-                Some(st) => st,
-                None => return Err(Error::InvalidArgument("training step: built for 3DGS, given surfels".into())),
-            };
-            if st.scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (width, height)) {
-                st.scratch = None;
-                st.scratch = Some((width, height, st.loss.scratch(&ctx, width, height)?));
-            }
-        }
-        if let Some(hs) = self.high_frequency.as_mut() {
-            if hs.scratch.as_ref().is_none_or(|s| s.shape() != (width, height, hs.levels)) {
-                hs.scratch = None;
-                hs.scratch = Some(hs.loss.scratch(&ctx, width, height, hs.levels)?);
-            }
-        }
-        let scratch = &self.loss_scratch.as_ref().ok_or_else(|| Error::InvalidArgument("loss scratch".into()))?.2;
         {
             let mut rec = Recorder::new(&ctx)?;
             if self.profile {
@@ -620,88 +699,7 @@ impl TrainStep {
                 Some(b) => b,
                 None => self.renderer.color_buffer()?,
             };
-            self.loss.record(
-                &mut rec,
-                rendered,
-                view.target,
-                width,
-                height,
-                lambda,
-                &self.pixel_grad,
-                &self.loss_out,
-                scratch,
-                view.mask,
-            )?;
-            if let Some(hs) = self.high_frequency.as_ref() {
-                // Adds its gradient to the photometric loss's, which the pass above wrote.
-                let hf_scratch = hs.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("hf scratch".into()))?;
-                hs.loss.record(
-                    &mut rec,
-                    rendered,
-                    view.target,
-                    view.mask,
-                    hs.lambda,
-                    hf_scratch,
-                    &self.pixel_grad,
-                    &hs.out,
-                )?;
-            }
-            if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
-                // Renderer maps -> surface losses -> pixel gradients, all in this submission.
-                let fb = self.renderer.surfel_frame_buffers()?;
-                let pixels = width * height;
-                let frame_maps = SurfelFrameMaps {
-                    normal_distortion: fb.normal_distortion,
-                    depth: fb.depth,
-                    median_depth: fb.median_depth,
-                };
-                st.maps.record_split(
-                    &mut rec,
-                    &frame_maps,
-                    pixels,
-                    ss.depth_ratio,
-                    &st.normal,
-                    &st.distortion,
-                    &st.surf_depth,
-                )?;
-                let surface_scratch =
-                    &st.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("surface scratch".into()))?.2;
-                let weights =
-                    SurfaceWeights { normal: ss.lambda_normal, distortion: ss.lambda_dist, depth_gradient: true };
-                let maps = SurfaceMaps {
-                    depth: &st.surf_depth,
-                    normal: &st.normal,
-                    alpha: fb.alpha,
-                    distortion: Some(&st.distortion),
-                };
-                let grads = SurfaceGrads {
-                    depth: &st.grad_depth,
-                    normal: &st.grad_normal,
-                    distortion: Some(&st.grad_distortion),
-                };
-                st.loss.record(
-                    &mut rec,
-                    &maps,
-                    width,
-                    height,
-                    &SurfaceIntrinsics::from_camera(view.camera),
-                    &weights,
-                    &grads,
-                    &st.out,
-                    surface_scratch,
-                )?;
-                if ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0 && ss.depth_ratio < 1.0 {
-                    // d L / d surface depth -> (1 - r) to the expected depth, r to the median.
-                    st.maps.record_split_depth_gradient(
-                        &mut rec,
-                        &st.grad_depth,
-                        &st.grad_median,
-                        pixels,
-                        ss.depth_ratio,
-                        &st.normal,
-                    )?;
-                }
-            }
+            self.record_losses(&mut rec, rendered, view, lambda, surface_on)?;
             if let (Some(fs), Some((shape, target))) = (self.features.as_ref(), feature_target) {
                 let scratch = fs
                     .scratch
@@ -745,17 +743,28 @@ impl TrainStep {
                 passes.push(("loss".into(), ms_between(&t, "start", "end")));
             }
         }
-        let [l1, ssim, total, mse] = {
-            let v = self.loss_out.download::<f32>(4)?;
-            [v[0], v[1], v[2], v[3]]
+        let readings = LossReadings {
+            loss: {
+                let v = self.loss_out.download::<f32>(4)?;
+                [v[0], v[1], v[2], v[3]]
+            },
+            surface: match (surface_on, self.surface.as_ref()) {
+                (true, Some(st)) => {
+                    let v = st.out.download::<f32>(3)?;
+                    Some([v[0], v[1], v[2]])
+                }
+                _ => None,
+            },
+            hf: match &self.high_frequency {
+                Some(hs) => {
+                    let v = hs.out.download::<f32>(2)?;
+                    Some([v[0], v[1]])
+                }
+                None => None,
+            },
         };
-        let (normal_loss, dist_loss, total) = match (surface_on, self.surface.as_ref()) {
-            (true, Some(st)) => {
-                let v = st.out.download::<f32>(3)?;
-                (v[0], v[1], total + v[2])
-            }
-            _ => (0.0, 0.0, total),
-        };
+        let mut result = readings.result(iteration)?;
+        let total = result.total;
         let (feature_loss, total) = match &self.features {
             Some(fs) => {
                 let v = fs.out.download::<f32>(2)?;
@@ -779,19 +788,6 @@ impl TrainStep {
             }
             None => (0.0, total),
         };
-        let (hf_loss, total) = match &self.high_frequency {
-            Some(hs) => {
-                let v = hs.out.download::<f32>(2)?;
-                if !(v[0].is_finite() && v[1].is_finite()) {
-                    return Err(Error::InvalidArgument(format!(
-                        "iteration {iteration}: the high-frequency loss is {} (the render or the target holds NaN or Inf)",
-                        v[1]
-                    )));
-                }
-                (v[1], total + v[0])
-            }
-            None => (0.0, total),
-        };
         let total = match self.depth.as_mut() {
             Some(ds) => total + ds.evaluate(&out, iteration)?,
             None => total,
@@ -799,26 +795,13 @@ impl TrainStep {
         if !total.is_finite() {
             return Err(Error::InvalidArgument(format!("loss became {total} at iteration {iteration}")));
         }
-        let pixel_grads = match (surface_on, self.surface.as_ref()) {
-            (true, Some(st)) => PixelGradients {
-                rgb: &self.pixel_grad,
-                depth: (ss.lambda_normal > 0.0 && ss.depth_ratio < 1.0).then_some(&st.grad_depth),
-                alpha: None,
-                normal: (ss.lambda_normal > 0.0).then_some(&st.grad_normal),
-                distortion: (ss.lambda_dist > 0.0).then_some(&st.grad_distortion),
-                // r = 1: the surface depth is the median depth, its gradient unsplit.
-                median_depth: (ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0).then_some(if ss.depth_ratio < 1.0 {
-                    &st.grad_median
-                } else {
-                    &st.grad_depth
-                }),
-            },
-            _ => PixelGradients {
-                depth: self.depth.as_ref().map(|d| &d.grad_depth),
-                alpha: self.depth.as_ref().map(|d| &d.grad_alpha),
-                ..PixelGradients::rgb(&self.pixel_grad)
-            },
-        };
+        let pixel_grads = pixel_gradients(
+            &self.pixel_grad,
+            self.surface.as_ref(),
+            self.depth.as_ref(),
+            self.surface_step,
+            surface_on,
+        );
         let backward_ms = match (&self.features, &self.identity) {
             (None, Some(is)) => {
                 let missing = || Error::InvalidArgument("training step: the scene has no identity attribute".into());
@@ -855,20 +838,340 @@ impl TrainStep {
         }
         let total = total + identity_3d_loss.unwrap_or(0.0);
         passes.push(("adam".into(), self.adam_step(scene, exp_avg, exp_avg_sq, lrs, iteration)?));
-        Ok(StepResult {
-            l1,
-            ssim,
-            total,
-            normal_loss,
-            dist_loss,
-            mse,
-            feature_loss,
-            identity_loss,
-            identity_3d_loss,
-            hf_loss,
-            rgb: out.rgb,
-            passes,
-        })
+        result.total = total;
+        result.feature_loss = feature_loss;
+        result.identity_loss = identity_loss;
+        result.identity_3d_loss = identity_3d_loss;
+        result.rgb = out.rgb;
+        result.passes = passes;
+        Ok(result)
+    }
+
+    /// Whether this step can be one submission (see [`run`](Self::run)).
+    fn single_submission_applies(&self, renders_features: bool) -> bool {
+        self.single_submission
+            && !renders_features
+            && !self.host_roundtrip
+            && self.depth.is_none()
+            && self.features.is_none()
+            && self.identity.is_none()
+            && self.mcmc.is_none()
+    }
+
+    /// One submission per step where it applies (default on); off: the separate submissions
+    /// every step, the renderer's frames too (two submissions and the count readback; the
+    /// same results; benchmarks compare the two).
+    pub fn set_single_submission(&mut self, on: bool) {
+        self.single_submission = on;
+        self.renderer.set_single_submission(on);
+    }
+
+    /// The intersection capacity the next single-submission step records its frame with
+    /// (`None`: the next step counts its intersections first, in separate submissions, and
+    /// sizes it; a capacity too small makes a step overflow, which then runs again that way).
+    /// Set by the steps themselves; a caller that knows its frames may set it ahead.
+    pub fn set_intersection_capacity(&mut self, capacity: Option<u32>) {
+        self.isect_capacity = capacity.map(|c| c.max(1));
+    }
+
+    /// The intersection capacity the next single-submission step will use.
+    pub fn intersection_capacity(&self) -> Option<u32> {
+        self.isect_capacity
+    }
+
+    /// The step as one submission with the frame recorded for `capacity` intersections.
+    /// `Ok(None)`: the frame overflowed the capacity; the gate left everything as it was.
+    #[allow(clippy::too_many_arguments)]
+    fn run_single(
+        &mut self,
+        scene: &GpuScene,
+        exp_avg: &GpuScene,
+        exp_avg_sq: &GpuScene,
+        view: &StepView<'_>,
+        options: &RenderOptions,
+        lambda: f32,
+        lrs: &LearningRates,
+        iteration: u32,
+        capacity: u32,
+    ) -> Result<Option<StepResult>> {
+        let surface_on = self.surface_on(scene);
+        let plan = self.renderer.plan_gpu_frame(scene, view.camera, options, capacity)?;
+        let backward_plan = {
+            let pixel_grads = pixel_gradients(
+                &self.pixel_grad,
+                self.surface.as_ref(),
+                self.depth.as_ref(),
+                self.surface_step,
+                surface_on,
+            );
+            self.renderer.plan_backward(scene, &pixel_grads, None, &self.grads, &self.backward)?
+        };
+        self.check_adam(scene, exp_avg, exp_avg_sq)?;
+        let t = {
+            let mut rec = Recorder::new(&self.ctx)?;
+            self.renderer.record_gpu_frame(&mut rec, scene, &plan)?;
+            rec.set_profile(self.profile || self.ctx.profile().profile_dispatches);
+            self.record_losses(&mut rec, self.renderer.color_buffer()?, view, lambda, surface_on)?;
+            rec.timestamp("loss")?;
+            let mut values: Vec<(&Buffer, u32)> = vec![(&self.loss_out, 4)];
+            if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
+                values.push((&st.out, 3));
+            }
+            if let Some(hs) = self.high_frequency.as_ref() {
+                values.push((&hs.out, 2));
+            }
+            let count = self.renderer.intersection_count_buffer();
+            self.gate.record(&mut rec, count, capacity, &values, &self.grads.step_gate)?;
+            rec.timestamp("gate")?;
+            let pixel_grads = pixel_gradients(
+                &self.pixel_grad,
+                self.surface.as_ref(),
+                self.depth.as_ref(),
+                self.surface_step,
+                surface_on,
+            );
+            self.renderer.record_backward(&mut rec, &backward_plan, scene, &pixel_grads, None, &self.grads)?;
+            self.record_adam(&mut rec, scene, exp_avg, exp_avg_sq, lrs, iteration)?;
+            rec.timestamp("adam")?;
+            rec.set_profile(false);
+            // The small readbacks, in mapped memory once the fence has signalled: the gate,
+            // then each loss output (the intersection count is mapped already).
+            let mut offset = 0;
+            rec.copy_region(&self.grads.step_gate, 0, &self.step_readback, offset, 4)?;
+            offset += 4;
+            for (b, n) in &values {
+                rec.no_barrier_next();
+                rec.copy_region(b, 0, &self.step_readback, offset, 4 * u64::from(*n))?;
+                offset += 4 * u64::from(*n);
+            }
+            // Open the gate for whatever runs next (it was copied above).
+            rec.fill(&self.grads.step_gate, 0, None)?;
+            rec.timestamp("end")?;
+            rec.submit_and_wait()?
+        };
+        let status = self.renderer.frame_status(&plan)?;
+        let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 10]);
+        let gate = words[0].to_bits();
+        if status.overflowed || gate & GATE_OVERFLOW != 0 {
+            self.isect_capacity = Some(isect_capacity_for(status.num_intersections));
+            return Ok(None);
+        }
+        // Shrink a capacity far above the need (the tile sort runs over all of it).
+        if status.num_intersections < capacity / 2 {
+            self.isect_capacity = Some(isect_capacity_for(status.num_intersections));
+        }
+        let mut next = 1;
+        let mut take = |n: usize| {
+            let v = words[next..next + n].to_vec();
+            next += n;
+            v
+        };
+        let loss = take(4);
+        let surface = (surface_on && self.surface.is_some()).then(|| take(3));
+        let hf = self.high_frequency.is_some().then(|| take(2));
+        let readings = LossReadings {
+            loss: [loss[0], loss[1], loss[2], loss[3]],
+            surface: surface.map(|v| [v[0], v[1], v[2]]),
+            hf: hf.map(|v| [v[0], v[1]]),
+        };
+        let mut result = readings.result(iteration)?;
+        if !result.total.is_finite() || gate & GATE_NOT_FINITE != 0 {
+            return Err(Error::InvalidArgument(format!("loss became {} at iteration {iteration}", result.total)));
+        }
+        let mut passes: Vec<(String, f64)> = Vec::new();
+        for (i, stage) in STAGES.into_iter().enumerate() {
+            let prev = match i {
+                0 => "start",
+                4 => "raster",
+                _ => STAGES[i - 1],
+            };
+            passes.push((format!("forward: {stage}"), ms_between(&t, prev, stage)));
+        }
+        let mut section: Option<&str> = None;
+        let mut loss_ms = 0.0;
+        let mut backward_ms = 0.0;
+        for (label, ns) in t.intervals() {
+            let ms = ns / 1e6;
+            match (section, label.as_str()) {
+                (None, "blend") => section = Some("loss"),
+                (Some("loss"), "loss") => {
+                    loss_ms += ms;
+                    section = Some("gate");
+                }
+                (Some("gate"), "gate") => section = Some("backward"),
+                (Some("backward"), "project_backward") => {
+                    backward_ms += ms;
+                    if self.profile {
+                        merge_pass(&mut passes, "backward: project_backward", ms);
+                    }
+                    section = Some("adam");
+                }
+                (Some("loss"), l) => {
+                    loss_ms += ms;
+                    if self.profile {
+                        merge_pass(&mut passes, &format!("loss: {l}"), ms);
+                    }
+                }
+                (Some("backward"), l) => {
+                    backward_ms += ms;
+                    if self.profile {
+                        merge_pass(&mut passes, &format!("backward: {l}"), ms);
+                    }
+                }
+                _ => {}
+            }
+        }
+        if !self.profile {
+            passes.push(("loss".into(), loss_ms));
+            passes.push(("backward".into(), backward_ms));
+        }
+        passes.push(("step gate".into(), ms_between(&t, "loss", "gate")));
+        passes.push(("adam".into(), ms_between(&t, "project_backward", "adam")));
+        result.passes = passes;
+        Ok(Some(result))
+    }
+
+    /// Whether `scene`'s steps add the surface losses (surfels with a nonzero weight).
+    fn surface_on(&self, scene: &GpuScene) -> bool {
+        let ss = self.surface_step;
+        scene.kind() == SplatKind::Surfel2d && (ss.lambda_normal > 0.0 || ss.lambda_dist > 0.0)
+    }
+
+    /// Checks the surface weights and makes the loss, surface and high-frequency scratch fit
+    /// a `width × height` view; returns whether the surface losses are on.
+    fn prepare_loss_scratch(&mut self, scene: &GpuScene, width: u32, height: u32) -> Result<bool> {
+        let ctx = self.ctx.clone();
+        if self.loss_scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (width, height)) {
+            self.loss_scratch = None;
+            self.loss_scratch = Some((width, height, self.loss.scratch(&ctx, width, height)?));
+        }
+        let ss = self.surface_step;
+        let surface_on = self.surface_on(scene);
+        if scene.kind() == SplatKind::Surfel2d {
+            for (what, v) in [("lambda_normal", ss.lambda_normal), ("lambda_dist", ss.lambda_dist)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(Error::InvalidArgument(format!("training step: {what} {v} must be finite and ≥ 0")));
+                }
+            }
+            if !(0.0..=1.0).contains(&ss.depth_ratio) {
+                return Err(Error::InvalidArgument(format!(
+                    "training step: depth ratio {} must be in [0, 1]",
+                    ss.depth_ratio
+                )));
+            }
+        }
+        if surface_on {
+            let st = match self.surface.as_mut() {
+                Some(st) => st,
+                None => return Err(Error::InvalidArgument("training step: built for 3DGS, given surfels".into())),
+            };
+            if st.scratch.as_ref().is_none_or(|(w, h, _)| (*w, *h) != (width, height)) {
+                st.scratch = None;
+                st.scratch = Some((width, height, st.loss.scratch(&ctx, width, height)?));
+            }
+        }
+        if let Some(hs) = self.high_frequency.as_mut() {
+            if hs.scratch.as_ref().is_none_or(|s| s.shape() != (width, height, hs.levels)) {
+                hs.scratch = None;
+                hs.scratch = Some(hs.loss.scratch(&ctx, width, height, hs.levels)?);
+            }
+        }
+        Ok(surface_on)
+    }
+
+    /// Records the photometric loss of `rendered` against the view's target, the
+    /// high-frequency loss and (surfels) the surface losses: the pixel gradients of
+    /// [`pixel_gradients`] and the loss outputs.
+    fn record_losses<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        rendered: &'a Buffer,
+        view: &StepView<'a>,
+        lambda: f32,
+        surface_on: bool,
+    ) -> Result<()> {
+        let (width, height) = (view.camera.width, view.camera.height);
+        let scratch = &self.loss_scratch.as_ref().ok_or_else(|| Error::InvalidArgument("loss scratch".into()))?.2;
+        self.loss.record(
+            rec,
+            rendered,
+            view.target,
+            width,
+            height,
+            lambda,
+            &self.pixel_grad,
+            &self.loss_out,
+            scratch,
+            view.mask,
+        )?;
+        if let Some(hs) = self.high_frequency.as_ref() {
+            // Adds its gradient to the photometric loss's, which the pass above wrote.
+            let hf_scratch = hs.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("hf scratch".into()))?;
+            hs.loss.record(rec, rendered, view.target, view.mask, hs.lambda, hf_scratch, &self.pixel_grad, &hs.out)?;
+        }
+        let ss = self.surface_step;
+        if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
+            // Renderer maps -> surface losses -> pixel gradients, all in this submission.
+            let fb = self.renderer.surfel_frame_buffers()?;
+            let pixels = width * height;
+            let frame_maps = SurfelFrameMaps {
+                normal_distortion: fb.normal_distortion,
+                depth: fb.depth,
+                median_depth: fb.median_depth,
+            };
+            st.maps.record_split(
+                rec,
+                &frame_maps,
+                pixels,
+                ss.depth_ratio,
+                &st.normal,
+                &st.distortion,
+                &st.surf_depth,
+            )?;
+            let surface_scratch =
+                &st.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("surface scratch".into()))?.2;
+            let weights = SurfaceWeights { normal: ss.lambda_normal, distortion: ss.lambda_dist, depth_gradient: true };
+            let maps = SurfaceMaps {
+                depth: &st.surf_depth,
+                normal: &st.normal,
+                alpha: fb.alpha,
+                distortion: Some(&st.distortion),
+            };
+            let grads =
+                SurfaceGrads { depth: &st.grad_depth, normal: &st.grad_normal, distortion: Some(&st.grad_distortion) };
+            st.loss.record(
+                rec,
+                &maps,
+                width,
+                height,
+                &SurfaceIntrinsics::from_camera(view.camera),
+                &weights,
+                &grads,
+                &st.out,
+                surface_scratch,
+            )?;
+            if ss.lambda_normal > 0.0 && ss.depth_ratio > 0.0 && ss.depth_ratio < 1.0 {
+                // d L / d surface depth -> (1 - r) to the expected depth, r to the median.
+                st.maps.record_split_depth_gradient(
+                    rec,
+                    &st.grad_depth,
+                    &st.grad_median,
+                    pixels,
+                    ss.depth_ratio,
+                    &st.normal,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    fn check_adam(&self, scene: &GpuScene, exp_avg: &GpuScene, exp_avg_sq: &GpuScene) -> Result<()> {
+        if exp_avg.schema() != scene.schema() || exp_avg_sq.schema() != scene.schema() {
+            return Err(Error::InvalidArgument(
+                "training step: Adam moments do not match the scene's attributes".into(),
+            ));
+        }
+        Ok(())
     }
 
     /// Adam over every trained attribute of the scene's schema, each with its group's rate
@@ -881,21 +1184,35 @@ impl TrainStep {
         lrs: &LearningRates,
         iteration: u32,
     ) -> Result<f64> {
-        let n = scene.len();
-        if exp_avg.schema() != scene.schema() || exp_avg_sq.schema() != scene.schema() {
-            return Err(Error::InvalidArgument(
-                "training step: Adam moments do not match the scene's attributes".into(),
-            ));
-        }
+        self.check_adam(scene, exp_avg, exp_avg_sq)?;
         let mut rec = Recorder::new(&self.ctx)?;
         rec.timestamp("start")?;
+        self.record_adam(&mut rec, scene, exp_avg, exp_avg_sq, lrs, iteration)?;
+        rec.timestamp("end")?;
+        let t = rec.submit_and_wait()?;
+        Ok(ms_between(&t, "start", "end"))
+    }
+
+    /// Records Adam over every trained attribute (and the decoder's, the classifier's; MCMC's
+    /// regularisers before and noise after), gated by `grads.step_gate`.
+    fn record_adam<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        scene: &'a GpuScene,
+        exp_avg: &'a GpuScene,
+        exp_avg_sq: &'a GpuScene,
+        lrs: &LearningRates,
+        iteration: u32,
+    ) -> Result<()> {
+        let n = scene.len();
         // MCMC: the regularisers' gradients first (the first Adam dispatch keeps its barrier).
         let mut after_regularize = false;
         if let Some(ms) = &self.mcmc {
             let (opacity_reg, scale_reg) = (ms.opts.opacity_reg, ms.opts.scale_reg / ms.extent);
-            ms.passes.record_regularize(&mut rec, scene, &self.grads.params, opacity_reg, scale_reg)?;
+            ms.passes.record_regularize(rec, scene, &self.grads.params, opacity_reg, scale_reg)?;
             after_regularize = ms.opts.opacity_reg > 0.0 || ms.opts.scale_reg > 0.0;
         }
+        let gate = &self.grads.step_gate;
         let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
         for (((spec, p), (_, g)), ((_, m), (_, v))) in
             scene.attributes().zip(self.grads.params.attributes()).zip(moments)
@@ -911,15 +1228,15 @@ impl TrainStep {
             if !std::mem::take(&mut after_regularize) {
                 rec.no_barrier_next();
             }
-            self.adam.record(&mut rec, p, g, m, v, spec.width * n, step)?;
+            self.adam.record_gated(rec, p, g, m, v, spec.width * n, step, gate)?;
         }
         if let Some(d) = self.feature_decoder() {
             rec.no_barrier_next();
-            d.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(DECODER_GROUP, DECODER_LR), iteration))?;
+            d.record_adam(rec, &self.adam, AdamStep::new(lrs.get(DECODER_GROUP, DECODER_LR), iteration))?;
         }
         if let Some(c) = self.identity_classifier() {
             rec.no_barrier_next();
-            c.record_adam(&mut rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
+            c.record_adam(rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
         }
         // MCMC: the position noise on the stepped parameters (gsplat: after optimizer.step()),
         // scaled by this step's position learning rate; in units of the extent (Σ / extent²,
@@ -927,11 +1244,9 @@ impl TrainStep {
         if let Some(ms) = &self.mcmc {
             let scaler = lrs.get(groups::POSITION, 0.0) * ms.opts.noise_lr / (ms.extent * ms.extent);
             let seed = crate::train::mcmc::hash_u32(ms.seed ^ crate::train::mcmc::hash_u32(iteration));
-            ms.passes.record_noise(&mut rec, scene, scaler, seed)?;
+            ms.passes.record_noise(rec, scene, scaler, seed)?;
         }
-        rec.timestamp("end")?;
-        let t = rec.submit_and_wait()?;
-        Ok(ms_between(&t, "start", "end"))
+        Ok(())
     }
 
     /// The device memory of the renderer, the gradients and statistics, and the step's

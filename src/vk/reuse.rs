@@ -118,7 +118,7 @@ impl Reuse {
     }
 }
 
-/// Running totals of a context's submissions and of the objects made for them
+/// Running totals of a context's submissions (from every thread using it) and of the objects made for them
 /// ([`Context::submission_counters`](super::Context::submission_counters)); the difference of
 /// two readings counts what happened between them (submissions per training step).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -92,7 +92,11 @@ pub struct HostPixelGradients<'a> {
 /// steps of ‖dL/dmean2d‖), `absgrad_accum` (Σ ‖Σ_pixels |dL/dmean2d|‖), both in Inria's NDC
 /// units (pixel gradient × (width/2, height/2)), `visible_count` (u32, steps in which the
 /// Gaussian was visible) and `max_radii` (f32, the largest screen radius in pixels of those
-/// steps: Inria's `max_radii2D`, for the max-screen-size pruning).
+/// steps: Inria's `max_radii2D`, for the max-screen-size pruning). `step_gate` (one u32, 0)
+/// is the training step's gate: while it is nonzero the project backward (and with it the
+/// accumulators) and the training step's Adam skip their work (`train::TrainStep` sets it
+/// inside its one submission when the frame overflowed or the loss is not finite, and clears
+/// it at the end of that submission).
 pub struct GpuGradients {
     /// dL/d(each attribute), shaped like the scene.
     pub params: GpuScene,
@@ -100,6 +104,7 @@ pub struct GpuGradients {
     pub absgrad_accum: Buffer,
     pub visible_count: Buffer,
     pub max_radii: Buffer,
+    pub step_gate: Buffer,
 }
 
 impl GpuGradients {
@@ -123,6 +128,7 @@ impl GpuGradients {
             absgrad_accum: b("absgrad_accum", n)?,
             visible_count: b("visible_count", n)?,
             max_radii: b("max_radii2d", n)?,
+            step_gate: b("step gate", 1)?,
         };
         grads.reset_accumulators()?;
         Ok(grads)
@@ -164,7 +170,7 @@ impl GpuGradients {
     /// Zeroes the densification accumulators.
     pub fn reset_accumulators(&self) -> Result<()> {
         let mut rec = Recorder::new(self.grad2d_accum.context())?;
-        for b in [&self.grad2d_accum, &self.absgrad_accum, &self.visible_count, &self.max_radii] {
+        for b in [&self.grad2d_accum, &self.absgrad_accum, &self.visible_count, &self.max_radii, &self.step_gate] {
             rec.fill(b, 0, None)?;
         }
         rec.submit_and_wait()?;

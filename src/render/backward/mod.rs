@@ -50,6 +50,17 @@ use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, Recorder};
 use std::sync::Arc;
 
+/// What [`Renderer::plan_backward`] checked and prepared for [`Renderer::record_backward`]: the
+/// frame, its intersection count (or capacity), the resolved accumulation mode and the feature
+/// chunk.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BackwardPlan {
+    frame: super::frame::Frame,
+    num_isect: u32,
+    mode: BackwardMode,
+    chunk: u32,
+}
+
 /// The backward's stages in recording order, as timed by [`Renderer::backward_stage_ms`]:
 /// zeroing grad2d, the blend backward, (deterministic mode only: the sort of the intersections
 /// by Gaussian and the per-Gaussian reduce of the partials), (frames with feature gradients:
@@ -139,6 +150,49 @@ impl Renderer {
         grads: &GpuGradients,
         options: &BackwardOptions,
     ) -> Result<f64> {
+        let plan = self.plan_backward(scene, pixel_grads, features, grads, options)?;
+        let mut rec = Recorder::new(&self.ctx)?;
+        if self.backward.profile {
+            rec.set_profile(true); // else as the context profile's `profile_dispatches` says
+        }
+        rec.timestamp("start")?;
+        self.record_backward(&mut rec, &plan, scene, pixel_grads, features, grads)?;
+        rec.timestamp("end")?;
+        let timings = rec.submit_and_wait()?;
+        drop(rec);
+        self.keep_backward_timings(&timings);
+        Ok(timings.between("start", "end").unwrap_or(0.0) / 1e6)
+    }
+
+    /// The stage times of a submission that recorded a backward ([`record_backward`] between
+    /// a "start" stamp and an "end" one), and with profiling on its per-dispatch passes.
+    pub(crate) fn keep_backward_timings(&mut self, timings: &crate::vk::Timings) {
+        if let Some(state) = self.backward.state.as_mut() {
+            state.keep_stage_ms(timings);
+        }
+        if self.backward.profile {
+            let mut passes: Vec<(String, f64)> = Vec::new();
+            for (label, ns) in timings.intervals().into_iter().filter(|(l, _)| l != "end") {
+                match passes.iter_mut().find(|(k, _)| *k == label) {
+                    Some(e) => e.1 += ns / 1e6,
+                    None => passes.push((label, ns / 1e6)),
+                }
+            }
+            self.backward.passes = passes;
+        }
+    }
+
+    /// The checks of a backward over the last frame and the state it needs (pipelines,
+    /// scratch sized for the frame's intersections), built or grown now; nothing is recorded.
+    /// [`record_backward`](Self::record_backward) records it into a caller's submission.
+    pub(crate) fn plan_backward(
+        &mut self,
+        scene: &GpuScene,
+        pixel_grads: &PixelGradients,
+        features: Option<&FeatureGradients>,
+        grads: &GpuGradients,
+        options: &BackwardOptions,
+    ) -> Result<BackwardPlan> {
         let Some((frame, num_isect)) = self.frames.last_raster else {
             return Err(Error::InvalidArgument("backward: no rendered frame (call render first)".into()));
         };
@@ -204,38 +258,32 @@ impl Renderer {
             self.features.prepare_backward(ctx, &frame, num_isect, f, deterministic, chunk, blend_wg, bounds)?;
         }
 
+        Ok(BackwardPlan { frame, num_isect, mode, chunk })
+    }
+
+    /// Records the backward [`plan_backward`](Self::plan_backward) prepared (with the same
+    /// scene, gradients and pixel gradients) into `rec`: stamps "zero", "blend_backward", ...,
+    /// "project_backward" ([`BACKWARD_STAGES`]); with profiling on, one per dispatch.
+    pub(crate) fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        plan: &BackwardPlan,
+        scene: &'a GpuScene,
+        pixel_grads: &PixelGradients<'a>,
+        features: Option<&FeatureGradients<'a>>,
+        grads: &'a GpuGradients,
+    ) -> Result<()> {
+        let BackwardPlan { frame, num_isect, mode, chunk } = *plan;
         let state = self.backward.state.as_ref().ok_or_else(|| Error::InvalidArgument("backward state".into()))?;
         let v = self.frames.view(frame)?;
-        let mut rec = Recorder::new(&self.ctx)?;
-        if self.backward.profile {
-            rec.set_profile(true); // else as the context profile's `profile_dispatches` says
-        }
-        rec.timestamp("start")?;
-        state.record_screen(&mut rec, &self.ctx, &v, &self.forward.sort, pixel_grads, mode, num_isect)?;
+        state.record_screen(rec, &self.ctx, &v, &self.forward.sort, pixel_grads, mode, num_isect)?;
         if let Some(f) = features {
             let sorted = state.sorted(mode, num_isect);
             let (grad2d, dummy) = (state.grad2d()?, state.dummy());
-            self.features.record_backward(&mut rec, &self.ctx, &v, num_isect, f, mode, chunk, grad2d, sorted, dummy)?;
+            self.features.record_backward(rec, &self.ctx, &v, num_isect, f, mode, chunk, grad2d, sorted, dummy)?;
         }
-        state.record_params(&mut rec, &self.ctx, &v, scene, grads)?;
-        rec.timestamp("project_backward")?;
-        rec.timestamp("end")?;
-        let timings = rec.submit_and_wait()?;
-        drop(rec);
-        if let Some(state) = self.backward.state.as_mut() {
-            state.keep_stage_ms(&timings);
-        }
-        if self.backward.profile {
-            let mut passes: Vec<(String, f64)> = Vec::new();
-            for (label, ns) in timings.intervals().into_iter().filter(|(l, _)| l != "end") {
-                match passes.iter_mut().find(|(k, _)| *k == label) {
-                    Some(e) => e.1 += ns / 1e6,
-                    None => passes.push((label, ns / 1e6)),
-                }
-            }
-            self.backward.passes = passes;
-        }
-        Ok(timings.between("start", "end").unwrap_or(0.0) / 1e6)
+        state.record_params(rec, &self.ctx, &v, scene, grads)?;
+        rec.timestamp("project_backward")
     }
 
     /// With profiling on, [`backward`](Self::backward) stamps every dispatch and keeps the GPU

@@ -233,7 +233,8 @@ impl BackwardState {
             let groups = groups_1d(info, num_isect.div_ceil(self.wg) as u64)?;
             rec.copy(&is.gaussian_ids, &det.sorted_gids, 4 * u64::from(num_isect))?;
             rec.dispatch(&self.iota, &IotaBindings { dst: &det.sorted_isect }, bytemuck::bytes_of(&num_isect), groups)?;
-            let bits = tile_bits(n).max(1);
+            // Ids up to n: a frame recorded with a capacity names Gaussian n past its count.
+            let bits = tile_bits(n + 1).max(1);
             sort.record(rec, &det.sorted_gids, Some(&det.sorted_isect), num_isect, 0, bits, &is.sort)?;
             rec.timestamp("det_sort")?;
             let push = [num_isect, n];
