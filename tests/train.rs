@@ -208,6 +208,11 @@ fn profiled_run_reports_passes_and_memory_and_changes_nothing() {
         assert_eq!(per[group], 59.0 * 4.0, "{group}");
     }
     assert_eq!(per["densification stats"], 16.0);
+    // The peak is the densification at 10: the new scene and moments (59 f32 × 3 per new
+    // Gaussian) and its flags, id lists and compaction scratch (≥ 24 B per old Gaussian)
+    // while the old ones are alive.
+    assert_eq!(per["densification"], 3.0 * 236.0, "{per:?}");
+    assert!(per["densification scratch"] >= 24.0, "{per:?}");
     assert!(per["render"] > 40.0 && per["backward"] >= 48.0, "{per:?}");
     assert!(m.bytes_per_element(MemoryScale::Gaussian) > 4.0 * 236.0 + 16.0 + per["render"]);
     assert_eq!(m.bytes_per_element(MemoryScale::DatasetPixel), 12.0, "RGB f32 targets");

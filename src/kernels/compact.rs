@@ -31,6 +31,13 @@ pub struct CompactScratch {
     scan: ScanScratch,
 }
 
+impl CompactScratch {
+    /// Bytes of GPU memory this scratch holds.
+    pub fn bytes(&self) -> u64 {
+        self.offsets.size() + self.scan.bytes()
+    }
+}
+
 impl Compact {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let wg = ctx.info().workgroup_size(WANTED_WG);

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use crate::attributes::DensifyRule;
 use crate::error::{Error, Result};
 use crate::kernels::{groups_1d, Compact, Gather};
-use crate::render::GpuScene;
+use crate::render::{GpuScene, MemoryReport, MemoryScale};
 use crate::shaders::{self, spec};
 use crate::vk::{Buffer, Context, Memory, Pass, Recorder};
 
@@ -106,6 +106,9 @@ pub struct Densifier {
     wg: u32,
     /// GPU milliseconds of the last `run` (both submissions).
     last_gpu_ms: std::cell::Cell<f64>,
+    /// The buffers the last `run` held only while it ran (flags, id lists, compaction scratch,
+    /// source ids), for the training profile's peak.
+    last_scratch: std::cell::RefCell<MemoryReport>,
 }
 
 #[repr(C)]
@@ -131,7 +134,14 @@ impl Densifier {
             gather: Gather::new(ctx)?,
             wg,
             last_gpu_ms: std::cell::Cell::new(0.0),
+            last_scratch: Default::default(),
         })
+    }
+
+    /// The transient buffers of the last [`run`](Self::run) (flags, id lists, compaction
+    /// scratch, source ids: freed when it returned), for a training profile's peak.
+    pub fn last_scratch(&self) -> MemoryReport {
+        self.last_scratch.borrow().clone()
     }
 
     /// GPU milliseconds of the last [`run`](Self::run) (0 before any, or without timestamps).
@@ -325,6 +335,14 @@ impl Densifier {
             gpu_ns += rec.submit_and_wait()?.between("start", "end").unwrap_or(0.0);
         }
         self.last_gpu_ms.set(gpu_ns / 1e6);
+        let mut scratch_report = MemoryReport::default();
+        let gauss = MemoryScale::Gaussian;
+        for b in flags.iter().chain(&lists) {
+            scratch_report.add(gauss, format!("densification scratch: {}", b.name()), b.size(), u64::from(n.max(1)));
+        }
+        scratch_report.add(gauss, "densification scratch: compaction", scratch.bytes(), u64::from(n.max(1)));
+        scratch_report.add(gauss, "densification scratch: source ids", source.size(), u64::from(after.max(1)));
+        *self.last_scratch.borrow_mut() = scratch_report;
         Ok((
             GpuScene::from_buffers(schema, new_scene, after)?.with_kind(scene.kind()),
             GpuScene::from_buffers(schema, new_m, after)?,

@@ -239,6 +239,9 @@ pub struct TrainStep {
     /// The intersection capacity the next single-submission frame is recorded with (`None`
     /// until a step has counted its intersections).
     isect_capacity: Option<u32>,
+    /// The intersection counts of the last steps (at most [`COUNT_WINDOW`]): the capacity
+    /// covers the largest of them, so the views of a pass over the data rarely overflow it.
+    recent_counts: std::collections::VecDeque<u32>,
     gate: StepGate,
     /// Mapped: the gate and the loss values of the last single-submission step.
     step_readback: Buffer,
@@ -307,6 +310,10 @@ fn pixel_gradients<'s>(
         },
     }
 }
+
+/// Steps whose intersection counts size the single-submission capacity (a pass over a
+/// dataset of up to this many views, so every view's frame was seen).
+const COUNT_WINDOW: usize = 64;
 
 /// Adds `ms` to the pass `key` of `passes` (appended if new).
 fn merge_pass(passes: &mut Vec<(String, f64)>, key: &str, ms: f64) {
@@ -403,6 +410,7 @@ impl TrainStep {
             high_frequency: None,
             single_submission: true,
             isect_capacity: None,
+            recent_counts: Default::default(),
             gate: StepGate::new(ctx)?,
             step_readback: Buffer::new(ctx, "step readback", 4 * 16, Memory::Download)?,
         })
@@ -543,6 +551,7 @@ impl TrainStep {
         self.grads = GpuGradients::new(&self.ctx, scene)?;
         // The count changes with the scene: the next step counts it again.
         self.isect_capacity = None;
+        self.recent_counts.clear();
         Ok(())
     }
 
@@ -551,8 +560,8 @@ impl TrainStep {
     /// `iteration` (from 1).
     ///
     /// In one submission where it can ([`set_single_submission`](Self::set_single_submission),
-    /// on by default): the frame recorded with an intersection capacity (the last step's count
-    /// with headroom) instead of a readback of the count, then the loss, the step gate, the
+    /// on by default): the frame recorded with an intersection capacity (the largest count of
+    /// the last 64 steps with headroom) instead of a readback of the count, then the loss, the step gate, the
     /// backward and Adam, and the loss values copied to mapped memory. When the frame
     /// overflowed the capacity or a loss value is not finite the gate skips the project
     /// backward's statistics and Adam on the GPU, so nothing changed: an overflowed step is
@@ -685,7 +694,7 @@ impl TrainStep {
             (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
         if single {
-            self.isect_capacity = Some(isect_capacity_for(out.num_intersections));
+            self.note_count(out.num_intersections);
         }
         let mut passes: Vec<(String, f64)> =
             out.stage_ms.iter().map(|(stage, ms)| (format!("forward: {stage}"), *ms)).collect();
@@ -874,6 +883,18 @@ impl TrainStep {
         self.isect_capacity = capacity.map(|c| c.max(1));
     }
 
+    /// Sizes the next capacity from the recent counts and `count`: room for the largest of the
+    /// last [`COUNT_WINDOW`] frames (the tile sort runs over all of it, so it follows the counts
+    /// down as well as up).
+    fn note_count(&mut self, count: u32) {
+        if self.recent_counts.len() == COUNT_WINDOW {
+            self.recent_counts.pop_front();
+        }
+        self.recent_counts.push_back(count);
+        let max = self.recent_counts.iter().copied().max().unwrap_or(count);
+        self.isect_capacity = Some(isect_capacity_for(max));
+    }
+
     /// The intersection capacity the next single-submission step will use.
     pub fn intersection_capacity(&self) -> Option<u32> {
         self.isect_capacity
@@ -953,13 +974,10 @@ impl TrainStep {
         let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 10]);
         let gate = words[0].to_bits();
         if status.overflowed || gate & GATE_OVERFLOW != 0 {
-            self.isect_capacity = Some(isect_capacity_for(status.num_intersections));
+            // The separate submissions that rerun the step count it again.
             return Ok(None);
         }
-        // Shrink a capacity far above the need (the tile sort runs over all of it).
-        if status.num_intersections < capacity / 2 {
-            self.isect_capacity = Some(isect_capacity_for(status.num_intersections));
-        }
+        self.note_count(status.num_intersections);
         let mut next = 1;
         let mut take = |n: usize| {
             let v = words[next..next + n].to_vec();

@@ -995,7 +995,7 @@ pub fn train(
                 "iteration {iteration}: mcmc: relocated {} dead, added {}: {} -> {}",
                 report.relocated, report.added, report.before, report.after
             );
-            Some((s, m, v, ms.passes.last_gpu_ms(), message))
+            Some((s, m, v, ms.passes.last_gpu_ms(), message, MemoryReport::default()))
         } else if config.densifies_at(iteration) {
             let after_reset = iteration > config.opacity_reset_every;
             let params = DensifyParams {
@@ -1050,11 +1050,25 @@ pub fn train(
                 "iteration {iteration}: densified {} -> {} (cloned {}, split {}, pruned {})",
                 report.before, report.after, report.cloned, report.split, report.pruned
             );
-            Some((s, m, v, densifier.last_gpu_ms(), message))
+            Some((s, m, v, densifier.last_gpu_ms(), message, densifier.last_scratch()))
         } else {
             None
         };
-        if let Some((s, m, v, gpu_ms, message)) = densified {
+        if let Some((s, m, v, gpu_ms, message, scratch)) = densified {
+            if let Some(p) = profile.as_mut() {
+                // The run's largest point is here: the old scene and moments, the new ones and
+                // (classic densification) its scratch, beside the step's buffers.
+                let mut memory = stepper.memory_report();
+                memory.extend(scene.memory_report("parameters"));
+                memory.extend(exp_avg.memory_report("Adam exp_avg"));
+                memory.extend(exp_avg_sq.memory_report("Adam exp_avg_sq"));
+                memory.extend(targets_memory.clone());
+                memory.extend(s.memory_report("densification: new parameters"));
+                memory.extend(m.memory_report("densification: new exp_avg"));
+                memory.extend(v.memory_report("densification: new exp_avg_sq"));
+                memory.extend(scratch);
+                p.observe_memory(memory, scene.len());
+            }
             scene = s;
             exp_avg = m;
             exp_avg_sq = v;
