@@ -315,3 +315,74 @@ fn frames_in_one_submission_equal_the_two_submission_frames() {
     }
     common::assert_validation_clean(&ctx);
 }
+
+/// Embedding, a batch: B views, each with its own renderer, recorded into ONE submission as
+/// frame → the caller's loss pass → backward into the caller's gradient buffers, equal bit
+/// for bit (deterministic backward) to rendering, losing and differentiating each view alone.
+#[test]
+fn a_batch_of_views_records_frames_losses_and_backwards_in_one_submission() {
+    use vksplat::kernels::PhotometricLoss;
+    use vksplat::render::{BackwardMode, BackwardOptions, GpuGradients, PixelGradients, Renderer};
+    let ctx = own_ctx();
+    let mut rng = common::Rng::for_test("single_submission_batch");
+    let host = scene(&mut rng, 300);
+    let (w, h) = (53u32, 41u32);
+    let vs = views(&ctx, &mut rng, w, h);
+    let scene = GpuScene::upload(&ctx, &host).unwrap();
+    let options = RenderOptions { background: [0.1, 0.2, 0.3], ..RenderOptions::default() };
+    let det = BackwardOptions { mode: BackwardMode::Deterministic };
+    let loss = PhotometricLoss::new(&ctx).unwrap();
+    let px = (w * h) as usize;
+    let b = vs.cameras.len();
+    let f32s = |name: &str, n: usize| Buffer::with_len::<f32>(&ctx, name, n).unwrap();
+    let scratch: Vec<_> = (0..b).map(|_| loss.scratch(&ctx, w, h).unwrap()).collect();
+    let (pixel_grads, loss_out): (Vec<Buffer>, Vec<Buffer>) =
+        (0..b).map(|_| (f32s("dL/drgb", 3 * px), f32s("loss", 4))).unzip();
+
+    // Each view alone: render, loss, backward, one after the other.
+    let mut want = Vec::new();
+    let mut alone = Renderer::new(&ctx).unwrap();
+    let grads = GpuGradients::new(&ctx, &scene).unwrap();
+    for k in 0..b {
+        alone.render_on_gpu(&scene, &vs.cameras[k], &options).unwrap();
+        let mut rec = Recorder::new(&ctx).unwrap();
+        let color = alone.color_buffer().unwrap();
+        loss.record(&mut rec, color, &vs.targets[k], w, h, 0.2, &pixel_grads[k], &loss_out[k], &scratch[k], None)
+            .unwrap();
+        rec.submit_and_wait().unwrap();
+        drop(rec);
+        alone.backward(&scene, &PixelGradients::rgb(&pixel_grads[k]), &grads, &det).unwrap();
+        want.push((grads.download().unwrap(), loss_out[k].download::<f32>(4).unwrap()));
+    }
+
+    // The batch: B renderers, the caller's colour and gradient buffers, one submission.
+    let mut renderers: Vec<Renderer> = (0..b).map(|_| Renderer::new(&ctx).unwrap()).collect();
+    let colors: Vec<Buffer> = (0..b).map(|_| f32s("my colour", 3 * px)).collect();
+    let batch_grads: Vec<GpuGradients> = (0..b).map(|_| GpuGradients::new(&ctx, &scene).unwrap()).collect();
+    let mut plans = Vec::new();
+    for (k, r) in renderers.iter_mut().enumerate() {
+        let frame = r.prepare_frame(&scene, &vs.cameras[k], &options, 1 << 15).unwrap();
+        let backward =
+            r.prepare_backward(&scene, &PixelGradients::rgb(&pixel_grads[k]), &batch_grads[k], &det).unwrap();
+        plans.push((frame, backward));
+    }
+    let c0 = ctx.submission_counters();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    for (k, r) in renderers.iter().enumerate() {
+        let (frame, backward) = &plans[k];
+        r.record_frame(&mut rec, &scene, frame, &colors[k], None).unwrap();
+        loss.record(&mut rec, &colors[k], &vs.targets[k], w, h, 0.2, &pixel_grads[k], &loss_out[k], &scratch[k], None)
+            .unwrap();
+        r.record_backward(&mut rec, backward, &scene, &PixelGradients::rgb(&pixel_grads[k]), None, &batch_grads[k])
+            .unwrap();
+    }
+    rec.submit_and_wait().unwrap();
+    drop(rec);
+    assert_eq!((ctx.submission_counters() - c0).submissions, 1);
+    for (k, r) in renderers.iter().enumerate() {
+        assert!(!r.frame_status(&plans[k].0).unwrap().overflowed);
+        assert_eq!(batch_grads[k].download().unwrap(), want[k].0, "view {k}: gradients");
+        assert_eq!(loss_out[k].download::<f32>(4).unwrap(), want[k].1, "view {k}: loss");
+    }
+    common::assert_validation_clean(&ctx);
+}

@@ -67,6 +67,8 @@ impl Renderer {
         }
         self.frames.ensure_isect_capacity(&self.ctx, &self.forward.sort, isect_capacity)?;
         self.frames.last_n = Some(frame.n);
+        // The frame a backward differentiates ([`prepare_backward`](Self::prepare_backward)).
+        self.frames.last_raster = Some((frame, isect_capacity));
         Ok(FramePlan { frame, isect_capacity, poison: options.poison })
     }
 
@@ -146,7 +148,6 @@ impl Renderer {
     ) -> Result<FramePlan> {
         let plan = self.prepare_frame(scene, camera, options, isect_capacity)?;
         self.features.last_channels = None;
-        self.frames.last_raster = Some((plan.frame, isect_capacity));
         Ok(plan)
     }
 

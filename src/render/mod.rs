@@ -75,7 +75,7 @@ mod renderer;
 mod shapes;
 
 pub use backward::{
-    BackwardMode, BackwardOptions, BlendBackwardShape, GpuGradients, HostPixelGradients, PixelGradients,
+    BackwardMode, BackwardOptions, BackwardPlan, BlendBackwardShape, GpuGradients, HostPixelGradients, PixelGradients,
     BACKWARD_STAGES, SCREEN_GRADIENT_LEN, SURFEL_SCREEN_GRADIENT_LEN,
 };
 pub use contributors::{ContributorMaps, MAX_CONTRIBUTORS, NO_CONTRIBUTOR};

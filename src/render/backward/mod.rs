@@ -50,11 +50,11 @@ use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, Recorder};
 use std::sync::Arc;
 
-/// What [`Renderer::plan_backward`] checked and prepared for [`Renderer::record_backward`]: the
-/// frame, its intersection count (or capacity), the resolved accumulation mode and the feature
-/// chunk.
+/// What [`Renderer::prepare_backward`] checked and prepared for [`Renderer::record_backward`]:
+/// the frame, its intersection count (or capacity), the resolved accumulation mode and the
+/// feature chunk.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct BackwardPlan {
+pub struct BackwardPlan {
     frame: super::frame::Frame,
     num_isect: u32,
     mode: BackwardMode,
@@ -182,6 +182,22 @@ impl Renderer {
         }
     }
 
+    /// Embedding: the backward of the frame last prepared ([`prepare_frame`](Self::prepare_frame),
+    /// to be recorded with [`record_frame`](Self::record_frame)) or rendered, as
+    /// [`backward`](Self::backward) checks it, with its pipelines and scratch built or grown
+    /// now; nothing is recorded. [`record_backward`](Self::record_backward) then records it
+    /// into the caller's recorder after the frame and after the pass that writes
+    /// `pixel_grads` (a loss on the GPU), so frame, loss and backward are one submission.
+    pub fn prepare_backward(
+        &mut self,
+        scene: &GpuScene,
+        pixel_grads: &PixelGradients,
+        grads: &GpuGradients,
+        options: &BackwardOptions,
+    ) -> Result<BackwardPlan> {
+        self.plan_backward(scene, pixel_grads, None, grads, options)
+    }
+
     /// The checks of a backward over the last frame and the state it needs (pipelines,
     /// scratch sized for the frame's intersections), built or grown now; nothing is recorded.
     /// [`record_backward`](Self::record_backward) records it into a caller's submission.
@@ -261,10 +277,11 @@ impl Renderer {
         Ok(BackwardPlan { frame, num_isect, mode, chunk })
     }
 
-    /// Records the backward [`plan_backward`](Self::plan_backward) prepared (with the same
-    /// scene, gradients and pixel gradients) into `rec`: stamps "zero", "blend_backward", ...,
+    /// Records the backward [`prepare_backward`](Self::prepare_backward) prepared (with the
+    /// same scene, gradients and pixel gradients) into `rec`: `grads` is overwritten (its
+    /// accumulators added to) when the submission runs. Stamps "zero", "blend_backward", ...,
     /// "project_backward" ([`BACKWARD_STAGES`]); with profiling on, one per dispatch.
-    pub(crate) fn record_backward<'a>(
+    pub fn record_backward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         plan: &BackwardPlan,
