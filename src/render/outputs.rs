@@ -187,7 +187,9 @@ pub(super) fn read_outputs(frames: &FrameBuffers, frame: &Frame) -> Result<Rende
 
 impl Renderer {
     /// The interleaved RGB (`3 · width · height` f32, as `RenderOutputs::rgb`) of the last
-    /// frame [`render`](Self::render) or [`render_on_gpu`](Self::render_on_gpu) drew.
+    /// frame [`render`](Self::render) or [`render_on_gpu`](Self::render_on_gpu) drew (a frame
+    /// recorded with [`record_frame`](Self::record_frame) wrote its colour to the caller's
+    /// buffer instead: this one then holds an older frame).
     pub fn color_buffer(&self) -> Result<&Buffer> {
         match (&self.frames.last_raster, self.frames.pixels()) {
             (Some(_), Some(px)) => Ok(&px.color),

@@ -4,10 +4,12 @@
 //! pass (forward stages, loss, backward, Adam; with profiling on, every backward and loss
 //! dispatch separately) and the buffers it holds ([`TrainStep::memory_report`]).
 //!
-//! The render stays on the GPU: the loss reads the renderer's colour buffer
-//! (`Renderer::render_on_gpu`), and the only readbacks per step are the frame's intersection
-//! count and the four loss values (L1, SSIM, total, MSE for the PSNR). `set_host_roundtrip`
-//! restores the old path (image downloaded, uploaded again as the loss input) for comparison.
+//! The render stays on the GPU: the loss reads the renderer's colour buffer, and a step is one
+//! submission (frame with an intersection capacity, loss, step gate, backward, Adam; see
+//! [`TrainStep::run`]) whose only readbacks are the intersection count and the loss values (L1,
+//! SSIM, total, MSE for the PSNR), read from mapped memory after its fence.
+//! `set_single_submission(false)` gives the separate submissions, `set_host_roundtrip` the old
+//! path (image downloaded, uploaded again as the loss input), for comparison.
 //!
 //! A surfel (2DGS) scene adds the surface regularizers ([`SurfaceStep`]) in the loss
 //! submission, GPU-resident too: `kernels::SurfelMaps` splits the renderer's normal/distortion
@@ -256,7 +258,7 @@ struct LossReadings {
 }
 
 impl LossReadings {
-    /// The step's losses ( `total` = photometric + surface + high-frequency; the rest left to
+    /// The step's losses (`total` = photometric + surface + high-frequency; the rest left to
     /// the caller).
     fn result(&self, iteration: u32) -> Result<StepResult> {
         let [l1, ssim, total, mse] = self.loss;
@@ -561,15 +563,14 @@ impl TrainStep {
     ///
     /// In one submission where it can ([`set_single_submission`](Self::set_single_submission),
     /// on by default): the frame recorded with an intersection capacity (the largest count of
-    /// the last 64 steps with headroom) instead of a readback of the count, then the loss, the step gate, the
-    /// backward and Adam, and the loss values copied to mapped memory. When the frame
+    /// the last 64 steps with headroom) instead of a readback of the count, then the loss, the
+    /// step gate, the backward and Adam, and the loss values copied to mapped memory. When the frame
     /// overflowed the capacity or a loss value is not finite the gate skips the project
     /// backward's statistics and Adam on the GPU, so nothing changed: an overflowed step is
     /// run again in separate submissions (which read the exact count and size the next
     /// capacity), a non-finite one is an error as before. The first step, and steps with depth
-    /// priors, features, identity, MCMC or the host round trip,
-    /// use the separate submissions (2–3 for the frame, 1 each for the loss, the backward and
-    /// Adam, plus the loss readbacks). Both give the same results (bit for bit with the
+    /// priors, features, identity, MCMC or the host round trip, use the separate submissions
+    /// (1–2 for the frame, 1 each for the loss, the backward and Adam, plus the loss readbacks). Both give the same results (bit for bit with the
     /// deterministic backward: the intersection list past the real count holds sentinels that
     /// sort behind every real entry).
     #[allow(clippy::too_many_arguments)]
