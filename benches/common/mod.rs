@@ -42,9 +42,14 @@ pub fn print_device(ctx: &Context, runs: usize) {
     );
 }
 
-/// Writes a bench's JSON rows to target/bench/`name`.json and says where.
+/// Writes a bench's JSON rows to target/bench/`name`.json (or `$VKSPLAT_BENCH_REPORT_DIR`) and says where.
 pub fn write_report(name: &str, json: &[serde_json::Value]) -> vksplat::Result<()> {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("target/bench/{name}.json"));
+    // `VKSPLAT_BENCH_REPORT_DIR`: elsewhere than target/bench (tools/gpu-check.sh, where the
+    // binary runs away from this checkout).
+    let dir = std::env::var_os("VKSPLAT_BENCH_REPORT_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench"));
+    let path = dir.join(format!("{name}.json"));
     vksplat::bench::write_json(&path, json)
         .map_err(|e| vksplat::Error::InvalidArgument(format!("{}: {e}", path.display())))?;
     println!("wrote {}", path.display());
