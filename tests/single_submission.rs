@@ -386,3 +386,32 @@ fn a_batch_of_views_records_frames_losses_and_backwards_in_one_submission() {
     }
     common::assert_validation_clean(&ctx);
 }
+
+/// Recorders and staging buffers come from the context's caches, and every buffer's memory goes
+/// back: after a warm-up, creating, filling, reading and dropping buffers creates no recorder
+/// objects or staging buffers and leaves the allocator where it was.
+#[test]
+fn recorder_objects_and_staging_are_reused_and_nothing_leaks() {
+    let ctx = own_ctx();
+    let round = |i: u32| {
+        let data: Vec<u32> = (0..3000).map(|k| k ^ i).collect();
+        let b = Buffer::from_slice(&ctx, "round trip", &data).unwrap();
+        assert_eq!(b.download::<u32>(3000).unwrap(), data);
+        let big = Buffer::with_len::<f32>(&ctx, "big", 1 << 20).unwrap(); // 4 MiB, dedicated above 32
+        let huge = Buffer::with_len::<f32>(&ctx, "huge", 9 << 20).unwrap(); // 36 MiB: its own memory
+        let mut rec = Recorder::new(&ctx).unwrap();
+        rec.fill(&big, i, None).unwrap();
+        rec.fill(&huge, i, None).unwrap();
+        rec.submit_and_wait().unwrap();
+    };
+    round(0);
+    let (bytes, counters) = (ctx.allocated_bytes(), ctx.submission_counters());
+    for i in 1..40 {
+        round(i);
+    }
+    let used = ctx.submission_counters() - counters;
+    assert_eq!((used.recorder_objects_created, used.staging_buffers_created), (0, 0), "{used:?}");
+    assert_eq!(used.submissions, 39 * 3, "upload, download, fills");
+    assert_eq!(ctx.allocated_bytes(), bytes, "every dropped buffer's memory was freed");
+    common::assert_validation_clean(&ctx);
+}

@@ -268,11 +268,15 @@ impl Drop for Buffer {
         // SAFETY: Recorders borrow buffers for their whole life and wait for their work (a
         // timed-out one is `settled` above), so no GPU work using this buffer is pending when it
         // drops; an external one is not ours.
-        if let (Some(size), Some(allocation)) = (self.staging_block, self.allocation.take()) {
-            let block = super::reuse::StagingBlock { raw: self.raw, allocation, size, memory: self.memory };
-            match self.ctx.reuse.put_staging(block) {
-                None => return,
-                Some(back) => self.allocation = Some(back.allocation),
+        // A pooled staging buffer goes back to the context (only such a buffer: the allocation
+        // of any other is freed below).
+        if let (Some(size), true) = (self.staging_block, self.allocation.is_some()) {
+            if let Some(allocation) = self.allocation.take() {
+                let block = super::reuse::StagingBlock { raw: self.raw, allocation, size, memory: self.memory };
+                match self.ctx.reuse.put_staging(block) {
+                    None => return,
+                    Some(back) => self.allocation = Some(back.allocation),
+                }
             }
         }
         if self.owned {

@@ -688,6 +688,12 @@ impl Context {
         }
     }
 
+    /// Bytes of device and host-visible memory the context's allocator has handed out and not
+    /// had back (every live `Buffer`, and the staging buffers the context keeps for reuse).
+    pub fn allocated_bytes(&self) -> u64 {
+        self.allocator().generate_report().total_allocated_bytes
+    }
+
     /// Submissions made so far and the recorder objects and staging buffers created for them
     /// (the rest were reused); subtract two readings to count a step's.
     pub fn submission_counters(&self) -> SubmissionCounters {
