@@ -126,7 +126,7 @@ fn run(
     for i in 0..steps {
         if let Some((at, c)) = capacity.filter(|(at, _)| *at == i) {
             let _ = at;
-            step.set_intersection_capacity(Some(c));
+            step.renderer.set_next_capacity(Some(c));
         }
         let k = i as usize % views.cameras.len();
         let view = StepView {
@@ -234,7 +234,7 @@ fn a_non_finite_loss_is_refused_with_nothing_applied() {
     let m = GpuScene::zeros_like(&ctx, &scene_gpu).unwrap();
     let v = GpuScene::zeros_like(&ctx, &scene_gpu).unwrap();
     let mut step = TrainStep::new(&ctx, &scene_gpu, (w * h) as usize, false).unwrap();
-    step.set_intersection_capacity(Some(1 << 16));
+    step.renderer.set_next_capacity(Some(1 << 16));
     let lrs = LearningRates::new();
     let options = RenderOptions::default();
     let view = StepView { camera: &vs.cameras[0], target: &vs.targets[0], mask: None, features: None, objects: None };

@@ -67,6 +67,7 @@ impl Renderer {
         }
         self.frames.ensure_isect_capacity(&self.ctx, &self.forward.sort, isect_capacity)?;
         self.frames.last_n = Some(frame.n);
+        self.features.last_channels = None;
         // The frame a backward differentiates ([`prepare_backward`](Self::prepare_backward)).
         self.frames.last_raster = Some((frame, isect_capacity));
         Ok(FramePlan { frame, isect_capacity, poison: options.poison })
@@ -95,6 +96,21 @@ impl Renderer {
         color: &'a Buffer,
         depth: Option<&'a Buffer>,
     ) -> Result<()> {
+        self.record_planned(rec, scene, plan, Some((color, depth)))
+    }
+
+    /// [`record_frame`](Self::record_frame) into the caller's colour (and depth) buffers, or
+    /// with `caller` `None` into the renderer's own outputs (what
+    /// [`render_on_gpu`](Self::render_on_gpu) leaves: [`color_buffer`](Self::color_buffer),
+    /// the surfel maps, ...) with the stamps of [`render`](Self::render) ("start", the
+    /// [`super::STAGES`]): the training step's and `render`'s one-submission frames.
+    pub(crate) fn record_planned<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        scene: &'a GpuScene,
+        plan: &FramePlan,
+        caller: Option<(&'a Buffer, Option<&'a Buffer>)>,
+    ) -> Result<()> {
         let frame = plan.frame;
         if scene.len() != frame.n {
             return Err(Error::InvalidArgument(format!(
@@ -109,6 +125,12 @@ impl Renderer {
         if is.capacity < plan.isect_capacity {
             return Err(Error::InvalidArgument("record_frame: the plan is stale (call prepare_frame again)".into()));
         }
+        let options = RenderOptions { poison: plan.poison, ..RenderOptions::default() };
+        let Some((color, depth)) = caller else {
+            self.forward.record_projection(rec, &v, &self.frames.count, scene, &options, true)?;
+            let outputs = v.pixels.outputs();
+            return self.forward.record_raster(rec, &v, plan.isect_capacity, true, outputs, &options, true);
+        };
         let p = u64::from(frame.pixels()) * 4;
         for (what, b, bytes) in [("color", Some(color), p * u64::from(CHANNELS)), ("depth", depth, p)] {
             let Some(b) = b else { continue };
@@ -128,53 +150,10 @@ impl Renderer {
                 )));
             }
         }
-        let options = RenderOptions { poison: plan.poison, ..RenderOptions::default() };
         self.forward.record_projection(rec, &v, &self.frames.count, scene, &options, false)?;
         let px = v.pixels;
         let outputs = [color, &px.alpha, depth.unwrap_or(&px.depth), &px.median_depth, &px.n_contrib, &px.final_t];
         self.forward.record_raster(rec, &v, plan.isect_capacity, true, outputs, &options, false)
-    }
-
-    /// The training step's frame ([`crate::train::TrainStep`], one submission per step):
-    /// [`prepare_frame`](Self::prepare_frame), and the planned frame becomes the one a later
-    /// [`backward`](Self::backward) differentiates, with the capacity as its intersection
-    /// count (entries past the real count are sentinel keys the tile ranges skip).
-    pub(crate) fn plan_gpu_frame(
-        &mut self,
-        scene: &GpuScene,
-        camera: &Camera,
-        options: &RenderOptions,
-        isect_capacity: u32,
-    ) -> Result<FramePlan> {
-        let plan = self.prepare_frame(scene, camera, options, isect_capacity)?;
-        self.features.last_channels = None;
-        Ok(plan)
-    }
-
-    /// Records the frame [`plan_gpu_frame`](Self::plan_gpu_frame) planned into `rec`, into the
-    /// renderer's own outputs (what [`render_on_gpu`](Self::render_on_gpu) leaves:
-    /// [`color_buffer`](Self::color_buffer), the surfel maps, ...), with the stamps of
-    /// [`render`](Self::render) ("start", the [`super::STAGES`]); the intersection count is
-    /// read after the submission with [`frame_status`](Self::frame_status).
-    pub(crate) fn record_gpu_frame<'a>(
-        &'a self,
-        rec: &mut Recorder<'a>,
-        scene: &'a GpuScene,
-        plan: &FramePlan,
-    ) -> Result<()> {
-        let frame = plan.frame;
-        if scene.len() != frame.n {
-            return Err(Error::InvalidArgument(format!(
-                "record_gpu_frame: the scene has {} Gaussians, the plan was made for {}",
-                scene.len(),
-                frame.n
-            )));
-        }
-        let v = self.frames.view(frame)?;
-        let options = RenderOptions { poison: plan.poison, ..RenderOptions::default() };
-        self.forward.record_projection(rec, &v, &self.frames.count, scene, &options, true)?;
-        let outputs = v.pixels.outputs();
-        self.forward.record_raster(rec, &v, plan.isect_capacity, true, outputs, &options, true)
     }
 
     /// Embedding, step 3 of 3 (after the caller's submission has completed): the frame's

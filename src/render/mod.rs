@@ -18,7 +18,8 @@
 //! ```
 //!
 //! Once a frame has been counted, the next ones are one submission: both halves recorded
-//! together with an intersection capacity (the last count + ¼, at least + 1,024; entries past
+//! together with an intersection capacity (the largest count of the last 64 frames and a
+//! quarter, at least 1,024 more, `Renderer::next_capacity`; entries past
 //! the real count are sentinel keys sorted behind every tile, Gaussian ids n), the count read
 //! after the fence; a frame that overflowed is rendered again the two-submission way. The
 //! images are the same bits ([`Renderer::set_single_submission`] turns it off).
@@ -85,7 +86,6 @@ pub use frame::{RenderOptions, FRUSTUM_GUARD, LOW_PASS, STAGES, TILE_SIZE};
 pub use gpu_scene::GpuScene;
 pub use memory::{MemoryEntry, MemoryReport, MemoryScale};
 pub use outputs::{GpuProjection, RenderOutputs, SurfelFrameBuffers};
-pub(crate) use renderer::isect_capacity_for;
 pub use renderer::Renderer;
 
 #[cfg(test)]

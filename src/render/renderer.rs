@@ -36,14 +36,21 @@ pub struct Renderer {
     pub(super) contributors: super::contributors::ContributorState,
     /// Frames in one submission ([`set_single_submission`](Self::set_single_submission)).
     single_submission: bool,
-    /// The intersection capacity the next one-submission frame is recorded with (from the
-    /// last frame's count; `None` before the first frame).
-    isect_hint: Option<u32>,
+    /// The intersection counts of the last frames (at most [`COUNT_WINDOW`]): the next
+    /// one-submission frame has room for the largest of them ([`isect_capacity_for`]).
+    recent_counts: std::collections::VecDeque<u32>,
+    /// A capacity for the next one-submission frame only ([`set_next_capacity`](Self::set_next_capacity)).
+    next_capacity: Option<u32>,
 }
+
+/// Frames whose intersection counts size the one-submission capacity: a pass over a dataset of
+/// up to this many views (so every view's frame was seen), and it follows the counts down as
+/// well as up (the tile sort runs over all of the capacity).
+const COUNT_WINDOW: usize = 64;
 
 /// The intersection capacity for a frame like one that had `count`: a quarter more, at least
 /// 1,024 more (another view of the same scene, a few steps of training).
-pub(crate) fn isect_capacity_for(count: u32) -> u32 {
+fn isect_capacity_for(count: u32) -> u32 {
     count.saturating_add((count / 4).max(1024))
 }
 
@@ -72,7 +79,8 @@ impl Renderer {
             contributors: Default::default(),
             ctx: ctx.clone(),
             single_submission: true,
-            isect_hint: None,
+            recent_counts: Default::default(),
+            next_capacity: None,
         })
     }
 
@@ -122,7 +130,8 @@ impl Renderer {
     }
 
     /// Renders `scene` from `camera`. One submission when the frame fits the intersection
-    /// capacity the last frame suggested (its count + ¼, at least + 1,024; entries past the real
+    /// capacity the last frames suggest ([`next_capacity`](Self::next_capacity): the largest count
+    /// of the last 64 + ¼, at least + 1,024; entries past the real
     /// count are sentinels sorted behind every tile), else (the first frame, or one that
     /// overflowed: rendered again) two submissions with one host readback between them (the
     /// intersection count, which sizes the intersection buffers). The image is the same bits
@@ -167,7 +176,7 @@ impl Renderer {
             self.frames.last_n = None;
             return Ok(RenderOutputs::empty(frame.width, frame.height));
         }
-        if let (true, None, Some(capacity)) = (self.single_submission, features, self.isect_hint) {
+        if let (true, None, Some(capacity)) = (self.single_submission, features, self.take_capacity()) {
             if let Some(out) = self.render_frame_single(scene, camera, options, read_back, capacity)? {
                 return Ok(out);
             }
@@ -192,7 +201,7 @@ impl Renderer {
             }
         }
         self.frames.last_raster = Some((frame, num_isect));
-        self.isect_hint = Some(isect_capacity_for(num_isect));
+        self.note_count(num_isect);
         out.num_intersections = num_isect;
         out.gpu_ms = (t1.between("start", "scan").unwrap_or(0.0) + t2.between("raster", "end").unwrap_or(0.0)) / 1e6;
         for (i, stage) in STAGES.into_iter().enumerate() {
@@ -210,7 +219,40 @@ impl Renderer {
         Ok(out)
     }
 
-    /// Frames in one submission where the last frame's count gives a capacity (default on);
+    /// The capacity the next one-submission frame is recorded with: the one
+    /// [`set_next_capacity`](Self::set_next_capacity) gave (used once), else room for the
+    /// largest count of the last frames (`None` before the first counted frame).
+    pub fn next_capacity(&self) -> Option<u32> {
+        self.next_capacity.or_else(|| self.recent_counts.iter().copied().max().map(isect_capacity_for))
+    }
+
+    /// The capacity of the next one-submission frame only, instead of the one the recent
+    /// counts give (a caller that knows its frame; too small a capacity makes the frame
+    /// overflow and render again); `None` also forgets the recent counts, so the next frame
+    /// counts its intersections first (a scene that changed size).
+    pub fn set_next_capacity(&mut self, capacity: Option<u32>) {
+        self.next_capacity = capacity.map(|c| c.max(1));
+        if capacity.is_none() {
+            self.recent_counts.clear();
+        }
+    }
+
+    /// The capacity for this frame (taking a one-off [`set_next_capacity`](Self::set_next_capacity)).
+    pub(crate) fn take_capacity(&mut self) -> Option<u32> {
+        let c = self.next_capacity();
+        self.next_capacity = None;
+        c
+    }
+
+    /// Notes a frame's intersection count for the next frames' capacity.
+    pub(crate) fn note_count(&mut self, count: u32) {
+        if self.recent_counts.len() == COUNT_WINDOW {
+            self.recent_counts.pop_front();
+        }
+        self.recent_counts.push_back(count);
+    }
+
+    /// Frames in one submission where the last frames' counts give a capacity (default on);
     /// off: two submissions and the count readback every frame (the same images).
     pub fn set_single_submission(&mut self, on: bool) {
         self.single_submission = on;
@@ -226,25 +268,22 @@ impl Renderer {
         read_back: bool,
         capacity: u32,
     ) -> Result<Option<RenderOutputs>> {
-        let plan = self.plan_gpu_frame(scene, camera, options, capacity)?;
+        let plan = self.prepare_frame(scene, camera, options, capacity)?;
         let t = {
             let mut rec = Recorder::new(&self.ctx)?;
             if options.poison {
                 rec.fill(&self.frames.view(plan.frame)?.pixels.readback, POISON, None)?;
             }
-            self.record_gpu_frame(&mut rec, scene, &plan)?;
+            self.record_planned(&mut rec, scene, &plan, None)?;
             self.record_output_copies(&mut rec, plan.frame, read_back)?;
             rec.timestamp("end")?;
             rec.submit_and_wait()?
         };
         let status = self.frame_status(&plan)?;
         let count = status.num_intersections;
+        self.note_count(count);
         if status.overflowed {
-            self.isect_hint = Some(isect_capacity_for(count));
             return Ok(None);
-        }
-        if count < capacity / 2 {
-            self.isect_hint = Some(isect_capacity_for(count)); // the sort runs over all of it
         }
         let frame = plan.frame;
         let mut out = if read_back {

@@ -46,8 +46,8 @@ use crate::kernels::{
     HF_MAX_LEVELS,
 };
 use crate::render::{
-    isect_capacity_for, BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene,
-    MemoryReport, MemoryScale, PixelGradients, RenderOptions, Renderer, STAGES,
+    BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, MemoryReport, MemoryScale,
+    PixelGradients, RenderOptions, Renderer, STAGES,
 };
 use crate::scene::SplatKind;
 use crate::vk::{Buffer, Context, DeviceProfile, Memory, Recorder, Timings};
@@ -238,12 +238,6 @@ pub struct TrainStep {
     high_frequency: Option<HighFrequencyState>,
     /// One submission per step where it applies ([`set_single_submission`](Self::set_single_submission)).
     single_submission: bool,
-    /// The intersection capacity the next single-submission frame is recorded with (`None`
-    /// until a step has counted its intersections).
-    isect_capacity: Option<u32>,
-    /// The intersection counts of the last steps (at most [`COUNT_WINDOW`]): the capacity
-    /// covers the largest of them, so the views of a pass over the data rarely overflow it.
-    recent_counts: std::collections::VecDeque<u32>,
     gate: StepGate,
     /// Mapped: the gate and the loss values of the last single-submission step.
     step_readback: Buffer,
@@ -312,10 +306,6 @@ fn pixel_gradients<'s>(
         },
     }
 }
-
-/// Steps whose intersection counts size the single-submission capacity (a pass over a
-/// dataset of up to this many views, so every view's frame was seen).
-const COUNT_WINDOW: usize = 64;
 
 /// Adds `ms` to the pass `key` of `passes` (appended if new).
 fn merge_pass(passes: &mut Vec<(String, f64)>, key: &str, ms: f64) {
@@ -411,8 +401,6 @@ impl TrainStep {
             mcmc: None,
             high_frequency: None,
             single_submission: true,
-            isect_capacity: None,
-            recent_counts: Default::default(),
             gate: StepGate::new(ctx)?,
             step_readback: Buffer::new(ctx, "step readback", 4 * 16, Memory::Download)?,
         })
@@ -552,8 +540,7 @@ impl TrainStep {
     pub fn reset_for(&mut self, scene: &GpuScene) -> Result<()> {
         self.grads = GpuGradients::new(&self.ctx, scene)?;
         // The count changes with the scene: the next step counts it again.
-        self.isect_capacity = None;
-        self.recent_counts.clear();
+        self.renderer.set_next_capacity(None);
         Ok(())
     }
 
@@ -562,16 +549,18 @@ impl TrainStep {
     /// `iteration` (from 1).
     ///
     /// In one submission where it can ([`set_single_submission`](Self::set_single_submission),
-    /// on by default): the frame recorded with an intersection capacity (the largest count of
-    /// the last 64 steps with headroom) instead of a readback of the count, then the loss, the
-    /// step gate, the backward and Adam, and the loss values copied to mapped memory. When the frame
-    /// overflowed the capacity or a loss value is not finite the gate skips the project
-    /// backward's statistics and Adam on the GPU, so nothing changed: an overflowed step is
-    /// run again in separate submissions (which read the exact count and size the next
-    /// capacity), a non-finite one is an error as before. The first step, and steps with depth
-    /// priors, features, identity, MCMC or the host round trip, use the separate submissions
-    /// (1–2 for the frame, 1 each for the loss, the backward and Adam, plus the loss readbacks). Both give the same results (bit for bit with the
-    /// deterministic backward: the intersection list past the real count holds sentinels that
+    /// on by default): the frame recorded with an intersection capacity
+    /// ([`Renderer::next_capacity`]: the largest count of the last 64 frames with headroom; a
+    /// caller may set it ahead with [`Renderer::set_next_capacity`]) instead of a readback of
+    /// the count, then the loss, the step gate, the backward and Adam, and the loss values
+    /// copied to mapped memory. When the frame overflowed the capacity or a loss value is not
+    /// finite the gate skips the project backward's statistics and Adam on the GPU, so nothing
+    /// changed: an overflowed step is run again in separate submissions (with a capacity from
+    /// the count it found), a non-finite one is an error as before. The first step, and steps
+    /// with depth priors, features, identity, MCMC or the host round trip, use the separate
+    /// submissions (1–2 for the frame, 1 each for the loss, the backward and Adam, plus the
+    /// loss readbacks). Both give the same results (bit for bit with the deterministic
+    /// backward: the intersection list past the real count holds sentinels that
     /// sort behind every real entry).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
@@ -668,7 +657,7 @@ impl TrainStep {
         }
         let surface_on = self.prepare_loss_scratch(scene, width, height)?;
         let single = self.single_submission_applies(feature_input.is_some());
-        if let (true, Some(capacity)) = (single, self.isect_capacity) {
+        if let Some(capacity) = single.then(|| self.renderer.take_capacity()).flatten() {
             if let Some(r) =
                 self.run_single(scene, exp_avg, exp_avg_sq, view, options, lambda, lrs, iteration, capacity)?
             {
@@ -694,9 +683,6 @@ impl TrainStep {
             (None, None) => self.renderer.render_on_gpu(scene, view.camera, options)?,
             (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
-        if single {
-            self.note_count(out.num_intersections);
-        }
         let mut passes: Vec<(String, f64)> =
             out.stage_ms.iter().map(|(stage, ms)| (format!("forward: {stage}"), *ms)).collect();
         {
@@ -876,31 +862,6 @@ impl TrainStep {
         self.renderer.set_single_submission(on);
     }
 
-    /// The intersection capacity the next single-submission step records its frame with
-    /// (`None`: the next step counts its intersections first, in separate submissions, and
-    /// sizes it; a capacity too small makes a step overflow, which then runs again that way).
-    /// Set by the steps themselves; a caller that knows its frames may set it ahead.
-    pub fn set_intersection_capacity(&mut self, capacity: Option<u32>) {
-        self.isect_capacity = capacity.map(|c| c.max(1));
-    }
-
-    /// Sizes the next capacity from the recent counts and `count`: room for the largest of the
-    /// last [`COUNT_WINDOW`] frames (the tile sort runs over all of it, so it follows the counts
-    /// down as well as up).
-    fn note_count(&mut self, count: u32) {
-        if self.recent_counts.len() == COUNT_WINDOW {
-            self.recent_counts.pop_front();
-        }
-        self.recent_counts.push_back(count);
-        let max = self.recent_counts.iter().copied().max().unwrap_or(count);
-        self.isect_capacity = Some(isect_capacity_for(max));
-    }
-
-    /// The intersection capacity the next single-submission step will use.
-    pub fn intersection_capacity(&self) -> Option<u32> {
-        self.isect_capacity
-    }
-
     /// The step as one submission with the frame recorded for `capacity` intersections.
     /// `Ok(None)`: the frame overflowed the capacity; the gate left everything as it was.
     #[allow(clippy::too_many_arguments)]
@@ -917,7 +878,7 @@ impl TrainStep {
         capacity: u32,
     ) -> Result<Option<StepResult>> {
         let surface_on = self.surface_on(scene);
-        let plan = self.renderer.plan_gpu_frame(scene, view.camera, options, capacity)?;
+        let plan = self.renderer.prepare_frame(scene, view.camera, options, capacity)?;
         let backward_plan = {
             let pixel_grads = pixel_gradients(
                 &self.pixel_grad,
@@ -931,7 +892,7 @@ impl TrainStep {
         self.check_adam(scene, exp_avg, exp_avg_sq)?;
         let t = {
             let mut rec = Recorder::new(&self.ctx)?;
-            self.renderer.record_gpu_frame(&mut rec, scene, &plan)?;
+            self.renderer.record_planned(&mut rec, scene, &plan, None)?;
             rec.set_profile(self.profile || self.ctx.profile().profile_dispatches);
             self.record_losses(&mut rec, self.renderer.color_buffer()?, view, lambda, surface_on)?;
             rec.timestamp("loss")?;
@@ -974,11 +935,11 @@ impl TrainStep {
         let status = self.renderer.frame_status(&plan)?;
         let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 10]);
         let gate = words[0].to_bits();
+        // The capacity of the next frames, the rerun's if this one overflowed.
+        self.renderer.note_count(status.num_intersections);
         if status.overflowed || gate & GATE_OVERFLOW != 0 {
-            // The separate submissions that rerun the step count it again.
             return Ok(None);
         }
-        self.note_count(status.num_intersections);
         let mut next = 1;
         let mut take = |n: usize| {
             let v = words[next..next + n].to_vec();
