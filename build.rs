@@ -9,6 +9,8 @@
 //!   (`render/project.comp` → `PROJECT`), `ALL: &[Shader]`, and one module per file of
 //!   [`SHARED`]: `const uint NAME = N;` and `#define NAME N` lines become `pub const NAME: u32`
 //!   (so the GLSL is the one definition of those numbers, and Rust reads them from it).
+//! * A pass that includes `lib/wide.glsl` is compiled twice, the second time with `WIDE`
+//!   defined (`Shader::wide`): that variant reaches its large buffers through device addresses.
 
 extern crate glslang_link as _;
 
@@ -19,9 +21,10 @@ use std::path::{Path, PathBuf};
 
 /// GLSL files whose integer constants are generated into `crate::shaders::<module>`.
 /// `(file, module, prefix every name has and Rust drops, module doc)`.
-const SHARED: [(&str, &str, &str, &str); 2] = [
+const SHARED: [(&str, &str, &str, &str); 3] = [
     ("lib/records.glsl", "records", "", "Per-splat gradient record layouts (floats per record, offsets)."),
     ("lib/spec_ids.glsl", "spec", "SPEC_", "Specialisation-constant ids (`layout(constant_id = SPEC_...)`)."),
+    ("lib/wide_binding.glsl", "wide", "WIDE_", "The wide variants' address-table binding (`lib/wide.glsl`)."),
 ];
 
 fn main() {
@@ -65,42 +68,49 @@ fn main() {
     for (stem, src) in &passes {
         let text = fs::read_to_string(src).expect("read shader");
         let rel_path = rel(&glsl_dir, src);
-        let mut opts = shaderc::CompileOptions::new().expect("shaderc options");
-        opts.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_1 as u32);
-        opts.set_target_spirv(shaderc::SpirvVersion::V1_3);
-        opts.set_optimization_level(shaderc::OptimizationLevel::Performance);
-        // Debug info keeps OpName / OpMemberName (the optimiser strips them otherwise), which the
-        // binding and struct checks read; the rest of it (source text, line numbers) is dropped
-        // below. The code is the same with or without it.
-        opts.set_generate_debug_info();
-        let inc_dir = glsl_dir.clone();
-        opts.set_include_callback(move |name, _ty, _from, _depth| {
-            let path = inc_dir.join(name);
-            fs::read_to_string(&path)
-                .map(|content| shaderc::ResolvedInclude { resolved_name: path.display().to_string(), content })
-                .map_err(|e| format!("cannot include {} (includes are relative to glsl/): {e}", path.display()))
-        });
-        match compiler.compile_into_spirv(&text, shaderc::ShaderKind::Compute, &rel_path, "main", Some(&opts)) {
-            Ok(art) => {
-                if art.get_num_warnings() > 0 {
-                    for line in art.get_warning_messages().lines() {
-                        println!("cargo:warning=glsl/{line}");
+        // A pass that includes lib/wide.glsl (directly or through another include) is built a
+        // second time with WIDE defined: its wide buffers then come through device addresses.
+        let wants_wide = std::rc::Rc::new(std::cell::Cell::new(false));
+        let narrow = compile(&compiler, &glsl_dir, &text, &rel_path, false, &wants_wide);
+        let wide = if wants_wide.get() {
+            Some(compile(&compiler, &glsl_dir, &text, &rel_path, true, &wants_wide))
+        } else {
+            None
+        };
+        let mut paths = Vec::new();
+        for (suffix, art) in [("", Some(narrow)), ("_wide", wide)] {
+            match art {
+                Some(Ok(art)) => {
+                    if art.get_num_warnings() > 0 {
+                        for line in art.get_warning_messages().lines() {
+                            println!("cargo:warning=glsl/{line}");
+                        }
                     }
+                    let spv_path = out_dir.join(format!("{stem}{suffix}.spv"));
+                    fs::write(&spv_path, keep_names_only(art.as_binary())).expect("write spv");
+                    paths.push(Some(spv_path));
                 }
-                let spv_path = out_dir.join(format!("{stem}.spv"));
-                fs::write(&spv_path, keep_names_only(art.as_binary())).expect("write spv");
-                let konst = stem.to_uppercase();
-                writeln!(
-                    generated,
-                    "/// `glsl/{rel_path}`.\npub const {konst}: Shader = Shader {{ name: \"{stem}\", path: \"{rel_path}\", \
-                     spirv: include_bytes!(r\"{}\") }};",
-                    spv_path.display()
-                )
-                .expect("fmt");
-                names.push(konst);
+                Some(Err(e)) => {
+                    failures.push(format!("glsl/{rel_path}{}:\n{e}", if suffix.is_empty() { "" } else { " (WIDE)" }));
+                    paths.push(None);
+                }
+                None => paths.push(None),
             }
-            Err(e) => failures.push(format!("glsl/{rel_path}:\n{e}")), // messages read `dir/file:line: ...`
         }
+        let Some(spv_path) = &paths[0] else { continue };
+        let konst = stem.to_uppercase();
+        let wide_field = match &paths[1] {
+            Some(p) => format!("Some(include_bytes!(r\"{}\"))", p.display()),
+            None => "None".to_string(),
+        };
+        writeln!(
+            generated,
+            "/// `glsl/{rel_path}`.\npub const {konst}: Shader = Shader {{ name: \"{stem}\", path: \"{rel_path}\", \
+             spirv: include_bytes!(r\"{}\"), wide: {wide_field} }};",
+            spv_path.display()
+        )
+        .expect("fmt");
+        names.push(konst);
     }
     if !failures.is_empty() {
         panic!("GLSL compilation failed:\n{}", failures.join("\n"));
@@ -127,6 +137,41 @@ fn main() {
         generated.push_str("}\n");
     }
     write_if_changed(&out_dir.join("shaders.rs"), &generated);
+}
+
+/// Compiles one pass (with `WIDE` defined when `wide`); `wants_wide` is set when it includes
+/// lib/wide.glsl.
+fn compile(
+    compiler: &shaderc::Compiler,
+    glsl_dir: &Path,
+    text: &str,
+    rel_path: &str,
+    wide: bool,
+    wants_wide: &std::rc::Rc<std::cell::Cell<bool>>,
+) -> Result<shaderc::CompilationArtifact, shaderc::Error> {
+    let mut opts = shaderc::CompileOptions::new().expect("shaderc options");
+    opts.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_1 as u32);
+    opts.set_target_spirv(shaderc::SpirvVersion::V1_3);
+    opts.set_optimization_level(shaderc::OptimizationLevel::Performance);
+    // Debug info keeps OpName / OpMemberName (the optimiser strips them otherwise), which the
+    // binding and struct checks read; the rest of it (source text, line numbers) is dropped
+    // by keep_names_only. The code is the same with or without it.
+    opts.set_generate_debug_info();
+    if wide {
+        opts.add_macro_definition("WIDE", Some("1"));
+    }
+    let inc_dir = glsl_dir.to_path_buf();
+    let flag = wants_wide.clone();
+    opts.set_include_callback(move |name, _ty, _from, _depth| {
+        if name == "lib/wide.glsl" {
+            flag.set(true);
+        }
+        let path = inc_dir.join(name);
+        fs::read_to_string(&path)
+            .map(|content| shaderc::ResolvedInclude { resolved_name: path.display().to_string(), content })
+            .map_err(|e| format!("cannot include {} (includes are relative to glsl/): {e}", path.display()))
+    });
+    compiler.compile_into_spirv(text, shaderc::ShaderKind::Compute, rel_path, "main", Some(&opts))
 }
 
 /// The module without its source text and line information (OpSource, OpSourceContinued,

@@ -4,7 +4,8 @@
 //! and [`spec`] (specialisation-constant ids).
 
 /// One embedded compute pass: its name (the file stem, unique across `glsl/`), its source path
-/// under `glsl/` and its SPIR-V. Build a pipeline with
+/// under `glsl/`, its SPIR-V, and for a pass that includes `lib/wide.glsl` the SPIR-V of its
+/// wide variant (built with `WIDE` defined; [`crate::vk::wide`]). Build a pipeline with
 /// [`ComputePipeline::embedded`](crate::vk::ComputePipeline::embedded) or
 /// [`Pass::new`](crate::vk::Pass::new).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -12,6 +13,7 @@ pub struct Shader {
     pub name: &'static str,
     pub path: &'static str,
     pub spirv: &'static [u8],
+    pub wide: Option<&'static [u8]>,
 }
 
 include!(concat!(env!("OUT_DIR"), "/shaders.rs"));

@@ -62,6 +62,7 @@ impl AppDevice {
             queue,
             subgroup_size_control_enabled: false,
             float32_atomic_add_enabled: false,
+            buffer_device_address_enabled: false,
         }
     }
 }

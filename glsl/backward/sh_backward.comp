@@ -11,6 +11,7 @@
 // dir = v / |v| with v = mean - centre: dL/dv = (dL/ddir - dir (dir . dL/ddir)) / |v|. The
 // basis derivatives are those of Inria's computeColorFromSH backward, in reference::sh's order.
 // One invocation per Gaussian, no shared memory.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/sh.glsl"
@@ -20,11 +21,26 @@ layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Sh, float)
+#define sh WIDE_AT(Sh, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer Sh { float sh[]; };
+#endif
 layout(std430, set = 0, binding = 3) readonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 4) readonly buffer ClampedMask { uint clamped_mask[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 5)
+#else
 layout(std430, set = 0, binding = 5) readonly buffer Grad2d { float grad2d[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, GradSh, float)
+#define grad_sh WIDE_AT(GradSh, 6)
+#else
 layout(std430, set = 0, binding = 6) writeonly buffer GradSh { float grad_sh[]; };
+#endif
 layout(std430, set = 0, binding = 7) writeonly buffer GradMeans { float grad_means[]; };
 
 // Floats per record (GAUSS_LEN or SURFEL_LEN); the colour is at the same offset in both.

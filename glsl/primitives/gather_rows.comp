@@ -3,12 +3,23 @@
 // the pass moves 32-bit words). Densification and pruning use it once per parameter buffer
 // (and per optimizer moment) to keep, duplicate or reorder Gaussians.
 // One invocation per output word; an index past the source reads as zero words.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
+#ifdef WIDE
+WIDE_REF(readonly, Rows, uint)
+#define rows WIDE_AT(Rows, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer Rows { uint rows[]; };
+#endif
 layout(std430, set = 0, binding = 1) readonly buffer Indices { uint indices[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, OutRows, uint)
+#define out_rows WIDE_AT(OutRows, 2)
+#else
 layout(std430, set = 0, binding = 2) writeonly buffer OutRows { uint out_rows[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     uint row_len;

@@ -14,6 +14,7 @@
 //        A Gaussian whose active SH coefficients or colour are not finite is culled here:
 //        tiles_touched[i] = radii[i] = 0 and cull_reasons[i] = non-finite, like the reference.
 // One invocation per Gaussian; the SH constants are reference::sh's, in Inria's order.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/sh.glsl"
@@ -22,7 +23,12 @@ layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Sh, float)
+#define sh WIDE_AT(Sh, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer Sh { float sh[]; };
+#endif
 layout(std430, set = 0, binding = 3) readonly buffer Depths { float depths[]; };
 layout(std430, set = 0, binding = 4) buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 5) buffer Radii { uint radii[]; };

@@ -9,13 +9,34 @@
 // Bias correction as torch.optim.Adam: step_size = lr / (1 - beta1^t),
 //   p -= step_size * m / (sqrt(v) / sqrt(1 - beta2^t) + eps). A non-finite gradient element is
 // skipped (parameter and moments unchanged) so one bad pixel cannot poison the scene.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
+#ifdef WIDE
+WIDE_REF(, Params, float)
+#define params WIDE_AT(Params, 0)
+#else
 layout(std430, set = 0, binding = 0) buffer Params { float params[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Grads, float)
+#define grads WIDE_AT(Grads, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Grads { float grads[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(, ExpAvg, float)
+#define exp_avg WIDE_AT(ExpAvg, 2)
+#else
 layout(std430, set = 0, binding = 2) buffer ExpAvg { float exp_avg[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(, ExpAvgSq, float)
+#define exp_avg_sq WIDE_AT(ExpAvgSq, 3)
+#else
 layout(std430, set = 0, binding = 3) buffer ExpAvgSq { float exp_avg_sq[]; };
+#endif
 // Nonzero: skip the step (the training step's gate, glsl/train/step_gate.comp: its frame overflowed
 // the intersection capacity or its loss is not finite, so the step is rerun or refused).
 layout(std430, set = 0, binding = 4) readonly buffer StepGate { uint step_gate; };

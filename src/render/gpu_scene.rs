@@ -37,6 +37,27 @@ pub(crate) fn check_storage_range(ctx: &Context, name: &str, bytes: u64) -> Resu
     Ok(())
 }
 
+/// Refuses a buffer that passes with a wide variant (`vk::wide`) cannot bind either: over the
+/// storage-buffer range on a device without buffer device addresses, or over the device's
+/// largest buffer. Scene attributes, gradients and moments are checked so: their large
+/// consumers (SH colour and backward, Adam, densification's gathers) have wide variants, and
+/// a pass without one refuses an over-range buffer at dispatch, naming itself.
+pub(crate) fn check_wide_range(ctx: &Context, name: &str, bytes: u64) -> Result<()> {
+    if !ctx.info().buffer_device_address {
+        return check_storage_range(ctx, name, bytes);
+    }
+    let max = crate::vk::wide::max_buffer_bytes(ctx);
+    if bytes > max {
+        return Err(Error::InvalidArgument(format!(
+            "buffer {name:?} would be {bytes} bytes ({:.1} MiB), over the device's largest buffer of {max} bytes \
+             ({:.1} MiB); train or render fewer Gaussians on this device",
+            bytes as f64 / (1 << 20) as f64,
+            max as f64 / (1 << 20) as f64
+        )));
+    }
+    Ok(())
+}
+
 impl GpuScene {
     /// Validates `scene` (array lengths, SH degree, extra attributes) and uploads it. Values
     /// are not checked: non-finite Gaussians are culled by the renderer, as by the reference.
@@ -46,7 +67,7 @@ impl GpuScene {
         let schema = scene.schema();
         let values = scene.attribute_values();
         for (spec, data) in schema.attributes().iter().zip(&values) {
-            check_storage_range(ctx, &spec.name, std::mem::size_of_val(*data) as u64)?;
+            check_wide_range(ctx, &spec.name, std::mem::size_of_val(*data) as u64)?;
         }
         let buffers = schema
             .attributes()
@@ -83,7 +104,7 @@ impl GpuScene {
             .iter()
             .map(|spec| {
                 let count = u64::from(len) * u64::from(spec.width);
-                check_storage_range(ctx, &spec.name, count * 4)?;
+                check_wide_range(ctx, &spec.name, count * 4)?;
                 Buffer::with_len::<f32>(ctx, &format!("{label} {}", spec.name), count.max(1) as usize)
             })
             .collect()
@@ -95,7 +116,7 @@ impl GpuScene {
             .iter()
             .map(|spec| {
                 let count = u64::from(len) * u64::from(spec.width);
-                check_storage_range(ctx, &spec.name, count * 4)?;
+                check_wide_range(ctx, &spec.name, count * 4)?;
                 let b = Buffer::with_len::<f32>(ctx, &spec.name, count.max(1) as usize)?;
                 zero_buffer(&b)?;
                 Ok(b)

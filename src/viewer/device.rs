@@ -153,6 +153,7 @@ impl WindowDevice {
             queue: self.queue,
             subgroup_size_control_enabled: self.subgroup_size_control,
             float32_atomic_add_enabled: self.float32_atomic_add,
+            buffer_device_address_enabled: false,
         }
     }
 

@@ -10,7 +10,7 @@
 //! [`Recorder::dispatch`]: super::Recorder::dispatch
 
 use std::marker::PhantomData;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use super::{reflect, BindingInfo, Buffer, ComputePipeline, Context};
 use crate::error::{Error, Result};
@@ -72,7 +72,7 @@ macro_rules! bindings {
 /// Checks reflected `bindings` of pass `pass` against the layout `L` (see the module docs).
 pub fn check_bindings<L: BindingLayout>(pass: &str, bindings: &[BindingInfo]) -> Result<()> {
     let err = |reason: String| Error::Shader { name: pass.to_string(), reason };
-    for b in bindings {
+    for b in bindings.iter().filter(|b| !super::wide::is_address_table(b)) {
         let Some((field, expected)) = L::FIELDS.get(b.binding as usize) else {
             return Err(err(format!(
                 "binding {} (block \"{}\") has no field in {}, which has {} ({})",
@@ -98,7 +98,17 @@ pub fn check_bindings<L: BindingLayout>(pass: &str, bindings: &[BindingInfo]) ->
 /// A compute pipeline built for the bindings struct `L` (see the module docs).
 pub struct Pass<L: BindingLayout> {
     pipeline: ComputePipeline,
+    /// For a shader with a wide variant ([`super::wide`]): what builds it, and it once built.
+    wide: Option<Box<WideVariant>>,
     _layout: PhantomData<fn() -> L>,
+}
+
+/// A pass's wide variant, built when a dispatch first needs it.
+struct WideVariant {
+    shader: Shader,
+    spirv: &'static [u8],
+    spec: Vec<(u32, u32)>,
+    pipeline: OnceLock<ComputePipeline>,
 }
 
 impl<L: BindingLayout> Pass<L> {
@@ -108,14 +118,38 @@ impl<L: BindingLayout> Pass<L> {
         reflect::check_spirv_structure(shader.name, shader.spirv)?;
         let refl = reflect::reflect(shader.name, shader.spirv)?;
         check_bindings::<L>(shader.name, &refl.bindings)?;
-        Ok(Self { pipeline: ComputePipeline::embedded(ctx, shader, spec)?, _layout: PhantomData })
+        Ok(Self {
+            pipeline: ComputePipeline::embedded(ctx, shader, spec)?,
+            wide: shader
+                .wide
+                .map(|spirv| Box::new(WideVariant { shader, spirv, spec: spec.to_vec(), pipeline: OnceLock::new() })),
+            _layout: PhantomData,
+        })
     }
 
     /// Wraps a pipeline built elsewhere (e.g. from the application's own SPIR-V with
     /// [`ComputePipeline::new`]) after checking its bindings against `L`.
     pub fn from_pipeline(pipeline: ComputePipeline) -> Result<Self> {
         check_bindings::<L>(pipeline.name(), pipeline.bindings())?;
-        Ok(Self { pipeline, _layout: PhantomData })
+        Ok(Self { pipeline, wide: None, _layout: PhantomData })
+    }
+
+    /// The pipeline a dispatch with `buffers` runs: the wide variant when the shader has one and
+    /// [`super::wide`] wants it (built on first use, its bindings checked against `L`), else
+    /// the pass's own.
+    pub fn pipeline_for(&self, buffers: &[&Buffer]) -> Result<&ComputePipeline> {
+        let Some(wide) = &self.wide else { return Ok(&self.pipeline) };
+        if !super::wide::wanted(self.context(), buffers) {
+            return Ok(&self.pipeline);
+        }
+        if let Some(p) = wide.pipeline.get() {
+            return Ok(p);
+        }
+        let p = ComputePipeline::new(self.context(), wide.shader.name, wide.spirv, &wide.spec)?;
+        check_bindings::<L>(wide.shader.name, p.bindings())?;
+        // Another thread may have built it meanwhile: either copy is the same pipeline.
+        let _ = wide.pipeline.set(p);
+        Ok(wide.pipeline.get().unwrap_or(&self.pipeline))
     }
 
     pub fn pipeline(&self) -> &ComputePipeline {

@@ -40,9 +40,13 @@ const DEDICATED_ABOVE: u64 = 32 << 20;
 
 impl Buffer {
     pub fn new(ctx: &Arc<Context>, name: &str, size: u64, memory: Memory) -> Result<Self> {
-        let usage = vk::BufferUsageFlags::STORAGE_BUFFER
+        let mut usage = vk::BufferUsageFlags::STORAGE_BUFFER
             | vk::BufferUsageFlags::TRANSFER_SRC
             | vk::BufferUsageFlags::TRANSFER_DST;
+        if ctx.info().buffer_device_address {
+            // Wide passes reach buffers over the storage-buffer range through addresses (vk::wide).
+            usage |= vk::BufferUsageFlags::SHADER_DEVICE_ADDRESS;
+        }
         let info =
             vk::BufferCreateInfo::default().size(size.max(4)).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         let device = &ctx.device;
@@ -139,8 +143,9 @@ impl Buffer {
     /// # Safety
     /// `raw` must be a valid `VkBuffer` of `ctx`'s device (the application's, with
     /// [`Context::from_external`]), bound to memory, at least `size` bytes, created with
-    /// `STORAGE_BUFFER | TRANSFER_SRC | TRANSFER_DST` usage, and it must outlive this `Buffer`
-    /// and every submission that uses it.
+    /// `STORAGE_BUFFER | TRANSFER_SRC | TRANSFER_DST` usage (and `SHADER_DEVICE_ADDRESS` when
+    /// the context was made with `buffer_device_address_enabled`), and it must outlive this
+    /// `Buffer` and every submission that uses it.
     pub unsafe fn from_external(ctx: &Arc<Context>, raw: vk::Buffer, size: u64, name: &str) -> Result<Self> {
         if raw == vk::Buffer::null() || size == 0 || !size.is_multiple_of(4) {
             return Err(Error::InvalidArgument(format!(
@@ -187,6 +192,24 @@ impl Buffer {
     pub fn context(&self) -> &Arc<Context> {
         &self.ctx
     }
+    /// The buffer's device address (`vkGetBufferDeviceAddress`), for passes that reach it
+    /// through a pointer ([`super::wide`]); an error when the context has no buffer device
+    /// addresses.
+    pub fn device_address(&self) -> Result<u64> {
+        if !self.ctx.info().buffer_device_address {
+            return Err(Error::InvalidArgument(format!(
+                "buffer {:?}: the device has no buffer device addresses (bufferDeviceAddress)",
+                self.name
+            )));
+        }
+        // SAFETY: a valid buffer of this device, created with SHADER_DEVICE_ADDRESS usage (ours
+        // above; the application's by from_external's contract) on a device with the feature on.
+        let address = unsafe {
+            self.ctx.device.get_buffer_device_address(&vk::BufferDeviceAddressInfo::default().buffer(self.raw))
+        };
+        Ok(address)
+    }
+
     /// Number of whole `T` elements that fit.
     pub fn len_of<T>(&self) -> usize {
         (self.size / std::mem::size_of::<T>() as u64) as usize

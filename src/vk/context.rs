@@ -81,6 +81,14 @@ pub struct DeviceInfo {
     /// `maxPerStageDescriptorStorageBuffers`: a pass with more bindings is refused.
     pub max_storage_buffers_per_stage: u32,
     pub float32_atomic_add: bool,
+    /// `bufferDeviceAddress` (Vulkan 1.2), enabled when present: passes with a wide variant
+    /// reach buffers over `max_storage_buffer_range` through their addresses ([`super::wide`]).
+    pub buffer_device_address: bool,
+    /// `minStorageBufferOffsetAlignment`.
+    pub min_storage_buffer_offset_alignment: u64,
+    /// The largest single buffer: `maxMemoryAllocationSize`, and `maxBufferSize` where the
+    /// device reports it (Vulkan 1.3).
+    pub max_buffer_bytes: u64,
     pub timestamp_period_ns: f32,
     pub timestamp_valid_bits: u32,
     pub queue_family: u32,
@@ -131,6 +139,8 @@ impl std::fmt::Display for DeviceInfo {
         writeln!(f, "max workgroup count:     {:?}", self.max_workgroup_count)?;
         writeln!(f, "max push constants:      {} bytes", self.max_push_constants)?;
         writeln!(f, "float32 atomic add:      {}", self.float32_atomic_add)?;
+        writeln!(f, "buffer device address:   {}", self.buffer_device_address)?;
+        writeln!(f, "largest buffer:          {} bytes", self.max_buffer_bytes)?;
         write!(
             f,
             "timestamps:              {} ns/tick, {} valid bits",
@@ -188,6 +198,10 @@ pub struct ExternalDevice {
     pub subgroup_size_control_enabled: bool,
     /// Whether VK_EXT_shader_atomic_float with shaderBufferFloat32AtomicAdd was enabled.
     pub float32_atomic_add_enabled: bool,
+    /// Whether the device was created with `bufferDeviceAddress` (Vulkan 1.2 features). Then
+    /// passes reach buffers larger than the storage-buffer range through their addresses; the
+    /// application's own buffers bound to such passes need `SHADER_DEVICE_ADDRESS` usage.
+    pub buffer_device_address_enabled: bool,
 }
 
 fn vk_version(v: u32) -> String {
@@ -237,6 +251,7 @@ fn cstr_field(raw: &[c_char]) -> String {
 /// pointers stay valid while it is used.
 #[derive(Default)]
 struct FeatureChain {
+    v12: vk::PhysicalDeviceVulkan12Features<'static>,
     v13: vk::PhysicalDeviceVulkan13Features<'static>,
     atomic_float: vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT<'static>,
 }
@@ -325,7 +340,7 @@ impl Context {
             device: device.clone(),
             physical_device: physical,
             debug_settings: Default::default(),
-            buffer_device_address: false,
+            buffer_device_address: info.buffer_device_address,
             allocation_sizes: Default::default(),
         });
         let allocator = match allocator {
@@ -387,6 +402,7 @@ impl Context {
         let mut info = Self::query_info(&ext.instance, ext.physical_device, index).map_err(Error::NoDevice)?;
         info.subgroup_size_pinned &= ext.subgroup_size_control_enabled;
         info.float32_atomic_add &= ext.float32_atomic_add_enabled;
+        info.buffer_device_address &= ext.buffer_device_address_enabled;
         if ext.queue_family != info.queue_family {
             info.queue_family = ext.queue_family;
         }
@@ -396,7 +412,7 @@ impl Context {
             device: ext.device.clone(),
             physical_device: ext.physical_device,
             debug_settings: Default::default(),
-            buffer_device_address: false,
+            buffer_device_address: info.buffer_device_address,
             allocation_sizes: Default::default(),
         })?;
         // SAFETY: valid device; an empty cache owned by this context.
@@ -484,10 +500,15 @@ impl Context {
             let mut subgroup = vk::PhysicalDeviceSubgroupProperties::default();
             let mut size_control = vk::PhysicalDeviceSubgroupSizeControlProperties::default();
             let mut driver = vk::PhysicalDeviceDriverProperties::default();
-            let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut subgroup).push_next(&mut driver);
+            let mut maintenance3 = vk::PhysicalDeviceMaintenance3Properties::default();
+            let mut maintenance4 = vk::PhysicalDeviceMaintenance4Properties::default();
+            let mut props2 = vk::PhysicalDeviceProperties2::default()
+                .push_next(&mut subgroup)
+                .push_next(&mut driver)
+                .push_next(&mut maintenance3);
             let is13 = props.api_version >= vk::API_VERSION_1_3;
             if is13 {
-                props2 = props2.push_next(&mut size_control);
+                props2 = props2.push_next(&mut size_control).push_next(&mut maintenance4);
             }
             instance.get_physical_device_properties2(pd, &mut props2);
 
@@ -495,7 +516,7 @@ impl Context {
             let exts = instance.enumerate_device_extension_properties(pd).unwrap_or_default();
             let has_atomic_float =
                 exts.iter().any(|e| e.extension_name_as_c_str() == Ok(ash::ext::shader_atomic_float::NAME));
-            let mut features2 = vk::PhysicalDeviceFeatures2::default();
+            let mut features2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut chain.v12);
             if is13 {
                 features2 = features2.push_next(&mut chain.v13);
             }
@@ -549,6 +570,13 @@ impl Context {
                 max_push_constants: props.limits.max_push_constants_size,
                 max_storage_buffers_per_stage: props.limits.max_per_stage_descriptor_storage_buffers,
                 float32_atomic_add: has_atomic_float && chain.atomic_float.shader_buffer_float32_atomic_add == vk::TRUE,
+                buffer_device_address: chain.v12.buffer_device_address == vk::TRUE,
+                min_storage_buffer_offset_alignment: props.limits.min_storage_buffer_offset_alignment.max(1),
+                max_buffer_bytes: if is13 {
+                    maintenance3.max_memory_allocation_size.min(maintenance4.max_buffer_size)
+                } else {
+                    maintenance3.max_memory_allocation_size
+                },
                 timestamp_period_ns: props.limits.timestamp_period,
                 timestamp_valid_bits,
                 queue_family,
@@ -567,6 +595,7 @@ impl Context {
         let mut ext_names: Vec<*const c_char> = Vec::new();
         let mut v13 = vk::PhysicalDeviceVulkan13Features::default();
         let mut atomic_float = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default();
+        let mut v12 = vk::PhysicalDeviceVulkan12Features::default().buffer_device_address(info.buffer_device_address);
         if info.subgroup_size_pinned {
             v13 = v13.subgroup_size_control(true).compute_full_subgroups(true);
         }
@@ -576,6 +605,9 @@ impl Context {
         }
         let mut create =
             vk::DeviceCreateInfo::default().queue_create_infos(&queue_info).enabled_extension_names(&ext_names);
+        if info.buffer_device_address {
+            create = create.push_next(&mut v12);
+        }
         if info.subgroup_size_pinned {
             create = create.push_next(&mut v13);
         }

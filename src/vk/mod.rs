@@ -14,6 +14,7 @@ mod profile;
 mod recorder;
 pub mod reflect;
 mod reuse;
+pub mod wide;
 
 pub use bindings::{check_bindings, BindingLayout, Pass};
 pub use buffer::{Buffer, Memory};

@@ -19,8 +19,12 @@ pub struct ComputePipeline {
     pub(crate) pipeline: vk::Pipeline,
     pub(crate) layout: vk::PipelineLayout,
     pub(crate) set_layout: vk::DescriptorSetLayout,
+    /// The bindings the pass's buffers go to (without a wide variant's address table).
     bindings: Vec<BindingInfo>,
     push_constant_size: u32,
+    /// A wide variant: binding `WIDE_ADDRESS_BINDING` holds the addresses of the buffers it
+    /// has no descriptor for ([`super::wide`]).
+    wide: bool,
 }
 
 impl ComputePipeline {
@@ -35,7 +39,10 @@ impl ComputePipeline {
         }
         let words = ash::util::read_spv(&mut std::io::Cursor::new(spirv)).map_err(|e| shader_err(format!("{e}")))?;
         check_spirv_structure(name, spirv)?;
-        let refl = reflect(name, spirv)?;
+        let mut refl = reflect(name, spirv)?;
+        // A wide variant's address table (lib/wide.glsl) is the recorder's to bind, not the pass's.
+        let table = refl.bindings.iter().position(super::wide::is_address_table);
+        let wide_table = table.map(|i| refl.bindings.remove(i));
         if refl.push_constant_size > ctx.info().max_push_constants {
             return Err(shader_err(format!(
                 "push constants of {} bytes exceed the device's {}",
@@ -62,6 +69,7 @@ impl ComputePipeline {
         let layout_bindings: Vec<vk::DescriptorSetLayoutBinding> = refl
             .bindings
             .iter()
+            .chain(&wide_table)
             .map(|b| {
                 vk::DescriptorSetLayoutBinding::default()
                     .binding(b.binding)
@@ -139,6 +147,7 @@ impl ComputePipeline {
             set_layout,
             bindings: refl.bindings,
             push_constant_size: refl.push_constant_size,
+            wide: wide_table.is_some(),
         })
     }
 
@@ -153,6 +162,10 @@ impl ComputePipeline {
     /// The bindings the SPIR-V actually uses (the optimiser drops unused ones).
     pub fn bindings(&self) -> &[BindingInfo] {
         &self.bindings
+    }
+    /// Whether this is a wide variant (buffers without a descriptor come by address).
+    pub fn is_wide(&self) -> bool {
+        self.wide
     }
     /// How many buffers a dispatch takes: one per binding slot 0..=highest used binding.
     pub fn binding_slots(&self) -> usize {

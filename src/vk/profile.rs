@@ -149,6 +149,10 @@ pub struct DeviceProfile {
     /// `profile_dispatches`: every `Recorder` made on the context stamps a timestamp after
     /// every dispatch (per-pass GPU times; `Recorder::set_profile` overrides per recorder). Off.
     pub profile_dispatches: bool,
+    /// `wide_always`: passes with a wide variant take it even when every buffer fits the
+    /// storage-buffer range (tests run the wide variants on small scenes with it; `vk::wide`).
+    /// Off: the wide variant runs only for buffers over the range. Needs buffer device addresses.
+    pub wide_always: bool,
 }
 
 /// What values a knob takes.
@@ -191,6 +195,7 @@ const KNOBS: &[Knob] = &[
     count("tsdf_voxels", 1, 1024, "TSDF integration: voxels per invocation"),
     Knob { key: "ssim_fused", kind: Kind::Flag, help: "SSIM loss in one pass each way (off: separable passes)" },
     Knob { key: "profile_dispatches", kind: Kind::Flag, help: "timestamp after every dispatch (per-pass times)" },
+    Knob { key: "wide_always", kind: Kind::Flag, help: "wide variants (device addresses) even for buffers that fit" },
 ];
 
 /// A parsed knob value.
@@ -335,6 +340,7 @@ impl DeviceProfile {
             tsdf_voxels: 8,
             ssim_fused: true,
             profile_dispatches: false,
+            wide_always: false,
         };
         for o in overrides {
             p.set(o)?;
@@ -389,6 +395,7 @@ impl DeviceProfile {
             ("tsdf_voxels", Count(v)) => self.tsdf_voxels = v,
             ("ssim_fused", Flag(v)) => self.ssim_fused = v,
             ("profile_dispatches", Flag(v)) => self.profile_dispatches = v,
+            ("wide_always", Flag(v)) => self.wide_always = v,
             (key, _) if KNOBS.iter().any(|k| k.key == key) => return Err(wrong()),
             (key, _) => {
                 return Err(Error::InvalidArgument(format!("unknown tuning key {key:?}; keys: {}", valid_keys())))
@@ -419,6 +426,7 @@ impl DeviceProfile {
             "tsdf_voxels" => Count(self.tsdf_voxels),
             "ssim_fused" => Flag(self.ssim_fused),
             "profile_dispatches" => Flag(self.profile_dispatches),
+            "wide_always" => Flag(self.wide_always),
             _ => return None,
         })
     }
@@ -480,6 +488,9 @@ mod tests {
             max_push_constants: 128,
             max_storage_buffers_per_stage: 32,
             float32_atomic_add: false,
+            buffer_device_address: false,
+            min_storage_buffer_offset_alignment: 16,
+            max_buffer_bytes: 1 << 32,
             timestamp_period_ns: 1.0,
             timestamp_valid_bits: 64,
             queue_family: 0,

@@ -72,6 +72,8 @@ pub struct Recorder<'a> {
     external: bool,
     /// Submitted and not yet seen finished (its objects must not be reset or reused).
     in_flight: bool,
+    /// Address tables of the wide dispatches recorded ([`super::wide`]).
+    wide_tables: super::wide::AddressTables,
     _borrows: PhantomData<&'a ()>,
 }
 
@@ -104,6 +106,7 @@ impl<'a> Recorder<'a> {
             profile: ctx.profile().profile_dispatches,
             external,
             in_flight: false,
+            wide_tables: Default::default(),
             _borrows: PhantomData,
         };
         if !external {
@@ -249,6 +252,7 @@ impl<'a> Recorder<'a> {
         self.pools_used = 0;
         self.sets_in_last_pool = SETS_PER_POOL;
         self.dispatches = 0;
+        self.wide_tables.reset();
         self.begin()
     }
 
@@ -339,6 +343,83 @@ impl<'a> Recorder<'a> {
         Ok(set)
     }
 
+    /// Checks `buffers` against `pipeline`'s bindings and writes a descriptor set for them: each
+    /// binding the pipeline has gets its buffer (at most the storage-buffer range); a wide
+    /// variant's address table gets a slot holding the addresses of the others.
+    fn bind_set(&mut self, pipeline: &ComputePipeline, buffers: &[&'a Buffer]) -> Result<vk::DescriptorSet> {
+        let name = pipeline.name();
+        let bindings = pipeline.bindings();
+        let max_range = u64::from(self.ctx.info().max_storage_buffer_range);
+        for b in bindings {
+            let buf = buffers[b.binding as usize];
+            if buf.size() > max_range {
+                let how = if pipeline.is_wide() {
+                    "this binding has no wide form (lib/wide.glsl)"
+                } else if self.ctx.info().buffer_device_address {
+                    "the pass has no wide variant (lib/wide.glsl)"
+                } else {
+                    "the device has no buffer device addresses"
+                };
+                return Err(Error::InvalidArgument(format!(
+                    "pass {name}: buffer {:?} for binding {} ({}) is {} bytes, over the device's \
+                     storage-buffer range of {max_range} bytes, and {how}; split the work",
+                    buf.name(),
+                    b.binding,
+                    b.name,
+                    buf.size()
+                )));
+            }
+        }
+        let table = if pipeline.is_wide() {
+            let mut addresses = vec![0u64; buffers.len()];
+            for (i, buf) in buffers.iter().enumerate() {
+                if !bindings.iter().any(|b| b.binding as usize == i) {
+                    let a = buf.device_address()?;
+                    if a % 16 != 0 {
+                        return Err(Error::InvalidArgument(format!(
+                            "pass {name}: buffer {:?} is at device address {a:#x}, not 16-byte aligned",
+                            buf.name()
+                        )));
+                    }
+                    addresses[i] = a;
+                }
+            }
+            self.ctx.reuse.count_wide_dispatch();
+            Some(self.wide_tables.write(&self.ctx, &addresses)?)
+        } else {
+            None
+        };
+        let set = self.allocate_set(pipeline.set_layout, bindings.len() as u32 + u32::from(table.is_some()))?;
+        let mut infos: Vec<[vk::DescriptorBufferInfo; 1]> = bindings
+            .iter()
+            .map(|b| {
+                let buf = buffers[b.binding as usize];
+                [vk::DescriptorBufferInfo::default().buffer(buf.raw()).offset(0).range(vk::WHOLE_SIZE)]
+            })
+            .collect();
+        let mut targets: Vec<(u32, vk::DescriptorType)> =
+            bindings.iter().map(|b| (b.binding, b.descriptor_type)).collect();
+        if let Some((raw, offset, range)) = table {
+            infos.push([vk::DescriptorBufferInfo::default().buffer(raw).offset(offset).range(range)]);
+            targets.push((super::wide::ADDRESS_BINDING, vk::DescriptorType::STORAGE_BUFFER));
+        }
+        let writes: Vec<vk::WriteDescriptorSet> = targets
+            .iter()
+            .zip(&infos)
+            .map(|((binding, ty), info)| {
+                vk::WriteDescriptorSet::default()
+                    .dst_set(set)
+                    .dst_binding(*binding)
+                    .descriptor_type(*ty)
+                    .buffer_info(info)
+            })
+            .collect();
+        // SAFETY: the set was just allocated from this recorder's pool; the buffers are alive
+        // for 'a (borrowed) and the table blocks for the recorder's life.
+        unsafe { self.ctx.device.update_descriptor_sets(&writes, &[]) };
+        Ok(set)
+    }
+
     /// Records one dispatch of `pass` with the buffers of `bindings` (its bindings struct),
     /// `push` as push constants (size must equal the shader's block) and `groups` workgroups.
     pub fn dispatch<L: BindingLayout>(
@@ -348,7 +429,8 @@ impl<'a> Recorder<'a> {
         push: &[u8],
         groups: [u32; 3],
     ) -> Result<()> {
-        self.dispatch_buffers(pass.pipeline(), &L::buffers(bindings), push, groups)
+        let buffers = L::buffers(bindings);
+        self.dispatch_buffers(pass.pipeline_for(&buffers)?, &buffers, push, groups)
     }
 
     /// Records one dispatch of `pipeline` with `buffers[i]` bound to binding i (every binding
@@ -396,44 +478,11 @@ impl<'a> Recorder<'a> {
                 )));
             }
         }
-        let max_range = info.max_storage_buffer_range as u64;
-        for b in bindings {
-            let buf = buffers[b.binding as usize];
-            if buf.size() > max_range {
-                return Err(Error::InvalidArgument(format!(
-                    "pass {name}: buffer {:?} for binding {} ({}) is {} bytes, over the device's \
-                     storage-buffer range of {max_range} bytes; split the work",
-                    buf.name(),
-                    b.binding,
-                    b.name,
-                    buf.size()
-                )));
-            }
-        }
-        let set = self.allocate_set(pipeline.set_layout, bindings.len() as u32)?;
-        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = bindings
-            .iter()
-            .map(|b| {
-                let buf = buffers[b.binding as usize];
-                [vk::DescriptorBufferInfo::default().buffer(buf.raw()).offset(0).range(vk::WHOLE_SIZE)]
-            })
-            .collect();
-        let writes: Vec<vk::WriteDescriptorSet> = bindings
-            .iter()
-            .zip(&infos)
-            .map(|(b, info)| {
-                vk::WriteDescriptorSet::default()
-                    .dst_set(set)
-                    .dst_binding(b.binding)
-                    .descriptor_type(b.descriptor_type)
-                    .buffer_info(info)
-            })
-            .collect();
+        let set = self.bind_set(pipeline, buffers)?;
         self.barrier_before_command();
         let device = &self.ctx.device;
         // SAFETY: recording; the set, pipeline and buffers are alive for 'a (borrowed).
         unsafe {
-            device.update_descriptor_sets(&writes, &[]);
             device.cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipeline.pipeline);
             device.cmd_bind_descriptor_sets(self.cmd, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &[set], &[]);
             if !push.is_empty() {

@@ -56,6 +56,7 @@ pub(crate) struct Reuse {
     submissions: AtomicU64,
     slot_creations: AtomicU64,
     staging_creations: AtomicU64,
+    wide_dispatches: AtomicU64,
 }
 
 impl Reuse {
@@ -98,6 +99,9 @@ impl Reuse {
     pub(crate) fn count_slot_creation(&self) {
         self.slot_creations.fetch_add(1, Ordering::Relaxed);
     }
+    pub(crate) fn count_wide_dispatch(&self) {
+        self.wide_dispatches.fetch_add(1, Ordering::Relaxed);
+    }
     pub(crate) fn count_staging_creation(&self) {
         self.staging_creations.fetch_add(1, Ordering::Relaxed);
     }
@@ -107,6 +111,7 @@ impl Reuse {
             submissions: self.submissions.load(Ordering::Relaxed),
             recorder_objects_created: self.slot_creations.load(Ordering::Relaxed),
             staging_buffers_created: self.staging_creations.load(Ordering::Relaxed),
+            wide_dispatches: self.wide_dispatches.load(Ordering::Relaxed),
         }
     }
 
@@ -129,6 +134,9 @@ pub struct SubmissionCounters {
     pub recorder_objects_created: u64,
     /// Staging buffers created for uploads and downloads (not reused).
     pub staging_buffers_created: u64,
+    /// Dispatches recorded with a pass's wide variant (buffers through device addresses,
+    /// [`vk::wide`](super::wide)).
+    pub wide_dispatches: u64,
 }
 
 impl std::ops::Sub for SubmissionCounters {
@@ -138,6 +146,7 @@ impl std::ops::Sub for SubmissionCounters {
             submissions: self.submissions - o.submissions,
             recorder_objects_created: self.recorder_objects_created - o.recorder_objects_created,
             staging_buffers_created: self.staging_buffers_created - o.staging_buffers_created,
+            wide_dispatches: self.wide_dispatches - o.wide_dispatches,
         }
     }
 }

@@ -1,0 +1,262 @@
+//! Wide bindings (`vk::wide`): buffers over the device's storage-buffer range (128 MiB on
+//! lavapipe) through buffer device addresses. The wide variants against the narrow ones bit for
+//! bit on small inputs (`wide_always`), the over-range kernels against the narrow kernel or the
+//! CPU, and a training step of a 720k-Gaussian SH-degree-3 scene (138 MB of SH coefficients,
+//! with gradients and moments as large) against the same step of its visible part alone.
+
+mod common;
+
+use std::sync::Arc;
+
+use glam::Vec3;
+use vksplat::attributes::LearningRates;
+use vksplat::camera::Camera;
+use vksplat::kernels::{Adam, AdamStep, Gather};
+use vksplat::render::{GpuScene, RenderOptions};
+use vksplat::scene::GaussianScene;
+use vksplat::train::{StepView, TrainStep};
+use vksplat::vk::{Buffer, Context, ContextOptions, Recorder};
+
+const POISON: u32 = 0x7FC0_DEAD;
+
+fn ctx_with(tune: &[&str]) -> Arc<Context> {
+    let mut opts = ContextOptions::from_env();
+    opts.validation = true;
+    opts.tune = tune.iter().map(|t| t.parse().unwrap()).collect();
+    Context::with_options(&opts).unwrap()
+}
+
+fn has_addresses(ctx: &Context) -> bool {
+    if !ctx.info().buffer_device_address {
+        eprintln!("skipped: {} has no buffer device addresses", ctx.info().name);
+        return false;
+    }
+    true
+}
+
+/// The passes that reach scene-sized rows through addresses have wide variants.
+#[test]
+fn the_large_row_passes_have_wide_variants() {
+    use vksplat::shaders::*;
+    for s in [SH_COLOR, SH_BACKWARD, ADAM, GATHER_ROWS] {
+        assert!(s.wide.is_some(), "{} has no wide variant", s.name);
+    }
+    assert!(PROJECT.wide.is_none(), "project binds only 16-byte rows");
+    let wide = ALL.iter().filter(|s| s.wide.is_some()).count();
+    assert!(wide >= 4, "{wide} wide variants");
+}
+
+/// `n` Gaussians at SH degree 3 in front of a camera at the origin looking down +z.
+fn visible_scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
+    let mut g = common::Gen(rng);
+    let mut s = GaussianScene { sh_degree: 3, ..GaussianScene::default() };
+    for _ in 0..n {
+        let z = g.range(2.5, 5.0);
+        s.means.push([z * g.range(-0.45, 0.45), z * g.range(-0.35, 0.35), z]);
+        let ls = g.range(-3.5, -2.0);
+        s.log_scales.push([ls, ls + g.range(-0.3, 0.3), ls + g.range(-0.3, 0.3)]);
+        s.quats.push([g.range(0.5, 1.0), g.range(-0.5, 0.5), g.range(-0.5, 0.5), g.range(-0.5, 0.5)]);
+        s.opacity_logits.push(g.range(-1.0, 2.0));
+        s.sh.extend((0..48).map(|k| if k < 3 { g.range(-0.5, 0.5) } else { g.range(-0.1, 0.1) }));
+    }
+    s
+}
+
+struct Views {
+    cameras: Vec<Camera>,
+    targets: Vec<Vec<f32>>,
+}
+
+fn views(rng: &mut common::Rng, w: u32, h: u32) -> Views {
+    let mut g = common::Gen(rng);
+    let mut cameras = Vec::new();
+    let mut targets = Vec::new();
+    for k in 0..2 {
+        let eye = Vec3::new(0.15 * k as f32 - 0.1, 0.05 * k as f32, 0.0);
+        cameras.push(Camera::look_at(w, h, w as f32, w as f32, eye, Vec3::new(0.0, 0.0, 4.0), Vec3::NEG_Y));
+        targets.push((0..3 * w * h).map(|_| g.range(0.2, 0.8)).collect());
+    }
+    Views { cameras, targets }
+}
+
+/// `steps` deterministic training steps over the views in turn: the scene after them, the total
+/// losses, and the wide dispatches recorded.
+fn train(ctx: &Arc<Context>, host: &GaussianScene, views: &Views, steps: u32) -> (GaussianScene, Vec<f32>, u64) {
+    let (w, h) = (views.cameras[0].width, views.cameras[0].height);
+    let scene = GpuScene::upload(ctx, host).unwrap();
+    let m = GpuScene::zeros_like(ctx, &scene).unwrap();
+    let v = GpuScene::zeros_like(ctx, &scene).unwrap();
+    let targets: Vec<Buffer> = views.targets.iter().map(|t| Buffer::from_slice(ctx, "target", t).unwrap()).collect();
+    let mut step = TrainStep::new(ctx, &scene, (w * h) as usize, true).unwrap();
+    let lrs = LearningRates::new();
+    let options = RenderOptions { background: [0.1, 0.2, 0.3], ..RenderOptions::default() };
+    let before = ctx.submission_counters();
+    let mut losses = Vec::new();
+    for i in 0..steps {
+        let k = i as usize % views.cameras.len();
+        let view =
+            StepView { camera: &views.cameras[k], target: &targets[k], mask: None, features: None, objects: None };
+        losses.push(step.run(&scene, &m, &v, &view, &options, 0.2, &lrs, i + 1).unwrap().total);
+    }
+    let wide = (ctx.submission_counters() - before).wide_dispatches;
+    common::assert_validation_clean(ctx);
+    (scene.download().unwrap(), losses, wide)
+}
+
+#[test]
+fn wide_variants_train_like_the_narrow_ones_bit_for_bit() {
+    let narrow_ctx = ctx_with(&[]);
+    let wide_ctx = ctx_with(&["wide_always=on"]);
+    if !has_addresses(&wide_ctx) {
+        return;
+    }
+    let mut rng = common::Rng::for_test("wide_bit_identical");
+    let host = visible_scene(&mut rng, 257);
+    let vs = views(&mut rng, 61, 43);
+    let (narrow, narrow_losses, narrow_wide) = train(&narrow_ctx, &host, &vs, 4);
+    let (wide, wide_losses, wide_dispatches) = train(&wide_ctx, &host, &vs, 4);
+    assert_eq!(narrow_wide, 0, "nothing is over the range: no wide dispatch by default");
+    // Per step: SH colour, SH backward, and Adam for each of the 5 attributes.
+    assert!(wide_dispatches >= 4 * 7, "{wide_dispatches} wide dispatches in 4 steps");
+    assert_eq!(narrow_losses, wide_losses);
+    assert_eq!(narrow, wide, "parameters after 4 steps");
+    assert_ne!(narrow, host, "the steps changed the scene");
+}
+
+/// Deterministic test data: `n` f32 in [-1, 1) from an index hash.
+fn floats(n: usize, salt: u32) -> Vec<f32> {
+    (0..n as u32)
+        .map(|i| {
+            let mut x = i.wrapping_mul(0x9E37_79B9) ^ salt.wrapping_mul(0x85EB_CA6B);
+            x ^= x >> 15;
+            x = x.wrapping_mul(0x2C1B_3C6D);
+            x ^= x >> 12;
+            (x >> 8) as f32 / (1u32 << 23) as f32 - 1.0
+        })
+        .collect()
+}
+
+/// Adam over 34M floats (136 MB per buffer, four buffers): its first and last million values
+/// equal a narrow Adam over just those values (same row phase), bit for bit.
+#[test]
+fn adam_over_the_storage_range_matches_the_narrow_pass() {
+    let ctx = common::ctx();
+    if !has_addresses(&ctx) {
+        return;
+    }
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    let row = 48usize;
+    let n = ((range / 4) as usize / row + 12_345) * row; // whole rows, past the range
+    assert!(4 * n as u64 > range);
+    let (p, g, m, v) =
+        (floats(n, 1), floats(n, 2), floats(n, 3), floats(n, 4).iter().map(|x| x.abs()).collect::<Vec<f32>>());
+    let step = AdamStep { head: Some((row as u32, 3, 0.0025)), ..AdamStep::new(0.001, 7) };
+    let adam = Adam::new(&ctx).unwrap();
+    let run = |p: &[f32], g: &[f32], m: &[f32], v: &[f32]| {
+        let bufs: Vec<Buffer> = [p, g, m, v].iter().map(|d| Buffer::from_slice(&ctx, "adam", d).unwrap()).collect();
+        let mut rec = Recorder::new(&ctx).unwrap();
+        adam.record(&mut rec, &bufs[0], &bufs[1], &bufs[2], &bufs[3], p.len() as u32, step).unwrap();
+        rec.submit_and_wait().unwrap();
+        [0, 2, 3].map(|k| bufs[k].download::<f32>(p.len()).unwrap())
+    };
+    let before = ctx.submission_counters();
+    let big = run(&p, &g, &m, &v);
+    assert!((ctx.submission_counters() - before).wide_dispatches >= 1);
+    let k = 1 << 20; // each window starts on a row, so the head rule sees the same row phase
+    for start in [0usize, (n - k) / row * row] {
+        let end = (start + k).min(n);
+        let small = run(&p[start..end], &g[start..end], &m[start..end], &v[start..end]);
+        for (which, (b, s)) in big.iter().zip(&small).enumerate() {
+            assert!(b[start..end].iter().all(|x| x.is_finite()), "buffer {which} finite");
+            assert_eq!(&b[start..end], &s[..], "buffer {which} at [{start}, {end})");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// Row gathers from a 138 MB source into a 138 MB output: every word against the CPU, indices
+/// past the source reading as zeros, the output poisoned first.
+#[test]
+fn row_gathers_over_the_storage_range_match_the_cpu() {
+    let ctx = common::ctx();
+    if !has_addresses(&ctx) {
+        return;
+    }
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    let row = 48u32;
+    let src_rows = (range / 4 / u64::from(row)) as u32 + 20_001;
+    let n = src_rows + 333;
+    let words: Vec<u32> = floats((src_rows * row) as usize, 9).iter().map(|f| f.to_bits()).collect();
+    let mut rng = common::Rng::for_test("wide_gather_rows");
+    let indices: Vec<u32> =
+        (0..n).map(|i| if i % 97 == 0 { src_rows + rng.below(50) } else { rng.below(src_rows) }).collect();
+    let src = Buffer::from_slice(&ctx, "rows", &words).unwrap();
+    let idx = Buffer::from_slice(&ctx, "indices", &indices).unwrap();
+    let out = Buffer::with_len::<u32>(&ctx, "out rows", (n * row) as usize).unwrap();
+    let gather = Gather::new(&ctx).unwrap();
+    let mut rec = Recorder::new(&ctx).unwrap();
+    rec.fill(&out, POISON, None).unwrap();
+    gather.record_rows(&mut rec, &src, row, &idx, &out, n).unwrap();
+    rec.submit_and_wait().unwrap();
+    let got = out.download::<u32>((n * row) as usize).unwrap();
+    for (i, &j) in indices.iter().enumerate() {
+        let at = i * row as usize;
+        if j < src_rows {
+            let from = (j * row) as usize;
+            assert_eq!(&got[at..at + row as usize], &words[from..from + row as usize], "row {i} (source {j})");
+        } else {
+            assert!(got[at..at + row as usize].iter().all(|w| *w == 0), "row {i}: index {j} past the source");
+        }
+    }
+    common::assert_validation_clean(&ctx);
+}
+
+/// A scene whose SH coefficients are over the storage range trains: 720k Gaussians at SH degree
+/// 3, all but the last 200 behind the camera. Two steps give the visible ones exactly what two
+/// steps of those 200 alone give, and leave the hidden ones as they were.
+#[test]
+fn a_scene_over_the_storage_range_trains() {
+    let ctx = common::ctx();
+    if !has_addresses(&ctx) {
+        return;
+    }
+    let mut rng = common::Rng::for_test("wide_scene_over_range");
+    let visible = visible_scene(&mut rng, 200);
+    let vs = views(&mut rng, 48, 36);
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    let hidden_n = (range / (48 * 4)) as usize + 20_000;
+    let mut big = GaussianScene { sh_degree: 3, ..GaussianScene::default() };
+    let mut g = common::Gen(&mut rng);
+    for _ in 0..hidden_n {
+        big.means.push([g.range(-2.0, 2.0), g.range(-2.0, 2.0), g.range(-6.0, -1.0)]);
+        big.log_scales.push([-2.5; 3]);
+        big.quats.push([1.0, 0.0, 0.0, 0.0]);
+        big.opacity_logits.push(0.5);
+    }
+    big.sh = floats(hidden_n * 48, 5).iter().map(|x| 0.3 * x).collect();
+    big.means.extend(&visible.means);
+    big.log_scales.extend(&visible.log_scales);
+    big.quats.extend(&visible.quats);
+    big.opacity_logits.extend(&visible.opacity_logits);
+    big.sh.extend(&visible.sh);
+    assert!(4 * big.sh.len() as u64 > range, "the SH buffer is over the range");
+
+    let (alone, alone_losses, _) = train(&ctx, &visible, &vs, 2);
+    let (after, losses, wide) = train(&ctx, &big, &vs, 2);
+    assert!(wide >= 2 * 3, "SH colour, SH backward and Adam of the SH went wide: {wide}");
+    assert_eq!(losses, alone_losses, "the hidden Gaussians change nothing on screen");
+    let tail = |s: &GaussianScene| {
+        let h = s.len() - 200;
+        (
+            s.means[h..].to_vec(),
+            s.log_scales[h..].to_vec(),
+            s.quats[h..].to_vec(),
+            s.opacity_logits[h..].to_vec(),
+            s.sh[48 * h..].to_vec(),
+        )
+    };
+    assert_eq!(tail(&after), tail(&alone), "the visible Gaussians after 2 steps");
+    assert_ne!(tail(&after), tail(&visible), "and they moved");
+    assert!(after.means[..hidden_n] == big.means[..hidden_n], "hidden means unchanged");
+    assert!(after.sh[..48 * hidden_n] == big.sh[..48 * hidden_n], "hidden SH unchanged");
+}
