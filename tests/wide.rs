@@ -10,10 +10,14 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use vksplat::attributes::LearningRates;
+use vksplat::attributes::{AttributeSpec, FEATURES};
 use vksplat::camera::Camera;
 use vksplat::kernels::{Adam, AdamStep, Gather};
-use vksplat::render::{GpuScene, RenderOptions};
-use vksplat::scene::GaussianScene;
+use vksplat::render::{
+    BackwardMode, BackwardOptions, FeatureGradients, FeatureInput, GpuGradients, GpuScene, PixelGradients,
+    RenderOptions, Renderer,
+};
+use vksplat::scene::{GaussianScene, SplatKind};
 use vksplat::train::{StepView, TrainStep};
 use vksplat::vk::{Buffer, Context, ContextOptions, Recorder};
 
@@ -259,4 +263,126 @@ fn a_scene_over_the_storage_range_trains() {
     assert_ne!(tail(&after), tail(&visible), "and they moved");
     assert!(after.means[..hidden_n] == big.means[..hidden_n], "hidden means unchanged");
     assert!(after.sh[..48 * hidden_n] == big.sh[..48 * hidden_n], "hidden SH unchanged");
+}
+
+/// One frame and its backward with `r` (a renderer on `ctx`): the colour, alpha and depth
+/// images, the parameter gradients and, with `channels` > 0, the feature gradients.
+#[allow(clippy::too_many_arguments)]
+fn frame_and_backward(
+    ctx: &Arc<Context>,
+    r: &mut Renderer,
+    host: &GaussianScene,
+    kind: SplatKind,
+    cam: &Camera,
+    mode: BackwardMode,
+    channels: u32,
+    seed: u64,
+) -> (Vec<Vec<f32>>, GaussianScene, Vec<f32>) {
+    let mut rng = common::Rng::from_seed(seed);
+    let mut g = common::Gen(&mut rng);
+    let pixels = (cam.width * cam.height) as usize;
+    let gpu = GpuScene::upload_as(ctx, host, kind).unwrap();
+    let options = RenderOptions { background: [0.2, 0.1, 0.3], poison: true, ..RenderOptions::default() };
+    let rgb: Vec<f32> = (0..3 * pixels).map(|_| g.range(-1.0, 1.0)).collect();
+    let rgb = Buffer::from_slice(ctx, "dL/drgb", &rgb).unwrap();
+    let grads = GpuGradients::new(ctx, &gpu).unwrap();
+    let opts = BackwardOptions { mode };
+    let (images, features) = if channels == 0 {
+        let out = r.render(&gpu, cam, &options).unwrap();
+        r.backward(&gpu, &PixelGradients::rgb(&rgb), &grads, &opts).unwrap();
+        (vec![out.rgb, out.alpha, out.depth], Vec::new())
+    } else {
+        let background: Vec<f32> = (0..channels).map(|_| g.range(-1.0, 1.0)).collect();
+        let input = FeatureInput { background: &background, ..FeatureInput::of_scene(&gpu).unwrap() };
+        let out = r.render_features(&gpu, cam, &options, &input).unwrap();
+        let du: Vec<f32> = (0..channels as usize * pixels).map(|_| g.range(-1.0, 1.0)).collect();
+        let du = Buffer::from_slice(ctx, "dL/dF", &du).unwrap();
+        let out_grads = grads.attribute(FEATURES).unwrap();
+        let fg = FeatureGradients { features: input.features, pixels: &du, out: out_grads };
+        r.backward_with_features(&gpu, &PixelGradients::rgb(&rgb), &fg, &grads, &opts).unwrap();
+        let host_grads = grads.download().unwrap();
+        let f = host_grads.attribute(FEATURES).unwrap().to_vec();
+        (vec![out.rgb, out.alpha, out.depth, out.features], f)
+    };
+    common::assert_validation_clean(ctx);
+    (images, grads.download().unwrap(), features)
+}
+
+/// Bit-equal scenes, or a failure naming the first attribute and index that differ.
+fn same_scene(a: &GaussianScene, b: &GaussianScene, what: &str) {
+    let attrs = |s: &GaussianScene| {
+        let mut v = vec![
+            ("means", s.means.as_flattened().to_vec()),
+            ("log_scales", s.log_scales.as_flattened().to_vec()),
+            ("quats", s.quats.as_flattened().to_vec()),
+            ("opacity_logits", s.opacity_logits.clone()),
+            ("sh", s.sh.clone()),
+        ];
+        v.extend(s.extra.iter().map(|e| ("extra", e.values.clone())));
+        v
+    };
+    for ((name, x), (_, y)) in attrs(a).iter().zip(attrs(b)) {
+        assert_eq!(x.len(), y.len(), "{what}: {name} lengths");
+        let diff: Vec<usize> = (0..x.len()).filter(|&i| x[i].to_bits() != y[i].to_bits()).collect();
+        if let Some(&i) = diff.first() {
+            panic!("{what}: {name} differs at {} of {} values, first [{i}]: {} vs {}", diff.len(), x.len(), x[i], y[i]);
+        }
+    }
+    assert!(a == b, "{what}: scenes differ elsewhere");
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// The wide variants of the blends' backward (3DGS and 2DGS, colour and feature passes, the
+/// deterministic reduce and the float-atomic path) against the narrow ones.
+#[test]
+fn wide_backward_variants_match_the_narrow_ones() {
+    let narrow_ctx = ctx_with(&[]);
+    let wide_ctx = ctx_with(&["wide_always=on"]);
+    if !has_addresses(&wide_ctx) {
+        return;
+    }
+    let mut rng = common::Rng::for_test("wide_backward");
+    let mut host = visible_scene(&mut rng, 150);
+    let features: Vec<f32> = (0..150 * 5).map(|_| common::Gen(&mut rng).range(-1.0, 1.0)).collect();
+    host.add_attribute(AttributeSpec::features(5), features).unwrap();
+    let cam = Camera::look_at(53, 41, 50.0, 50.0, Vec3::ZERO, Vec3::new(0.0, 0.0, 4.0), Vec3::NEG_Y);
+    let mut narrow_r = Renderer::new(&narrow_ctx).unwrap();
+    let mut wide_r = Renderer::new(&wide_ctx).unwrap();
+    for kind in [SplatKind::Gaussian3d, SplatKind::Surfel2d] {
+        for channels in [0, 5] {
+            let seed = rng.next_u64();
+            let mut run = |wide: bool, mode| {
+                let (ctx, r) = if wide { (&wide_ctx, &mut wide_r) } else { (&narrow_ctx, &mut narrow_r) };
+                frame_and_backward(ctx, r, &host, kind, &cam, mode, channels, seed)
+            };
+            let before = wide_ctx.submission_counters();
+            let (img_w, grads_w, feat_w) = run(true, BackwardMode::Deterministic);
+            assert!((wide_ctx.submission_counters() - before).wide_dispatches > 0);
+            let (img_n, grads_n, feat_n) = run(false, BackwardMode::Deterministic);
+            for (k, (a, b)) in img_w.iter().zip(&img_n).enumerate() {
+                assert_eq!(bits(a), bits(b), "{kind:?} C={channels}: image {k}");
+            }
+            same_scene(&grads_w, &grads_n, &format!("{kind:?} C={channels}: deterministic gradients"));
+            assert_eq!(bits(&feat_w), bits(&feat_n), "{kind:?} C={channels}: feature gradients");
+            assert!(grads_n.means.iter().flatten().any(|x| *x != 0.0), "some gradient");
+            if narrow_ctx.info().float32_atomic_add {
+                // Float atomics add in any order: the same sums to rounding.
+                let (_, a, fa) = run(true, BackwardMode::FloatAtomic);
+                let (_, b, fb) = run(false, BackwardMode::FloatAtomic);
+                let close = |x: &[f32], y: &[f32], what: &str| {
+                    let scale = y.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+                    for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                        assert!((p - q).abs() <= 1e-4 * scale, "{kind:?} C={channels} {what}[{i}]: {p} vs {q}");
+                    }
+                };
+                close(a.means.as_flattened(), b.means.as_flattened(), "means");
+                close(&a.opacity_logits, &b.opacity_logits, "opacity");
+                close(&a.sh, &b.sh, "sh");
+                close(&fa, &fb, "features");
+            }
+        }
+    }
 }

@@ -10,14 +10,35 @@
 // the segment serially. Nothing depends on scheduling or atomics, so two runs give identical
 // bits. (One invocation per sorted entry, the segment's first summing, left all but one lane
 // of a subgroup idle while it walked: 4-8x slower on lavapipe at 66k-280k intersections.)
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
+#ifdef WIDE
+WIDE_REF(readonly, SortedGids, uint)
+#define sorted_gids WIDE_AT(SortedGids, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer SortedGids { uint sorted_gids[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, SortedIsect, uint)
+#define sorted_isect WIDE_AT(SortedIsect, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer SortedIsect { uint sorted_isect[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, IsectPartials, float)
+#define isect_partials WIDE_AT(IsectPartials, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer IsectPartials { float isect_partials[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 3)
+#else
 layout(std430, set = 0, binding = 3) writeonly buffer Grad2d { float grad2d[]; };
+#endif
 layout(push_constant) uniform Push { uint num_isect; uint num_gaussians; } pc;
 
 layout(constant_id = SPEC_RECORD_LEN) const uint KG = GAUSS_LEN; // or SURFEL_LEN

@@ -80,6 +80,7 @@
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_arithmetic : require
 #extension GL_KHR_shader_subgroup_vote : require
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/alpha_bound.glsl"
@@ -149,11 +150,21 @@ const uint FEAT = CHANNELS + 1u; // staged per Gaussian: colours, depth
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
 layout(std430, set = 0, binding = 1) readonly buffer TileRanges { uint tile_ranges[]; };
+#ifdef WIDE
+WIDE_REF(readonly, IsectGaussianIds, uint)
+#define isect_gaussian_ids WIDE_AT(IsectGaussianIds, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
+#endif
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 #ifdef SURFEL
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 conic_opacity[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Transforms, float)
+#define transforms WIDE_AT(Transforms, 5)
+#else
 layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transforms[]; };
+#endif
 #else
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
 #endif
@@ -167,17 +178,37 @@ layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_o
 #else
 #define FB 5
 #endif
+#ifdef WIDE
+WIDE_REF(readonly, Features, float)
+#define features WIDE_AT(Features, FB)
+#else
 layout(std430, set = 0, binding = FB) readonly buffer Features { float features[]; };
+#endif
 layout(std430, set = 0, binding = FB + 1) readonly buffer NContrib { uint n_contrib[]; };
 layout(std430, set = 0, binding = FB + 2) readonly buffer FinalT { float final_t[]; };
 layout(std430, set = 0, binding = FB + 3) readonly buffer GradFeatures { float grad_features[]; };
 layout(std430, set = 0, binding = FB + 4) readonly buffer FeatureBackground { float feature_background[]; };
 #ifdef ATOMIC_FLOAT
+#ifdef WIDE
+WIDE_REF(, FeatureRecords, float)
+#define grad2d WIDE_AT(FeatureRecords, FB + 5)
+#else
 layout(std430, set = 0, binding = FB + 5) buffer FeatureRecords { float grad2d[]; };
+#endif
+#else
+#ifdef WIDE
+WIDE_REF(, FeatureRecords, uint)
+#define grad2d WIDE_AT(FeatureRecords, FB + 5)
 #else
 layout(std430, set = 0, binding = FB + 5) buffer FeatureRecords { uint grad2d[]; };
 #endif
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, IsectPartials, float)
+#define isect_partials WIDE_AT(IsectPartials, FB + 6)
+#else
 layout(std430, set = 0, binding = FB + 6) writeonly buffer IsectPartials { float isect_partials[]; };
+#endif
 layout(push_constant) uniform Push {
     uint total_channels; // C: channels per splat in features[] and per pixel in grad_features[]
     uint channel_offset; // c0: the chunk's first channel
@@ -186,19 +217,39 @@ layout(push_constant) uniform Push {
 #ifndef SURFEL
 layout(std430, set = 0, binding = 5) readonly buffer Depths { float depths[]; };
 #endif
+#ifdef WIDE
+WIDE_REF(readonly, Features, float)
+#define features WIDE_AT(Features, 6)
+#else
 layout(std430, set = 0, binding = 6) readonly buffer Features { float features[]; };
+#endif
 layout(std430, set = 0, binding = 7) readonly buffer NContrib { uint n_contrib[]; };
 layout(std430, set = 0, binding = 8) readonly buffer FinalT { float final_t[]; };
 layout(std430, set = 0, binding = 9) readonly buffer GradRgb { float grad_rgb[]; };
 layout(std430, set = 0, binding = 10) readonly buffer GradDepth { float grad_depth[]; };
 layout(std430, set = 0, binding = 11) readonly buffer GradAlpha { float grad_alpha[]; };
 #ifdef ATOMIC_FLOAT
+#ifdef WIDE
+WIDE_REF(, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 12)
+#else
 layout(std430, set = 0, binding = 12) buffer Grad2d { float grad2d[]; };
+#endif
+#else
+#ifdef WIDE
+WIDE_REF(, Grad2d, uint)
+#define grad2d WIDE_AT(Grad2d, 12)
 #else
 layout(std430, set = 0, binding = 12) buffer Grad2d { uint grad2d[]; };
 #endif
+#endif
 // The deterministic mode's per-intersection partials (the other modes bind any buffer here).
+#ifdef WIDE
+WIDE_REF(writeonly, IsectPartials, float)
+#define isect_partials WIDE_AT(IsectPartials, 13)
+#else
 layout(std430, set = 0, binding = 13) writeonly buffer IsectPartials { float isect_partials[]; };
+#endif
 #ifdef SURFEL
 layout(std430, set = 0, binding = 14) readonly buffer SurfelState { vec4 surfel_state[]; };
 layout(std430, set = 0, binding = 15) readonly buffer GradNormal { float grad_normal[]; };

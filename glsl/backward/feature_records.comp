@@ -8,14 +8,30 @@
 //        grad_features[g * C + c0 + c] = the chunk's feature gradients (c < CHANNELS, c0 + c < C).
 // One invocation per splat, a fixed order of additions (chunk after chunk, after the colour's
 // own record), so the deterministic mode stays bit-identical.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/records.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_CHANNELS) const uint CHANNELS = 8;
+#ifdef WIDE
+WIDE_REF(readonly, FeatureRecords, float)
+#define feature_records WIDE_AT(FeatureRecords, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer FeatureRecords { float feature_records[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 1)
+#else
 layout(std430, set = 0, binding = 1) buffer Grad2d { float grad2d[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, GradFeatures, float)
+#define grad_features WIDE_AT(GradFeatures, 2)
+#else
 layout(std430, set = 0, binding = 2) writeonly buffer GradFeatures { float grad_features[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     uint surfel;         // 0: 3D Gaussian records, 1: surfel records

@@ -24,6 +24,7 @@
 // forward's facing flip), p = W mean + t. R is from the normalised quaternion (as
 // project_backward), s = exp(log scales), opacity = sigmoid(logit). Orthographic cameras
 // (project_2dgs.comp): the box centre is (Tu.z, Tv.z) and Tu, Tv carry no cx, cy terms.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/camera.glsl"
 #include "lib/quat.glsl"
@@ -38,8 +39,18 @@ layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
 // The same bindings as project_backward for the same buffers (only 4 and 6 differ).
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
 layout(std430, set = 0, binding = 5) readonly buffer Radii { uint radii[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Transforms, float)
+#define transforms WIDE_AT(Transforms, 6)
+#else
 layout(std430, set = 0, binding = 6) readonly buffer Transforms { float transforms[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 7)
+#else
 layout(std430, set = 0, binding = 7) readonly buffer Grad2d { float grad2d[]; };
+#endif
 layout(std430, set = 0, binding = 8) buffer GradMeans { float grad_means[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer GradLogScales { float grad_log_scales[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer GradQuats { float grad_quats[]; };

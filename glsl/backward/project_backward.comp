@@ -35,6 +35,7 @@
 // e_k^2); the opacity factor F = prod s_k / e_k adds dL/do' o k F f^2 / e_k^2 to each
 // log-scale, and multiplies the logit's and k's gradients (o' = o F k). The filter itself is
 // not trained.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/quat.glsl"
@@ -52,7 +53,12 @@ layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
 layout(std430, set = 0, binding = 5) readonly buffer Radii { uint radii[]; };
 layout(std430, set = 0, binding = 6) readonly buffer TilesTouched { uint tiles_touched[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Grad2d, float)
+#define grad2d WIDE_AT(Grad2d, 7)
+#else
 layout(std430, set = 0, binding = 7) readonly buffer Grad2d { float grad2d[]; };
+#endif
 layout(std430, set = 0, binding = 8) buffer GradMeans { float grad_means[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer GradLogScales { float grad_log_scales[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer GradQuats { float grad_quats[]; };

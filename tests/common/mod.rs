@@ -95,6 +95,10 @@ impl Rng {
         eprintln!("{test_name}: VKSPLAT_TEST_SEED={seed}");
         Rng(seed)
     }
+    /// A generator of its own from `seed` (a draw of the test's generator, to repeat inputs).
+    pub fn from_seed(seed: u64) -> Self {
+        Rng(seed)
+    }
     pub fn next_u64(&mut self) -> u64 {
         let mut g = vksplat::rng::SplitMix64(self.0);
         let v = g.next_u64();

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::kernels::groups_1d;
 use crate::render::buffers::FrameView;
 use crate::render::frame::{grown, Frame};
-use crate::render::gpu_scene::check_storage_range;
+use crate::render::gpu_scene::check_wide_range;
 use crate::render::kind::KindSpec;
 use crate::render::BackwardMode;
 use crate::shaders::{self, spec};
@@ -69,12 +69,13 @@ impl FeatureState {
             let constants = [(spec::WORKGROUP, wg), (spec::CHANNELS, chunk)];
             self.records.push((chunk, Pass::new(ctx, shaders::FEATURE_RECORDS, &constants)?));
         }
-        let max_range = u64::from(info.max_storage_buffer_range);
+        // Records and partials go through device addresses past the range (vk::wide).
+        let max_range = crate::vk::wide::max_buffer_bytes(ctx);
         let rec_words = u64::from(kf) * u64::from(frame.n.max(1));
         if self.records_buf.as_ref().is_none_or(|(cap, _)| *cap < rec_words) {
             self.records_buf = None;
             let cap = u64::from(grown(frame.n.max(1), 4 * u64::from(kf), max_range)) * u64::from(kf);
-            check_storage_range(ctx, "feature records", 4 * cap)?;
+            check_wide_range(ctx, "feature records", 4 * cap)?;
             self.records_buf = Some((cap, Buffer::with_len::<f32>(ctx, "feature records", cap as usize)?));
         }
         if deterministic {
@@ -82,7 +83,7 @@ impl FeatureState {
             if self.partials.as_ref().is_none_or(|(cap, _)| *cap < words) {
                 self.partials = None;
                 let cap = u64::from(grown(num_isect.max(1), 4 * u64::from(kf), max_range)) * u64::from(kf);
-                check_storage_range(ctx, "feature isect_partials", 4 * cap)?;
+                check_wide_range(ctx, "feature isect_partials", 4 * cap)?;
                 let b = Buffer::with_len::<f32>(ctx, "feature isect_partials", cap as usize)?;
                 self.partials = Some((cap, b));
             }
