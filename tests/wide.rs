@@ -386,3 +386,51 @@ fn wide_backward_variants_match_the_narrow_ones() {
         }
     }
 }
+
+/// A frame whose intersection lists are over the storage range: 8,300 opaque Gaussians that
+/// each cover all 4,096 tiles of a 1024×1024 image (34 M intersections, 136 MB per list). Each
+/// pixel is saturated by the front few, so the image equals that of the front 64 alone.
+#[test]
+fn a_frame_with_intersection_lists_over_the_storage_range_renders() {
+    let ctx = common::ctx();
+    if !has_addresses(&ctx) {
+        return;
+    }
+    let (w, h) = (1024u32, 1024u32);
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    let tiles = u64::from(w.div_ceil(16) * h.div_ceil(16));
+    let n = (range / 4 / tiles) as usize + 100;
+    let mut rng = common::Rng::for_test("wide_isect_over_range");
+    let mut g = common::Gen(&mut rng);
+    let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
+    for i in 0..n {
+        // Distinct depths, front to back in index order.
+        s.means.push([g.range(-0.05, 0.05), g.range(-0.05, 0.05), 2.0 + 0.001 * i as f32]);
+        s.log_scales.push([3.0, 3.0, 3.0]);
+        s.quats.push([1.0, 0.0, 0.0, 0.0]);
+        s.opacity_logits.push(8.0);
+        s.sh.extend([0; 3].map(|_| g.range(-1.0, 1.0)));
+    }
+    let front: GaussianScene = GaussianScene {
+        means: s.means[..64].to_vec(),
+        log_scales: s.log_scales[..64].to_vec(),
+        quats: s.quats[..64].to_vec(),
+        opacity_logits: s.opacity_logits[..64].to_vec(),
+        sh: s.sh[..3 * 64].to_vec(),
+        ..GaussianScene::default()
+    };
+    let cam = Camera::look_at(w, h, 400.0, 400.0, Vec3::ZERO, Vec3::new(0.0, 0.0, 4.0), Vec3::NEG_Y);
+    let options = RenderOptions { background: [0.3, 0.2, 0.1], poison: true, ..RenderOptions::default() };
+    let mut r = Renderer::new(&ctx).unwrap();
+    let before = ctx.submission_counters();
+    let all = r.render(&GpuScene::upload(&ctx, &s).unwrap(), &cam, &options).unwrap();
+    assert!((ctx.submission_counters() - before).wide_dispatches > 0, "the lists went through addresses");
+    let alone = r.render(&GpuScene::upload(&ctx, &front).unwrap(), &cam, &options).unwrap();
+    assert!(all.n_contrib.iter().all(|c| (1..64).contains(c)), "every pixel saturated by the front Gaussians");
+    assert!(all.rgb.iter().all(|x| x.is_finite()));
+    assert_eq!(bits(&all.rgb), bits(&alone.rgb), "colour");
+    assert_eq!(bits(&all.alpha), bits(&alone.alpha), "alpha");
+    assert_eq!(bits(&all.depth), bits(&alone.depth), "depth");
+    assert_eq!(all.n_contrib, alone.n_contrib, "contributors");
+    common::assert_validation_clean(&ctx);
+}

@@ -20,17 +20,38 @@
 // the workgroup at <= 16 subgroups (16 KiB). Nothing assumes a subgroup size.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_ITEMS) const uint ITEMS = 16;
 layout(constant_id = SPEC_MAX_SUBGROUPS) const uint MAX_SUBGROUPS = 16;
 
+#ifdef WIDE
+WIDE_REF(readonly, KeysIn, uint)
+#define keys_in WIDE_AT(KeysIn, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer KeysIn { uint keys_in[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, ValuesIn, uint)
+#define values_in WIDE_AT(ValuesIn, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer ValuesIn { uint values_in[]; };
+#endif
 layout(std430, set = 0, binding = 2) readonly buffer BlockOffsets { uint block_offsets[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, KeysOut, uint)
+#define keys_out WIDE_AT(KeysOut, 3)
+#else
 layout(std430, set = 0, binding = 3) writeonly buffer KeysOut { uint keys_out[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, ValuesOut, uint)
+#define values_out WIDE_AT(ValuesOut, 4)
+#else
 layout(std430, set = 0, binding = 4) writeonly buffer ValuesOut { uint values_out[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     uint shift;

@@ -12,19 +12,50 @@
 // equal digits keep input order: stable. No ballots, no atomics, one barrier, 16-byte loads
 // where four keys are whole. Reduce-then-scan (see radix_scatter.comp for why no look-back).
 // GPUs default to radix_scatter.comp.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_ITEMS) const uint ITEMS = 512; // a multiple of 4
 
+#ifdef WIDE
+WIDE_REF(readonly, KeysIn, uint)
+#define keys_in WIDE_AT(KeysIn, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer KeysIn { uint keys_in[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, KeysIn4, uvec4)
+#define keys_in4 WIDE_AT(KeysIn4, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer KeysIn4 { uvec4 keys_in4[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, ValuesIn, uint)
+#define values_in WIDE_AT(ValuesIn, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer ValuesIn { uint values_in[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, ValuesIn4, uvec4)
+#define values_in4 WIDE_AT(ValuesIn4, 3)
+#else
 layout(std430, set = 0, binding = 3) readonly buffer ValuesIn4 { uvec4 values_in4[]; };
+#endif
 layout(std430, set = 0, binding = 4) readonly buffer BlockOffsets { uint block_offsets[]; };
 layout(std430, set = 0, binding = 7) readonly buffer LaneCounts { uint lane_counts[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, KeysOut, uint)
+#define keys_out WIDE_AT(KeysOut, 5)
+#else
 layout(std430, set = 0, binding = 5) writeonly buffer KeysOut { uint keys_out[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, ValuesOut, uint)
+#define values_out WIDE_AT(ValuesOut, 6)
+#else
 layout(std430, set = 0, binding = 6) writeonly buffer ValuesOut { uint values_out[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     uint shift;

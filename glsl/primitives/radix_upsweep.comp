@@ -6,12 +6,18 @@
 // Tiles are WG * ITEMS keys, exactly the tiles radix_scatter uses. Counting uses shared
 // atomics into 256 bins; no cross-workgroup communication (reduce-then-scan: see
 // radix_scatter.comp for why).
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_ITEMS) const uint ITEMS = 16;
 
+#ifdef WIDE
+WIDE_REF(readonly, Keys, uint)
+#define keys WIDE_AT(Keys, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer Keys { uint keys[]; };
+#endif
 layout(std430, set = 0, binding = 1) writeonly buffer BlockHist { uint block_hist[]; };
 layout(push_constant) uniform Push {
     uint n;

@@ -10,13 +10,24 @@
 // loads of 4 keys and atomics-free counting are what make it fast; no ballots, no shared
 // atomics, one barrier. On GPUs the strided runs would be uncoalesced: there the default is
 // radix_upsweep.comp. Both give identical histograms for the same tile size.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(constant_id = SPEC_ITEMS) const uint ITEMS = 512; // a multiple of 4
 
+#ifdef WIDE
+WIDE_REF(readonly, Keys, uint)
+#define keys WIDE_AT(Keys, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer Keys { uint keys[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Keys4, uvec4)
+#define keys4 WIDE_AT(Keys4, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Keys4 { uvec4 keys4[]; };
+#endif
 layout(std430, set = 0, binding = 2) writeonly buffer BlockHist { uint block_hist[]; };
 layout(std430, set = 0, binding = 3) writeonly buffer LaneCounts { uint lane_counts[]; };
 layout(push_constant) uniform Push {

@@ -4,6 +4,7 @@
 // and with CONTRIB_PASS by contributors.comp (the same walk, recording who contributes).
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/alpha_bound.glsl"
@@ -16,7 +17,12 @@ layout(constant_id = SPEC_BATCH) const uint BATCH = 256;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
 layout(std430, set = 0, binding = 1) readonly buffer TileRanges { uint tile_ranges[]; };
+#ifdef WIDE
+WIDE_REF(readonly, IsectGaussianIds, uint)
+#define isect_gaussian_ids WIDE_AT(IsectGaussianIds, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
+#endif
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
 #if defined(CONTRIB_PASS)

@@ -5,6 +5,7 @@
 // weights.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/splat.glsl"
@@ -16,10 +17,20 @@ layout(constant_id = SPEC_BATCH) const uint BATCH = 256;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
 layout(std430, set = 0, binding = 1) readonly buffer TileRanges { uint tile_ranges[]; };
+#ifdef WIDE
+WIDE_REF(readonly, IsectGaussianIds, uint)
+#define isect_gaussian_ids WIDE_AT(IsectGaussianIds, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
+#endif
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Transforms, float)
+#define transforms WIDE_AT(Transforms, 5)
+#else
 layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transforms[]; };
+#endif
 #if defined(CONTRIB_PASS)
 #define CONTRIB_BINDING 6
 #include "render/contributor_pass.glsl"

@@ -11,6 +11,7 @@
 //        if the u32 intersection count wrapped).
 // One invocation per Gaussian; a large Gaussian writes many entries serially, which is fine
 // for the forward pass (the writes are consecutive).
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 
@@ -21,8 +22,18 @@ layout(std430, set = 0, binding = 1) readonly buffer DepthIds { uint depth_ids[]
 layout(std430, set = 0, binding = 2) readonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 3) readonly buffer IsectOffsets { uint isect_offsets[]; };
 layout(std430, set = 0, binding = 4) readonly buffer TileRects { uvec4 tile_rects[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, IsectTileKeys, uint)
+#define isect_tile_keys WIDE_AT(IsectTileKeys, 5)
+#else
 layout(std430, set = 0, binding = 5) writeonly buffer IsectTileKeys { uint isect_tile_keys[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, IsectGaussianIds, uint)
+#define isect_gaussian_ids WIDE_AT(IsectGaussianIds, 6)
+#else
 layout(std430, set = 0, binding = 6) writeonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     uint num_isect;

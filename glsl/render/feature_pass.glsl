@@ -13,8 +13,14 @@
 // floats) and the staged features (BATCH * CHANNELS floats of shared memory) on every device.
 #ifndef VKSPLAT_FEATURE_PASS_GLSL
 #define VKSPLAT_FEATURE_PASS_GLSL
+#include "lib/wide.glsl"
 
+#ifdef WIDE
+WIDE_REF(readonly, Features, float)
+#define features WIDE_AT(Features, FEATURE_BINDING)
+#else
 layout(std430, set = 0, binding = FEATURE_BINDING) readonly buffer Features { float features[]; };
+#endif
 layout(std430, set = 0, binding = FEATURE_BINDING + 1) readonly buffer FeatureBackground {
     float feature_background[];
 };

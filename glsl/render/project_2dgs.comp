@@ -24,6 +24,7 @@
 // 9 [(a_x b_z - a_z b_x)^2 + (a_y b_z - a_z b_y)^2 - 9 (a_x b_y - a_y b_x)^2] / d^2 with a = Tu
 // (or Tv), b = Tw (Lagrange's identity), from 2x2 minors that lose no digits.
 // No shared memory, no subgroup operations.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/camera.glsl"
@@ -44,7 +45,12 @@ layout(std430, set = 0, binding = 9) writeonly buffer TileRects { uvec4 tile_rec
 layout(std430, set = 0, binding = 10) writeonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 11) writeonly buffer CullReasons { uint cull_reasons[]; };
 layout(std430, set = 0, binding = 12) writeonly buffer DepthKeysLo { uint depth_keys_lo[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, Transforms, float)
+#define transforms WIDE_AT(Transforms, 13)
+#else
 layout(std430, set = 0, binding = 13) writeonly buffer Transforms { float transforms[]; };
+#endif
 
 const float CUTOFF_SQ = 9.0;          // 3 sigma
 const float EXTENT_SQ_MIN = 1e-4;

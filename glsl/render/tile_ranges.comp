@@ -5,11 +5,17 @@
 //        the buffer with 0 first, so a tile without Gaussians reads as the empty range [0, 0).
 // One invocation per intersection: an entry writes a start where its key differs from the one
 // before and an end where it differs from the one after. Keys past num_tiles are ignored.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
+#ifdef WIDE
+WIDE_REF(readonly, IsectTileKeys, uint)
+#define isect_tile_keys WIDE_AT(IsectTileKeys, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer IsectTileKeys { uint isect_tile_keys[]; };
+#endif
 layout(std430, set = 0, binding = 1) writeonly buffer TileRanges { uint tile_ranges[]; };
 layout(push_constant) uniform Push {
     uint num_isect;

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use super::frame::{frame_params, grown, Frame, RenderOptions, CHANNELS, MAX_GAUSSIAN_ELEMENT, TILE_SIZE};
 use super::frame_params::FrameParams;
-use super::gpu_scene::check_storage_range;
+use super::gpu_scene::{check_storage_range, check_wide_range};
 use super::kind::{KindSpec, PixelOutputs};
 use super::{GpuScene, MemoryReport, MemoryScale};
 use crate::camera::Camera;
@@ -109,7 +109,8 @@ pub(super) struct IsectBuffers {
 impl IsectBuffers {
     fn new(ctx: &Arc<Context>, sort: &RadixSort, capacity: u32) -> Result<Self> {
         let m = capacity.max(1) as usize;
-        check_storage_range(ctx, "isect_tile_keys", 4 * m as u64)?;
+        // Every pass over the intersection lists has a wide variant (vk::wide).
+        check_wide_range(ctx, "isect_tile_keys", 4 * m as u64)?;
         Ok(Self {
             capacity,
             tile_keys: Buffer::with_len::<u32>(ctx, "isect_tile_keys", m)?,
@@ -281,7 +282,8 @@ impl FrameBuffers {
         if let Some((name, per_splat)) = spec.splat_extra {
             if g.splat_extra.is_none() {
                 let words = per_splat * u64::from(g.capacity.max(frame.n).max(1));
-                check_storage_range(ctx, name, 4 * words)?;
+                // 2DGS transforms (36 B per surfel): their passes have wide variants (vk::wide).
+                check_wide_range(ctx, name, 4 * words)?;
                 g.splat_extra = Some(Buffer::with_len::<f32>(ctx, name, words as usize)?);
             }
         }
@@ -298,7 +300,7 @@ impl FrameBuffers {
     pub(super) fn ensure_isect(&mut self, ctx: &Arc<Context>, sort: &RadixSort, num_isect: u32) -> Result<()> {
         if self.isect.as_ref().is_none_or(|b| b.capacity < num_isect) {
             self.isect = None;
-            let cap = grown(num_isect, 4, u64::from(ctx.info().max_storage_buffer_range));
+            let cap = grown(num_isect, 4, crate::vk::wide::max_buffer_bytes(ctx));
             self.isect = Some(IsectBuffers::new(ctx, sort, cap)?);
         }
         Ok(())
