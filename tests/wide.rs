@@ -434,3 +434,35 @@ fn a_frame_with_intersection_lists_over_the_storage_range_renders() {
     assert_eq!(all.n_contrib, alone.n_contrib, "contributors");
     common::assert_validation_clean(&ctx);
 }
+
+/// 2^32 or more intersections (132,600 Gaussians covering all 32,400 tiles of a 4K frame) do
+/// not fit the u32 count: an error, both when the frame is counted first and when it is
+/// rendered in one submission with a capacity (which overflows, then counts).
+#[test]
+fn a_frame_of_2_32_intersections_is_an_error() {
+    let ctx = common::ctx();
+    let (w, h) = (3840u32, 2160u32);
+    let tiles = w.div_ceil(16) * h.div_ceil(16);
+    let n = ((1u64 << 32) / u64::from(tiles) + 40) as usize;
+    let mut s = GaussianScene { sh_degree: 0, ..GaussianScene::default() };
+    for i in 0..n {
+        s.means.push([0.0, 0.0, 2.0 + 1e-5 * i as f32]);
+        s.log_scales.push([3.0; 3]);
+        s.quats.push([1.0, 0.0, 0.0, 0.0]);
+        s.opacity_logits.push(5.0);
+        s.sh.extend([0.3, -0.2, 0.1]);
+    }
+    let cam = Camera::look_at(w, h, 900.0, 900.0, Vec3::ZERO, Vec3::new(0.0, 0.0, 4.0), Vec3::NEG_Y);
+    let gpu = GpuScene::upload(&ctx, &s).unwrap();
+    let mut r = Renderer::new(&ctx).unwrap();
+    for capacity in [None, Some(1 << 20)] {
+        r.set_next_capacity(capacity);
+        let err = r.render(&gpu, &cam, &RenderOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("2^32 or more"), "capacity {capacity:?}: {err}");
+    }
+    // The same renderer still renders a frame that fits.
+    let small = Camera { width: 64, height: 48, ..cam };
+    let out = r.render(&gpu, &small, &RenderOptions::default()).unwrap();
+    assert!(out.rgb.iter().all(|x| x.is_finite()) && out.num_intersections == 12 * n as u32);
+    common::assert_validation_clean(&ctx);
+}

@@ -51,4 +51,13 @@ for width in 128 512; do
   run_width "$width" "${tests[@]}" "$@" -- --skip feature_gradients_match_finite_differences \
     --skip deterministic_feature_backward_is_bit_identical
 done
+# The wide variants (buffers through device addresses, src/vk/wide.rs; lavapipe has them) against
+# the CPU references: these binaries' shared context with wide_always=on, at the default width.
+# tests/wide.rs compares every wide variant with its narrow form bit for bit and runs the
+# buffers over the storage range; this checks the wide forms against the references directly.
+wide_tests=(render render2dgs golden sort contributors densify mcmc identity_consistency backward)
+tests=()
+for t in "${wide_tests[@]}"; do tests+=(--test "$t"); done
+echo "=== VKSPLAT_TEST_TUNE=wide_always=on"
+VKSPLAT_TEST_TUNE=wide_always=on run_width 256 "${tests[@]}" "$@"
 echo "=== test suite passed in $(( $(date +%s) - start )) s"

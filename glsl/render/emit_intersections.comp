@@ -7,8 +7,8 @@
 //        isect_tile_keys[isect_offsets[j] ..] and its id to isect_gaussian_ids[same], so the
 //        whole list is in depth order and a *stable* sort by tile id keeps that order inside
 //        every tile (DESIGN: sort N depth keys once, then M intersections on ~12 tile bits).
-// Push: n, num_isect (the buffer length; writes past it are dropped, a guard that only matters
-//        if the u32 intersection count wrapped).
+// Push: n, num_isect (the list length: the count, or in capacity mode the capacity; writes
+//        past it are dropped).
 // One invocation per Gaussian; a large Gaussian writes many entries serially, which is fine
 // for the forward pass (the writes are consecutive).
 #include "lib/wide.glsl"
@@ -48,12 +48,12 @@ void main() {
     uint at = isect_offsets[j];
     const uvec4 rect = tile_rects[g];
     const uint tiles_x = params.image.z;
-    for (uint ty = rect.y; ty < rect.w; ++ty) {
-        for (uint tx = rect.x; tx < rect.z; ++tx) {
-            if (at < pc.num_isect) {
-                isect_tile_keys[at] = ty * tiles_x + tx;
-                isect_gaussian_ids[at] = g;
-            }
+    // Entries past num_isect (an overflowed capacity, or a count that wrapped) are dropped, and
+    // the loops end there: an overflowed frame is rendered again, so its work is wasted.
+    for (uint ty = rect.y; ty < rect.w && at < pc.num_isect; ++ty) {
+        for (uint tx = rect.x; tx < rect.z && at < pc.num_isect; ++tx) {
+            isect_tile_keys[at] = ty * tiles_x + tx;
+            isect_gaussian_ids[at] = g;
             ++at;
         }
     }

@@ -14,6 +14,7 @@
 // One invocation per distinct Gaussian gathering its own entries in a fixed order, so a
 // Gaussian that is the neighbour of several queries sums its terms deterministically with no
 // float atomics.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -24,7 +25,12 @@ layout(std430, set = 0, binding = 3) readonly buffer PairRows { uint pair_rows[]
 layout(std430, set = 0, binding = 4) readonly buffer Rows { uint rows[]; };
 layout(std430, set = 0, binding = 5) readonly buffer Params { float params[]; };
 layout(std430, set = 0, binding = 6) buffer Dz { float dz[]; };
+#ifdef WIDE
+WIDE_REF(, GradIdentity, float)
+#define grad_identity WIDE_AT(GradIdentity, 7)
+#else
 layout(std430, set = 0, binding = 7) buffer GradIdentity { float grad_identity[]; };
+#endif
 layout(std430, set = 0, binding = 8) writeonly buffer Partials { float partials[]; };
 
 layout(push_constant) uniform Push {

@@ -7,12 +7,18 @@
 //        dz[u][k] (i = K D + k).
 // One invocation per parameter looping over the few thousand rows in a fixed order:
 // deterministic without float atomics, and K (D + 1) invocations is plenty of parallelism.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer Dz { float dz[]; };
 layout(std430, set = 0, binding = 1) readonly buffer Rows { uint rows[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Identity, float)
+#define identity WIDE_AT(Identity, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer Identity { float identity[]; };
+#endif
 layout(std430, set = 0, binding = 3) buffer Grads { float grads[]; };
 
 layout(push_constant) uniform Push {

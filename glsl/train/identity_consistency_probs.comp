@@ -7,11 +7,17 @@
 // One invocation per distinct Gaussian, looping over the K classes (K <= 256): a few thousand
 // rows per step, so a simple loop beats any cleverness. A NaN or Inf code or parameter gives a
 // NaN row, hence a NaN loss, which the host turns into an error.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer Rows { uint rows[]; };
+#ifdef WIDE
+WIDE_REF(readonly, Identity, float)
+#define identity WIDE_AT(Identity, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Identity { float identity[]; };
+#endif
 layout(std430, set = 0, binding = 2) readonly buffer Params { float params[]; };
 layout(std430, set = 0, binding = 3) buffer Probs { float probs[]; };
 

@@ -83,6 +83,15 @@ crate::bindings! {
 }
 
 crate::bindings! {
+    /// glsl/render/isect_wrap_check.comp.
+    pub(super) struct IsectWrapCheckBindings {
+        tiles_touched_sorted: "TilesTouchedSorted",
+        isect_offsets: "IsectOffsets",
+        count: "Count",
+    }
+}
+
+crate::bindings! {
     /// glsl/render/blend.comp.
     pub(super) struct BlendBindings {
         params: "Params",

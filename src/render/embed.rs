@@ -35,7 +35,9 @@ impl FramePlan {
 /// What a frame recorded with [`Renderer::record_frame`] found, read after its submission.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FrameStatus {
-    /// The frame's (tile, Gaussian) intersections (all of them, also past the capacity).
+    /// The frame's (tile, Gaussian) intersections (all of them, also past the capacity);
+    /// `u32::MAX` when there were 2^32 or more, which no frame can hold (fewer Gaussians or a
+    /// smaller image).
     pub num_intersections: u32,
     pub isect_capacity: u32,
     /// `num_intersections > isect_capacity`: intersections were dropped, the image is

@@ -12,7 +12,7 @@
 
 use std::sync::Arc;
 
-use super::bindings::{EmitBindings, ShColorBindings, TileRangesBindings};
+use super::bindings::{EmitBindings, IsectWrapCheckBindings, ShColorBindings, TileRangesBindings};
 use super::buffers::FrameView;
 use super::frame::{tile_bits, RenderOptions, POISON, WANTED_WG};
 use super::kind::{self, ForwardPasses, KindSpec};
@@ -43,6 +43,7 @@ pub(super) struct Forward {
     sh_color: Pass<ShColorBindings<'static>>,
     emit: Pass<EmitBindings<'static>>,
     tile_ranges: Pass<TileRangesBindings<'static>>,
+    isect_wrap_check: Pass<IsectWrapCheckBindings<'static>>,
     /// Each kind's project and blend, by [`kind::index`]: 3DGS built with the renderer (and
     /// rebuilt when a shape changes), the others at their kind's first frame.
     kinds: [Option<ForwardPasses>; 2],
@@ -63,6 +64,7 @@ impl Forward {
             sh_color: Pass::new(ctx, shaders::SH_COLOR, &per_item)?,
             emit: Pass::new(ctx, shaders::EMIT_INTERSECTIONS, &per_item)?,
             tile_ranges: Pass::new(ctx, shaders::TILE_RANGES, &per_item)?,
+            isect_wrap_check: Pass::new(ctx, shaders::ISECT_WRAP_CHECK, &per_item)?,
             sort: RadixSort::with_profile(ctx, profile)?,
             scan: Scan::with_profile(ctx, profile)?,
             gather: Gather::new(ctx)?,
@@ -168,6 +170,17 @@ impl Forward {
             Some(count),
             &g.scan,
         )?;
+        // The u32 count wraps past 2^32 intersections, possible only where n x tiles reaches it:
+        // then mark the count "too many" (u32::MAX), which the frame reports as an error.
+        if n > 0 && u64::from(n) * u64::from(v.frame.num_tiles()) >= 1 << 32 {
+            let bindings = IsectWrapCheckBindings {
+                tiles_touched_sorted: &g.tiles_touched_sorted,
+                isect_offsets: &g.isect_offsets,
+                count,
+            };
+            let groups = groups_1d(info, n.div_ceil(self.wg) as u64)?;
+            rec.dispatch(&self.isect_wrap_check, &bindings, bytemuck::bytes_of(&n), groups)?;
+        }
         stamp(rec, "scan")
     }
 

@@ -246,6 +246,9 @@ impl Renderer {
 
     /// Notes a frame's intersection count for the next frames' capacity.
     pub(crate) fn note_count(&mut self, count: u32) {
+        if count == u32::MAX {
+            return; // a count that passed 2^32 (the frame failed): no capacity to learn from
+        }
         if self.recent_counts.len() == COUNT_WINDOW {
             self.recent_counts.pop_front();
         }
@@ -326,7 +329,16 @@ impl Renderer {
         self.frames.last_n = Some(frame.n);
         // THE host readback of the frame: the number of (tile, Gaussian) intersections, which
         // sizes the intersection buffers and the tile sort. Everything else stays on the GPU.
-        Ok((self.frames.read_count()?, timings))
+        let count = self.frames.read_count()?;
+        if count == u32::MAX {
+            // isect_wrap_check's mark: the u32 count passed 2^32.
+            return Err(Error::InvalidArgument(format!(
+                "the frame has 2^32 or more (tile, Gaussian) intersections ({} Gaussians, {}x{} pixels), more than \
+                 the engine can sort; render fewer or smaller Gaussians, or a smaller image",
+                frame.n, frame.width, frame.height
+            )));
+        }
+        Ok((count, timings))
     }
 
     /// Submission 2: intersections, tile sort, tile ranges, blend, (feature chunks,) copy to

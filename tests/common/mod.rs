@@ -18,8 +18,19 @@ pub fn ctx() -> Arc<Context> {
     CTX.get_or_init(|| {
         let mut opts = ContextOptions::from_env();
         opts.validation = true;
+        // VKSPLAT_TEST_TUNE="key=value key=value": profile overrides for this binary's shared
+        // context (tools/test.sh runs some binaries with wide_always=on). Tests only: the
+        // library never reads kernel shapes from the environment.
+        if let Ok(tune) = std::env::var("VKSPLAT_TEST_TUNE") {
+            opts.tune = tune.split_whitespace().map(|t| t.parse().expect("VKSPLAT_TEST_TUNE: key=value")).collect();
+        }
         let ctx = Context::with_options(&opts).expect("create Vulkan context (is mesa-vulkan-drivers installed?)");
-        eprintln!("test device: {} subgroup {}", ctx.info().name, ctx.info().subgroup_size);
+        eprintln!(
+            "test device: {} subgroup {} profile {}",
+            ctx.info().name,
+            ctx.info().subgroup_size,
+            ctx.profile().summary()
+        );
         ctx
     })
     .clone()
