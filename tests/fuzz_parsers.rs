@@ -404,7 +404,7 @@ fn cameras_json_parser_survives_mutants() {
 fn transforms_json_dataset_loaders_survive_mutants() {
     let lego = data().join("nerf-synthetic-lego-subset");
     let fox = data().join("instant-ngp-fox");
-    // The fox camera has lens distortion: loaded as pinhole, as `--ignore-distortion` does.
+    // The fox camera has lens distortion: loaded as pinhole, as `--allow-distortion` does.
     for (tag, src, file, images, allow_distortion) in
         [("lego", &lego, "transforms_train.json", "train", false), ("fox", &fox, "transforms.json", "images", true)]
     {

@@ -26,8 +26,8 @@ stage=.gpu
 
 tests=(adam backward backward2dgs bindings densify depth_loss embed errors feature_loss features hf_loss
   identity_consistency identity_loss loop_limit loss profile reference2dgs reference_features scan
-  single_submission sort surface_loss)
-benches=(sort train loss densify surface_loss hf_loss features contributors)
+  single_submission sort surface_loss wide)
+benches=(sort train loss densify surface_loss hf_loss features contributors scale)
 
 # "name path" of the executables of the targets of kind $1 that `cargo ${@:2} --no-run` builds.
 executables() {

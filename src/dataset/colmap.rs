@@ -575,7 +575,7 @@ fn intrinsics(
         let coeffs = distortion.iter().map(|d| format!("{d:.4e}")).collect::<Vec<_>>().join(", ");
         if !allow_distortion {
             return Err(format!(
-                "camera {} uses the {} model with nonzero distortion ({coeffs}); only undistorted pinhole cameras (PINHOLE, SIMPLE_PINHOLE) are supported: undistort the images first (e.g. `colmap image_undistorter --image_path images --input_path sparse/0 --output_path undistorted`) and load the undistorted folder, or set allow_distortion to load it as a pinhole camera (approximate)",
+                "camera {} uses the {} model with nonzero distortion ({coeffs}); only undistorted pinhole cameras (PINHOLE, SIMPLE_PINHOLE) are supported: undistort the images first (e.g. `colmap image_undistorter --image_path images --input_path sparse/0 --output_path undistorted`) and load the undistorted folder, or set allow_distortion (the CLI's --allow-distortion) to load it as a pinhole camera (approximate)",
                 cam.id,
                 cam.model.name()
             ));

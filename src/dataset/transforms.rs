@@ -182,7 +182,7 @@ fn check_lens(
         let list = nonzero.join(", ");
         if !opts.allow_distortion {
             return Err(format!(
-                "{which}: the camera has lens distortion ({list}); only undistorted pinhole cameras are supported: undistort the images first (e.g. `colmap image_undistorter` on the COLMAP model they came from), or set allow_distortion (--ignore-distortion) to load them as pinhole cameras, which is approximate"
+                "{which}: the camera has lens distortion ({list}); only undistorted pinhole cameras are supported: undistort the images first (e.g. `colmap image_undistorter` on the COLMAP model they came from), or set allow_distortion (the CLI's --allow-distortion) to load them as pinhole cameras, which is approximate"
             ));
         }
         if !*warned {

@@ -18,11 +18,11 @@ pub fn ctx() -> Arc<Context> {
     CTX.get_or_init(|| {
         let mut opts = ContextOptions::from_env();
         opts.validation = true;
-        // VKSPLAT_TEST_TUNE="key=value key=value": profile overrides for this binary's shared
+        // VKSPLAT_TEST_TUNE="key=value,key=value": profile overrides for this binary's shared
         // context (tools/test.sh runs some binaries with wide_always=on). Tests only: the
         // library never reads kernel shapes from the environment.
         if let Ok(tune) = std::env::var("VKSPLAT_TEST_TUNE") {
-            opts.tune = tune.split_whitespace().map(|t| t.parse().expect("VKSPLAT_TEST_TUNE: key=value")).collect();
+            opts.tune = vksplat::vk::ProfileOverride::parse_list(&tune).expect("VKSPLAT_TEST_TUNE: key=value,...");
         }
         let ctx = Context::with_options(&opts).expect("create Vulkan context (is mesa-vulkan-drivers installed?)");
         eprintln!(
