@@ -12,7 +12,9 @@
 //! Scenes: seeded random Gaussians in the 60° frustum (depths 2..8), scales shrunk with the
 //! count like kNN scales of a denser cloud (0.13 · (10⁴/n)^⅓), so intersections grow about
 //! linearly. `VKSPLAT_BENCH_RUNS=R` (default 3), `VKSPLAT_BENCH_QUICK=1`: the comparison and the
-//! 1.5M frame only. Writes target/bench/scale.json.
+//! 1.5M frame only; `VKSPLAT_BENCH_SCALE_COUNTS=a,b,...`: frames of those counts only (no
+//! comparison, no steps).
+//! Writes target/bench/scale.json.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -154,7 +156,8 @@ fn run() -> vksplat::Result<()> {
     wide_opts.tune.push(ProfileOverride::parse_list("wide_always=on")?.remove(0));
     let wide_ctx = Context::with_options(&wide_opts)?;
     let mut pair = Vec::new();
-    for (label, c) in [("narrow", &ctx), ("wide", &wide_ctx)] {
+    let pair_runs = if std::env::var_os("VKSPLAT_BENCH_SCALE_COUNTS").is_some() { 0 } else { 2 };
+    for (label, c) in [("narrow", &ctx), ("wide", &wide_ctx)].into_iter().take(pair_runs) {
         let gpu = GpuScene::upload(c, &host)?;
         let mut r = Renderer::new(c)?;
         let f = frames(c, &mut r, &gpu, runs)?;
@@ -170,16 +173,26 @@ fn run() -> vksplat::Result<()> {
         pair.push((f.frame_ms, f.wall_ms, step_ms));
     }
     drop(wide_ctx);
-    let (a, b) = (pair[0], pair[1]);
-    println!("wide/narrow    frame GPU {:.3}, frame wall {:.3}, training step {:.3}", b.0 / a.0, b.1 / a.1, b.2 / a.2);
-    json.push(serde_json::json!({
-        "bench": "scale_wide_over_narrow", "gaussians": n,
-        "frame_gpu_ratio": b.0 / a.0, "frame_wall_ratio": b.1 / a.1, "step_wall_ratio": b.2 / a.2,
-    }));
+    if let [a, b] = pair[..] {
+        println!(
+            "wide/narrow    frame GPU {:.3}, frame wall {:.3}, training step {:.3}",
+            b.0 / a.0,
+            b.1 / a.1,
+            b.2 / a.2
+        );
+        json.push(serde_json::json!({
+            "bench": "scale_wide_over_narrow", "gaussians": n,
+            "frame_gpu_ratio": b.0 / a.0, "frame_wall_ratio": b.1 / a.1, "step_wall_ratio": b.2 / a.2,
+        }));
+    }
 
     // Over the range: frames of 1.5M..6M, a step at 1.5M.
-    let counts: &[usize] = if quick { &[1_500_000] } else { &[1_500_000, 3_000_000, 6_000_000] };
-    for &n in counts {
+    let counts: Vec<usize> = match std::env::var("VKSPLAT_BENCH_SCALE_COUNTS") {
+        Ok(list) => list.split(',').filter_map(|c| c.trim().parse().ok()).collect(),
+        Err(_) if quick => vec![1_500_000],
+        Err(_) => vec![1_500_000, 3_000_000, 6_000_000],
+    };
+    for n in counts {
         let host = scene(n, 2);
         let sh_bytes = 4 * host.sh.len() as u64;
         let gpu = GpuScene::upload(&ctx, &host)?;
@@ -193,7 +206,8 @@ fn run() -> vksplat::Result<()> {
             held as f64 / n as f64
         );
         drop((r, gpu));
-        let step_ms = if n == 1_500_000 || n == 6_000_000 {
+        let step_ms = if (n == 1_500_000 || n == 6_000_000) && std::env::var_os("VKSPLAT_BENCH_SCALE_COUNTS").is_none()
+        {
             // The 6M step (~1 min on lavapipe) once after its warm-up step.
             let (ms, held) = steps(&ctx, &host, if n == 1_500_000 { runs } else { 1 })?;
             println!("{:<14} {n:>9} training step wall {ms:.1} ms, device bytes {held}", "");

@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 
-use super::frame::{frame_params, grown, Frame, RenderOptions, CHANNELS, MAX_GAUSSIAN_ELEMENT, TILE_SIZE};
+use super::frame::{frame_params, grown, grown_wide, Frame, RenderOptions, CHANNELS, MAX_GAUSSIAN_ELEMENT, TILE_SIZE};
 use super::frame_params::FrameParams;
 use super::gpu_scene::{check_storage_range, check_wide_range};
 use super::kind::{KindSpec, PixelOutputs};
@@ -300,7 +300,7 @@ impl FrameBuffers {
     pub(super) fn ensure_isect(&mut self, ctx: &Arc<Context>, sort: &RadixSort, num_isect: u32) -> Result<()> {
         if self.isect.as_ref().is_none_or(|b| b.capacity < num_isect) {
             self.isect = None;
-            let cap = grown(num_isect, 4, crate::vk::wide::max_buffer_bytes(ctx));
+            let cap = grown_wide(ctx, num_isect, 4);
             self.isect = Some(IsectBuffers::new(ctx, sort, cap)?);
         }
         Ok(())

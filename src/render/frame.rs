@@ -91,6 +91,19 @@ pub(super) fn grown(needed: u32, element_bytes: u64, max_range: u64) -> u32 {
     want.min(limit).max(u64::from(needed)) as u32
 }
 
+/// [`grown`] for buffers whose passes have wide forms (`vk::wide`): while `needed` fits the
+/// storage-buffer range, the capacity stays within it too (the passes then bind it with
+/// descriptors, which are faster on some devices: lavapipe's emit 2.7x, tile sort 1.8x);
+/// beyond it, half again up to the device's largest buffer.
+pub(crate) fn grown_wide(ctx: &crate::vk::Context, needed: u32, element_bytes: u64) -> u32 {
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    if u64::from(needed) * element_bytes <= range {
+        grown(needed, element_bytes, range)
+    } else {
+        grown(needed, element_bytes, crate::vk::wide::max_buffer_bytes(ctx))
+    }
+}
+
 /// Bits needed to hold every tile id below `num_tiles` (ceil(log2(num_tiles)), 0 for one tile).
 pub(super) fn tile_bits(num_tiles: u32) -> u32 {
     if num_tiles <= 1 {

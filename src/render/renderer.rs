@@ -221,9 +221,17 @@ impl Renderer {
 
     /// The capacity the next one-submission frame is recorded with: the one
     /// [`set_next_capacity`](Self::set_next_capacity) gave (used once), else room for the
-    /// largest count of the last frames (`None` before the first counted frame).
+    /// largest count of the last frames (`None` before the first counted frame). While those
+    /// counts fit the storage-buffer range, so does the room (the lists are then bound with
+    /// descriptors, faster than through addresses on some devices; a frame that outgrows it
+    /// overflows and is rendered again, and its count lifts the limit).
     pub fn next_capacity(&self) -> Option<u32> {
-        self.next_capacity.or_else(|| self.recent_counts.iter().copied().max().map(isect_capacity_for))
+        self.next_capacity.or_else(|| {
+            let largest = self.recent_counts.iter().copied().max()?;
+            let in_range = (u64::from(self.ctx.info().max_storage_buffer_range) / 4).min(u64::from(u32::MAX)) as u32;
+            let room = isect_capacity_for(largest);
+            Some(if largest < in_range { room.min(in_range) } else { room })
+        })
     }
 
     /// The capacity of the next one-submission frame only, instead of the one the recent

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::kernels::{groups_1d, RadixSort};
 use crate::render::bindings::{BackwardReduceBindings, IotaBindings, ShBackwardBindings};
 use crate::render::buffers::FrameView;
-use crate::render::frame::{grown, tile_bits, Frame};
+use crate::render::frame::{grown_wide, tile_bits, Frame};
 use crate::render::gpu_scene::{check_storage_range, check_wide_range};
 use crate::render::kind::{self, BackwardPasses, KindSpec};
 use crate::render::{BlendBackwardShape, GpuScene, MemoryReport, MemoryScale};
@@ -143,12 +143,11 @@ impl BackwardState {
         }
         // grad2d and the deterministic partials are reached through device addresses past the
         // storage-buffer range (every pass that binds them has a wide variant, vk::wide).
-        let max_range = crate::vk::wide::max_buffer_bytes(ctx);
         let kg = u64::from(KindSpec::of(frame.kind).record_len);
         let want = kg * u64::from(frame.n.max(1));
         if self.grad2d.as_ref().is_none_or(|(cap, _, _)| *cap < want) {
             self.grad2d = None;
-            let gaussians = grown(frame.n, 4 * kg, max_range).max(1);
+            let gaussians = grown_wide(ctx, frame.n, 4 * kg).max(1);
             let cap = u64::from(gaussians) * kg;
             check_wide_range(ctx, "grad2d", 4 * cap)?;
             self.grad2d = Some((cap, Buffer::with_len::<f32>(ctx, "grad2d", cap as usize)?, gaussians));
@@ -158,7 +157,7 @@ impl BackwardState {
             && self.det.as_ref().is_none_or(|d| d.capacity < num_isect || d.partials.size() / 4 < want)
         {
             self.det = None;
-            let cap = grown(num_isect, 4 * kg, max_range).max(1);
+            let cap = grown_wide(ctx, num_isect, 4 * kg).max(1);
             check_wide_range(ctx, "isect_partials", 4 * kg * u64::from(cap))?;
             self.det = Some(DetScratch {
                 capacity: cap,

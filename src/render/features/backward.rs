@@ -8,7 +8,7 @@ use super::{BackwardReduceBindings, FeatureBackwardPasses, FeatureGradients, Fea
 use crate::error::{Error, Result};
 use crate::kernels::groups_1d;
 use crate::render::buffers::FrameView;
-use crate::render::frame::{grown, Frame};
+use crate::render::frame::{grown_wide, Frame};
 use crate::render::gpu_scene::check_wide_range;
 use crate::render::kind::KindSpec;
 use crate::render::BackwardMode;
@@ -70,11 +70,10 @@ impl FeatureState {
             self.records.push((chunk, Pass::new(ctx, shaders::FEATURE_RECORDS, &constants)?));
         }
         // Records and partials go through device addresses past the range (vk::wide).
-        let max_range = crate::vk::wide::max_buffer_bytes(ctx);
         let rec_words = u64::from(kf) * u64::from(frame.n.max(1));
         if self.records_buf.as_ref().is_none_or(|(cap, _)| *cap < rec_words) {
             self.records_buf = None;
-            let cap = u64::from(grown(frame.n.max(1), 4 * u64::from(kf), max_range)) * u64::from(kf);
+            let cap = u64::from(grown_wide(ctx, frame.n.max(1), 4 * u64::from(kf))) * u64::from(kf);
             check_wide_range(ctx, "feature records", 4 * cap)?;
             self.records_buf = Some((cap, Buffer::with_len::<f32>(ctx, "feature records", cap as usize)?));
         }
@@ -82,7 +81,7 @@ impl FeatureState {
             let words = u64::from(kf) * u64::from(num_isect.max(1));
             if self.partials.as_ref().is_none_or(|(cap, _)| *cap < words) {
                 self.partials = None;
-                let cap = u64::from(grown(num_isect.max(1), 4 * u64::from(kf), max_range)) * u64::from(kf);
+                let cap = u64::from(grown_wide(ctx, num_isect.max(1), 4 * u64::from(kf))) * u64::from(kf);
                 check_wide_range(ctx, "feature isect_partials", 4 * cap)?;
                 let b = Buffer::with_len::<f32>(ctx, "feature isect_partials", cap as usize)?;
                 self.partials = Some((cap, b));
