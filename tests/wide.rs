@@ -38,16 +38,35 @@ fn has_addresses(ctx: &Context) -> bool {
     true
 }
 
-/// The passes that reach scene-sized rows through addresses have wide variants.
+/// The passes that bind per-Gaussian rows of more than 8 bytes or intersection lists have wide
+/// variants.
 #[test]
 fn the_large_row_passes_have_wide_variants() {
     use vksplat::shaders::*;
-    for s in [SH_COLOR, SH_BACKWARD, ADAM, GATHER_ROWS] {
+    for s in [
+        PROJECT,
+        PROJECT_2DGS,
+        SH_COLOR,
+        EMIT_INTERSECTIONS,
+        RADIX_SCATTER,
+        RADIX_SCATTER_SERIAL,
+        TILE_RANGES,
+        BLEND,
+        BLEND_2DGS,
+        BLEND_BACKWARD,
+        BLEND_2DGS_BACKWARD_CAS,
+        SH_BACKWARD,
+        PROJECT_BACKWARD,
+        BACKWARD_REDUCE,
+        ADAM,
+        GATHER_ROWS,
+        DENSIFY_SPLIT,
+        MCMC_NOISE,
+    ] {
         assert!(s.wide.is_some(), "{} has no wide variant", s.name);
     }
-    assert!(PROJECT.wide.is_none(), "project binds only 16-byte rows");
-    let wide = ALL.iter().filter(|s| s.wide.is_some()).count();
-    assert!(wide >= 4, "{wide} wide variants");
+    // Per-pixel passes need none.
+    assert!(LOSS_SSIM.wide.is_none() && PRESENT_PACK.wide.is_none());
 }
 
 /// `n` Gaussians at SH degree 3 in front of a camera at the origin looking down +z.

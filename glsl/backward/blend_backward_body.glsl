@@ -158,7 +158,12 @@ layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint ise
 #endif
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
 #ifdef SURFEL
+#ifdef WIDE
+WIDE_REF(readonly, NormalOpacity, vec4)
+#define conic_opacity WIDE_AT(NormalOpacity, 4)
+#else
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 conic_opacity[]; };
+#endif
 #ifdef WIDE
 WIDE_REF(readonly, Transforms, float)
 #define transforms WIDE_AT(Transforms, 5)
@@ -166,7 +171,12 @@ WIDE_REF(readonly, Transforms, float)
 layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transforms[]; };
 #endif
 #else
+#ifdef WIDE
+WIDE_REF(readonly, ConicOpacity, vec4)
+#define conic_opacity WIDE_AT(ConicOpacity, 4)
+#else
 layout(std430, set = 0, binding = 4) readonly buffer ConicOpacity { vec4 conic_opacity[]; };
+#endif
 #endif
 #ifdef FEATURE_PASS
 // The chunk's inputs and outputs after the kind's splat data: features[N * total_channels],

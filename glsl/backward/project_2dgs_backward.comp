@@ -33,11 +33,31 @@
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+#ifdef WIDE
+WIDE_REF(readonly, Means, float)
+#define means WIDE_AT(Means, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer LogScales { float log_scales[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Quats, float)
+#define quats WIDE_AT(Quats, 3)
+#else
 layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
+#endif
 // The same bindings as project_backward for the same buffers (only 4 and 6 differ).
+#ifdef WIDE
+WIDE_REF(readonly, NormalOpacity, vec4)
+#define normal_opacity WIDE_AT(NormalOpacity, 4)
+#else
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
+#endif
 layout(std430, set = 0, binding = 5) readonly buffer Radii { uint radii[]; };
 #ifdef WIDE
 WIDE_REF(readonly, Transforms, float)
@@ -51,9 +71,24 @@ WIDE_REF(readonly, Grad2d, float)
 #else
 layout(std430, set = 0, binding = 7) readonly buffer Grad2d { float grad2d[]; };
 #endif
+#ifdef WIDE
+WIDE_REF(, GradMeans, float)
+#define grad_means WIDE_AT(GradMeans, 8)
+#else
 layout(std430, set = 0, binding = 8) buffer GradMeans { float grad_means[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, GradLogScales, float)
+#define grad_log_scales WIDE_AT(GradLogScales, 9)
+#else
 layout(std430, set = 0, binding = 9) writeonly buffer GradLogScales { float grad_log_scales[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(writeonly, GradQuats, float)
+#define grad_quats WIDE_AT(GradQuats, 10)
+#else
 layout(std430, set = 0, binding = 10) writeonly buffer GradQuats { float grad_quats[]; };
+#endif
 layout(std430, set = 0, binding = 11) writeonly buffer GradOpacityLogits { float grad_opacity_logits[]; };
 layout(std430, set = 0, binding = 12) buffer Grad2dAccum { float grad2d_accum[]; };
 layout(std430, set = 0, binding = 13) buffer AbsgradAccum { float absgrad_accum[]; };

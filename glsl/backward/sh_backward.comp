@@ -20,7 +20,12 @@
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+#ifdef WIDE
+WIDE_REF(readonly, Means, float)
+#define means WIDE_AT(Means, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#endif
 #ifdef WIDE
 WIDE_REF(readonly, Sh, float)
 #define sh WIDE_AT(Sh, 2)
@@ -41,7 +46,12 @@ WIDE_REF(writeonly, GradSh, float)
 #else
 layout(std430, set = 0, binding = 6) writeonly buffer GradSh { float grad_sh[]; };
 #endif
+#ifdef WIDE
+WIDE_REF(writeonly, GradMeans, float)
+#define grad_means WIDE_AT(GradMeans, 7)
+#else
 layout(std430, set = 0, binding = 7) writeonly buffer GradMeans { float grad_means[]; };
+#endif
 
 // Floats per record (GAUSS_LEN or SURFEL_LEN); the colour is at the same offset in both.
 layout(constant_id = SPEC_RECORD_LEN) const uint KG = GAUSS_LEN;

@@ -24,7 +24,12 @@ WIDE_REF(readonly, IsectGaussianIds, uint)
 layout(std430, set = 0, binding = 2) readonly buffer IsectGaussianIds { uint isect_gaussian_ids[]; };
 #endif
 layout(std430, set = 0, binding = 3) readonly buffer Means2d { vec2 means2d[]; };
+#ifdef WIDE
+WIDE_REF(readonly, NormalOpacity, vec4)
+#define normal_opacity WIDE_AT(NormalOpacity, 4)
+#else
 layout(std430, set = 0, binding = 4) readonly buffer NormalOpacity { vec4 normal_opacity[]; };
+#endif
 #ifdef WIDE
 WIDE_REF(readonly, Transforms, float)
 #define transforms WIDE_AT(Transforms, 5)
@@ -38,7 +43,12 @@ layout(std430, set = 0, binding = 5) readonly buffer Transforms { float transfor
 #define FEATURE_BINDING 6
 #include "render/feature_pass.glsl"
 #else
+#ifdef WIDE
+WIDE_REF(readonly, Features, float)
+#define features WIDE_AT(Features, 6)
+#else
 layout(std430, set = 0, binding = 6) readonly buffer Features { float features[]; };
+#endif
 layout(std430, set = 0, binding = 7) writeonly buffer OutColor { float out_color[]; };
 layout(std430, set = 0, binding = 8) writeonly buffer OutAlpha { float out_alpha[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer OutDepth { float out_depth[]; };

@@ -21,7 +21,12 @@ layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params
 layout(std430, set = 0, binding = 1) readonly buffer DepthIds { uint depth_ids[]; };
 layout(std430, set = 0, binding = 2) readonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 3) readonly buffer IsectOffsets { uint isect_offsets[]; };
+#ifdef WIDE
+WIDE_REF(readonly, TileRects, uvec4)
+#define tile_rects WIDE_AT(TileRects, 4)
+#else
 layout(std430, set = 0, binding = 4) readonly buffer TileRects { uvec4 tile_rects[]; };
+#endif
 #ifdef WIDE
 WIDE_REF(writeonly, IsectTileKeys, uint)
 #define isect_tile_keys WIDE_AT(IsectTileKeys, 5)

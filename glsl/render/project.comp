@@ -40,6 +40,7 @@
 // does instead of by index (real scenes have ~100 such ties per view; they changed pixels by
 // up to 6e-4).
 // No shared memory, no subgroup operations: plain per-element work.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/frame_params.glsl"
 #include "lib/camera.glsl"
@@ -48,15 +49,40 @@
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+#ifdef WIDE
+WIDE_REF(readonly, Means, float)
+#define means WIDE_AT(Means, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer LogScales { float log_scales[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Quats, float)
+#define quats WIDE_AT(Quats, 3)
+#else
 layout(std430, set = 0, binding = 3) readonly buffer Quats { float quats[]; };
+#endif
 layout(std430, set = 0, binding = 4) readonly buffer OpacityLogits { float opacity_logits[]; };
 layout(std430, set = 0, binding = 5) writeonly buffer Depths { float depths[]; };
 layout(std430, set = 0, binding = 6) writeonly buffer Means2d { vec2 means2d[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, ConicOpacity, vec4)
+#define conic_opacity WIDE_AT(ConicOpacity, 7)
+#else
 layout(std430, set = 0, binding = 7) writeonly buffer ConicOpacity { vec4 conic_opacity[]; };
+#endif
 layout(std430, set = 0, binding = 8) writeonly buffer Radii { uint radii[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, TileRects, uvec4)
+#define tile_rects WIDE_AT(TileRects, 9)
+#else
 layout(std430, set = 0, binding = 9) writeonly buffer TileRects { uvec4 tile_rects[]; };
+#endif
 layout(std430, set = 0, binding = 10) writeonly buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 11) writeonly buffer CullReasons { uint cull_reasons[]; };
 layout(std430, set = 0, binding = 12) writeonly buffer DepthKeysLo { uint depth_keys_lo[]; };

@@ -22,7 +22,12 @@
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 
 layout(std430, set = 0, binding = 0) readonly buffer Params { FrameParams params; };
+#ifdef WIDE
+WIDE_REF(readonly, Means, float)
+#define means WIDE_AT(Means, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer Means { float means[]; };
+#endif
 #ifdef WIDE
 WIDE_REF(readonly, Sh, float)
 #define sh WIDE_AT(Sh, 2)
@@ -33,7 +38,12 @@ layout(std430, set = 0, binding = 3) readonly buffer Depths { float depths[]; };
 layout(std430, set = 0, binding = 4) buffer TilesTouched { uint tiles_touched[]; };
 layout(std430, set = 0, binding = 5) buffer Radii { uint radii[]; };
 layout(std430, set = 0, binding = 6) buffer CullReasons { uint cull_reasons[]; };
+#ifdef WIDE
+WIDE_REF(writeonly, Features, float)
+#define features WIDE_AT(Features, 7)
+#else
 layout(std430, set = 0, binding = 7) writeonly buffer Features { float features[]; };
+#endif
 layout(std430, set = 0, binding = 8) writeonly buffer ClampedMask { uint clamped_mask[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer DepthKeys { uint depth_keys[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer DepthIds { uint depth_ids[]; };

@@ -11,10 +11,16 @@
 // prune_world_scale (if > 0). A pruned Gaussian is neither kept, cloned nor split.
 // axes: 3 for 3D Gaussians, 2 for 2DGS surfels (the largest scale over the two tangent axes;
 // the ignored third log-scale is not read).
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
+#ifdef WIDE
+WIDE_REF(readonly, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer LogScales { float log_scales[]; };
+#endif
 layout(std430, set = 0, binding = 1) readonly buffer OpacityLogits { float opacity_logits[]; };
 layout(std430, set = 0, binding = 2) readonly buffer GradAccum { float grad_accum[]; };
 layout(std430, set = 0, binding = 3) readonly buffer GradCount { uint grad_count[]; };

@@ -6,14 +6,30 @@
 // row), and log_scale -= log(1.6) (Inria: scale / (0.8 * 2)). Deterministic for a seed.
 // axes 2 (2DGS surfels): z.z = 0 (the sample stays in the tangent plane, as 2DGS samples
 // with std 0 along the normal) and the ignored third log-scale is left untouched.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/quat.glsl"
 #include "lib/random.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
+#ifdef WIDE
+WIDE_REF(, Means, float)
+#define means WIDE_AT(Means, 0)
+#else
 layout(std430, set = 0, binding = 0) buffer Means { float means[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 1)
+#else
 layout(std430, set = 0, binding = 1) buffer LogScales { float log_scales[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Quats, vec4)
+#define quats WIDE_AT(Quats, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer Quats { vec4 quats[]; };
+#endif
 layout(push_constant) uniform Push {
     uint first;
     uint count;

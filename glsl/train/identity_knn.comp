@@ -20,11 +20,17 @@
 // shader invocation after 65,535 iterations in all (its loop limiter), so one loop over
 // 200,000 candidates silently ended at 65,535. A NaN or Inf centre never compares nearer, so it is never a
 // neighbour (the host errors on a query left with fewer than k neighbours).
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 const uint MAX_K = 16;
+#ifdef WIDE
+WIDE_REF(readonly, Means, float)
+#define means WIDE_AT(Means, 0)
+#else
 layout(std430, set = 0, binding = 0) readonly buffer Means { float means[]; };
+#endif
 layout(std430, set = 0, binding = 1) readonly buffer Candidates { uint candidates[]; };
 layout(std430, set = 0, binding = 2) readonly buffer Queries { uint queries[]; };
 layout(std430, set = 0, binding = 3) writeonly buffer Neighbours { uint neighbours[]; };

@@ -7,15 +7,31 @@
 // Reads  opacity_logits[N], log_scales[3N], quats[4N]; reads/writes means[3N].
 // z comes from a counter-based hash of (seed, i): deterministic for a seed. axes 2 (surfels):
 // the covariance of the two tangent axes (the third scale is 0), so surfels move in their plane.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 #include "lib/quat.glsl"
 #include "lib/random.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer OpacityLogits { float opacity_logits[]; };
+#ifdef WIDE
+WIDE_REF(readonly, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer LogScales { float log_scales[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(readonly, Quats, vec4)
+#define quats WIDE_AT(Quats, 2)
+#else
 layout(std430, set = 0, binding = 2) readonly buffer Quats { vec4 quats[]; };
+#endif
+#ifdef WIDE
+WIDE_REF(, Means, float)
+#define means WIDE_AT(Means, 3)
+#else
 layout(std430, set = 0, binding = 3) buffer Means { float means[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     float scaler;

@@ -7,13 +7,24 @@
 // scale_coeff · exp(log_scale_a) with scale_coeff = scale_reg / (axes · N) (the mean runs over
 // every scale entry: 3 per Gaussian, 2 per surfel, whose ignored third is untouched). One
 // invocation per Gaussian, no atomics: deterministic.
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer OpacityLogits { float opacity_logits[]; };
+#ifdef WIDE
+WIDE_REF(readonly, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 1)
+#else
 layout(std430, set = 0, binding = 1) readonly buffer LogScales { float log_scales[]; };
+#endif
 layout(std430, set = 0, binding = 2) buffer GradOpacity { float grad_opacity[]; };
+#ifdef WIDE
+WIDE_REF(, GradLogScales, float)
+#define grad_log_scales WIDE_AT(GradLogScales, 3)
+#else
 layout(std430, set = 0, binding = 3) buffer GradLogScales { float grad_log_scales[]; };
+#endif
 layout(push_constant) uniform Push {
     uint n;
     float opacity_coeff;

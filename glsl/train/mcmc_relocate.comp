@@ -11,13 +11,19 @@
 // together render like the original), then o' clamped to [min_opacity, 1 − 2⁻²³], as gsplat
 // does. axes 2 (surfels): the ignored third log-scale is not touched. f32 like gsplat; the
 // alternating sum loses about three digits at n = 51 (the reference test bounds it).
+#include "lib/wide.glsl"
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
 layout(std430, set = 0, binding = 0) readonly buffer ParamSrc { uint param_src[]; };
 layout(std430, set = 0, binding = 1) readonly buffer SampleCounts { uint sample_counts[]; };
 layout(std430, set = 0, binding = 2) buffer OpacityLogits { float opacity_logits[]; };
+#ifdef WIDE
+WIDE_REF(, LogScales, float)
+#define log_scales WIDE_AT(LogScales, 3)
+#else
 layout(std430, set = 0, binding = 3) buffer LogScales { float log_scales[]; };
+#endif
 layout(push_constant) uniform Push {
     uint rows;
     float min_opacity;

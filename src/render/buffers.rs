@@ -6,7 +6,10 @@
 
 use std::sync::Arc;
 
-use super::frame::{frame_params, grown, grown_wide, Frame, RenderOptions, CHANNELS, MAX_GAUSSIAN_ELEMENT, TILE_SIZE};
+use super::frame::{
+    frame_params, grown, grown_wide, Frame, RenderOptions, CHANNELS, MAX_GAUSSIAN_ELEMENT, MAX_NARROW_GAUSSIAN_ELEMENT,
+    TILE_SIZE,
+};
 use super::frame_params::FrameParams;
 use super::gpu_scene::{check_storage_range, check_wide_range};
 use super::kind::{KindSpec, PixelOutputs};
@@ -47,8 +50,14 @@ pub(super) struct GaussianBuffers {
 impl GaussianBuffers {
     fn new(ctx: &Arc<Context>, sort: &RadixSort, scan: &Scan, capacity: u32) -> Result<Self> {
         let n = capacity.max(1) as usize;
+        // Rows of more than MAX_NARROW_GAUSSIAN_ELEMENT bytes (conic_opacity, tile_rects, colour
+        // features) have wide forms in every pass (vk::wide); the others must fit the range.
         let b = |name: &str, words: usize| -> Result<Buffer> {
-            check_storage_range(ctx, name, 4 * words as u64)?;
+            if 4 * words as u64 > MAX_NARROW_GAUSSIAN_ELEMENT * n as u64 {
+                check_wide_range(ctx, name, 4 * words as u64)?;
+            } else {
+                check_storage_range(ctx, name, 4 * words as u64)?;
+            }
             Buffer::with_len::<u32>(ctx, name, words)
         };
         Ok(Self {
@@ -255,7 +264,15 @@ impl FrameBuffers {
         let max_range = u64::from(ctx.info().max_storage_buffer_range);
         if self.gaussians.as_ref().is_none_or(|g| g.capacity < frame.n) {
             self.gaussians = None; // free the old buffers before allocating larger ones
-            let cap = grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range);
+                                   // Within the range of every buffer while the frame fits it (descriptors only), else
+                                   // up to that of the buffers without wide forms.
+            let cap = if u64::from(frame.n) * MAX_GAUSSIAN_ELEMENT <= max_range {
+                grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range)
+            } else if ctx.info().buffer_device_address {
+                grown(frame.n, MAX_NARROW_GAUSSIAN_ELEMENT, max_range)
+            } else {
+                grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range)
+            };
             self.gaussians = Some(GaussianBuffers::new(ctx, kernels.0, kernels.1, cap)?);
         }
         let num_tiles = frame.num_tiles();

@@ -28,6 +28,9 @@ pub(super) const WANTED_WG: u32 = 128;
 pub(super) const POISON: u32 = 0x7FC0_0000;
 /// Per-Gaussian buffers hold at most this many bytes per element (conic_opacity, tile_rects).
 pub(super) const MAX_GAUSSIAN_ELEMENT: u64 = 16;
+/// The largest element of a per-Gaussian frame buffer without a wide form (means2d): past the
+/// storage-buffer range of this, a frame needs more than one dispatch per pass.
+pub(super) const MAX_NARROW_GAUSSIAN_ELEMENT: u64 = 8;
 
 /// The frame's stages in recording order, as timed in
 /// [`RenderOutputs::stage_ms`](super::RenderOutputs::stage_ms): project, SH colour, depth sort
