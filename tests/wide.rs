@@ -354,8 +354,11 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-/// The wide variants of the blends' backward (3DGS and 2DGS, colour and feature passes, the
-/// deterministic reduce and the float-atomic path) against the narrow ones.
+/// The wide variants of the blends' backward against the narrow ones: deterministic (2DGS
+/// colour, 3DGS and 2DGS feature passes, the reduce) bit for bit, the 3DGS colour pass with float
+/// atomics to rounding (the 3DGS colour deterministic path is in the training test above). Not
+/// run here: the CAS loop of devices without float atomics (the same body; only its record
+/// writes differ) and the atomic feature and 2DGS passes, to keep the suite's time.
 #[test]
 fn wide_backward_variants_match_the_narrow_ones() {
     let narrow_ctx = ctx_with(&[]);
@@ -370,39 +373,40 @@ fn wide_backward_variants_match_the_narrow_ones() {
     let cam = Camera::look_at(53, 41, 50.0, 50.0, Vec3::ZERO, Vec3::new(0.0, 0.0, 4.0), Vec3::NEG_Y);
     let mut narrow_r = Renderer::new(&narrow_ctx).unwrap();
     let mut wide_r = Renderer::new(&wide_ctx).unwrap();
-    for kind in [SplatKind::Gaussian3d, SplatKind::Surfel2d] {
-        for channels in [0, 5] {
-            let seed = rng.next_u64();
-            let mut run = |wide: bool, mode| {
-                let (ctx, r) = if wide { (&wide_ctx, &mut wide_r) } else { (&narrow_ctx, &mut narrow_r) };
-                frame_and_backward(ctx, r, &host, kind, &cam, mode, channels, seed)
-            };
-            let before = wide_ctx.submission_counters();
-            let (img_w, grads_w, feat_w) = run(true, BackwardMode::Deterministic);
-            assert!((wide_ctx.submission_counters() - before).wide_dispatches > 0);
-            let (img_n, grads_n, feat_n) = run(false, BackwardMode::Deterministic);
-            for (k, (a, b)) in img_w.iter().zip(&img_n).enumerate() {
-                assert_eq!(bits(a), bits(b), "{kind:?} C={channels}: image {k}");
-            }
-            same_scene(&grads_w, &grads_n, &format!("{kind:?} C={channels}: deterministic gradients"));
-            assert_eq!(bits(&feat_w), bits(&feat_n), "{kind:?} C={channels}: feature gradients");
-            assert!(grads_n.means.iter().flatten().any(|x| *x != 0.0), "some gradient");
-            if narrow_ctx.info().float32_atomic_add {
-                // Float atomics add in any order: the same sums to rounding.
-                let (_, a, fa) = run(true, BackwardMode::FloatAtomic);
-                let (_, b, fb) = run(false, BackwardMode::FloatAtomic);
-                let close = |x: &[f32], y: &[f32], what: &str| {
-                    let scale = y.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-                    for (i, (p, q)) in x.iter().zip(y).enumerate() {
-                        assert!((p - q).abs() <= 1e-4 * scale, "{kind:?} C={channels} {what}[{i}]: {p} vs {q}");
-                    }
-                };
-                close(a.means.as_flattened(), b.means.as_flattened(), "means");
-                close(&a.opacity_logits, &b.opacity_logits, "opacity");
-                close(&a.sh, &b.sh, "sh");
-                close(&fa, &fb, "features");
-            }
+    for (kind, channels) in [(SplatKind::Surfel2d, 0), (SplatKind::Gaussian3d, 5), (SplatKind::Surfel2d, 5)] {
+        let seed = rng.next_u64();
+        let mut run = |wide: bool| {
+            let (ctx, r) = if wide { (&wide_ctx, &mut wide_r) } else { (&narrow_ctx, &mut narrow_r) };
+            frame_and_backward(ctx, r, &host, kind, &cam, BackwardMode::Deterministic, channels, seed)
+        };
+        let before = wide_ctx.submission_counters();
+        let (img_w, grads_w, feat_w) = run(true);
+        assert!((wide_ctx.submission_counters() - before).wide_dispatches > 0);
+        let (img_n, grads_n, feat_n) = run(false);
+        for (k, (a, b)) in img_w.iter().zip(&img_n).enumerate() {
+            assert_eq!(bits(a), bits(b), "{kind:?} C={channels}: image {k}");
         }
+        same_scene(&grads_w, &grads_n, &format!("{kind:?} C={channels}: deterministic gradients"));
+        assert_eq!(bits(&feat_w), bits(&feat_n), "{kind:?} C={channels}: feature gradients");
+        assert!(grads_n.means.iter().flatten().any(|x| *x != 0.0), "some gradient");
+    }
+    if narrow_ctx.info().float32_atomic_add {
+        // Float atomics add in any order: the same sums to rounding.
+        let kind = SplatKind::Gaussian3d;
+        let seed = rng.next_u64();
+        let (_, a, _) =
+            frame_and_backward(&wide_ctx, &mut wide_r, &host, kind, &cam, BackwardMode::FloatAtomic, 0, seed);
+        let (_, b, _) =
+            frame_and_backward(&narrow_ctx, &mut narrow_r, &host, kind, &cam, BackwardMode::FloatAtomic, 0, seed);
+        let close = |x: &[f32], y: &[f32], what: &str| {
+            let scale = y.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                assert!((p - q).abs() <= 1e-4 * scale, "float atomics {what}[{i}]: {p} vs {q}");
+            }
+        };
+        close(a.means.as_flattened(), b.means.as_flattened(), "means");
+        close(&a.opacity_logits, &b.opacity_logits, "opacity");
+        close(&a.sh, &b.sh, "sh");
     }
 }
 

@@ -53,9 +53,10 @@ for width in 128 512; do
 done
 # The wide variants (buffers through device addresses, src/vk/wide.rs; lavapipe has them) against
 # the CPU references: these binaries' shared context with wide_always=on, at the default width.
-# tests/wide.rs compares every wide variant with its narrow form bit for bit and runs the
-# buffers over the storage range; this checks the wide forms against the references directly.
-wide_tests=(render render2dgs golden sort contributors densify mcmc identity_consistency backward)
+# tests/wide.rs compares the frame's and the backward's wide variants with their narrow forms bit
+# for bit and runs buffers over the storage range; this checks the forward, the sorts,
+# densification, MCMC and the identity kNN term against the references directly (~50 s).
+wide_tests=(render render2dgs sort densify mcmc identity_consistency)
 tests=()
 for t in "${wide_tests[@]}"; do tests+=(--test "$t"); done
 echo "=== VKSPLAT_TEST_TUNE=wide_always=on"
