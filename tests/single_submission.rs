@@ -61,18 +61,7 @@ fn step_gate_flags_overflow_and_non_finite_values() {
 
 /// `n` Gaussians in front of a camera at the origin looking down +z, SH degree 1.
 fn scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
-    let mut g = common::Gen(rng);
-    let mut s = GaussianScene { sh_degree: 1, ..GaussianScene::default() };
-    for _ in 0..n {
-        let z = g.range(2.5, 5.0);
-        s.means.push([z * g.range(-0.45, 0.45), z * g.range(-0.35, 0.35), z]);
-        let ls = g.range(-3.5, -2.0);
-        s.log_scales.push([ls, ls + g.range(-0.3, 0.3), ls + g.range(-0.3, 0.3)]);
-        s.quats.push([g.range(0.5, 1.0), g.range(-0.5, 0.5), g.range(-0.5, 0.5), g.range(-0.5, 0.5)]);
-        s.opacity_logits.push(g.range(-1.0, 2.0));
-        s.sh.extend((0..12).map(|_| g.range(-0.5, 0.5)));
-    }
-    s
+    common::front_scene(rng, n, 1)
 }
 
 struct Views {

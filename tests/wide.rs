@@ -71,18 +71,7 @@ fn the_large_row_passes_have_wide_variants() {
 
 /// `n` Gaussians at SH degree 3 in front of a camera at the origin looking down +z.
 fn visible_scene(rng: &mut common::Rng, n: usize) -> GaussianScene {
-    let mut g = common::Gen(rng);
-    let mut s = GaussianScene { sh_degree: 3, ..GaussianScene::default() };
-    for _ in 0..n {
-        let z = g.range(2.5, 5.0);
-        s.means.push([z * g.range(-0.45, 0.45), z * g.range(-0.35, 0.35), z]);
-        let ls = g.range(-3.5, -2.0);
-        s.log_scales.push([ls, ls + g.range(-0.3, 0.3), ls + g.range(-0.3, 0.3)]);
-        s.quats.push([g.range(0.5, 1.0), g.range(-0.5, 0.5), g.range(-0.5, 0.5), g.range(-0.5, 0.5)]);
-        s.opacity_logits.push(g.range(-1.0, 2.0));
-        s.sh.extend((0..48).map(|k| if k < 3 { g.range(-0.5, 0.5) } else { g.range(-0.1, 0.1) }));
-    }
-    s
+    common::front_scene(rng, n, 3)
 }
 
 struct Views {

@@ -263,16 +263,13 @@ impl FrameBuffers {
         let frame = Frame { n: scene.len(), kind: scene.kind(), width, height, tiles };
         let max_range = u64::from(ctx.info().max_storage_buffer_range);
         if self.gaussians.as_ref().is_none_or(|g| g.capacity < frame.n) {
-            self.gaussians = None; // free the old buffers before allocating larger ones
-                                   // Within the range of every buffer while the frame fits it (descriptors only), else
-                                   // up to that of the buffers without wide forms.
-            let cap = if u64::from(frame.n) * MAX_GAUSSIAN_ELEMENT <= max_range {
-                grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range)
-            } else if ctx.info().buffer_device_address {
-                grown(frame.n, MAX_NARROW_GAUSSIAN_ELEMENT, max_range)
-            } else {
-                grown(frame.n, MAX_GAUSSIAN_ELEMENT, max_range)
-            };
+            // Free the old buffers before allocating larger ones.
+            self.gaussians = None;
+            // Within the range of every buffer while the frame fits it (descriptors only), else,
+            // with addresses, up to the range of the buffers without wide forms.
+            let wide = ctx.info().buffer_device_address && u64::from(frame.n) * MAX_GAUSSIAN_ELEMENT > max_range;
+            let element = if wide { MAX_NARROW_GAUSSIAN_ELEMENT } else { MAX_GAUSSIAN_ELEMENT };
+            let cap = grown(frame.n, element, max_range);
             self.gaussians = Some(GaussianBuffers::new(ctx, kernels.0, kernels.1, cap)?);
         }
         let num_tiles = frame.num_tiles();

@@ -61,6 +61,24 @@ impl Gen<'_> {
     }
 }
 
+/// `n` small Gaussians at depths 2.5..5 inside the view of a camera at the origin looking down
+/// +z (about ±24° by ±19°), SH degree `degree`: DC coefficients in ±0.5, higher ones in ±0.1.
+pub fn front_scene(rng: &mut Rng, n: usize, degree: u32) -> vksplat::scene::GaussianScene {
+    let mut g = Gen(rng);
+    let coeffs = 3 * vksplat::scene::sh_coeffs(degree) as usize;
+    let mut s = vksplat::scene::GaussianScene { sh_degree: degree, ..Default::default() };
+    for _ in 0..n {
+        let z = g.range(2.5, 5.0);
+        s.means.push([z * g.range(-0.45, 0.45), z * g.range(-0.35, 0.35), z]);
+        let ls = g.range(-3.5, -2.0);
+        s.log_scales.push([ls, ls + g.range(-0.3, 0.3), ls + g.range(-0.3, 0.3)]);
+        s.quats.push([g.range(0.5, 1.0), g.range(-0.5, 0.5), g.range(-0.5, 0.5), g.range(-0.5, 0.5)]);
+        s.opacity_logits.push(g.range(-1.0, 2.0));
+        s.sh.extend((0..coeffs).map(|k| if k < 3 { g.range(-0.5, 0.5) } else { g.range(-0.1, 0.1) }));
+    }
+    s
+}
+
 /// A random camera on a sphere of radius 3.5..5 around the origin, looking at it (world +y
 /// up), horizontal field of view 0.7..1.1 rad, fy within 5% of fx: the backward and feature
 /// tests' camera.
