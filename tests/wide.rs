@@ -478,3 +478,32 @@ fn a_frame_of_2_32_intersections_is_an_error() {
     assert!(out.rgb.iter().all(|x| x.is_finite()) && out.num_intersections == 12 * n as u32);
     common::assert_validation_clean(&ctx);
 }
+
+/// With buffer device addresses left off (`ContextOptions::buffer_device_address = false`, as on
+/// a device without them), a scene whose SH rows are over the storage range is refused at upload
+/// with an error that names the buffer, and nothing is created wide.
+#[test]
+fn without_addresses_a_scene_over_the_range_is_refused() {
+    let mut opts = ContextOptions::from_env();
+    opts.validation = true;
+    opts.buffer_device_address = false;
+    let ctx = Context::with_options(&opts).unwrap();
+    assert!(!ctx.info().buffer_device_address);
+    let range = u64::from(ctx.info().max_storage_buffer_range);
+    let n = (range / (48 * 4)) as usize + 1;
+    let scene = GaussianScene {
+        sh_degree: 3,
+        means: vec![[0.0, 0.0, -3.0]; n],
+        log_scales: vec![[-2.5; 3]; n],
+        quats: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        opacity_logits: vec![0.5; n],
+        sh: vec![0.0; 48 * n],
+        ..GaussianScene::default()
+    };
+    let err = match GpuScene::upload(&ctx, &scene) {
+        Ok(_) => panic!("a {n}-Gaussian SH 3 scene uploaded without buffer device addresses"),
+        Err(e) => e.to_string(),
+    };
+    assert!(err.contains("storage-buffer range"), "{err}");
+    common::assert_validation_clean(&ctx);
+}

@@ -33,11 +33,22 @@ pub struct ContextOptions {
     pub fence_timeout: Duration,
     /// Overrides of the device's kernel profile, applied in order (`vksplat --tune key=value`).
     pub tune: Vec<ProfileOverride>,
+    /// Enable `bufferDeviceAddress` where the device has it (default): the wide pass variants
+    /// (`vk::wide`) then reach buffers over `maxStorageBufferRange`. `false` leaves it off, as on
+    /// a device without it: every buffer is created without `SHADER_DEVICE_ADDRESS` and a buffer
+    /// over the range is refused at allocation.
+    pub buffer_device_address: bool,
 }
 
 impl Default for ContextOptions {
     fn default() -> Self {
-        Self { validation: false, device: None, fence_timeout: Duration::from_secs(300), tune: Vec::new() }
+        Self {
+            validation: false,
+            device: None,
+            fence_timeout: Duration::from_secs(300),
+            tune: Vec::new(),
+            buffer_device_address: true,
+        }
     }
 }
 
@@ -316,8 +327,10 @@ impl Context {
 
         let debug = if opts.validation { Some(DebugMessenger::new(&entry, &instance)?) } else { None };
 
-        let picked = Self::pick_device(&instance, opts.device.as_deref())
-            .and_then(|(pd, info)| Ok((pd, DeviceProfile::for_device_with(&info, &opts.tune)?, info)));
+        let picked = Self::pick_device(&instance, opts.device.as_deref()).and_then(|(pd, mut info)| {
+            info.buffer_device_address &= opts.buffer_device_address;
+            Ok((pd, DeviceProfile::for_device_with(&info, &opts.tune)?, info))
+        });
         let (physical, profile, info) = match picked {
             Ok(v) => v,
             Err(e) => {
