@@ -238,6 +238,8 @@ pub struct TrainStep {
     high_frequency: Option<HighFrequencyState>,
     /// One submission per step where it applies ([`set_single_submission`](Self::set_single_submission)).
     single_submission: bool,
+    /// Set by [`run_gradients`](Self::run_gradients) for its step: Adam leaves the scene alone.
+    gradients_only: bool,
     gate: StepGate,
     /// Mapped: the gate and the loss values of the last single-submission step.
     step_readback: Buffer,
@@ -401,6 +403,7 @@ impl TrainStep {
             mcmc: None,
             high_frequency: None,
             single_submission: true,
+            gradients_only: false,
             gate: StepGate::new(ctx)?,
             step_readback: Buffer::new(ctx, "step readback", 4 * 16, Memory::Download)?,
         })
@@ -843,6 +846,30 @@ impl TrainStep {
         Ok(result)
     }
 
+    /// [`run`](Self::run) without the scene's Adam step: render, loss and backward, leaving the
+    /// gradients of every scene attribute in [`grads`](Self::grads)`.params` (overwritten each
+    /// step) and the scene as it was, for a caller that trains something upstream of the
+    /// scene's parameters (the residual adapter, `crate::train::adapt`; an embedder's own
+    /// network). A feature decoder or identity classifier, if enabled, still steps.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_gradients(
+        &mut self,
+        scene: &GpuScene,
+        view: &StepView<'_>,
+        options: &RenderOptions,
+        lambda: f32,
+        lrs: &LearningRates,
+        iteration: u32,
+    ) -> Result<StepResult> {
+        if self.mcmc.is_some() {
+            return Err(Error::InvalidArgument("training step: gradients only, but MCMC is on".into()));
+        }
+        self.gradients_only = true;
+        let result = self.run(scene, scene, scene, view, options, lambda, lrs, iteration);
+        self.gradients_only = false;
+        result
+    }
+
     /// Whether this step can be one submission (see [`run`](Self::run)).
     fn single_submission_applies(&self, renders_features: bool) -> bool {
         self.single_submission
@@ -1185,18 +1212,18 @@ impl TrainStep {
         iteration: u32,
     ) -> Result<()> {
         let n = scene.len();
-        // MCMC: the regularisers' gradients first (the first Adam dispatch keeps its barrier).
-        let mut after_regularize = false;
+        // MCMC: the regularisers' gradients first. The first Adam dispatch keeps its barrier
+        // (after the backward or the regularisers; a timestamp's barrier is not relied on: a
+        // queue without timestamps records none); the later ones touch disjoint buffers.
         if let Some(ms) = &self.mcmc {
             let (opacity_reg, scale_reg) = (ms.opts.opacity_reg, ms.opts.scale_reg / ms.extent);
             ms.passes.record_regularize(rec, scene, &self.grads.params, opacity_reg, scale_reg)?;
-            after_regularize = ms.opts.opacity_reg > 0.0 || ms.opts.scale_reg > 0.0;
         }
+        let mut first = true;
         let gate = &self.grads.step_gate;
         let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
-        for (((spec, p), (_, g)), ((_, m), (_, v))) in
-            scene.attributes().zip(self.grads.params.attributes()).zip(moments)
-        {
+        let trained = scene.attributes().zip(self.grads.params.attributes()).zip(moments);
+        for (((spec, p), (_, g)), ((_, m), (_, v))) in trained.take(if self.gradients_only { 0 } else { usize::MAX }) {
             let step = match &spec.optimizer {
                 Optimizer::Frozen => continue,
                 Optimizer::Adam { group, lr } => AdamStep::new(lrs.get(group, *lr), iteration),
@@ -1205,17 +1232,21 @@ impl TrainStep {
                     ..AdamStep::new(lrs.get(group, *lr), iteration)
                 },
             };
-            if !std::mem::take(&mut after_regularize) {
+            if !std::mem::take(&mut first) {
                 rec.no_barrier_next();
             }
             self.adam.record_gated(rec, p, g, m, v, spec.width * n, step, gate)?;
         }
         if let Some(d) = self.feature_decoder() {
-            rec.no_barrier_next();
+            if !std::mem::take(&mut first) {
+                rec.no_barrier_next();
+            }
             d.record_adam(rec, &self.adam, AdamStep::new(lrs.get(DECODER_GROUP, DECODER_LR), iteration))?;
         }
         if let Some(c) = self.identity_classifier() {
-            rec.no_barrier_next();
+            if !std::mem::take(&mut first) {
+                rec.no_barrier_next();
+            }
             c.record_adam(rec, &self.adam, AdamStep::new(lrs.get(CLASSIFIER_GROUP, CLASSIFIER_LR), iteration))?;
         }
         // MCMC: the position noise on the stepped parameters (gsplat: after optimizer.step()),
