@@ -4,6 +4,7 @@
 //! synchronous convenience call for tests and tools.
 
 mod adam;
+mod adapter;
 mod compact;
 mod feature_decoder;
 mod feature_loss;
@@ -24,6 +25,10 @@ mod surfel_maps;
 /// The kernel variants live with the profile that picks them (`vk::DeviceProfile`).
 pub use crate::vk::{ScanVariant, SortVariant};
 pub use adam::{Adam, AdamStep};
+pub use adapter::{
+    Adapter, AdapterScratch, GpuMlp, MlpParams, ResidualScales, ADAPTER_OUT, MLP_MAX_INPUT, MLP_MAX_LAYERS,
+    MLP_MAX_WIDTH,
+};
 pub use compact::{Compact, CompactScratch};
 pub use feature_decoder::{DecoderScratch, FeatureDecoder, FeatureDecoderParams, GpuFeatureDecoder, DECODER_LR};
 pub use feature_loss::{

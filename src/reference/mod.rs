@@ -13,6 +13,7 @@
 //! - [`render3dgs`]: 3DGS forward projection, tile binning and alpha blending.
 //! - [`render2dgs`]: 2DGS (surfel) forward: ray-splat transform, ray-splat intersection,
 //!   normals, median depth and depth distortion.
+//! - [`adapter`]: the residual Gaussian adapter's MLP (forward, backward) and residual scales.
 //! - [`contributors`]: per pixel the first K contributing splats and their weights.
 //! - [`features`]: N-channel feature rendering (Feature 3DGS) for both splat kinds, with the
 //!   colour blend's weights.
@@ -28,6 +29,7 @@
 //! - [`gpu`]: the GPU renderer's projections as these records (what the GPU-vs-reference tests
 //!   blend).
 
+pub mod adapter;
 pub mod contributors;
 pub mod depth_loss;
 pub mod feature_loss;
