@@ -459,3 +459,86 @@ fn train_objects_cli_writes_the_classifier_and_checks_the_masks_first() {
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `vksplat adapt` trains on a dataset and writes the refined PLY and adapter.npz, applies a
+/// trained adapter to a scene without a dataset (the same result on the same base), refuses to
+/// overwrite an adapter.npz, and bad input (no dataset, a garbled npz, a truncated base) is a clear
+/// error that writes nothing.
+#[test]
+fn adapt_trains_writes_and_applies_the_adapter() {
+    let lego = format!("{DATA}/nerf-synthetic-lego-subset");
+    let out = tmp("adapt-train");
+    let applied = tmp("adapt-apply");
+    for d in [&out, &applied] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    // A small base around the origin (where the lego cameras look), SH degree 1.
+    let mut scene = vksplat::scene::GaussianScene { sh_degree: 1, ..Default::default() };
+    let mut x = 1u32;
+    let mut u = move || {
+        x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (x >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+    };
+    for _ in 0..500 {
+        scene.means.push([u(), u(), u()]);
+        scene.log_scales.push([-3.0 + 0.2 * u(); 3]);
+        scene.quats.push([1.0, 0.1 * u(), 0.1 * u(), 0.1 * u()]);
+        scene.opacity_logits.push(u());
+        scene.sh.extend((0..12).map(|_| 0.3 * u()));
+    }
+    let base_ply = tmp("adapt-base.ply");
+    vksplat::io::save_ply(&base_ply, &scene, None).unwrap();
+    let base = base_ply.to_string_lossy().into_owned();
+    let (out_s, applied_s) = (out.to_str().unwrap(), applied.to_str().unwrap());
+    let train = [
+        "adapt",
+        base.as_str(),
+        lego.as_str(),
+        "-o",
+        out_s,
+        "--downscale",
+        "8",
+        "--iters",
+        "4",
+        "--hidden",
+        "16",
+        "--lambda-hf",
+        "0.1",
+    ];
+    let run = vksplat(&[&train[..], &["--deterministic"]].concat());
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    let npz = out.join("adapter.npz");
+    let model = vksplat::train::adapt::AdapterModel::load(&npz).unwrap();
+    assert_eq!(model.params.dims, vec![38, 16, 14]);
+    let refined = vksplat::io::load_ply(out.join("point_cloud/iteration_4/point_cloud.ply")).unwrap().scene;
+    let npz_s = npz.to_str().unwrap();
+    let run = vksplat(&["adapt", base.as_str(), "-o", applied_s, "--adapter", npz_s]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let again = vksplat::io::load_ply(applied.join("point_cloud/iteration_0/point_cloud.ply")).unwrap().scene;
+    assert_eq!(again.means, refined.means, "applying the adapter to its base gives the adapted scene");
+
+    let expect_error = |args: &[&str], needle: &str| {
+        let r = vksplat(args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains("error:") && stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    };
+    expect_error(&train, "exists");
+    let fresh = tmp("adapt-fresh");
+    let fresh_s = fresh.to_str().unwrap();
+    expect_error(&["adapt", base.as_str(), "-o", fresh_s], "dataset");
+    let garbled = tmp("garbled.npz");
+    std::fs::write(&garbled, b"PK\x03\x04 not really").unwrap();
+    expect_error(&["adapt", base.as_str(), "-o", fresh_s, "--adapter", garbled.to_str().unwrap()], "garbled.npz");
+    // A truncated base (the library refuses non-finite bases too: tests/adapter.rs).
+    let bytes = std::fs::read(&base).unwrap();
+    let cut = tmp("cut-base.ply");
+    std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
+    expect_error(&["adapt", cut.to_str().unwrap(), "-o", fresh_s, "--adapter", npz_s], "cut-base.ply");
+    assert!(!fresh.join("adapter.npz").exists(), "nothing written on error");
+    for d in [&out, &applied, &fresh] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -113,6 +113,12 @@ enum Command {
     /// blend-weight-weighted mean of the features of the pixels it contributes to over the views,
     /// L2-normalised; the PLY gains feat_0 .. feat_{C-1} (render them with render --features).
     LiftFeatures(LiftArgs),
+    /// Refine a base scene (e.g. a feed-forward model's prediction) with a residual Gaussian
+    /// adapter (UFV-Splatter): a small per-Gaussian MLP trained on the dataset's views adds
+    /// residuals to the positions, scales, rotations, opacities and DC colours; the base stays
+    /// fixed. Writes OUT/point_cloud/iteration_<N>/point_cloud.ply and OUT/adapter.npz; with
+    /// --adapter, applies trained weights to the base without training (no dataset needed).
+    Adapt(AdaptArgs),
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -449,6 +455,60 @@ struct LiftArgs {
     /// Load cameras with lens distortion as if they were pinhole (approximate).
     #[arg(long)]
     allow_distortion: bool,
+}
+
+#[derive(clap::Args)]
+struct AdaptArgs {
+    /// The base scene: a 3DGS or 2DGS PLY, a .splat or an .spz (features feat_* in it, e.g. from
+    /// lift-features, are fed to the adapter).
+    base: PathBuf,
+    /// The training views: a COLMAP model folder, a NeRF-synthetic folder or a transforms.json
+    /// (its training split). Not needed with --adapter.
+    dataset: Option<PathBuf>,
+    /// The output folder (created; an existing adapter.npz in it is not overwritten).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Apply this trained adapter.npz instead of training one.
+    #[arg(long, value_name = "NPZ")]
+    adapter: Option<PathBuf>,
+    /// Lift these per-view feature maps (<image stem>.npy, as lift-features) into the base first
+    /// and feed them to the adapter.
+    #[arg(long, value_name = "DIR")]
+    features: Option<PathBuf>,
+    #[arg(long, default_value_t = 1000)]
+    iters: u32,
+    /// Adam's learning rate (decays to a tenth by the last iteration).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f32,
+    /// Hidden layer widths, comma-separated (1 to 3 layers of at most 64).
+    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    hidden: Vec<u32>,
+    /// Weight of 1 - SSIM in the photometric loss.
+    #[arg(long, value_name = "λ", default_value_t = 0.2)]
+    lambda_dssim: f32,
+    /// Weight of the high-frequency loss (as train's --lambda-hf). 0 = off.
+    #[arg(long, value_name = "λ", default_value_t = 0.0)]
+    lambda_hf: f32,
+    /// Levels of the high-frequency loss's Haar pyramid (1..=8).
+    #[arg(long, value_name = "L", default_value_t = 3)]
+    hf_levels: u32,
+    /// Positional-encoding frequencies of the position input.
+    #[arg(long, default_value_t = 4)]
+    frequencies: u32,
+    /// Image downscale factor (1, 2, 4, 8).
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
+    /// Composite RGBA images (NeRF-synthetic) over white instead of black.
+    #[arg(long)]
+    white_background: bool,
+    /// Load cameras with lens distortion as if they were pinhole (approximate).
+    #[arg(long)]
+    allow_distortion: bool,
+    /// The deterministic backward: the same weights run to run.
+    #[arg(long)]
+    deterministic: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(clap::Args)]
@@ -1840,39 +1900,35 @@ fn eval(ctx: &std::sync::Arc<Context>, args: &EvalArgs) -> Result<(), Box<dyn st
     Ok(())
 }
 
-/// `vksplat lift-features`: every view's feature map checked before any rendering, then lifted.
-fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let ply = vksplat::train::find_scene_ply(&args.scene)?;
-    check_output(&args.output, &[("scene", ply.as_path()), ("dataset", args.dataset.as_path())])?;
-    if !args.features.is_dir() {
-        return Err(format!(
-            "--features {}: not a folder (it holds one <image stem>.npy per view)",
-            args.features.display()
-        )
-        .into());
-    }
-    let mut loaded = vksplat::io::load_scene(&ply)?;
-    for w in &loaded.warnings {
-        note!("warning: {}: {w}", ply.display());
-    }
-    let cameras: Vec<(String, Camera)> = if is_cameras_json(&args.dataset) {
-        load_cameras_json(&args.dataset)?.into_iter().map(|c| (c.name, c.camera)).collect()
+/// Lifts the per-view feature maps in `features` (one <image stem>.npy per view of `dataset`,
+/// a dataset or a cameras.json) into `loaded`'s splats as its `features` attribute (replacing
+/// any); returns the channel count.
+fn lift_into(
+    ctx: &std::sync::Arc<Context>,
+    loaded: &mut vksplat::io::LoadedPly,
+    dataset: &Path,
+    features: &Path,
+    views: MeshViews,
+    allow_distortion: bool,
+) -> Result<u32, Box<dyn std::error::Error>> {
+    let cameras: Vec<(String, Camera)> = if is_cameras_json(dataset) {
+        load_cameras_json(dataset)?.into_iter().map(|c| (c.name, c.camera)).collect()
     } else {
         let no_masks = MaskArgs { masks: None, alpha_mask: false };
-        let dataset = open_dataset(&args.dataset, 1, 8, false, args.allow_distortion, &no_masks)?;
+        let dataset = open_dataset(dataset, 1, 8, false, allow_distortion, &no_masks)?;
         dataset
             .cameras
             .iter()
-            .filter(|v| args.views == MeshViews::All || !v.is_eval)
+            .filter(|v| views == MeshViews::All || !v.is_eval)
             .map(|v| (v.name.clone(), v.camera))
             .collect()
     };
     if cameras.is_empty() {
-        return Err(format!("{}: no views to lift from", args.dataset.display()).into());
+        return Err(format!("{}: no views to lift from", dataset.display()).into());
     }
     let mut maps = Vec::with_capacity(cameras.len());
     for (name, _) in &cameras {
-        let path = vksplat::io::feature_npy_path(&args.features, Path::new(name));
+        let path = vksplat::io::feature_npy_path(features, Path::new(name));
         if !path.is_file() {
             return Err(format!("{}: missing: the feature map of view {name:?}", path.display()).into());
         }
@@ -1888,7 +1944,7 @@ fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), B
         maps.push((path, map));
     }
     let c = maps[0].1.channels;
-    say!("scene: {} ({} splats); lifting {c} channels from {} views", ply.display(), loaded.scene.len(), maps.len());
+    say!("lifting {c} channels from {} views into {} splats", maps.len(), loaded.scene.len());
     let scene = GpuScene::upload_as(ctx, &loaded.scene, loaded.kind)?;
     let mut renderer = Renderer::new(ctx)?;
     let views: Vec<(Camera, &vksplat::io::FeatureMap)> =
@@ -1903,11 +1959,106 @@ fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), B
     }
     loaded.scene.extra.retain(|a| a.spec.name != vksplat::attributes::FEATURES);
     loaded.scene.add_attribute(vksplat::attributes::AttributeSpec::features(c), lifted.features)?;
+    Ok(c)
+}
+
+/// `vksplat lift-features`: every view's feature map checked before any rendering, then lifted.
+fn lift_features(ctx: &std::sync::Arc<Context>, args: &LiftArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let ply = vksplat::train::find_scene_ply(&args.scene)?;
+    check_output(&args.output, &[("scene", ply.as_path()), ("dataset", args.dataset.as_path())])?;
+    if !args.features.is_dir() {
+        return Err(format!(
+            "--features {}: not a folder (it holds one <image stem>.npy per view)",
+            args.features.display()
+        )
+        .into());
+    }
+    let mut loaded = vksplat::io::load_scene(&ply)?;
+    for w in &loaded.warnings {
+        note!("warning: {}: {w}", ply.display());
+    }
+    let c = lift_into(ctx, &mut loaded, &args.dataset, &args.features, args.views, args.allow_distortion)?;
     for n in vksplat::io::save_scene(&args.output, &loaded.scene, loaded.kind)? {
         note!("note: {}: {n}", args.output.display());
     }
     say!("wrote {} ({} splats, feat_0 .. feat_{})", args.output.display(), loaded.scene.len(), c - 1);
     Ok(())
+}
+
+/// `vksplat adapt`: train a residual adapter over the base (or apply one) and write the result.
+fn adapt(ctx: &std::sync::Arc<Context>, args: &AdaptArgs) -> Result<(), Box<dyn std::error::Error>> {
+    use vksplat::train::adapt::{adapt, adapt_views, apply_adapter, AdaptConfig, AdapterModel};
+    check_downscale(args.downscale)?;
+    let ply = vksplat::train::find_scene_ply(&args.base)?;
+    let npz_out = args.output.join("adapter.npz");
+    if npz_out.exists() {
+        return Err(format!("{}: exists; choose another -o folder (nothing was overwritten)", npz_out.display()).into());
+    }
+    let mut inputs = vec![("base", ply.as_path())];
+    if let Some(d) = &args.dataset {
+        inputs.push(("dataset", d.as_path()));
+    }
+    if args.output.exists() && !args.output.is_dir() {
+        return Err(format!("-o {}: not a folder", args.output.display()).into());
+    }
+    vksplat::io::guard::refuse_overwriting_inputs(&npz_out, "-o", &inputs)?;
+    let mut loaded = vksplat::io::load_scene(&ply)?;
+    for w in &loaded.warnings {
+        note!("warning: {}: {w}", ply.display());
+    }
+    say!("base: {} ({} splats)", ply.display(), loaded.scene.len());
+    if let Some(dir) = &args.features {
+        let dataset = args.dataset.as_ref().ok_or("--features needs the dataset (the views the maps belong to)")?;
+        let c = lift_into(ctx, &mut loaded, dataset, dir, MeshViews::Train, args.allow_distortion)?;
+        say!("lifted {c} feature channels into the base");
+    }
+    let (scene, model, iterations) = match &args.adapter {
+        Some(path) => {
+            let model = AdapterModel::load(path)?;
+            say!("applying {} ({} parameters)", path.display(), model.params.flat.len());
+            (apply_adapter(ctx, &loaded.scene, loaded.kind, &model)?, model, 0)
+        }
+        None => {
+            let dataset_path =
+                args.dataset.as_ref().ok_or("adapt: give the dataset to train on (or --adapter to apply one)")?;
+            let no_masks = MaskArgs { masks: None, alpha_mask: false };
+            let dataset =
+                open_dataset(dataset_path, args.downscale, 8, args.white_background, args.allow_distortion, &no_masks)?;
+            let background = if args.white_background { [1.0; 3] } else { [0.0; 3] };
+            let views = adapt_views(&dataset, background)?;
+            let config = AdaptConfig {
+                iterations: args.iters,
+                hidden: args.hidden.clone(),
+                lr: args.lr,
+                lambda_dssim: args.lambda_dssim,
+                lambda_hf: args.lambda_hf,
+                hf_levels: args.hf_levels,
+                frequencies: args.frequencies,
+                seed: args.seed,
+                white_background: args.white_background,
+                deterministic: args.deterministic,
+                ..AdaptConfig::default()
+            };
+            say!("training an adapter on {} views for {} iterations", views.len(), args.iters);
+            let result = adapt(ctx, &loaded.scene, loaded.kind, &views, &config, None, &mut CliObserver)?;
+            say!("trained in {:.1} s", result.seconds);
+            (result.scene, result.model, args.iters)
+        }
+    };
+    std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
+    let written = vksplat::train::write_point_cloud_as(&args.output, iterations, &scene, loaded.kind)?;
+    model.save(&npz_out)?;
+    say!("wrote {} and {}", written.display(), npz_out.display());
+    Ok(())
+}
+
+/// Progress lines of `adapt` (the library's messages) on stderr.
+struct CliObserver;
+
+impl vksplat::train::TrainObserver for CliObserver {
+    fn message(&mut self, text: &str) {
+        note!("{text}");
+    }
 }
 
 /// Whether `path` is a 3DGS cameras.json (a file holding a JSON list) rather than a dataset.
@@ -2167,6 +2318,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Segment(args) => segment(&ctx, args)?,
         Command::Extract(args) => extract(args)?,
         Command::LiftFeatures(args) => lift_features(&ctx, args)?,
+        Command::Adapt(args) => adapt(&ctx, args)?,
         Command::Convert { .. } => unreachable!("converted above, without a device"),
         #[cfg(feature = "viewer")]
         Command::View(_) => unreachable!("viewed above, on the viewer's own device"),

@@ -2,6 +2,7 @@
 //! dataset's views, scene initialisation from points, learning-rate schedules, feature
 //! distillation (`features`), identity training with object masks (`identity`, Gaussian Grouping).
 
+pub mod adapt;
 pub mod checkpoint;
 pub mod densify;
 pub mod depth;
