@@ -49,7 +49,7 @@ fn run() -> vksplat::Result<()> {
     let view = StepView { camera: &camera, target: &target, mask: None, features: None, objects: None };
     let lrs = LearningRates::new();
     let adam = Adam::new(&ctx)?;
-    let adapter = Adapter::new(&ctx)?;
+    let adapter = Adapter::new(&ctx, &model.params.dims)?;
 
     // The plain step.
     let plain_scene = GpuScene::upload(&ctx, &host)?;

@@ -67,7 +67,6 @@ fn f64s(v: &[f32]) -> Vec<f64> {
 #[test]
 fn forward_matches_the_reference() {
     let ctx = common::ctx();
-    let adapter = Adapter::new(&ctx).unwrap();
     let mut rng = common::Rng::for_test("adapter_forward");
     let mut g = Gen(&mut rng);
     for (dims, n, degree) in [
@@ -77,6 +76,7 @@ fn forward_matches_the_reference() {
         (vec![23, 17, 14], 0, 3),
         (vec![128, 64, 64, 64, 14], 70, 2),
     ] {
+        let adapter = Adapter::new(&ctx, &dims).unwrap();
         let params = random_params(&mut g, &dims);
         let d0 = dims[0] as usize;
         let inputs: Vec<f32> = (0..n * d0).map(|_| g.range(-1.0, 1.0)).collect();
@@ -158,7 +158,6 @@ fn away_from_kinks(g: &mut Gen, dims: &[u32], params: &MlpParams, n: usize) -> V
 #[test]
 fn backward_matches_the_reference() {
     let ctx = common::ctx();
-    let adapter = Adapter::new(&ctx).unwrap();
     let mut rng = common::Rng::for_test("adapter_backward");
     let mut g = Gen(&mut rng);
     // 8,193 Gaussians: 257 chunks of 32 over 256 workgroups (the first walks two).
@@ -168,6 +167,7 @@ fn backward_matches_the_reference() {
         (vec![40, 64, 33, 14], 8193, 1),
         (vec![9, 14], 0, 0),
     ] {
+        let adapter = Adapter::new(&ctx, &dims).unwrap();
         let params = random_params(&mut g, &dims);
         let d0 = dims[0] as usize;
         let inputs = away_from_kinks(&mut g, &dims, &params, n);
@@ -259,17 +259,18 @@ fn misuse_is_an_error() {
     let nan = MlpParams { flat: vec![f32::NAN; ok.flat.len()], ..ok.clone() };
     let ctx = common::ctx();
     assert!(GpuMlp::upload(&ctx, &nan).is_err(), "NaN parameters refused");
-    let wrong = MlpParams::zero_output(&[8, 16, 13], 1).unwrap();
-    let mlp = GpuMlp::upload(&ctx, &wrong).unwrap();
+    let err = Adapter::new(&ctx, &[8, 16, 13]).err().unwrap().to_string();
+    assert!(err.contains("14 outputs"), "{err}");
     let good = GpuMlp::upload(&ctx, &ok).unwrap();
+    let other = GpuMlp::upload(&ctx, &MlpParams::zero_output(&[8, 12, 14], 1).unwrap()).unwrap();
     let short = Buffer::from_slice(&ctx, "inputs", &[0.0f32; 10]).unwrap();
-    let adapter = Adapter::new(&ctx).unwrap();
-    let scene = GpuScene::upload(&ctx, &poisoned_scene(3, 0)).unwrap();
     let inputs = Buffer::from_slice(&ctx, "inputs", &[0.0f32; 24]).unwrap();
+    let adapter = Adapter::new(&ctx, &[8, 16, 14]).unwrap();
+    let scene = GpuScene::upload(&ctx, &poisoned_scene(3, 0)).unwrap();
     let base = Buffer::from_slice(&ctx, "base", &[0.0f32; 42]).unwrap();
     let mut rec = Recorder::new(&ctx).unwrap();
-    let err = adapter.record_forward(&mut rec, &mlp, &inputs, &base, &scene, &SCALES).err().unwrap().to_string();
-    assert!(err.contains("14 outputs"), "{err}");
+    let err = adapter.record_forward(&mut rec, &other, &inputs, &base, &scene, &SCALES).err().unwrap().to_string();
+    assert!(err.contains("widths"), "{err}");
     let err = adapter.record_forward(&mut rec, &good, &short, &base, &scene, &SCALES).err().unwrap().to_string();
     assert!(err.contains("adapter inputs"), "{err}");
     // A base with a NaN parameter is refused before anything runs (it would poison the gradient).

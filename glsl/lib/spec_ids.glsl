@@ -16,5 +16,11 @@
 #define SPEC_RECORD_LEN 8     // floats per gradient record (backward_reduce, sh_backward)
 #define SPEC_ITEMS 9          // elements per invocation (scan, radix sort)
 #define SPEC_MAX_SUBGROUPS 10 // most subgroups a workgroup can have (shared-memory sizing)
+#define SPEC_MLP_LAYERS 11    // layers of a per-row MLP (lib/mlp.glsl)
+#define SPEC_MLP_D0 12        // its widths: input, then each layer's output
+#define SPEC_MLP_D1 13
+#define SPEC_MLP_D2 14
+#define SPEC_MLP_D3 15
+#define SPEC_MLP_D4 16
 
 #endif

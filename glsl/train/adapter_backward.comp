@@ -26,14 +26,12 @@ layout(std430, set = 0, binding = 6) readonly buffer GradSh { float grad_sh[]; }
 layout(std430, set = 0, binding = 7) buffer Partials { float partials[]; };
 layout(push_constant) uniform Push {
     uint n;
-    uint layers;
     uint sh_stride;
     uint groups;
-    uint dims[5];
     float scale[5];
 } pc;
 
-#define MLP_INPUT(row, j) inputs[(row) * pc.dims[0] + (j)]
+#define MLP_INPUT(row, j) inputs[(row) * MLP_D0 + (j)]
 #include "lib/mlp.glsl"
 #include "train/adapter_common.glsl"
 
@@ -51,9 +49,7 @@ float residual_grad(uint i, uint k) {
 void main() {
     const uint t = gl_LocalInvocationID.x;
     const uint group = flat_workgroup_id();
-    uint params = 0u;
-    for (uint l = 0u; l < pc.layers; ++l) params += pc.dims[l + 1u] * (pc.dims[l] + 1u);
-    const uint row = group * params;
+    const uint row = group * mlp_params();
     const uint num_chunks = (pc.n + CHUNK - 1u) / CHUNK;
     bool first = true;
     // Uniform across the workgroup: every invocation walks the same chunks (barriers inside).
@@ -68,13 +64,11 @@ void main() {
         } else {
             for (uint k = 0u; k < MLP_MAX_WIDTH; ++k) delta[k] = 0.0;
         }
-        uint off = 0u;
-        for (uint l = 0u; l < pc.layers; ++l) off += pc.dims[l + 1u] * (pc.dims[l] + 1u);
-        for (uint ll = pc.layers; ll > 0u; --ll) {
+        for (uint ll = MLP_LAYERS; ll > 0u; --ll) {
             const uint l = ll - 1u;
-            const uint din = pc.dims[l];
-            const uint dout = pc.dims[l + 1u];
-            off -= dout * (din + 1u);
+            const uint din = mlp_dim(l);
+            const uint dout = mlp_dim(l + 1u);
+            const uint off = mlp_offset(l);
             for (uint j = 0u; j < din; ++j) {
                 s_input[t][j] = !live ? 0.0 : (l == 0u ? MLP_INPUT(i, j) : acts[l - 1u][j]);
             }

@@ -22,14 +22,12 @@ layout(std430, set = 0, binding = 6) writeonly buffer OpacityLogits { float opac
 layout(std430, set = 0, binding = 7) writeonly buffer Sh { float sh[]; };
 layout(push_constant) uniform Push {
     uint n;
-    uint layers;
     uint sh_stride;
     uint pad;
-    uint dims[5];
     float scale[5]; // position, log-scale, rotation, opacity, colour
 } pc;
 
-#define MLP_INPUT(row, j) inputs[(row) * pc.dims[0] + (j)]
+#define MLP_INPUT(row, j) inputs[(row) * MLP_D0 + (j)]
 #include "lib/mlp.glsl"
 #include "train/adapter_common.glsl"
 
@@ -38,7 +36,7 @@ void main() {
     if (i >= pc.n) return;
     float acts[MLP_MAX_LAYERS][MLP_MAX_WIDTH];
     mlp_eval(i, acts);
-    const uint last = pc.layers - 1u;
+    const uint last = MLP_LAYERS - 1u;
     float r[ADAPTER_OUT];
     for (uint k = 0u; k < ADAPTER_OUT; ++k) r[k] = acts[last][k] * adapter_scale(k);
     const uint b = i * ADAPTER_OUT;

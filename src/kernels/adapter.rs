@@ -176,11 +176,9 @@ impl GpuMlp {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct AdapterPush {
     n: u32,
-    layers: u32,
     sh_stride: u32,
     /// The backward's workgroups (partial rows); unused by the forward.
     groups: u32,
-    dims: [u32; MLP_MAX_LAYERS + 1],
     scale: [f32; 5],
 }
 
@@ -241,8 +239,10 @@ impl AdapterScratch {
     }
 }
 
-/// The adapter's three passes.
+/// The adapter's three passes for one network shape (the widths are specialisation constants
+/// of the forward and the backward: glsl/lib/mlp.glsl).
 pub struct Adapter {
+    dims: Vec<u32>,
     forward: Pass<ForwardBindings<'static>>,
     backward: Pass<BackwardBindings<'static>>,
     reduce: Pass<ReduceBindings<'static>>,
@@ -250,15 +250,34 @@ pub struct Adapter {
 }
 
 impl Adapter {
-    pub fn new(ctx: &Arc<Context>) -> Result<Self> {
+    /// The passes for networks of widths `dims` (input, hidden..., 14 outputs).
+    pub fn new(ctx: &Arc<Context>, dims: &[u32]) -> Result<Self> {
+        MlpParams::check_dims(dims)?;
+        if dims.last() != Some(&ADAPTER_OUT) {
+            return Err(Error::InvalidArgument(format!(
+                "adapter network of widths {dims:?}: the last layer must have {ADAPTER_OUT} outputs"
+            )));
+        }
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let spec_wg = [(spec::WORKGROUP, wg)];
+        let ids = [spec::MLP_D0, spec::MLP_D1, spec::MLP_D2, spec::MLP_D3, spec::MLP_D4];
+        let widths: Vec<(u32, u32)> = ids.iter().zip(dims).map(|(&id, &d)| (id, d)).collect();
+        let with = |workgroup: u32| {
+            let mut v = vec![(spec::WORKGROUP, workgroup), (spec::MLP_LAYERS, dims.len() as u32 - 1)];
+            v.extend(&widths);
+            v
+        };
         Ok(Self {
-            forward: Pass::new(ctx, shaders::ADAPTER_FORWARD, &spec_wg)?,
-            backward: Pass::new(ctx, shaders::ADAPTER_BACKWARD, &[(spec::WORKGROUP, CHUNK)])?,
-            reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &spec_wg)?,
+            dims: dims.to_vec(),
+            forward: Pass::new(ctx, shaders::ADAPTER_FORWARD, &with(wg))?,
+            backward: Pass::new(ctx, shaders::ADAPTER_BACKWARD, &with(CHUNK))?,
+            reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
             wg,
         })
+    }
+
+    /// The network widths these passes were built for.
+    pub fn dims(&self) -> &[u32] {
+        &self.dims
     }
 
     /// Scratch for [`record_backward`](Self::record_backward) of `mlp` over `n` Gaussians.
@@ -274,25 +293,15 @@ impl Adapter {
         })
     }
 
-    fn push(mlp: &GpuMlp, scene: &GpuScene, scales: &ResidualScales, groups: u32) -> Result<AdapterPush> {
-        MlpParams::check_dims(&mlp.dims)?;
+    fn push(&self, mlp: &GpuMlp, scene: &GpuScene, scales: &ResidualScales, groups: u32) -> Result<AdapterPush> {
         scales.check()?;
-        if mlp.dims.last() != Some(&ADAPTER_OUT) {
+        if mlp.dims != self.dims {
             return Err(Error::InvalidArgument(format!(
-                "adapter network of widths {:?}: the last layer must have {ADAPTER_OUT} outputs",
-                mlp.dims
+                "adapter passes for a network of widths {:?}, given one of {:?}",
+                self.dims, mlp.dims
             )));
         }
-        let mut dims = [0u32; MLP_MAX_LAYERS + 1];
-        dims[..mlp.dims.len()].copy_from_slice(&mlp.dims);
-        Ok(AdapterPush {
-            n: scene.len(),
-            layers: mlp.dims.len() as u32 - 1,
-            sh_stride: 3 * scene.sh_coeffs(),
-            groups,
-            dims,
-            scale: scales.as_array(),
-        })
+        Ok(AdapterPush { n: scene.len(), sh_stride: 3 * scene.sh_coeffs(), groups, scale: scales.as_array() })
     }
 
     fn check_inputs(mlp: &GpuMlp, scene: &GpuScene, inputs: &Buffer) -> Result<()> {
@@ -315,7 +324,7 @@ impl Adapter {
         scene: &'a GpuScene,
         scales: &ResidualScales,
     ) -> Result<()> {
-        let push = Self::push(mlp, scene, scales, 0)?;
+        let push = self.push(mlp, scene, scales, 0)?;
         Self::check_inputs(mlp, scene, inputs)?;
         check_capacity("adapter base", base, check_len("adapter base", scene.len() as usize * 14)?)?;
         if scene.is_empty() {
@@ -356,7 +365,7 @@ impl Adapter {
                 mlp.param_count()
             )));
         }
-        let push = Self::push(mlp, grads, scales, scratch.rows)?;
+        let push = self.push(mlp, grads, scales, scratch.rows)?;
         Self::check_inputs(mlp, grads, inputs)?;
         check_capacity("adapter grads", &mlp.grads, mlp.param_count())?;
         let reduce_groups =

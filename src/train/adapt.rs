@@ -308,7 +308,7 @@ impl AdapterState {
         let scales =
             ResidualScales { position: (f64::from(model.scales.position) * frame.radius) as f32, ..model.scales };
         Ok(Self {
-            passes: Adapter::new(ctx)?,
+            passes: Adapter::new(ctx, &model.params.dims)?,
             mlp: GpuMlp::upload(ctx, &model.params)?,
             inputs: Buffer::from_slice(ctx, "adapter inputs", &inputs)?,
             base_rows: Buffer::from_slice(ctx, "adapter base", &rows)?,
