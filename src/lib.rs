@@ -13,6 +13,7 @@ pub mod kernels;
 pub mod mesh;
 pub mod reference;
 pub mod render;
+pub mod rig;
 pub mod rng;
 pub mod scene;
 pub mod shaders;

@@ -25,6 +25,7 @@
 //! - [`mcmc`]: MCMC densification's relocation formula, position noise and regularisers.
 //! - [`surface`]: 2DGS surface regularizers (normal from depth, normal consistency, depth
 //!   distortion) and their gradients.
+//! - [`skinning`]: linear blend skinning of a Gaussian's mean and rotation, and its backward.
 //! - [`tsdf`]: TSDF fusion of depth frames (Open3D semantics).
 //! - [`gpu`]: the GPU renderer's projections as these records (what the GPU-vs-reference tests
 //!   blend).
@@ -45,6 +46,7 @@ pub mod raster;
 pub mod render2dgs;
 pub mod render3dgs;
 pub mod sh;
+pub mod skinning;
 pub mod surface;
 pub mod tsdf;
 
