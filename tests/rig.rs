@@ -268,3 +268,45 @@ fn bad_skin_data_is_an_error() {
     assert_err_names_path(&tiny_skinned("zero", 0, [0.0; 4]), "vertex 0");
     assert_err_names_path(&tiny_skinned("nan", 0, [f32::NAN, 1.0, 0.0, 0.0]), "vertex 0");
 }
+
+/// Canonical Gaussians on the figure's surface: the count asked for, every centre on a template
+/// triangle (within 1e-5 of its plane and inside it), unit rotations whose z axis is that
+/// triangle's normal, the influences of one of its corners, seeded (the same seed, the same
+/// Gaussians).
+#[test]
+fn canonical_gaussians_lie_on_the_template() {
+    let rig = figure();
+    let mesh = rig.mesh.as_ref().unwrap();
+    let c = vksplat::rig::gaussians_on_surface(mesh, 3000, 1, 7).unwrap();
+    assert_eq!(c.scene.len(), 3000);
+    c.scene.validate().unwrap();
+    let again = vksplat::rig::gaussians_on_surface(mesh, 3000, 1, 7).unwrap();
+    assert_eq!(again.scene.means, c.scene.means);
+    let p = |i: u32| glam::Vec3::from_array(mesh.positions[i as usize]);
+    for (i, m) in c.scene.means.iter().enumerate() {
+        let m = glam::Vec3::from_array(*m);
+        let q = c.scene.quats[i];
+        let q = glam::Quat::from_xyzw(q[1], q[2], q[3], q[0]);
+        assert!((q.length() - 1.0).abs() < 1e-5);
+        let z = q * glam::Vec3::Z;
+        // The triangle it lies on: within 1e-5 of its plane, inside it, normal along z.
+        let on: Vec<&[u32]> = mesh
+            .indices
+            .chunks_exact(3)
+            .filter(|t| {
+                let (a, b, cc) = (p(t[0]), p(t[1]), p(t[2]));
+                let n = (b - a).cross(cc - a);
+                if n.length() == 0.0 {
+                    return false;
+                }
+                let n = n.normalize();
+                let inside = [(a, b), (b, cc), (cc, a)].iter().all(|(x, y)| (*y - *x).cross(m - *x).dot(n) >= -1e-5);
+                (m - a).dot(n).abs() < 1e-5 && inside && z.dot(n) > 0.999
+            })
+            .collect();
+        assert!(!on.is_empty(), "Gaussian {i} at {m} lies on no template triangle with its normal");
+        let corner = |v: &u32| mesh.joints[*v as usize] == c.joints[i] && mesh.weights[*v as usize] == c.weights[i];
+        assert!(on.iter().any(|t| t.iter().any(corner)), "Gaussian {i} has one of its triangle's corners' influences");
+    }
+    assert!(vksplat::rig::gaussians_on_surface(mesh, 10, 4, 7).is_err(), "SH degree 4");
+}

@@ -10,7 +10,10 @@
 //! `.gltf` (embedded base64 or external buffers) or `.glb` file; morph targets, cameras,
 //! materials and images are ignored.
 
+pub mod canonical;
 mod load;
+
+pub use canonical::{gaussians_on_surface, CanonicalGaussians};
 
 use glam::{DMat4, DVec4, Mat4, Quat, Vec3, Vec4};
 
