@@ -1991,8 +1991,14 @@ fn adapt(ctx: &std::sync::Arc<Context>, args: &AdaptArgs) -> Result<(), Box<dyn 
     check_downscale(args.downscale)?;
     let ply = vksplat::train::find_scene_ply(&args.base)?;
     let npz_out = args.output.join("adapter.npz");
-    if npz_out.exists() {
-        return Err(format!("{}: exists; choose another -o folder (nothing was overwritten)", npz_out.display()).into());
+    let iterations = if args.adapter.is_some() { 0 } else { args.iters };
+    let ply_out = args.output.join(format!("point_cloud/iteration_{iterations}/point_cloud.ply"));
+    for existing in [&npz_out, &ply_out] {
+        if existing.exists() {
+            return Err(
+                format!("{}: exists; choose another -o folder (nothing was overwritten)", existing.display()).into()
+            );
+        }
     }
     let mut inputs = vec![("base", ply.as_path())];
     if let Some(d) = &args.dataset {
@@ -2012,11 +2018,11 @@ fn adapt(ctx: &std::sync::Arc<Context>, args: &AdaptArgs) -> Result<(), Box<dyn 
         let c = lift_into(ctx, &mut loaded, dataset, dir, MeshViews::Train, args.allow_distortion)?;
         say!("lifted {c} feature channels into the base");
     }
-    let (scene, model, iterations) = match &args.adapter {
+    let (scene, model) = match &args.adapter {
         Some(path) => {
             let model = AdapterModel::load(path)?;
             say!("applying {} ({} parameters)", path.display(), model.params.flat.len());
-            (apply_adapter(ctx, &loaded.scene, loaded.kind, &model)?, model, 0)
+            (apply_adapter(ctx, &loaded.scene, loaded.kind, &model)?, model)
         }
         None => {
             let dataset_path =
@@ -2042,7 +2048,7 @@ fn adapt(ctx: &std::sync::Arc<Context>, args: &AdaptArgs) -> Result<(), Box<dyn 
             say!("training an adapter on {} views for {} iterations", views.len(), args.iters);
             let result = adapt(ctx, &loaded.scene, loaded.kind, &views, &config, None, &mut CliObserver)?;
             say!("trained in {:.1} s", result.seconds);
-            (result.scene, result.model, args.iters)
+            (result.scene, result.model)
         }
     };
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
