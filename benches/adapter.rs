@@ -3,7 +3,7 @@
 //! and Adam) beside a plain training step (render/loss/backward/Adam of the scene), same run,
 //! on the backward bench's random scene (11,452 seeded Gaussians in a 60° frustum,
 //! [`common::random_frustum_scene`], SH 3) at 256×192 (`VKSPLAT_BENCH_QUICK=1`: 128×96), the
-//! default network (38 → 64 → 64 → 14, 7,822 parameters). The two steps alternate per
+//! default network (38 → 64 → 64 → 14, 7,566 parameters). The two steps alternate per
 //! repetition so their medians (over `VKSPLAT_BENCH_RUNS`, default 10, after 2 warm-ups) share
 //! the machine's load. Printed: median wall ms of each step and their ratio, and the median GPU
 //! ms of the adapter's forward and of its backward (with the reduce and Adam) alone, also at

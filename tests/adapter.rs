@@ -160,7 +160,8 @@ fn backward_matches_the_reference() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("adapter_backward");
     let mut g = Gen(&mut rng);
-    // 8,193 Gaussians: 257 chunks of 32 over 256 workgroups (the first walks two).
+    // 8,193 Gaussians: 257 chunks of 32, two dispatches of 256 workgroups (the second reduced onto
+    // the first; its one live chunk is partial).
     for (dims, n, degree) in [
         (vec![5u32, 14], 1usize, 0u32),
         (vec![23, 17, 14], 33, 3),

@@ -7,11 +7,14 @@
 // Reads  inputs [n x dims[0]], mlp_weights, grad_means [3n], grad_log_scales [3n],
 //        grad_quats [4n], grad_opacity_logits [n], grad_sh [n x sh_stride] (its DC).
 // Writes partials[group * params + p] (p: the flat parameter index), one row per workgroup;
-//        mlp_grad_reduce adds the rows in order.
-// Shape: workgroup g takes chunks of CHUNK Gaussians g, g + groups, ... (one invocation per
-// Gaussian); per layer, back to front, the chunk's deltas and layer inputs go to shared memory
-// and the invocations then share out the layer's parameters, each summing its parameters over
-// the chunk into the workgroup's row (each entry owned by one invocation: plain read-add-write).
+//        mlp_grad_reduce adds the rows in order into the gradient.
+// Shape: workgroup g takes the chunk of CHUNK Gaussians chunk_base + g (one invocation per
+// Gaussian; a workgroup past the last chunk writes zeros); per layer, back to front, the chunk's
+// deltas and layer inputs go to shared memory and the invocations then share out the layer's
+// parameters, each summing its parameters over the chunk into the workgroup's row. The host
+// walks the chunks in dispatches of at most 256 workgroups, each followed by the reduce, so the
+// partial rows stay small. (One chunk per workgroup: a loop over several chunks with the
+// barriers inside it gave wrong sums on lavapipe for networks whose activations spill.)
 #include "lib/common.glsl"
 
 #define CHUNK 32u
@@ -27,7 +30,7 @@ layout(std430, set = 0, binding = 7) buffer Partials { float partials[]; };
 layout(push_constant) uniform Push {
     uint n;
     uint sh_stride;
-    uint groups;
+    uint chunk_base;
     float scale[5];
 } pc;
 
@@ -50,10 +53,8 @@ void main() {
     const uint t = gl_LocalInvocationID.x;
     const uint group = flat_workgroup_id();
     const uint row = group * mlp_params();
-    const uint num_chunks = (pc.n + CHUNK - 1u) / CHUNK;
-    bool first = true;
-    // Uniform across the workgroup: every invocation walks the same chunks (barriers inside).
-    for (uint chunk = group; chunk < num_chunks; chunk += pc.groups) {
+    {
+        const uint chunk = pc.chunk_base + group;
         const uint i = chunk * CHUNK + t;
         const bool live = i < pc.n;
         float acts[MLP_MAX_LAYERS][MLP_MAX_WIDTH];
@@ -83,7 +84,7 @@ void main() {
                 float acc = 0.0;
                 for (uint g = 0u; g < CHUNK; ++g) acc += s_delta[g][o] * (weight ? s_input[g][j] : 1.0);
                 const uint e = row + off + p;
-                partials[e] = first ? acc : partials[e] + acc;
+                partials[e] = acc;
             }
             if (l > 0u && live) {
                 float prev[MLP_MAX_WIDTH];
@@ -96,6 +97,5 @@ void main() {
             }
             barrier();
         }
-        first = false;
     }
 }

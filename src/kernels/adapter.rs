@@ -29,7 +29,7 @@ pub const MLP_MAX_WIDTH: u32 = 64;
 pub const MLP_MAX_INPUT: u32 = 128;
 /// Gaussians per workgroup of the backward (glsl `CHUNK`).
 const CHUNK: u32 = 32;
-/// The backward's partial rows (one per workgroup) at most.
+/// The backward's workgroups (partial rows, one chunk each) per dispatch at most.
 const MAX_ROWS: u32 = 256;
 const WANTED_WG: u32 = 64;
 
@@ -177,8 +177,8 @@ impl GpuMlp {
 struct AdapterPush {
     n: u32,
     sh_stride: u32,
-    /// The backward's workgroups (partial rows); unused by the forward.
-    groups: u32,
+    /// The backward's first chunk of this dispatch; unused by the forward.
+    chunk_base: u32,
     scale: [f32; 5],
 }
 
@@ -187,6 +187,7 @@ struct AdapterPush {
 struct ReducePush {
     params: u32,
     rows: u32,
+    accumulate: u32,
 }
 
 crate::bindings! {
@@ -293,7 +294,7 @@ impl Adapter {
         })
     }
 
-    fn push(&self, mlp: &GpuMlp, scene: &GpuScene, scales: &ResidualScales, groups: u32) -> Result<AdapterPush> {
+    fn push(&self, mlp: &GpuMlp, scene: &GpuScene, scales: &ResidualScales, chunk_base: u32) -> Result<AdapterPush> {
         scales.check()?;
         if mlp.dims != self.dims {
             return Err(Error::InvalidArgument(format!(
@@ -301,7 +302,7 @@ impl Adapter {
                 self.dims, mlp.dims
             )));
         }
-        Ok(AdapterPush { n: scene.len(), sh_stride: 3 * scene.sh_coeffs(), groups, scale: scales.as_array() })
+        Ok(AdapterPush { n: scene.len(), sh_stride: 3 * scene.sh_coeffs(), chunk_base, scale: scales.as_array() })
     }
 
     fn check_inputs(mlp: &GpuMlp, scene: &GpuScene, inputs: &Buffer) -> Result<()> {
@@ -365,7 +366,7 @@ impl Adapter {
                 mlp.param_count()
             )));
         }
-        let push = self.push(mlp, grads, scales, scratch.rows)?;
+        self.push(mlp, grads, scales, 0)?;
         Self::check_inputs(mlp, grads, inputs)?;
         check_capacity("adapter grads", &mlp.grads, mlp.param_count())?;
         let reduce_groups =
@@ -383,9 +384,18 @@ impl Adapter {
             grad_sh: grads.sh(),
             partials: &scratch.partials,
         };
-        rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&push), [scratch.rows, 1, 1])?;
-        let reduce = ReducePush { params: mlp.param_count(), rows: scratch.rows };
-        let bindings = ReduceBindings { partials: &scratch.partials, grad_params: &mlp.grads };
-        rec.dispatch(&self.reduce, &bindings, bytemuck::bytes_of(&reduce), reduce_groups)
+        // The chunks in dispatches of `rows` workgroups, each reduced into the gradient (the
+        // first overwriting it), in chunk order.
+        let chunks = grads.len().div_ceil(CHUNK);
+        let mut base = 0;
+        while base < chunks {
+            let push = self.push(mlp, grads, scales, base)?;
+            rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&push), [scratch.rows, 1, 1])?;
+            let reduce = ReducePush { params: mlp.param_count(), rows: scratch.rows, accumulate: u32::from(base > 0) };
+            let reduce_bindings = ReduceBindings { partials: &scratch.partials, grad_params: &mlp.grads };
+            rec.dispatch(&self.reduce, &reduce_bindings, bytemuck::bytes_of(&reduce), reduce_groups)?;
+            base += scratch.rows;
+        }
+        Ok(())
     }
 }
