@@ -343,9 +343,18 @@ fn gpu_loss_matches_reference() {
                         case.decoder.as_ref(),
                     )
                     .unwrap_or_else(|e| panic!("{tag}: {e}"));
-                let e_loss = (f64::from(got.loss) - want.loss).abs() / want.loss.abs().max(1e-30);
+                // Relative error, floored at 1e-3 of the loss's scale (λ; raw: 1): a cosine loss
+                // of nearly parallel features is 1 − cos, which f32 computes with an absolute
+                // error of ~1e-8 (seen: 1.72377e-5 vs 1.72381e-5 at λ 0.05).
+                let lambda = f64::from(case.config.lambda);
+                let e_loss = (f64::from(got.loss) - want.loss).abs() / want.loss.abs().max(1e-3 * lambda).max(1e-30);
                 assert!(e_loss < 2e-5, "{tag}: loss {} vs {} ({e_loss:e})", got.loss, want.loss);
-                assert!((f64::from(got.raw) - want.raw).abs() <= 2e-5 * want.raw.abs(), "{tag}: raw {}", got.raw);
+                assert!(
+                    (f64::from(got.raw) - want.raw).abs() <= 2e-5 * want.raw.abs().max(1e-3),
+                    "{tag}: raw {} vs {}",
+                    got.raw,
+                    want.raw
+                );
                 // The natural size of a gradient element: λ / (elements or pixels averaged).
                 let s = case.shape;
                 let floor = f64::from(case.config.lambda) / f64::from(s.target_height * s.target_width);
