@@ -101,33 +101,18 @@ fn skinning_matches_the_reference() {
             let up_m = [0, 1, 2].map(|c| f64::from(grad_m[3 * i + c]));
             let up_q = [0, 1, 2, 3].map(|c| f64::from(grad_q[4 * i + c]));
             let (want_gm, want_gq) = reference::skin_backward(js[i], w, &rows, &rots, up_m, up_q);
-            for c in 0..3 {
-                assert!(
-                    close(m[3 * i + c], want_m[c], 1e-5),
-                    "{joints} joints, Gaussian {i} mean {c}: {} vs {}",
-                    m[3 * i + c],
-                    want_m[c]
-                );
-                assert!(
-                    close(gmc[3 * i + c], want_gm[c], 1e-5),
-                    "Gaussian {i} grad mean {c}: {} vs {}",
-                    gmc[3 * i + c],
-                    want_gm[c]
-                );
-            }
-            for c in 0..4 {
-                assert!(
-                    close(q[4 * i + c], want_q[c], 1e-5),
-                    "Gaussian {i} quat {c}: {} vs {}",
-                    q[4 * i + c],
-                    want_q[c]
-                );
-                assert!(
-                    close(gqc[4 * i + c], want_gq[c], 1e-5),
-                    "Gaussian {i} grad quat {c}: {} vs {}",
-                    gqc[4 * i + c],
-                    want_gq[c]
-                );
+            let checks: [(&str, &[f32], &[f64]); 4] = [
+                ("mean", &m, &want_m),
+                ("grad mean", &gmc, &want_gm),
+                ("quat", &q, &want_q),
+                ("grad quat", &gqc, &want_gq),
+            ];
+            for (what, got, want) in checks {
+                let w = want.len();
+                for c in 0..w {
+                    let v = got[w * i + c];
+                    assert!(close(v, want[c], 1e-5), "{joints} joints, Gaussian {i} {what} {c}: {v} vs {}", want[c]);
+                }
             }
         }
         common::assert_validation_clean(&ctx);

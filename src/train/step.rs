@@ -1222,8 +1222,9 @@ impl TrainStep {
         let mut first = true;
         let gate = &self.grads.step_gate;
         let moments = exp_avg.attributes().zip(exp_avg_sq.attributes());
+        // Gradients only (run_gradients): the scene's attributes are left alone.
         let trained = scene.attributes().zip(self.grads.params.attributes()).zip(moments);
-        for (((spec, p), (_, g)), ((_, m), (_, v))) in trained.take(if self.gradients_only { 0 } else { usize::MAX }) {
+        for (((spec, p), (_, g)), ((_, m), (_, v))) in trained.filter(|_| !self.gradients_only) {
             let step = match &spec.optimizer {
                 Optimizer::Frozen => continue,
                 Optimizer::Adam { group, lr } => AdamStep::new(lrs.get(group, *lr), iteration),
