@@ -4,6 +4,7 @@
 //! over `vk` (the only place raw `ash` lives). See docs/architecture.md for the picture.
 
 pub mod attributes;
+pub mod avatar;
 pub mod bench;
 pub mod camera;
 pub mod dataset;

@@ -542,3 +542,52 @@ fn adapt_trains_writes_and_applies_the_adapter() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn avatar_make_dataset_train_and_export() {
+    let figure = format!("{DATA}/gltf-rigged-figure/RiggedFigure.gltf");
+    let (data, out) = (tmp("avatar-data"), tmp("avatar-out"));
+    for d in [&data, &out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    let (data_s, out_s) = (data.to_str().unwrap(), out.to_str().unwrap());
+    let make = ["avatar", "make-dataset", figure.as_str(), "-o", data_s, "--frames", "12", "--size", "40,32"];
+    let made = vksplat(&[&make[..], &["--attribution", "credit line"]].concat());
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    assert_eq!(std::fs::read_to_string(data.join("ATTRIBUTION.txt")).unwrap(), "credit line\n");
+    assert_eq!(image_of(&data.join("images/0007.png")).width(), 40);
+    let again = vksplat(&make);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("not overwriting"));
+    let bad_size = vksplat(&["avatar", "make-dataset", figure.as_str(), "-o", out_s, "--size", "40"]);
+    assert!(!bad_size.status.success() && String::from_utf8_lossy(&bad_size.stderr).contains("width,height"));
+
+    let train = ["avatar", "train", data_s, "-o", out_s, "--iters", "30", "--gaussians", "400"];
+    let trained = vksplat(&train);
+    let stdout = String::from_utf8_lossy(&trained.stdout);
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
+    assert!(stdout.contains("held-out views: PSNR") && stdout.contains("novel poses: PSNR"), "{stdout}");
+    let desc: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("avatar.json")).unwrap()).unwrap();
+    assert_eq!(desc["gaussians"], 400);
+    assert!(desc["novel_poses"]["psnr"].as_f64().is_some_and(|p| p > 10.0), "{desc}");
+    assert!(out.join("ATTRIBUTION.txt").is_file() && out.join("RiggedFigure.gltf").is_file());
+    assert!(std::fs::read_dir(out.join("eval/novel_poses")).unwrap().count() >= 1);
+    let again = vksplat(&train);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("nothing was overwritten"));
+
+    let posed = out.join("posed.ply");
+    let export = ["avatar", "export", out_s, "--time", "0.6", "-o", posed.to_str().unwrap()];
+    let exported = vksplat(&export);
+    assert!(exported.status.success(), "{}", String::from_utf8_lossy(&exported.stderr));
+    let scene = vksplat::io::load_ply(&posed).unwrap().scene;
+    let canonical = vksplat::io::load_ply(out.join("canonical.ply")).unwrap().scene;
+    assert_eq!(scene.len(), 400);
+    assert_ne!(scene.means, canonical.means, "posing moved nothing");
+    let canonical_ply = out.join("canonical.ply");
+    let onto_input = ["avatar", "export", out_s, "--time", "0.6", "-o", canonical_ply.to_str().unwrap()];
+    assert!(!vksplat(&onto_input).status.success());
+    let bad_time = vksplat(&["avatar", "export", out_s, "--time", "NaN", "-o", posed.to_str().unwrap()]);
+    assert!(!bad_time.status.success() && String::from_utf8_lossy(&bad_time.stderr).contains("not finite"));
+    for d in [&data, &out] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

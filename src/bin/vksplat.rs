@@ -16,12 +16,12 @@ static INTERRUPTED_BY: AtomicI32 = AtomicI32::new(0);
 
 /// `println!` that never panics: a closed stdout drops the line (and every later one).
 macro_rules! say {
-    ($($arg:tt)*) => { say_line(format_args!($($arg)*)) };
+    ($($arg:tt)*) => { crate::say_line(format_args!($($arg)*)) };
 }
 
 /// `eprintln!` that never panics (a closed stderr, e.g. after SIGHUP, drops the line).
 macro_rules! note {
-    ($($arg:tt)*) => { note_line(format_args!($($arg)*)) };
+    ($($arg:tt)*) => { crate::note_line(format_args!($($arg)*)) };
 }
 
 fn say_line(args: std::fmt::Arguments) {
@@ -38,6 +38,9 @@ fn note_line(args: std::fmt::Arguments) {
     let mut err = std::io::stderr().lock();
     let _ = writeln!(err, "{args}");
 }
+
+#[path = "vksplat/avatar.rs"]
+mod avatar;
 
 use clap::{Parser, Subcommand};
 use vksplat::camera::Camera;
@@ -119,6 +122,12 @@ enum Command {
     /// fixed. Writes OUT/point_cloud/iteration_<N>/point_cloud.ply and OUT/adapter.npz; with
     /// --adapter, applies trained weights to the base without training (no dataset needed).
     Adapt(AdaptArgs),
+    /// Skeleton-driven avatars: make-dataset (film a rigged glTF), train, export (a posed frame
+    /// as a PLY).
+    Avatar {
+        #[command(subcommand)]
+        what: avatar::AvatarCommand,
+    },
     /// Benchmark one pass with GPU timestamps.
     Bench {
         #[command(subcommand)]
@@ -2308,6 +2317,11 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     if let Command::Convert { input, output } = &cli.command {
         return convert(input, output);
     }
+    if let Command::Avatar { what } = &cli.command {
+        if !what.needs_device() {
+            return avatar::run(None, what);
+        }
+    }
     let ctx = context(&cli)?;
     match &cli.command {
         Command::Info { .. } => {
@@ -2325,6 +2339,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Extract(args) => extract(args)?,
         Command::LiftFeatures(args) => lift_features(&ctx, args)?,
         Command::Adapt(args) => adapt(&ctx, args)?,
+        Command::Avatar { what } => avatar::run(Some(&ctx), what)?,
         Command::Convert { .. } => unreachable!("converted above, without a device"),
         #[cfg(feature = "viewer")]
         Command::View(_) => unreachable!("viewed above, on the viewer's own device"),

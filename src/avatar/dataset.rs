@@ -1,0 +1,202 @@
+//! A monocular avatar dataset (issue 12 item 2), the glTF form: a folder with
+//!
+//! - `avatar.json`: `{"version": 1, "rig": "<glTF file, relative to the folder>", "frames":
+//!   [{"name": "0000", "split": "train" | "eval_view" | "novel_pose"}, …]}`;
+//! - `cameras.json`: the 3DGS layout, one entry per frame (`img_name` = the frame's name);
+//! - `images/<frame>.png` and, optionally, `masks/<frame>.png` (foreground: any non-black pixel);
+//! - `poses/<frame>.json`: `{"animation": A, "time": T}`, the rig's animation A sampled at T seconds.
+//!
+//! `eval_view` frames are held-out views; `novel_pose` frames are held out and have poses no
+//! training frame has. Errors name the file, the frame and the key.
+
+use std::path::{Path, PathBuf};
+
+use glam::Mat4;
+
+use crate::dataset::{image_size, Dataset, DatasetFormat, DatasetView, Normalization};
+use crate::error::Result;
+use crate::io::{format_err, io_err, load_cameras_json};
+use crate::rig::Rig;
+
+/// The dataset's description file.
+pub const AVATAR_JSON: &str = "avatar.json";
+/// The `avatar.json` layout version.
+pub const AVATAR_VERSION: u32 = 1;
+
+/// What a frame is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameSplit {
+    Train,
+    /// A held-out view (its pose lies among trained ones).
+    EvalView,
+    /// A held-out frame whose pose no training frame has.
+    NovelPose,
+}
+
+impl FrameSplit {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Train => "train",
+            Self::EvalView => "eval_view",
+            Self::NovelPose => "novel_pose",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        [Self::Train, Self::EvalView, Self::NovelPose].into_iter().find(|v| v.name() == s)
+    }
+}
+
+/// One frame: a view and the rig's pose in it.
+#[derive(Clone, Debug)]
+pub struct AvatarFrame {
+    /// Its image, camera and mask (`view.is_eval` for held-out splits).
+    pub view: DatasetView,
+    pub animation: usize,
+    /// Seconds into the animation.
+    pub time: f32,
+    pub split: FrameSplit,
+}
+
+/// A loaded avatar dataset: the rig and every frame, in `avatar.json`'s order.
+#[derive(Clone, Debug)]
+pub struct AvatarDataset {
+    pub root: PathBuf,
+    pub rig_path: PathBuf,
+    pub rig: Rig,
+    pub frames: Vec<AvatarFrame>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|e| format_err(path, format!("malformed JSON: {e}")))
+}
+
+impl AvatarDataset {
+    /// Reads the folder `root` (see the module's documentation), checking every frame's camera,
+    /// image (its size equals the camera's), mask and pose.
+    pub fn load(root: impl AsRef<Path>) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        let desc_path = root.join(AVATAR_JSON);
+        let desc = read_json(&desc_path)?;
+        let bad = |why: String| format_err(&desc_path, why);
+        match desc.get("version").and_then(|v| v.as_u64()) {
+            Some(v) if v == u64::from(AVATAR_VERSION) => {}
+            Some(v) => return Err(bad(format!("version {v}; this build reads version {AVATAR_VERSION}"))),
+            None => return Err(bad("no \"version\" number".into())),
+        }
+        let rig_name =
+            desc.get("rig").and_then(|v| v.as_str()).ok_or_else(|| bad("no \"rig\" (a glTF file name)".into()))?;
+        let rig_path = root.join(rig_name);
+        let rig = Rig::load_gltf(&rig_path)?;
+        let list = desc.get("frames").and_then(|v| v.as_array()).ok_or_else(|| bad("no \"frames\" list".into()))?;
+        let cameras_path = root.join("cameras.json");
+        let cameras = load_cameras_json(&cameras_path)?;
+        let mut frames = Vec::with_capacity(list.len());
+        for (i, f) in list.iter().enumerate() {
+            let name = f
+                .get("name")
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| bad(format!("frame {i}: no \"name\" string")))?
+                .to_string();
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                return Err(bad(format!("frame {i}: name {name:?} is not a plain file stem")));
+            }
+            let split = match f.get("split").and_then(|v| v.as_str()) {
+                None => FrameSplit::Train,
+                Some(s) => FrameSplit::parse(s)
+                    .ok_or_else(|| bad(format!("frame {name}: \"split\" is {s:?} (train, eval_view or novel_pose)")))?,
+            };
+            let camera =
+                cameras.iter().find(|c| c.name == name).map(|c| c.camera).ok_or_else(|| {
+                    format_err(&cameras_path, format!("no camera with img_name {name:?} (frame {i})"))
+                })?;
+            let image_path = root.join("images").join(format!("{name}.png"));
+            let (w, h) = image_size(&image_path)?;
+            if (w, h) != (camera.width, camera.height) {
+                return Err(format_err(
+                    &image_path,
+                    format!("frame {name}: the image is {w}×{h}, its camera {}×{}", camera.width, camera.height),
+                ));
+            }
+            let mask = root.join("masks").join(format!("{name}.png"));
+            let mask_path = if mask.exists() {
+                let size = image_size(&mask)?;
+                if size != (w, h) {
+                    return Err(format_err(
+                        &mask,
+                        format!("frame {name}: the mask is {}×{}, the image {w}×{h}", size.0, size.1),
+                    ));
+                }
+                Some(mask)
+            } else {
+                None
+            };
+            let (animation, time) = read_pose(&root.join("poses").join(format!("{name}.json")), &name, &rig)?;
+            let view = DatasetView {
+                name: name.clone(),
+                image_path,
+                camera,
+                is_eval: split != FrameSplit::Train,
+                image_size: [w, h],
+                mask_path,
+            };
+            frames.push(AvatarFrame { view, animation, time, split });
+        }
+        if !frames.iter().any(|f| f.split == FrameSplit::Train) {
+            return Err(bad("no training frame".into()));
+        }
+        Ok(Self { root, rig_path, rig, frames })
+    }
+
+    /// The frames of one split.
+    pub fn split(&self, split: FrameSplit) -> impl Iterator<Item = &AvatarFrame> {
+        self.frames.iter().filter(move |f| f.split == split)
+    }
+
+    /// The world-space joint matrices of `frame`'s pose ([`Rig::skin_matrices_world`]).
+    pub fn skin_matrices(&self, frame: &AvatarFrame) -> Result<Vec<Mat4>> {
+        let local = self.rig.local_pose(frame.animation, frame.time)?;
+        Ok(self.rig.skin_matrices_world(&self.rig.world_matrices(&local)))
+    }
+
+    /// The frames as a [`Dataset`] (for `crate::train::evaluate_with_images` and image loading;
+    /// background black, masks not applied to the loss).
+    pub fn as_dataset(&self, frames: &[&AvatarFrame]) -> Dataset {
+        let cameras: Vec<DatasetView> = frames.iter().map(|f| f.view.clone()).collect();
+        let centres: Vec<glam::Vec3> = cameras.iter().map(|v| v.camera.position()).collect();
+        let normalization = if centres.is_empty() {
+            Normalization { center: glam::Vec3::ZERO, radius: 1.0 }
+        } else {
+            crate::dataset::nerfpp_normalization(&centres)
+        };
+        Dataset {
+            source: self.root.clone(),
+            format: DatasetFormat::Transforms,
+            cameras,
+            points: None,
+            normalization,
+            background: [0.0; 3],
+            alpha_mask: false,
+            warnings: Vec::new(),
+        }
+    }
+}
+
+/// `(animation, time)` of a pose file, checked against `rig`.
+fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<(usize, f32)> {
+    let v = read_json(path)?;
+    let bad = |why: String| format_err(path, format!("frame {frame}: {why}"));
+    let animation = match v.get("animation") {
+        None => 0,
+        Some(a) => a.as_u64().ok_or_else(|| bad("\"animation\" is not a non-negative integer".into()))? as usize,
+    };
+    if animation >= rig.animations.len() {
+        return Err(bad(format!("\"animation\" {animation}, but the rig has {}", rig.animations.len())));
+    }
+    let time = v.get("time").and_then(|t| t.as_f64()).ok_or_else(|| bad("no \"time\" number (seconds)".into()))?;
+    if !time.is_finite() {
+        return Err(bad(format!("\"time\" {time} is not finite")));
+    }
+    Ok((animation, time as f32))
+}

@@ -1,0 +1,12 @@
+//! Skeleton-driven avatars (issue 12): the monocular avatar dataset ([`dataset`]), a tool that
+//! films a rigged glTF into one ([`synth`]) and the trainer of canonical Gaussians skinned per
+//! frame ([`train`]). The rigs and the skinning kernels are [`crate::rig`] and
+//! [`crate::kernels::Skinning`].
+
+pub mod dataset;
+pub mod synth;
+pub mod train;
+
+pub use dataset::{AvatarDataset, AvatarFrame, FrameSplit, AVATAR_JSON};
+pub use synth::{make_avatar_dataset, render_skinned_mesh, SynthOptions, SynthSummary};
+pub use train::{evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, GpuAvatar, SKIN_NPZ};

@@ -1,0 +1,307 @@
+//! The avatar trainer (issue 12 items 3 and 7, first form): canonical Gaussians on the rig's
+//! template ([`crate::rig::gaussians_on_surface`]) follow each frame's pose by linear blend
+//! skinning ([`Skinning`]) before the ordinary training step renders and back-propagates; the
+//! skinning's backward turns the posed means' and rotations' gradients into the canonical ones'.
+//!
+//! A step: the frame's joint matrices are uploaded, the skinning forward writes the posed
+//! scene's means and rotations, [`TrainStep::run`] renders, back-propagates and steps the posed
+//! scene's other attributes (scales, opacity, colour; its position and rotation rates are 0, as
+//! those buffers are rewritten each step), then the skinning backward and Adam step the
+//! canonical means and rotations. No densification yet, no planes or MLPs (items 4 and 5), no
+//! pose refinement.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use super::dataset::{AvatarDataset, AvatarFrame, FrameSplit};
+use crate::attributes::{groups, LearningRates};
+use crate::error::{Error, Result};
+use crate::io::{load_npz, save_npz_f32};
+use crate::kernels::{Adam, AdamStep, GpuJointPose, GpuSkinWeights, Skinning};
+use crate::render::{GpuScene, RenderOptions, Renderer};
+use crate::rig::{gaussians_on_surface, Rig};
+use crate::scene::GaussianScene;
+use crate::train::step::{StepView, TrainStep};
+use crate::train::{evaluate_with_images, EvalOptions, EvalReport, ExponentialLr, TrainObserver};
+use crate::vk::{Buffer, Context, Recorder};
+
+/// How [`train_avatar`] trains.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AvatarConfig {
+    /// Canonical Gaussians sampled on the template.
+    pub gaussians: usize,
+    pub iterations: u32,
+    pub sh_degree: u32,
+    /// Weight of the D-SSIM term (3DGS: 0.2).
+    pub lambda_dssim: f32,
+    /// Canonical position learning rate at the start, times the training cameras' radius
+    /// (3DGS's spatial scale), decaying exponentially to a hundredth.
+    pub position_lr: f32,
+    /// Canonical rotation learning rate.
+    pub rotation_lr: f32,
+    pub seed: u64,
+    /// The deterministic backward (bit-identical runs).
+    pub deterministic: bool,
+    /// Write each held-out frame's render beside its image (`<frame>.png`) into the
+    /// sub-folders `eval_views/` and `novel_poses/` of this folder.
+    pub eval_image_dir: Option<std::path::PathBuf>,
+}
+
+impl Default for AvatarConfig {
+    fn default() -> Self {
+        Self {
+            gaussians: 10_000,
+            iterations: 2_000,
+            sh_degree: 1,
+            lambda_dssim: 0.2,
+            position_lr: 1.6e-4,
+            rotation_lr: 1e-3,
+            seed: 1,
+            deterministic: false,
+            eval_image_dir: None,
+        }
+    }
+}
+
+/// A trained avatar: canonical Gaussians and each one's skinning influences on the rig.
+#[derive(Clone, Debug)]
+pub struct AvatarModel {
+    pub canonical: GaussianScene,
+    pub joints: Vec<[u32; 4]>,
+    pub weights: Vec<[f32; 4]>,
+}
+
+/// `skin.npz` beside the canonical PLY: `joints` [n, 4] and `weights` [n, 4], float32.
+pub const SKIN_NPZ: &str = "skin.npz";
+
+impl AvatarModel {
+    /// Writes the influences as [`SKIN_NPZ`] (atomically).
+    pub fn save_skin(&self, path: &Path) -> Result<()> {
+        let joints: Vec<f32> = self.joints.iter().flatten().map(|&j| j as f32).collect();
+        let weights: Vec<f32> = self.weights.iter().flatten().copied().collect();
+        let n = self.joints.len();
+        save_npz_f32(path, &[("joints", &[n, 4], &joints), ("weights", &[n, 4], &weights)])
+    }
+
+    /// Reads [`SKIN_NPZ`] for `canonical` (one row per Gaussian, joints below `joint_count`).
+    pub fn load(canonical: GaussianScene, skin: &Path, joint_count: usize) -> Result<Self> {
+        let npz = load_npz(skin)?;
+        let bad = |why: String| Error::Format { path: skin.to_path_buf(), reason: why };
+        let n = canonical.len();
+        let get = |name: &str| -> Result<Vec<f64>> {
+            let a = npz.get(name).ok_or_else(|| bad(format!("no array {name:?}")))?;
+            if a.shape != [n, 4] {
+                return Err(bad(format!(
+                    "{name} has shape {:?}, the scene {n} Gaussians ([{n}, 4] expected)",
+                    a.shape
+                )));
+            }
+            Ok(a.to_f64())
+        };
+        let (j, w) = (get("joints")?, get("weights")?);
+        let mut joints = Vec::with_capacity(n);
+        for (i, row) in j.chunks_exact(4).enumerate() {
+            let mut r = [0u32; 4];
+            for (k, &v) in row.iter().enumerate() {
+                if !(v >= 0.0 && v.fract() == 0.0 && (v as usize) < joint_count) {
+                    return Err(bad(format!("Gaussian {i}: joint {v} (the rig has {joint_count})")));
+                }
+                r[k] = v as u32;
+            }
+            joints.push(r);
+        }
+        let weights = w.chunks_exact(4).map(|r| [r[0] as f32, r[1] as f32, r[2] as f32, r[3] as f32]).collect();
+        Ok(Self { canonical, joints, weights })
+    }
+}
+
+/// What [`train_avatar`] returns.
+#[derive(Clone, Debug)]
+pub struct AvatarResult {
+    pub model: AvatarModel,
+    pub losses: Vec<f32>,
+    /// Held-out views (poses among the trained ones) and novel poses.
+    pub eval_views: EvalReport,
+    pub novel_poses: EvalReport,
+    pub seconds: f64,
+}
+
+/// The GPU side of an avatar: canonical and posed scenes, influences, one pose.
+pub struct GpuAvatar {
+    skinning: Skinning,
+    skin: GpuSkinWeights,
+    pose: GpuJointPose,
+    /// Canonical means and rotations are trained here (its other attributes are unused).
+    canonical: GpuScene,
+    /// What is rendered: the canonical attributes with means and rotations posed.
+    pub posed: GpuScene,
+}
+
+impl GpuAvatar {
+    /// Uploads `model` for `rig` (posed at the bind pose until [`pose`](Self::pose)).
+    pub fn new(ctx: &Arc<Context>, model: &AvatarModel, rig: &Rig) -> Result<Self> {
+        if model.canonical.is_empty() {
+            return Err(Error::InvalidArgument("the avatar has no Gaussians".into()));
+        }
+        let skin = GpuSkinWeights::upload(ctx, &model.joints, &model.weights, rig.joints.len() as u32)?;
+        let bind = rig.skin_matrices_world(&rig.world_matrices(&rig.bind_pose()));
+        Ok(Self {
+            skinning: Skinning::new(ctx)?,
+            skin,
+            pose: GpuJointPose::upload(ctx, &bind)?,
+            canonical: GpuScene::upload(ctx, &model.canonical)?,
+            posed: GpuScene::upload(ctx, &model.canonical)?,
+        })
+    }
+
+    /// Poses the posed scene by world-space joint matrices `skin` (one submission, waited).
+    pub fn pose(&self, ctx: &Arc<Context>, skin: &[glam::Mat4]) -> Result<()> {
+        self.pose.update(skin)?;
+        let mut rec = Recorder::new(ctx)?;
+        self.skinning.record_forward(
+            &mut rec,
+            &self.skin,
+            &self.pose,
+            self.canonical.means(),
+            self.canonical.quats(),
+            self.posed.means(),
+            self.posed.quats(),
+        )?;
+        rec.submit_and_wait()?;
+        Ok(())
+    }
+
+    /// The model: canonical means and rotations, the posed scene's other attributes.
+    pub fn download(&self, joints: &[[u32; 4]], weights: &[[f32; 4]]) -> Result<AvatarModel> {
+        let mut canonical = self.posed.download()?;
+        let c = self.canonical.download()?;
+        canonical.means = c.means;
+        canonical.quats = c.quats;
+        Ok(AvatarModel { canonical, joints: joints.to_vec(), weights: weights.to_vec() })
+    }
+}
+
+/// Renders and scores `frames` of `data` with `avatar` posed per frame.
+pub fn evaluate_avatar(
+    ctx: &Arc<Context>,
+    avatar: &GpuAvatar,
+    data: &AvatarDataset,
+    frames: &[&AvatarFrame],
+    image_dir: Option<&Path>,
+) -> Result<EvalReport> {
+    let mut renderer = Renderer::new(ctx)?;
+    let mut report = EvalReport::default();
+    for frame in frames {
+        avatar.pose(ctx, &data.skin_matrices(frame)?)?;
+        let dataset = data.as_dataset(&[frame]);
+        let opts = EvalOptions { image_dir, ..EvalOptions::default() };
+        let one = evaluate_with_images(ctx, &mut renderer, &avatar.posed, &dataset, dataset.cameras.iter(), &opts)?;
+        report.views.extend(one.views);
+        report.skipped.extend(one.skipped);
+    }
+    Ok(report)
+}
+
+/// Trains an avatar on `data`'s training frames; scores the held-out ones.
+pub fn train_avatar(
+    ctx: &Arc<Context>,
+    data: &AvatarDataset,
+    config: &AvatarConfig,
+    observer: &mut dyn TrainObserver,
+) -> Result<AvatarResult> {
+    let started = std::time::Instant::now();
+    if config.iterations == 0 || config.gaussians == 0 {
+        return Err(Error::InvalidArgument("avatar: --iters and --gaussians must be at least 1".into()));
+    }
+    for (what, v) in [("position", config.position_lr), ("rotation", config.rotation_lr)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(Error::InvalidArgument(format!("avatar: {what} learning rate {v}")));
+        }
+    }
+    if !(config.lambda_dssim.is_finite() && (0.0..=1.0).contains(&config.lambda_dssim)) {
+        return Err(Error::InvalidArgument(format!("avatar: lambda-dssim {} (0..=1)", config.lambda_dssim)));
+    }
+    let mesh = data.rig.mesh.as_ref().ok_or_else(|| Error::Format {
+        path: data.rig_path.clone(),
+        reason: "the rig has no skinned mesh to put Gaussians on".into(),
+    })?;
+    let init = gaussians_on_surface(mesh, config.gaussians, config.sh_degree, config.seed)?;
+    let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
+    let avatar = GpuAvatar::new(ctx, &model, &data.rig)?;
+    let n = avatar.posed.len();
+    let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
+    let mut targets = Vec::with_capacity(train.len());
+    let mut max_pixels = 1;
+    for frame in &train {
+        let image = crate::dataset::load_image(&frame.view, [0.0; 3])?;
+        max_pixels = max_pixels.max(image.width as usize * image.height as usize);
+        targets.push((frame, data.skin_matrices(frame)?, Buffer::from_slice(ctx, "target", &image.rgb)?));
+    }
+    let radius = f64::from(data.as_dataset(&train).normalization.radius);
+    let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
+    let exp_avg = GpuScene::zeros_like(ctx, &avatar.posed)?;
+    let exp_avg_sq = GpuScene::zeros_like(ctx, &avatar.posed)?;
+    let moments = |label: &str, width: u32| Buffer::from_slice(ctx, label, &vec![0.0f32; width as usize * n as usize]);
+    let (grad_means, grad_quats) = (moments("grad canonical means", 3)?, moments("grad canonical quats", 4)?);
+    let (m_means, v_means) = (moments("canonical means m", 3)?, moments("canonical means v", 3)?);
+    let (m_quats, v_quats) = (moments("canonical quats m", 4)?, moments("canonical quats v", 4)?);
+    let adam = Adam::new(ctx)?;
+    let lr0 = f64::from(config.position_lr) * radius;
+    let position_lr = ExponentialLr::new(lr0, lr0 / 100.0, config.iterations);
+    let mut lrs = LearningRates::new();
+    lrs.set(groups::POSITION, 0.0).set(groups::ROTATION, 0.0);
+    let options = RenderOptions::default();
+    let mut losses = Vec::with_capacity(config.iterations as usize);
+    let mut order = crate::rng::SplitMix64(config.seed ^ 0xa7a7);
+    let mut perm: Vec<usize> = Vec::new();
+    for iteration in 1..=config.iterations {
+        if perm.is_empty() {
+            perm = (0..targets.len()).collect();
+            for i in (1..perm.len()).rev() {
+                perm.swap(i, (order.next_u64() % (i as u64 + 1)) as usize);
+            }
+        }
+        let k = perm.pop().unwrap_or(0);
+        let (frame, skin, target) = &targets[k];
+        avatar.pose(ctx, skin)?;
+        let view = StepView { camera: &frame.view.camera, target, mask: None, features: None, objects: None };
+        let result =
+            step.run(&avatar.posed, &exp_avg, &exp_avg_sq, &view, &options, config.lambda_dssim, &lrs, iteration)?;
+        losses.push(result.total);
+        let mut rec = Recorder::new(ctx)?;
+        avatar.skinning.record_backward(
+            &mut rec,
+            &avatar.skin,
+            &avatar.pose,
+            step.grads.params.means(),
+            step.grads.params.quats(),
+            &grad_means,
+            &grad_quats,
+        )?;
+        let gate = &step.grads.step_gate;
+        let pos = AdamStep::new(position_lr.at(iteration - 1) as f32, iteration);
+        adam.record_gated(&mut rec, avatar.canonical.means(), &grad_means, &m_means, &v_means, 3 * n, pos, gate)?;
+        rec.no_barrier_next();
+        let rot = AdamStep::new(config.rotation_lr, iteration);
+        adam.record_gated(&mut rec, avatar.canonical.quats(), &grad_quats, &m_quats, &v_quats, 4 * n, rot, gate)?;
+        rec.submit_and_wait()?;
+        if iteration % 100 == 0 || iteration == config.iterations {
+            observer.message(&format!(
+                "avatar {iteration}/{}: loss {:.5}, PSNR {:.2}",
+                config.iterations,
+                result.total,
+                -10.0 * f64::from(result.mse.max(1e-12)).log10()
+            ));
+        }
+    }
+    let model = avatar.download(&model.joints, &model.weights)?;
+    if let Some(i) = model.canonical.means.iter().flatten().position(|v| !v.is_finite()) {
+        return Err(Error::InvalidArgument(format!("avatar: canonical position {} became non-finite", i / 3)));
+    }
+    let eval: Vec<&AvatarFrame> = data.split(FrameSplit::EvalView).collect();
+    let novel: Vec<&AvatarFrame> = data.split(FrameSplit::NovelPose).collect();
+    let dir = |sub: &str| config.eval_image_dir.as_ref().map(|d| d.join(sub));
+    let eval_views = evaluate_avatar(ctx, &avatar, data, &eval, dir("eval_views").as_deref())?;
+    let novel_poses = evaluate_avatar(ctx, &avatar, data, &novel, dir("novel_poses").as_deref())?;
+    Ok(AvatarResult { model, losses, eval_views, novel_poses, seconds: started.elapsed().as_secs_f64() })
+}

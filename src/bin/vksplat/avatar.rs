@@ -1,0 +1,260 @@
+//! `vksplat avatar …`: make an avatar dataset from a rigged glTF, train an avatar on one, export
+//! a posed frame as a 3DGS PLY.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use vksplat::avatar::{
+    make_avatar_dataset, train_avatar, AvatarConfig, AvatarDataset, AvatarModel, GpuAvatar, SynthOptions, AVATAR_JSON,
+    SKIN_NPZ,
+};
+use vksplat::rig::Rig;
+use vksplat::vk::Context;
+
+use super::{check_output, CliObserver};
+
+#[derive(clap::Subcommand)]
+pub enum AvatarCommand {
+    /// Film a rigged glTF's animation into an avatar dataset: the skinned mesh rasterised on the
+    /// CPU (shaded, a checker fixed to the surface) from a slowly turning camera, with masks,
+    /// cameras.json, poses/<frame>.json and avatar.json (frames held out as views and as novel
+    /// poses). Needs no device.
+    MakeDataset(MakeDatasetArgs),
+    /// Train an avatar: canonical Gaussians on the rig's template, skinned to each frame's pose,
+    /// rendered and back-propagated through the skinning. Writes OUT/canonical.ply,
+    /// OUT/skin.npz, OUT/avatar.json (with the held-out scores), OUT/eval/ (each held-out frame's
+    /// render beside its image) and a copy of the rig.
+    Train(TrainArgs),
+    /// Pose a trained avatar at an animation time and write it as a 3DGS PLY (any viewer shows it).
+    Export(ExportArgs),
+}
+
+impl AvatarCommand {
+    pub fn needs_device(&self) -> bool {
+        !matches!(self, Self::MakeDataset(_))
+    }
+}
+
+#[derive(clap::Args)]
+pub struct MakeDatasetArgs {
+    /// The rigged glTF 2.0 file (.gltf or .glb; its first skin and mesh).
+    rig: PathBuf,
+    /// The dataset folder to create (refused if it holds an avatar.json).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, default_value_t = 60)]
+    frames: u32,
+    /// Image width and height in pixels.
+    #[arg(long, value_delimiter = ',', default_value = "128,128")]
+    size: Vec<u32>,
+    /// Which animation of the rig to play.
+    #[arg(long, default_value_t = 0)]
+    animation: usize,
+    /// The camera's turn over the frames, in degrees.
+    #[arg(long, default_value_t = 90.0)]
+    sweep: f32,
+    /// Hold out every N-th frame as a view (0: none).
+    #[arg(long, default_value_t = 8)]
+    eval_every: u32,
+    /// Hold out frames whose clip time lies in this fraction of the clip as novel poses.
+    #[arg(long, value_delimiter = ',', default_value = "0.55,0.7")]
+    novel_poses: Vec<f32>,
+    /// Text for ATTRIBUTION.txt beside the copied rig (a CC-BY model needs its credit kept).
+    #[arg(long)]
+    attribution: Option<String>,
+}
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// The avatar dataset folder (avatar.json, cameras.json, images/, poses/).
+    dataset: PathBuf,
+    /// The output folder (created; refused if it holds an avatar.json).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, default_value_t = 2000)]
+    iters: u32,
+    /// Canonical Gaussians sampled on the template.
+    #[arg(long, default_value_t = 10_000)]
+    gaussians: usize,
+    #[arg(long, default_value_t = 1)]
+    sh_degree: u32,
+    /// Weight of 1 - SSIM in the photometric loss.
+    #[arg(long, value_name = "λ", default_value_t = 0.2)]
+    lambda_dssim: f32,
+    /// The deterministic backward: the same avatar run to run.
+    #[arg(long)]
+    deterministic: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// A folder written by `avatar train`.
+    avatar: PathBuf,
+    /// Seconds into the animation.
+    #[arg(long)]
+    time: f32,
+    #[arg(long, default_value_t = 0)]
+    animation: usize,
+    /// The PLY to write.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+type CliResult = Result<(), Box<dyn std::error::Error>>;
+
+pub fn run(ctx: Option<&Arc<Context>>, command: &AvatarCommand) -> CliResult {
+    match (command, ctx) {
+        (AvatarCommand::MakeDataset(args), _) => make_dataset(args),
+        (AvatarCommand::Train(args), Some(ctx)) => train(ctx, args),
+        (AvatarCommand::Export(args), Some(ctx)) => export(ctx, args),
+        _ => Err("avatar: this command needs a device".into()),
+    }
+}
+
+fn make_dataset(args: &MakeDatasetArgs) -> CliResult {
+    let [width, height] = args.size[..] else {
+        return Err(format!("--size {:?}: give width,height", args.size).into());
+    };
+    let [a, b] = args.novel_poses[..] else {
+        return Err(format!("--novel-poses {:?}: give start,end (fractions of the clip)", args.novel_poses).into());
+    };
+    if !(a.is_finite() && b.is_finite()) {
+        return Err(format!("--novel-poses {a},{b}: not finite").into());
+    }
+    let opts = SynthOptions {
+        frames: args.frames,
+        width,
+        height,
+        animation: args.animation,
+        sweep_degrees: args.sweep,
+        eval_every: args.eval_every,
+        novel_poses: (a, b),
+        attribution: args.attribution.clone(),
+        ..SynthOptions::default()
+    };
+    let s = make_avatar_dataset(&args.rig, &args.output, &opts)?;
+    say!(
+        "wrote {}: {} frames over {:.2} s of animation {} ({} train, {} held-out views, {} novel poses)",
+        args.output.display(),
+        args.frames,
+        s.clip_seconds,
+        args.animation,
+        s.train,
+        s.eval_views,
+        s.novel_poses
+    );
+    Ok(())
+}
+
+fn copy_file(from: &Path, to: &Path) -> CliResult {
+    let bytes = std::fs::read(from).map_err(|e| format!("{}: {e}", from.display()))?;
+    let tmp = to.with_extension("tmp-copy");
+    std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, to).map_err(|e| format!("{}: {e}", to.display()))?;
+    Ok(())
+}
+
+fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
+    let desc = args.output.join(AVATAR_JSON);
+    if desc.exists() {
+        return Err(format!("{}: exists; choose another -o folder (nothing was overwritten)", desc.display()).into());
+    }
+    if args.output.exists() && !args.output.is_dir() {
+        return Err(format!("-o {}: not a folder", args.output.display()).into());
+    }
+    let data = AvatarDataset::load(&args.dataset)?;
+    let rig_name = data.rig_path.file_name().ok_or("the rig path has no file name")?.to_os_string();
+    if args.output.canonicalize().ok() == args.dataset.canonicalize().ok() {
+        return Err("-o is the dataset folder; choose another".into());
+    }
+    let config = AvatarConfig {
+        gaussians: args.gaussians,
+        iterations: args.iters,
+        sh_degree: args.sh_degree,
+        lambda_dssim: args.lambda_dssim,
+        seed: args.seed,
+        deterministic: args.deterministic,
+        eval_image_dir: Some(args.output.join("eval")),
+        ..AvatarConfig::default()
+    };
+    say!(
+        "avatar: {} frames ({} train) of {}, {} joints, {} Gaussians, {} iterations",
+        data.frames.len(),
+        data.split(vksplat::avatar::FrameSplit::Train).count(),
+        data.root.display(),
+        data.rig.joints.len(),
+        args.gaussians,
+        args.iters
+    );
+    let result = train_avatar(ctx, &data, &config, &mut CliObserver)?;
+    std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
+    vksplat::io::save_ply(args.output.join("canonical.ply"), &result.model.canonical, None)?;
+    result.model.save_skin(&args.output.join(SKIN_NPZ))?;
+    copy_file(&data.rig_path, &args.output.join(&rig_name))?;
+    let attribution = data.root.join("ATTRIBUTION.txt");
+    if attribution.is_file() {
+        copy_file(&attribution, &args.output.join("ATTRIBUTION.txt"))?;
+    }
+    let scores = |r: &vksplat::train::EvalReport| serde_json::json!({ "frames": r.views.len(), "psnr": finite(r.mean_psnr()), "ssim": finite(r.mean_ssim()) });
+    let json = serde_json::json!({
+        "version": 1,
+        "rig": rig_name.to_string_lossy(),
+        "gaussians": result.model.canonical.len(),
+        "iterations": args.iters,
+        "eval_views": scores(&result.eval_views),
+        "novel_poses": scores(&result.novel_poses),
+    });
+    let text = serde_json::to_string_pretty(&json)?;
+    let tmp = desc.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &desc).map_err(|e| format!("{}: {e}", desc.display()))?;
+    for (what, r) in [("held-out views", &result.eval_views), ("novel poses", &result.novel_poses)] {
+        if r.views.is_empty() {
+            say!("{what}: none");
+        } else {
+            say!("{what}: PSNR {:.2} dB, SSIM {:.4} over {} frames", r.mean_psnr(), r.mean_ssim(), r.views.len());
+        }
+    }
+    say!("trained in {:.1} s; wrote {}", result.seconds, args.output.display());
+    Ok(())
+}
+
+/// JSON has no NaN: a mean over no frames is null.
+fn finite(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        serde_json::json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
+    let canonical_path = args.avatar.join("canonical.ply");
+    check_output(&args.output, &[("canonical", canonical_path.as_path())])?;
+    let desc_path = args.avatar.join(AVATAR_JSON);
+    let desc: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(&desc_path).map_err(|e| format!("{}: {e} (not an avatar folder?)", desc_path.display()))?,
+    )
+    .map_err(|e| format!("{}: malformed JSON: {e}", desc_path.display()))?;
+    let rig_name =
+        desc.get("rig").and_then(|v| v.as_str()).ok_or_else(|| format!("{}: no \"rig\"", desc_path.display()))?;
+    let rig = Rig::load_gltf(args.avatar.join(rig_name))?;
+    let canonical = vksplat::io::load_ply(&canonical_path)?.scene;
+    let model = AvatarModel::load(canonical, &args.avatar.join(SKIN_NPZ), rig.joints.len())?;
+    let local = rig.local_pose(args.animation, args.time)?;
+    let skin = rig.skin_matrices_world(&rig.world_matrices(&local));
+    let avatar = GpuAvatar::new(ctx, &model, &rig)?;
+    avatar.pose(ctx, &skin)?;
+    let posed = avatar.posed.download()?;
+    vksplat::io::save_ply(&args.output, &posed, None)?;
+    say!(
+        "wrote {} ({} Gaussians at {:.3} s of animation {})",
+        args.output.display(),
+        posed.len(),
+        args.time,
+        args.animation
+    );
+    Ok(())
+}
