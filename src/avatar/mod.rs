@@ -9,4 +9,6 @@ pub mod train;
 
 pub use dataset::{AvatarDataset, AvatarFrame, FrameSplit, AVATAR_JSON};
 pub use synth::{make_avatar_dataset, render_skinned_mesh, SynthOptions, SynthSummary};
-pub use train::{evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, GpuAvatar, SKIN_NPZ};
+pub use train::{
+    evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, CanonicalAdam, GpuAvatar, SKIN_NPZ,
+};

@@ -154,19 +154,30 @@ impl GpuAvatar {
         })
     }
 
-    /// Poses the posed scene by world-space joint matrices `skin` (one submission, waited).
-    pub fn pose(&self, ctx: &Arc<Context>, skin: &[glam::Mat4]) -> Result<()> {
-        self.pose.update(skin)?;
-        let mut rec = Recorder::new(ctx)?;
+    /// Uploads world-space joint matrices `skin` as the pose the next recorded passes use (no
+    /// recording of this avatar may be in flight).
+    pub fn set_pose(&self, skin: &[glam::Mat4]) -> Result<()> {
+        self.pose.update(skin)
+    }
+
+    /// Records the skinning forward: the posed means and rotations from the canonical ones.
+    pub fn record_forward<'a>(&'a self, rec: &mut Recorder<'a>) -> Result<()> {
         self.skinning.record_forward(
-            &mut rec,
+            rec,
             &self.skin,
             &self.pose,
             self.canonical.means(),
             self.canonical.quats(),
             self.posed.means(),
             self.posed.quats(),
-        )?;
+        )
+    }
+
+    /// Poses the posed scene by world-space joint matrices `skin` (one submission, waited).
+    pub fn pose(&self, ctx: &Arc<Context>, skin: &[glam::Mat4]) -> Result<()> {
+        self.set_pose(skin)?;
+        let mut rec = Recorder::new(ctx)?;
+        self.record_forward(&mut rec)?;
         rec.submit_and_wait()?;
         Ok(())
     }
@@ -178,6 +189,62 @@ impl GpuAvatar {
         canonical.means = c.means;
         canonical.quats = c.quats;
         Ok(AvatarModel { canonical, joints: joints.to_vec(), weights: weights.to_vec() })
+    }
+}
+
+/// Adam over an avatar's canonical means and rotations: their gradients (from the posed
+/// scene's, through the skinning's backward) and moments.
+pub struct CanonicalAdam {
+    adam: Adam,
+    grad_means: Buffer,
+    grad_quats: Buffer,
+    moments: [Buffer; 4],
+}
+
+impl CanonicalAdam {
+    pub fn new(ctx: &Arc<Context>, avatar: &GpuAvatar) -> Result<Self> {
+        let n = avatar.posed.len() as usize;
+        let zeros = |label: &str, width: usize| Buffer::from_slice(ctx, label, &vec![0.0f32; width * n]);
+        Ok(Self {
+            adam: Adam::new(ctx)?,
+            grad_means: zeros("grad canonical means", 3)?,
+            grad_quats: zeros("grad canonical quats", 4)?,
+            moments: [
+                zeros("canonical means m", 3)?,
+                zeros("canonical means v", 3)?,
+                zeros("canonical quats m", 4)?,
+                zeros("canonical quats v", 4)?,
+            ],
+        })
+    }
+
+    /// Records the skinning's backward of `posed_grads` (gradients shaped like the posed scene)
+    /// and Adam on the canonical means (`position`) and rotations (`rotation`), skipped on the
+    /// GPU when `gate` (one u32, the training step's) is nonzero.
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        avatar: &'a GpuAvatar,
+        posed_grads: &'a GpuScene,
+        position: AdamStep,
+        rotation: AdamStep,
+        gate: &'a Buffer,
+    ) -> Result<()> {
+        let n = avatar.posed.len();
+        avatar.skinning.record_backward(
+            rec,
+            &avatar.skin,
+            &avatar.pose,
+            posed_grads.means(),
+            posed_grads.quats(),
+            &self.grad_means,
+            &self.grad_quats,
+        )?;
+        let [m_means, v_means, m_quats, v_quats] = &self.moments;
+        let c = &avatar.canonical;
+        self.adam.record_gated(rec, c.means(), &self.grad_means, m_means, v_means, 3 * n, position, gate)?;
+        rec.no_barrier_next();
+        self.adam.record_gated(rec, c.quats(), &self.grad_quats, m_quats, v_quats, 4 * n, rotation, gate)
     }
 }
 
@@ -228,7 +295,6 @@ pub fn train_avatar(
     let init = gaussians_on_surface(mesh, config.gaussians, config.sh_degree, config.seed)?;
     let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
     let avatar = GpuAvatar::new(ctx, &model, &data.rig)?;
-    let n = avatar.posed.len();
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
     let mut targets = Vec::with_capacity(train.len());
     let mut max_pixels = 1;
@@ -241,11 +307,7 @@ pub fn train_avatar(
     let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
     let exp_avg = GpuScene::zeros_like(ctx, &avatar.posed)?;
     let exp_avg_sq = GpuScene::zeros_like(ctx, &avatar.posed)?;
-    let moments = |label: &str, width: u32| Buffer::from_slice(ctx, label, &vec![0.0f32; width as usize * n as usize]);
-    let (grad_means, grad_quats) = (moments("grad canonical means", 3)?, moments("grad canonical quats", 4)?);
-    let (m_means, v_means) = (moments("canonical means m", 3)?, moments("canonical means v", 3)?);
-    let (m_quats, v_quats) = (moments("canonical quats m", 4)?, moments("canonical quats v", 4)?);
-    let adam = Adam::new(ctx)?;
+    let canonical_adam = CanonicalAdam::new(ctx, &avatar)?;
     let lr0 = f64::from(config.position_lr) * radius;
     let position_lr = ExponentialLr::new(lr0, lr0 / 100.0, config.iterations);
     let mut lrs = LearningRates::new();
@@ -269,21 +331,9 @@ pub fn train_avatar(
             step.run(&avatar.posed, &exp_avg, &exp_avg_sq, &view, &options, config.lambda_dssim, &lrs, iteration)?;
         losses.push(result.total);
         let mut rec = Recorder::new(ctx)?;
-        avatar.skinning.record_backward(
-            &mut rec,
-            &avatar.skin,
-            &avatar.pose,
-            step.grads.params.means(),
-            step.grads.params.quats(),
-            &grad_means,
-            &grad_quats,
-        )?;
-        let gate = &step.grads.step_gate;
-        let pos = AdamStep::new(position_lr.at(iteration - 1) as f32, iteration);
-        adam.record_gated(&mut rec, avatar.canonical.means(), &grad_means, &m_means, &v_means, 3 * n, pos, gate)?;
-        rec.no_barrier_next();
-        let rot = AdamStep::new(config.rotation_lr, iteration);
-        adam.record_gated(&mut rec, avatar.canonical.quats(), &grad_quats, &m_quats, &v_quats, 4 * n, rot, gate)?;
+        let position = AdamStep::new(position_lr.at(iteration - 1) as f32, iteration);
+        let rotation = AdamStep::new(config.rotation_lr, iteration);
+        canonical_adam.record(&mut rec, &avatar, &step.grads.params, position, rotation, &step.grads.step_gate)?;
         rec.submit_and_wait()?;
         if iteration % 100 == 0 || iteration == config.iterations {
             observer.message(&format!(
