@@ -4,6 +4,8 @@
 //!   influences per Gaussian (zero weights mixed in), 0, 1, 37 and 5,000 Gaussians, into
 //!   poisoned output buffers;
 //! - the backward from random upstream gradients, poisoned outputs;
+//! - the joint gradient (pose refinement) summed over Gaussians, against the reference and
+//!   bit-identical run to run; the reference against central differences;
 //! - bad influences (weights not summing to 1, a joint out of range, NaN) and a non-finite
 //!   pose are errors.
 
@@ -12,7 +14,7 @@ mod common;
 use common::Gen;
 use glam::{Mat4, Quat, Vec3};
 
-use vksplat::kernels::{joint_rows_and_rotation, GpuJointPose, GpuSkinWeights, Skinning};
+use vksplat::kernels::{joint_rows_and_rotation, GpuJointPose, GpuSkinWeights, Skinning, JOINT_GRAD_WIDTH};
 use vksplat::reference::skinning as reference;
 use vksplat::vk::{Buffer, Recorder};
 
@@ -152,6 +154,119 @@ fn reference_skinning_backward_matches_finite_differences() {
             b[c] -= h;
             let fd = (loss(mean_c, a) - loss(mean_c, b)) / (2.0 * h);
             assert!((fd - gq[c]).abs() < 1e-7 * (1.0 + fd.abs()), "Gaussian {i} quat {c}: {} vs {fd}", gq[c]);
+        }
+    }
+}
+
+/// The joint gradient (pose refinement) against the reference summed in f64, at counts that
+/// leave the last chunk partial and that take several dispatches, into a poisoned buffer; the
+/// same bits run to run; 0 Gaussians give zeros.
+#[test]
+fn joint_gradient_matches_the_reference() {
+    let ctx = common::ctx();
+    let passes = Skinning::new(&ctx).unwrap();
+    let mut rng = common::Rng::for_test("skinning_joint_gradient");
+    let mut g = Gen(&mut rng);
+    for (joints, n) in [(1usize, 37usize), (7, 5000), (19, 64 * 256 + 3), (300, 1), (5, 0)] {
+        let pose = random_pose(&mut g, joints);
+        let (js, ws) = random_influences(&mut g, n, joints as u32);
+        let mut draw = |len: usize| -> Vec<f32> { (0..len).map(|_| g.range(-1.0, 1.0)).collect() };
+        let (means_c, quats_c, grad_m, grad_q) = (draw(3 * n), draw(4 * n), draw(3 * n), draw(4 * n));
+        let buf = |name: &str, v: &[f32]| {
+            let mut v = v.to_vec();
+            v.push(0.0);
+            Buffer::from_slice(&ctx, name, &v).unwrap()
+        };
+        let skin = GpuSkinWeights::upload(&ctx, &js, &ws, joints as u32).unwrap();
+        let gpu_pose = GpuJointPose::upload(&ctx, &pose).unwrap();
+        let (mc, qc, gm, gq) =
+            (buf("means_c", &means_c), buf("quats_c", &quats_c), buf("gm", &grad_m), buf("gq", &grad_q));
+        let scratch = passes.joint_scratch(&ctx, &skin, joints as u32).unwrap();
+        let width = JOINT_GRAD_WIDTH as usize;
+        let mut runs = Vec::new();
+        for _ in 0..2 {
+            let out = Buffer::from_slice(&ctx, "grad joints", &vec![f32::NAN; width * joints]).unwrap();
+            let mut rec = Recorder::new(&ctx).unwrap();
+            passes.record_joint_backward(&mut rec, &skin, &gpu_pose, &mc, &qc, &gm, &gq, &scratch, &out).unwrap();
+            rec.submit_and_wait().unwrap();
+            runs.push(out.download::<f32>(width * joints).unwrap());
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&runs[0]), bits(&runs[1]), "{joints} joints, {n} Gaussians: not bit-identical");
+        let (_, rots) = host_pose(&pose);
+        let (mut want, mut scale) = (vec![[0.0f64; 16]; joints], vec![[0.0f64; 16]; joints]);
+        for i in 0..n {
+            let w = ws[i].map(f64::from);
+            let mean_c = [0, 1, 2].map(|c| f64::from(means_c[3 * i + c]));
+            let quat_c = [0, 1, 2, 3].map(|c| f64::from(quats_c[4 * i + c]));
+            let up_m = [0, 1, 2].map(|c| f64::from(grad_m[3 * i + c]));
+            let up_q = [0, 1, 2, 3].map(|c| f64::from(grad_q[4 * i + c]));
+            let mut one = vec![[0.0f64; 16]; joints];
+            reference::skin_joint_backward(mean_c, quat_c, js[i], w, &rots, up_m, up_q, &mut one);
+            for j in 0..joints {
+                for e in 0..16 {
+                    want[j][e] += one[j][e];
+                    scale[j][e] += one[j][e].abs();
+                }
+            }
+        }
+        for j in 0..joints {
+            for e in 0..16 {
+                let v = runs[0][width * j + e];
+                let tol = 1e-5 * scale[j][e] + 1e-6;
+                assert!(
+                    v.is_finite() && (f64::from(v) - want[j][e]).abs() <= tol,
+                    "{joints} joints, {n} Gaussians: joint {j} entry {e}: {v} vs {} (tolerance {tol})",
+                    want[j][e]
+                );
+            }
+        }
+        common::assert_validation_clean(&ctx);
+    }
+}
+
+/// The reference joint gradient against central differences of `L = Σ u·mean + v·quat` over
+/// Gaussians sharing 5 joints, each joint's rows and rotation perturbed entry by entry.
+#[test]
+fn reference_joint_gradient_matches_finite_differences() {
+    let mut rng = common::Rng::for_test("skinning_joint_fd");
+    let mut g = Gen(&mut rng);
+    let joints = 5;
+    let pose = random_pose(&mut g, joints);
+    let (rows, rots) = host_pose(&pose);
+    let n = 20;
+    let (js, ws) = random_influences(&mut g, n, joints as u32);
+    let mut draw = |len: usize| -> Vec<f64> { (0..len).map(|_| f64::from(g.range(-1.0, 1.0))).collect() };
+    let (means, quats, us, vs) = (draw(3 * n), draw(4 * n), draw(3 * n), draw(4 * n));
+    let mean = |i: usize| [0, 1, 2].map(|c| means[3 * i + c]);
+    let quat = |i: usize| [0, 1, 2, 3].map(|c| quats[4 * i + c]);
+    let loss = |rows: &[[f64; 12]], rots: &[[f64; 4]]| -> f64 {
+        (0..n)
+            .map(|i| {
+                let (pm, pq) = reference::skin(mean(i), quat(i), js[i], ws[i].map(f64::from), rows, rots);
+                (0..3).map(|c| us[3 * i + c] * pm[c]).sum::<f64>() + (0..4).map(|c| vs[4 * i + c] * pq[c]).sum::<f64>()
+            })
+            .sum()
+    };
+    let mut grad = vec![[0.0f64; 16]; joints];
+    for i in 0..n {
+        let u = [0, 1, 2].map(|c| us[3 * i + c]);
+        let v = [0, 1, 2, 3].map(|c| vs[4 * i + c]);
+        reference::skin_joint_backward(mean(i), quat(i), js[i], ws[i].map(f64::from), &rots, u, v, &mut grad);
+    }
+    let h = 1e-6;
+    for j in 0..joints {
+        for e in 0..16 {
+            let (mut ra, mut rb, mut qa, mut qb) = (rows.clone(), rows.clone(), rots.clone(), rots.clone());
+            if e < 12 {
+                ra[j][e] += h;
+                rb[j][e] -= h;
+            } else {
+                qa[j][e - 12] += h;
+                qb[j][e - 12] -= h;
+            }
+            let fd = (loss(&ra, &qa) - loss(&rb, &qb)) / (2.0 * h);
+            assert!((fd - grad[j][e]).abs() < 1e-6 * (1.0 + fd.abs()), "joint {j} entry {e}: {} vs {fd}", grad[j][e]);
         }
     }
 }

@@ -52,7 +52,9 @@ pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
 pub use present_pack::{quantise_u8, PresentPack, TexelOrder};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};
-pub use skinning::{joint_rows_and_rotation, GpuJointPose, GpuSkinWeights, Skinning};
+pub use skinning::{
+    joint_rows_and_rotation, GpuJointPose, GpuSkinWeights, JointGradScratch, Skinning, JOINT_GRAD_WIDTH,
+};
 pub use step_gate::{StepGate, GATE_NOT_FINITE, GATE_OVERFLOW};
 pub use surface::{
     SurfaceGrads, SurfaceHostMaps, SurfaceIntrinsics, SurfaceLoss, SurfaceLossOutput, SurfaceMaps, SurfaceScratch,

@@ -170,10 +170,65 @@ crate::bindings! {
     }
 }
 
+crate::bindings! {
+    /// glsl/train/skin_joint_grad.comp.
+    struct JointGradBindings {
+        canonical_means: "CanonicalMeans",
+        canonical_quats: "CanonicalQuats",
+        skin_joints: "SkinJoints",
+        skin_weights: "SkinWeights",
+        joint_transforms: "JointTransforms",
+        joint_quats: "JointQuats",
+        grad_means: "GradMeans",
+        grad_quats: "GradQuats",
+        partials: "Partials",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/mlp_grad_reduce.comp (the per-chunk rows of the joint gradient, in order).
+    struct ReduceBindings {
+        partials: "Partials",
+        grad_params: "GradParams",
+    }
+}
+
+/// Gaussians per workgroup of glsl/train/skin_joint_grad.comp.
+const JOINT_CHUNK: u32 = 64;
+/// Chunks per dispatch of the joint gradient (its partial rows: 256 × joints × 16 floats).
+const JOINT_ROWS: u32 = 256;
+/// Floats per joint in the joint gradient: the 3 × 4 rows, then the rotation (w, x, y, z).
+pub const JOINT_GRAD_WIDTH: u32 = 16;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct JointGradPush {
+    n: u32,
+    joints: u32,
+    chunk_base: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ReducePush {
+    params: u32,
+    rows: u32,
+    accumulate: u32,
+}
+
+/// The joint gradient's per-chunk partial rows, for one skin and pose size.
+pub struct JointGradScratch {
+    partials: Buffer,
+    rows: u32,
+    joints: u32,
+}
+
 /// The skinning passes.
 pub struct Skinning {
     forward: Pass<ForwardBindings<'static>>,
     backward: Pass<BackwardBindings<'static>>,
+    joint_grad: Pass<JointGradBindings<'static>>,
+    reduce: Pass<ReduceBindings<'static>>,
     wg: u32,
 }
 
@@ -184,6 +239,8 @@ impl Skinning {
         Ok(Self {
             forward: Pass::new(ctx, shaders::SKIN_FORWARD, &spec)?,
             backward: Pass::new(ctx, shaders::SKIN_BACKWARD, &spec)?,
+            joint_grad: Pass::new(ctx, shaders::SKIN_JOINT_GRAD, &[])?,
+            reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &spec)?,
             wg,
         })
     }
@@ -273,6 +330,75 @@ impl Skinning {
             grad_canonical_quats,
         };
         rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&skin.len), groups)
+    }
+
+    /// Scratch for [`record_joint_backward`](Self::record_joint_backward) over `skin` and a
+    /// pose of `joints` joints.
+    pub fn joint_scratch(&self, ctx: &Arc<Context>, skin: &GpuSkinWeights, joints: u32) -> Result<JointGradScratch> {
+        let rows = skin.len.div_ceil(JOINT_CHUNK).clamp(1, JOINT_ROWS);
+        let floats = rows as usize * joints.max(1) as usize * JOINT_GRAD_WIDTH as usize;
+        Ok(JointGradScratch { partials: Buffer::with_len::<f32>(ctx, "joint gradient partials", floats)?, rows, joints })
+    }
+
+    /// Records the gradient to the pose's joints (pose refinement): `grad_joints`
+    /// [[`JOINT_GRAD_WIDTH`] × joints] (overwritten), per joint dL/d(its 3 × 4 rows, row-major)
+    /// then dL/d(its rotation w, x, y, z), summed over the Gaussians in a fixed order (the same
+    /// bits run to run). `grad_means`, `grad_quats`: the posed ones' gradients.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_joint_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        skin: &'a GpuSkinWeights,
+        pose: &'a GpuJointPose,
+        canonical_means: &'a Buffer,
+        canonical_quats: &'a Buffer,
+        grad_means: &'a Buffer,
+        grad_quats: &'a Buffer,
+        scratch: &'a JointGradScratch,
+        grad_joints: &'a Buffer,
+    ) -> Result<()> {
+        let rows = [
+            ("canonical means", canonical_means, 3),
+            ("canonical quats", canonical_quats, 4),
+            ("grad means", grad_means, 3),
+            ("grad quats", grad_quats, 4),
+        ];
+        Self::check(skin, pose, &rows)?;
+        let joints = pose.joint_count;
+        if scratch.joints != joints || scratch.rows < skin.len.div_ceil(JOINT_CHUNK).min(JOINT_ROWS) {
+            return Err(Error::InvalidArgument(format!(
+                "joint gradient scratch for {} joints and {} chunk rows, used for {joints} joints and {} Gaussians",
+                scratch.joints, scratch.rows, skin.len
+            )));
+        }
+        let params = joints * JOINT_GRAD_WIDTH;
+        check_capacity("grad joints", grad_joints, params)?;
+        if skin.is_empty() {
+            return rec.fill(grad_joints, 0, None);
+        }
+        let bindings = JointGradBindings {
+            canonical_means,
+            canonical_quats,
+            skin_joints: &skin.joints,
+            skin_weights: &skin.weights,
+            joint_transforms: &pose.transforms,
+            joint_quats: &pose.rotations,
+            grad_means,
+            grad_quats,
+            partials: &scratch.partials,
+        };
+        let reduce_groups = groups_1d(self.reduce.context().info(), u64::from(params).div_ceil(u64::from(self.wg)))?;
+        let chunks = skin.len.div_ceil(JOINT_CHUNK);
+        let mut base = 0;
+        while base < chunks {
+            let push = JointGradPush { n: skin.len, joints, chunk_base: base };
+            rec.dispatch(&self.joint_grad, &bindings, bytemuck::bytes_of(&push), [scratch.rows, joints, 1])?;
+            let reduce = ReducePush { params, rows: scratch.rows, accumulate: u32::from(base > 0) };
+            let reduce_bindings = ReduceBindings { partials: &scratch.partials, grad_params: grad_joints };
+            rec.dispatch(&self.reduce, &reduce_bindings, bytemuck::bytes_of(&reduce), reduce_groups)?;
+            base += scratch.rows;
+        }
+        Ok(())
     }
 
     fn groups(&self, n: u32) -> Result<[u32; 3]> {

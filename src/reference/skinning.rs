@@ -67,3 +67,57 @@ pub fn skin_backward(
     let gm = [0, 1, 2].map(|c| (0..3).map(|r| m[4 * r + c] * grad_mean[r]).sum());
     (gm, quat_mul([p[0], -p[1], -p[2], -p[3]], grad_quat))
 }
+
+/// The gradient to the joints (glsl/train/skin_joint_grad.comp) of one Gaussian, added into
+/// `grad` (per joint: dL/d its 12 rows, row-major, then dL/d its rotation w, x, y, z; the
+/// rotations are taken as free 4-vectors, normalised only through the blend).
+#[allow(clippy::too_many_arguments)]
+pub fn skin_joint_backward(
+    mean_c: [f64; 3],
+    quat_c: [f64; 4],
+    joints: [u32; 4],
+    weights: [f64; 4],
+    rotations: &[[f64; 4]],
+    grad_mean: [f64; 3],
+    grad_quat: [f64; 4],
+    grad: &mut [[f64; 16]],
+) {
+    let m = [mean_c[0], mean_c[1], mean_c[2], 1.0];
+    let mut b = [0.0; 4];
+    let mut first: Option<[f64; 4]> = None;
+    let mut signs = [0.0; 4];
+    for k in 0..4 {
+        if weights[k] == 0.0 {
+            continue;
+        }
+        let qj = rotations[joints[k] as usize];
+        let f = *first.get_or_insert(qj);
+        signs[k] = if (0..4).map(|c| qj[c] * f[c]).sum::<f64>() < 0.0 { -1.0 } else { 1.0 };
+        for c in 0..4 {
+            b[c] += weights[k] * signs[k] * qj[c];
+        }
+    }
+    let len = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let db = if len > 0.0 {
+        let n = b.map(|v| v / len);
+        let dn = quat_mul(grad_quat, [quat_c[0], -quat_c[1], -quat_c[2], -quat_c[3]]);
+        let along = (0..4).map(|c| n[c] * dn[c]).sum::<f64>();
+        [0, 1, 2, 3].map(|c| (dn[c] - n[c] * along) / len)
+    } else {
+        [0.0; 4]
+    };
+    for k in 0..4 {
+        if weights[k] == 0.0 {
+            continue;
+        }
+        let g = &mut grad[joints[k] as usize];
+        for r in 0..3 {
+            for c in 0..4 {
+                g[4 * r + c] += weights[k] * grad_mean[r] * m[c];
+            }
+        }
+        for c in 0..4 {
+            g[12 + c] += signs[k] * weights[k] * db[c];
+        }
+    }
+}
