@@ -105,6 +105,18 @@ fn the_dataset_reader_checks_frames_poses_and_cameras() {
     expect_err("bad animation", &["0003", "animation"]);
     std::fs::write(&pose, "{\"time\": ").unwrap();
     expect_err("garbled pose", &["0003.json", "JSON"]);
+    std::fs::write(&pose, r#"{"time": 0.3, "rotation_offsets": {"no_such_joint": [0, 0, 0.1]}}"#).unwrap();
+    expect_err("unknown joint", &["0003", "no_such_joint"]);
+    std::fs::write(&pose, r#"{"time": 0.3, "rotation_offsets": {"neck_joint_1": [0, "x", 0.1]}}"#).unwrap();
+    expect_err("offset not numbers", &["0003", "neck_joint_1", "3 numbers"]);
+    std::fs::write(&pose, r#"{"time": 0.3, "rotation_offsets": {"neck_joint_1": [0, 0, 0.1]}}"#).unwrap();
+    let data = AvatarDataset::load(&dir).unwrap();
+    let f = &data.frames[3];
+    let neck = data.rig.joints.iter().position(|j| j.name == "neck_joint_1").unwrap();
+    assert_eq!(f.rotation_offsets, vec![(neck, [0.0, 0.0, 0.1])]);
+    let (plain, offset) = (data.rig.local_pose(0, 0.3).unwrap(), data.local_pose(f).unwrap());
+    let turned = plain[neck].rotation.angle_between(offset[neck].rotation);
+    assert!((turned - 0.1).abs() < 1e-4, "the offset turned the neck by {turned} rad");
     std::fs::write(&pose, r#"{"animation": 0, "time": 0.3}"#).unwrap();
     AvatarDataset::load(&dir).unwrap();
 
@@ -179,6 +191,102 @@ fn an_avatar_trains_and_follows_the_pose() {
     let back = AvatarModel::load(m.canonical.clone(), &npz, rig.joints.len()).unwrap();
     assert_eq!((back.joints, back.weights), (m.joints.clone(), m.weights.clone()));
     assert!(AvatarModel::load(m.canonical.clone(), &npz, 2).is_err(), "joints past the rig's are refused");
+    common::assert_validation_clean(&ctx);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The pose-refinement chain: the GPU's joint gradient carried through the f64 kinematics
+/// (`avatar::pose::correction_gradient`) equals central differences of
+/// `L = Σ u·mean + v·quat` (posed by the f64 reference skinning) in the correction's tangent
+/// parameters, at a corrected pose of the rigged figure.
+#[test]
+fn pose_correction_gradient_matches_finite_differences() {
+    use vksplat::avatar::pose::{
+        correction_gradient, rows_and_rotation_f64, skin_matrices_f64, to_f32, PoseCorrection,
+    };
+    use vksplat::reference::skinning as reference;
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("avatar_pose_gradient");
+    let mut g = common::Gen(&mut rng);
+    let rig = Rig::load_gltf(FIGURE).unwrap();
+    let mesh = rig.mesh.as_ref().unwrap();
+    let n = 300;
+    let init = vksplat::rig::gaussians_on_surface(mesh, n, 0, u64::from(g.0.next_u32())).unwrap();
+    let local = rig.local_pose(0, g.range(0.0, 1.25)).unwrap();
+    let mut correction = PoseCorrection::identity(rig.joints.len());
+    let step: Vec<f64> = (0..correction.parameter_count()).map(|_| f64::from(g.range(-0.2, 0.2))).collect();
+    correction.retract(&step);
+    let (us, vs): (Vec<[f32; 3]>, Vec<[f32; 4]>) =
+        (0..n).map(|_| ([0; 3].map(|_| g.range(-1.0, 1.0)), [0; 4].map(|_| g.range(-1.0, 1.0)))).unzip();
+
+    // GPU: the joint gradient at this pose, from upstream gradients (us, vs) on the posed scene.
+    let model =
+        AvatarModel { canonical: init.scene.clone(), joints: init.joints.clone(), weights: init.weights.clone() };
+    let avatar = GpuAvatar::new(&ctx, &model, &rig).unwrap();
+    avatar.set_pose(&to_f32(&skin_matrices_f64(&rig, &local, &correction))).unwrap();
+    let upstream = vksplat::scene::GaussianScene { means: us.clone(), quats: vs.clone(), ..init.scene.clone() };
+    let upstream = vksplat::render::GpuScene::upload(&ctx, &upstream).unwrap();
+    let scratch = avatar.joint_scratch(&ctx).unwrap();
+    let joints = rig.joints.len();
+    let out = vksplat::vk::Buffer::from_slice(&ctx, "grad joints", &vec![f32::NAN; 16 * joints]).unwrap();
+    let mut rec = vksplat::vk::Recorder::new(&ctx).unwrap();
+    avatar.record_joint_backward(&mut rec, &upstream, &scratch, &out).unwrap();
+    rec.submit_and_wait().unwrap();
+    let flat = out.download::<f32>(16 * joints).unwrap();
+    let grad_joints: Vec<[f64; 16]> = flat.chunks_exact(16).map(|c| std::array::from_fn(|e| f64::from(c[e]))).collect();
+    let got = correction_gradient(&rig, &local, &correction, &grad_joints);
+
+    // f64: the loss as a function of the correction.
+    let loss = |c: &PoseCorrection| -> f64 {
+        let (rows, rots): (Vec<[f64; 12]>, Vec<[f64; 4]>) =
+            skin_matrices_f64(&rig, &local, c).iter().map(rows_and_rotation_f64).unzip();
+        (0..n)
+            .map(|i| {
+                let s = &init.scene;
+                let (m, q) = (s.means[i].map(f64::from), s.quats[i].map(f64::from));
+                let (pm, pq) = reference::skin(m, q, init.joints[i], init.weights[i].map(f64::from), &rows, &rots);
+                (0..3).map(|k| f64::from(us[i][k]) * pm[k]).sum::<f64>()
+                    + (0..4).map(|k| f64::from(vs[i][k]) * pq[k]).sum::<f64>()
+            })
+            .sum()
+    };
+    let h = 1e-5;
+    let scale = got.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    for (p, &gp) in got.iter().enumerate() {
+        let mut step = vec![0.0; got.len()];
+        step[p] = h;
+        let mut plus = correction.clone();
+        plus.retract(&step);
+        step[p] = -h;
+        let mut minus = correction.clone();
+        minus.retract(&step);
+        let fd = (loss(&plus) - loss(&minus)) / (2.0 * h);
+        assert!(
+            gp.is_finite() && (gp - fd).abs() <= 1e-3 * scale + 1e-6,
+            "parameter {p}: {gp} vs {fd} (scale {scale})"
+        );
+    }
+    assert!(scale > 1e-3, "a zero gradient checks nothing");
+    common::assert_validation_clean(&ctx);
+}
+
+/// `--refine-poses` on a film whose training poses are off by ~8° per joint: the corrected
+/// poses put the surface nearer to where the images show it.
+#[test]
+fn pose_refinement_moves_noisy_poses_towards_the_images() {
+    let ctx = common::ctx();
+    let dir = scratch("refine");
+    let opts = SynthOptions { pose_noise_degrees: 8.0, ..small(24, 48) };
+    make_avatar_dataset(Path::new(FIGURE), &dir, &opts).unwrap();
+    let data = AvatarDataset::load(&dir).unwrap();
+    assert!(data.split(FrameSplit::Train).all(|f| f.rotation_offsets.len() == data.rig.joints.len()));
+    assert!(data.frames.iter().filter(|f| f.split != FrameSplit::Train).all(|f| f.rotation_offsets.is_empty()));
+    let config = AvatarConfig { gaussians: 1_500, iterations: 300, refine_poses: true, ..AvatarConfig::default() };
+    let result = train_avatar(&ctx, &data, &config, &mut Quiet).unwrap();
+    let (before, after) = result.pose_vertex_error;
+    eprintln!("surface error over the figure's height: {before:.4} -> {after:.4}");
+    assert!(before > 0.02, "the noise moved the surface by only {before}");
+    assert!(after < 0.8 * before, "refinement: {before} -> {after}");
     common::assert_validation_clean(&ctx);
     std::fs::remove_dir_all(&dir).unwrap();
 }

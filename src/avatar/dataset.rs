@@ -4,19 +4,21 @@
 //!   [{"name": "0000", "split": "train" | "eval_view" | "novel_pose"}, …]}`;
 //! - `cameras.json`: the 3DGS layout, one entry per frame (`img_name` = the frame's name);
 //! - `images/<frame>.png` and, optionally, `masks/<frame>.png` (foreground: any non-black pixel);
-//! - `poses/<frame>.json`: `{"animation": A, "time": T}`, the rig's animation A sampled at T seconds.
+//! - `poses/<frame>.json`: `{"animation": A, "time": T}`, the rig's animation A sampled at T
+//!   seconds, optionally with `"rotation_offsets": {"<joint name>": [x, y, z], …}` (axis-angle
+//!   radians right-multiplied onto those joints' local rotations: an estimated pose that is off).
 //!
 //! `eval_view` frames are held-out views; `novel_pose` frames are held out and have poses no
 //! training frame has. Errors name the file, the frame and the key.
 
 use std::path::{Path, PathBuf};
 
-use glam::Mat4;
+use glam::{Mat4, Quat};
 
 use crate::dataset::{image_size, Dataset, DatasetFormat, DatasetView, Normalization};
 use crate::error::Result;
 use crate::io::{format_err, io_err, load_cameras_json};
-use crate::rig::Rig;
+use crate::rig::{Rig, Trs};
 
 /// The dataset's description file.
 pub const AVATAR_JSON: &str = "avatar.json";
@@ -55,6 +57,8 @@ pub struct AvatarFrame {
     pub animation: usize,
     /// Seconds into the animation.
     pub time: f32,
+    /// Axis-angle offsets (joint index, radians) right-multiplied onto local rotations.
+    pub rotation_offsets: Vec<(usize, [f32; 3])>,
     pub split: FrameSplit,
 }
 
@@ -132,7 +136,8 @@ impl AvatarDataset {
             } else {
                 None
             };
-            let (animation, time) = read_pose(&root.join("poses").join(format!("{name}.json")), &name, &rig)?;
+            let (animation, time, rotation_offsets) =
+                read_pose(&root.join("poses").join(format!("{name}.json")), &name, &rig)?;
             let view = DatasetView {
                 name: name.clone(),
                 image_path,
@@ -141,7 +146,7 @@ impl AvatarDataset {
                 image_size: [w, h],
                 mask_path,
             };
-            frames.push(AvatarFrame { view, animation, time, split });
+            frames.push(AvatarFrame { view, animation, time, rotation_offsets, split });
         }
         if !frames.iter().any(|f| f.split == FrameSplit::Train) {
             return Err(bad("no training frame".into()));
@@ -154,9 +159,23 @@ impl AvatarDataset {
         self.frames.iter().filter(move |f| f.split == split)
     }
 
+    /// The joints' local transforms in `frame` (the animation sampled, its offsets applied).
+    pub fn local_pose(&self, frame: &AvatarFrame) -> Result<Vec<Trs>> {
+        let mut local = self.rig.local_pose(frame.animation, frame.time)?;
+        for &(j, v) in &frame.rotation_offsets {
+            if let Some(trs) = local.get_mut(j) {
+                let v = glam::Vec3::from_array(v);
+                let offset =
+                    if v.length() > 0.0 { Quat::from_axis_angle(v.normalize(), v.length()) } else { Quat::IDENTITY };
+                trs.rotation = (trs.rotation * offset).normalize();
+            }
+        }
+        Ok(local)
+    }
+
     /// The world-space joint matrices of `frame`'s pose ([`Rig::skin_matrices_world`]).
     pub fn skin_matrices(&self, frame: &AvatarFrame) -> Result<Vec<Mat4>> {
-        let local = self.rig.local_pose(frame.animation, frame.time)?;
+        let local = self.local_pose(frame)?;
         Ok(self.rig.skin_matrices_world(&self.rig.world_matrices(&local)))
     }
 
@@ -183,8 +202,10 @@ impl AvatarDataset {
     }
 }
 
-/// `(animation, time)` of a pose file, checked against `rig`.
-fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<(usize, f32)> {
+/// A pose file's animation, time and rotation offsets, checked against `rig`.
+type PoseFile = (usize, f32, Vec<(usize, [f32; 3])>);
+
+fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<PoseFile> {
     let v = read_json(path)?;
     let bad = |why: String| format_err(path, format!("frame {frame}: {why}"));
     let animation = match v.get("animation") {
@@ -198,5 +219,24 @@ fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<(usize, f32)> {
     if !time.is_finite() {
         return Err(bad(format!("\"time\" {time} is not finite")));
     }
-    Ok((animation, time as f32))
+    let mut offsets = Vec::new();
+    if let Some(o) = v.get("rotation_offsets") {
+        let map = o.as_object().ok_or_else(|| bad("\"rotation_offsets\" is not an object of joint names".into()))?;
+        for (name, value) in map {
+            let j = rig
+                .joints
+                .iter()
+                .position(|jt| &jt.name == name)
+                .ok_or_else(|| bad(format!("\"rotation_offsets\": the rig has no joint {name:?}")))?;
+            let xyz: Option<Vec<f64>> = value.as_array().and_then(|a| a.iter().map(|x| x.as_f64()).collect());
+            let [x, y, z] = xyz.as_deref().unwrap_or_default()[..] else {
+                return Err(bad(format!("\"rotation_offsets\".{name}: not 3 numbers (axis-angle radians)")));
+            };
+            if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+                return Err(bad(format!("\"rotation_offsets\".{name}: not finite")));
+            }
+            offsets.push((j, [x as f32, y as f32, z as f32]));
+        }
+    }
+    Ok((animation, time as f32, offsets))
 }

@@ -4,6 +4,7 @@
 //! [`crate::kernels::Skinning`].
 
 pub mod dataset;
+pub mod pose;
 pub mod synth;
 pub mod train;
 

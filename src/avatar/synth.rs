@@ -43,6 +43,12 @@ pub struct SynthOptions {
     pub novel_poses: (f32, f32),
     /// Text written to `ATTRIBUTION.txt` beside the copied rig (a CC-BY model needs it).
     pub attribution: Option<String>,
+    /// The training frames' pose files get `rotation_offsets` on every joint: a random axis and
+    /// an angle of this many degrees times |N(0, 1)| (an estimated pose's error; the images show
+    /// the true pose). Held-out frames keep exact poses. 0: none.
+    pub pose_noise_degrees: f32,
+    /// Seed of the pose noise.
+    pub seed: u64,
 }
 
 impl Default for SynthOptions {
@@ -57,6 +63,8 @@ impl Default for SynthOptions {
             eval_every: 8,
             novel_poses: (0.55, 0.7),
             attribution: None,
+            pose_noise_degrees: 0.0,
+            seed: 1,
         }
     }
 }
@@ -263,6 +271,13 @@ pub fn render_skinned_mesh(
     (rgb, coverage)
 }
 
+/// A standard normal draw (Box–Muller).
+fn gauss(rng: &mut crate::rng::SplitMix64) -> f64 {
+    let u = rng.next_f64().max(1e-300);
+    let v = rng.next_f64();
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+}
+
 /// Which split frame `k` (clip fraction `s`) belongs to.
 fn split_of(k: u32, s: f32, opts: &SynthOptions) -> FrameSplit {
     if s >= opts.novel_poses.0 && s <= opts.novel_poses.1 {
@@ -284,6 +299,9 @@ pub fn make_avatar_dataset(rig_path: &Path, out: &Path, opts: &SynthOptions) -> 
             "avatar dataset: {} frames of {}×{} with {}× supersampling (frames and sizes ≥ 1, supersampling 1..=8)",
             opts.frames, opts.width, opts.height, opts.supersample
         )));
+    }
+    if !(opts.pose_noise_degrees.is_finite() && opts.pose_noise_degrees >= 0.0) {
+        return Err(Error::InvalidArgument(format!("avatar dataset: pose noise {}°", opts.pose_noise_degrees)));
     }
     let rig = Rig::load_gltf(rig_path)?;
     let mesh = rig.mesh.as_ref().ok_or_else(|| Error::Format {
@@ -315,6 +333,7 @@ pub fn make_avatar_dataset(rig_path: &Path, out: &Path, opts: &SynthOptions) -> 
     if let Some(text) = &opts.attribution {
         write_bytes(&out.join("ATTRIBUTION.txt"), format!("{text}\n").as_bytes())?;
     }
+    let mut rng = crate::rng::SplitMix64(opts.seed);
     let mut cameras = Vec::new();
     let mut frames = Vec::new();
     let mut summary = SynthSummary { train: 0, eval_views: 0, novel_poses: 0, clip_seconds: t1 - t0 };
@@ -329,9 +348,22 @@ pub fn make_avatar_dataset(rig_path: &Path, out: &Path, opts: &SynthOptions) -> 
         save_png_rgb(out.join("images").join(format!("{name}.png")), opts.width, opts.height, &rgb)?;
         let mask: Vec<f32> = coverage.iter().flat_map(|&c| [if c > 0.0 { 1.0 } else { 0.0 }; 3]).collect();
         save_png_rgb(out.join("masks").join(format!("{name}.png")), opts.width, opts.height, &mask)?;
-        let pose = serde_json::json!({ "animation": opts.animation, "time": time });
-        write_bytes(&out.join("poses").join(format!("{name}.json")), pose.to_string().as_bytes())?;
         let split = split_of(k, s, opts);
+        let mut pose = serde_json::json!({ "animation": opts.animation, "time": time });
+        if split == FrameSplit::Train && opts.pose_noise_degrees > 0.0 {
+            let offsets: serde_json::Map<String, serde_json::Value> = rig
+                .joints
+                .iter()
+                .map(|joint| {
+                    let axis = DVec3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)).normalize_or(DVec3::Y);
+                    let angle = f64::from(opts.pose_noise_degrees).to_radians() * gauss(&mut rng).abs();
+                    let v = axis * angle;
+                    (joint.name.clone(), serde_json::json!([v.x, v.y, v.z]))
+                })
+                .collect();
+            pose["rotation_offsets"] = serde_json::Value::Object(offsets);
+        }
+        write_bytes(&out.join("poses").join(format!("{name}.json")), pose.to_string().as_bytes())?;
         match split {
             FrameSplit::Train => summary.train += 1,
             FrameSplit::EvalView => summary.eval_views += 1,

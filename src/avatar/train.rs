@@ -14,10 +14,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::dataset::{AvatarDataset, AvatarFrame, FrameSplit};
+use super::pose::{correction_gradient, skin_matrices_f64, to_f32, PoseAdam, PoseCorrection};
 use crate::attributes::{groups, LearningRates};
 use crate::error::{Error, Result};
 use crate::io::{load_npz, save_npz_f32};
-use crate::kernels::{Adam, AdamStep, GpuJointPose, GpuSkinWeights, Skinning};
+use crate::kernels::{Adam, AdamStep, GpuJointPose, GpuSkinWeights, JointGradScratch, Skinning, JOINT_GRAD_WIDTH};
 use crate::render::{GpuScene, RenderOptions, Renderer};
 use crate::rig::{gaussians_on_surface, Rig};
 use crate::scene::GaussianScene;
@@ -42,6 +43,11 @@ pub struct AvatarConfig {
     pub seed: u64,
     /// The deterministic backward (bit-identical runs).
     pub deterministic: bool,
+    /// Refine each training frame's pose (`super::pose`): from `refine_from` × iterations on,
+    /// Adam at `pose_lr` (radians; the root translation at `pose_lr` × the figure's height).
+    pub refine_poses: bool,
+    pub pose_lr: f32,
+    pub refine_from: f32,
     /// Write each held-out frame's render beside its image (`<frame>.png`) into the
     /// sub-folders `eval_views/` and `novel_poses/` of this folder.
     pub eval_image_dir: Option<std::path::PathBuf>,
@@ -58,6 +64,9 @@ impl Default for AvatarConfig {
             rotation_lr: 1e-3,
             seed: 1,
             deterministic: false,
+            refine_poses: false,
+            pose_lr: 5e-3,
+            refine_from: 0.1,
             eval_image_dir: None,
         }
     }
@@ -123,7 +132,44 @@ pub struct AvatarResult {
     /// Held-out views (poses among the trained ones) and novel poses.
     pub eval_views: EvalReport,
     pub novel_poses: EvalReport,
+    /// The training frames' pose corrections (identities without `refine_poses`), in the
+    /// order of `data.split(FrameSplit::Train)`.
+    pub corrections: Vec<PoseCorrection>,
+    /// The training frames' surface error from their pose files, before and after the
+    /// corrections: the mean distance of the template's vertices skinned by the animation's own
+    /// pose and by the corrected pose file, over the template's height (0 for exact poses).
+    pub pose_vertex_error: (f64, f64),
     pub seconds: f64,
+}
+
+/// The mean distance, over `frames` and the template's vertices, between the vertices skinned
+/// by the animation's own pose and by the frame's pose file (its offsets) with `corrections`
+/// applied, over the template's height: how far the trained poses put the surface from where
+/// the images show it (the offsets being errors, as the dataset tool's `--pose-noise` writes).
+fn pose_vertex_error(data: &AvatarDataset, frames: &[&AvatarFrame], corrections: &[PoseCorrection]) -> Result<f64> {
+    let Some(mesh) = data.rig.mesh.as_ref() else { return Ok(0.0) };
+    let (lo, hi) = mesh
+        .positions
+        .iter()
+        .fold((glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), p| {
+            (lo.min(glam::Vec3::from_array(*p)), hi.max(glam::Vec3::from_array(*p)))
+        });
+    let height = f64::from((hi - lo).max_element()).max(1e-12);
+    let (mut sum, mut count) = (0.0, 0usize);
+    for (frame, c) in frames.iter().zip(corrections) {
+        let truth = data.rig.local_pose(frame.animation, frame.time)?;
+        let truth = rig_skin(&data.rig, &truth, &PoseCorrection::identity(data.rig.joints.len()), mesh);
+        let posed = rig_skin(&data.rig, &data.local_pose(frame)?, c, mesh);
+        for (a, b) in truth.iter().zip(&posed) {
+            sum += (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+            count += 1;
+        }
+    }
+    Ok(if count == 0 { 0.0 } else { sum / count as f64 / height })
+}
+
+fn rig_skin(rig: &Rig, local: &[crate::rig::Trs], c: &PoseCorrection, mesh: &crate::rig::SkinnedMesh) -> Vec<[f64; 3]> {
+    crate::rig::skin_positions_f64(mesh, &to_f32(&skin_matrices_f64(rig, local, c)))
 }
 
 /// The GPU side of an avatar: canonical and posed scenes, influences, one pose.
@@ -170,6 +216,34 @@ impl GpuAvatar {
             self.canonical.quats(),
             self.posed.means(),
             self.posed.quats(),
+        )
+    }
+
+    /// Scratch for [`record_joint_backward`](Self::record_joint_backward).
+    pub fn joint_scratch(&self, ctx: &Arc<Context>) -> Result<JointGradScratch> {
+        self.skinning.joint_scratch(ctx, &self.skin, self.pose.joint_count())
+    }
+
+    /// Records the gradient to the current pose's joints from the posed scene's gradients
+    /// (`grad_joints`: [`JOINT_GRAD_WIDTH`] floats per joint, overwritten). Record it before
+    /// anything steps the canonical means and rotations.
+    pub fn record_joint_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        posed_grads: &'a GpuScene,
+        scratch: &'a JointGradScratch,
+        grad_joints: &'a Buffer,
+    ) -> Result<()> {
+        self.skinning.record_joint_backward(
+            rec,
+            &self.skin,
+            &self.pose,
+            self.canonical.means(),
+            self.canonical.quats(),
+            posed_grads.means(),
+            posed_grads.quats(),
+            scratch,
+            grad_joints,
         )
     }
 
@@ -293,6 +367,15 @@ pub fn train_avatar(
         reason: "the rig has no skinned mesh to put Gaussians on".into(),
     })?;
     let init = gaussians_on_surface(mesh, config.gaussians, config.sh_degree, config.seed)?;
+    let init_bounds = mesh
+        .positions
+        .iter()
+        .fold((glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), p| {
+            (lo.min(glam::Vec3::from_array(*p)), hi.max(glam::Vec3::from_array(*p)))
+        });
+    if !(config.pose_lr.is_finite() && config.pose_lr >= 0.0) {
+        return Err(Error::InvalidArgument(format!("avatar: pose learning rate {}", config.pose_lr)));
+    }
     let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
     let avatar = GpuAvatar::new(ctx, &model, &data.rig)?;
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
@@ -301,8 +384,18 @@ pub fn train_avatar(
     for frame in &train {
         let image = crate::dataset::load_image(&frame.view, [0.0; 3])?;
         max_pixels = max_pixels.max(image.width as usize * image.height as usize);
-        targets.push((frame, data.skin_matrices(frame)?, Buffer::from_slice(ctx, "target", &image.rgb)?));
+        targets.push((frame, data.local_pose(frame)?, Buffer::from_slice(ctx, "target", &image.rgb)?));
     }
+    let joints = data.rig.joints.len();
+    let mut corrections = vec![PoseCorrection::identity(joints); train.len()];
+    let mut pose_adams = vec![PoseAdam::new(corrections[0].parameter_count()); train.len()];
+    let joint_scratch = if config.refine_poses { Some(avatar.joint_scratch(ctx)?) } else { None };
+    let grad_joints = Buffer::from_slice(ctx, "grad joints", &vec![0.0f32; joints * JOINT_GRAD_WIDTH as usize])?;
+    let refine_from = (f64::from(config.refine_from.clamp(0.0, 1.0)) * f64::from(config.iterations)) as u32;
+    let figure_height = {
+        let b = &init_bounds;
+        f64::from((b.1 - b.0).max_element())
+    };
     let radius = f64::from(data.as_dataset(&train).normalization.radius);
     let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
     let exp_avg = GpuScene::zeros_like(ctx, &avatar.posed)?;
@@ -324,17 +417,34 @@ pub fn train_avatar(
             }
         }
         let k = perm.pop().unwrap_or(0);
-        let (frame, skin, target) = &targets[k];
-        avatar.pose(ctx, skin)?;
+        let (frame, local, target) = &targets[k];
+        let skin = to_f32(&skin_matrices_f64(&data.rig, local, &corrections[k]));
+        avatar.pose(ctx, &skin)?;
         let view = StepView { camera: &frame.view.camera, target, mask: None, features: None, objects: None };
         let result =
             step.run(&avatar.posed, &exp_avg, &exp_avg_sq, &view, &options, config.lambda_dssim, &lrs, iteration)?;
         losses.push(result.total);
         let mut rec = Recorder::new(ctx)?;
+        let refine = joint_scratch.as_ref().filter(|_| iteration > refine_from);
+        if let Some(scratch) = refine {
+            avatar.record_joint_backward(&mut rec, &step.grads.params, scratch, &grad_joints)?;
+        }
         let position = AdamStep::new(position_lr.at(iteration - 1) as f32, iteration);
         let rotation = AdamStep::new(config.rotation_lr, iteration);
         canonical_adam.record(&mut rec, &avatar, &step.grads.params, position, rotation, &step.grads.step_gate)?;
         rec.submit_and_wait()?;
+        if refine.is_some() {
+            let flat = grad_joints.download::<f32>(joints * JOINT_GRAD_WIDTH as usize)?;
+            if flat.iter().all(|v| v.is_finite()) {
+                let g: Vec<[f64; 16]> =
+                    flat.chunks_exact(16).map(|c| std::array::from_fn(|e| f64::from(c[e]))).collect();
+                let grad = correction_gradient(&data.rig, local, &corrections[k], &g);
+                let lr = f64::from(config.pose_lr);
+                let rotations = 3 * joints;
+                let step = pose_adams[k].step(&grad, |p| if p < rotations { lr } else { lr * figure_height });
+                corrections[k].retract(&step);
+            }
+        }
         if iteration % 100 == 0 || iteration == config.iterations {
             observer.message(&format!(
                 "avatar {iteration}/{}: loss {:.5}, PSNR {:.2}",
@@ -353,5 +463,16 @@ pub fn train_avatar(
     let dir = |sub: &str| config.eval_image_dir.as_ref().map(|d| d.join(sub));
     let eval_views = evaluate_avatar(ctx, &avatar, data, &eval, dir("eval_views").as_deref())?;
     let novel_poses = evaluate_avatar(ctx, &avatar, data, &novel, dir("novel_poses").as_deref())?;
-    Ok(AvatarResult { model, losses, eval_views, novel_poses, seconds: started.elapsed().as_secs_f64() })
+    let identities = vec![PoseCorrection::identity(joints); train.len()];
+    let pose_vertex_error =
+        (pose_vertex_error(data, &train, &identities)?, pose_vertex_error(data, &train, &corrections)?);
+    Ok(AvatarResult {
+        model,
+        losses,
+        eval_views,
+        novel_poses,
+        corrections,
+        pose_vertex_error,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }

@@ -337,7 +337,11 @@ impl Skinning {
     pub fn joint_scratch(&self, ctx: &Arc<Context>, skin: &GpuSkinWeights, joints: u32) -> Result<JointGradScratch> {
         let rows = skin.len.div_ceil(JOINT_CHUNK).clamp(1, JOINT_ROWS);
         let floats = rows as usize * joints.max(1) as usize * JOINT_GRAD_WIDTH as usize;
-        Ok(JointGradScratch { partials: Buffer::with_len::<f32>(ctx, "joint gradient partials", floats)?, rows, joints })
+        Ok(JointGradScratch {
+            partials: Buffer::with_len::<f32>(ctx, "joint gradient partials", floats)?,
+            rows,
+            joints,
+        })
     }
 
     /// Records the gradient to the pose's joints (pose refinement): `grad_joints`

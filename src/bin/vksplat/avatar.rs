@@ -62,6 +62,13 @@ pub struct MakeDatasetArgs {
     /// Text for ATTRIBUTION.txt beside the copied rig (a CC-BY model needs its credit kept).
     #[arg(long)]
     attribution: Option<String>,
+    /// Write the training frames' poses off by a random rotation of about this many degrees per
+    /// joint (rotation_offsets; the images show the true pose), to exercise --refine-poses.
+    #[arg(long, value_name = "DEGREES", default_value_t = 0.0)]
+    pose_noise: f32,
+    /// Seed of the pose noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(clap::Args)]
@@ -84,6 +91,14 @@ pub struct TrainArgs {
     /// The deterministic backward: the same avatar run to run.
     #[arg(long)]
     deterministic: bool,
+    /// Refine each training frame's pose (a rotation per joint and the root's translation) with
+    /// the image loss, from a tenth of the iterations on.
+    #[arg(long)]
+    refine_poses: bool,
+    /// Adam's rate for the pose corrections (radians; the root translation: times the figure's
+    /// height).
+    #[arg(long, default_value_t = 5e-3)]
+    pose_lr: f32,
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -132,6 +147,8 @@ fn make_dataset(args: &MakeDatasetArgs) -> CliResult {
         eval_every: args.eval_every,
         novel_poses: (a, b),
         attribution: args.attribution.clone(),
+        pose_noise_degrees: args.pose_noise,
+        seed: args.seed,
         ..SynthOptions::default()
     };
     let s = make_avatar_dataset(&args.rig, &args.output, &opts)?;
@@ -176,6 +193,8 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         lambda_dssim: args.lambda_dssim,
         seed: args.seed,
         deterministic: args.deterministic,
+        refine_poses: args.refine_poses,
+        pose_lr: args.pose_lr,
         eval_image_dir: Some(args.output.join("eval")),
         ..AvatarConfig::default()
     };
@@ -205,6 +224,8 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         "iterations": args.iters,
         "eval_views": scores(&result.eval_views),
         "novel_poses": scores(&result.novel_poses),
+        "refine_poses": args.refine_poses,
+        "pose_vertex_error": [result.pose_vertex_error.0, result.pose_vertex_error.1],
     });
     let text = serde_json::to_string_pretty(&json)?;
     let tmp = desc.with_extension("json.tmp");
@@ -216,6 +237,18 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         } else {
             say!("{what}: PSNR {:.2} dB, SSIM {:.4} over {} frames", r.mean_psnr(), r.mean_ssim(), r.views.len());
         }
+    }
+    let (before, after) = result.pose_vertex_error;
+    if before > 0.0 {
+        let n = result.corrections.len().max(1) as f64;
+        let moved = result.corrections.iter().map(|c| c.mean_angle()).sum::<f64>() / n;
+        say!(
+            "training poses: the surface {:.2}% of the figure's height off the animation's pose before refinement, \
+             {:.2}% after (corrections of {:.2}° per joint on average)",
+            100.0 * before,
+            100.0 * after,
+            moved.to_degrees()
+        );
     }
     say!("trained in {:.1} s; wrote {}", result.seconds, args.output.display());
     Ok(())
