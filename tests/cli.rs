@@ -574,6 +574,31 @@ fn avatar_make_dataset_train_and_export() {
     let again = vksplat(&train);
     assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("nothing was overwritten"));
 
+    // Render the dataset's cameras in their own poses (a PNG per camera) and all at one time.
+    let frames = out.join("frames");
+    let cameras = data.join("cameras.json");
+    let poses = data.join("poses");
+    let (cameras_s, frames_s) = (cameras.to_str().unwrap(), frames.to_str().unwrap());
+    let rendered = vksplat(&[
+        "avatar",
+        "render",
+        out_s,
+        "--camera",
+        cameras_s,
+        "--poses",
+        poses.to_str().unwrap(),
+        "-o",
+        frames_s,
+    ]);
+    assert!(rendered.status.success(), "{}", String::from_utf8_lossy(&rendered.stderr));
+    assert_eq!(std::fs::read_dir(&frames).unwrap().count(), 12);
+    assert_eq!(image_of(&frames.join("0003.png")).width(), 40);
+    let at_time =
+        vksplat(&["avatar", "render", out_s, "--camera", cameras_s, "--time", "0.2", "--exr", "-o", frames_s]);
+    assert!(at_time.status.success() && frames.join("0003.exr").is_file());
+    let neither = vksplat(&["avatar", "render", out_s, "--camera", cameras_s, "-o", frames_s]);
+    assert!(!neither.status.success() && String::from_utf8_lossy(&neither.stderr).contains("--poses DIR or --time"));
+
     let posed = out.join("posed.ply");
     let export = ["avatar", "export", out_s, "--time", "0.6", "-o", posed.to_str().unwrap()];
     let exported = vksplat(&export);

@@ -202,10 +202,28 @@ impl AvatarDataset {
     }
 }
 
-/// A pose file's animation, time and rotation offsets, checked against `rig`.
-type PoseFile = (usize, f32, Vec<(usize, [f32; 3])>);
+/// The local transforms of `rig` in pose `pose` (its animation sampled at its time, its rotation
+/// offsets right-multiplied onto the local rotations).
+pub fn posed_locals(rig: &Rig, pose: &PoseFile) -> Result<Vec<Trs>> {
+    let (animation, time, offsets) = pose;
+    let mut local = rig.local_pose(*animation, *time)?;
+    for &(j, v) in offsets {
+        if let Some(trs) = local.get_mut(j) {
+            let v = glam::Vec3::from_array(v);
+            let offset =
+                if v.length() > 0.0 { Quat::from_axis_angle(v.normalize(), v.length()) } else { Quat::IDENTITY };
+            trs.rotation = (trs.rotation * offset).normalize();
+        }
+    }
+    Ok(local)
+}
 
-fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<PoseFile> {
+/// A pose file's animation, time and rotation offsets (joint index, axis-angle radians).
+pub type PoseFile = (usize, f32, Vec<(usize, [f32; 3])>);
+
+/// Reads a pose file (`poses/<frame>.json`, see the module's documentation) for `rig`; errors
+/// name `frame` and the key.
+pub fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<PoseFile> {
     let v = read_json(path)?;
     let bad = |why: String| format_err(path, format!("frame {frame}: {why}"));
     let animation = match v.get("animation") {

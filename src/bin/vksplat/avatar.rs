@@ -25,8 +25,35 @@ pub enum AvatarCommand {
     /// OUT/skin.npz, OUT/avatar.json (with the held-out scores), OUT/eval/ (each held-out frame's
     /// render beside its image) and a copy of the rig.
     Train(TrainArgs),
+    /// Render a trained avatar from the cameras of a cameras.json, each posed by its pose file
+    /// (DIR/<img_name>.json, the dataset layout) or all at --time: DIR/<img_name>.png or .exr
+    /// (novel poses and views).
+    Render(RenderArgs),
     /// Pose a trained avatar at an animation time and write it as a 3DGS PLY (any viewer shows it).
     Export(ExportArgs),
+}
+
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    /// A folder written by `avatar train`.
+    avatar: PathBuf,
+    /// The cameras (a 3DGS cameras.json; each entry's img_name names its frame).
+    #[arg(long)]
+    camera: PathBuf,
+    /// A folder of pose files named by the cameras' img_name (as an avatar dataset's poses/).
+    #[arg(long, value_name = "DIR", conflicts_with = "time")]
+    poses: Option<PathBuf>,
+    /// Pose every camera at this animation time (seconds) instead.
+    #[arg(long)]
+    time: Option<f32>,
+    #[arg(long, default_value_t = 0)]
+    animation: usize,
+    /// Write EXR (R, G, B, A, Z, Zmed) instead of PNG.
+    #[arg(long)]
+    exr: bool,
+    /// The folder to write the frames into (created).
+    #[arg(short, long)]
+    output: PathBuf,
 }
 
 impl AvatarCommand {
@@ -124,6 +151,7 @@ pub fn run(ctx: Option<&Arc<Context>>, command: &AvatarCommand) -> CliResult {
         (AvatarCommand::MakeDataset(args), _) => make_dataset(args),
         (AvatarCommand::Train(args), Some(ctx)) => train(ctx, args),
         (AvatarCommand::Export(args), Some(ctx)) => export(ctx, args),
+        (AvatarCommand::Render(args), Some(ctx)) => render(ctx, args),
         _ => Err("avatar: this command needs a device".into()),
     }
 }
@@ -263,19 +291,25 @@ fn finite(v: f64) -> serde_json::Value {
     }
 }
 
-fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
-    let canonical_path = args.avatar.join("canonical.ply");
-    check_output(&args.output, &[("canonical", canonical_path.as_path())])?;
-    let desc_path = args.avatar.join(AVATAR_JSON);
+/// A trained avatar folder's rig and model.
+fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel), Box<dyn std::error::Error>> {
+    let desc_path = dir.join(AVATAR_JSON);
     let desc: serde_json::Value = serde_json::from_slice(
         &std::fs::read(&desc_path).map_err(|e| format!("{}: {e} (not an avatar folder?)", desc_path.display()))?,
     )
     .map_err(|e| format!("{}: malformed JSON: {e}", desc_path.display()))?;
     let rig_name =
         desc.get("rig").and_then(|v| v.as_str()).ok_or_else(|| format!("{}: no \"rig\"", desc_path.display()))?;
-    let rig = Rig::load_gltf(args.avatar.join(rig_name))?;
-    let canonical = vksplat::io::load_ply(&canonical_path)?.scene;
-    let model = AvatarModel::load(canonical, &args.avatar.join(SKIN_NPZ), rig.joints.len())?;
+    let rig = Rig::load_gltf(dir.join(rig_name))?;
+    let canonical = vksplat::io::load_ply(dir.join("canonical.ply"))?.scene;
+    let model = AvatarModel::load(canonical, &dir.join(SKIN_NPZ), rig.joints.len())?;
+    Ok((rig, model))
+}
+
+fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
+    let canonical_path = args.avatar.join("canonical.ply");
+    check_output(&args.output, &[("canonical", canonical_path.as_path())])?;
+    let (rig, model) = load_avatar(&args.avatar)?;
     let local = rig.local_pose(args.animation, args.time)?;
     let skin = rig.skin_matrices_world(&rig.world_matrices(&local));
     let avatar = GpuAvatar::new(ctx, &model, &rig)?;
@@ -289,5 +323,42 @@ fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
         args.time,
         args.animation
     );
+    Ok(())
+}
+
+fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
+    use vksplat::avatar::dataset::{posed_locals, read_pose};
+    if args.poses.is_none() && args.time.is_none() {
+        return Err("avatar render: give --poses DIR or --time T".into());
+    }
+    let cameras = vksplat::io::load_cameras_json(&args.camera)?;
+    if cameras.is_empty() {
+        return Err(format!("{}: no cameras", args.camera.display()).into());
+    }
+    let (rig, model) = load_avatar(&args.avatar)?;
+    // Every pose first: a bad pose file is an error before anything is written.
+    let mut frames = Vec::with_capacity(cameras.len());
+    for c in &cameras {
+        if c.name.is_empty() || c.name.contains(['/', '\\']) || c.name.starts_with('.') {
+            return Err(format!("{}: img_name {:?} is not a plain file name", args.camera.display(), c.name).into());
+        }
+        let pose = match (&args.poses, args.time) {
+            (Some(dir), _) => read_pose(&dir.join(format!("{}.json", c.name)), &c.name, &rig)?,
+            (None, Some(t)) => (args.animation, t, Vec::new()),
+            (None, None) => unreachable!("checked above"),
+        };
+        let local = posed_locals(&rig, &pose)?;
+        frames.push((c, rig.skin_matrices_world(&rig.world_matrices(&local))));
+    }
+    std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
+    let avatar = GpuAvatar::new(ctx, &model, &rig)?;
+    let mut renderer = vksplat::render::Renderer::new(ctx)?;
+    let ext = if args.exr { "exr" } else { "png" };
+    for (c, skin) in &frames {
+        avatar.pose(ctx, skin)?;
+        let out = renderer.render(&avatar.posed, &c.camera, &vksplat::render::RenderOptions::default())?;
+        vksplat::io::save_render(args.output.join(format!("{}.{ext}", c.name)), &out)?;
+    }
+    say!("wrote {} frames to {}", frames.len(), args.output.display());
     Ok(())
 }
