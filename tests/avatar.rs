@@ -84,7 +84,8 @@ fn the_dataset_reader_checks_frames_poses_and_cameras() {
     );
     assert!(summary.novel_poses >= 1 && summary.eval_views >= 1 && summary.train >= 5, "{summary:?}");
     for f in data.split(FrameSplit::NovelPose) {
-        assert!((0.4..=0.6).contains(&(f.time / 1.25)), "novel pose at {} s", f.time);
+        let vksplat::avatar::dataset::PoseSpec::Animation { time, .. } = f.pose else { panic!("{:?}", f.pose) };
+        assert!((0.4..=0.6).contains(&(time / 1.25)), "novel pose at {time} s");
         assert!(f.view.is_eval && f.view.mask_path.is_some());
     }
     // A second run into the same folder is refused; nothing is overwritten.

@@ -5,7 +5,10 @@
 //! - `cameras.json`: the 3DGS layout, one entry per frame (`img_name` = the frame's name);
 //! - `images/<frame>.png` and, optionally, `masks/<frame>.png` (foreground: any non-black pixel);
 //! - `poses/<frame>.json`: `{"animation": A, "time": T}`, the rig's animation A sampled at T
-//!   seconds, optionally with `"rotation_offsets": {"<joint name>": [x, y, z], …}` (axis-angle
+//!   seconds, or for an SMPL-family rig (`"rig": "model.npz"`, with `"betas": […]` in
+//!   avatar.json) its parameters `global_orient`, `body_pose`, `left_hand_pose`,
+//!   `right_hand_pose`, `jaw_pose`, `leye_pose`, `reye_pose` (axis-angle radians, flat or
+//!   nested lists; missing ones are the rest pose) and `transl`; either optionally with `"rotation_offsets": {"<joint name>": [x, y, z], …}` (axis-angle
 //!   radians right-multiplied onto those joints' local rotations: an estimated pose that is off).
 //!
 //! `eval_view` frames are held-out views; `novel_pose` frames are held out and have poses no
@@ -16,7 +19,7 @@ use std::path::{Path, PathBuf};
 use glam::{Mat4, Quat};
 
 use crate::dataset::{image_size, Dataset, DatasetFormat, DatasetView, Normalization};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::io::{format_err, io_err, load_cameras_json};
 use crate::rig::{Rig, Trs};
 
@@ -49,14 +52,22 @@ impl FrameSplit {
     }
 }
 
+/// A frame's pose before any offsets.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PoseSpec {
+    /// A glTF rig's animation sampled at `time` seconds.
+    Animation { animation: usize, time: f32 },
+    /// An SMPL-family pose: per joint an axis-angle rotation (radians) and the root's
+    /// translation (`transl`).
+    AxisAngle { rotations: Vec<[f32; 3]>, translation: [f32; 3] },
+}
+
 /// One frame: a view and the rig's pose in it.
 #[derive(Clone, Debug)]
 pub struct AvatarFrame {
     /// Its image, camera and mask (`view.is_eval` for held-out splits).
     pub view: DatasetView,
-    pub animation: usize,
-    /// Seconds into the animation.
-    pub time: f32,
+    pub pose: PoseSpec,
     /// Axis-angle offsets (joint index, radians) right-multiplied onto local rotations.
     pub rotation_offsets: Vec<(usize, [f32; 3])>,
     pub split: FrameSplit,
@@ -69,6 +80,25 @@ pub struct AvatarDataset {
     pub rig_path: PathBuf,
     pub rig: Rig,
     pub frames: Vec<AvatarFrame>,
+}
+
+/// A rig file: an SMPL-family model `.npz` (shaped by `betas`, a list of numbers) or a glTF.
+pub fn load_rig(path: &Path, betas: Option<&serde_json::Value>) -> Result<Rig> {
+    let is_npz = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+    if !is_npz {
+        if betas.is_some() {
+            return Err(Error::InvalidArgument("only an SMPL-family .npz rig takes betas".into()));
+        }
+        return Rig::load_gltf(path);
+    }
+    let betas: Vec<f32> = match betas {
+        None => Vec::new(),
+        Some(b) => b
+            .as_array()
+            .and_then(|a| a.iter().map(|x| x.as_f64().map(|v| v as f32)).collect::<Option<Vec<f32>>>())
+            .ok_or_else(|| Error::InvalidArgument(format!("{b} is not a list of numbers")))?,
+    };
+    Rig::load_smpl_npz(path, &betas)
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
@@ -92,7 +122,10 @@ impl AvatarDataset {
         let rig_name =
             desc.get("rig").and_then(|v| v.as_str()).ok_or_else(|| bad("no \"rig\" (a glTF file name)".into()))?;
         let rig_path = root.join(rig_name);
-        let rig = Rig::load_gltf(&rig_path)?;
+        let rig = load_rig(&rig_path, desc.get("betas")).map_err(|e| match e {
+            Error::InvalidArgument(why) => bad(format!("\"betas\": {why}")),
+            e => e,
+        })?;
         let list = desc.get("frames").and_then(|v| v.as_array()).ok_or_else(|| bad("no \"frames\" list".into()))?;
         let cameras_path = root.join("cameras.json");
         let cameras = load_cameras_json(&cameras_path)?;
@@ -136,8 +169,7 @@ impl AvatarDataset {
             } else {
                 None
             };
-            let (animation, time, rotation_offsets) =
-                read_pose(&root.join("poses").join(format!("{name}.json")), &name, &rig)?;
+            let (pose, rotation_offsets) = read_pose(&root.join("poses").join(format!("{name}.json")), &name, &rig)?;
             let view = DatasetView {
                 name: name.clone(),
                 image_path,
@@ -146,7 +178,7 @@ impl AvatarDataset {
                 image_size: [w, h],
                 mask_path,
             };
-            frames.push(AvatarFrame { view, animation, time, rotation_offsets, split });
+            frames.push(AvatarFrame { view, pose, rotation_offsets, split });
         }
         if !frames.iter().any(|f| f.split == FrameSplit::Train) {
             return Err(bad("no training frame".into()));
@@ -159,18 +191,9 @@ impl AvatarDataset {
         self.frames.iter().filter(move |f| f.split == split)
     }
 
-    /// The joints' local transforms in `frame` (the animation sampled, its offsets applied).
+    /// The joints' local transforms in `frame` (its pose, its offsets applied).
     pub fn local_pose(&self, frame: &AvatarFrame) -> Result<Vec<Trs>> {
-        let mut local = self.rig.local_pose(frame.animation, frame.time)?;
-        for &(j, v) in &frame.rotation_offsets {
-            if let Some(trs) = local.get_mut(j) {
-                let v = glam::Vec3::from_array(v);
-                let offset =
-                    if v.length() > 0.0 { Quat::from_axis_angle(v.normalize(), v.length()) } else { Quat::IDENTITY };
-                trs.rotation = (trs.rotation * offset).normalize();
-            }
-        }
-        Ok(local)
+        posed_locals(&self.rig, &frame.pose, &frame.rotation_offsets)
     }
 
     /// The world-space joint matrices of `frame`'s pose ([`Rig::skin_matrices_world`]).
@@ -202,11 +225,13 @@ impl AvatarDataset {
     }
 }
 
-/// The local transforms of `rig` in pose `pose` (its animation sampled at its time, its rotation
-/// offsets right-multiplied onto the local rotations).
-pub fn posed_locals(rig: &Rig, pose: &PoseFile) -> Result<Vec<Trs>> {
-    let (animation, time, offsets) = pose;
-    let mut local = rig.local_pose(*animation, *time)?;
+/// The local transforms of `rig` in `pose`, `offsets` (joint, axis-angle radians)
+/// right-multiplied onto the local rotations.
+pub fn posed_locals(rig: &Rig, pose: &PoseSpec, offsets: &[(usize, [f32; 3])]) -> Result<Vec<Trs>> {
+    let mut local = match pose {
+        PoseSpec::Animation { animation, time } => rig.local_pose(*animation, *time)?,
+        PoseSpec::AxisAngle { rotations, translation } => rig.local_pose_axis_angle(rotations, *translation)?,
+    };
     for &(j, v) in offsets {
         if let Some(trs) = local.get_mut(j) {
             let v = glam::Vec3::from_array(v);
@@ -218,25 +243,63 @@ pub fn posed_locals(rig: &Rig, pose: &PoseFile) -> Result<Vec<Trs>> {
     Ok(local)
 }
 
-/// A pose file's animation, time and rotation offsets (joint index, axis-angle radians).
-pub type PoseFile = (usize, f32, Vec<(usize, [f32; 3])>);
+/// A pose file's pose and rotation offsets (joint index, axis-angle radians).
+pub type PoseFile = (PoseSpec, Vec<(usize, [f32; 3])>);
 
 /// Reads a pose file (`poses/<frame>.json`, see the module's documentation) for `rig`; errors
 /// name `frame` and the key.
 pub fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<PoseFile> {
     let v = read_json(path)?;
     let bad = |why: String| format_err(path, format!("frame {frame}: {why}"));
-    let animation = match v.get("animation") {
-        None => 0,
-        Some(a) => a.as_u64().ok_or_else(|| bad("\"animation\" is not a non-negative integer".into()))? as usize,
+    let keys = crate::rig::smpl_pose_keys(rig.joints.len());
+    let smpl = keys.iter().any(|(k, _, _)| v.get(*k).is_some()) || v.get("transl").is_some();
+    let pose = if smpl {
+        if v.get("time").is_some() {
+            return Err(bad("both \"time\" (an animation) and SMPL pose parameters".into()));
+        }
+        let numbers = |key: &str, want: usize| -> Result<Vec<f32>> {
+            let Some(value) = v.get(key) else { return Ok(vec![0.0; want]) };
+            let mut flat = Vec::new();
+            let mut stack = vec![value];
+            while let Some(x) = stack.pop() {
+                match x {
+                    serde_json::Value::Array(a) => stack.extend(a.iter().rev()),
+                    x => flat.push(x.as_f64().ok_or_else(|| bad(format!("\"{key}\" holds {x}, not a number")))?),
+                }
+            }
+            if flat.len() != want {
+                return Err(bad(format!("\"{key}\" has {} numbers, {want} expected", flat.len())));
+            }
+            if let Some(i) = flat.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!("\"{key}\" value {i} is not finite")));
+            }
+            Ok(flat.into_iter().map(|x| x as f32).collect())
+        };
+        let mut rotations = vec![[0.0f32; 3]; rig.joints.len()];
+        for (key, first, count) in keys {
+            let values = numbers(key, 3 * count)?;
+            for (k, aa) in values.chunks_exact(3).enumerate() {
+                rotations[first + k] = [aa[0], aa[1], aa[2]];
+            }
+        }
+        let t = numbers("transl", 3)?;
+        PoseSpec::AxisAngle { rotations, translation: [t[0], t[1], t[2]] }
+    } else {
+        let animation = match v.get("animation") {
+            None => 0,
+            Some(a) => a.as_u64().ok_or_else(|| bad("\"animation\" is not a non-negative integer".into()))? as usize,
+        };
+        if animation >= rig.animations.len() {
+            return Err(bad(format!("\"animation\" {animation}, but the rig has {}", rig.animations.len())));
+        }
+        let time = v.get("time").and_then(|t| t.as_f64()).ok_or_else(|| {
+            bad("no \"time\" number (seconds), nor SMPL pose parameters (global_orient, body_pose, …)".into())
+        })?;
+        if !time.is_finite() {
+            return Err(bad(format!("\"time\" {time} is not finite")));
+        }
+        PoseSpec::Animation { animation, time: time as f32 }
     };
-    if animation >= rig.animations.len() {
-        return Err(bad(format!("\"animation\" {animation}, but the rig has {}", rig.animations.len())));
-    }
-    let time = v.get("time").and_then(|t| t.as_f64()).ok_or_else(|| bad("no \"time\" number (seconds)".into()))?;
-    if !time.is_finite() {
-        return Err(bad(format!("\"time\" {time} is not finite")));
-    }
     let mut offsets = Vec::new();
     if let Some(o) = v.get("rotation_offsets") {
         let map = o.as_object().ok_or_else(|| bad("\"rotation_offsets\" is not an object of joint names".into()))?;
@@ -256,5 +319,5 @@ pub fn read_pose(path: &Path, frame: &str, rig: &Rig) -> Result<PoseFile> {
             offsets.push((j, [x as f32, y as f32, z as f32]));
         }
     }
-    Ok((animation, time as f32, offsets))
+    Ok((pose, offsets))
 }

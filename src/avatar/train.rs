@@ -157,7 +157,7 @@ fn pose_vertex_error(data: &AvatarDataset, frames: &[&AvatarFrame], corrections:
     let height = f64::from((hi - lo).max_element()).max(1e-12);
     let (mut sum, mut count) = (0.0, 0usize);
     for (frame, c) in frames.iter().zip(corrections) {
-        let truth = data.rig.local_pose(frame.animation, frame.time)?;
+        let truth = super::dataset::posed_locals(&data.rig, &frame.pose, &[])?;
         let truth = rig_skin(&data.rig, &truth, &PoseCorrection::identity(data.rig.joints.len()), mesh);
         let posed = rig_skin(&data.rig, &data.local_pose(frame)?, c, mesh);
         for (a, b) in truth.iter().zip(&posed) {

@@ -25,8 +25,8 @@ pub use npy::{
     save_feature_npy, save_feature_pca_png, save_npy_f32, save_npy_i32, FeatureMap, FeatureNpyInfo, FeaturePca,
 };
 pub use npz::{
-    gsplat_test_scene, load_npz, npz_f32_bytes, resized_camera, save_npz_f32, GsplatSceneOptions, NpyArray, NpyData,
-    Npz,
+    gsplat_test_scene, load_npz, load_npz_members, npz_f32_bytes, resized_camera, save_npz_f32, zip_stored,
+    GsplatSceneOptions, NpyArray, NpyData, Npz,
 };
 pub use ply::{
     load_ply, load_ply_as, load_ply_auto, load_ply_detect, load_ply_expecting, save_ply, save_surfel_ply, LoadedPly,

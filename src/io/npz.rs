@@ -2,7 +2,7 @@
 //!
 //! The reader is deliberately small: zip entries stored or deflated (no zip64, no encryption;
 //! CRC-32 checked), `.npy` format 1.0/2.0/3.0 with a C-order (`fortran_order: False`) array of
-//! little-endian `<f4`, `<f8`, `|u1`, `<i4` or `<i8`. Every malformed input is an
+//! little-endian `<f4`, `<f8`, `|u1`, `<i4`, `<u4` (read as i64) or `<i8`. Every malformed input is an
 //! `Error::Format` naming the file, the entry and what was wrong; nothing here panics on input.
 
 use std::path::Path;
@@ -93,8 +93,22 @@ pub fn load_npz(path: impl AsRef<Path>) -> Result<Npz> {
     parse_npz(path, &bytes)
 }
 
+/// Reads only the arrays named in `members` (without `.npy`) of the `.npz` at `path`: other
+/// entries are not decompressed or parsed, so a member of a dtype this reader lacks (strings,
+/// pickled objects, as body-model files carry) does not fail the load. Names not in the archive
+/// are simply absent from the result.
+pub fn load_npz_members(path: impl AsRef<Path>, members: &[&str]) -> Result<Npz> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    parse_npz_filtered(path, &bytes, Some(members))
+}
+
 /// Parses an `.npz` held in memory (`path` only names it in errors).
 pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<Npz> {
+    parse_npz_filtered(path, bytes, None)
+}
+
+fn parse_npz_filtered(path: &Path, bytes: &[u8], members: Option<&[&str]>) -> Result<Npz> {
     let bad = |reason: String| format_err(path, reason);
     // End of central directory: the last "PK\x05\x06" within the last 22 + 65535 bytes.
     let lo = bytes.len().saturating_sub(22 + 0xffff);
@@ -131,6 +145,10 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<Npz> {
         let name = bytes.get(at + 46..at + 46 + name_len).ok_or_else(short)?;
         let name = String::from_utf8_lossy(name).into_owned();
         at += 46 + name_len + extra_len + comment_len;
+        let wanted = |stem: &str| members.is_none_or(|m| m.contains(&stem));
+        if !name.strip_suffix(".npy").is_some_and(wanted) {
+            continue;
+        }
         if flags & 1 != 0 {
             return Err(bad(format!("{name}: encrypted zip entries are not supported")));
         }
@@ -170,13 +188,21 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<Npz> {
 /// values)`; each is stored as `<name>.npy`. Fails on a shape that does not hold its values or an
 /// archive too large for a plain (non-zip64) zip.
 pub fn npz_f32_bytes(arrays: &[(&str, &[usize], &[f32])]) -> Result<Vec<u8>> {
+    let mut entries = Vec::with_capacity(arrays.len());
+    for (name, shape, values) in arrays {
+        entries.push((format!("{name}.npy"), super::npy::npy_f32_bytes(shape, values)?));
+    }
+    zip_stored(&entries)
+}
+
+/// An uncompressed zip of `(file name, bytes)` entries (an `.npz` when the entries are `.npy`
+/// files; tests also build archives with other members this way).
+pub fn zip_stored(files: &[(String, Vec<u8>)]) -> Result<Vec<u8>> {
     let too_big = || crate::error::Error::InvalidArgument("npz archive over 4 GiB (zip64 is not written)".into());
     let mut out = Vec::new();
     let mut central = Vec::new();
-    for (name, shape, values) in arrays {
-        let data = super::npy::npy_f32_bytes(shape, values)?;
-        let file = format!("{name}.npy");
-        let (crc, size) = (crc32(&data), u32::try_from(data.len()).map_err(|_| too_big())?);
+    for (file, data) in files {
+        let (crc, size) = (crc32(data), u32::try_from(data.len()).map_err(|_| too_big())?);
         let offset = u32::try_from(out.len()).map_err(|_| too_big())?;
         let name_len = u16::try_from(file.len()).map_err(|_| too_big())?;
         // Version 2.0, no flags, stored, DOS time/date 1980-01-01 00:00, sizes, name.
@@ -191,7 +217,7 @@ pub fn npz_f32_bytes(arrays: &[(&str, &[usize], &[f32])]) -> Result<Vec<u8>> {
         out.extend_from_slice(&0x0403_4b50u32.to_le_bytes());
         common(&mut out);
         out.extend_from_slice(file.as_bytes());
-        out.extend_from_slice(&data);
+        out.extend_from_slice(data);
         central.extend_from_slice(&0x0201_4b50u32.to_le_bytes());
         central.extend_from_slice(&[20, 0]); // made by: version 2.0
         common(&mut central);
@@ -200,7 +226,7 @@ pub fn npz_f32_bytes(arrays: &[(&str, &[usize], &[f32])]) -> Result<Vec<u8>> {
         central.extend_from_slice(&offset.to_le_bytes());
         central.extend_from_slice(file.as_bytes());
     }
-    let entries = u16::try_from(arrays.len()).map_err(|_| too_big())?;
+    let entries = u16::try_from(files.len()).map_err(|_| too_big())?;
     let cd_offset = u32::try_from(out.len()).map_err(|_| too_big())?;
     let cd_size = u32::try_from(central.len()).map_err(|_| too_big())?;
     out.extend_from_slice(&central);
@@ -255,8 +281,9 @@ pub fn parse_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
     let item = match descr.as_str() {
         "<f4" | "<i4" => 4,
         "<f8" | "<i8" => 8,
+        "<u4" => 4,
         "|u1" | "<u1" => 1,
-        d => return Err(format!("dtype {d:?} (supported: <f4, <f8, |u1, <i4, <i8)")),
+        d => return Err(format!("dtype {d:?} (supported: <f4, <f8, |u1, <i4, <u4, <i8)")),
     };
     let body = &bytes[start + header_len..];
     let want = count.checked_mul(item).ok_or_else(|| format!("shape {shape:?} overflows"))?;
@@ -272,6 +299,9 @@ pub fn parse_npy(bytes: &[u8]) -> std::result::Result<NpyArray, String> {
         "<i8" => {
             NpyData::I64(body.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect())
         }
+        "<u4" => NpyData::I64(
+            body.chunks_exact(4).map(|c| i64::from(u32::from_le_bytes([c[0], c[1], c[2], c[3]]))).collect(),
+        ),
         _ => NpyData::U8(body.to_vec()),
     };
     Ok(NpyArray { shape: shape.clone(), data })

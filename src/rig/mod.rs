@@ -12,8 +12,10 @@
 
 pub mod canonical;
 mod load;
+mod smpl;
 
 pub use canonical::{gaussians_on_surface, CanonicalGaussians};
+pub use smpl::{smpl_joint_names, smpl_pose_keys};
 
 use glam::{DMat4, DVec4, Mat4, Quat, Vec3, Vec4};
 

@@ -239,7 +239,20 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
     vksplat::io::save_ply(args.output.join("canonical.ply"), &result.model.canonical, None)?;
     result.model.save_skin(&args.output.join(SKIN_NPZ))?;
-    copy_file(&data.rig_path, &args.output.join(&rig_name))?;
+    // A glTF rig is copied beside the avatar; an SMPL-family model (not redistributable) is
+    // referred to by its absolute path, with the dataset's betas.
+    let smpl = data.rig_path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+    let rig_ref = if smpl {
+        let abs = data.rig_path.canonicalize().map_err(|e| format!("{}: {e}", data.rig_path.display()))?;
+        abs.to_string_lossy().into_owned()
+    } else {
+        copy_file(&data.rig_path, &args.output.join(&rig_name))?;
+        rig_name.to_string_lossy().into_owned()
+    };
+    let betas = std::fs::read(data.root.join(AVATAR_JSON))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|d| d.get("betas").cloned());
     let attribution = data.root.join("ATTRIBUTION.txt");
     if attribution.is_file() {
         copy_file(&attribution, &args.output.join("ATTRIBUTION.txt"))?;
@@ -247,7 +260,8 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     let scores = |r: &vksplat::train::EvalReport| serde_json::json!({ "frames": r.views.len(), "psnr": finite(r.mean_psnr()), "ssim": finite(r.mean_ssim()) });
     let json = serde_json::json!({
         "version": 1,
-        "rig": rig_name.to_string_lossy(),
+        "rig": rig_ref,
+        "betas": betas,
         "gaussians": result.model.canonical.len(),
         "iterations": args.iters,
         "eval_views": scores(&result.eval_views),
@@ -300,7 +314,8 @@ fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel), Box<dyn std::error::Err
     .map_err(|e| format!("{}: malformed JSON: {e}", desc_path.display()))?;
     let rig_name =
         desc.get("rig").and_then(|v| v.as_str()).ok_or_else(|| format!("{}: no \"rig\"", desc_path.display()))?;
-    let rig = Rig::load_gltf(dir.join(rig_name))?;
+    let betas = desc.get("betas").filter(|b| !b.is_null());
+    let rig = vksplat::avatar::dataset::load_rig(&dir.join(rig_name), betas)?;
     let canonical = vksplat::io::load_ply(dir.join("canonical.ply"))?.scene;
     let model = AvatarModel::load(canonical, &dir.join(SKIN_NPZ), rig.joints.len())?;
     Ok((rig, model))
@@ -344,10 +359,12 @@ fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
         }
         let pose = match (&args.poses, args.time) {
             (Some(dir), _) => read_pose(&dir.join(format!("{}.json", c.name)), &c.name, &rig)?,
-            (None, Some(t)) => (args.animation, t, Vec::new()),
+            (None, Some(t)) => {
+                (vksplat::avatar::dataset::PoseSpec::Animation { animation: args.animation, time: t }, Vec::new())
+            }
             (None, None) => unreachable!("checked above"),
         };
-        let local = posed_locals(&rig, &pose)?;
+        let local = posed_locals(&rig, &pose.0, &pose.1)?;
         frames.push((c, rig.skin_matrices_world(&rig.world_matrices(&local))));
     }
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
