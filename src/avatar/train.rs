@@ -379,6 +379,9 @@ pub fn train_avatar(
     let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
     let avatar = GpuAvatar::new(ctx, &model, &data.rig)?;
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
+    if train.is_empty() {
+        return Err(Error::InvalidArgument("avatar: the dataset has no training frame".into()));
+    }
     let mut targets = Vec::with_capacity(train.len());
     let mut max_pixels = 1;
     for frame in &train {
@@ -388,7 +391,7 @@ pub fn train_avatar(
     }
     let joints = data.rig.joints.len();
     let mut corrections = vec![PoseCorrection::identity(joints); train.len()];
-    let mut pose_adams = vec![PoseAdam::new(corrections[0].parameter_count()); train.len()];
+    let mut pose_adams = vec![PoseAdam::new(PoseCorrection::identity(joints).parameter_count()); train.len()];
     let joint_scratch = if config.refine_poses { Some(avatar.joint_scratch(ctx)?) } else { None };
     let grad_joints = Buffer::from_slice(ctx, "grad joints", &vec![0.0f32; joints * JOINT_GRAD_WIDTH as usize])?;
     let refine_from = (f64::from(config.refine_from.clamp(0.0, 1.0)) * f64::from(config.iterations)) as u32;
