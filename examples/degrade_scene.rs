@@ -10,12 +10,6 @@ use vksplat::io::{load_scene, save_scene};
 use vksplat::rng::SplitMix64;
 use vksplat::train::adapt::SceneFrame;
 
-/// A standard normal draw (Box–Muller).
-fn normal(rng: &mut SplitMix64) -> f64 {
-    let (u, v) = (rng.next_f64().max(1e-300), rng.next_f64());
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [input, output, seed, rest @ ..] = args.as_slice() else {
@@ -33,10 +27,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let k3 = 3 * vksplat::scene::sh_coeffs(s.sh_degree);
     for i in 0..s.len() {
         for a in 0..3 {
-            s.means[i][a] += (sigma * radius * normal(&mut rng)) as f32;
+            s.means[i][a] += (sigma * radius * rng.next_normal()) as f32;
             s.log_scales[i][a] += 1.3f32.ln();
         }
-        s.opacity_logits[i] += (-1.0 + 0.3 * normal(&mut rng)) as f32;
+        s.opacity_logits[i] += (-1.0 + 0.3 * rng.next_normal()) as f32;
         if rng.next_f64() < 0.3 {
             for c in 0..3 {
                 s.sh[i * k3 + c] = 0.0;

@@ -71,22 +71,8 @@ pub fn rotation_angle(q: DQuat) -> f64 {
 /// World-space skinning matrices (`world_j · inverse_bind_j`, as [`Rig::skin_matrices_world`])
 /// of local transforms `local` with `correction` applied, in f64.
 pub fn skin_matrices_f64(rig: &Rig, local: &[Trs], correction: &PoseCorrection) -> Vec<DMat4> {
-    let n = rig.joints.len();
-    let depth = |mut j: usize| {
-        let mut d = 0;
-        while let Some(p) = rig.joints.get(j).and_then(|jt| jt.parent) {
-            if d > n {
-                break;
-            }
-            d += 1;
-            j = p;
-        }
-        d
-    };
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by_key(|&j| depth(j));
-    let mut world = vec![DMat4::IDENTITY; n];
-    for j in order {
+    let mut world = vec![DMat4::IDENTITY; rig.joints.len()];
+    for j in rig.parents_first() {
         let joint = &rig.joints[j];
         let parent = joint.parent.and_then(|p| world.get(p)).copied().unwrap_or(DMat4::IDENTITY);
         let trs = local.get(j).unwrap_or(&joint.rest);

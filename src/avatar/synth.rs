@@ -271,13 +271,6 @@ pub fn render_skinned_mesh(
     (rgb, coverage)
 }
 
-/// A standard normal draw (Box–Muller).
-fn gauss(rng: &mut crate::rng::SplitMix64) -> f64 {
-    let u = rng.next_f64().max(1e-300);
-    let v = rng.next_f64();
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-}
-
 /// Which split frame `k` (clip fraction `s`) belongs to.
 fn split_of(k: u32, s: f32, opts: &SynthOptions) -> FrameSplit {
     if s >= opts.novel_poses.0 && s <= opts.novel_poses.1 {
@@ -355,8 +348,9 @@ pub fn make_avatar_dataset(rig_path: &Path, out: &Path, opts: &SynthOptions) -> 
                 .joints
                 .iter()
                 .map(|joint| {
-                    let axis = DVec3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)).normalize_or(DVec3::Y);
-                    let angle = f64::from(opts.pose_noise_degrees).to_radians() * gauss(&mut rng).abs();
+                    let axis =
+                        DVec3::new(rng.next_normal(), rng.next_normal(), rng.next_normal()).normalize_or(DVec3::Y);
+                    let angle = f64::from(opts.pose_noise_degrees).to_radians() * rng.next_normal().abs();
                     let v = axis * angle;
                     (joint.name.clone(), serde_json::json!([v.x, v.y, v.z]))
                 })

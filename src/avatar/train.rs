@@ -410,16 +410,9 @@ pub fn train_avatar(
     lrs.set(groups::POSITION, 0.0).set(groups::ROTATION, 0.0);
     let options = RenderOptions::default();
     let mut losses = Vec::with_capacity(config.iterations as usize);
-    let mut order = crate::rng::SplitMix64(config.seed ^ 0xa7a7);
-    let mut perm: Vec<usize> = Vec::new();
+    let mut order = crate::rng::ShuffledEpochs::new(targets.len(), config.seed ^ 0xa7a7);
     for iteration in 1..=config.iterations {
-        if perm.is_empty() {
-            perm = (0..targets.len()).collect();
-            for i in (1..perm.len()).rev() {
-                perm.swap(i, (order.next_u64() % (i as u64 + 1)) as usize);
-            }
-        }
-        let k = perm.pop().unwrap_or(0);
+        let k = order.next_index();
         let (frame, local, target) = &targets[k];
         let skin = to_f32(&skin_matrices_f64(&data.rig, local, &corrections[k]));
         avatar.pose(ctx, &skin)?;

@@ -182,12 +182,15 @@ struct AdapterPush {
     scale: [f32; 5],
 }
 
+/// glsl/train/mlp_grad_reduce.comp's push constants: add `rows` partial rows of `params`
+/// floats in order into the gradient (overwriting it unless `accumulate`). The adapter's and
+/// the skinning joint gradient's deterministic reductions share the pass.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ReducePush {
-    params: u32,
-    rows: u32,
-    accumulate: u32,
+pub(super) struct ReducePush {
+    pub(super) params: u32,
+    pub(super) rows: u32,
+    pub(super) accumulate: u32,
 }
 
 crate::bindings! {
@@ -220,7 +223,7 @@ crate::bindings! {
 
 crate::bindings! {
     /// glsl/train/mlp_grad_reduce.comp.
-    struct ReduceBindings {
+    pub(super) struct ReduceBindings {
         partials: "Partials",
         grad_params: "GradParams",
     }

@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use glam::{Mat3, Mat4, Quat};
 
+use super::adapter::{ReduceBindings, ReducePush};
 use super::{check_capacity, check_len, groups_1d};
 use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
@@ -185,14 +186,6 @@ crate::bindings! {
     }
 }
 
-crate::bindings! {
-    /// glsl/train/mlp_grad_reduce.comp (the per-chunk rows of the joint gradient, in order).
-    struct ReduceBindings {
-        partials: "Partials",
-        grad_params: "GradParams",
-    }
-}
-
 /// Gaussians per workgroup of glsl/train/skin_joint_grad.comp.
 const JOINT_CHUNK: u32 = 64;
 /// Chunks per dispatch of the joint gradient (its partial rows: 256 × joints × 16 floats).
@@ -206,14 +199,6 @@ struct JointGradPush {
     n: u32,
     joints: u32,
     chunk_base: u32,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ReducePush {
-    params: u32,
-    rows: u32,
-    accumulate: u32,
 }
 
 /// The joint gradient's per-chunk partial rows, for one skin and pose size.

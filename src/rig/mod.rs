@@ -163,12 +163,10 @@ impl Rig {
         Ok(pose)
     }
 
-    /// World transform of every joint for local transforms `local` (indexed like `joints`;
-    /// missing entries take the rest pose), through the hierarchy including the fixed transforms
-    /// of non-joint ancestors.
-    pub fn world_matrices(&self, local: &[Trs]) -> Vec<Mat4> {
+    /// The joint indices with every parent before its children (sorted by depth; the walks are
+    /// capped at the joint count, so a cycle cannot hang): the order forward kinematics visits.
+    pub fn parents_first(&self) -> Vec<usize> {
         let n = self.joints.len();
-        // Parents before children: sort by depth (walks capped at n, so a cycle cannot hang).
         let depth = |mut j: usize| {
             let mut d = 0;
             while let Some(p) = self.joints.get(j).and_then(|jt| jt.parent) {
@@ -182,8 +180,15 @@ impl Rig {
         };
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by_key(|&j| depth(j));
-        let mut world = vec![Mat4::IDENTITY; n];
-        for j in order {
+        order
+    }
+
+    /// World transform of every joint for local transforms `local` (indexed like `joints`;
+    /// missing entries take the rest pose), through the hierarchy including the fixed transforms
+    /// of non-joint ancestors.
+    pub fn world_matrices(&self, local: &[Trs]) -> Vec<Mat4> {
+        let mut world = vec![Mat4::IDENTITY; self.joints.len()];
+        for j in self.parents_first() {
             let joint = &self.joints[j];
             let parent = joint.parent.and_then(|p| world.get(p)).copied().unwrap_or(Mat4::IDENTITY);
             let trs = local.get(j).unwrap_or(&joint.rest);

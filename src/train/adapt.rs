@@ -438,16 +438,9 @@ pub fn adapt(
         rec.submit_and_wait()?;
     }
     let mut losses = Vec::with_capacity(config.iterations as usize);
-    let mut order = crate::rng::SplitMix64(config.seed ^ 0x5eed);
-    let mut perm: Vec<usize> = Vec::new();
+    let mut order = crate::rng::ShuffledEpochs::new(targets.len(), config.seed ^ 0x5eed);
     for iteration in 1..=config.iterations {
-        if perm.is_empty() {
-            perm = (0..targets.len()).collect();
-            for i in (1..perm.len()).rev() {
-                perm.swap(i, (order.next_u64() % (i as u64 + 1)) as usize);
-            }
-        }
-        let k = perm.pop().unwrap_or(0);
+        let k = order.next_index();
         let (camera, target, mask) = &targets[k];
         let view = StepView {
             camera,
