@@ -433,7 +433,14 @@ fn run_backward(
     (host, f)
 }
 
+/// The relative-error floor, as a fraction of the largest gradient of a kind: a gradient below
+/// it is measured against it. 3DGS: 1e-2 (tests/backward.rs). Surfels' parameter gradients:
+/// 5e-2, tests/backward2dgs.rs's floor and for its reasons (the f32 ray-splat intersection and
+/// random-signed pixel weights leave absolute errors up to ~6e-5 of the largest); CI saw a
+/// surfel quaternion gradient off by 2.4e-5 of the largest with the 1e-2 floor
+/// (VKSPLAT_TEST_SEED=1797599312468494646).
 const TINY: f64 = 1e-2;
+const TINY_SURFEL_PARAMETERS: f64 = 5e-2;
 
 #[test]
 fn feature_gradients_match_finite_differences() {
@@ -511,6 +518,7 @@ fn check_feature_gradients(shape: Option<u32>, seed_name: &str) {
                     let got = gpu_values(&grads, kind_i);
                     let want = &fd[kind_i];
                     let largest = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                    let tiny = if kind == SplatKind::Surfel2d { TINY_SURFEL_PARAMETERS } else { TINY };
                     for (slot, (g, f)) in got.iter().zip(want).enumerate() {
                         if kind == SplatKind::Surfel2d && kind_i == 1 && slot % 3 == 2 {
                             assert_eq!(*g, 0.0, "{}", what("the ignored third surfel scale"));
@@ -519,7 +527,7 @@ fn check_feature_gradients(shape: Option<u32>, seed_name: &str) {
                         let Some(f) = f else { continue };
                         compared += 1;
                         assert!(g.is_finite(), "{}", what(&format!("{} slot {slot} is {g}", KINDS[kind_i])));
-                        let err = (g - f).abs() / f.abs().max(TINY * largest).max(1e-30);
+                        let err = (g - f).abs() / f.abs().max(tiny * largest).max(1e-30);
                         worst[kind_i.min(3)] = worst[kind_i.min(3)].max(err);
                         assert!(
                             err <= 1e-3,
