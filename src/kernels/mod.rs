@@ -15,6 +15,7 @@ mod identity_consistency;
 mod identity_loss;
 mod loop_probe;
 mod loss;
+mod planes;
 mod present_pack;
 mod radix_sort;
 mod scan;
@@ -49,6 +50,10 @@ pub use identity_loss::{
 };
 pub use loop_probe::{LoopProbe, LOOP_PROBE_ITERATIONS};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
+pub use planes::{
+    FeaturePlanes, FeatureRows, GpuPlanes, PlaneCombine, PlaneInfo, PlaneLayout, PlaneRegularizer, PlaneScratch,
+    HEXPLANE_AXES, MAX_PLANE_CHANNELS, MAX_PLANE_LEVELS, MAX_PLANE_RESOLUTION, TRIPLANE_AXES,
+};
 pub use present_pack::{quantise_u8, PresentPack, TexelOrder};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
 pub use scan::{Scan, ScanKind, ScanScratch};

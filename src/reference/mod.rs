@@ -6,6 +6,8 @@
 //! deliberately differs (e.g. culling of non-finite Gaussians) so the GPU can mirror it.
 //!
 //! - [`sh`]: real spherical harmonics to degree 3, colour from SH.
+//! - [`planes`]: triplane / hexplane feature planes (bilinear sampling, its backward, the
+//!   K-Planes regularisers).
 //! - [`projection`]: what both kinds' projections share: the camera in f64, the non-finite
 //!   checks, the near cull, the tile footprint, the SH colour, the per-scene loop.
 //! - [`raster`]: what both splat kinds share between projection and outputs: blend thresholds,
@@ -41,6 +43,7 @@ pub mod identity_consistency;
 pub mod identity_loss;
 pub mod loss;
 pub mod mcmc;
+pub mod planes;
 pub mod projection;
 pub mod raster;
 pub mod render2dgs;
