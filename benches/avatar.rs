@@ -7,8 +7,11 @@
 //! the canonical means and rotations, and the median wall ms of a plain training step (render,
 //! loss, backward, Adam) and of a whole avatar step (pose upload, skinning forward, the step,
 //! skinning backward and canonical Adam), alternating per repetition so both share the machine's
-//! load, and their ratio. Planes and MLPs (issue 12 items 4–5) are not built yet. Writes
-//! target/bench/avatar.json.
+//! load, and their ratio; then the feature planes at the canonical means: a hexplane of
+//! 4DGaussians' default shape (32 channels, spatial 64 and 128, time 25, multiplied) over the
+//! template's box, the median GPU ms of its forward (locate + sample), its backward in the
+//! device's atomic mode and in the deterministic mode, and its regularisers. The MLPs (issue 12
+//! item 5) are not built yet. Writes target/bench/avatar.json.
 
 use std::time::Instant;
 
@@ -16,7 +19,8 @@ use vksplat::attributes::{groups, LearningRates};
 use vksplat::avatar::synth::{frame_camera, render_skinned_mesh};
 use vksplat::avatar::{AvatarModel, CanonicalAdam, GpuAvatar, SynthOptions};
 use vksplat::bench::median;
-use vksplat::kernels::AdamStep;
+use vksplat::kernels::{AdamStep, FeaturePlanes, FeatureRows, GpuPlanes, PlaneLayout, PlaneRegularizer};
+use vksplat::render::BackwardMode;
 use vksplat::render::{GpuScene, RenderOptions};
 use vksplat::rig::{gaussians_on_surface, Rig};
 use vksplat::train::{StepView, TrainStep};
@@ -86,11 +90,24 @@ fn run() -> vksplat::Result<()> {
             }
         }
         let (p, a) = (median(&mut plain_ms), median(&mut avatar_ms));
+        let planes = plane_timings(&ctx, &model.canonical.means, runs)?;
         println!(
             "{n:>7} Gaussians, {size}x{size}: skinning forward {forward:.3} ms GPU, backward + Adam {backward:.3} ms GPU; \
              plain step {p:.2} ms, avatar step {a:.2} ms (ratio {:.3})",
             a / p
         );
+        println!(
+            "        hexplane C32 [64, 128] T25: forward {:.3} ms GPU, backward {:.3} ms GPU ({:?}), deterministic {:.3} ms GPU, \
+             regularizers {:.3} ms GPU",
+            planes.forward, planes.backward, planes.mode, planes.deterministic, planes.regularizer
+        );
+        json.push(serde_json::json!({
+            "bench": "avatar_planes", "device": info.name, "gaussians": n, "runs": runs,
+            "layout": "hexplane C32 [64, 128] T25 product", "forward_gpu_median_ms": planes.forward,
+            "backward_gpu_median_ms": planes.backward, "backward_mode": format!("{:?}", planes.mode),
+            "deterministic_backward_gpu_median_ms": planes.deterministic,
+            "regularizer_gpu_median_ms": planes.regularizer,
+        }));
         json.push(serde_json::json!({
             "bench": "avatar_step", "device": info.name, "gaussians": n, "width": size, "height": size,
             "runs": runs, "skin_forward_gpu_median_ms": forward, "skin_backward_adam_gpu_median_ms": backward,
@@ -99,4 +116,57 @@ fn run() -> vksplat::Result<()> {
         }));
     }
     common::write_report("avatar", &json)
+}
+
+struct PlaneTimings {
+    forward: f64,
+    backward: f64,
+    mode: BackwardMode,
+    deterministic: f64,
+    regularizer: f64,
+}
+
+/// The hexplane's passes at `means` (the canonical Gaussians), GPU medians.
+fn plane_timings(
+    ctx: &std::sync::Arc<vksplat::vk::Context>,
+    means: &[[f32; 3]],
+    runs: usize,
+) -> vksplat::Result<PlaneTimings> {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for m in means {
+        for a in 0..3 {
+            lo[a] = lo[a].min(m[a]);
+            hi[a] = hi[a].max(m[a]);
+        }
+    }
+    let layout = PlaneLayout::hexplane(32, &[64, 128], 25, lo, hi)?;
+    let kernels = FeaturePlanes::new(ctx)?;
+    let planes = GpuPlanes::upload(ctx, &layout, &layout.initial_values(3))?;
+    let n = means.len() as u32;
+    let flat: Vec<f32> = means.iter().flatten().copied().collect();
+    let positions = Buffer::from_slice(ctx, "plane positions", &flat)?;
+    let width = layout.features();
+    let features = Buffer::with_len::<f32>(ctx, "plane features", (n * width) as usize)?;
+    let grad: Vec<f32> = (0..n * width).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
+    let grad = Buffer::from_slice(ctx, "plane feature gradients", &grad)?;
+    let grad_planes = Buffer::with_len::<f32>(ctx, "plane gradients", layout.params() as usize)?;
+    let scratch = kernels.scratch(ctx, &layout, n as usize, true)?;
+    let time = 0.4;
+    let forward = common::time_recording(ctx, runs, |rec| {
+        kernels.record_forward(rec, &planes, &positions, n, time, FeatureRows::packed(&features, width), &scratch)
+    })?;
+    let mode = if ctx.info().float32_atomic_add { BackwardMode::FloatAtomic } else { BackwardMode::CasLoop };
+    let rows = FeatureRows::packed(&grad, width);
+    let backward = common::time_recording(ctx, runs, |rec| {
+        kernels.record_backward(rec, &planes, n, rows, &grad_planes, mode, &scratch)
+    })?;
+    let deterministic = common::time_recording(ctx, runs, |rec| {
+        kernels.record_backward(rec, &planes, n, rows, &grad_planes, BackwardMode::Deterministic, &scratch)
+    })?;
+    let weights = PlaneRegularizer { tv: 1e-4, time_smoothness: 1e-3, time_l1: 1e-4 };
+    let regularizer = common::time_recording(ctx, runs, |rec| {
+        kernels.record_regularizer(rec, &planes, &grad_planes, &weights, &scratch)
+    })?;
+    Ok(PlaneTimings { forward, backward, mode, deterministic, regularizer })
 }

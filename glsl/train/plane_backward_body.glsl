@@ -7,7 +7,8 @@
 //        (plane_locate of the rows the features were sampled at), grad_features
 //        [row * grad_stride + grad_offset + level * C + c].
 // Writes grad_planes (added into: the host zeroes it first). One invocation per
-//        (row, level, channel), as plane_sample; rows with a non-finite coordinate add nothing.
+//        (row, level, channel group), as plane_sample; rows with a non-finite coordinate add
+//        nothing.
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -50,25 +51,30 @@ void add_grad(uint idx, float v) {
 
 void main() {
     const uint idx = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
-    const uint width = pc.levels * pc.channels;
-    if (idx >= pc.n * width) return;
-    const uint row = idx / width, k = idx % width;
-    const uint level = k / pc.channels, c = k % pc.channels;
-    const float g = grad_features[row * pc.grad_stride + pc.grad_offset + k];
-    if (g == 0.0) return;
+    const uint groups = (pc.channels + PLANE_GROUP - 1u) / PLANE_GROUP;
+    if (idx >= pc.n * pc.levels * groups) return;
+    const uint row = idx / (pc.levels * groups), k = idx % (pc.levels * groups);
+    const uint level = k / groups, c0 = (k % groups) * PLANE_GROUP;
+    const uint cn = min(PLANE_GROUP, pc.channels - c0);
+    const uint grad_base = row * pc.grad_stride + pc.grad_offset + level * pc.channels + c0;
+    vec4 g = vec4(0.0);
+    for (uint j = 0u; j < PLANE_GROUP; ++j) {
+        if (j < cn) g[j] = grad_features[grad_base + j];
+    }
+    if (all(equal(g, vec4(0.0)))) return;
     const uint planes_total = pc.levels * pc.per_level;
     const uint first = row * planes_total + level * pc.per_level;
-    float s[MAX_PER_LEVEL];
+    vec4 s[MAX_PER_LEVEL];
     for (uint p = 0u; p < pc.per_level; ++p) {
         const uint e = first + p;
         const uint t = entry_texels[e];
         if (t == PLANE_NOWHERE) return;
         s[p] = pc.product != 0u
-            ? plane_bilinear(level * pc.per_level + p, t, vec2(entry_fracs[2u * e], entry_fracs[2u * e + 1u]), pc.channels, c)
-            : 1.0;
+            ? plane_bilinear4(level * pc.per_level + p, t, vec2(entry_fracs[2u * e], entry_fracs[2u * e + 1u]), pc.channels, c0, cn)
+            : vec4(1.0);
     }
     for (uint p = 0u; p < pc.per_level; ++p) {
-        float gs = g;
+        vec4 gs = g;
         if (pc.product != 0u) {
             for (uint q = 0u; q < pc.per_level; ++q) {
                 if (q != p) gs *= s[q];
@@ -78,11 +84,14 @@ void main() {
         const uint e = first + p;
         const uint ru = plane_ru(gp);
         const float fx = entry_fracs[2u * e], fy = entry_fracs[2u * e + 1u];
-        const uint base = plane_offset(gp) + entry_texels[e] * pc.channels + c;
+        const uint base = plane_offset(gp) + entry_texels[e] * pc.channels + c0;
         const uint up = ru * pc.channels;
-        add_grad(base, (1.0 - fx) * (1.0 - fy) * gs);
-        add_grad(base + pc.channels, fx * (1.0 - fy) * gs);
-        add_grad(base + up, (1.0 - fx) * fy * gs);
-        add_grad(base + up + pc.channels, fx * fy * gs);
+        const vec4 w = vec4((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
+        const uint corner[4] = uint[4](0u, pc.channels, up, up + pc.channels);
+        for (uint q = 0u; q < 4u; ++q) {
+            for (uint j = 0u; j < PLANE_GROUP; ++j) {
+                if (j < cn) add_grad(base + corner[q] + j, w[q] * gs[j]);
+            }
+        }
     }
 }

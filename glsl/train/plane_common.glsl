@@ -15,6 +15,9 @@
 
 const uint PLANE_NOWHERE = 0xffffffffu;
 const uint PLANE_TABLE_WIDTH = 8u;
+// Channels per invocation of the row passes (plane_sample, plane_backward*, plane_gather): a
+// row's places and the table are read once for the group.
+const uint PLANE_GROUP = 4u;
 
 uint plane_offset(uint gp) { return plane_table[PLANE_TABLE_WIDTH * gp]; }
 uint plane_ru(uint gp) { return plane_table[PLANE_TABLE_WIDTH * gp + 1u]; }
@@ -33,6 +36,15 @@ float plane_bilinear(uint gp, uint t, vec2 f, uint channels, uint c) {
     const float v00 = planes[base], v10 = planes[base + channels];
     const float v01 = planes[base + up], v11 = planes[base + up + channels];
     return (1.0 - f.y) * ((1.0 - f.x) * v00 + f.x * v10) + f.y * ((1.0 - f.x) * v01 + f.x * v11);
+}
+
+// Channels c0 .. c0 + cn - 1 (cn ≤ PLANE_GROUP) of the same read; the other lanes are 0.
+vec4 plane_bilinear4(uint gp, uint t, vec2 f, uint channels, uint c0, uint cn) {
+    vec4 out4 = vec4(0.0);
+    for (uint k = 0u; k < PLANE_GROUP; ++k) {
+        if (k < cn) out4[k] = plane_bilinear(gp, t, f, channels, c0 + k);
+    }
+    return out4;
 }
 #endif
 

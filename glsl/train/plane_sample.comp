@@ -6,8 +6,9 @@
 // Reads  planes, plane_table, entry_texels, entry_fracs (plane_locate of the same rows).
 // Writes those `levels * C` floats of every row (the row's other floats are left alone, so the
 //        features can land inside a wider input row, e.g. an MLP's); a row with a non-finite
-//        coordinate gets NaN. One invocation per (row, level, channel): neighbouring
-//        invocations read neighbouring floats of a texel.
+//        coordinate gets NaN. One invocation per (row, level, group of PLANE_GROUP channels): the
+//        row's places are read once per group, and neighbouring invocations read neighbouring
+//        floats of a texel.
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -30,22 +31,26 @@ layout(push_constant) uniform Push {
 
 void main() {
     const uint idx = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
-    const uint width = pc.levels * pc.channels;
-    if (idx >= pc.n * width) return;
-    const uint row = idx / width, k = idx % width;
-    const uint level = k / pc.channels, c = k % pc.channels;
+    const uint groups = (pc.channels + PLANE_GROUP - 1u) / PLANE_GROUP;
+    if (idx >= pc.n * pc.levels * groups) return;
+    const uint row = idx / (pc.levels * groups), k = idx % (pc.levels * groups);
+    const uint level = k / groups, c0 = (k % groups) * PLANE_GROUP;
+    const uint cn = min(PLANE_GROUP, pc.channels - c0);
     const uint planes_total = pc.levels * pc.per_level;
-    float acc = pc.product != 0u ? 1.0 : 0.0;
+    vec4 acc = vec4(pc.product != 0u ? 1.0 : 0.0);
     for (uint p = 0u; p < pc.per_level; ++p) {
         const uint gp = level * pc.per_level + p;
         const uint e = row * planes_total + gp;
         const uint t = entry_texels[e];
         if (t == PLANE_NOWHERE) {
-            acc = uintBitsToFloat(0x7fc00000u);
+            acc = vec4(uintBitsToFloat(0x7fc00000u));
             break;
         }
-        const float s = plane_bilinear(gp, t, vec2(entry_fracs[2u * e], entry_fracs[2u * e + 1u]), pc.channels, c);
+        const vec4 s = plane_bilinear4(gp, t, vec2(entry_fracs[2u * e], entry_fracs[2u * e + 1u]), pc.channels, c0, cn);
         acc = pc.product != 0u ? acc * s : acc + s;
     }
-    features[row * pc.out_stride + pc.out_offset + k] = acc;
+    const uint out_base = row * pc.out_stride + pc.out_offset + level * pc.channels + c0;
+    for (uint j = 0u; j < PLANE_GROUP; ++j) {
+        if (j < cn) features[out_base + j] = acc[j];
+    }
 }

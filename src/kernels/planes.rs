@@ -20,8 +20,10 @@ use crate::shaders::{self, spec};
 use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 256;
-/// Workgroup size of glsl/train/plane_regularize.comp (its reduction tree).
-const REGULARIZE_WG: u32 = 64;
+/// Floats per workgroup of glsl/train/plane_regularize.comp (64 invocations × 16).
+const REGULARIZE_CHUNK: u32 = 64 * 16;
+/// Channels per invocation of the row passes (glsl/train/plane_common.glsl's PLANE_GROUP).
+const GROUP: u32 = 4;
 /// u32 per plane in the plane table (glsl/train/plane_common.glsl's PLANE_TABLE_WIDTH).
 const TABLE_WIDTH: usize = 8;
 /// Most resolution levels of a plane set.
@@ -282,6 +284,13 @@ impl GpuPlanes {
     }
 }
 
+/// plane_regularize's grid: (chunks of the largest plane, planes); chunks past a smaller
+/// plane's end write 0.
+fn regularize_groups(layout: &PlaneLayout) -> [u32; 3] {
+    let largest = layout.planes().iter().map(|p| p.ru * p.rv * layout.channels).max().unwrap_or(0);
+    [largest.div_ceil(REGULARIZE_CHUNK).max(1), layout.planes_total(), 1]
+}
+
 /// Rows of floats inside a buffer: row r's first float at `r · stride + offset`.
 #[derive(Clone, Copy)]
 pub struct FeatureRows<'a> {
@@ -439,7 +448,7 @@ struct LocatePush {
     time: f32,
 }
 
-/// plane_sample's, plane_backward's and plane_gather's push (`n` is the gather's float count).
+/// plane_sample's, plane_backward's and plane_gather's push (`n` is the gather's texel count).
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct RowsPush {
@@ -470,8 +479,6 @@ struct RangesPush {
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct RegularizePush {
-    params: u32,
-    planes_total: u32,
     channels: u32,
     tv: f32,
     smooth: f32,
@@ -529,7 +536,13 @@ impl FeaturePlanes {
         let entries = check_len("feature plane entries", rows as usize * planes_total as usize)?;
         let cells = layout.cells();
         let params = layout.params();
-        let groups = groups_1d(ctx.info(), u64::from(params).div_ceil(u64::from(REGULARIZE_WG)))?;
+        let groups = regularize_groups(layout);
+        let info = ctx.info();
+        if groups[0] > info.max_workgroup_count[0] || groups[1] > info.max_workgroup_count[1] {
+            return Err(Error::InvalidArgument(format!(
+                "feature planes: a plane too large for the device's dispatch ({groups:?} workgroups)"
+            )));
+        }
         let len = |n: u32| (n as usize).max(1);
         let deterministic = if deterministic {
             Some(DeterministicScratch {
@@ -566,6 +579,11 @@ impl FeaturePlanes {
 
     fn groups(&self, n: u64) -> Result<[u32; 3]> {
         groups_1d(self.sample.context().info(), n.div_ceil(u64::from(self.wg)))
+    }
+
+    /// Invocations of the row passes: one per row, level and group of channels.
+    fn row_invocations(l: &PlaneLayout, n: u32) -> u64 {
+        u64::from(n) * u64::from(l.levels()) * u64::from(l.channels.div_ceil(GROUP))
     }
 
     fn rows_push(planes: &GpuPlanes, n: u32, rows: &FeatureRows) -> RowsPush {
@@ -624,12 +642,7 @@ impl FeaturePlanes {
             features: out.buffer,
         };
         let push = Self::rows_push(planes, n, &out);
-        rec.dispatch(
-            &self.sample,
-            &bindings,
-            bytemuck::bytes_of(&push),
-            self.groups(u64::from(n) * u64::from(l.features()))?,
-        )
+        rec.dispatch(&self.sample, &bindings, bytemuck::bytes_of(&push), self.groups(Self::row_invocations(l, n))?)
     }
 
     /// Records dL/d(plane values) into `grad_planes` ([`PlaneLayout::params`] floats,
@@ -674,12 +687,7 @@ impl FeaturePlanes {
                 grad_features: grad.buffer,
                 grad_planes,
             };
-            return rec.dispatch(
-                pass,
-                &bindings,
-                bytemuck::bytes_of(&push),
-                self.groups(u64::from(n) * u64::from(l.features()))?,
-            );
+            return rec.dispatch(pass, &bindings, bytemuck::bytes_of(&push), self.groups(Self::row_invocations(l, n))?);
         }
         let det = scratch.deterministic.as_ref().ok_or_else(|| {
             Error::InvalidArgument("feature planes: the deterministic backward needs a deterministic scratch".into())
@@ -713,8 +721,10 @@ impl FeaturePlanes {
             grad_features: grad.buffer,
             grad_planes,
         };
-        let push = RowsPush { n: l.params(), ..push };
-        rec.dispatch(&self.gather, &bindings, bytemuck::bytes_of(&push), self.groups(u64::from(l.params()))?)
+        let texels = l.params() / l.channels;
+        let push = RowsPush { n: texels, ..push };
+        let invocations = u64::from(texels) * u64::from(l.channels.div_ceil(GROUP));
+        rec.dispatch(&self.gather, &bindings, bytemuck::bytes_of(&push), self.groups(invocations)?)
     }
 
     /// Records K-Planes' regularisers: their gradient added into `grad_planes` (after
@@ -737,8 +747,6 @@ impl FeaturePlanes {
             )));
         }
         let push = RegularizePush {
-            params: l.params(),
-            planes_total: l.planes_total(),
             channels: l.channels,
             tv: weights.tv,
             smooth: weights.time_smoothness,
@@ -750,9 +758,6 @@ impl FeaturePlanes {
             grad_planes,
             partials: &scratch.partials,
         };
-        // Workgroups past the needed ones (a 2D grid's last row) write 0.
-        let groups =
-            groups_1d(self.regularize.context().info(), u64::from(l.params()).div_ceil(u64::from(REGULARIZE_WG)))?;
-        rec.dispatch(&self.regularize, &bindings, bytemuck::bytes_of(&push), groups)
+        rec.dispatch(&self.regularize, &bindings, bytemuck::bytes_of(&push), regularize_groups(l))
     }
 }
