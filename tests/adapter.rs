@@ -10,6 +10,7 @@
 
 mod common;
 
+use common::mlp::{away_from_kinks, random_params};
 use common::Gen;
 
 use vksplat::kernels::{Adapter, GpuMlp, MlpParams, ResidualScales, ADAPTER_OUT};
@@ -19,11 +20,6 @@ use vksplat::scene::GaussianScene;
 use vksplat::vk::{Buffer, Recorder};
 
 const POISON: f32 = f32::NAN;
-
-fn random_params(g: &mut Gen, dims: &[u32]) -> MlpParams {
-    let n = MlpParams::count(dims);
-    MlpParams { dims: dims.to_vec(), flat: (0..n).map(|_| g.range(-0.4, 0.4)).collect() }
-}
 
 fn random_scene(g: &mut Gen, n: usize, degree: u32) -> GaussianScene {
     let k = ((degree + 1) * (degree + 1)) as usize;
@@ -134,25 +130,6 @@ fn gpu_gradient(
     adapter.record_backward(&mut rec, &mlp, &inputs_buf, &grads_gpu, &SCALES, &scratch).unwrap();
     rec.submit_and_wait().unwrap();
     mlp.download_grads().unwrap()
-}
-
-/// `n` random input rows whose hidden pre-activations are all at least 1e-3 from the ReLU's
-/// kink, where f32 and f64 could gate differently (a row is drawn again until so).
-fn away_from_kinks(g: &mut Gen, dims: &[u32], params: &MlpParams, n: usize) -> Vec<f32> {
-    let flat = f64s(&params.flat);
-    let d0 = dims[0] as usize;
-    let mut inputs = Vec::with_capacity(n * d0);
-    for _ in 0..n {
-        loop {
-            let row: Vec<f32> = (0..d0).map(|_| g.range(-1.0, 1.0)).collect();
-            let pre = reference::preactivations(dims, &flat, &f64s(&row));
-            if pre[..pre.len() - 1].iter().flatten().all(|z| z.abs() >= 1e-3) {
-                inputs.extend(row);
-                break;
-            }
-        }
-    }
-    inputs
 }
 
 #[test]

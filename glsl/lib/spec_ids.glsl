@@ -22,5 +22,6 @@
 #define SPEC_MLP_D2 14
 #define SPEC_MLP_D3 15
 #define SPEC_MLP_D4 16
+#define SPEC_MLP_SHARED 17    // floats of an MLP's parameters held in shared memory (mlp_forward_shared)
 
 #endif

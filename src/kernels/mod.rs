@@ -15,6 +15,7 @@ mod identity_consistency;
 mod identity_loss;
 mod loop_probe;
 mod loss;
+mod mlp;
 mod planes;
 mod present_pack;
 mod radix_sort;
@@ -50,9 +51,10 @@ pub use identity_loss::{
 };
 pub use loop_probe::{LoopProbe, LOOP_PROBE_ITERATIONS};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
+pub use mlp::{Mlp, MlpScratch, MlpWeightsIn};
 pub use planes::{
-    FeaturePlanes, FeatureRows, GpuPlanes, PlaneCombine, PlaneInfo, PlaneLayout, PlaneRegularizer, PlaneScratch,
-    HEXPLANE_AXES, MAX_PLANE_CHANNELS, MAX_PLANE_LEVELS, MAX_PLANE_RESOLUTION, TRIPLANE_AXES,
+    FeaturePlanes, GpuPlanes, PlaneCombine, PlaneInfo, PlaneLayout, PlaneRegularizer, PlaneScratch, HEXPLANE_AXES,
+    MAX_PLANE_CHANNELS, MAX_PLANE_LEVELS, MAX_PLANE_RESOLUTION, TRIPLANE_AXES,
 };
 pub use present_pack::{quantise_u8, PresentPack, TexelOrder};
 pub use radix_sort::{RadixSort, SortScratch, DIGIT_BITS};
@@ -68,7 +70,43 @@ pub use surface::{
 pub use surfel_maps::{SplitMaps, SurfelFrameMaps, SurfelMaps};
 
 use crate::error::{Error, Result};
-use crate::vk::DeviceInfo;
+use crate::vk::{Buffer, DeviceInfo};
+
+/// Rows of floats inside a buffer: row r's first float at `r · stride + offset` (the feature
+/// planes' and the MLP's inputs and outputs: a pass can read or write some columns of wider
+/// rows).
+#[derive(Clone, Copy)]
+pub struct FeatureRows<'a> {
+    pub buffer: &'a Buffer,
+    pub stride: u32,
+    pub offset: u32,
+}
+
+impl<'a> FeatureRows<'a> {
+    /// Rows of exactly `width` floats, packed.
+    pub fn packed(buffer: &'a Buffer, width: u32) -> Self {
+        Self { buffer, stride: width, offset: 0 }
+    }
+
+    pub(crate) fn check(&self, what: &str, rows: u32, width: u32) -> Result<()> {
+        if self.offset.checked_add(width).is_none_or(|end| end > self.stride) {
+            return Err(Error::InvalidArgument(format!(
+                "{what}: {width} floats at offset {} of rows of {}",
+                self.offset, self.stride
+            )));
+        }
+        if rows == 0 {
+            return Ok(());
+        }
+        let need = u64::from(rows - 1) * u64::from(self.stride) + u64::from(self.offset) + u64::from(width);
+        check_capacity(
+            what,
+            self.buffer,
+            u32::try_from(need)
+                .map_err(|_| Error::InvalidArgument(format!("{what}: {need} floats exceed u32 indexing")))?,
+        )
+    }
+}
 
 /// Workgroup grid for `groups` workgroups of 1D work: rows of at most the device's
 /// x-limit; shaders read the flat id with `flat_workgroup_id()` (glsl/lib/common.glsl).

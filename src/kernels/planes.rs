@@ -12,7 +12,7 @@
 
 use std::sync::Arc;
 
-use super::{check_capacity, check_len, groups_1d, RadixSort, SortScratch};
+use super::{check_capacity, check_len, groups_1d, FeatureRows, RadixSort, SortScratch};
 use crate::error::{Error, Result};
 use crate::render::BackwardMode;
 use crate::rng::SplitMix64;
@@ -289,40 +289,6 @@ impl GpuPlanes {
 fn regularize_groups(layout: &PlaneLayout) -> [u32; 3] {
     let largest = layout.planes().iter().map(|p| p.ru * p.rv * layout.channels).max().unwrap_or(0);
     [largest.div_ceil(REGULARIZE_CHUNK).max(1), layout.planes_total(), 1]
-}
-
-/// Rows of floats inside a buffer: row r's first float at `r · stride + offset`.
-#[derive(Clone, Copy)]
-pub struct FeatureRows<'a> {
-    pub buffer: &'a Buffer,
-    pub stride: u32,
-    pub offset: u32,
-}
-
-impl<'a> FeatureRows<'a> {
-    /// Rows of exactly `width` floats, packed.
-    pub fn packed(buffer: &'a Buffer, width: u32) -> Self {
-        Self { buffer, stride: width, offset: 0 }
-    }
-
-    fn check(&self, what: &str, rows: u32, width: u32) -> Result<()> {
-        if self.offset.checked_add(width).is_none_or(|end| end > self.stride) {
-            return Err(Error::InvalidArgument(format!(
-                "{what}: {width} floats at offset {} of rows of {}",
-                self.offset, self.stride
-            )));
-        }
-        if rows == 0 {
-            return Ok(());
-        }
-        let need = u64::from(rows - 1) * u64::from(self.stride) + u64::from(self.offset) + u64::from(width);
-        check_capacity(
-            what,
-            self.buffer,
-            u32::try_from(need)
-                .map_err(|_| Error::InvalidArgument(format!("{what}: {need} floats exceed u32 indexing")))?,
-        )
-    }
 }
 
 /// Per-row places of the samples and the backward's and regularisers' scratch, for up to

@@ -1,5 +1,6 @@
 //! The residual Gaussian adapter's network in f64 (what glsl/train/adapter_forward.comp and
-//! adapter_backward.comp compute): a fully connected MLP, ReLU after every layer but the last,
+//! adapter_backward.comp compute; the general per-row MLP, glsl/train/mlp_forward.comp and
+//! mlp_backward.comp, is the same network): a fully connected MLP, ReLU after every layer but the last,
 //! parameters flat layer by layer (`W_l` of `dims[l+1] × dims[l]`, row-major, then `b_l`), and
 //! the residuals' application to base Gaussians.
 
@@ -38,8 +39,8 @@ pub fn forward(dims: &[u32], params: &[f64], x: &[f64]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// `dL/dparams` (added to `grad`) given `dL/d output` at input `x`.
-pub fn backward(dims: &[u32], params: &[f64], x: &[f64], grad_out: &[f64], grad: &mut [f64]) {
+/// `dL/dparams` (added to `grad`) given `dL/d output` at input `x`; returns `dL/dx`.
+pub fn backward(dims: &[u32], params: &[f64], x: &[f64], grad_out: &[f64], grad: &mut [f64]) -> Vec<f64> {
     let layers = dims.len() - 1;
     let acts = forward(dims, params, x);
     let mut delta = grad_out.to_vec();
@@ -53,19 +54,18 @@ pub fn backward(dims: &[u32], params: &[f64], x: &[f64], grad_out: &[f64], grad:
             }
             grad[off + dout * din + o] += delta[o];
         }
-        if l > 0 {
-            delta = (0..din)
-                .map(|j| {
-                    let back: f64 = (0..dout).map(|o| params[off + o * din + j] * delta[o]).sum();
-                    if acts[l - 1][j] > 0.0 {
-                        back
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-        }
+        delta = (0..din)
+            .map(|j| {
+                let back: f64 = (0..dout).map(|o| params[off + o * din + j] * delta[o]).sum();
+                if l == 0 || acts[l - 1][j] > 0.0 {
+                    back
+                } else {
+                    0.0
+                }
+            })
+            .collect();
     }
+    delta
 }
 
 /// The residual's scale of output `k` from the five group scales (position, log-scale,

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod fd;
+pub mod mlp;
 pub mod train;
 
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};

@@ -1,0 +1,277 @@
+//! A small MLP per row, for any consumer (the avatar's plane decoder, issue 12 item 5): rows of
+//! a strided input buffer through a [`GpuMlp`] (ReLU hidden layers, a linear last layer;
+//! glsl/lib/mlp.glsl) into rows of an output buffer (glsl/train/mlp_forward.comp, or
+//! mlp_forward_shared.comp with the parameters in shared memory), and the backward: the
+//! parameter gradient summed over rows in a fixed order and each row's input gradient
+//! (glsl/train/mlp_backward.comp, then mlp_grad_reduce). Semantics: `reference::adapter`'s
+//! `forward`, `backward` and `input_gradient`.
+
+use std::sync::Arc;
+
+use super::adapter::{ReduceBindings, ReducePush};
+use super::{check_capacity, check_len, groups_1d, FeatureRows, GpuMlp, MlpParams};
+use crate::error::{Error, Result};
+use crate::shaders::{self, spec};
+use crate::vk::{Buffer, Context, Pass, Recorder};
+
+const WANTED_WG: u32 = 64;
+/// Rows per workgroup of the backward (glsl `CHUNK`).
+const CHUNK: u32 = 32;
+/// The backward's workgroups (partial rows, one chunk each) per dispatch at most.
+const MAX_ROWS: u32 = 256;
+
+/// Where the forward reads the parameters from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MlpWeightsIn {
+    /// Shared memory when the network's parameters fit the device's shared memory, else the
+    /// buffer.
+    #[default]
+    Auto,
+    /// Every invocation reads them from the parameter buffer.
+    Buffer,
+    /// The workgroup copies them into shared memory first (an error for a larger network).
+    Shared,
+}
+
+crate::bindings! {
+    /// glsl/train/mlp_forward.comp and mlp_forward_shared.comp.
+    struct ForwardBindings {
+        inputs: "Inputs",
+        weights: "MlpWeights",
+        outputs: "Outputs",
+    }
+}
+
+crate::bindings! {
+    /// glsl/train/mlp_backward.comp.
+    struct BackwardBindings {
+        inputs: "Inputs",
+        weights: "MlpWeights",
+        grad_outputs: "GradOutputs",
+        grad_inputs: "GradInputs",
+        partials: "Partials",
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ForwardPush {
+    n: u32,
+    in_stride: u32,
+    in_offset: u32,
+    out_stride: u32,
+    out_offset: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct BackwardPush {
+    n: u32,
+    in_stride: u32,
+    in_offset: u32,
+    gout_stride: u32,
+    gout_offset: u32,
+    gin_stride: u32,
+    gin_offset: u32,
+    chunk_base: u32,
+    input_grads: u32,
+}
+
+/// The backward's per-workgroup partial rows for one network and up to `rows` rows.
+pub struct MlpScratch {
+    n: u32,
+    rows: u32,
+    params: u32,
+    partials: Buffer,
+    dummy: Buffer,
+}
+
+impl MlpScratch {
+    pub fn bytes(&self) -> u64 {
+        self.partials.size() + self.dummy.size()
+    }
+}
+
+/// The passes for one network shape (its widths are specialisation constants).
+pub struct Mlp {
+    dims: Vec<u32>,
+    forward: Pass<ForwardBindings<'static>>,
+    forward_shared: Option<Pass<ForwardBindings<'static>>>,
+    backward: Pass<BackwardBindings<'static>>,
+    reduce: Pass<ReduceBindings<'static>>,
+    wg: u32,
+}
+
+impl Mlp {
+    /// The passes for networks of widths `dims` (input, hidden..., output; MlpParams' limits).
+    pub fn new(ctx: &Arc<Context>, dims: &[u32]) -> Result<Self> {
+        MlpParams::check_dims(dims)?;
+        let wg = ctx.info().workgroup_size(WANTED_WG);
+        let ids = [spec::MLP_D0, spec::MLP_D1, spec::MLP_D2, spec::MLP_D3, spec::MLP_D4];
+        let widths: Vec<(u32, u32)> = ids.iter().zip(dims).map(|(&id, &d)| (id, d)).collect();
+        let with = |workgroup: u32| {
+            let mut v = vec![(spec::WORKGROUP, workgroup), (spec::MLP_LAYERS, dims.len() as u32 - 1)];
+            v.extend(&widths);
+            v
+        };
+        let params = MlpParams::count(dims) as u32;
+        let fits = u64::from(params) * 4 <= u64::from(ctx.info().max_shared_memory);
+        Ok(Self {
+            dims: dims.to_vec(),
+            forward: Pass::new(ctx, shaders::MLP_FORWARD, &with(wg))?,
+            forward_shared: if fits {
+                let mut spec = with(wg);
+                spec.push((spec::MLP_SHARED, params));
+                Some(Pass::new(ctx, shaders::MLP_FORWARD_SHARED, &spec)?)
+            } else {
+                None
+            },
+            backward: Pass::new(ctx, shaders::MLP_BACKWARD, &with(CHUNK))?,
+            reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
+            wg,
+        })
+    }
+
+    pub fn dims(&self) -> &[u32] {
+        &self.dims
+    }
+
+    fn check_mlp(&self, mlp: &GpuMlp) -> Result<()> {
+        if mlp.dims != self.dims {
+            return Err(Error::InvalidArgument(format!(
+                "MLP passes for widths {:?}, given a network of {:?}",
+                self.dims, mlp.dims
+            )));
+        }
+        check_capacity("mlp params", &mlp.params, mlp.param_count())
+    }
+
+    fn inputs(&self) -> u32 {
+        self.dims[0]
+    }
+
+    fn outputs(&self) -> u32 {
+        self.dims[self.dims.len() - 1]
+    }
+
+    /// Scratch for [`record_backward`](Self::record_backward) over up to `n` rows.
+    pub fn scratch(&self, ctx: &Arc<Context>, n: u32) -> Result<MlpScratch> {
+        let rows = n.div_ceil(CHUNK).clamp(1, MAX_ROWS);
+        let params = MlpParams::count(&self.dims) as u32;
+        let len = check_len("mlp partials", params as usize * rows as usize)?;
+        Ok(MlpScratch {
+            n,
+            rows,
+            params,
+            partials: Buffer::with_len::<f32>(ctx, "mlp partials", len as usize)?,
+            dummy: Buffer::with_len::<f32>(ctx, "mlp no input gradient", 1)?,
+        })
+    }
+
+    /// Records `outputs` rows = MLP(`inputs` rows) for `n` rows (the output rows' other floats
+    /// are left as they are).
+    pub fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        mlp: &'a GpuMlp,
+        n: u32,
+        inputs: FeatureRows<'a>,
+        outputs: FeatureRows<'a>,
+        weights_in: MlpWeightsIn,
+    ) -> Result<()> {
+        self.check_mlp(mlp)?;
+        inputs.check("mlp inputs", n, self.inputs())?;
+        outputs.check("mlp outputs", n, self.outputs())?;
+        let pass = match weights_in {
+            MlpWeightsIn::Auto => self.forward_shared.as_ref().unwrap_or(&self.forward),
+            MlpWeightsIn::Buffer => &self.forward,
+            MlpWeightsIn::Shared => self.forward_shared.as_ref().ok_or_else(|| {
+                Error::InvalidArgument(format!(
+                    "an MLP of {} parameters does not fit the device's shared memory ({} bytes)",
+                    mlp.param_count(),
+                    self.forward.context().info().max_shared_memory
+                ))
+            })?,
+        };
+        if n == 0 {
+            return Ok(());
+        }
+        let push = ForwardPush {
+            n,
+            in_stride: inputs.stride,
+            in_offset: inputs.offset,
+            out_stride: outputs.stride,
+            out_offset: outputs.offset,
+        };
+        let bindings = ForwardBindings { inputs: inputs.buffer, weights: &mlp.params, outputs: outputs.buffer };
+        let groups = groups_1d(self.forward.context().info(), u64::from(n).div_ceil(u64::from(self.wg)))?;
+        rec.dispatch(pass, &bindings, bytemuck::bytes_of(&push), groups)
+    }
+
+    /// Records the backward of [`record_forward`](Self::record_forward) at the same `inputs`:
+    /// `mlp.grads` (overwritten) from `grad_outputs`, summed over the rows in a fixed order (the
+    /// same bits run to run), and, with `grad_inputs`, each row's input gradient (overwritten).
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        mlp: &'a GpuMlp,
+        n: u32,
+        inputs: FeatureRows<'a>,
+        grad_outputs: FeatureRows<'a>,
+        grad_inputs: Option<FeatureRows<'a>>,
+        scratch: &'a MlpScratch,
+    ) -> Result<()> {
+        self.check_mlp(mlp)?;
+        if n > scratch.n || scratch.params != mlp.param_count() {
+            return Err(Error::InvalidArgument(format!(
+                "mlp scratch for {} rows and {} parameters, used for {n} and {}",
+                scratch.n,
+                scratch.params,
+                mlp.param_count()
+            )));
+        }
+        inputs.check("mlp inputs", n, self.inputs())?;
+        grad_outputs.check("mlp output gradients", n, self.outputs())?;
+        if let Some(g) = &grad_inputs {
+            g.check("mlp input gradients", n, self.inputs())?;
+        }
+        check_capacity("mlp grads", &mlp.grads, mlp.param_count())?;
+        if n == 0 {
+            return rec.fill(&mlp.grads, 0, None);
+        }
+        let gin = grad_inputs.unwrap_or(FeatureRows { buffer: &scratch.dummy, stride: 0, offset: 0 });
+        let bindings = BackwardBindings {
+            inputs: inputs.buffer,
+            weights: &mlp.params,
+            grad_outputs: grad_outputs.buffer,
+            grad_inputs: gin.buffer,
+            partials: &scratch.partials,
+        };
+        let reduce_groups =
+            groups_1d(self.reduce.context().info(), u64::from(mlp.param_count()).div_ceil(u64::from(self.wg)))?;
+        // The chunks in dispatches of `rows` workgroups, each reduced into the gradient (the
+        // first overwriting it), in chunk order.
+        let chunks = n.div_ceil(CHUNK);
+        let mut base = 0;
+        while base < chunks {
+            let push = BackwardPush {
+                n,
+                in_stride: inputs.stride,
+                in_offset: inputs.offset,
+                gout_stride: grad_outputs.stride,
+                gout_offset: grad_outputs.offset,
+                gin_stride: gin.stride,
+                gin_offset: gin.offset,
+                chunk_base: base,
+                input_grads: u32::from(grad_inputs.is_some()),
+            };
+            rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&push), [scratch.rows, 1, 1])?;
+            let reduce = ReducePush { params: mlp.param_count(), rows: scratch.rows, accumulate: u32::from(base > 0) };
+            let reduce_bindings = ReduceBindings { partials: &scratch.partials, grad_params: &mlp.grads };
+            rec.dispatch(&self.reduce, &reduce_bindings, bytemuck::bytes_of(&reduce), reduce_groups)?;
+            base += scratch.rows;
+        }
+        Ok(())
+    }
+}
