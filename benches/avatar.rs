@@ -7,19 +7,21 @@
 //! the canonical means and rotations, and the median wall ms of a plain training step (render,
 //! loss, backward, Adam) and of a whole avatar step (pose upload, skinning forward, the step,
 //! skinning backward and canonical Adam), alternating per repetition so both share the machine's
-//! load, and their ratio; then the feature planes at the canonical means: a hexplane of
+//! load, and their ratio; the same with the default structure-aware decoder (a triplane of 16
+//! channels at 32 and 64 texels and an MLP 36-64-64-13: its forward and backward + Adam GPU
+//! times and its whole step); then the feature planes at the canonical means: a hexplane of
 //! 4DGaussians' default shape (32 channels, spatial 64 and 128, time 25, multiplied) over the
 //! template's box, the median GPU ms of its forward (locate + sample), its backward in the
-//! device's atomic mode and in the deterministic mode, and its regularisers. The MLPs (issue 12
-//! item 5) are not built yet. Writes target/bench/avatar.json.
+//! device's atomic mode and in the deterministic mode, and its regularisers. Writes
+//! target/bench/avatar.json.
 
 use std::time::Instant;
 
 use vksplat::attributes::{groups, LearningRates};
 use vksplat::avatar::synth::{frame_camera, render_skinned_mesh};
-use vksplat::avatar::{AvatarModel, CanonicalAdam, GpuAvatar, SynthOptions};
+use vksplat::avatar::{AvatarModel, AvatarSteps, CanonicalAdam, DecoderConfig, DecoderModel, GpuAvatar, SynthOptions};
 use vksplat::bench::median;
-use vksplat::kernels::{AdamStep, FeaturePlanes, FeatureRows, GpuPlanes, PlaneLayout, PlaneRegularizer};
+use vksplat::kernels::{FeaturePlanes, FeatureRows, GpuPlanes, PlaneLayout, PlaneRegularizer};
 use vksplat::render::BackwardMode;
 use vksplat::render::{GpuScene, RenderOptions};
 use vksplat::rig::{gaussians_on_surface, Rig};
@@ -56,45 +58,69 @@ fn run() -> vksplat::Result<()> {
     for n in COUNTS {
         let init = gaussians_on_surface(mesh, n, 1, 7)?;
         let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
-        let avatar = GpuAvatar::new(&ctx, &model, &rig)?;
-        avatar.pose(&ctx, &skin)?;
-        let canonical_adam = CanonicalAdam::new(&ctx, &avatar)?;
-        let mut step = TrainStep::new(&ctx, &avatar.posed, size as usize * size as usize, false)?;
-        let (m, v) = (GpuScene::zeros_like(&ctx, &avatar.posed)?, GpuScene::zeros_like(&ctx, &avatar.posed)?);
-        let plain_scene = GpuScene::upload(&ctx, &avatar.posed.download()?)?;
+        let decoder = default_decoder(&model)?;
+        let plain_scene = GpuScene::upload(&ctx, &model.canonical)?;
         let (pm, pv) = (GpuScene::zeros_like(&ctx, &plain_scene)?, GpuScene::zeros_like(&ctx, &plain_scene)?);
         let mut plain = TrainStep::new(&ctx, &plain_scene, size as usize * size as usize, false)?;
         let plain_lrs = LearningRates::new();
-        let forward = common::time_recording(&ctx, runs, |rec| avatar.record_forward(rec))?;
-        let step_lr = AdamStep::new(1e-4, 1);
-        let backward = common::time_recording(&ctx, runs, |rec| {
-            canonical_adam.record(rec, &avatar, &step.grads.params, step_lr, step_lr, &step.grads.step_gate)
-        })?;
-        let (mut plain_ms, mut avatar_ms) = (Vec::new(), Vec::new());
+        // The skinned avatar, then the same with the default decoder (a triplane and an MLP).
+        let mut variants = Vec::new();
+        for d in [None, Some(&decoder)] {
+            let avatar = GpuAvatar::with_decoder(&ctx, &model, &rig, d, false)?;
+            avatar.pose(&ctx, &skin, 0.4)?;
+            let canonical_adam = CanonicalAdam::new(&ctx, &avatar)?;
+            let step = TrainStep::new(&ctx, &avatar.posed, size as usize * size as usize, false)?;
+            let (m, v) = (GpuScene::zeros_like(&ctx, &avatar.posed)?, GpuScene::zeros_like(&ctx, &avatar.posed)?);
+            let mut lrs = lrs.clone();
+            if d.is_some() {
+                lrs.set(groups::SCALE, 0.0).set(groups::SH_DC, 0.0);
+            }
+            variants.push((avatar, canonical_adam, step, m, v, lrs, Vec::new()));
+        }
+        let mut gpu = Vec::new();
+        for (avatar, canonical_adam, step, ..) in &variants {
+            let forward = common::time_recording(&ctx, runs, |rec| avatar.record_forward(rec, 0.4))?;
+            let steps = AvatarSteps::uniform(1e-4, 1e-4, 1);
+            let backward = common::time_recording(&ctx, runs, |rec| {
+                canonical_adam.record(rec, avatar, &step.grads.params, &steps, &step.grads.step_gate)
+            })?;
+            gpu.push((forward, backward));
+        }
+        let mut plain_ms = Vec::new();
         for i in 0..runs + 2 {
             let it = i as u32 + 1;
             let t = Instant::now();
             plain.run(&plain_scene, &pm, &pv, &view, &options, 0.2, &plain_lrs, it)?;
-            let p = t.elapsed().as_secs_f64() * 1e3;
-            let t = Instant::now();
-            avatar.pose(&ctx, &skin)?;
-            step.run(&avatar.posed, &m, &v, &view, &options, 0.2, &lrs, it)?;
-            let mut rec = Recorder::new(&ctx)?;
-            let lr = AdamStep::new(1e-4, it);
-            canonical_adam.record(&mut rec, &avatar, &step.grads.params, lr, lr, &step.grads.step_gate)?;
-            rec.submit_and_wait()?;
-            let a = t.elapsed().as_secs_f64() * 1e3;
             if i >= 2 {
-                plain_ms.push(p);
-                avatar_ms.push(a);
+                plain_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            for (avatar, canonical_adam, step, m, v, lrs, ms) in &mut variants {
+                let t = Instant::now();
+                avatar.pose(&ctx, &skin, 0.4)?;
+                step.run(&avatar.posed, m, v, &view, &options, 0.2, lrs, it)?;
+                let mut rec = Recorder::new(&ctx)?;
+                let steps = AvatarSteps::uniform(1e-4, 1e-4, it);
+                canonical_adam.record(&mut rec, avatar, &step.grads.params, &steps, &step.grads.step_gate)?;
+                rec.submit_and_wait()?;
+                if i >= 2 {
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                }
             }
         }
-        let (p, a) = (median(&mut plain_ms), median(&mut avatar_ms));
+        let p = median(&mut plain_ms);
+        let a = median(&mut variants[0].6);
+        let d = median(&mut variants[1].6);
         let planes = plane_timings(&ctx, &model.canonical.means, runs)?;
+        let ((forward, backward), (dec_forward, dec_backward)) = (gpu[0], gpu[1]);
         println!(
             "{n:>7} Gaussians, {size}x{size}: skinning forward {forward:.3} ms GPU, backward + Adam {backward:.3} ms GPU; \
              plain step {p:.2} ms, avatar step {a:.2} ms (ratio {:.3})",
             a / p
+        );
+        println!(
+            "        with the default decoder (triplane C16 [32, 64], MLP 36-64-64-13): forward {dec_forward:.3} ms GPU, \
+             backward + Adam {dec_backward:.3} ms GPU; avatar step {d:.2} ms (ratio to plain {:.3})",
+            d / p
         );
         println!(
             "        hexplane C32 [64, 128] T25: forward {:.3} ms GPU, backward {:.3} ms GPU ({:?}), deterministic {:.3} ms GPU, \
@@ -112,10 +138,31 @@ fn run() -> vksplat::Result<()> {
             "bench": "avatar_step", "device": info.name, "gaussians": n, "width": size, "height": size,
             "runs": runs, "skin_forward_gpu_median_ms": forward, "skin_backward_adam_gpu_median_ms": backward,
             "plain_step_wall_median_ms": p, "avatar_step_wall_median_ms": a, "ratio": a / p,
+            "decoder_forward_gpu_median_ms": dec_forward, "decoder_backward_adam_gpu_median_ms": dec_backward,
+            "decoder_step_wall_median_ms": d, "decoder_ratio": d / p,
             "profile": ctx.profile().summary(),
         }));
     }
     common::write_report("avatar", &json)
+}
+
+/// The default decoder over the model's box (as `avatar train --planes triplane`).
+fn default_decoder(model: &AvatarModel) -> vksplat::Result<DecoderModel> {
+    let (lo, hi) = bounds(&model.canonical.means);
+    let height = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+    DecoderModel::new(&DecoderConfig::default(), lo, hi, height, 1)
+}
+
+fn bounds(means: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for m in means {
+        for a in 0..3 {
+            lo[a] = lo[a].min(m[a]);
+            hi[a] = hi[a].max(m[a]);
+        }
+    }
+    (lo, hi)
 }
 
 struct PlaneTimings {
@@ -132,14 +179,7 @@ fn plane_timings(
     means: &[[f32; 3]],
     runs: usize,
 ) -> vksplat::Result<PlaneTimings> {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for m in means {
-        for a in 0..3 {
-            lo[a] = lo[a].min(m[a]);
-            hi[a] = hi[a].max(m[a]);
-        }
-    }
+    let (lo, hi) = bounds(means);
     let layout = PlaneLayout::hexplane(32, &[64, 128], 25, lo, hi)?;
     let kernels = FeaturePlanes::new(ctx)?;
     let planes = GpuPlanes::upload(ctx, &layout, &layout.initial_values(3))?;

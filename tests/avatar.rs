@@ -168,7 +168,7 @@ fn an_avatar_trains_and_follows_the_pose() {
     // A posed export: the GPU posing equals the CPU skinning of the canonical means.
     let frame = held_out[0];
     let skin = data.skin_matrices(frame).unwrap();
-    trained.pose(&ctx, &skin).unwrap();
+    trained.pose(&ctx, &skin, 0.0).unwrap();
     let posed = trained.posed.download().unwrap();
     let m = &result.model;
     let as_mesh = SkinnedMesh {

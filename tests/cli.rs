@@ -612,7 +612,38 @@ fn avatar_make_dataset_train_and_export() {
     assert!(!vksplat(&onto_input).status.success());
     let bad_time = vksplat(&["avatar", "export", out_s, "--time", "NaN", "-o", posed.to_str().unwrap()]);
     assert!(!bad_time.status.success() && String::from_utf8_lossy(&bad_time.stderr).contains("not finite"));
-    for d in [&data, &out] {
+
+    // With a hexplane decoder: decoder.npz written, read back by render and export (the export
+    // carries its residuals: the posed log-scales are not the canonical ones).
+    let out2 = tmp("avatar-out-planes");
+    let _ = std::fs::remove_dir_all(&out2);
+    let out2_s = out2.to_str().unwrap();
+    let planes = ["--planes", "hexplane", "--plane-res", "8,16", "--time-res", "4", "--mlp-hidden", "16"];
+    let trained = vksplat(
+        &[&["avatar", "train", data_s, "-o", out2_s, "--iters", "30", "--gaussians", "400"][..], &planes].concat(),
+    );
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
+    let desc: serde_json::Value = serde_json::from_slice(&std::fs::read(out2.join("avatar.json")).unwrap()).unwrap();
+    assert_eq!(desc["decoder"], "decoder.npz");
+    assert!(out2.join("decoder.npz").is_file());
+    let frames2 = out2.join("frames");
+    let rendered =
+        vksplat(&["avatar", "render", out2_s, "--camera", cameras_s, "--time", "0.4", "-o", frames2.to_str().unwrap()]);
+    assert!(
+        rendered.status.success() && frames2.join("0003.png").is_file(),
+        "{}",
+        String::from_utf8_lossy(&rendered.stderr)
+    );
+    let posed2 = out2.join("posed.ply");
+    let exported = vksplat(&["avatar", "export", out2_s, "--time", "0.6", "-o", posed2.to_str().unwrap()]);
+    assert!(exported.status.success(), "{}", String::from_utf8_lossy(&exported.stderr));
+    let scene = vksplat::io::load_ply(&posed2).unwrap().scene;
+    let canonical = vksplat::io::load_ply(out2.join("canonical.ply")).unwrap().scene;
+    assert_ne!(scene.log_scales, canonical.log_scales, "the decoder's residuals are not in the export");
+    std::fs::write(out2.join("decoder.npz"), b"garbled").unwrap();
+    let broken = vksplat(&["avatar", "export", out2_s, "--time", "0.6", "-o", posed2.to_str().unwrap()]);
+    assert!(!broken.status.success() && String::from_utf8_lossy(&broken.stderr).contains("decoder.npz"));
+    for d in [&data, &out, &out2] {
         std::fs::remove_dir_all(d).unwrap();
     }
 }

@@ -82,6 +82,14 @@ pub struct AvatarDataset {
     pub frames: Vec<AvatarFrame>,
 }
 
+/// A glTF animation pose's time over its clip's duration, in [0, 1] (0 for a clip of no
+/// length); None for SMPL-style parameters, which carry no time.
+pub fn clip_time(rig: &Rig, pose: &PoseSpec) -> Option<f32> {
+    let PoseSpec::Animation { animation, time } = *pose else { return None };
+    let duration = rig.animations.get(animation).map_or(0.0, |a| a.duration);
+    Some(if duration > 0.0 { (time / duration).clamp(0.0, 1.0) } else { 0.0 })
+}
+
 /// A rig file: an SMPL-family model `.npz` (shaped by `betas`, a list of numbers) or a glTF.
 pub fn load_rig(path: &Path, betas: Option<&serde_json::Value>) -> Result<Rig> {
     let is_npz = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("npz"));
@@ -187,6 +195,16 @@ impl AvatarDataset {
     }
 
     /// The frames of one split.
+    /// The frame's time in [0, 1] for a time-aware decoder: a glTF animation's time over the
+    /// clip's duration, else the frame's place in the dataset (first 0, last 1).
+    pub fn frame_time(&self, frame: &AvatarFrame) -> f32 {
+        if let Some(t) = clip_time(&self.rig, &frame.pose) {
+            return t;
+        }
+        let index = self.frames.iter().position(|f| std::ptr::eq(f, frame)).unwrap_or(0);
+        index as f32 / (self.frames.len().max(2) - 1) as f32
+    }
+
     pub fn split(&self, split: FrameSplit) -> impl Iterator<Item = &AvatarFrame> {
         self.frames.iter().filter(move |f| f.split == split)
     }

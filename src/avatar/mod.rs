@@ -1,15 +1,19 @@
 //! Skeleton-driven avatars (issue 12): the monocular avatar dataset ([`dataset`]), a tool that
 //! films a rigged glTF into one ([`synth`]) and the trainer of canonical Gaussians skinned per
-//! frame ([`train`]). The rigs and the skinning kernels are [`crate::rig`] and
+//! frame ([`train`]) with an optional structure-aware decoder of feature planes and an MLP
+//! ([`decoder`]). The rigs and the skinning kernels are [`crate::rig`] and
 //! [`crate::kernels::Skinning`].
 
 pub mod dataset;
+pub mod decoder;
 pub mod pose;
 pub mod synth;
 pub mod train;
 
 pub use dataset::{AvatarDataset, AvatarFrame, FrameSplit, AVATAR_JSON};
+pub use decoder::{DecoderConfig, DecoderModel, DecoderScales, GpuDecoder, PlaneKind, DECODER_NPZ};
 pub use synth::{make_avatar_dataset, render_skinned_mesh, SynthOptions, SynthSummary};
 pub use train::{
-    evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, CanonicalAdam, GpuAvatar, SKIN_NPZ,
+    evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, AvatarSteps, CanonicalAdam, GpuAvatar,
+    SKIN_NPZ,
 };

@@ -7,18 +7,24 @@
 //! scene's means and rotations, [`TrainStep::run`] renders, back-propagates and steps the posed
 //! scene's other attributes (scales, opacity, colour; its position and rotation rates are 0, as
 //! those buffers are rewritten each step), then the skinning backward and Adam step the
-//! canonical means and rotations. No densification yet, no planes or MLPs (items 4 and 5), no
-//! pose refinement.
+//! canonical means and rotations. With a decoder ([`super::decoder`]), its residuals are
+//! added to the canonical Gaussians before the skinning, the canonical log-scales and SH DC are
+//! trained here too, and the decoder's planes and MLP are stepped with them. Pose refinement
+//! (`--refine-poses`, [`super::pose`]) steps each training frame's pose on the CPU. No
+//! densification yet.
 
 use std::path::Path;
 use std::sync::Arc;
 
 use super::dataset::{AvatarDataset, AvatarFrame, FrameSplit};
+use super::decoder::{dominant_joints, DecoderConfig, DecoderModel, GpuDecoder};
 use super::pose::{correction_gradient, skin_matrices_f64, to_f32, PoseAdam, PoseCorrection};
 use crate::attributes::{groups, LearningRates};
 use crate::error::{Error, Result};
 use crate::io::{load_npz, save_npz_f32};
-use crate::kernels::{Adam, AdamStep, GpuJointPose, GpuSkinWeights, JointGradScratch, Skinning, JOINT_GRAD_WIDTH};
+use crate::kernels::{
+    Adam, AdamStep, GpuJointPose, GpuSkinWeights, JointGradScratch, PlaneRegularizer, Skinning, JOINT_GRAD_WIDTH,
+};
 use crate::render::{GpuScene, RenderOptions, Renderer};
 use crate::rig::{gaussians_on_surface, Rig};
 use crate::scene::GaussianScene;
@@ -51,6 +57,8 @@ pub struct AvatarConfig {
     /// Write each held-out frame's render beside its image (`<frame>.png`) into the
     /// sub-folders `eval_views/` and `novel_poses/` of this folder.
     pub eval_image_dir: Option<std::path::PathBuf>,
+    /// The structure-aware decoder (feature planes and an MLP), or none.
+    pub decoder: Option<DecoderConfig>,
 }
 
 impl Default for AvatarConfig {
@@ -68,6 +76,7 @@ impl Default for AvatarConfig {
             pose_lr: 5e-3,
             refine_from: 0.1,
             eval_image_dir: None,
+            decoder: None,
         }
     }
 }
@@ -139,6 +148,8 @@ pub struct AvatarResult {
     /// corrections: the mean distance of the template's vertices skinned by the animation's own
     /// pose and by the corrected pose file, over the template's height (0 for exact poses).
     pub pose_vertex_error: (f64, f64),
+    /// The trained decoder (with [`AvatarConfig::decoder`]).
+    pub decoder: Option<DecoderModel>,
     pub seconds: f64,
 }
 
@@ -172,20 +183,36 @@ fn rig_skin(rig: &Rig, local: &[crate::rig::Trs], c: &PoseCorrection, mesh: &cra
     crate::rig::skin_positions_f64(mesh, &to_f32(&skin_matrices_f64(rig, local, c)))
 }
 
-/// The GPU side of an avatar: canonical and posed scenes, influences, one pose.
+/// The GPU side of an avatar: canonical and posed scenes, influences, one pose, and the
+/// structure-aware decoder when it has one.
 pub struct GpuAvatar {
     skinning: Skinning,
     skin: GpuSkinWeights,
     pose: GpuJointPose,
-    /// Canonical means and rotations are trained here (its other attributes are unused).
+    /// Canonical means and rotations are trained here, and with a decoder the log-scales and
+    /// SH DC too (its other attributes are unused).
     canonical: GpuScene,
-    /// What is rendered: the canonical attributes with means and rotations posed.
+    /// What is rendered: the canonical attributes with means and rotations posed (and with a
+    /// decoder its residuals added).
     pub posed: GpuScene,
+    decoder: Option<GpuDecoder>,
 }
 
 impl GpuAvatar {
     /// Uploads `model` for `rig` (posed at the bind pose until [`pose`](Self::pose)).
     pub fn new(ctx: &Arc<Context>, model: &AvatarModel, rig: &Rig) -> Result<Self> {
+        Self::with_decoder(ctx, model, rig, None, false)
+    }
+
+    /// [`new`](Self::new) with a structure-aware decoder (`deterministic`: its planes'
+    /// deterministic backward).
+    pub fn with_decoder(
+        ctx: &Arc<Context>,
+        model: &AvatarModel,
+        rig: &Rig,
+        decoder: Option<&DecoderModel>,
+        deterministic: bool,
+    ) -> Result<Self> {
         if model.canonical.is_empty() {
             return Err(Error::InvalidArgument("the avatar has no Gaussians".into()));
         }
@@ -197,7 +224,24 @@ impl GpuAvatar {
             pose: GpuJointPose::upload(ctx, &bind)?,
             canonical: GpuScene::upload(ctx, &model.canonical)?,
             posed: GpuScene::upload(ctx, &model.canonical)?,
+            decoder: decoder
+                .map(|d| GpuDecoder::new(ctx, d, &dominant_joints(&model.joints, &model.weights), deterministic))
+                .transpose()?,
         })
+    }
+
+    /// The decoder, if the avatar has one.
+    pub fn decoder(&self) -> Option<&GpuDecoder> {
+        self.decoder.as_ref()
+    }
+
+    /// The canonical means and rotations the skinning poses: the decoder's effective ones, or
+    /// the canonical scene's.
+    fn skinned_canonical(&self) -> (&Buffer, &Buffer) {
+        match &self.decoder {
+            Some(d) => (&d.eff_means, &d.eff_quats),
+            None => (self.canonical.means(), self.canonical.quats()),
+        }
     }
 
     /// Uploads world-space joint matrices `skin` as the pose the next recorded passes use (no
@@ -206,17 +250,15 @@ impl GpuAvatar {
         self.pose.update(skin)
     }
 
-    /// Records the skinning forward: the posed means and rotations from the canonical ones.
-    pub fn record_forward<'a>(&'a self, rec: &mut Recorder<'a>) -> Result<()> {
-        self.skinning.record_forward(
-            rec,
-            &self.skin,
-            &self.pose,
-            self.canonical.means(),
-            self.canonical.quats(),
-            self.posed.means(),
-            self.posed.quats(),
-        )
+    /// Records the avatar's forward at frame time `time` (in [0, 1]; only a hexplane decoder
+    /// reads it): the decoder's residuals if it has one, then the skinning: the posed means and
+    /// rotations from the canonical ones.
+    pub fn record_forward<'a>(&'a self, rec: &mut Recorder<'a>, time: f32) -> Result<()> {
+        if let Some(d) = &self.decoder {
+            d.record_forward(rec, &self.canonical, &self.pose.rotations, time, &self.posed)?;
+        }
+        let (means, quats) = self.skinned_canonical();
+        self.skinning.record_forward(rec, &self.skin, &self.pose, means, quats, self.posed.means(), self.posed.quats())
     }
 
     /// Scratch for [`record_joint_backward`](Self::record_joint_backward).
@@ -234,12 +276,13 @@ impl GpuAvatar {
         scratch: &'a JointGradScratch,
         grad_joints: &'a Buffer,
     ) -> Result<()> {
+        let (means, quats) = self.skinned_canonical();
         self.skinning.record_joint_backward(
             rec,
             &self.skin,
             &self.pose,
-            self.canonical.means(),
-            self.canonical.quats(),
+            means,
+            quats,
             posed_grads.means(),
             posed_grads.quats(),
             scratch,
@@ -247,32 +290,77 @@ impl GpuAvatar {
         )
     }
 
-    /// Poses the posed scene by world-space joint matrices `skin` (one submission, waited).
-    pub fn pose(&self, ctx: &Arc<Context>, skin: &[glam::Mat4]) -> Result<()> {
+    /// Poses the posed scene by world-space joint matrices `skin` at frame time `time` (one
+    /// submission, waited).
+    pub fn pose(&self, ctx: &Arc<Context>, skin: &[glam::Mat4], time: f32) -> Result<()> {
         self.set_pose(skin)?;
         let mut rec = Recorder::new(ctx)?;
-        self.record_forward(&mut rec)?;
+        self.record_forward(&mut rec, time)?;
         rec.submit_and_wait()?;
         Ok(())
     }
 
-    /// The model: canonical means and rotations, the posed scene's other attributes.
+    /// The model: canonical means and rotations (with a decoder also log-scales and SH DC),
+    /// the posed scene's other attributes. The decoder's residuals are not in it (see
+    /// [`GpuDecoder::download`]).
     pub fn download(&self, joints: &[[u32; 4]], weights: &[[f32; 4]]) -> Result<AvatarModel> {
         let mut canonical = self.posed.download()?;
         let c = self.canonical.download()?;
         canonical.means = c.means;
         canonical.quats = c.quats;
+        if self.decoder.is_some() {
+            canonical.log_scales = c.log_scales;
+            let stride = canonical.sh.len() / canonical.len().max(1);
+            for (row, base) in canonical.sh.chunks_exact_mut(stride.max(1)).zip(c.sh.chunks_exact(stride.max(1))) {
+                row[..3].copy_from_slice(&base[..3]);
+            }
+        }
         Ok(AvatarModel { canonical, joints: joints.to_vec(), weights: weights.to_vec() })
     }
 }
 
+/// One step's Adam settings of an avatar's canonical attributes and decoder.
+#[derive(Clone, Copy, Debug)]
+pub struct AvatarSteps {
+    pub position: AdamStep,
+    pub rotation: AdamStep,
+    /// With a decoder: the canonical log-scales', SH DC's, planes' and MLP's (the others are
+    /// trained in the posed scene by the training step).
+    pub scale: AdamStep,
+    pub colour: AdamStep,
+    pub plane: AdamStep,
+    pub mlp: AdamStep,
+    pub regularizer: PlaneRegularizer,
+}
+
+impl AvatarSteps {
+    /// Every step at iteration `step` with the default rates (3DGS's scale and SH DC rates,
+    /// [`DecoderConfig::default`]'s plane and MLP rates and regularisers).
+    pub fn uniform(position: f32, rotation: f32, step: u32) -> Self {
+        let d = DecoderConfig::default();
+        Self {
+            position: AdamStep::new(position, step),
+            rotation: AdamStep::new(rotation, step),
+            scale: AdamStep::new(5e-3, step),
+            colour: AdamStep::new(2.5e-3, step),
+            plane: AdamStep::new(d.plane_lr, step),
+            mlp: AdamStep::new(d.mlp_lr, step),
+            regularizer: d.regularizer,
+        }
+    }
+}
+
 /// Adam over an avatar's canonical means and rotations: their gradients (from the posed
-/// scene's, through the skinning's backward) and moments.
+/// scene's, through the skinning's backward) and moments; with a decoder also over the
+/// canonical log-scales and SH DC (the posed scene's gradients: the residuals add to them) and
+/// the decoder's backward and Adam.
 pub struct CanonicalAdam {
     adam: Adam,
     grad_means: Buffer,
     grad_quats: Buffer,
     moments: [Buffer; 4],
+    /// log-scale m, v; SH m, v (a decoder's avatar only).
+    decoder_moments: Option<[Buffer; 4]>,
 }
 
 impl CanonicalAdam {
@@ -289,19 +377,30 @@ impl CanonicalAdam {
                 zeros("canonical quats m", 4)?,
                 zeros("canonical quats v", 4)?,
             ],
+            decoder_moments: if avatar.decoder.is_some() {
+                let sh = 3 * avatar.posed.sh_coeffs() as usize;
+                Some([
+                    zeros("canonical log-scales m", 3)?,
+                    zeros("canonical log-scales v", 3)?,
+                    zeros("canonical sh m", sh)?,
+                    zeros("canonical sh v", sh)?,
+                ])
+            } else {
+                None
+            },
         })
     }
 
     /// Records the skinning's backward of `posed_grads` (gradients shaped like the posed scene)
-    /// and Adam on the canonical means (`position`) and rotations (`rotation`), skipped on the
-    /// GPU when `gate` (one u32, the training step's) is nonzero.
+    /// and Adam on the canonical means and rotations, and with a decoder on the canonical
+    /// log-scales and SH DC, and the decoder's backward and Adam; all skipped on the GPU when
+    /// `gate` (one u32, the training step's) is nonzero.
     pub fn record<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         avatar: &'a GpuAvatar,
         posed_grads: &'a GpuScene,
-        position: AdamStep,
-        rotation: AdamStep,
+        steps: &AvatarSteps,
         gate: &'a Buffer,
     ) -> Result<()> {
         let n = avatar.posed.len();
@@ -314,11 +413,45 @@ impl CanonicalAdam {
             &self.grad_means,
             &self.grad_quats,
         )?;
+        // The decoder's backward reads the effective means' and rotations' gradients and the
+        // plane/MLP state of this frame's forward: before any Adam step.
+        if let Some(d) = &avatar.decoder {
+            d.record_backward(
+                rec,
+                &self.grad_means,
+                &self.grad_quats,
+                posed_grads,
+                &steps.regularizer,
+                steps.plane,
+                steps.mlp,
+                gate,
+            )?;
+        }
         let [m_means, v_means, m_quats, v_quats] = &self.moments;
         let c = &avatar.canonical;
-        self.adam.record_gated(rec, c.means(), &self.grad_means, m_means, v_means, 3 * n, position, gate)?;
+        self.adam.record_gated(rec, c.means(), &self.grad_means, m_means, v_means, 3 * n, steps.position, gate)?;
         rec.no_barrier_next();
-        self.adam.record_gated(rec, c.quats(), &self.grad_quats, m_quats, v_quats, 4 * n, rotation, gate)
+        self.adam.record_gated(rec, c.quats(), &self.grad_quats, m_quats, v_quats, 4 * n, steps.rotation, gate)?;
+        if let Some([m_scales, v_scales, m_sh, v_sh]) = &self.decoder_moments {
+            let g = posed_grads;
+            rec.no_barrier_next();
+            self.adam.record_gated(
+                rec,
+                c.log_scales(),
+                g.log_scales(),
+                m_scales,
+                v_scales,
+                3 * n,
+                steps.scale,
+                gate,
+            )?;
+            // SH DC only: the higher coefficients are the posed scene's own (rate 0 here).
+            let row = 3 * c.sh_coeffs();
+            let dc = AdamStep { lr: 0.0, head: Some((row, 3, steps.colour.lr)), ..steps.colour };
+            rec.no_barrier_next();
+            self.adam.record_gated(rec, c.sh(), g.sh(), m_sh, v_sh, row * n, dc, gate)?;
+        }
+        Ok(())
     }
 }
 
@@ -333,7 +466,7 @@ pub fn evaluate_avatar(
     let mut renderer = Renderer::new(ctx)?;
     let mut report = EvalReport::default();
     for frame in frames {
-        avatar.pose(ctx, &data.skin_matrices(frame)?)?;
+        avatar.pose(ctx, &data.skin_matrices(frame)?, data.frame_time(frame))?;
         let dataset = data.as_dataset(&[frame]);
         let opts = EvalOptions { image_dir, ..EvalOptions::default() };
         let one = evaluate_with_images(ctx, &mut renderer, &avatar.posed, &dataset, dataset.cameras.iter(), &opts)?;
@@ -377,7 +510,18 @@ pub fn train_avatar(
         return Err(Error::InvalidArgument(format!("avatar: pose learning rate {}", config.pose_lr)));
     }
     let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
-    let avatar = GpuAvatar::new(ctx, &model, &data.rig)?;
+    let figure_height = f64::from((init_bounds.1 - init_bounds.0).max_element());
+    // The planes' box: the template's, 5% of the figure's height wider on every side.
+    let pad = glam::Vec3::splat(0.05 * figure_height as f32);
+    let decoder = config
+        .decoder
+        .as_ref()
+        .map(|d| {
+            let (lo, hi) = (init_bounds.0 - pad, init_bounds.1 + pad);
+            DecoderModel::new(d, lo.to_array(), hi.to_array(), figure_height as f32, config.seed)
+        })
+        .transpose()?;
+    let avatar = GpuAvatar::with_decoder(ctx, &model, &data.rig, decoder.as_ref(), config.deterministic)?;
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
     if train.is_empty() {
         return Err(Error::InvalidArgument("avatar: the dataset has no training frame".into()));
@@ -395,10 +539,6 @@ pub fn train_avatar(
     let joint_scratch = if config.refine_poses { Some(avatar.joint_scratch(ctx)?) } else { None };
     let grad_joints = Buffer::from_slice(ctx, "grad joints", &vec![0.0f32; joints * JOINT_GRAD_WIDTH as usize])?;
     let refine_from = (f64::from(config.refine_from.clamp(0.0, 1.0)) * f64::from(config.iterations)) as u32;
-    let figure_height = {
-        let b = &init_bounds;
-        f64::from((b.1 - b.0).max_element())
-    };
     let radius = f64::from(data.as_dataset(&train).normalization.radius);
     let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
     let exp_avg = GpuScene::zeros_like(ctx, &avatar.posed)?;
@@ -408,6 +548,11 @@ pub fn train_avatar(
     let position_lr = ExponentialLr::new(lr0, lr0 / 100.0, config.iterations);
     let mut lrs = LearningRates::new();
     lrs.set(groups::POSITION, 0.0).set(groups::ROTATION, 0.0);
+    if decoder.is_some() {
+        // The posed scene's log-scales and SH DC are the canonical ones plus the residuals,
+        // written each step: the canonical ones are trained instead (CanonicalAdam).
+        lrs.set(groups::SCALE, 0.0).set(groups::SH_DC, 0.0);
+    }
     let options = RenderOptions::default();
     let mut losses = Vec::with_capacity(config.iterations as usize);
     let mut order = crate::rng::ShuffledEpochs::new(targets.len(), config.seed ^ 0xa7a7);
@@ -415,7 +560,7 @@ pub fn train_avatar(
         let k = order.next_index();
         let (frame, local, target) = &targets[k];
         let skin = to_f32(&skin_matrices_f64(&data.rig, local, &corrections[k]));
-        avatar.pose(ctx, &skin)?;
+        avatar.pose(ctx, &skin, data.frame_time(frame))?;
         let view = StepView { camera: &frame.view.camera, target, mask: None, features: None, objects: None };
         let result =
             step.run(&avatar.posed, &exp_avg, &exp_avg_sq, &view, &options, config.lambda_dssim, &lrs, iteration)?;
@@ -425,9 +570,13 @@ pub fn train_avatar(
         if let Some(scratch) = refine {
             avatar.record_joint_backward(&mut rec, &step.grads.params, scratch, &grad_joints)?;
         }
-        let position = AdamStep::new(position_lr.at(iteration - 1) as f32, iteration);
-        let rotation = AdamStep::new(config.rotation_lr, iteration);
-        canonical_adam.record(&mut rec, &avatar, &step.grads.params, position, rotation, &step.grads.step_gate)?;
+        let mut steps = AvatarSteps::uniform(position_lr.at(iteration - 1) as f32, config.rotation_lr, iteration);
+        if let Some(d) = &config.decoder {
+            steps.plane.lr = d.plane_lr;
+            steps.mlp.lr = d.mlp_lr;
+            steps.regularizer = d.regularizer;
+        }
+        canonical_adam.record(&mut rec, &avatar, &step.grads.params, &steps, &step.grads.step_gate)?;
         rec.submit_and_wait()?;
         if refine.is_some() {
             let flat = grad_joints.download::<f32>(joints * JOINT_GRAD_WIDTH as usize)?;
@@ -451,6 +600,10 @@ pub fn train_avatar(
         }
     }
     let model = avatar.download(&model.joints, &model.weights)?;
+    let decoder = avatar.decoder().map(|d| d.download()).transpose()?;
+    if let Some(i) = decoder.as_ref().and_then(|d| d.planes.iter().chain(&d.mlp.flat).position(|v| !v.is_finite())) {
+        return Err(Error::InvalidArgument(format!("avatar: decoder parameter {i} became non-finite")));
+    }
     if let Some(i) = model.canonical.means.iter().flatten().position(|v| !v.is_finite()) {
         return Err(Error::InvalidArgument(format!("avatar: canonical position {} became non-finite", i / 3)));
     }
@@ -469,6 +622,7 @@ pub fn train_avatar(
         novel_poses,
         corrections,
         pose_vertex_error,
+        decoder,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

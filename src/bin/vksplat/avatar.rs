@@ -4,9 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use vksplat::avatar::dataset::{clip_time, PoseSpec};
 use vksplat::avatar::{
-    make_avatar_dataset, train_avatar, AvatarConfig, AvatarDataset, AvatarModel, GpuAvatar, SynthOptions, AVATAR_JSON,
-    SKIN_NPZ,
+    make_avatar_dataset, train_avatar, AvatarConfig, AvatarDataset, AvatarModel, DecoderConfig, DecoderModel,
+    GpuAvatar, PlaneKind, SynthOptions, AVATAR_JSON, DECODER_NPZ, SKIN_NPZ,
 };
 use vksplat::rig::Rig;
 use vksplat::vk::Context;
@@ -21,9 +22,11 @@ pub enum AvatarCommand {
     /// poses). Needs no device.
     MakeDataset(MakeDatasetArgs),
     /// Train an avatar: canonical Gaussians on the rig's template, skinned to each frame's pose,
-    /// rendered and back-propagated through the skinning. Writes OUT/canonical.ply,
-    /// OUT/skin.npz, OUT/avatar.json (with the held-out scores), OUT/eval/ (each held-out frame's
-    /// render beside its image) and a copy of the rig.
+    /// rendered and back-propagated through the skinning; with --planes, a decoder of feature
+    /// planes and an MLP adds per-Gaussian residuals before the skinning. Writes
+    /// OUT/canonical.ply, OUT/skin.npz, OUT/decoder.npz (with --planes), OUT/avatar.json (with
+    /// the held-out scores), OUT/eval/ (each held-out frame's render beside its image) and a
+    /// copy of the rig.
     Train(TrainArgs),
     /// Render a trained avatar from the cameras of a cameras.json, each posed by its pose file
     /// (DIR/<img_name>.json, the dataset layout) or all at --time: DIR/<img_name>.png or .exr
@@ -126,8 +129,31 @@ pub struct TrainArgs {
     /// height).
     #[arg(long, default_value_t = 5e-3)]
     pose_lr: f32,
+    /// The structure-aware decoder's feature planes: none, triplane (xy, xz, yz, summed) or
+    /// hexplane (also xt, yt, zt over the frame's time, multiplied).
+    #[arg(long, value_enum, default_value = "none")]
+    planes: PlanesArg,
+    /// Channels per plane texel.
+    #[arg(long, default_value_t = 16)]
+    plane_channels: u32,
+    /// The planes' spatial resolution per level.
+    #[arg(long, value_delimiter = ',', default_value = "32,64")]
+    plane_res: Vec<u32>,
+    /// A hexplane's texels along time.
+    #[arg(long, default_value_t = 25)]
+    time_res: u32,
+    /// The decoder MLP's hidden widths.
+    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    mlp_hidden: Vec<u32>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlanesArg {
+    None,
+    Triplane,
+    Hexplane,
 }
 
 #[derive(clap::Args)]
@@ -224,6 +250,20 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         refine_poses: args.refine_poses,
         pose_lr: args.pose_lr,
         eval_image_dir: Some(args.output.join("eval")),
+        decoder: match args.planes {
+            PlanesArg::None => None,
+            kind => Some(DecoderConfig {
+                planes: if kind == PlanesArg::Hexplane {
+                    PlaneKind::Hexplane { time_resolution: args.time_res }
+                } else {
+                    PlaneKind::Triplane
+                },
+                channels: args.plane_channels,
+                resolutions: args.plane_res.clone(),
+                hidden: args.mlp_hidden.clone(),
+                ..DecoderConfig::default()
+            }),
+        },
         ..AvatarConfig::default()
     };
     say!(
@@ -239,6 +279,9 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
     vksplat::io::save_ply(args.output.join("canonical.ply"), &result.model.canonical, None)?;
     result.model.save_skin(&args.output.join(SKIN_NPZ))?;
+    if let Some(d) = &result.decoder {
+        d.save(&args.output.join(DECODER_NPZ))?;
+    }
     // A glTF rig is copied beside the avatar; an SMPL-family model (not redistributable) is
     // referred to by its absolute path, with the dataset's betas.
     let smpl = data.rig_path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("npz"));
@@ -267,6 +310,7 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         "eval_views": scores(&result.eval_views),
         "novel_poses": scores(&result.novel_poses),
         "refine_poses": args.refine_poses,
+        "decoder": result.decoder.as_ref().map(|_| DECODER_NPZ),
         "pose_vertex_error": [result.pose_vertex_error.0, result.pose_vertex_error.1],
     });
     let text = serde_json::to_string_pretty(&json)?;
@@ -305,8 +349,8 @@ fn finite(v: f64) -> serde_json::Value {
     }
 }
 
-/// A trained avatar folder's rig and model.
-fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel), Box<dyn std::error::Error>> {
+/// A trained avatar folder's rig, model and decoder (when it has one).
+fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel, Option<DecoderModel>), Box<dyn std::error::Error>> {
     let desc_path = dir.join(AVATAR_JSON);
     let desc: serde_json::Value = serde_json::from_slice(
         &std::fs::read(&desc_path).map_err(|e| format!("{}: {e} (not an avatar folder?)", desc_path.display()))?,
@@ -318,17 +362,24 @@ fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel), Box<dyn std::error::Err
     let rig = vksplat::avatar::dataset::load_rig(&dir.join(rig_name), betas)?;
     let canonical = vksplat::io::load_ply(dir.join("canonical.ply"))?.scene;
     let model = AvatarModel::load(canonical, &dir.join(SKIN_NPZ), rig.joints.len())?;
-    Ok((rig, model))
+    let decoder_path = dir.join(DECODER_NPZ);
+    let decoder = if decoder_path.exists() { Some(DecoderModel::load(&decoder_path)?) } else { None };
+    Ok((rig, model, decoder))
 }
 
 fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
     let canonical_path = args.avatar.join("canonical.ply");
-    check_output(&args.output, &[("canonical", canonical_path.as_path())])?;
-    let (rig, model) = load_avatar(&args.avatar)?;
+    let (skin_path, decoder_path) = (args.avatar.join(SKIN_NPZ), args.avatar.join(DECODER_NPZ));
+    check_output(
+        &args.output,
+        &[("canonical", canonical_path.as_path()), ("skin", skin_path.as_path()), ("decoder", decoder_path.as_path())],
+    )?;
+    let (rig, model, decoder) = load_avatar(&args.avatar)?;
     let local = rig.local_pose(args.animation, args.time)?;
     let skin = rig.skin_matrices_world(&rig.world_matrices(&local));
-    let avatar = GpuAvatar::new(ctx, &model, &rig)?;
-    avatar.pose(ctx, &skin)?;
+    let avatar = GpuAvatar::with_decoder(ctx, &model, &rig, decoder.as_ref(), false)?;
+    let pose = PoseSpec::Animation { animation: args.animation, time: args.time };
+    avatar.pose(ctx, &skin, clip_time(&rig, &pose).unwrap_or(0.0))?;
     let posed = avatar.posed.download()?;
     vksplat::io::save_ply(&args.output, &posed, None)?;
     say!(
@@ -350,7 +401,7 @@ fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
     if cameras.is_empty() {
         return Err(format!("{}: no cameras", args.camera.display()).into());
     }
-    let (rig, model) = load_avatar(&args.avatar)?;
+    let (rig, model, decoder) = load_avatar(&args.avatar)?;
     // Every pose first: a bad pose file is an error before anything is written.
     let mut frames = Vec::with_capacity(cameras.len());
     for c in &cameras {
@@ -359,20 +410,20 @@ fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
         }
         let pose = match (&args.poses, args.time) {
             (Some(dir), _) => read_pose(&dir.join(format!("{}.json", c.name)), &c.name, &rig)?,
-            (None, Some(t)) => {
-                (vksplat::avatar::dataset::PoseSpec::Animation { animation: args.animation, time: t }, Vec::new())
-            }
+            (None, Some(t)) => (PoseSpec::Animation { animation: args.animation, time: t }, Vec::new()),
             (None, None) => unreachable!("checked above"),
         };
         let local = posed_locals(&rig, &pose.0, &pose.1)?;
-        frames.push((c, rig.skin_matrices_world(&rig.world_matrices(&local))));
+        // A time-aware decoder's time: the clip's, else the camera's place in the list.
+        let time = clip_time(&rig, &pose.0).unwrap_or(frames.len() as f32 / (cameras.len().max(2) - 1) as f32);
+        frames.push((c, rig.skin_matrices_world(&rig.world_matrices(&local)), time));
     }
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
-    let avatar = GpuAvatar::new(ctx, &model, &rig)?;
+    let avatar = GpuAvatar::with_decoder(ctx, &model, &rig, decoder.as_ref(), false)?;
     let mut renderer = vksplat::render::Renderer::new(ctx)?;
     let ext = if args.exr { "exr" } else { "png" };
-    for (c, skin) in &frames {
-        avatar.pose(ctx, skin)?;
+    for (c, skin, time) in &frames {
+        avatar.pose(ctx, skin, *time)?;
         let out = renderer.render(&avatar.posed, &c.camera, &vksplat::render::RenderOptions::default())?;
         vksplat::io::save_render(args.output.join(format!("{}.{ext}", c.name)), &out)?;
     }
