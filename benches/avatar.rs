@@ -8,11 +8,12 @@
 //! loss, backward, Adam) and of a whole avatar step (pose upload, skinning forward, the step,
 //! skinning backward and canonical Adam), alternating per repetition so both share the machine's
 //! load, and their ratio; the same with the default structure-aware decoder (a triplane of 16
-//! channels at 32 and 64 texels and an MLP 36-64-64-13: its forward and backward + Adam GPU
+//! channels at 32 and 64 texels and an MLP 36-32-32-13: its forward and backward + Adam GPU
 //! times and its whole step); then the feature planes at the canonical means: a hexplane of
 //! 4DGaussians' default shape (32 channels, spatial 64 and 128, time 25, multiplied) over the
 //! template's box, the median GPU ms of its forward (locate + sample), its backward in the
-//! device's atomic mode and in the deterministic mode, and its regularisers. Writes
+//! device's atomic mode and in the deterministic mode, and its regularisers; and the per-row MLP
+//! (36-32-32-13 and 36-64-64-13) in each variant, forward and backward. Writes
 //! target/bench/avatar.json.
 
 use std::time::Instant;
@@ -21,7 +22,9 @@ use vksplat::attributes::{groups, LearningRates};
 use vksplat::avatar::synth::{frame_camera, render_skinned_mesh};
 use vksplat::avatar::{AvatarModel, AvatarSteps, CanonicalAdam, DecoderConfig, DecoderModel, GpuAvatar, SynthOptions};
 use vksplat::bench::median;
-use vksplat::kernels::{FeaturePlanes, FeatureRows, GpuPlanes, PlaneLayout, PlaneRegularizer};
+use vksplat::kernels::{
+    FeaturePlanes, FeatureRows, GpuMlp, GpuPlanes, Mlp, MlpParams, MlpVariant, PlaneLayout, PlaneRegularizer,
+};
 use vksplat::render::BackwardMode;
 use vksplat::render::{GpuScene, RenderOptions};
 use vksplat::rig::{gaussians_on_surface, Rig};
@@ -111,6 +114,15 @@ fn run() -> vksplat::Result<()> {
         let a = median(&mut variants[0].6);
         let d = median(&mut variants[1].6);
         let planes = plane_timings(&ctx, &model.canonical.means, runs)?;
+        for dims in [[36u32, 32, 32, 13], [36, 64, 64, 13]] {
+            for (variant, forward, backward) in mlp_timings(&ctx, &dims, n as u32, runs)? {
+                println!("        MLP {dims:?} {variant:?}: forward {forward:.3} ms GPU, backward (with input gradients) {backward:.3} ms GPU");
+                json.push(serde_json::json!({
+                    "bench": "avatar_mlp", "device": info.name, "rows": n, "dims": dims, "variant": format!("{variant:?}"),
+                    "runs": runs, "forward_gpu_median_ms": forward, "backward_gpu_median_ms": backward,
+                }));
+            }
+        }
         let ((forward, backward), (dec_forward, dec_backward)) = (gpu[0], gpu[1]);
         println!(
             "{n:>7} Gaussians, {size}x{size}: skinning forward {forward:.3} ms GPU, backward + Adam {backward:.3} ms GPU; \
@@ -118,7 +130,7 @@ fn run() -> vksplat::Result<()> {
             a / p
         );
         println!(
-            "        with the default decoder (triplane C16 [32, 64], MLP 36-64-64-13): forward {dec_forward:.3} ms GPU, \
+            "        with the default decoder (triplane C16 [32, 64], MLP 36-32-32-13): forward {dec_forward:.3} ms GPU, \
              backward + Adam {dec_backward:.3} ms GPU; avatar step {d:.2} ms (ratio to plain {:.3})",
             d / p
         );
@@ -163,6 +175,41 @@ fn bounds(means: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
         }
     }
     (lo, hi)
+}
+
+/// Each MLP variant's forward and backward (parameter and input gradients) over `n` rows.
+fn mlp_timings(
+    ctx: &std::sync::Arc<vksplat::vk::Context>,
+    dims: &[u32],
+    n: u32,
+    runs: usize,
+) -> vksplat::Result<Vec<(MlpVariant, f64, f64)>> {
+    let mut passes = Mlp::new(ctx, dims)?;
+    let count = MlpParams::count(dims);
+    let params = MlpParams { dims: dims.to_vec(), flat: (0..count).map(|i| ((i % 13) as f32 - 6.0) * 0.02).collect() };
+    let mlp = GpuMlp::upload(ctx, &params)?;
+    let (din, dout) = (dims[0], dims[dims.len() - 1]);
+    let inputs: Vec<f32> = (0..n * din).map(|i| ((i % 11) as f32 - 5.0) * 0.1).collect();
+    let inputs = Buffer::from_slice(ctx, "mlp inputs", &inputs)?;
+    let outputs = Buffer::with_len::<f32>(ctx, "mlp outputs", (n * dout) as usize)?;
+    let grad_in = Buffer::with_len::<f32>(ctx, "mlp input gradients", (n * din) as usize)?;
+    let mut out = Vec::new();
+    for variant in [MlpVariant::PerRow, MlpVariant::PerRowSharedWeights, MlpVariant::Tiled] {
+        if passes.set_variant(variant).is_err() {
+            continue;
+        }
+        let scratch = passes.scratch(ctx, n)?;
+        let (i, o, gi) = (
+            FeatureRows::packed(&inputs, din),
+            FeatureRows::packed(&outputs, dout),
+            FeatureRows::packed(&grad_in, din),
+        );
+        let forward = common::time_recording(ctx, runs, |rec| passes.record_forward(rec, &mlp, n, i, o))?;
+        let backward =
+            common::time_recording(ctx, runs, |rec| passes.record_backward(rec, &mlp, n, i, o, Some(gi), &scratch))?;
+        out.push((variant, forward, backward));
+    }
+    Ok(out)
 }
 
 struct PlaneTimings {

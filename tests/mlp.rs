@@ -2,9 +2,10 @@
 //! - networks of 1 to 4 layers (1 to 128 inputs, up to 64 wide; one too large for shared
 //!   memory), 0, 1, 33 and 9,000 rows (two backward dispatches), inputs and outputs inside
 //!   wider strided rows, outputs poisoned (the rows' other floats must stay);
-//! - the forward with the parameters from the buffer and from shared memory (the same bits);
-//! - the backward: the parameter gradient and the input gradients into poisoned buffers,
-//!   bit-identical run to run, without input gradients too;
+//! - every variant: row tiles with the activations in shared memory, one invocation per row
+//!   with the parameters from the buffer and from shared memory (those two the same bits);
+//! - the backward of both shapes: the parameter gradient and the input gradients into poisoned
+//!   buffers, bit-identical run to run, without input gradients too;
 //! - the reference's input gradient against central differences;
 //! - misuse is an error.
 
@@ -13,7 +14,7 @@ mod common;
 use common::mlp::{away_from_kinks, random_params};
 use common::Gen;
 
-use vksplat::kernels::{FeatureRows, GpuMlp, Mlp, MlpParams, MlpWeightsIn};
+use vksplat::kernels::{FeatureRows, GpuMlp, Mlp, MlpParams, MlpVariant};
 use vksplat::reference::adapter as reference;
 use vksplat::vk::{Buffer, Recorder};
 
@@ -59,7 +60,7 @@ fn unpad(all: &[f32], n: usize, width: usize, pad: (u32, u32), what: &str) -> Ve
     out
 }
 
-fn forward(mlp_passes: &Mlp, mlp: &GpuMlp, inputs: &[f32], n: usize, weights_in: MlpWeightsIn) -> Vec<f32> {
+fn forward(mlp_passes: &Mlp, mlp: &GpuMlp, inputs: &[f32], n: usize) -> Vec<f32> {
     let ctx = common::ctx();
     let dims = mlp_passes.dims();
     let (din, dout) = (dims[0] as usize, *dims.last().expect("dims") as usize);
@@ -68,14 +69,7 @@ fn forward(mlp_passes: &Mlp, mlp: &GpuMlp, inputs: &[f32], n: usize, weights_in:
     let out = Buffer::from_slice(&ctx, "outputs", &vec![SENTINEL; out_len]).expect("outputs");
     let mut rec = Recorder::new(&ctx).expect("recorder");
     mlp_passes
-        .record_forward(
-            &mut rec,
-            mlp,
-            n as u32,
-            rows(&input_buf, din as u32, IN_PAD),
-            rows(&out, dout as u32, OUT_PAD),
-            weights_in,
-        )
+        .record_forward(&mut rec, mlp, n as u32, rows(&input_buf, din as u32, IN_PAD), rows(&out, dout as u32, OUT_PAD))
         .expect("forward");
     rec.submit_and_wait().expect("submit");
     common::assert_validation_clean(&ctx);
@@ -127,67 +121,76 @@ fn backward(
 }
 
 #[test]
-fn forward_matches_the_reference_from_the_buffer_and_shared_memory() {
+fn forward_matches_the_reference_in_every_variant() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("mlp_forward");
     let mut g = Gen(&mut rng);
     for dims in shapes() {
-        let passes = Mlp::new(&ctx, &dims).expect("passes");
+        let mut passes = Mlp::new(&ctx, &dims).expect("passes");
         let params = random_params(&mut g, &dims);
         let mlp = GpuMlp::upload(&ctx, &params).expect("mlp");
         let flat = f64s(&params.flat);
         let fits = MlpParams::count(&dims) * 4 <= ctx.info().max_shared_memory as usize;
         for n in [0usize, 1, 33, 9000] {
             let inputs = away_from_kinks(&mut g, &dims, &params, n);
-            let got = forward(&passes, &mlp, &inputs, n, MlpWeightsIn::Buffer);
             let din = dims[0] as usize;
             let dout = *dims.last().expect("dims") as usize;
-            for r in 0..n {
-                let want = reference::forward(&dims, &flat, &f64s(&inputs[r * din..(r + 1) * din]));
-                let want = want.last().expect("layers");
-                for k in 0..dout {
-                    let v = got[r * dout + k];
+            let mut per_row = None;
+            for variant in [MlpVariant::Tiled, MlpVariant::PerRow, MlpVariant::PerRowSharedWeights] {
+                if variant == MlpVariant::PerRowSharedWeights && !fits {
                     assert!(
-                        v.is_finite() && (f64::from(v) - want[k]).abs() <= 1e-5 * (1.0 + want[k].abs()),
-                        "{dims:?} n={n}: row {r} output {k}: gpu {v} want {}",
-                        want[k]
+                        passes.set_variant(variant).is_err(),
+                        "{dims:?}: {} parameters in shared memory",
+                        flat.len()
                     );
+                    continue;
                 }
-            }
-            if fits {
-                let shared = forward(&passes, &mlp, &inputs, n, MlpWeightsIn::Shared);
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&got), bits(&shared), "{dims:?} n={n}: shared-memory weights give other bits");
-            } else {
-                let ctx = common::ctx();
-                let buf = Buffer::with_len::<f32>(&ctx, "x", 64).expect("buffer");
-                let mut rec = Recorder::new(&ctx).expect("recorder");
-                let r = FeatureRows::packed(&buf, 1);
-                assert!(
-                    passes.record_forward(&mut rec, &mlp, 0, r, r, MlpWeightsIn::Shared).is_err(),
-                    "{dims:?}: {} parameters in shared memory",
-                    MlpParams::count(&dims)
-                );
+                passes.set_variant(variant).expect("variant");
+                let got = forward(&passes, &mlp, &inputs, n);
+                for r in 0..n {
+                    let want = reference::forward(&dims, &flat, &f64s(&inputs[r * din..(r + 1) * din]));
+                    let want = want.last().expect("layers");
+                    for k in 0..dout {
+                        let v = got[r * dout + k];
+                        assert!(
+                            v.is_finite() && (f64::from(v) - want[k]).abs() <= 1e-5 * (1.0 + want[k].abs()),
+                            "{dims:?} n={n} {variant:?}: row {r} output {k}: gpu {v} want {}",
+                            want[k]
+                        );
+                    }
+                }
+                let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
+                match variant {
+                    MlpVariant::PerRow => per_row = Some(bits),
+                    MlpVariant::PerRowSharedWeights => {
+                        assert_eq!(
+                            per_row.as_ref(),
+                            Some(&bits),
+                            "{dims:?} n={n}: shared-memory weights give other bits"
+                        )
+                    }
+                    MlpVariant::Tiled | MlpVariant::Auto => {}
+                }
             }
         }
     }
 }
 
 #[test]
-fn backward_matches_the_reference() {
+fn backward_matches_the_reference_in_both_shapes() {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test("mlp_backward");
     let mut g = Gen(&mut rng);
     for dims in shapes() {
-        let passes = Mlp::new(&ctx, &dims).expect("passes");
+        let mut passes = Mlp::new(&ctx, &dims).expect("passes");
         let params = random_params(&mut g, &dims);
         let mlp = GpuMlp::upload(&ctx, &params).expect("mlp");
         let flat = f64s(&params.flat);
         let (din, dout) = (dims[0] as usize, *dims.last().expect("dims") as usize);
+        // 9,000 rows: 282 chunks of 32 (two per-row dispatches of 256), 563 tiles of 16.
         for n in [0usize, 1, 33, 9000] {
             let inputs = away_from_kinks(&mut g, &dims, &params, n);
             let grad_out: Vec<f32> = (0..n * dout).map(|_| g.range(-1.0, 1.0)).collect();
-            let (got, got_inputs) = backward(&passes, &mlp, &inputs, &grad_out, n, true);
             let mut want = vec![0.0f64; flat.len()];
             let mut want_inputs = Vec::with_capacity(n * din);
             for r in 0..n {
@@ -196,25 +199,30 @@ fn backward_matches_the_reference() {
                 want_inputs.extend(reference::backward(&dims, &flat, &x, &up, &mut want));
             }
             let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
-            for (p, (&a, &b)) in got.iter().zip(&want).enumerate() {
-                assert!(
-                    a.is_finite() && (f64::from(a) - b).abs() <= 2e-5 * scale,
-                    "{dims:?} n={n}: parameter {p}: gpu {a} want {b}"
+            for variant in [MlpVariant::Tiled, MlpVariant::PerRow] {
+                passes.set_variant(variant).expect("variant");
+                let (got, got_inputs) = backward(&passes, &mlp, &inputs, &grad_out, n, true);
+                for (p, (&a, &b)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        a.is_finite() && (f64::from(a) - b).abs() <= 2e-5 * scale,
+                        "{dims:?} n={n} {variant:?}: parameter {p}: gpu {a} want {b}"
+                    );
+                }
+                assert_eq!(got_inputs.len(), want_inputs.len());
+                for (i, (&a, &b)) in got_inputs.iter().zip(&want_inputs).enumerate() {
+                    assert!(
+                        a.is_finite() && (f64::from(a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                        "{dims:?} n={n} {variant:?}: input gradient {i}: gpu {a} want {b}"
+                    );
+                }
+                let (again, _) = backward(&passes, &mlp, &inputs, &grad_out, n, false);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&got),
+                    bits(&again),
+                    "{dims:?} n={n} {variant:?}: the parameter gradient differs run to run (or with input gradients)"
                 );
             }
-            for (i, (&a, &b)) in got_inputs.iter().zip(&want_inputs).enumerate() {
-                assert!(
-                    a.is_finite() && (f64::from(a) - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "{dims:?} n={n}: input gradient {i}: gpu {a} want {b}"
-                );
-            }
-            let (again, _) = backward(&passes, &mlp, &inputs, &grad_out, n, false);
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(
-                bits(&got),
-                bits(&again),
-                "{dims:?} n={n}: the parameter gradient differs run to run (or with input gradients)"
-            );
         }
     }
 }
@@ -271,24 +279,24 @@ fn misuse_is_an_error() {
     let mlp = GpuMlp::upload(&ctx, &random_params(&mut g, &[4, 8, 3])).expect("mlp");
     let buf = Buffer::with_len::<f32>(&ctx, "rows", 40).expect("buffer");
     let scratch = passes.scratch(&ctx, 4).expect("scratch");
+    let mut tiled = Mlp::new(&ctx, &[4, 8, 3]).expect("passes");
+    tiled.set_variant(MlpVariant::Tiled).expect("variant");
+    let tiled_scratch = tiled.scratch(&ctx, 5).expect("scratch");
+    let mut per_row = Mlp::new(&ctx, &[4, 8, 3]).expect("passes");
+    per_row.set_variant(MlpVariant::PerRow).expect("variant");
     let mut rec = Recorder::new(&ctx).expect("recorder");
     let (inputs, outputs) = (FeatureRows::packed(&buf, 4), FeatureRows::packed(&buf, 3));
-    assert!(
-        passes.record_forward(&mut rec, &other, 5, inputs, outputs, MlpWeightsIn::Auto).is_err(),
-        "another network's widths"
-    );
-    assert!(
-        passes.record_forward(&mut rec, &mlp, 11, inputs, outputs, MlpWeightsIn::Auto).is_err(),
-        "rows past the inputs"
-    );
+    assert!(passes.record_forward(&mut rec, &other, 5, inputs, outputs).is_err(), "another network's widths");
+    assert!(passes.record_forward(&mut rec, &mlp, 11, inputs, outputs).is_err(), "rows past the inputs");
     let narrow = FeatureRows { buffer: &buf, stride: 3, offset: 0 };
-    assert!(
-        passes.record_forward(&mut rec, &mlp, 5, narrow, outputs, MlpWeightsIn::Auto).is_err(),
-        "inputs wider than their rows"
-    );
+    assert!(passes.record_forward(&mut rec, &mlp, 5, narrow, outputs).is_err(), "inputs wider than their rows");
     assert!(
         passes.record_backward(&mut rec, &mlp, 5, inputs, outputs, None, &scratch).is_err(),
         "rows past the scratch"
+    );
+    assert!(
+        per_row.record_backward(&mut rec, &mlp, 5, inputs, outputs, None, &tiled_scratch).is_err(),
+        "a tiled scratch for the per-row backward"
     );
     drop(rec);
     common::assert_validation_clean(&ctx);

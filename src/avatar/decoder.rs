@@ -16,10 +16,10 @@ use std::path::Path;
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::io::{load_npz, save_npz_f32};
+use crate::io::{load_npz, save_npz_f32, Npz};
 use crate::kernels::{
-    groups_1d, Adam, AdamStep, FeaturePlanes, FeatureRows, GpuMlp, GpuPlanes, Mlp, MlpParams, MlpScratch, MlpWeightsIn,
-    PlaneCombine, PlaneLayout, PlaneRegularizer, PlaneScratch,
+    groups_1d, Adam, AdamStep, FeaturePlanes, FeatureRows, GpuMlp, GpuPlanes, Mlp, MlpParams, MlpScratch, PlaneCombine,
+    PlaneLayout, PlaneRegularizer, PlaneScratch,
 };
 use crate::render::{BackwardMode, GpuScene};
 use crate::shaders::{self, spec};
@@ -69,7 +69,7 @@ pub struct DecoderConfig {
 }
 
 impl Default for DecoderConfig {
-    /// A triplane of 16 channels at 32 and 64 texels, an MLP of two hidden layers of 64, plane
+    /// A triplane of 16 channels at 32 and 64 texels, an MLP of two hidden layers of 32, plane
     /// rate 2e-3 and MLP rate 1e-3, 4DGaussians' regulariser weights (TV 1e-4, time smoothness
     /// 1e-3, time L1 1e-4).
     fn default() -> Self {
@@ -77,7 +77,7 @@ impl Default for DecoderConfig {
             planes: PlaneKind::Triplane,
             channels: 16,
             resolutions: vec![32, 64],
-            hidden: vec![64, 64],
+            hidden: vec![32, 32],
             plane_lr: 2e-3,
             mlp_lr: 1e-3,
             regularizer: PlaneRegularizer { tv: 1e-4, time_smoothness: 1e-3, time_l1: 1e-4 },
@@ -147,6 +147,15 @@ impl DecoderModel {
     /// (lo, hi) and `layout` (channels, combine 0 sum / 1 product, time resolution or 0, the
     /// resolutions), integers as float32.
     pub fn save(&self, path: &Path) -> Result<()> {
+        let arrays = self.arrays("");
+        let refs: Vec<(&str, &[usize], &[f32])> =
+            arrays.iter().map(|(a, s, v)| (a.as_str(), s.as_slice(), v.as_slice())).collect();
+        save_npz_f32(path, &refs)
+    }
+
+    /// The arrays [`save`](Self::save) writes, each name after `prefix` (a checkpoint nests
+    /// them).
+    pub fn arrays(&self, prefix: &str) -> Vec<(String, Vec<usize>, Vec<f32>)> {
         let l = &self.layout;
         let mut layout = vec![
             l.channels as f32,
@@ -156,25 +165,29 @@ impl DecoderModel {
         layout.extend(l.resolutions.iter().map(|&r| r as f32));
         let dims: Vec<f32> = self.mlp.dims.iter().map(|&d| d as f32).collect();
         let bounds: Vec<f32> = l.lo.iter().chain(&l.hi).copied().collect();
-        save_npz_f32(
-            path,
-            &[
-                ("planes", &[self.planes.len()], &self.planes),
-                ("mlp", &[self.mlp.flat.len()], &self.mlp.flat),
-                ("mlp_dims", &[dims.len()], &dims),
-                ("scales", &[4], &self.scales),
-                ("box", &[6], &bounds),
-                ("layout", &[layout.len()], &layout),
-            ],
-        )
+        let one = |name: &str, v: Vec<f32>| (format!("{prefix}{name}"), vec![v.len()], v);
+        vec![
+            one("planes", self.planes.clone()),
+            one("mlp", self.mlp.flat.clone()),
+            one("mlp_dims", dims),
+            one("scales", self.scales.to_vec()),
+            one("box", bounds),
+            one("layout", layout),
+        ]
     }
 
     /// Reads [`DECODER_NPZ`]; errors name the file and the array.
     pub fn load(path: &Path) -> Result<Self> {
-        let npz = load_npz(path)?;
+        Self::from_npz(&load_npz(path)?, "", path)
+    }
+
+    /// The decoder of the arrays named after `prefix` in `npz` (read from `path`, which errors
+    /// name).
+    pub fn from_npz(npz: &Npz, prefix: &str, path: &Path) -> Result<Self> {
         let bad = |why: String| Error::Format { path: path.to_path_buf(), reason: why };
         let get = |name: &str| -> Result<Vec<f64>> {
-            Ok(npz.get(name).ok_or_else(|| bad(format!("no array {name:?}")))?.to_f64())
+            let full = format!("{prefix}{name}");
+            Ok(npz.get(&full).ok_or_else(|| bad(format!("no array {full:?}")))?.to_f64())
         };
         let int = |v: f64, what: &str| -> Result<u32> {
             if v >= 0.0 && v.fract() == 0.0 && v <= f64::from(u32::MAX) {
@@ -415,7 +428,7 @@ impl GpuDecoder {
         )?;
         let inputs = FeatureRows::packed(&self.inputs, self.d0());
         let outputs = FeatureRows::packed(&self.outputs, DECODER_OUT);
-        self.mlp_passes.record_forward(rec, &self.mlp, self.n, inputs, outputs, MlpWeightsIn::Auto)?;
+        self.mlp_passes.record_forward(rec, &self.mlp, self.n, inputs, outputs)?;
         let bindings = ResidualBindings {
             outputs: &self.outputs,
             means: canonical.means(),

@@ -4,12 +4,14 @@
 //! ([`decoder`]). The rigs and the skinning kernels are [`crate::rig`] and
 //! [`crate::kernels::Skinning`].
 
+pub mod checkpoint;
 pub mod dataset;
 pub mod decoder;
 pub mod pose;
 pub mod synth;
 pub mod train;
 
+pub use checkpoint::{AvatarCheckpoint, AVATAR_CHECKPOINT};
 pub use dataset::{AvatarDataset, AvatarFrame, FrameSplit, AVATAR_JSON};
 pub use decoder::{DecoderConfig, DecoderModel, DecoderScales, GpuDecoder, PlaneKind, DECODER_NPZ};
 pub use synth::{make_avatar_dataset, render_skinned_mesh, SynthOptions, SynthSummary};

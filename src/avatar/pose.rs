@@ -168,6 +168,20 @@ impl PoseAdam {
         Self { m: vec![0.0; count], v: vec![0.0; count], steps: 0 }
     }
 
+    /// Its state as JSON (checkpoints; f64 round-trips exactly).
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({ "m": self.m, "v": self.v, "steps": self.steps })
+    }
+
+    /// The state [`to_json`](Self::to_json) wrote, or None for anything else.
+    pub fn from_json(v: &serde_json::Value) -> Option<Self> {
+        let list = |k: &str| -> Option<Vec<f64>> { v.get(k)?.as_array()?.iter().map(|x| x.as_f64()).collect() };
+        let (m, s) = (list("m")?, list("v")?);
+        let steps = u32::try_from(v.get("steps")?.as_u64()?).ok()?;
+        (m.len() == s.len() && s.iter().all(|x| x.is_finite() && *x >= 0.0) && m.iter().all(|x| x.is_finite()))
+            .then_some(Self { m, v: s, steps })
+    }
+
     /// The step to retract by for gradient `grad`, rates `lr` per parameter.
     pub fn step(&mut self, grad: &[f64], lr: impl Fn(usize) -> f64) -> Vec<f64> {
         const B1: f64 = 0.9;

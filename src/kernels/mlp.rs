@@ -1,10 +1,13 @@
 //! A small MLP per row, for any consumer (the avatar's plane decoder, issue 12 item 5): rows of
 //! a strided input buffer through a [`GpuMlp`] (ReLU hidden layers, a linear last layer;
-//! glsl/lib/mlp.glsl) into rows of an output buffer (glsl/train/mlp_forward.comp, or
-//! mlp_forward_shared.comp with the parameters in shared memory), and the backward: the
-//! parameter gradient summed over rows in a fixed order and each row's input gradient
-//! (glsl/train/mlp_backward.comp, then mlp_grad_reduce). Semantics: `reference::adapter`'s
-//! `forward`, `backward` and `input_gradient`.
+//! glsl/lib/mlp.glsl) into rows of an output buffer, and the backward: the parameter gradient
+//! summed over rows in a fixed order and each row's input gradient. Two shapes
+//! ([`MlpVariant`]): row tiles with the activations in shared memory (glsl/train/
+//! mlp_forward_tiled.comp, mlp_backward_tiled.comp), or one invocation per row
+//! (mlp_forward.comp, mlp_forward_shared.comp with the parameters in shared memory,
+//! mlp_backward.comp; the default where measured so far); both backwards end in
+//! mlp_grad_reduce. Semantics: `reference::adapter`'s
+//! `forward` and `backward` (which also returns the input gradient).
 
 use std::sync::Arc;
 
@@ -15,22 +18,32 @@ use crate::shaders::{self, spec};
 use crate::vk::{Buffer, Context, Pass, Recorder};
 
 const WANTED_WG: u32 = 64;
-/// Rows per workgroup of the backward (glsl `CHUNK`).
+/// Rows per workgroup of the per-row backward (glsl `CHUNK`).
 const CHUNK: u32 = 32;
-/// The backward's workgroups (partial rows, one chunk each) per dispatch at most.
+/// Rows per workgroup of the tiled passes (glsl `MLP_TILE`).
+const TILE: u32 = 16;
+/// The backward's workgroups (partial rows, one chunk or tile each) per dispatch at most.
 const MAX_ROWS: u32 = 256;
+const MAX_TILED_ROWS: u32 = 1024;
 
-/// Where the forward reads the parameters from.
+/// The passes' shape.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum MlpWeightsIn {
-    /// Shared memory when the network's parameters fit the device's shared memory, else the
-    /// buffer.
+pub enum MlpVariant {
+    /// `PerRowSharedWeights` where the network fits shared memory, else `PerRow`: the fastest
+    /// measured on lavapipe (benches/avatar.rs: the tiled forward took 2.0× and its backward
+    /// 0.93× the per-row passes' time for a 36-64-64-13 network at 10,000 rows); no GPU
+    /// measurement yet.
     #[default]
     Auto,
-    /// Every invocation reads them from the parameter buffer.
-    Buffer,
-    /// The workgroup copies them into shared memory first (an error for a larger network).
-    Shared,
+    /// A workgroup per tile of 16 rows, the activations in shared memory, each invocation a
+    /// share of the (row, output) pairs of a layer (mlp_forward_tiled, mlp_backward_tiled).
+    Tiled,
+    /// One invocation per row, its activations in its own arrays, the parameters read from
+    /// their buffer (mlp_forward, mlp_backward).
+    PerRow,
+    /// As `PerRow`, the forward's parameters copied into shared memory first (where they fit
+    /// the device's shared memory; the backward is `PerRow`'s).
+    PerRowSharedWeights,
 }
 
 crate::bindings! {
@@ -82,6 +95,7 @@ pub struct MlpScratch {
     n: u32,
     rows: u32,
     params: u32,
+    tiled: bool,
     partials: Buffer,
     dummy: Buffer,
 }
@@ -97,9 +111,12 @@ pub struct Mlp {
     dims: Vec<u32>,
     forward: Pass<ForwardBindings<'static>>,
     forward_shared: Option<Pass<ForwardBindings<'static>>>,
+    forward_tiled: Pass<ForwardBindings<'static>>,
     backward: Pass<BackwardBindings<'static>>,
+    backward_tiled: Pass<BackwardBindings<'static>>,
     reduce: Pass<ReduceBindings<'static>>,
     wg: u32,
+    variant: MlpVariant,
 }
 
 impl Mlp {
@@ -126,10 +143,45 @@ impl Mlp {
             } else {
                 None
             },
+            forward_tiled: Pass::new(ctx, shaders::MLP_FORWARD_TILED, &with(wg)[1..])?,
             backward: Pass::new(ctx, shaders::MLP_BACKWARD, &with(CHUNK))?,
+            backward_tiled: Pass::new(ctx, shaders::MLP_BACKWARD_TILED, &with(wg)[1..])?,
             reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
             wg,
+            variant: if fits { MlpVariant::PerRowSharedWeights } else { MlpVariant::PerRow },
         })
+    }
+
+    /// The shape the passes record from now on; `PerRowSharedWeights` is refused for a network
+    /// too large for the device's shared memory. `Auto` is resolved here.
+    pub fn set_variant(&mut self, variant: MlpVariant) -> Result<()> {
+        let variant = match variant {
+            MlpVariant::Auto if self.forward_shared.is_some() => MlpVariant::PerRowSharedWeights,
+            MlpVariant::Auto => MlpVariant::PerRow,
+            v => v,
+        };
+        if variant == MlpVariant::PerRowSharedWeights && self.forward_shared.is_none() {
+            return Err(Error::InvalidArgument(format!(
+                "an MLP of {} parameters does not fit the device's shared memory ({} bytes)",
+                MlpParams::count(&self.dims),
+                self.forward.context().info().max_shared_memory
+            )));
+        }
+        self.variant = variant;
+        Ok(())
+    }
+
+    /// The variant in use (never `Auto`).
+    pub fn variant(&self) -> MlpVariant {
+        self.variant
+    }
+
+    /// Rows per partial row of the backward, and partial rows per dispatch.
+    fn backward_shape(&self, n: u32) -> (u32, u32) {
+        match self.variant {
+            MlpVariant::Tiled => (TILE, n.div_ceil(TILE).clamp(1, MAX_TILED_ROWS)),
+            _ => (CHUNK, n.div_ceil(CHUNK).clamp(1, MAX_ROWS)),
+        }
     }
 
     pub fn dims(&self) -> &[u32] {
@@ -154,15 +206,17 @@ impl Mlp {
         self.dims[self.dims.len() - 1]
     }
 
-    /// Scratch for [`record_backward`](Self::record_backward) over up to `n` rows.
+    /// Scratch for [`record_backward`](Self::record_backward) over up to `n` rows in the
+    /// current variant's shape.
     pub fn scratch(&self, ctx: &Arc<Context>, n: u32) -> Result<MlpScratch> {
-        let rows = n.div_ceil(CHUNK).clamp(1, MAX_ROWS);
+        let (_, rows) = self.backward_shape(n);
         let params = MlpParams::count(&self.dims) as u32;
         let len = check_len("mlp partials", params as usize * rows as usize)?;
         Ok(MlpScratch {
             n,
             rows,
             params,
+            tiled: self.variant == MlpVariant::Tiled,
             partials: Buffer::with_len::<f32>(ctx, "mlp partials", len as usize)?,
             dummy: Buffer::with_len::<f32>(ctx, "mlp no input gradient", 1)?,
         })
@@ -177,21 +231,14 @@ impl Mlp {
         n: u32,
         inputs: FeatureRows<'a>,
         outputs: FeatureRows<'a>,
-        weights_in: MlpWeightsIn,
     ) -> Result<()> {
         self.check_mlp(mlp)?;
         inputs.check("mlp inputs", n, self.inputs())?;
         outputs.check("mlp outputs", n, self.outputs())?;
-        let pass = match weights_in {
-            MlpWeightsIn::Auto => self.forward_shared.as_ref().unwrap_or(&self.forward),
-            MlpWeightsIn::Buffer => &self.forward,
-            MlpWeightsIn::Shared => self.forward_shared.as_ref().ok_or_else(|| {
-                Error::InvalidArgument(format!(
-                    "an MLP of {} parameters does not fit the device's shared memory ({} bytes)",
-                    mlp.param_count(),
-                    self.forward.context().info().max_shared_memory
-                ))
-            })?,
+        let (pass, rows_per_group) = match self.variant {
+            MlpVariant::Tiled => (&self.forward_tiled, TILE),
+            MlpVariant::PerRow | MlpVariant::Auto => (&self.forward, self.wg),
+            MlpVariant::PerRowSharedWeights => (self.forward_shared.as_ref().unwrap_or(&self.forward), self.wg),
         };
         if n == 0 {
             return Ok(());
@@ -204,7 +251,7 @@ impl Mlp {
             out_offset: outputs.offset,
         };
         let bindings = ForwardBindings { inputs: inputs.buffer, weights: &mlp.params, outputs: outputs.buffer };
-        let groups = groups_1d(self.forward.context().info(), u64::from(n).div_ceil(u64::from(self.wg)))?;
+        let groups = groups_1d(self.forward.context().info(), u64::from(n).div_ceil(u64::from(rows_per_group)))?;
         rec.dispatch(pass, &bindings, bytemuck::bytes_of(&push), groups)
     }
 
@@ -223,11 +270,13 @@ impl Mlp {
         scratch: &'a MlpScratch,
     ) -> Result<()> {
         self.check_mlp(mlp)?;
-        if n > scratch.n || scratch.params != mlp.param_count() {
+        let tiled = self.variant == MlpVariant::Tiled;
+        if n > scratch.n || scratch.params != mlp.param_count() || scratch.tiled != tiled {
             return Err(Error::InvalidArgument(format!(
-                "mlp scratch for {} rows and {} parameters, used for {n} and {}",
+                "mlp scratch for {} rows and {} parameters (tiled: {}), used for {n} and {} (tiled: {tiled})",
                 scratch.n,
                 scratch.params,
+                scratch.tiled,
                 mlp.param_count()
             )));
         }
@@ -252,7 +301,9 @@ impl Mlp {
             groups_1d(self.reduce.context().info(), u64::from(mlp.param_count()).div_ceil(u64::from(self.wg)))?;
         // The chunks in dispatches of `rows` workgroups, each reduced into the gradient (the
         // first overwriting it), in chunk order.
-        let chunks = n.div_ceil(CHUNK);
+        let (rows_per_group, _) = self.backward_shape(n);
+        let chunks = n.div_ceil(rows_per_group);
+        let pass = if tiled { &self.backward_tiled } else { &self.backward };
         let mut base = 0;
         while base < chunks {
             let push = BackwardPush {
@@ -266,7 +317,7 @@ impl Mlp {
                 chunk_base: base,
                 input_grads: u32::from(grad_inputs.is_some()),
             };
-            rec.dispatch(&self.backward, &bindings, bytemuck::bytes_of(&push), [scratch.rows, 1, 1])?;
+            rec.dispatch(pass, &bindings, bytemuck::bytes_of(&push), [scratch.rows, 1, 1])?;
             let reduce = ReducePush { params: mlp.param_count(), rows: scratch.rows, accumulate: u32::from(base > 0) };
             let reduce_bindings = ReduceBindings { partials: &scratch.partials, grad_params: &mlp.grads };
             rec.dispatch(&self.reduce, &reduce_bindings, bytemuck::bytes_of(&reduce), reduce_groups)?;

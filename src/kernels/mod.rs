@@ -51,7 +51,7 @@ pub use identity_loss::{
 };
 pub use loop_probe::{LoopProbe, LOOP_PROBE_ITERATIONS};
 pub use loss::{mask_values, LossMask, LossScratch, PhotometricLoss};
-pub use mlp::{Mlp, MlpScratch, MlpWeightsIn};
+pub use mlp::{Mlp, MlpScratch, MlpVariant};
 pub use planes::{
     FeaturePlanes, GpuPlanes, PlaneCombine, PlaneInfo, PlaneLayout, PlaneRegularizer, PlaneScratch, HEXPLANE_AXES,
     MAX_PLANE_CHANNELS, MAX_PLANE_LEVELS, MAX_PLANE_RESOLUTION, TRIPLANE_AXES,

@@ -143,7 +143,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 25)]
     time_res: u32,
     /// The decoder MLP's hidden widths.
-    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    #[arg(long, value_delimiter = ',', default_value = "32,32")]
     mlp_hidden: Vec<u32>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
