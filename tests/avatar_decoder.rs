@@ -318,3 +318,79 @@ fn an_avatar_with_planes_trains_and_its_decoder_round_trips() {
     common::assert_validation_clean(&ctx);
     std::fs::remove_dir_all(&dir).expect("clean up");
 }
+
+/// Sets the flag at the first progress message (iteration 100): the run stops there.
+struct StopAtFirstMessage<'a>(&'a std::sync::atomic::AtomicBool);
+
+impl vksplat::train::TrainObserver for StopAtFirstMessage<'_> {
+    fn message(&mut self, _text: &str) {
+        self.0.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn an_interrupted_and_resumed_run_equals_one_run() {
+    use std::sync::atomic::AtomicBool;
+    let ctx = common::ctx();
+    let dir = scratch("resume");
+    let opts = SynthOptions {
+        frames: 12,
+        width: 32,
+        height: 32,
+        supersample: 1,
+        eval_every: 4,
+        pose_noise_degrees: 5.0,
+        ..SynthOptions::default()
+    };
+    make_avatar_dataset(Path::new(FIGURE), &dir, &opts).expect("dataset");
+    let data = AvatarDataset::load(&dir).expect("load");
+    let decoder = DecoderConfig { channels: 4, resolutions: vec![8], hidden: vec![8], ..DecoderConfig::default() };
+    let base = AvatarConfig {
+        gaussians: 400,
+        iterations: 150,
+        deterministic: true,
+        refine_poses: true,
+        refine_from: 0.3,
+        decoder: Some(decoder),
+        ..AvatarConfig::default()
+    };
+    let once = train_avatar(&ctx, &data, &base, &mut Quiet).expect("one run");
+
+    let ckpt = dir.join("avatar-ckpt.npz");
+    let stop = AtomicBool::new(false);
+    let config = AvatarConfig { checkpoint: Some(ckpt.clone()), ..base.clone() };
+    let first = vksplat::avatar::train_avatar_until(&ctx, &data, &config, &stop, &mut StopAtFirstMessage(&stop))
+        .expect("interrupted run");
+    assert!(first.interrupted && first.iterations == 100, "stopped at {}", first.iterations);
+    assert!(first.eval_views.views.is_empty(), "an interrupted run is not scored");
+    let resumed = AvatarConfig { resume: Some(ckpt.clone()), ..config.clone() };
+    let second = train_avatar(&ctx, &data, &resumed, &mut Quiet).expect("resumed run");
+    assert!(!second.interrupted && second.iterations == 150);
+    let bits = |s: &GaussianScene| -> Vec<u32> {
+        s.means
+            .iter()
+            .flatten()
+            .chain(s.quats.iter().flatten())
+            .chain(&s.sh)
+            .chain(&s.opacity_logits)
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    assert_eq!(bits(&once.model.canonical), bits(&second.model.canonical), "the resumed avatar differs");
+    assert_eq!(once.decoder, second.decoder, "the resumed decoder differs");
+    assert_eq!(once.corrections, second.corrections, "the resumed pose corrections differ");
+    assert_eq!(once.losses.len(), second.losses.len());
+    assert_eq!(once.eval_views.mean_psnr(), second.eval_views.mean_psnr());
+
+    // Another run's checkpoint, one past --iters and a garbled one are refused.
+    let other = AvatarConfig { gaussians: 401, resume: Some(ckpt.clone()), ..base.clone() };
+    let err = train_avatar(&ctx, &data, &other, &mut Quiet).expect_err("another run").to_string();
+    assert!(err.contains("another run"), "{err}");
+    let short = AvatarConfig { iterations: 120, resume: Some(ckpt.clone()), ..base.clone() };
+    assert!(train_avatar(&ctx, &data, &short, &mut Quiet).is_err(), "a checkpoint past --iters");
+    std::fs::write(&ckpt, b"garbage").expect("write");
+    let err = train_avatar(&ctx, &data, &resumed, &mut Quiet).expect_err("garbled").to_string();
+    assert!(err.contains("avatar-ckpt.npz"), "{err}");
+    common::assert_validation_clean(&ctx);
+    std::fs::remove_dir_all(&dir).expect("clean up");
+}

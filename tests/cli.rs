@@ -647,3 +647,72 @@ fn avatar_make_dataset_train_and_export() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+/// `avatar train` stopped by SIGINT: exit status 130, the avatar so far and its checkpoint
+/// written (no avatar.json), a new run into the folder refused, `--resume` finishing the run.
+#[test]
+fn avatar_train_interrupted_by_sigint_resumes() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let figure = format!("{DATA}/gltf-rigged-figure/RiggedFigure.gltf");
+    let (data, out) = (tmp("avatar-sig-data"), tmp("avatar-sig-out"));
+    for d in [&data, &out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    let (data_s, out_s) = (data.to_str().unwrap(), out.to_str().unwrap());
+    let made = vksplat(&["avatar", "make-dataset", figure.as_str(), "-o", data_s, "--frames", "8", "--size", "24,24"]);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vksplat"))
+        .args(["--validation", "avatar", "train", data_s, "-o", out_s, "--iters", "1000000", "--gaussians", "300"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let mut log = String::new();
+    let mut lines = BufReader::new(stderr).lines();
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        log.push_str(&line);
+        log.push('\n');
+        if line.contains("avatar 100/") {
+            break;
+        }
+    }
+    assert!(log.contains("avatar 100/"), "{log}");
+    let status = Command::new("kill").args(["-s", "INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    for line in lines {
+        log.push_str(&line.unwrap());
+        log.push('\n');
+    }
+    let code = child.wait().unwrap().code();
+    assert_eq!(code, Some(130), "{log}");
+    let ckpt = out.join("avatar-ckpt.npz");
+    assert!(out.join("canonical.ply").is_file() && ckpt.is_file() && !out.join("avatar.json").exists(), "{log}");
+    let at = vksplat::avatar::AvatarCheckpoint::load(&ckpt).unwrap().iteration;
+    assert!(at >= 100, "checkpoint at {at}");
+
+    let again = vksplat(&["avatar", "train", data_s, "-o", out_s, "--iters", "10", "--gaussians", "300"]);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    let end = (at + 5).to_string();
+    let resumed = vksplat(&[
+        "avatar",
+        "train",
+        data_s,
+        "-o",
+        out_s,
+        "--iters",
+        &end,
+        "--gaussians",
+        "300",
+        "--resume",
+        ckpt.to_str().unwrap(),
+    ]);
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert!(out.join("avatar.json").is_file());
+    assert_eq!(vksplat::avatar::AvatarCheckpoint::load(&ckpt).unwrap().iteration, at + 5);
+    for d in [&data, &out] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

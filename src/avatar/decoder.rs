@@ -524,6 +524,24 @@ impl GpuDecoder {
         Ok((self.plane_adam.grads.download(self.planes.layout().params() as usize)?, self.mlp.download_grads()?))
     }
 
+    /// The Adam moments (planes m, v; MLP m, v), for checkpoints.
+    pub fn moments(&self) -> Result<Vec<Vec<f32>>> {
+        self.moment_buffers().iter().map(|b| b.download_all::<f32>()).collect()
+    }
+
+    /// Sets the moments [`moments`](Self::moments) gave (no recording in flight).
+    pub fn restore_moments(&self, values: &[Vec<f32>]) -> Result<()> {
+        let buffers = self.moment_buffers();
+        if buffers.len() != values.len() || buffers.iter().zip(values).any(|(b, v)| b.size() < 4 * v.len() as u64) {
+            return Err(Error::InvalidArgument("avatar checkpoint: decoder moments of another shape".into()));
+        }
+        buffers.iter().zip(values).try_for_each(|(b, v)| b.upload(v))
+    }
+
+    fn moment_buffers(&self) -> [&Buffer; 4] {
+        [&self.plane_adam.m, &self.plane_adam.v, &self.mlp.exp_avg, &self.mlp.exp_avg_sq]
+    }
+
     /// The planes' regularisers' value at the last recorded backward.
     pub fn regularizer_loss(&self) -> Result<f64> {
         self.plane_scratch.regularizer_loss()

@@ -16,6 +16,6 @@ pub use dataset::{AvatarDataset, AvatarFrame, FrameSplit, AVATAR_JSON};
 pub use decoder::{DecoderConfig, DecoderModel, DecoderScales, GpuDecoder, PlaneKind, DECODER_NPZ};
 pub use synth::{make_avatar_dataset, render_skinned_mesh, SynthOptions, SynthSummary};
 pub use train::{
-    evaluate_avatar, train_avatar, AvatarConfig, AvatarModel, AvatarResult, AvatarSteps, CanonicalAdam, GpuAvatar,
-    SKIN_NPZ,
+    evaluate_avatar, train_avatar, train_avatar_until, AvatarConfig, AvatarModel, AvatarResult, AvatarSteps,
+    CanonicalAdam, GpuAvatar, SKIN_NPZ,
 };

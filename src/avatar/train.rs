@@ -16,6 +16,9 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::checkpoint::AvatarCheckpoint;
 use super::dataset::{AvatarDataset, AvatarFrame, FrameSplit};
 use super::decoder::{dominant_joints, DecoderConfig, DecoderModel, GpuDecoder};
 use super::pose::{correction_gradient, skin_matrices_f64, to_f32, PoseAdam, PoseCorrection};
@@ -59,6 +62,13 @@ pub struct AvatarConfig {
     pub eval_image_dir: Option<std::path::PathBuf>,
     /// The structure-aware decoder (feature planes and an MLP), or none.
     pub decoder: Option<DecoderConfig>,
+    /// Write a checkpoint ([`AvatarCheckpoint`]) here every `checkpoint_every` iterations (0:
+    /// never on a schedule), when stopped, and at the end.
+    pub checkpoint: Option<std::path::PathBuf>,
+    pub checkpoint_every: u32,
+    /// Continue the run of this checkpoint (the same dataset, Gaussians, SH degree, seed and
+    /// decoder shape) up to `iterations`.
+    pub resume: Option<std::path::PathBuf>,
 }
 
 impl Default for AvatarConfig {
@@ -77,6 +87,9 @@ impl Default for AvatarConfig {
             refine_from: 0.1,
             eval_image_dir: None,
             decoder: None,
+            checkpoint: None,
+            checkpoint_every: 0,
+            resume: None,
         }
     }
 }
@@ -150,6 +163,11 @@ pub struct AvatarResult {
     pub pose_vertex_error: (f64, f64),
     /// The trained decoder (with [`AvatarConfig::decoder`]).
     pub decoder: Option<DecoderModel>,
+    /// Iterations done (the run's, counting those before a resume).
+    pub iterations: u32,
+    /// Stopped early by the caller's flag: the checkpoint is written, the held-out frames were
+    /// not scored.
+    pub interrupted: bool,
     pub seconds: f64,
 }
 
@@ -391,6 +409,24 @@ impl CanonicalAdam {
         })
     }
 
+    fn moment_buffers(&self) -> impl Iterator<Item = &Buffer> {
+        self.moments.iter().chain(self.decoder_moments.iter().flatten())
+    }
+
+    /// Every moment buffer's values (checkpoints), in a fixed order.
+    pub fn moments(&self) -> Result<Vec<Vec<f32>>> {
+        self.moment_buffers().map(|b| b.download_all::<f32>()).collect()
+    }
+
+    /// Sets the moments [`moments`](Self::moments) gave (no recording in flight).
+    pub fn restore_moments(&self, values: &[Vec<f32>]) -> Result<()> {
+        let buffers: Vec<&Buffer> = self.moment_buffers().collect();
+        if buffers.len() != values.len() || buffers.iter().zip(values).any(|(b, v)| b.size() != 4 * v.len() as u64) {
+            return Err(Error::InvalidArgument("avatar checkpoint: canonical moments of another shape".into()));
+        }
+        buffers.iter().zip(values).try_for_each(|(b, v)| b.upload(v))
+    }
+
     /// Records the skinning's backward of `posed_grads` (gradients shaped like the posed scene)
     /// and Adam on the canonical means and rotations, and with a decoder on the canonical
     /// log-scales and SH DC, and the decoder's backward and Adam; all skipped on the GPU when
@@ -483,6 +519,34 @@ pub fn train_avatar(
     config: &AvatarConfig,
     observer: &mut dyn TrainObserver,
 ) -> Result<AvatarResult> {
+    train_avatar_until(ctx, data, config, &AtomicBool::new(false), observer)
+}
+
+/// What a resumed run must share with its checkpoint.
+fn run_identity(config: &AvatarConfig, train: &[&AvatarFrame], decoder: Option<&DecoderModel>) -> serde_json::Value {
+    let frames: Vec<String> = train.iter().map(|f| f.view.name.clone()).collect();
+    let decoder = decoder.map(|d| {
+        let l = &d.layout;
+        serde_json::json!({
+            "channels": l.channels, "resolutions": l.resolutions, "time_resolution": l.time_resolution,
+            "product": l.combine == crate::kernels::PlaneCombine::Product, "mlp": d.mlp.dims,
+        })
+    });
+    serde_json::json!({
+        "gaussians": config.gaussians, "sh_degree": config.sh_degree, "seed": config.seed,
+        "train_frames": frames, "decoder": decoder,
+    })
+}
+
+/// [`train_avatar`] that stops when `stop` is set (after the step under way), writing the
+/// checkpoint ([`AvatarConfig::checkpoint`]) and returning the avatar so far unscored.
+pub fn train_avatar_until(
+    ctx: &Arc<Context>,
+    data: &AvatarDataset,
+    config: &AvatarConfig,
+    stop: &AtomicBool,
+    observer: &mut dyn TrainObserver,
+) -> Result<AvatarResult> {
     let started = std::time::Instant::now();
     if config.iterations == 0 || config.gaussians == 0 {
         return Err(Error::InvalidArgument("avatar: --iters and --gaussians must be at least 1".into()));
@@ -509,7 +573,7 @@ pub fn train_avatar(
     if !(config.pose_lr.is_finite() && config.pose_lr >= 0.0) {
         return Err(Error::InvalidArgument(format!("avatar: pose learning rate {}", config.pose_lr)));
     }
-    let model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
+    let mut model = AvatarModel { canonical: init.scene, joints: init.joints, weights: init.weights };
     let figure_height = f64::from((init_bounds.1 - init_bounds.0).max_element());
     // The planes' box: the template's, 5% of the figure's height wider on every side.
     let pad = glam::Vec3::splat(0.05 * figure_height as f32);
@@ -521,11 +585,35 @@ pub fn train_avatar(
             DecoderModel::new(d, lo.to_array(), hi.to_array(), figure_height as f32, config.seed)
         })
         .transpose()?;
-    let avatar = GpuAvatar::with_decoder(ctx, &model, &data.rig, decoder.as_ref(), config.deterministic)?;
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
     if train.is_empty() {
         return Err(Error::InvalidArgument("avatar: the dataset has no training frame".into()));
     }
+    let identity = run_identity(config, &train, decoder.as_ref());
+    let resumed = match &config.resume {
+        Some(path) => {
+            let c = AvatarCheckpoint::load(path)?;
+            c.check_matches(&identity, path)?;
+            if c.iteration > config.iterations {
+                return Err(Error::InvalidArgument(format!(
+                    "{}: the checkpoint is at iteration {}, past --iters {}",
+                    path.display(),
+                    c.iteration,
+                    config.iterations
+                )));
+            }
+            Some(c)
+        }
+        None => None,
+    };
+    let decoder = match &resumed {
+        Some(c) => c.decoder.as_ref().map(|(d, _)| d.clone()),
+        None => decoder,
+    };
+    if let Some(c) = &resumed {
+        model = c.model.clone();
+    }
+    let avatar = GpuAvatar::with_decoder(ctx, &model, &data.rig, decoder.as_ref(), config.deterministic)?;
     let mut targets = Vec::with_capacity(train.len());
     let mut max_pixels = 1;
     for frame in &train {
@@ -536,14 +624,29 @@ pub fn train_avatar(
     let joints = data.rig.joints.len();
     let mut corrections = vec![PoseCorrection::identity(joints); train.len()];
     let mut pose_adams = vec![PoseAdam::new(PoseCorrection::identity(joints).parameter_count()); train.len()];
+    if let Some(c) = &resumed {
+        if c.corrections.len() != train.len() || c.pose_adams.len() != train.len() {
+            return Err(Error::InvalidArgument("avatar checkpoint: pose corrections of another dataset".into()));
+        }
+        corrections = c.corrections.clone();
+        pose_adams = c.pose_adams.clone();
+    }
     let joint_scratch = if config.refine_poses { Some(avatar.joint_scratch(ctx)?) } else { None };
     let grad_joints = Buffer::from_slice(ctx, "grad joints", &vec![0.0f32; joints * JOINT_GRAD_WIDTH as usize])?;
     let refine_from = (f64::from(config.refine_from.clamp(0.0, 1.0)) * f64::from(config.iterations)) as u32;
     let radius = f64::from(data.as_dataset(&train).normalization.radius);
     let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
-    let exp_avg = GpuScene::zeros_like(ctx, &avatar.posed)?;
-    let exp_avg_sq = GpuScene::zeros_like(ctx, &avatar.posed)?;
+    let (exp_avg, exp_avg_sq) = match &resumed {
+        Some(c) => (GpuScene::upload(ctx, &c.exp_avg)?, GpuScene::upload(ctx, &c.exp_avg_sq)?),
+        None => (GpuScene::zeros_like(ctx, &avatar.posed)?, GpuScene::zeros_like(ctx, &avatar.posed)?),
+    };
     let canonical_adam = CanonicalAdam::new(ctx, &avatar)?;
+    if let Some(c) = &resumed {
+        canonical_adam.restore_moments(&c.canonical_moments)?;
+        if let (Some(d), Some((_, m))) = (avatar.decoder(), &c.decoder) {
+            d.restore_moments(m)?;
+        }
+    }
     let lr0 = f64::from(config.position_lr) * radius;
     let position_lr = ExponentialLr::new(lr0, lr0 / 100.0, config.iterations);
     let mut lrs = LearningRates::new();
@@ -556,7 +659,46 @@ pub fn train_avatar(
     let options = RenderOptions::default();
     let mut losses = Vec::with_capacity(config.iterations as usize);
     let mut order = crate::rng::ShuffledEpochs::new(targets.len(), config.seed ^ 0xa7a7);
-    for iteration in 1..=config.iterations {
+    let first = match &resumed {
+        Some(c) => {
+            losses = c.losses.clone();
+            // The frame order continues where it stopped.
+            for _ in 0..c.iteration {
+                order.next_index();
+            }
+            c.iteration + 1
+        }
+        None => 1,
+    };
+    drop(resumed);
+    let save_checkpoint =
+        |done: u32, losses: &[f32], corrections: &[PoseCorrection], pose_adams: &[PoseAdam]| -> Result<()> {
+            let Some(path) = &config.checkpoint else { return Ok(()) };
+            let decoder = match avatar.decoder() {
+                Some(d) => Some((d.download()?, d.moments()?)),
+                None => None,
+            };
+            AvatarCheckpoint {
+                iteration: done,
+                model: avatar.download(&model.joints, &model.weights)?,
+                exp_avg: exp_avg.download()?,
+                exp_avg_sq: exp_avg_sq.download()?,
+                canonical_moments: canonical_adam.moments()?,
+                decoder,
+                corrections: corrections.to_vec(),
+                pose_adams: pose_adams.to_vec(),
+                losses: losses.to_vec(),
+                identity: identity.clone(),
+            }
+            .save(path)
+        };
+    let mut done = first - 1;
+    let mut interrupted = false;
+    for iteration in first..=config.iterations {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
         let k = order.next_index();
         let (frame, local, target) = &targets[k];
         let skin = to_f32(&skin_matrices_f64(&data.rig, local, &corrections[k]));
@@ -590,6 +732,10 @@ pub fn train_avatar(
                 corrections[k].retract(&step);
             }
         }
+        done = iteration;
+        if config.checkpoint_every > 0 && iteration % config.checkpoint_every == 0 && iteration < config.iterations {
+            save_checkpoint(iteration, &losses, &corrections, &pose_adams)?;
+        }
         if iteration % 100 == 0 || iteration == config.iterations {
             observer.message(&format!(
                 "avatar {iteration}/{}: loss {:.5}, PSNR {:.2}",
@@ -599,6 +745,7 @@ pub fn train_avatar(
             ));
         }
     }
+    save_checkpoint(done, &losses, &corrections, &pose_adams)?;
     let model = avatar.download(&model.joints, &model.weights)?;
     let decoder = avatar.decoder().map(|d| d.download()).transpose()?;
     if let Some(i) = decoder.as_ref().and_then(|d| d.planes.iter().chain(&d.mlp.flat).position(|v| !v.is_finite())) {
@@ -607,8 +754,11 @@ pub fn train_avatar(
     if let Some(i) = model.canonical.means.iter().flatten().position(|v| !v.is_finite()) {
         return Err(Error::InvalidArgument(format!("avatar: canonical position {} became non-finite", i / 3)));
     }
-    let eval: Vec<&AvatarFrame> = data.split(FrameSplit::EvalView).collect();
-    let novel: Vec<&AvatarFrame> = data.split(FrameSplit::NovelPose).collect();
+    let (eval, novel): (Vec<&AvatarFrame>, Vec<&AvatarFrame>) = if interrupted {
+        (Vec::new(), Vec::new())
+    } else {
+        (data.split(FrameSplit::EvalView).collect(), data.split(FrameSplit::NovelPose).collect())
+    };
     let dir = |sub: &str| config.eval_image_dir.as_ref().map(|d| d.join(sub));
     let eval_views = evaluate_avatar(ctx, &avatar, data, &eval, dir("eval_views").as_deref())?;
     let novel_poses = evaluate_avatar(ctx, &avatar, data, &novel, dir("novel_poses").as_deref())?;
@@ -623,6 +773,8 @@ pub fn train_avatar(
         corrections,
         pose_vertex_error,
         decoder,
+        iterations: done,
+        interrupted,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use vksplat::avatar::dataset::{clip_time, PoseSpec};
 use vksplat::avatar::{
-    make_avatar_dataset, train_avatar, AvatarConfig, AvatarDataset, AvatarModel, DecoderConfig, DecoderModel,
-    GpuAvatar, PlaneKind, SynthOptions, AVATAR_JSON, DECODER_NPZ, SKIN_NPZ,
+    make_avatar_dataset, train_avatar_until, AvatarConfig, AvatarDataset, AvatarModel, DecoderConfig, DecoderModel,
+    GpuAvatar, PlaneKind, SynthOptions, AVATAR_CHECKPOINT, AVATAR_JSON, DECODER_NPZ, SKIN_NPZ,
 };
 use vksplat::rig::Rig;
 use vksplat::vk::Context;
@@ -25,8 +25,9 @@ pub enum AvatarCommand {
     /// rendered and back-propagated through the skinning; with --planes, a decoder of feature
     /// planes and an MLP adds per-Gaussian residuals before the skinning. Writes
     /// OUT/canonical.ply, OUT/skin.npz, OUT/decoder.npz (with --planes), OUT/avatar.json (with
-    /// the held-out scores), OUT/eval/ (each held-out frame's render beside its image) and a
-    /// copy of the rig.
+    /// the held-out scores), OUT/eval/ (each held-out frame's render beside its image), a copy
+    /// of the rig and OUT/avatar-ckpt.npz (a checkpoint; Ctrl-C saves one and the avatar so far,
+    /// --resume continues).
     Train(TrainArgs),
     /// Render a trained avatar from the cameras of a cameras.json, each posed by its pose file
     /// (DIR/<img_name>.json, the dataset layout) or all at --time: DIR/<img_name>.png or .exr
@@ -145,6 +146,13 @@ pub struct TrainArgs {
     /// The decoder MLP's hidden widths.
     #[arg(long, value_delimiter = ',', default_value = "32,32")]
     mlp_hidden: Vec<u32>,
+    /// Write OUT/avatar-ckpt.npz every N iterations (0: only when stopped and at the end).
+    #[arg(long, value_name = "N", default_value_t = 500)]
+    checkpoint_every: u32,
+    /// Continue an interrupted run from its checkpoint (OUT/avatar-ckpt.npz) up to --iters;
+    /// the dataset and the shape options must be the run's.
+    #[arg(long, value_name = "CKPT")]
+    resume: Option<PathBuf>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -235,6 +243,16 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     if args.output.exists() && !args.output.is_dir() {
         return Err(format!("-o {}: not a folder", args.output.display()).into());
     }
+    let ckpt = args.output.join(AVATAR_CHECKPOINT);
+    if ckpt.exists() && args.resume.is_none() {
+        return Err(format!(
+            "{}: an interrupted run's checkpoint; continue it with --resume {} or choose another -o (nothing was \
+             overwritten)",
+            ckpt.display(),
+            ckpt.display()
+        )
+        .into());
+    }
     let data = AvatarDataset::load(&args.dataset)?;
     let rig_name = data.rig_path.file_name().ok_or("the rig path has no file name")?.to_os_string();
     if args.output.canonicalize().ok() == args.dataset.canonicalize().ok() {
@@ -264,6 +282,9 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
                 ..DecoderConfig::default()
             }),
         },
+        checkpoint: Some(ckpt.clone()),
+        checkpoint_every: args.checkpoint_every,
+        resume: args.resume.clone(),
         ..AvatarConfig::default()
     };
     say!(
@@ -275,8 +296,10 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         args.gaussians,
         args.iters
     );
-    let result = train_avatar(ctx, &data, &config, &mut CliObserver)?;
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    super::stop_on_signals(stop.clone())?;
+    let result = train_avatar_until(ctx, &data, &config, &stop, &mut CliObserver)?;
     vksplat::io::save_ply(args.output.join("canonical.ply"), &result.model.canonical, None)?;
     result.model.save_skin(&args.output.join(SKIN_NPZ))?;
     if let Some(d) = &result.decoder {
@@ -299,6 +322,18 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     let attribution = data.root.join("ATTRIBUTION.txt");
     if attribution.is_file() {
         copy_file(&attribution, &args.output.join("ATTRIBUTION.txt"))?;
+    }
+    if result.interrupted {
+        // No avatar.json: the folder is an interrupted run's, which --resume continues.
+        say!(
+            "interrupted at iteration {} of {}: wrote the avatar so far ({}) and {}; continue with --resume {}",
+            result.iterations,
+            args.iters,
+            args.output.join("canonical.ply").display(),
+            ckpt.display(),
+            ckpt.display()
+        );
+        return Ok(());
     }
     let scores = |r: &vksplat::train::EvalReport| serde_json::json!({ "frames": r.views.len(), "psnr": finite(r.mean_psnr()), "ssim": finite(r.mean_ssim()) });
     let json = serde_json::json!({
