@@ -182,6 +182,16 @@ struct AdapterPush {
     scale: [f32; 5],
 }
 
+/// The specialisation constants of a pass including glsl/lib/mlp.glsl for a network of widths
+/// `dims` (checked): its layer count and widths, and the workgroup size when the pass takes one.
+pub(super) fn mlp_spec(dims: &[u32], workgroup: Option<u32>) -> Vec<(u32, u32)> {
+    let ids = [spec::MLP_D0, spec::MLP_D1, spec::MLP_D2, spec::MLP_D3, spec::MLP_D4];
+    let mut v: Vec<(u32, u32)> = workgroup.map(|w| (spec::WORKGROUP, w)).into_iter().collect();
+    v.push((spec::MLP_LAYERS, dims.len() as u32 - 1));
+    v.extend(ids.iter().zip(dims).map(|(&id, &d)| (id, d)));
+    v
+}
+
 /// glsl/train/mlp_grad_reduce.comp's push constants: add `rows` partial rows of `params`
 /// floats in order into the gradient (overwriting it unless `accumulate`). The adapter's and
 /// the skinning joint gradient's deterministic reductions share the pass.
@@ -263,13 +273,7 @@ impl Adapter {
             )));
         }
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let ids = [spec::MLP_D0, spec::MLP_D1, spec::MLP_D2, spec::MLP_D3, spec::MLP_D4];
-        let widths: Vec<(u32, u32)> = ids.iter().zip(dims).map(|(&id, &d)| (id, d)).collect();
-        let with = |workgroup: u32| {
-            let mut v = vec![(spec::WORKGROUP, workgroup), (spec::MLP_LAYERS, dims.len() as u32 - 1)];
-            v.extend(&widths);
-            v
-        };
+        let with = |workgroup: u32| mlp_spec(dims, Some(workgroup));
         Ok(Self {
             dims: dims.to_vec(),
             forward: Pass::new(ctx, shaders::ADAPTER_FORWARD, &with(wg))?,

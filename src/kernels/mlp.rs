@@ -11,7 +11,7 @@
 
 use std::sync::Arc;
 
-use super::adapter::{ReduceBindings, ReducePush};
+use super::adapter::{mlp_spec, ReduceBindings, ReducePush};
 use super::{check_capacity, check_len, groups_1d, FeatureRows, GpuMlp, MlpParams};
 use crate::error::{Error, Result};
 use crate::shaders::{self, spec};
@@ -124,13 +124,7 @@ impl Mlp {
     pub fn new(ctx: &Arc<Context>, dims: &[u32]) -> Result<Self> {
         MlpParams::check_dims(dims)?;
         let wg = ctx.info().workgroup_size(WANTED_WG);
-        let ids = [spec::MLP_D0, spec::MLP_D1, spec::MLP_D2, spec::MLP_D3, spec::MLP_D4];
-        let widths: Vec<(u32, u32)> = ids.iter().zip(dims).map(|(&id, &d)| (id, d)).collect();
-        let with = |workgroup: u32| {
-            let mut v = vec![(spec::WORKGROUP, workgroup), (spec::MLP_LAYERS, dims.len() as u32 - 1)];
-            v.extend(&widths);
-            v
-        };
+        let with = |workgroup: u32| mlp_spec(dims, Some(workgroup));
         let params = MlpParams::count(dims) as u32;
         let fits = u64::from(params) * 4 <= u64::from(ctx.info().max_shared_memory);
         Ok(Self {
@@ -143,9 +137,9 @@ impl Mlp {
             } else {
                 None
             },
-            forward_tiled: Pass::new(ctx, shaders::MLP_FORWARD_TILED, &with(wg)[1..])?,
+            forward_tiled: Pass::new(ctx, shaders::MLP_FORWARD_TILED, &mlp_spec(dims, None))?,
             backward: Pass::new(ctx, shaders::MLP_BACKWARD, &with(CHUNK))?,
-            backward_tiled: Pass::new(ctx, shaders::MLP_BACKWARD_TILED, &with(wg)[1..])?,
+            backward_tiled: Pass::new(ctx, shaders::MLP_BACKWARD_TILED, &mlp_spec(dims, None))?,
             reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
             wg,
             variant: if fits { MlpVariant::PerRowSharedWeights } else { MlpVariant::PerRow },
