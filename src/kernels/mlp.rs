@@ -5,7 +5,7 @@
 //! ([`MlpVariant`]): row tiles with the activations in shared memory (glsl/train/
 //! mlp_forward_tiled.comp, mlp_backward_tiled.comp), or one invocation per row
 //! (mlp_forward.comp, mlp_forward_shared.comp with the parameters in shared memory,
-//! mlp_backward.comp; the default where measured so far); both backwards end in
+//! mlp_backward.comp; the default: the fastest measured so far); both backwards end in
 //! mlp_grad_reduce. Semantics: `reference::adapter`'s
 //! `forward` and `backward` (which also returns the input gradient).
 
@@ -29,10 +29,9 @@ const MAX_TILED_ROWS: u32 = 1024;
 /// The passes' shape.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum MlpVariant {
-    /// `PerRowSharedWeights` where the network fits shared memory, else `PerRow`: the fastest
-    /// measured on lavapipe (benches/avatar.rs: the tiled forward took 2.0× and its backward
-    /// 0.93× the per-row passes' time for a 36-64-64-13 network at 10,000 rows); no GPU
-    /// measurement yet.
+    /// `PerRow`, the fastest measured on lavapipe (benches/avatar.rs, 10,000 rows: 36-32-32-13
+    /// forward 24.9 ms against 26.9 ms with shared weights and 83.3 ms tiled, backward 217 /
+    /// 217 / 234 ms); no GPU measurement yet.
     #[default]
     Auto,
     /// A workgroup per tile of 16 rows, the activations in shared memory, each invocation a
@@ -142,18 +141,14 @@ impl Mlp {
             backward_tiled: Pass::new(ctx, shaders::MLP_BACKWARD_TILED, &mlp_spec(dims, None))?,
             reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
             wg,
-            variant: if fits { MlpVariant::PerRowSharedWeights } else { MlpVariant::PerRow },
+            variant: MlpVariant::PerRow,
         })
     }
 
     /// The shape the passes record from now on; `PerRowSharedWeights` is refused for a network
     /// too large for the device's shared memory. `Auto` is resolved here.
     pub fn set_variant(&mut self, variant: MlpVariant) -> Result<()> {
-        let variant = match variant {
-            MlpVariant::Auto if self.forward_shared.is_some() => MlpVariant::PerRowSharedWeights,
-            MlpVariant::Auto => MlpVariant::PerRow,
-            v => v,
-        };
+        let variant = if variant == MlpVariant::Auto { MlpVariant::PerRow } else { variant };
         if variant == MlpVariant::PerRowSharedWeights && self.forward_shared.is_none() {
             return Err(Error::InvalidArgument(format!(
                 "an MLP of {} parameters does not fit the device's shared memory ({} bytes)",
