@@ -105,14 +105,14 @@ impl MlpScratch {
     }
 }
 
-/// The passes for one network shape (its widths are specialisation constants).
+/// The passes for one network shape (its widths are specialisation constants). The per-row
+/// passes are built at once; the other variants' when [`Mlp::set_variant`] first picks them.
 pub struct Mlp {
     dims: Vec<u32>,
     forward: Pass<ForwardBindings<'static>>,
     forward_shared: Option<Pass<ForwardBindings<'static>>>,
-    forward_tiled: Pass<ForwardBindings<'static>>,
+    tiled: Option<(Pass<ForwardBindings<'static>>, Pass<BackwardBindings<'static>>)>,
     backward: Pass<BackwardBindings<'static>>,
-    backward_tiled: Pass<BackwardBindings<'static>>,
     reduce: Pass<ReduceBindings<'static>>,
     wg: u32,
     variant: MlpVariant,
@@ -124,21 +124,12 @@ impl Mlp {
         MlpParams::check_dims(dims)?;
         let wg = ctx.info().workgroup_size(WANTED_WG);
         let with = |workgroup: u32| mlp_spec(dims, Some(workgroup));
-        let params = MlpParams::count(dims) as u32;
-        let fits = u64::from(params) * 4 <= u64::from(ctx.info().max_shared_memory);
         Ok(Self {
             dims: dims.to_vec(),
             forward: Pass::new(ctx, shaders::MLP_FORWARD, &with(wg))?,
-            forward_shared: if fits {
-                let mut spec = with(wg);
-                spec.push((spec::MLP_SHARED, params));
-                Some(Pass::new(ctx, shaders::MLP_FORWARD_SHARED, &spec)?)
-            } else {
-                None
-            },
-            forward_tiled: Pass::new(ctx, shaders::MLP_FORWARD_TILED, &mlp_spec(dims, None))?,
+            forward_shared: None,
+            tiled: None,
             backward: Pass::new(ctx, shaders::MLP_BACKWARD, &with(CHUNK))?,
-            backward_tiled: Pass::new(ctx, shaders::MLP_BACKWARD_TILED, &mlp_spec(dims, None))?,
             reduce: Pass::new(ctx, shaders::MLP_GRAD_REDUCE, &[(spec::WORKGROUP, wg)])?,
             wg,
             variant: MlpVariant::PerRow,
@@ -149,12 +140,28 @@ impl Mlp {
     /// too large for the device's shared memory. `Auto` is resolved here.
     pub fn set_variant(&mut self, variant: MlpVariant) -> Result<()> {
         let variant = if variant == MlpVariant::Auto { MlpVariant::PerRow } else { variant };
-        if variant == MlpVariant::PerRowSharedWeights && self.forward_shared.is_none() {
-            return Err(Error::InvalidArgument(format!(
-                "an MLP of {} parameters does not fit the device's shared memory ({} bytes)",
-                MlpParams::count(&self.dims),
-                self.forward.context().info().max_shared_memory
-            )));
+        let ctx = self.forward.context().clone();
+        match variant {
+            MlpVariant::PerRowSharedWeights if self.forward_shared.is_none() => {
+                let params = MlpParams::count(&self.dims) as u32;
+                if u64::from(params) * 4 > u64::from(ctx.info().max_shared_memory) {
+                    return Err(Error::InvalidArgument(format!(
+                        "an MLP of {params} parameters does not fit the device's shared memory ({} bytes)",
+                        ctx.info().max_shared_memory
+                    )));
+                }
+                let mut spec = mlp_spec(&self.dims, Some(self.wg));
+                spec.push((spec::MLP_SHARED, params));
+                self.forward_shared = Some(Pass::new(&ctx, shaders::MLP_FORWARD_SHARED, &spec)?);
+            }
+            MlpVariant::Tiled if self.tiled.is_none() => {
+                let spec = mlp_spec(&self.dims, None);
+                self.tiled = Some((
+                    Pass::new(&ctx, shaders::MLP_FORWARD_TILED, &spec)?,
+                    Pass::new(&ctx, shaders::MLP_BACKWARD_TILED, &spec)?,
+                ));
+            }
+            _ => {}
         }
         self.variant = variant;
         Ok(())
@@ -224,10 +231,11 @@ impl Mlp {
         self.check_mlp(mlp)?;
         inputs.check("mlp inputs", n, self.inputs())?;
         outputs.check("mlp outputs", n, self.outputs())?;
-        let (pass, rows_per_group) = match self.variant {
-            MlpVariant::Tiled => (&self.forward_tiled, TILE),
-            MlpVariant::PerRow | MlpVariant::Auto => (&self.forward, self.wg),
-            MlpVariant::PerRowSharedWeights => (self.forward_shared.as_ref().unwrap_or(&self.forward), self.wg),
+        // set_variant built the variant's passes before selecting it.
+        let (pass, rows_per_group) = match (self.variant, &self.tiled, &self.forward_shared) {
+            (MlpVariant::Tiled, Some((forward, _)), _) => (forward, TILE),
+            (MlpVariant::PerRowSharedWeights, _, Some(forward)) => (forward, self.wg),
+            _ => (&self.forward, self.wg),
         };
         if n == 0 {
             return Ok(());
@@ -292,7 +300,10 @@ impl Mlp {
         // first overwriting it), in chunk order.
         let (rows_per_group, _) = self.backward_shape(n);
         let chunks = n.div_ceil(rows_per_group);
-        let pass = if tiled { &self.backward_tiled } else { &self.backward };
+        let pass = match &self.tiled {
+            Some((_, backward)) if tiled => backward,
+            _ => &self.backward,
+        };
         let mut base = 0;
         while base < chunks {
             let push = BackwardPush {
