@@ -308,8 +308,10 @@ fn random_frame(rng: &mut Rng, cam: Camera, around: f32, spread: f32) -> DepthFr
 fn gpu_tsdf_integration_matches_f64_reference() {
     let ctx = common::ctx();
     let mut rng = Rng::for_test("gpu_tsdf_integration_matches_f64_reference");
-    let margin = 1e-3;
+    // f32 rounding moves u, v by ~1e-5 px at z = 1 (the reference widens the margin as 1/z).
+    let margin = 2e-4;
     let mut compared_observed = 0usize;
+    let (mut edges_total, mut voxels_total) = (0usize, 0usize);
     for case in 0..6 {
         let dims = [5 + 2 * rng.below(6), 3 + 2 * rng.below(5), 1 + 2 * rng.below(7)];
         let voxel = 0.05 + 0.1 * uniform(&mut rng);
@@ -373,11 +375,14 @@ fn gpu_tsdf_integration_matches_f64_reference() {
             }
             compared_observed += usize::from(want.weight[i] > 0.0);
         }
-        // At most 5 % of the voxels, and at least 5 whatever the size: the margin (1e-3) is wide,
-        // so small grids fluctuate (seed 1797610058715071049: 4 of 75 voxels, 3 views of 4).
-        assert!(edges * 20 <= n.max(100), "case {case}: {edges} of {n} voxels on knife edges");
+        edges_total += edges;
+        voxels_total += n;
         eprintln!("case {case}: {dims:?}, {views} views, {} chunks, {edges} knife-edge voxels", volume.chunk_count());
     }
+    // Over all cases, not per case: the view from inside the volume sees the lattice at a
+    // centimetre, where many voxel centres line up on pixel borders in one small grid (seeds
+    // 1797610058715071049, 1797631162417755050: 4 of 75 and 11 of 175 with a 1e-3 px margin).
+    assert!(edges_total * 20 <= voxels_total.max(100), "{edges_total} of {voxels_total} voxels on knife edges");
     assert!(
         compared_observed > 100,
         "only {compared_observed} observed voxels compared: the test fused almost nothing"

@@ -12,7 +12,9 @@
 //!
 //! `knife_edge` marks the voxels where some view's decision sits within `margin` of its
 //! threshold (a pixel border in u or v, z = 0, sdf = −sdf_trunc): there the f32 GPU pass may
-//! take the other branch, so tests compare the others exactly and count these.
+//! take the other branch, so tests compare the others exactly and count these. The pixel margin
+//! grows as 1/z below z = 1: f32 rounding of the camera-space point (~1e-7 of the coordinates)
+//! moves u and v by about f·δ/z, a thousandth of a pixel a centimetre in front of the camera.
 
 use crate::mesh::{DepthFrame, TsdfParams, VoxelGrid};
 
@@ -25,8 +27,8 @@ pub struct ReferenceTsdf {
     pub knife_edge: Vec<bool>,
 }
 
-/// Fuses `frames` in order into an empty volume on `grid`. `margin` is in pixels for u, v and in
-/// world units for z and the signed distance.
+/// Fuses `frames` in order into an empty volume on `grid`. `margin` is in pixels for u, v (at
+/// z ≥ 1; `margin / z` nearer) and in world units for z and the signed distance.
 pub fn integrate_tsdf(grid: &VoxelGrid, params: &TsdfParams, frames: &[DepthFrame], margin: f64) -> ReferenceTsdf {
     let n = grid.voxel_count() as usize;
     let mut out = ReferenceTsdf {
@@ -60,7 +62,8 @@ pub fn integrate_tsdf(grid: &VoxelGrid, params: &TsdfParams, frames: &[DepthFram
                     if !(u >= 0.0 - margin && v >= 0.0 - margin && u < w + margin && v < h + margin) {
                         continue;
                     }
-                    *edge |= (u - u.round()).abs() <= margin || (v - v.round()).abs() <= margin;
+                    let pixel_margin = margin / p[2].min(1.0);
+                    *edge |= (u - u.round()).abs() <= pixel_margin || (v - v.round()).abs() <= pixel_margin;
                     if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
                         continue;
                     }
