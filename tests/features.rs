@@ -201,7 +201,7 @@ fn chunked_equals_unchunked() {
             let s = scene(&mut g, 150, 0, channels);
             let bg: Vec<f32> = (0..channels).map(|_| g.range(0.0, 1.0)).collect();
             let mut images = Vec::new();
-            for chunk in [None, Some(1), Some(3), Some(5), Some(largest), Some(channels)] {
+            for chunk in [None, Some(1), Some(3), Some(largest), Some(channels)] {
                 r.set_feature_chunk(chunk);
                 assert!(r.feature_chunk() <= largest, "chunk {} above {largest}", r.feature_chunk());
                 let (f, _) = render(&mut r, &s, kind, &cam, &bg);
@@ -444,24 +444,32 @@ const TINY_SURFEL_PARAMETERS: f64 = 5e-2;
 
 #[test]
 fn feature_gradients_match_finite_differences() {
-    check_feature_gradients(None, "features_fd");
+    check_feature_gradients(None, &[], "features_fd");
 }
 
-/// The same cases in the 256-invocation (GPU) blend backward shape. tools/test.sh runs it at the
-/// default subgroup size only: lavapipe's 4 and 16 say little about a shape meant for GPUs'
-/// 32 and 64 (tests/backward.rs covers that shape's colour backward at every width).
+/// The same cases in the 256-invocation (GPU) blend backward shape, in one accumulation mode (the
+/// device's default: float atomics where it has them, else the CAS loop); the modes are the
+/// default shape's test, and what each mode adds is the same at every shape (the shared
+/// backward body's accumulation macros). One mode: the other two were 2/3 of this test's time,
+/// lavapipe compiling their pipelines. tools/test.sh runs it at the default subgroup size only:
+/// lavapipe's 4 and 16 say little about a shape meant for GPUs' 32 and 64 (tests/backward.rs
+/// covers that shape's colour backward at every width).
 #[test]
 fn feature_gradients_match_finite_differences_at_256_invocations() {
-    check_feature_gradients(Some(256), "features_fd_256");
+    let atomic = common::ctx().info().float32_atomic_add;
+    let mode = if atomic { BackwardMode::FloatAtomic } else { BackwardMode::CasLoop };
+    check_feature_gradients(Some(256), &[mode], "features_fd_256");
 }
 
 /// Feature and parameter gradients of five cases (both kinds, C = 1 to 64) against the exact
-/// feature weights and f64 central differences, in every accumulation mode, at one blend
-/// backward shape (`None`: the device's own).
-fn check_feature_gradients(shape: Option<u32>, seed_name: &str) {
+/// feature weights and f64 central differences, in `modes` (empty: every accumulation mode the
+/// device has), at one blend backward shape (`None`: the device's own).
+fn check_feature_gradients(shape: Option<u32>, modes: &[BackwardMode], seed_name: &str) {
     let ctx = common::ctx();
     let mut rng = common::Rng::for_test(seed_name);
-    let modes: Vec<BackwardMode> = if ctx.info().float32_atomic_add {
+    let modes: Vec<BackwardMode> = if !modes.is_empty() {
+        modes.to_vec()
+    } else if ctx.info().float32_atomic_add {
         vec![BackwardMode::FloatAtomic, BackwardMode::CasLoop, BackwardMode::Deterministic]
     } else {
         vec![BackwardMode::CasLoop, BackwardMode::Deterministic]

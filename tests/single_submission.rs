@@ -1,17 +1,21 @@
 //! One submission per training step (`TrainStep::run`): the step gate kernel against its
 //! definition; the single-submission step against the separate submissions, bit for bit with
 //! the deterministic backward (3DGS and 2DGS with the surface losses), through an overflowed
-//! capacity (rerun, nothing applied twice) and with the float-atomic backward (close, one
-//! submission per step); a non-finite loss refused with the parameters untouched.
+//! capacity (rerun, nothing applied twice), with depth priors and with the float-atomic
+//! backward (close, one submission per step); a non-finite loss refused with the parameters
+//! untouched.
 
 mod common;
 
 use glam::Vec3;
+use std::sync::Arc;
 use vksplat::attributes::LearningRates;
 use vksplat::camera::Camera;
 use vksplat::kernels::{StepGate, GATE_NOT_FINITE, GATE_OVERFLOW};
+use vksplat::reference::depth_loss::PriorKind;
 use vksplat::render::{GpuScene, RenderOptions};
 use vksplat::scene::{GaussianScene, SplatKind};
+use vksplat::train::depth::{DepthLossKind, DepthPrior, DepthStep, DepthTraining};
 use vksplat::train::{StepResult, StepView, SurfaceStep, TrainStep};
 use vksplat::vk::{Buffer, Memory, Recorder};
 
@@ -102,6 +106,43 @@ fn run(
     capacity: Option<(u32, u32)>,
     surface: SurfaceStep,
 ) -> Run {
+    run_with_depth(ctx, host, kind, views, single, deterministic, steps, capacity, surface, None)
+}
+
+/// Depth priors for [`run_with_depth`]: the term's options and one prior per view.
+struct Priors {
+    opts: DepthTraining,
+    priors: Vec<Arc<DepthPrior>>,
+}
+
+fn priors(rng: &mut common::Rng, views: &Views, loss: DepthLossKind) -> Priors {
+    let mut g = common::Gen(rng);
+    let (w, h) = (views.cameras[0].width, views.cameras[0].height);
+    let opts = DepthTraining { dir: std::path::PathBuf::new(), kind: PriorKind::Disparity, loss, lambda: 0.5 };
+    let priors = (0..views.cameras.len())
+        .map(|_| {
+            let values: Vec<f64> = (0..w * h).map(|_| f64::from(g.range(0.1, 1.0))).collect();
+            let valid = values.iter().map(|_| g.unit() > 0.2).collect();
+            Arc::new(DepthPrior { values, valid, scale_offset: (0.8, 0.05) })
+        })
+        .collect();
+    Priors { opts, priors }
+}
+
+/// [`run`] with depth priors on (`depth`).
+#[allow(clippy::too_many_arguments)]
+fn run_with_depth(
+    ctx: &std::sync::Arc<vksplat::vk::Context>,
+    host: &GaussianScene,
+    kind: SplatKind,
+    views: &Views,
+    single: bool,
+    deterministic: bool,
+    steps: u32,
+    capacity: Option<(u32, u32)>,
+    surface: SurfaceStep,
+    depth: Option<&Priors>,
+) -> Run {
     let (w, h) = (views.cameras[0].width, views.cameras[0].height);
     let scene = GpuScene::upload_as(ctx, host, kind).unwrap();
     let m = GpuScene::zeros_like(ctx, &scene).unwrap();
@@ -109,6 +150,9 @@ fn run(
     let mut step = TrainStep::new(ctx, &scene, (w * h) as usize, deterministic).unwrap();
     step.set_single_submission(single);
     step.surface_step = surface;
+    if let Some(d) = depth {
+        step.depth = Some(DepthStep::new(ctx, d.opts.clone(), steps, 7, (w * h) as usize).unwrap());
+    }
     let lrs = LearningRates::new();
     let options = RenderOptions { background: [0.1, 0.2, 0.3], ..RenderOptions::default() };
     let (mut results, mut submissions) = (Vec::new(), Vec::new());
@@ -125,6 +169,9 @@ fn run(
             features: None,
             objects: None,
         };
+        if let (Some(ds), Some(d)) = (step.depth.as_mut(), depth) {
+            ds.prior = Some(d.priors[k].clone());
+        }
         let before = ctx.submission_counters();
         results.push(step.run(&scene, &m, &v, &view, &options, 0.2, &lrs, i + 1).unwrap());
         submissions.push((ctx.submission_counters() - before).submissions);
@@ -167,6 +214,30 @@ fn single_submission_steps_equal_the_separate_submissions_bit_for_bit() {
                 assert!(r.passes.iter().any(|(k, ms)| k == pass && ms.is_finite() && *ms >= 0.0), "{pass} timed");
             }
         }
+    }
+}
+
+/// Depth priors' term (on the GPU since 2026-12-18) joins the single submission: the same
+/// steps bit for bit, one submission each, and the term is in the loss.
+#[test]
+fn depth_prior_steps_are_one_submission_and_equal_the_separate_ones() {
+    let ctx = own_ctx();
+    let mut rng = common::Rng::for_test("single_submission_depth");
+    let host = scene(&mut rng, 250);
+    let vs = views(&ctx, &mut rng, 53, 41);
+    let plain = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 4, None, SurfaceStep::default());
+    for loss in [DepthLossKind::Pearson, DepthLossKind::PatchPearson, DepthLossKind::Aligned] {
+        let d = priors(&mut rng, &vs, loss);
+        let args = (SplatKind::Gaussian3d, SurfaceStep::default());
+        let separate = run_with_depth(&ctx, &host, args.0, &vs, false, true, 4, None, args.1, Some(&d));
+        let single = run_with_depth(&ctx, &host, args.0, &vs, true, true, 4, None, args.1, Some(&d));
+        assert_eq!(separate.scene, single.scene, "{loss:?}: parameters after 4 steps");
+        assert_same_losses(&separate, &single);
+        assert_eq!(single.submissions[1..], [1; 3], "{loss:?} single: {:?}", single.submissions);
+        for (a, b) in plain.results.iter().zip(&single.results) {
+            assert!(b.total > a.total, "{loss:?}: the depth term is not in the loss ({} vs {})", b.total, a.total);
+        }
+        assert_ne!(plain.scene, single.scene, "{loss:?}: the depth term moved nothing");
     }
 }
 

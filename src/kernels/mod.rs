@@ -6,6 +6,7 @@
 mod adam;
 mod adapter;
 mod compact;
+mod depth_loss;
 mod feature_decoder;
 mod feature_loss;
 mod fill;
@@ -33,6 +34,7 @@ pub use adapter::{
     MLP_MAX_WIDTH,
 };
 pub use compact::{Compact, CompactScratch};
+pub use depth_loss::{DepthPriorInput, DepthPriorLoss, DepthPriorLossKind, DepthPriorLossSettings, DepthPriorScratch};
 pub use feature_decoder::{DecoderScratch, FeatureDecoder, FeatureDecoderParams, GpuFeatureDecoder, DECODER_LR};
 pub use feature_loss::{
     finite_loss, resize_taps_f32, FeatureLoss, FeatureLossConfig, FeatureLossKind, FeatureLossOutput,

@@ -197,6 +197,16 @@ impl Renderer {
         }
     }
 
+    /// The last frame's expected depth and alpha on the GPU (`[P]` f32 each, as
+    /// `RenderOutputs::depth` and `alpha`), for losses that read them without a download (the
+    /// training step's depth priors).
+    pub fn depth_alpha_buffers(&self) -> Result<(&Buffer, &Buffer)> {
+        match (&self.frames.last_raster, self.frames.pixels()) {
+            (Some(_), Some(px)) => Ok((&px.depth, &px.alpha)),
+            _ => Err(Error::InvalidArgument("depth_alpha_buffers: no rendered frame".into())),
+        }
+    }
+
     /// The buffer the frame's (tile, Gaussian) intersection count is written to (one u32,
     /// host-visible), for passes that read it on the GPU (the training step's gate).
     pub(crate) fn intersection_count_buffer(&self) -> &Buffer {

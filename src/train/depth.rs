@@ -7,12 +7,13 @@
 //! folder before it touches the output folder. A pixel is in the depth term where its prior is
 //! > 0 and the dataset's loss mask (`--masks`, `--alpha-mask`) keeps it.
 //!
-//! **Where the loss runs.** The depth term is evaluated on the host, in f64, with
-//! [`crate::reference::depth_loss`] (the definitions and the rendered quantity are documented
-//! there): a step with depth priors reads the frame's depth and alpha back (the host path of
-//! the renderer, `2 · 4` bytes per pixel), evaluates the loss and uploads `dL/d depth` and
-//! `dL/d alpha` for the backward. A step without priors costs nothing extra. A GPU pass with
-//! per-workgroup partials is the planned replacement (issue 11 item 6).
+//! **Where the loss runs.** On the GPU ([`DepthPriorLoss`], glsl/train/depth_loss_*.comp),
+//! recorded with the photometric loss from the frame's expected depth and alpha: a step reads
+//! back only the loss value (before 2026-12-18 the term ran on the host in f64, reading the
+//! frame's depth and alpha back each step). [`crate::reference::depth_loss`] defines the
+//! losses and the rendered quantity, and is what the GPU passes are tested against. The view's
+//! prior is uploaded when the view changes (4 bytes per pixel). A step without priors costs
+//! nothing extra.
 //!
 //! Weights (the references'): `pearson` λ 0.05 (FSGS's `depth_weight`); `patch-pearson`
 //! λ·(0.05 global + 0.15 local) with λ = 1 (SparseGS's `lambda_pearson` /
@@ -24,12 +25,14 @@ use std::sync::Arc;
 use crate::dataset::{load_image, load_mask, Dataset};
 use crate::error::{Error, Result};
 use crate::io::{depth_map_path, load_depth_map};
-use crate::reference::depth_loss::{
-    aligned, aligned_weight, fit_scale_offset, patch_layout, patch_pearson, pearson, rendered, rendered_backward,
-    PriorKind,
-};
-use crate::render::RenderOutputs;
-use crate::vk::{Buffer, Context};
+use crate::kernels::{DepthPriorInput, DepthPriorLoss, DepthPriorLossKind, DepthPriorLossSettings, DepthPriorScratch};
+use crate::reference::depth_loss::{aligned_weight, fit_scale_offset, patch_layout, PriorKind};
+use crate::vk::{Buffer, Context, Memory, Recorder};
+
+/// `patch-pearson`'s weights of the global and the patches' term (SparseGS's
+/// `lambda_pearson` / `lambda_local_pearson`).
+const PATCH_GLOBAL: f64 = 0.05;
+const PATCH_LOCAL: f64 = 0.15;
 
 /// `--depth-loss`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -178,7 +181,8 @@ fn fit_to_sfm_points(dataset: &Dataset, priors: &mut [DepthPrior]) {
     }
 }
 
-/// The step's depth term: the current view's prior and the gradient buffers it fills.
+/// The step's depth term: the current view's prior, the GPU loss ([`DepthPriorLoss`]) and the
+/// gradient buffers it fills.
 pub struct DepthStep {
     pub opts: DepthTraining,
     /// Training length (the aligned weight's schedule).
@@ -190,10 +194,23 @@ pub struct DepthStep {
     pub grad_alpha: Buffer,
     /// The unweighted depth loss of the last step.
     pub last_loss: f32,
+    loss: DepthPriorLoss,
+    scratch: DepthPriorScratch,
+    /// The prior on the GPU: its values where valid, 0 elsewhere; copied from `staging`
+    /// (host-visible, rewritten when the view changes) in every recording of the loss, so a
+    /// step submits nothing of its own for it (4 bytes per pixel on the GPU).
+    prior_values: Buffer,
+    staging: Buffer,
+    /// The prior `prior_values` holds (uploaded again only when the view changes).
+    uploaded: Option<Arc<DepthPrior>>,
+    /// [lambda · L, L] of the last recording.
+    out: Buffer,
 }
 
 impl DepthStep {
     pub fn new(ctx: &Arc<Context>, opts: DepthTraining, iterations: u32, seed: u64, max_pixels: usize) -> Result<Self> {
+        let loss = DepthPriorLoss::new(ctx)?;
+        let pixels = crate::kernels::check_len("depth priors", max_pixels.max(1))?;
         Ok(Self {
             opts,
             iterations,
@@ -202,57 +219,95 @@ impl DepthStep {
             grad_depth: Buffer::with_len::<f32>(ctx, "depth prior: dL/ddepth", max_pixels.max(1))?,
             grad_alpha: Buffer::with_len::<f32>(ctx, "depth prior: dL/dalpha", max_pixels.max(1))?,
             last_loss: 0.0,
+            scratch: loss.scratch(ctx, pixels)?,
+            loss,
+            prior_values: Buffer::with_len::<f32>(ctx, "depth prior values", max_pixels.max(1))?,
+            staging: Buffer::new(ctx, "depth prior staging", 4 * max_pixels.max(1) as u64, Memory::Upload)?,
+            uploaded: None,
+            out: Buffer::from_slice(ctx, "depth prior loss", &[0.0f32; 2])?,
         })
     }
 
-    /// Evaluates the depth term of `out` (the frame's host outputs) at `iteration`, uploads its
-    /// gradients and returns the weighted loss.
-    pub fn evaluate(&mut self, out: &RenderOutputs, iteration: u32) -> Result<f32> {
-        let prior = self.prior.as_ref().ok_or_else(|| {
+    /// Stages the current view's prior (if it changed) for a `pixels`-pixel frame and returns
+    /// the settings of `iteration`'s depth term (the patch grid and the aligned weight change
+    /// with it). Call before [`record`](Self::record), with no recording of this step in flight
+    /// (the staging buffer is rewritten).
+    pub fn prepare(&mut self, pixels: usize, iteration: u32) -> Result<DepthPriorLossSettings> {
+        let prior = self.prior.clone().ok_or_else(|| {
             Error::InvalidArgument("training step: depth priors are on, the view has no depth map".into())
         })?;
-        let n = out.depth.len();
-        if prior.values.len() != n || out.alpha.len() != n {
+        if prior.values.len() != pixels || prior.valid.len() != pixels {
             return Err(Error::InvalidArgument(format!(
-                "training step: the depth prior has {} pixels, the frame {n}",
+                "training step: the depth prior has {} pixels, the frame {pixels}",
                 prior.values.len()
             )));
         }
-        let depth: Vec<f64> = out.depth.iter().map(|&v| f64::from(v)).collect();
-        let alpha: Vec<f64> = out.alpha.iter().map(|&v| f64::from(v)).collect();
+        if !self.uploaded.as_ref().is_some_and(|u| Arc::ptr_eq(u, &prior)) {
+            let values: Vec<f32> = prior
+                .values
+                .iter()
+                .zip(&prior.valid)
+                .map(|(&v, &ok)| if ok && v > 0.0 { v as f32 } else { 0.0 })
+                .collect();
+            self.staging.mapped_mut()?[..4 * pixels].copy_from_slice(bytemuck::cast_slice(&values));
+            self.uploaded = Some(prior.clone());
+        }
         let lambda = f64::from(self.opts.lambda);
-        let kind = match self.opts.loss {
-            DepthLossKind::Aligned => PriorKind::Disparity,
-            _ => self.opts.kind,
-        };
-        let r = rendered(kind, &depth, &alpha);
-        let (loss, grad, weight) = match self.opts.loss {
-            DepthLossKind::Pearson => {
-                let (l, g) = pearson(&r, &prior.values, &prior.valid);
-                (l, g, lambda)
-            }
-            DepthLossKind::PatchPearson => {
-                let layout = patch_layout(self.seed, iteration);
-                let (l, g) = patch_pearson(&r, &prior.values, &prior.valid, out.width, out.height, layout, 0.05, 0.15);
-                (l, g, lambda)
-            }
+        let (kind, lambda) = match self.opts.loss {
+            DepthLossKind::Pearson => (DepthPriorLossKind::Pearson, lambda),
+            DepthLossKind::PatchPearson => (
+                DepthPriorLossKind::PatchPearson {
+                    layout: patch_layout(self.seed, iteration),
+                    global: PATCH_GLOBAL as f32,
+                    local: PATCH_LOCAL as f32,
+                },
+                lambda,
+            ),
             DepthLossKind::Aligned => {
-                let (s, o) = prior.scale_offset;
-                let (l, g) = aligned(&r, &prior.values, &prior.valid, s, o);
-                (l, g, lambda * aligned_weight(iteration, self.iterations))
+                let (scale, offset) = prior.scale_offset;
+                (
+                    DepthPriorLossKind::Aligned { scale: scale as f32, offset: offset as f32 },
+                    lambda * aligned_weight(iteration, self.iterations),
+                )
             }
         };
-        let (gd, ga) = rendered_backward(kind, &depth, &alpha, &grad);
-        let f = |v: Vec<f64>| v.into_iter().map(|x| (weight * x) as f32).collect::<Vec<f32>>();
-        let (gd, ga) = (f(gd), f(ga));
-        if !loss.is_finite() || gd.iter().chain(&ga).any(|v| !v.is_finite()) {
+        Ok(DepthPriorLossSettings { kind, disparity: self.opts.kind == PriorKind::Disparity, lambda: lambda as f32 })
+    }
+
+    /// Records the depth term of the frame whose expected depth and alpha are `depth`, `alpha`
+    /// (`width × height`): its loss and the gradients in [`grad_depth`](Self::grad_depth),
+    /// [`grad_alpha`](Self::grad_alpha).
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        depth: &'a Buffer,
+        alpha: &'a Buffer,
+        width: u32,
+        height: u32,
+        settings: &DepthPriorLossSettings,
+    ) -> Result<()> {
+        rec.copy(&self.staging, &self.prior_values, 4 * u64::from(width) * u64::from(height))?;
+        let input = DepthPriorInput { depth, alpha, prior: &self.prior_values, width, height };
+        self.loss.record(rec, input, settings, &self.scratch, &self.grad_depth, &self.grad_alpha, &self.out)
+    }
+
+    /// [lambda · L, L] of the last recording (the single-submission step reads it from its
+    /// mapped readback).
+    pub fn loss_buffer(&self) -> &Buffer {
+        &self.out
+    }
+
+    /// The weighted depth loss of the recording once it has run (and the unweighted one in
+    /// [`last_loss`](Self::last_loss)); an error if it is not finite.
+    pub fn finish(&mut self, iteration: u32) -> Result<f32> {
+        let v = self.out.download::<f32>(2)?;
+        if !(v[0].is_finite() && v[1].is_finite()) {
             return Err(Error::InvalidArgument(format!(
-                "iteration {iteration}: the depth loss is {loss} (the rendered depth holds NaN or Inf)"
+                "iteration {iteration}: the depth loss is {} (the rendered depth holds NaN or Inf)",
+                v[1]
             )));
         }
-        self.grad_depth.upload(&gd)?;
-        self.grad_alpha.upload(&ga)?;
-        self.last_loss = loss as f32;
-        Ok((weight * loss) as f32)
+        self.last_loss = v[1];
+        Ok(v[0])
     }
 }

@@ -555,12 +555,12 @@ impl TrainStep {
     /// on by default): the frame recorded with an intersection capacity
     /// ([`Renderer::next_capacity`]: the largest count of the last 64 frames with headroom; a
     /// caller may set it ahead with [`Renderer::set_next_capacity`]) instead of a readback of
-    /// the count, then the loss, the step gate, the backward and Adam, and the loss values
-    /// copied to mapped memory. When the frame overflowed the capacity or a loss value is not
-    /// finite the gate skips the project backward's statistics and Adam on the GPU, so nothing
+    /// the count, then the loss (and the depth priors' term), the step gate, the backward and
+    /// Adam, and the loss values copied to mapped memory. When the frame overflowed the
+    /// capacity or a loss value is not finite the gate skips the project backward's statistics and Adam on the GPU, so nothing
     /// changed: an overflowed step is run again in separate submissions (with a capacity from
     /// the count it found), a non-finite one is an error as before. The first step, and steps
-    /// with depth priors, features, identity, MCMC or the host round trip, use the separate
+    /// with features, identity, MCMC or the host round trip, use the separate
     /// submissions (1–2 for the frame, 1 each for the loss, the backward and Adam, plus the
     /// loss readbacks). Both give the same results (bit for bit with the deterministic
     /// backward: the intersection list past the real count holds sentinels that
@@ -681,13 +681,15 @@ impl TrainStep {
                 rendered.upload(&out.rgb)?;
                 out
             }
-            // Depth priors read the frame's depth and alpha on the host (super::depth).
-            (None, None) if self.depth.is_some() => self.renderer.render(scene, view.camera, options)?,
             (None, None) => self.renderer.render_on_gpu(scene, view.camera, options)?,
             (None, Some(input)) => self.renderer.render_features_on_gpu(scene, view.camera, options, input)?,
         };
         let mut passes: Vec<(String, f64)> =
             out.stage_ms.iter().map(|(stage, ms)| (format!("forward: {stage}"), *ms)).collect();
+        let depth_settings = match self.depth.as_mut() {
+            Some(ds) => Some(ds.prepare(width as usize * height as usize, iteration)?),
+            None => None,
+        };
         {
             let mut rec = Recorder::new(&ctx)?;
             if self.profile {
@@ -733,6 +735,10 @@ impl TrainStep {
                     &is.grad_render,
                     &is.out,
                 )?;
+            }
+            if let (Some(ds), Some(settings)) = (self.depth.as_ref(), depth_settings.as_ref()) {
+                let (depth, alpha) = self.renderer.depth_alpha_buffers()?;
+                ds.record(&mut rec, depth, alpha, width, height, settings)?;
             }
             rec.timestamp("end")?;
             let t = rec.submit_and_wait()?;
@@ -788,7 +794,7 @@ impl TrainStep {
             None => (0.0, total),
         };
         let total = match self.depth.as_mut() {
-            Some(ds) => total + ds.evaluate(&out, iteration)?,
+            Some(ds) => total + ds.finish(iteration)?,
             None => total,
         };
         if !total.is_finite() {
@@ -875,7 +881,6 @@ impl TrainStep {
         self.single_submission
             && !renders_features
             && !self.host_roundtrip
-            && self.depth.is_none()
             && self.features.is_none()
             && self.identity.is_none()
             && self.mcmc.is_none()
@@ -905,6 +910,11 @@ impl TrainStep {
         capacity: u32,
     ) -> Result<Option<StepResult>> {
         let surface_on = self.surface_on(scene);
+        let (width, height) = (view.camera.width, view.camera.height);
+        let depth_settings = match self.depth.as_mut() {
+            Some(ds) => Some(ds.prepare(width as usize * height as usize, iteration)?),
+            None => None,
+        };
         let plan = self.renderer.prepare_frame(scene, view.camera, options, capacity)?;
         let backward_plan = {
             let pixel_grads = pixel_gradients(
@@ -922,6 +932,10 @@ impl TrainStep {
             self.renderer.record_planned(&mut rec, scene, &plan, None)?;
             rec.set_profile(self.profile || self.ctx.profile().profile_dispatches);
             self.record_losses(&mut rec, self.renderer.color_buffer()?, view, lambda, surface_on)?;
+            if let (Some(ds), Some(settings)) = (self.depth.as_ref(), depth_settings.as_ref()) {
+                let (depth, alpha) = self.renderer.depth_alpha_buffers()?;
+                ds.record(&mut rec, depth, alpha, width, height, settings)?;
+            }
             rec.timestamp("loss")?;
             let mut values: Vec<(&Buffer, u32)> = vec![(&self.loss_out, 4)];
             if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {
@@ -929,6 +943,9 @@ impl TrainStep {
             }
             if let Some(hs) = self.high_frequency.as_ref() {
                 values.push((&hs.out, 2));
+            }
+            if let Some(ds) = self.depth.as_ref() {
+                values.push((ds.loss_buffer(), 2));
             }
             let count = self.renderer.intersection_count_buffer();
             self.gate.record(&mut rec, count, capacity, &values, &self.grads.step_gate)?;
@@ -960,7 +977,7 @@ impl TrainStep {
             rec.submit_and_wait()?
         };
         let status = self.renderer.frame_status(&plan)?;
-        let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 10]);
+        let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 12]);
         let gate = words[0].to_bits();
         // The capacity of the next frames, the rerun's if this one overflowed.
         self.renderer.note_count(status.num_intersections);
@@ -981,7 +998,18 @@ impl TrainStep {
             surface: surface.map(|v| [v[0], v[1], v[2]]),
             hf: hf.map(|v| [v[0], v[1]]),
         };
+        let depth = self.depth.is_some().then(|| take(2));
         let mut result = readings.result(iteration)?;
+        if let (Some(ds), Some(d)) = (self.depth.as_mut(), depth) {
+            if !(d[0].is_finite() && d[1].is_finite()) {
+                return Err(Error::InvalidArgument(format!(
+                    "iteration {iteration}: the depth loss is {} (the rendered depth holds NaN or Inf)",
+                    d[1]
+                )));
+            }
+            ds.last_loss = d[1];
+            result.total += d[0];
+        }
         if !result.total.is_finite() || gate & GATE_NOT_FINITE != 0 {
             return Err(Error::InvalidArgument(format!("loss became {} at iteration {iteration}", result.total)));
         }
