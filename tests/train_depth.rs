@@ -188,3 +188,69 @@ fn the_loss_mask_leaves_pixels_out_of_the_depth_term() {
         assert!(keep.iter().any(|k| !k), "the lego alpha leaves pixels out");
     }
 }
+
+/// Depth priors with feature training (allowed since the depth term runs on the GPU beside the
+/// feature loss, 2026-12-18): one step with both adds the depth term's weighted loss to the
+/// total, and its gradient reaches the parameters through the feature step's backward.
+#[test]
+fn depth_priors_train_with_features() {
+    use std::sync::Arc;
+    use vksplat::attributes::{AttributeSpec, LearningRates};
+    use vksplat::camera::Camera;
+    use vksplat::kernels::FeatureLossConfig;
+    use vksplat::train::depth::{DepthPrior, DepthStep};
+    use vksplat::train::{StepFeatureTarget, StepView, TrainStep};
+    use vksplat::vk::Buffer;
+
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("depth_priors_train_with_features");
+    let (w, h, c) = (48u32, 36u32, 4u32);
+    let mut host = common::front_scene(&mut rng, 200, 1);
+    let mut g = common::Gen(&mut rng);
+    let features: Vec<f32> = (0..200 * c as usize).map(|_| g.range(-1.0, 1.0)).collect();
+    host.add_attribute(AttributeSpec::features(c), features).expect("features");
+    let cam =
+        Camera::look_at(w, h, w as f32, w as f32, glam::Vec3::ZERO, glam::Vec3::new(0.0, 0.0, 4.0), glam::Vec3::NEG_Y);
+    let target = Buffer::from_slice(&ctx, "target", &(0..3 * w * h).map(|_| g.range(0.2, 0.8)).collect::<Vec<_>>())
+        .expect("target");
+    let feature_target =
+        Buffer::from_slice(&ctx, "features", &(0..c * w * h).map(|_| g.range(-1.0, 1.0)).collect::<Vec<_>>())
+            .expect("feature target");
+    let values: Vec<f64> = (0..w * h).map(|_| f64::from(g.range(0.1, 1.0))).collect();
+    let prior = Arc::new(DepthPrior { valid: vec![true; values.len()], values, scale_offset: (1.0, 0.0) });
+    let opts = DepthTraining {
+        dir: std::path::PathBuf::new(),
+        kind: PriorKind::Disparity,
+        loss: DepthLossKind::Pearson,
+        lambda: 0.5,
+    };
+    let step_with = |depth: bool| {
+        let scene = GpuScene::upload(&ctx, &host).expect("upload");
+        let m = GpuScene::zeros_like(&ctx, &scene).expect("m");
+        let v = GpuScene::zeros_like(&ctx, &scene).expect("v");
+        let mut step = TrainStep::new(&ctx, &scene, (w * h) as usize, true).expect("step");
+        step.enable_features(c, FeatureLossConfig::default(), None).expect("features");
+        if depth {
+            let mut ds = DepthStep::new(&ctx, opts.clone(), 10, 3, (w * h) as usize).expect("depth step");
+            ds.prior = Some(prior.clone());
+            step.depth = Some(ds);
+        }
+        let view = StepView {
+            camera: &cam,
+            target: &target,
+            mask: None,
+            features: Some(StepFeatureTarget { target: &feature_target, channels: c, height: h, width: w }),
+            objects: None,
+        };
+        let r = step.run(&scene, &m, &v, &view, &RenderOptions::default(), 0.2, &LearningRates::new(), 1).expect("run");
+        let depth_loss = step.depth.as_ref().map_or(0.0, |d| d.last_loss);
+        (r.total, depth_loss, step.grads.params.download().expect("grads"))
+    };
+    let (plain, _, plain_grads) = step_with(false);
+    let (total, depth_loss, grads) = step_with(true);
+    assert!(depth_loss > 0.0 && depth_loss.is_finite(), "depth loss {depth_loss}");
+    let added = total - plain;
+    assert!((added - 0.5 * depth_loss).abs() <= 1e-4 * added.abs().max(1e-3), "added {added}, depth {depth_loss}");
+    assert_ne!(plain_grads.means, grads.means, "the depth term's gradient did not reach the means");
+    common::assert_validation_clean(&ctx);
+}

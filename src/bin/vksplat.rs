@@ -341,7 +341,8 @@ struct TrainArgs {
     depth_ratio: Option<f32>,
     /// Depth priors: DIR holds one map per training view, <image stem>.png (16-bit grey),
     /// .npy (float32 H×W) or .exr (channel Z, else Y), at the training resolution or resized to
-    /// it (bilinear); values ≤ 0 mark pixels without a prior. 3DGS only.
+    /// it (bilinear); values ≤ 0 mark pixels without a prior. 3DGS only (with --features, not
+    /// with --objects yet).
     #[arg(long, value_name = "DIR")]
     depth: Option<PathBuf>,
     /// What the maps hold: disparity (relative inverse depth, as monocular estimators give) or

@@ -132,7 +132,7 @@ pub struct TrainConfig {
     /// together with `features`.
     pub identity: Option<IdentityTraining>,
     /// Depth priors (`super::depth`): per-view maps and the depth loss. 3DGS only, not
-    /// together with `features` or `identity` yet.
+    /// together with `identity` yet.
     pub depth: Option<super::depth::DepthTraining>,
     /// MCMC densification (`super::mcmc`, `--strategy mcmc`) instead of the 3DGS clone / split
     /// / prune: at the densification schedule's iterations dead Gaussians are relocated and
@@ -332,9 +332,11 @@ impl TrainConfig {
         }
         if let Some(d) = &self.depth {
             d.validate()?;
-            if self.features.is_some() || self.identity.is_some() || self.mode != SplatKind::Gaussian3d {
+            if self.identity.is_some() || self.mode != SplatKind::Gaussian3d {
                 return Err(Error::InvalidArgument(
-                    "--depth works with 3DGS training without --features / --objects (not combined yet)".into(),
+                    "--depth works with 3DGS training (with or without --features), not with --objects or --mode \
+                     2dgs yet"
+                        .into(),
                 ));
             }
         }
