@@ -16,9 +16,9 @@ use crate::error::{Error, Result, VkResultExt};
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
-/// How to build a [`Context`]. `ContextOptions::from_env()` reads `VKSPLAT_VALIDATION` and
-/// `VKSPLAT_DEVICE`; those two (and `VKSPLAT_VALIDATION_PRINT`, read by the validation
-/// messenger) are the only environment variables the library reads. Kernel shapes come from
+/// How to build a [`Context`]. `ContextOptions::from_env()` reads `VKSPLAT_VALIDATION`,
+/// `VKSPLAT_DEVICE` and `VKSPLAT_LOG_PIPELINES`; those (and `VKSPLAT_VALIDATION_PRINT`, read by
+/// the validation messenger) are the only environment variables the library reads. Kernel shapes come from
 /// [`DeviceProfile::for_device`] plus `tune`, never from the environment.
 #[derive(Clone, Debug)]
 pub struct ContextOptions {
@@ -38,6 +38,9 @@ pub struct ContextOptions {
     /// a device without it: every buffer is created without `SHADER_DEVICE_ADDRESS` and a buffer
     /// over the range is refused at allocation.
     pub buffer_device_address: bool,
+    /// Print each pipeline build (pass, specialisation constants, the driver's time) to
+    /// stderr (`VKSPLAT_LOG_PIPELINES=1`): where a start-up's shader compilation goes.
+    pub log_pipelines: bool,
 }
 
 impl Default for ContextOptions {
@@ -48,6 +51,7 @@ impl Default for ContextOptions {
             fence_timeout: Duration::from_secs(300),
             tune: Vec::new(),
             buffer_device_address: true,
+            log_pipelines: false,
         }
     }
 }
@@ -58,6 +62,7 @@ impl ContextOptions {
         Self {
             validation: matches!(std::env::var("VKSPLAT_VALIDATION").as_deref(), Ok("1") | Ok("true")),
             device: std::env::var("VKSPLAT_DEVICE").ok().filter(|s| !s.is_empty()),
+            log_pipelines: std::env::var("VKSPLAT_LOG_PIPELINES").is_ok_and(|v| v == "1"),
             ..Self::default()
         }
     }
@@ -168,6 +173,8 @@ pub struct Context {
     pub(crate) queue: Mutex<vk::Queue>,
     pub(crate) pipeline_cache: vk::PipelineCache,
     pub(crate) fence_timeout: Duration,
+    /// [`ContextOptions::log_pipelines`].
+    pub(crate) log_pipelines: bool,
     info: DeviceInfo,
     /// The kernel shapes chosen at creation, and the overrides that made them.
     profile: DeviceProfile,
@@ -375,6 +382,7 @@ impl Context {
             queue: Mutex::new(queue),
             pipeline_cache,
             fence_timeout: opts.fence_timeout,
+            log_pipelines: opts.log_pipelines,
             info,
             profile,
             tune: opts.tune.clone(),
@@ -437,6 +445,7 @@ impl Context {
             queue: Mutex::new(ext.queue),
             pipeline_cache,
             fence_timeout,
+            log_pipelines: false,
             info,
             profile,
             tune: tune.to_vec(),

@@ -13,13 +13,6 @@ use super::Context;
 use crate::error::{Error, Result, VkResultExt};
 use crate::shaders::{spec, Shader};
 
-/// `VKSPLAT_LOG_PIPELINES=1`: every pipeline build prints its pass, specialisation constants
-/// and the driver's build time to stderr (where a test's or a command's start-up goes).
-fn log_pipeline_builds() -> bool {
-    static LOG: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *LOG.get_or_init(|| std::env::var_os("VKSPLAT_LOG_PIPELINES").is_some_and(|v| v == "1"))
-}
-
 pub struct ComputePipeline {
     ctx: Arc<Context>,
     name: String,
@@ -137,7 +130,7 @@ impl ComputePipeline {
         let started = std::time::Instant::now();
         // SAFETY: all referenced objects are alive; the cache belongs to this device.
         let pipelines = unsafe { device.create_compute_pipelines(ctx.pipeline_cache, &create, None) };
-        if log_pipeline_builds() {
+        if ctx.log_pipelines {
             eprintln!("pipeline {name} {spec:?}: {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
         }
         let pipeline = match pipelines {

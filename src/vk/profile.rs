@@ -566,15 +566,16 @@ mod tests {
         assert!(e.to_string().contains("wrong value type"), "{e}");
     }
 
-    /// The library reads no environment variable but the documented validation and device
-    /// ones, and only in `ContextOptions::from_env` and the debug messenger: every
+    /// The library reads no environment variable but the documented validation, device and
+    /// pipeline-log ones, and only in `ContextOptions::from_env` and the debug messenger: every
     /// `env::var` / `env::var_os` in `src/` (the CLI in `src/bin/` aside) names one of them
     /// with a string literal. Kernel shapes come from the profile alone.
     #[test]
     fn library_reads_only_documented_variables() {
-        const ALLOWED: [(&str, &str); 3] = [
+        const ALLOWED: [(&str, &str); 4] = [
             ("vk/context.rs", "(\"VKSPLAT_VALIDATION\")"),
             ("vk/context.rs", "(\"VKSPLAT_DEVICE\")"),
+            ("vk/context.rs", "(\"VKSPLAT_LOG_PIPELINES\")"),
             ("vk/debug.rs", "(\"VKSPLAT_VALIDATION_PRINT\")"),
         ];
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
