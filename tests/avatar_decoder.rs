@@ -6,9 +6,12 @@
 //!   dominant joint's rotation, the reference MLP, the residuals, the reference skinning;
 //! - the decoder's gradients (planes with their regularisers, MLP) from random posed-scene
 //!   gradients against the f64 chain backwards (skinning, residuals, MLP, planes);
+//! - a body part's decoder over the avatar's last Gaussians beside the body's (forward and
+//!   MLP gradients per row range against the same chain);
 //! - training with planes: the loss falls, the held-out frames score far above the untrained
 //!   avatar, the decoder moved off its start; decoder.npz round-trips (the reloaded avatar
-//!   poses to the same bits) and a bad one is an error naming the file.
+//!   poses to the same bits) and a bad one is an error naming the file;
+//! - a run stopped and resumed equals one run bit for bit (with pose refinement and a part).
 
 mod common;
 
@@ -18,7 +21,7 @@ use common::Gen;
 use vksplat::avatar::decoder::{dominant_joints, DECODER_OUT, POSE_INPUTS};
 use vksplat::avatar::{
     evaluate_avatar, make_avatar_dataset, train_avatar, AvatarConfig, AvatarDataset, AvatarModel, AvatarSteps,
-    CanonicalAdam, DecoderConfig, DecoderModel, FrameSplit, GpuAvatar, PlaneKind, SynthOptions,
+    CanonicalAdam, DecoderConfig, DecoderModel, FrameSplit, GpuAvatar, PartConfig, PlaneKind, SynthOptions,
 };
 use vksplat::kernels::{joint_rows_and_rotation, PlaneRegularizer};
 use vksplat::reference::{adapter as mlp_ref, planes as planes_ref, skinning as skin_ref};
@@ -174,6 +177,105 @@ fn decoder_avatar_poses_as_the_reference_chain() {
         eprintln!("{name}: worst absolute error {worst:.1e}");
         common::assert_validation_clean(&ctx);
     }
+}
+
+/// A body decoder over the first Gaussians and a part's decoder over the last ones
+/// (`GpuAvatar::with_decoders`): each row posed by its own decoder's reference chain, and each
+/// decoder's gradients those of its own rows only.
+#[test]
+fn a_part_decoder_covers_the_last_rows() {
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("avatar_part_decoder");
+    let mut g = Gen(&mut rng);
+    let (_, config) = configs().remove(0);
+    let c = case(&mut g, 203);
+    let n = c.model.canonical.len();
+    let first = 120 + g.below(60) as usize;
+    let body = random_decoder(&mut g, &config, &c.model);
+    let part_config = DecoderConfig { resolutions: vec![7, 11], ..config.clone() };
+    let part = random_decoder(&mut g, &part_config, &c.model);
+    let avatar = GpuAvatar::with_decoders(&ctx, &c.model, &c.rig, Some(&body), Some((&part, first as u32)), true)
+        .expect("avatar");
+    assert!(GpuAvatar::with_decoders(&ctx, &c.model, &c.rig, None, Some((&part, 5)), false).is_err(), "no body");
+    for bad in [0u32, n as u32] {
+        let r = GpuAvatar::with_decoders(&ctx, &c.model, &c.rig, Some(&body), Some((&part, bad)), false);
+        assert!(r.is_err(), "part from {bad}");
+    }
+    avatar.pose(&ctx, &c.skin, c.time).expect("pose");
+    let posed = avatar.posed.download().expect("download");
+    let (rows, rotations) = host_pose(&c.skin);
+    let m = &c.model.canonical;
+    let stride = m.sh.len() / n;
+    let inputs = [reference_inputs(&c, &body), reference_inputs(&c, &part)];
+    for i in 0..n {
+        let d = if i < first { &body } else { &part };
+        let params: Vec<f64> = d.mlp.flat.iter().map(|&v| f64::from(v)).collect();
+        let x = &inputs[usize::from(i >= first)][i];
+        let r = mlp_ref::forward(&d.mlp.dims, &params, x).pop().expect("layers");
+        let s = d.scales.map(f64::from);
+        let mean = [0, 1, 2].map(|a| f64::from(m.means[i][a]) + s[0] * r[a]);
+        let quat = [0, 1, 2, 3].map(|a| f64::from(m.quats[i][a]) + s[2] * r[6 + a]);
+        let weights = c.model.weights[i].map(f64::from);
+        let (want_mean, _) = skin_ref::skin(mean, quat, c.model.joints[i], weights, &rows, &rotations);
+        for a in 0..3 {
+            let close =
+                |got: f32, want: f64| got.is_finite() && (f64::from(got) - want).abs() <= 2e-4 * (1.0 + want.abs());
+            assert!(close(posed.means[i][a], want_mean[a]), "Gaussian {i} (part from {first}): mean");
+            let ls = f64::from(m.log_scales[i][a]) + s[1] * r[3 + a];
+            assert!(close(posed.log_scales[i][a], ls), "Gaussian {i} (part from {first}): log-scale");
+            let dc = f64::from(m.sh[i * stride + a]) + s[3] * r[10 + a];
+            assert!(close(posed.sh[i * stride + a], dc), "Gaussian {i} (part from {first}): SH DC");
+        }
+    }
+    // Backward: random posed-scene gradients; each decoder's MLP gradient from its own rows.
+    let k = m.sh.len() / n;
+    let upstream = GaussianScene {
+        means: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
+        log_scales: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
+        quats: (0..n).map(|_| [0; 4].map(|_| g.range(-1.0, 1.0))).collect(),
+        opacity_logits: (0..n).map(|_| g.range(-1.0, 1.0)).collect(),
+        sh: (0..n * k).map(|_| g.range(-1.0, 1.0)).collect(),
+        ..m.clone()
+    };
+    let grads = GpuScene::upload(&ctx, &upstream).expect("grads");
+    let canonical_adam = CanonicalAdam::new(&ctx, &avatar).expect("adam");
+    let gate = Buffer::from_slice(&ctx, "gate", &[0u32]).expect("gate");
+    let mut steps = AvatarSteps::uniform(0.0, 0.0, 1);
+    for s in [&mut steps.scale, &mut steps.colour, &mut steps.plane, &mut steps.mlp] {
+        s.lr = 0.0;
+    }
+    let mut rec = Recorder::new(&ctx).expect("recorder");
+    avatar.record_forward(&mut rec, c.time).expect("forward");
+    canonical_adam.record(&mut rec, &avatar, &grads, &steps, &gate).expect("backward");
+    rec.submit_and_wait().expect("submit");
+    for (which, d, range) in [("body", &body, 0..first), ("part", &part, first..n)] {
+        let gpu = if which == "body" { avatar.decoder() } else { avatar.part_decoder() };
+        let (_, got_mlp) = gpu.expect("decoder").gradients().expect("gradients");
+        let params: Vec<f64> = d.mlp.flat.iter().map(|&v| f64::from(v)).collect();
+        let s = d.scales.map(f64::from);
+        let mut want = vec![0.0; params.len()];
+        for i in range {
+            let weights = c.model.weights[i].map(f64::from);
+            let gm = upstream.means[i].map(f64::from);
+            let gq = upstream.quats[i].map(f64::from);
+            let (gem, geq) = skin_ref::skin_backward(c.model.joints[i], weights, &rows, &rotations, gm, gq);
+            let mut up = Vec::with_capacity(DECODER_OUT as usize);
+            up.extend(gem.iter().map(|v| s[0] * v));
+            up.extend(upstream.log_scales[i].iter().map(|&v| s[1] * f64::from(v)));
+            up.extend(geq.iter().map(|v| s[2] * v));
+            up.extend(upstream.sh[i * k..i * k + 3].iter().map(|&v| s[3] * f64::from(v)));
+            let x = &inputs[usize::from(which == "part")][i];
+            mlp_ref::backward(&d.mlp.dims, &params, x, &up, &mut want);
+        }
+        let scale = want.iter().fold(1e-3f64, |a, x| a.max(x.abs()));
+        for (p, (&a, &b)) in got_mlp.iter().zip(&want).enumerate() {
+            assert!(
+                a.is_finite() && (f64::from(a) - b).abs() <= 1e-4 * scale,
+                "{which}: MLP parameter {p}: {a} vs {b}"
+            );
+        }
+    }
+    common::assert_validation_clean(&ctx);
 }
 
 #[test]
@@ -351,10 +453,21 @@ fn an_interrupted_and_resumed_run_equals_one_run() {
         deterministic: true,
         refine_poses: true,
         refine_from: 0.3,
-        decoder: Some(decoder),
+        decoder: Some(decoder.clone()),
+        // A part with its own Gaussians, decoder and loss weight: checkpointed and resumed too.
+        part: Some(PartConfig {
+            spec: "hands=arm_joint_L_3,arm_joint_R_3".parse().expect("part"),
+            gaussians: 60,
+            loss_weight: 3.0,
+            decoder: Some(DecoderConfig { resolutions: vec![12], ..decoder }),
+        }),
         ..AvatarConfig::default()
     };
     let once = train_avatar(&ctx, &data, &base, &mut Quiet).expect("one run");
+    let first = once.part_first.expect("a part") as usize;
+    assert!(first < once.model.canonical.len() && once.model.canonical.len() - first >= 60, "part from {first}");
+    let (a, b) = once.part_psnr.expect("part PSNR");
+    assert!(a.is_finite() && b.is_finite(), "part PSNR {a} / {b}");
 
     let ckpt = dir.join("avatar-ckpt.npz");
     let stop = AtomicBool::new(false);
@@ -378,6 +491,8 @@ fn an_interrupted_and_resumed_run_equals_one_run() {
     };
     assert_eq!(bits(&once.model.canonical), bits(&second.model.canonical), "the resumed avatar differs");
     assert_eq!(once.decoder, second.decoder, "the resumed decoder differs");
+    assert_eq!(once.part_decoder, second.part_decoder, "the resumed part decoder differs");
+    assert_eq!(once.part_psnr, second.part_psnr);
     assert_eq!(once.corrections, second.corrections, "the resumed pose corrections differ");
     assert_eq!(once.losses.len(), second.losses.len());
     assert_eq!(once.eval_views.mean_psnr(), second.eval_views.mean_psnr());

@@ -618,7 +618,25 @@ fn avatar_make_dataset_train_and_export() {
     let out2 = tmp("avatar-out-planes");
     let _ = std::fs::remove_dir_all(&out2);
     let out2_s = out2.to_str().unwrap();
-    let planes = ["--planes", "hexplane", "--plane-res", "8,16", "--time-res", "4", "--mlp-hidden", "16"];
+    // With a hand part too (its own Gaussians, decoder and loss weight; the figure's hands are
+    // the ends of its arms).
+    let planes = [
+        "--planes",
+        "hexplane",
+        "--plane-res",
+        "8,16",
+        "--time-res",
+        "4",
+        "--mlp-hidden",
+        "16",
+        "--part",
+        "hands=arm_joint_L_3,arm_joint_R_3",
+        "--part-gaussians",
+        "80",
+    ];
+    let unknown = vksplat(&["avatar", "train", data_s, "-o", out2_s, "--iters", "5", "--part", "hands=wrist_L"]);
+    assert!(!unknown.status.success() && String::from_utf8_lossy(&unknown.stderr).contains("wrist_L"));
+    let _ = std::fs::remove_dir_all(&out2);
     let trained = vksplat(
         &[&["avatar", "train", data_s, "-o", out2_s, "--iters", "30", "--gaussians", "400"][..], &planes].concat(),
     );
@@ -626,6 +644,10 @@ fn avatar_make_dataset_train_and_export() {
     let desc: serde_json::Value = serde_json::from_slice(&std::fs::read(out2.join("avatar.json")).unwrap()).unwrap();
     assert_eq!(desc["decoder"], "decoder.npz");
     assert!(out2.join("decoder.npz").is_file());
+    let first = desc["part"]["first_gaussian"].as_u64().expect("the part's first Gaussian");
+    assert!(first > 0 && first + 80 <= desc["gaussians"].as_u64().unwrap(), "{desc}");
+    let (_, at) = vksplat::avatar::load_part_decoder(&out2.join("decoder.npz")).unwrap().expect("a part decoder");
+    assert_eq!(u64::from(at), first);
     let frames2 = out2.join("frames");
     let rendered =
         vksplat(&["avatar", "render", out2_s, "--camera", cameras_s, "--time", "0.4", "-o", frames2.to_str().unwrap()]);

@@ -9,7 +9,8 @@
 // Reads  outputs [13n] (mlp_forward), the canonical means [3n], quats [4n], log_scales [3n],
 //        sh [n x sh_stride].
 // Writes eff_means [3n], eff_quats [4n], posed_log_scales [3n], posed_sh[i * sh_stride + 0..3].
-// One invocation per Gaussian.
+// One invocation per Gaussian of the decoder's rows: Gaussian first + i for output row i (a
+// body part's decoder covers the avatar's last rows, the body's decoder the others).
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -26,6 +27,7 @@ layout(push_constant) uniform Push {
     uint n;
     uint sh_stride;
     float s_pos, s_scale, s_rot, s_colour;
+    uint first;
 } pc;
 
 const uint OUT = 13u;
@@ -34,8 +36,9 @@ void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= pc.n) return;
     const uint o = i * OUT;
-    for (uint c = 0u; c < 3u; ++c) eff_means[3u * i + c] = means[3u * i + c] + pc.s_pos * outputs[o + c];
-    for (uint c = 0u; c < 3u; ++c) posed_log_scales[3u * i + c] = log_scales[3u * i + c] + pc.s_scale * outputs[o + 3u + c];
-    for (uint c = 0u; c < 4u; ++c) eff_quats[4u * i + c] = quats[4u * i + c] + pc.s_rot * outputs[o + 6u + c];
-    for (uint c = 0u; c < 3u; ++c) posed_sh[i * pc.sh_stride + c] = sh[i * pc.sh_stride + c] + pc.s_colour * outputs[o + 10u + c];
+    const uint g = pc.first + i;
+    for (uint c = 0u; c < 3u; ++c) eff_means[3u * g + c] = means[3u * g + c] + pc.s_pos * outputs[o + c];
+    for (uint c = 0u; c < 3u; ++c) posed_log_scales[3u * g + c] = log_scales[3u * g + c] + pc.s_scale * outputs[o + 3u + c];
+    for (uint c = 0u; c < 4u; ++c) eff_quats[4u * g + c] = quats[4u * g + c] + pc.s_rot * outputs[o + 6u + c];
+    for (uint c = 0u; c < 3u; ++c) posed_sh[g * pc.sh_stride + c] = sh[g * pc.sh_stride + c] + pc.s_colour * outputs[o + 10u + c];
 }

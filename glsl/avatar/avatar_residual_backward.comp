@@ -4,7 +4,8 @@
 //   skin_backward), the posed log-scales, the effective rotations (skin_backward), the posed
 //   SH DC; (the canonical attributes get the same gradients unscaled: eff = canonical + s r).
 // Reads  grad_eff_means [3n], grad_eff_quats [4n], grad_log_scales [3n], grad_sh [n x sh_stride].
-// Writes grad_outputs [13n] (overwritten). One invocation per Gaussian.
+// Writes grad_outputs [13n] (overwritten). One invocation per Gaussian of the decoder's rows
+// (Gaussian first + i for output row i, as in avatar_residual).
 #include "lib/common.glsl"
 
 layout(local_size_x_id = SPEC_WORKGROUP) in;
@@ -17,6 +18,7 @@ layout(push_constant) uniform Push {
     uint n;
     uint sh_stride;
     float s_pos, s_scale, s_rot, s_colour;
+    uint first;
 } pc;
 
 const uint OUT = 13u;
@@ -25,8 +27,9 @@ void main() {
     const uint i = flat_workgroup_id() * gl_WorkGroupSize.x + gl_LocalInvocationID.x;
     if (i >= pc.n) return;
     const uint o = i * OUT;
-    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + c] = pc.s_pos * grad_eff_means[3u * i + c];
-    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + 3u + c] = pc.s_scale * grad_log_scales[3u * i + c];
-    for (uint c = 0u; c < 4u; ++c) grad_outputs[o + 6u + c] = pc.s_rot * grad_eff_quats[4u * i + c];
-    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + 10u + c] = pc.s_colour * grad_sh[i * pc.sh_stride + c];
+    const uint g = pc.first + i;
+    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + c] = pc.s_pos * grad_eff_means[3u * g + c];
+    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + 3u + c] = pc.s_scale * grad_log_scales[3u * g + c];
+    for (uint c = 0u; c < 4u; ++c) grad_outputs[o + 6u + c] = pc.s_rot * grad_eff_quats[4u * g + c];
+    for (uint c = 0u; c < 3u; ++c) grad_outputs[o + 10u + c] = pc.s_colour * grad_sh[g * pc.sh_stride + c];
 }

@@ -2,7 +2,7 @@
 //! `.npz` (written atomically; every member CRC-checked on reading) holding everything a run
 //! needs to continue: the model as [`GpuAvatar::download`](super::GpuAvatar::download) gives it,
 //! the posed scene's Adam moments, [`CanonicalAdam`](super::CanonicalAdam)'s moments, the
-//! decoder and its Adam state, and a JSON header (stored as the member `header`, one byte per
+//! decoder and its Adam state (and a body part's), and a JSON header (stored as the member `header`, one byte per
 //! float32): the kind and version, the iteration, what the run must match (Gaussians, SH degree,
 //! seed, the training frames' names), the losses so far and each training frame's pose
 //! correction and its Adam state (f64, exact in JSON).
@@ -33,6 +33,8 @@ pub struct AvatarCheckpoint {
     pub canonical_moments: Vec<Vec<f32>>,
     /// The decoder and its Adam state (plane m, v, MLP m, v).
     pub decoder: Option<(DecoderModel, Vec<Vec<f32>>)>,
+    /// A body part's decoder, the first of its Gaussians, and its Adam state.
+    pub part_decoder: Option<(DecoderModel, u32, Vec<Vec<f32>>)>,
     pub corrections: Vec<PoseCorrection>,
     pub pose_adams: Vec<PoseAdam>,
     pub losses: Vec<f32>,
@@ -80,6 +82,7 @@ impl AvatarCheckpoint {
             "corrections": corrections,
             "pose_adams": adams,
             "decoder": self.decoder.is_some(),
+            "part_first": self.part_decoder.as_ref().map(|(_, first, _)| *first),
         });
         let header_floats: Vec<f32> = serde_json::to_vec(&header)
             .map_err(|e| Error::InvalidArgument(format!("avatar checkpoint header: {e}")))?
@@ -107,6 +110,15 @@ impl AvatarCheckpoint {
         if let Some((_, moments)) = &self.decoder {
             for (k, m) in moments.iter().enumerate() {
                 arrays.push((format!("decoder_moment_{k}"), vec![m.len()], m));
+            }
+        }
+        let part_arrays = self.part_decoder.as_ref().map(|(d, _, _)| d.arrays("part_decoder_")).unwrap_or_default();
+        for (name, shape, values) in &part_arrays {
+            arrays.push((name.clone(), shape.clone(), values));
+        }
+        if let Some((_, _, moments)) = &self.part_decoder {
+            for (k, m) in moments.iter().enumerate() {
+                arrays.push((format!("part_decoder_moment_{k}"), vec![m.len()], m));
             }
         }
         let refs: Vec<(&str, &[usize], &[f32])> =
@@ -209,9 +221,20 @@ impl AvatarCheckpoint {
         } else {
             None
         };
+        let part_decoder = match header.get("part_first").and_then(serde_json::Value::as_u64) {
+            Some(first) => {
+                let first = u32::try_from(first).ok().filter(|&f| f > 0 && (f as usize) < n);
+                let first = first.ok_or_else(|| bad(format!("part_first is not a Gaussian of the {n}")))?;
+                let d = DecoderModel::from_npz(&npz, "part_decoder_", path)?;
+                let moments = (0..4).map(|k| get(&format!("part_decoder_moment_{k}"))).collect::<Result<Vec<_>>>()?;
+                Some((d, first, moments))
+            }
+            None => None,
+        };
         let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
         if !canonical_moments.iter().all(|m| all_finite(m))
             || !decoder.as_ref().is_none_or(|(_, m)| m.iter().all(|m| all_finite(m)))
+            || !part_decoder.as_ref().is_none_or(|(_, _, m)| m.iter().all(|m| all_finite(m)))
         {
             return Err(bad("a non-finite moment".into()));
         }
@@ -222,6 +245,7 @@ impl AvatarCheckpoint {
             exp_avg_sq,
             canonical_moments,
             decoder,
+            part_decoder,
             corrections,
             pose_adams,
             losses,
@@ -235,7 +259,7 @@ impl AvatarCheckpoint {
         if &self.identity != identity {
             return Err(Error::InvalidArgument(format!(
                 "{}: the checkpoint is of another run ({} ≠ this run's {}); resume with the same dataset, --gaussians, \
-                 --sh-degree, --seed, --planes and decoder shape",
+                 --sh-degree, --seed, --planes, decoder shape and --part",
                 path.display(),
                 self.identity,
                 identity

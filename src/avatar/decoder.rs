@@ -286,6 +286,7 @@ struct ResidualPush {
     n: u32,
     sh_stride: u32,
     scales: [f32; 4],
+    first: u32,
 }
 
 /// Two Adam moments and a gradient for `len` floats.
@@ -306,9 +307,10 @@ impl AdamState {
     }
 }
 
-/// The decoder on the GPU for one avatar of `n` Gaussians: its planes and MLP with their Adam
-/// state, the rows between its passes, and the effective canonical means and rotations the
-/// skinning reads.
+/// The decoder on the GPU for `n` consecutive Gaussians of an avatar (from `first`: a body
+/// part's decoder covers the avatar's last rows, the body's the others): its planes and MLP
+/// with their Adam state and the rows between its passes. The effective canonical means and
+/// rotations it writes (its rows of them) are the avatar's ([`GpuAvatar`](super::GpuAvatar)).
 pub struct GpuDecoder {
     plane_passes: FeaturePlanes,
     planes: GpuPlanes,
@@ -322,6 +324,8 @@ pub struct GpuDecoder {
     residual_backward: Pass<ResidualBackwardBindings<'static>>,
     adam: Adam,
     n: u32,
+    /// The avatar's row of the decoder's row 0.
+    first: u32,
     wg: u32,
     scales: [f32; 4],
     dominant: Buffer,
@@ -329,9 +333,9 @@ pub struct GpuDecoder {
     outputs: Buffer,
     grad_outputs: Buffer,
     grad_inputs: Buffer,
-    /// The canonical means and rotations with the residuals added (what the skinning poses).
-    pub eff_means: Buffer,
-    pub eff_quats: Buffer,
+    /// The canonical means of its rows where `first` > 0 (copied each forward: the plane
+    /// passes read positions from row 0).
+    positions: Option<Buffer>,
     deterministic: bool,
 }
 
@@ -339,6 +343,17 @@ impl GpuDecoder {
     /// Uploads `model` for `n` Gaussians whose largest skinning weights are on joints
     /// `dominant`; `deterministic`: the planes' deterministic backward.
     pub fn new(ctx: &Arc<Context>, model: &DecoderModel, dominant: &[u32], deterministic: bool) -> Result<Self> {
+        Self::for_rows(ctx, model, 0, dominant, deterministic)
+    }
+
+    /// [`new`](Self::new) for the avatar's Gaussians `first ..` `first + dominant.len()`.
+    pub fn for_rows(
+        ctx: &Arc<Context>,
+        model: &DecoderModel,
+        first: u32,
+        dominant: &[u32],
+        deterministic: bool,
+    ) -> Result<Self> {
         let n = crate::kernels::check_len("avatar decoder", dominant.len())?;
         if n == 0 {
             return Err(Error::InvalidArgument("avatar decoder: no Gaussians".into()));
@@ -363,6 +378,7 @@ impl GpuDecoder {
             residual_backward: Pass::new(ctx, shaders::AVATAR_RESIDUAL_BACKWARD, &spec)?,
             adam: Adam::new(ctx)?,
             n,
+            first,
             wg,
             scales: model.scales,
             dominant: Buffer::from_slice(ctx, "dominant joints", dominant)?,
@@ -370,8 +386,7 @@ impl GpuDecoder {
             outputs: Buffer::from_slice(ctx, "decoder outputs", &len(DECODER_OUT as usize))?,
             grad_outputs: Buffer::from_slice(ctx, "decoder output gradients", &len(DECODER_OUT as usize))?,
             grad_inputs: Buffer::from_slice(ctx, "decoder input gradients", &len(d0))?,
-            eff_means: Buffer::from_slice(ctx, "effective canonical means", &len(3))?,
-            eff_quats: Buffer::from_slice(ctx, "effective canonical quats", &len(4))?,
+            positions: if first > 0 { Some(Buffer::from_slice(ctx, "decoder positions", &len(3))?) } else { None },
             deterministic,
         })
     }
@@ -389,12 +404,19 @@ impl GpuDecoder {
     }
 
     fn residual_push(&self, posed: &GpuScene) -> ResidualPush {
-        ResidualPush { n: self.n, sh_stride: 3 * posed.sh_coeffs(), scales: self.scales }
+        ResidualPush { n: self.n, sh_stride: 3 * posed.sh_coeffs(), scales: self.scales, first: self.first }
+    }
+
+    /// The decoder's rows of the avatar: `first .. first + n`.
+    pub fn rows(&self) -> std::ops::Range<u32> {
+        self.first..self.first + self.n
     }
 
     /// Records the decoder's forward at `time` (in [0, 1]) for the pose whose joint rotations
-    /// are `joint_quats`: the effective canonical means and rotations from `canonical`'s, and
-    /// `posed`'s log-scales and SH DC from `canonical`'s.
+    /// are `joint_quats`, for its rows: the effective canonical means and rotations
+    /// (`eff_means`, `eff_quats`, shaped like the scenes') from `canonical`'s, and `posed`'s
+    /// log-scales and SH DC from `canonical`'s.
+    #[allow(clippy::too_many_arguments)]
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -402,15 +424,28 @@ impl GpuDecoder {
         joint_quats: &'a Buffer,
         time: f32,
         posed: &'a GpuScene,
+        eff_means: &'a Buffer,
+        eff_quats: &'a Buffer,
     ) -> Result<()> {
-        if canonical.len() != self.n || posed.len() != self.n {
+        let end = u64::from(self.first) + u64::from(self.n);
+        if u64::from(canonical.len()) < end || posed.len() != canonical.len() {
             return Err(Error::InvalidArgument(format!(
-                "avatar decoder for {} Gaussians, given scenes of {} and {}",
-                self.n,
+                "avatar decoder for Gaussians {}..{end}, given scenes of {} and {}",
+                self.first,
                 canonical.len(),
                 posed.len()
             )));
         }
+        if eff_means.size() < 12 * end || eff_quats.size() < 16 * end {
+            return Err(Error::InvalidArgument("avatar decoder: effective means or rotations too short".into()));
+        }
+        let positions = match &self.positions {
+            Some(p) => {
+                rec.copy_region(canonical.means(), 12 * u64::from(self.first), p, 0, 12 * u64::from(self.n))?;
+                p
+            }
+            None => canonical.means(),
+        };
         let groups = self.groups()?;
         let push = InputsPush { n: self.n, stride: self.d0(), offset: self.features() };
         let bindings = InputsBindings { dominant_joints: &self.dominant, joint_quats, inputs: &self.inputs };
@@ -420,7 +455,7 @@ impl GpuDecoder {
         self.plane_passes.record_forward(
             rec,
             &self.planes,
-            canonical.means(),
+            positions,
             self.n,
             time,
             plane_rows,
@@ -435,8 +470,8 @@ impl GpuDecoder {
             quats: canonical.quats(),
             log_scales: canonical.log_scales(),
             sh: canonical.sh(),
-            eff_means: &self.eff_means,
-            eff_quats: &self.eff_quats,
+            eff_means,
+            eff_quats,
             posed_log_scales: posed.log_scales(),
             posed_sh: posed.sh(),
         };
@@ -546,6 +581,36 @@ impl GpuDecoder {
     pub fn regularizer_loss(&self) -> Result<f64> {
         self.plane_scratch.regularizer_loss()
     }
+}
+
+/// Writes [`DECODER_NPZ`] (atomically) with the body's decoder `body` and, when given, a body
+/// part's decoder and the first of its Gaussians (arrays `part_*` and `part_first`).
+pub fn save_decoders(path: &Path, body: &DecoderModel, part: Option<(&DecoderModel, u32)>) -> Result<()> {
+    let mut arrays = body.arrays("");
+    if let Some((d, first)) = part {
+        if first >= 1 << 24 {
+            return Err(Error::InvalidArgument(format!("avatar decoder: the part's first Gaussian {first} ≥ 2^24")));
+        }
+        arrays.extend(d.arrays("part_"));
+        arrays.push(("part_first".into(), vec![1], vec![first as f32]));
+    }
+    let refs: Vec<(&str, &[usize], &[f32])> =
+        arrays.iter().map(|(a, s, v)| (a.as_str(), s.as_slice(), v.as_slice())).collect();
+    save_npz_f32(path, &refs)
+}
+
+/// The body part's decoder of a [`DECODER_NPZ`] and the first of its Gaussians, if it has one
+/// (exactly representable: `part_first` is below 2^24, checked).
+pub fn load_part_decoder(path: &Path) -> Result<Option<(DecoderModel, u32)>> {
+    let npz = load_npz(path)?;
+    let Some(first) = npz.get("part_first") else { return Ok(None) };
+    let v = first.to_f64();
+    let bad = |why: String| Error::Format { path: path.to_path_buf(), reason: why };
+    let first = match v.as_slice() {
+        [f] if *f >= 1.0 && f.fract() == 0.0 && *f < f64::from(1u32 << 24) => *f as u32,
+        _ => return Err(bad(format!("part_first {v:?} is not one Gaussian index"))),
+    };
+    Ok(Some((DecoderModel::from_npz(&npz, "part_", path)?, first)))
 }
 
 /// Each Gaussian's joint of largest weight (the first of equals).

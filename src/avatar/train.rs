@@ -21,6 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use super::checkpoint::AvatarCheckpoint;
 use super::dataset::{AvatarDataset, AvatarFrame, FrameSplit};
 use super::decoder::{dominant_joints, DecoderConfig, DecoderModel, GpuDecoder};
+use super::part::{append, box_weights, order_part_last, BodyPart, PartConfig};
 use super::pose::{correction_gradient, skin_matrices_f64, to_f32, PoseAdam, PoseCorrection};
 use crate::attributes::{groups, LearningRates};
 use crate::error::{Error, Result};
@@ -69,6 +70,8 @@ pub struct AvatarConfig {
     /// Continue the run of this checkpoint (the same dataset, Gaussians, SH degree, seed and
     /// decoder shape) up to `iterations`.
     pub resume: Option<std::path::PathBuf>,
+    /// A body part trained with its own Gaussians, decoder and loss weight ([`super::part`]).
+    pub part: Option<PartConfig>,
 }
 
 impl Default for AvatarConfig {
@@ -90,6 +93,7 @@ impl Default for AvatarConfig {
             checkpoint: None,
             checkpoint_every: 0,
             resume: None,
+            part: None,
         }
     }
 }
@@ -163,6 +167,13 @@ pub struct AvatarResult {
     pub pose_vertex_error: (f64, f64),
     /// The trained decoder (with [`AvatarConfig::decoder`]).
     pub decoder: Option<DecoderModel>,
+    /// With [`AvatarConfig::part`]: the first of the part's Gaussians (the avatar's last ones).
+    pub part_first: Option<u32>,
+    /// The part's trained decoder.
+    pub part_decoder: Option<DecoderModel>,
+    /// The mean PSNR inside the part's box over the held-out views and over the novel poses
+    /// (frames where the part is in view).
+    pub part_psnr: Option<(f64, f64)>,
     /// Iterations done (the run's, counting those before a resume).
     pub iterations: u32,
     /// Stopped early by the caller's flag: the checkpoint is written, the held-out frames were
@@ -213,7 +224,13 @@ pub struct GpuAvatar {
     /// What is rendered: the canonical attributes with means and rotations posed (and with a
     /// decoder its residuals added).
     pub posed: GpuScene,
+    /// The body's decoder (all Gaussians, or those before the part's).
     decoder: Option<GpuDecoder>,
+    /// A body part's own decoder over the avatar's last Gaussians ([`super::part`]).
+    part_decoder: Option<GpuDecoder>,
+    /// With a decoder: the canonical means and rotations with the residuals added (what the
+    /// skinning poses), written by the decoders.
+    eff: Option<(Buffer, Buffer)>,
 }
 
 impl GpuAvatar {
@@ -231,20 +248,60 @@ impl GpuAvatar {
         decoder: Option<&DecoderModel>,
         deterministic: bool,
     ) -> Result<Self> {
+        Self::with_decoders(ctx, model, rig, decoder, None, deterministic)
+    }
+
+    /// [`with_decoder`](Self::with_decoder) with a body part's own decoder `part` = (its
+    /// decoder, the first of the part's Gaussians, which run to the avatar's last): the body's
+    /// decoder then covers the Gaussians before it. A part needs a body decoder.
+    pub fn with_decoders(
+        ctx: &Arc<Context>,
+        model: &AvatarModel,
+        rig: &Rig,
+        decoder: Option<&DecoderModel>,
+        part: Option<(&DecoderModel, u32)>,
+        deterministic: bool,
+    ) -> Result<Self> {
         if model.canonical.is_empty() {
             return Err(Error::InvalidArgument("the avatar has no Gaussians".into()));
         }
+        let n = model.canonical.len();
+        let split = match part {
+            Some((_, first)) if decoder.is_none() => {
+                return Err(Error::InvalidArgument(format!(
+                    "avatar: a part decoder (from Gaussian {first}) without a body decoder"
+                )))
+            }
+            Some((_, first)) if first == 0 || first as usize >= n => {
+                return Err(Error::InvalidArgument(format!(
+                    "avatar: the part's Gaussians start at {first}, the avatar has {n} (the part is its last \
+                     Gaussians, the body at least one)"
+                )))
+            }
+            Some((_, first)) => first as usize,
+            None => n,
+        };
+        let dominant = dominant_joints(&model.joints, &model.weights);
         let skin = GpuSkinWeights::upload(ctx, &model.joints, &model.weights, rig.joints.len() as u32)?;
         let bind = rig.skin_matrices_world(&rig.world_matrices(&rig.bind_pose()));
+        let eff = match decoder {
+            Some(_) => Some((
+                Buffer::from_slice(ctx, "effective canonical means", model.canonical.means.as_flattened())?,
+                Buffer::from_slice(ctx, "effective canonical quats", model.canonical.quats.as_flattened())?,
+            )),
+            None => None,
+        };
         Ok(Self {
             skinning: Skinning::new(ctx)?,
             skin,
             pose: GpuJointPose::upload(ctx, &bind)?,
             canonical: GpuScene::upload(ctx, &model.canonical)?,
             posed: GpuScene::upload(ctx, &model.canonical)?,
-            decoder: decoder
-                .map(|d| GpuDecoder::new(ctx, d, &dominant_joints(&model.joints, &model.weights), deterministic))
+            decoder: decoder.map(|d| GpuDecoder::new(ctx, d, &dominant[..split], deterministic)).transpose()?,
+            part_decoder: part
+                .map(|(d, first)| GpuDecoder::for_rows(ctx, d, first, &dominant[first as usize..], deterministic))
                 .transpose()?,
+            eff,
         })
     }
 
@@ -253,11 +310,16 @@ impl GpuAvatar {
         self.decoder.as_ref()
     }
 
-    /// The canonical means and rotations the skinning poses: the decoder's effective ones, or
+    /// The body part's decoder, if the avatar has one.
+    pub fn part_decoder(&self) -> Option<&GpuDecoder> {
+        self.part_decoder.as_ref()
+    }
+
+    /// The canonical means and rotations the skinning poses: the decoders' effective ones, or
     /// the canonical scene's.
     fn skinned_canonical(&self) -> (&Buffer, &Buffer) {
-        match &self.decoder {
-            Some(d) => (&d.eff_means, &d.eff_quats),
+        match &self.eff {
+            Some((m, q)) => (m, q),
             None => (self.canonical.means(), self.canonical.quats()),
         }
     }
@@ -272,8 +334,13 @@ impl GpuAvatar {
     /// reads it): the decoder's residuals if it has one, then the skinning: the posed means and
     /// rotations from the canonical ones.
     pub fn record_forward<'a>(&'a self, rec: &mut Recorder<'a>, time: f32) -> Result<()> {
-        if let Some(d) = &self.decoder {
-            d.record_forward(rec, &self.canonical, &self.pose.rotations, time, &self.posed)?;
+        if let (Some(d), Some((eff_means, eff_quats))) = (&self.decoder, &self.eff) {
+            d.record_forward(rec, &self.canonical, &self.pose.rotations, time, &self.posed, eff_means, eff_quats)?;
+            if let Some(p) = &self.part_decoder {
+                // Other rows of the same buffers: no barrier between the two decoders.
+                rec.no_barrier_next();
+                p.record_forward(rec, &self.canonical, &self.pose.rotations, time, &self.posed, eff_means, eff_quats)?;
+            }
         }
         let (means, quats) = self.skinned_canonical();
         self.skinning.record_forward(rec, &self.skin, &self.pose, means, quats, self.posed.means(), self.posed.quats())
@@ -451,7 +518,7 @@ impl CanonicalAdam {
         )?;
         // The decoder's backward reads the effective means' and rotations' gradients and the
         // plane/MLP state of this frame's forward: before any Adam step.
-        if let Some(d) = &avatar.decoder {
+        for d in avatar.decoder.iter().chain(&avatar.part_decoder) {
             d.record_backward(
                 rec,
                 &self.grad_means,
@@ -512,6 +579,42 @@ pub fn evaluate_avatar(
     Ok(report)
 }
 
+/// The mean PSNR inside `part`'s box over `frames` (those where the part is in view; `None`
+/// when it is in none) of `avatar` posed per frame: how well the part itself is reconstructed.
+pub fn part_box_psnr(
+    ctx: &Arc<Context>,
+    avatar: &GpuAvatar,
+    data: &AvatarDataset,
+    frames: &[&AvatarFrame],
+    part: &BodyPart,
+) -> Result<Option<f64>> {
+    let Some(mesh) = data.rig.mesh.as_ref() else { return Ok(None) };
+    let mut renderer = Renderer::new(ctx)?;
+    let (mut sum, mut count) = (0.0, 0usize);
+    for frame in frames {
+        let skin = data.skin_matrices(frame)?;
+        let cam = &frame.view.camera;
+        let Some([x0, y0, x1, y1]) = part.pixel_box(mesh, &skin, cam) else { continue };
+        avatar.pose(ctx, &skin, data.frame_time(frame))?;
+        let out = renderer.render(&avatar.posed, cam, &RenderOptions::default())?;
+        let target = crate::dataset::load_image(&frame.view, [0.0; 3])?;
+        let (mut se, mut n) = (0.0f64, 0usize);
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let i = 3 * (y * cam.width + x) as usize;
+                for c in 0..3 {
+                    let d = f64::from(out.rgb[i + c].clamp(0.0, 1.0)) - f64::from(target.rgb[i + c]);
+                    se += d * d;
+                    n += 1;
+                }
+            }
+        }
+        sum += -10.0 * (se / n.max(1) as f64).max(1e-12).log10();
+        count += 1;
+    }
+    Ok((count > 0).then(|| sum / count as f64))
+}
+
 /// Trains an avatar on `data`'s training frames; scores the held-out ones.
 pub fn train_avatar(
     ctx: &Arc<Context>,
@@ -523,7 +626,12 @@ pub fn train_avatar(
 }
 
 /// What a resumed run must share with its checkpoint.
-fn run_identity(config: &AvatarConfig, train: &[&AvatarFrame], decoder: Option<&DecoderModel>) -> serde_json::Value {
+fn run_identity(
+    config: &AvatarConfig,
+    train: &[&AvatarFrame],
+    decoder: Option<&DecoderModel>,
+    part: Option<(&BodyPart, Option<&DecoderModel>)>,
+) -> serde_json::Value {
     let frames: Vec<String> = train.iter().map(|f| f.view.name.clone()).collect();
     let decoder = decoder.map(|d| {
         let l = &d.layout;
@@ -532,9 +640,16 @@ fn run_identity(config: &AvatarConfig, train: &[&AvatarFrame], decoder: Option<&
             "product": l.combine == crate::kernels::PlaneCombine::Product, "mlp": d.mlp.dims,
         })
     });
+    let part = part.map(|(p, d)| {
+        let c = config.part.as_ref();
+        serde_json::json!({
+            "name": p.name, "joints": p.joints, "gaussians": c.map(|c| c.gaussians),
+            "decoder": d.map(|d| (d.layout.channels, d.layout.resolutions.clone(), d.mlp.dims.clone())),
+        })
+    });
     serde_json::json!({
         "gaussians": config.gaussians, "sh_degree": config.sh_degree, "seed": config.seed,
-        "train_frames": frames, "decoder": decoder,
+        "train_frames": frames, "decoder": decoder, "part": part,
     })
 }
 
@@ -563,7 +678,41 @@ pub fn train_avatar_until(
         path: data.rig_path.clone(),
         reason: "the rig has no skinned mesh to put Gaussians on".into(),
     })?;
-    let init = gaussians_on_surface(mesh, config.gaussians, config.sh_degree, config.seed)?;
+    let mut init = gaussians_on_surface(mesh, config.gaussians, config.sh_degree, config.seed)?;
+    // A part: its own Gaussians on its surface, then every Gaussian of the part moved last.
+    let part = match &config.part {
+        Some(pc) => {
+            pc.check()?;
+            let bp = BodyPart::resolve(&data.rig, &pc.spec)?;
+            if pc.gaussians > 0 {
+                let pm = bp.mesh(mesh).ok_or_else(|| {
+                    Error::InvalidArgument(format!(
+                        "--part {}: no triangle of the template is skinned mostly to its joints",
+                        bp.name
+                    ))
+                })?;
+                append(&mut init, gaussians_on_surface(&pm, pc.gaussians, config.sh_degree, config.seed ^ 0x7a11)?);
+            }
+            let member = bp.members(&init.joints, &init.weights);
+            let first = order_part_last(&mut init, &member);
+            if first == 0 || first == member.len() {
+                return Err(Error::InvalidArgument(format!(
+                    "--part {}: {} of the {} Gaussians are the part's (it needs some, and the body some)",
+                    bp.name,
+                    member.len() - first,
+                    member.len()
+                )));
+            }
+            if pc.decoder.is_some() && config.decoder.is_none() {
+                return Err(Error::InvalidArgument(format!(
+                    "--part {}: the part's decoder goes with the body's (--planes)",
+                    bp.name
+                )));
+            }
+            Some((bp, pc, first as u32))
+        }
+        None => None,
+    };
     let init_bounds = mesh
         .positions
         .iter()
@@ -585,11 +734,36 @@ pub fn train_avatar_until(
             DecoderModel::new(d, lo.to_array(), hi.to_array(), figure_height as f32, config.seed)
         })
         .transpose()?;
+    // The part's decoder: over the part's Gaussians' box, padded by 2 % of the figure's height.
+    let part_decoder = match &part {
+        Some((_, pc, first)) => {
+            pc.decoder
+                .as_ref()
+                .map(|d| {
+                    let means = &model.canonical.means[*first as usize..];
+                    let (lo, hi) = means.iter().fold(
+                        (glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY)),
+                        |(lo, hi), p| (lo.min(glam::Vec3::from_array(*p)), hi.max(glam::Vec3::from_array(*p))),
+                    );
+                    let pad = glam::Vec3::splat(0.02 * figure_height as f32);
+                    DecoderModel::new(
+                        d,
+                        (lo - pad).to_array(),
+                        (hi + pad).to_array(),
+                        figure_height as f32,
+                        config.seed ^ 0x9a,
+                    )
+                })
+                .transpose()?
+        }
+        None => None,
+    };
     let train: Vec<&AvatarFrame> = data.split(FrameSplit::Train).collect();
     if train.is_empty() {
         return Err(Error::InvalidArgument("avatar: the dataset has no training frame".into()));
     }
-    let identity = run_identity(config, &train, decoder.as_ref());
+    let identity =
+        run_identity(config, &train, decoder.as_ref(), part.as_ref().map(|(bp, _, _)| (bp, part_decoder.as_ref())));
     let resumed = match &config.resume {
         Some(path) => {
             let c = AvatarCheckpoint::load(path)?;
@@ -610,10 +784,22 @@ pub fn train_avatar_until(
         Some(c) => c.decoder.as_ref().map(|(d, _)| d.clone()),
         None => decoder,
     };
+    let part_decoder = match &resumed {
+        Some(c) => c.part_decoder.as_ref().map(|(d, _, _)| d.clone()),
+        None => part_decoder,
+    };
     if let Some(c) = &resumed {
         model = c.model.clone();
     }
-    let avatar = GpuAvatar::with_decoder(ctx, &model, &data.rig, decoder.as_ref(), config.deterministic)?;
+    let part_first = part.as_ref().map(|(_, _, first)| *first);
+    let avatar = GpuAvatar::with_decoders(
+        ctx,
+        &model,
+        &data.rig,
+        decoder.as_ref(),
+        part_decoder.as_ref().zip(part_first),
+        config.deterministic,
+    )?;
     let mut targets = Vec::with_capacity(train.len());
     let mut max_pixels = 1;
     for frame in &train {
@@ -636,6 +822,18 @@ pub fn train_avatar_until(
     let refine_from = (f64::from(config.refine_from.clamp(0.0, 1.0)) * f64::from(config.iterations)) as u32;
     let radius = f64::from(data.as_dataset(&train).normalization.radius);
     let mut step = TrainStep::new(ctx, &avatar.posed, max_pixels, config.deterministic)?;
+    // The part's boxes in the training frames (from their pose files' poses), and its loss
+    // weight: the weighted L1 term adds (w − 1) × the photometric loss's L1 weight inside.
+    let part_boxes: Vec<Option<[u32; 4]>> = match &part {
+        Some((bp, _, _)) => {
+            step.enable_weighted_l1(1.0 - config.lambda_dssim)?;
+            train
+                .iter()
+                .map(|f| Ok(bp.pixel_box(mesh, &data.skin_matrices(f)?, &f.view.camera)))
+                .collect::<Result<_>>()?
+        }
+        None => Vec::new(),
+    };
     let (exp_avg, exp_avg_sq) = match &resumed {
         Some(c) => (GpuScene::upload(ctx, &c.exp_avg)?, GpuScene::upload(ctx, &c.exp_avg_sq)?),
         None => (GpuScene::zeros_like(ctx, &avatar.posed)?, GpuScene::zeros_like(ctx, &avatar.posed)?),
@@ -644,6 +842,9 @@ pub fn train_avatar_until(
     if let Some(c) = &resumed {
         canonical_adam.restore_moments(&c.canonical_moments)?;
         if let (Some(d), Some((_, m))) = (avatar.decoder(), &c.decoder) {
+            d.restore_moments(m)?;
+        }
+        if let (Some(d), Some((_, _, m))) = (avatar.part_decoder(), &c.part_decoder) {
             d.restore_moments(m)?;
         }
     }
@@ -678,6 +879,10 @@ pub fn train_avatar_until(
                 Some(d) => Some((d.download()?, d.moments()?)),
                 None => None,
             };
+            let part_decoder = match (avatar.part_decoder(), part_first) {
+                (Some(d), Some(first)) => Some((d.download()?, first, d.moments()?)),
+                _ => None,
+            };
             AvatarCheckpoint {
                 iteration: done,
                 model: avatar.download(&model.joints, &model.weights)?,
@@ -685,6 +890,7 @@ pub fn train_avatar_until(
                 exp_avg_sq: exp_avg_sq.download()?,
                 canonical_moments: canonical_adam.moments()?,
                 decoder,
+                part_decoder,
                 corrections: corrections.to_vec(),
                 pose_adams: pose_adams.to_vec(),
                 losses: losses.to_vec(),
@@ -703,6 +909,12 @@ pub fn train_avatar_until(
         let (frame, local, target) = &targets[k];
         let skin = to_f32(&skin_matrices_f64(&data.rig, local, &corrections[k]));
         avatar.pose(ctx, &skin, data.frame_time(frame))?;
+        if let (Some((_, pc, _)), Some(weights)) = (&part, step.weighted_l1_weights()?) {
+            let cam = &frame.view.camera;
+            let pixels = (cam.width * cam.height) as usize;
+            // The term is the extra weight only: w − 1 inside the box, 0 outside.
+            box_weights(cam.width, cam.height, part_boxes[k], pc.loss_weight - 1.0, 0.0, &mut weights[..pixels]);
+        }
         let view = StepView { camera: &frame.view.camera, target, mask: None, features: None, objects: None };
         let result =
             step.run(&avatar.posed, &exp_avg, &exp_avg_sq, &view, &options, config.lambda_dssim, &lrs, iteration)?;
@@ -762,6 +974,15 @@ pub fn train_avatar_until(
     let dir = |sub: &str| config.eval_image_dir.as_ref().map(|d| d.join(sub));
     let eval_views = evaluate_avatar(ctx, &avatar, data, &eval, dir("eval_views").as_deref())?;
     let novel_poses = evaluate_avatar(ctx, &avatar, data, &novel, dir("novel_poses").as_deref())?;
+    let part_psnr = match (&part, interrupted) {
+        (Some((bp, _, _)), false) => {
+            let a = part_box_psnr(ctx, &avatar, data, &eval, bp)?;
+            let b = part_box_psnr(ctx, &avatar, data, &novel, bp)?;
+            Some((a.unwrap_or(f64::NAN), b.unwrap_or(f64::NAN)))
+        }
+        _ => None,
+    };
+    let part_decoder = avatar.part_decoder().map(|d| d.download()).transpose()?;
     let identities = vec![PoseCorrection::identity(joints); train.len()];
     let pose_vertex_error =
         (pose_vertex_error(data, &train, &identities)?, pose_vertex_error(data, &train, &corrections)?);
@@ -773,6 +994,9 @@ pub fn train_avatar_until(
         corrections,
         pose_vertex_error,
         decoder,
+        part_first,
+        part_decoder,
+        part_psnr,
         iterations: done,
         interrupted,
         seconds: started.elapsed().as_secs_f64(),

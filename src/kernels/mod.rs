@@ -25,6 +25,7 @@ mod skinning;
 mod step_gate;
 mod surface;
 mod surfel_maps;
+mod weighted_l1;
 
 /// The kernel variants live with the profile that picks them (`vk::DeviceProfile`).
 pub use crate::vk::{ScanVariant, SortVariant};
@@ -70,6 +71,7 @@ pub use surface::{
     SurfaceWeights,
 };
 pub use surfel_maps::{SplitMaps, SurfelFrameMaps, SurfelMaps};
+pub use weighted_l1::WeightedL1;
 
 use crate::error::{Error, Result};
 use crate::vk::{Buffer, DeviceInfo};

@@ -196,6 +196,9 @@ pub struct StepResult {
     pub identity_3d_loss: Option<f32>,
     /// With the high-frequency loss on: its unweighted value (`total` holds λ times it); else 0.
     pub hf_loss: f32,
+    /// With the weighted L1 term on ([`TrainStep::enable_weighted_l1`]): its unweighted value
+    /// (`total` holds λ times it); else 0.
+    pub weighted_l1: f32,
     /// The render (interleaved RGB, as `RenderOutputs::rgb`) with the host round trip on,
     /// else empty.
     pub rgb: Vec<f32>,
@@ -236,6 +239,8 @@ pub struct TrainStep {
     pub mcmc: Option<McmcStep>,
     /// The high-frequency loss (built by [`enable_high_frequency`](Self::enable_high_frequency)).
     high_frequency: Option<HighFrequencyState>,
+    /// The weighted L1 term ([`enable_weighted_l1`](Self::enable_weighted_l1)).
+    weighted_l1: Option<WeightedL1State>,
     /// One submission per step where it applies ([`set_single_submission`](Self::set_single_submission)).
     single_submission: bool,
     /// Set by [`run_gradients`](Self::run_gradients) for its step: Adam leaves the scene alone.
@@ -251,6 +256,7 @@ struct LossReadings {
     loss: [f32; 4],
     surface: Option<[f32; 3]>,
     hf: Option<[f32; 2]>,
+    weighted: Option<[f32; 2]>,
 }
 
 impl LossReadings {
@@ -272,7 +278,18 @@ impl LossReadings {
             Some(v) => (v[1], total + v[0]),
             None => (0.0, total),
         };
-        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, hf_loss, ..StepResult::default() })
+        let (weighted_l1, total) = match self.weighted {
+            Some(v) if !(v[0].is_finite() && v[1].is_finite()) => {
+                return Err(Error::InvalidArgument(format!(
+                    "iteration {iteration}: the weighted L1 term is {} (the render, the target or a weight holds NaN \
+                     or Inf)",
+                    v[1]
+                )))
+            }
+            Some(v) => (v[1], total + v[0]),
+            None => (0.0, total),
+        };
+        Ok(StepResult { l1, ssim, total, normal_loss, dist_loss, mse, hf_loss, weighted_l1, ..StepResult::default() })
     }
 }
 
@@ -319,6 +336,16 @@ fn merge_pass(passes: &mut Vec<(String, f64)>, key: &str, ms: f64) {
 
 /// The high-frequency loss of a training step: weight, levels, the pass, its scratch for the
 /// current image size and its output.
+/// The weighted L1 term of a step ([`TrainStep::enable_weighted_l1`]).
+struct WeightedL1State {
+    lambda: f32,
+    pass: crate::kernels::WeightedL1,
+    partials: Buffer,
+    /// Per-pixel weights, host-visible: the caller writes them before each step.
+    weights: Buffer,
+    out: Buffer,
+}
+
 struct HighFrequencyState {
     lambda: f32,
     levels: u32,
@@ -402,6 +429,7 @@ impl TrainStep {
             identity: None,
             mcmc: None,
             high_frequency: None,
+            weighted_l1: None,
             single_submission: true,
             gradients_only: false,
             gate: StepGate::new(ctx)?,
@@ -452,6 +480,38 @@ impl TrainStep {
     /// (`classifier.in_channels` wide, background 0), adds the identity loss (weight `lambda`)
     /// of `classifier`'s logits against the view's [`StepView::objects`] and steps the
     /// classifier's Adam (group [`CLASSIFIER_GROUP`]) after the scene's.
+    /// Adds a per-pixel weighted L1 term with weight `lambda` (`kernels::WeightedL1`: the mean
+    /// over a frame's elements of `w[pixel] · |render − target|`), in the loss submission. The
+    /// weights are the caller's to write before each step ([`weighted_l1_weights`]
+    /// (Self::weighted_l1_weights)); they start at 0 (the term adds nothing).
+    pub fn enable_weighted_l1(&mut self, lambda: f32) -> Result<()> {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(Error::InvalidArgument(format!("training step: weighted L1 weight {lambda}")));
+        }
+        let pass = crate::kernels::WeightedL1::new(&self.ctx)?;
+        let pixels = crate::kernels::check_len("training step", self.max_pixels.max(1))?;
+        let mut weights = Buffer::new(&self.ctx, "weighted L1: weights", 4 * u64::from(pixels), Memory::Upload)?;
+        weights.mapped_mut()?.fill(0);
+        self.weighted_l1 = Some(WeightedL1State {
+            lambda,
+            partials: pass.partials(&self.ctx, pixels)?,
+            pass,
+            weights,
+            out: Buffer::with_len::<f32>(&self.ctx, "weighted L1: loss", 2)?,
+        });
+        Ok(())
+    }
+
+    /// The weighted L1 term's per-pixel weights (`max_pixels` f32, the next view's first
+    /// `width · height` used), to write before a step (none may be in flight); `None` when the
+    /// term is off.
+    pub fn weighted_l1_weights(&mut self) -> Result<Option<&mut [f32]>> {
+        match self.weighted_l1.as_mut() {
+            Some(ws) => Ok(Some(bytemuck::cast_slice_mut(ws.weights.mapped_mut()?))),
+            None => Ok(None),
+        }
+    }
+
     /// Adds the high-frequency loss (`reference::hf_loss`: L1 between the Haar detail bands of
     /// render and target over `levels` levels) with weight `lambda`, in the loss submission.
     pub fn enable_high_frequency(&mut self, lambda: f32, levels: u32) -> Result<()> {
@@ -767,6 +827,13 @@ impl TrainStep {
                 }
                 None => None,
             },
+            weighted: match &self.weighted_l1 {
+                Some(ws) => {
+                    let v = ws.out.download::<f32>(2)?;
+                    Some([v[0], v[1]])
+                }
+                None => None,
+            },
         };
         let mut result = readings.result(iteration)?;
         let total = result.total;
@@ -944,6 +1011,9 @@ impl TrainStep {
             if let Some(hs) = self.high_frequency.as_ref() {
                 values.push((&hs.out, 2));
             }
+            if let Some(ws) = self.weighted_l1.as_ref() {
+                values.push((&ws.out, 2));
+            }
             if let Some(ds) = self.depth.as_ref() {
                 values.push((ds.loss_buffer(), 2));
             }
@@ -977,7 +1047,7 @@ impl TrainStep {
             rec.submit_and_wait()?
         };
         let status = self.renderer.frame_status(&plan)?;
-        let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 12]);
+        let words: Vec<f32> = bytemuck::pod_collect_to_vec(&self.step_readback.mapped()?[..4 * 14]);
         let gate = words[0].to_bits();
         // The capacity of the next frames, the rerun's if this one overflowed.
         self.renderer.note_count(status.num_intersections);
@@ -993,10 +1063,12 @@ impl TrainStep {
         let loss = take(4);
         let surface = (surface_on && self.surface.is_some()).then(|| take(3));
         let hf = self.high_frequency.is_some().then(|| take(2));
+        let weighted = self.weighted_l1.is_some().then(|| take(2));
         let readings = LossReadings {
             loss: [loss[0], loss[1], loss[2], loss[3]],
             surface: surface.map(|v| [v[0], v[1], v[2]]),
             hf: hf.map(|v| [v[0], v[1]]),
+            weighted: weighted.map(|v| [v[0], v[1]]),
         };
         let depth = self.depth.is_some().then(|| take(2));
         let mut result = readings.result(iteration)?;
@@ -1143,6 +1215,22 @@ impl TrainStep {
             // Adds its gradient to the photometric loss's, which the pass above wrote.
             let hf_scratch = hs.scratch.as_ref().ok_or_else(|| Error::InvalidArgument("hf scratch".into()))?;
             hs.loss.record(rec, rendered, view.target, view.mask, hs.lambda, hf_scratch, &self.pixel_grad, &hs.out)?;
+        }
+        if let Some(ws) = self.weighted_l1.as_ref() {
+            // Adds its gradient to the photometric loss's too.
+            let pixels = width * height;
+            let (target, lambda) = (view.target, ws.lambda);
+            ws.pass.record(
+                rec,
+                rendered,
+                target,
+                &ws.weights,
+                pixels,
+                lambda,
+                &ws.partials,
+                &self.pixel_grad,
+                &ws.out,
+            )?;
         }
         let ss = self.surface_step;
         if let (true, Some(st)) = (surface_on, self.surface.as_ref()) {

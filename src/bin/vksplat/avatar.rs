@@ -7,7 +7,7 @@ use std::sync::Arc;
 use vksplat::avatar::dataset::{clip_time, PoseSpec};
 use vksplat::avatar::{
     make_avatar_dataset, train_avatar_until, AvatarConfig, AvatarDataset, AvatarModel, DecoderConfig, DecoderModel,
-    GpuAvatar, PlaneKind, SynthOptions, AVATAR_CHECKPOINT, AVATAR_JSON, DECODER_NPZ, SKIN_NPZ,
+    GpuAvatar, PartConfig, PlaneKind, SynthOptions, AVATAR_CHECKPOINT, AVATAR_JSON, DECODER_NPZ, SKIN_NPZ,
 };
 use vksplat::rig::Rig;
 use vksplat::vk::Context;
@@ -153,6 +153,20 @@ pub struct TrainArgs {
     /// the dataset and the shape options must be the run's.
     #[arg(long, value_name = "CKPT")]
     resume: Option<PathBuf>,
+    /// A body part trained with its own Gaussians, decoder and loss weight: `hands` (the rig's
+    /// joints named hand, wrist or a finger, and those below them) or NAME=JOINT,JOINT (those
+    /// joints and everything below them).
+    #[arg(long, value_name = "PART")]
+    part: Option<vksplat::avatar::PartSpec>,
+    /// The part's own Gaussians, sampled on its surface on top of --gaussians.
+    #[arg(long, value_name = "N", default_value_t = 2000, requires = "part")]
+    part_gaussians: usize,
+    /// The image loss's L1 weight inside the part's box in each frame (1: as elsewhere).
+    #[arg(long, value_name = "W", default_value_t = 4.0, requires = "part")]
+    part_weight: f32,
+    /// The part's decoder planes' resolutions (with --planes; default twice --plane-res).
+    #[arg(long, value_delimiter = ',', requires = "part")]
+    part_plane_res: Option<Vec<u32>>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -258,6 +272,29 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     if args.output.canonicalize().ok() == args.dataset.canonicalize().ok() {
         return Err("-o is the dataset folder; choose another".into());
     }
+    let decoder = match args.planes {
+        PlanesArg::None => None,
+        kind => Some(DecoderConfig {
+            planes: if kind == PlanesArg::Hexplane {
+                PlaneKind::Hexplane { time_resolution: args.time_res }
+            } else {
+                PlaneKind::Triplane
+            },
+            channels: args.plane_channels,
+            resolutions: args.plane_res.clone(),
+            hidden: args.mlp_hidden.clone(),
+            ..DecoderConfig::default()
+        }),
+    };
+    let part = args.part.as_ref().map(|spec| PartConfig {
+        spec: spec.clone(),
+        gaussians: args.part_gaussians,
+        loss_weight: args.part_weight,
+        decoder: decoder.as_ref().map(|d| DecoderConfig {
+            resolutions: args.part_plane_res.clone().unwrap_or_else(|| d.resolutions.iter().map(|r| 2 * r).collect()),
+            ..d.clone()
+        }),
+    });
     let config = AvatarConfig {
         gaussians: args.gaussians,
         iterations: args.iters,
@@ -268,20 +305,8 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         refine_poses: args.refine_poses,
         pose_lr: args.pose_lr,
         eval_image_dir: Some(args.output.join("eval")),
-        decoder: match args.planes {
-            PlanesArg::None => None,
-            kind => Some(DecoderConfig {
-                planes: if kind == PlanesArg::Hexplane {
-                    PlaneKind::Hexplane { time_resolution: args.time_res }
-                } else {
-                    PlaneKind::Triplane
-                },
-                channels: args.plane_channels,
-                resolutions: args.plane_res.clone(),
-                hidden: args.mlp_hidden.clone(),
-                ..DecoderConfig::default()
-            }),
-        },
+        decoder,
+        part,
         checkpoint: Some(ckpt.clone()),
         checkpoint_every: args.checkpoint_every,
         resume: args.resume.clone(),
@@ -303,7 +328,8 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
     vksplat::io::save_ply(args.output.join("canonical.ply"), &result.model.canonical, None)?;
     result.model.save_skin(&args.output.join(SKIN_NPZ))?;
     if let Some(d) = &result.decoder {
-        d.save(&args.output.join(DECODER_NPZ))?;
+        let part = result.part_decoder.as_ref().zip(result.part_first);
+        vksplat::avatar::save_decoders(&args.output.join(DECODER_NPZ), d, part)?;
     }
     // A glTF rig is copied beside the avatar; an SMPL-family model (not redistributable) is
     // referred to by its absolute path, with the dataset's betas.
@@ -347,6 +373,11 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         "refine_poses": args.refine_poses,
         "decoder": result.decoder.as_ref().map(|_| DECODER_NPZ),
         "pose_vertex_error": [result.pose_vertex_error.0, result.pose_vertex_error.1],
+        "part": args.part.as_ref().map(|p| serde_json::json!({
+            "name": p.name,
+            "first_gaussian": result.part_first,
+            "box_psnr": result.part_psnr.map(|(a, b)| [finite(a), finite(b)]),
+        })),
     });
     let text = serde_json::to_string_pretty(&json)?;
     let tmp = desc.with_extension("json.tmp");
@@ -358,6 +389,13 @@ fn train(ctx: &Arc<Context>, args: &TrainArgs) -> CliResult {
         } else {
             say!("{what}: PSNR {:.2} dB, SSIM {:.4} over {} frames", r.mean_psnr(), r.mean_ssim(), r.views.len());
         }
+    }
+    if let (Some(p), Some((a, b))) = (&args.part, result.part_psnr) {
+        say!(
+            "part {}: PSNR inside its box {a:.2} dB (held-out views), {b:.2} dB (novel poses); its Gaussians from {}",
+            p.name,
+            result.part_first.unwrap_or(0)
+        );
     }
     let (before, after) = result.pose_vertex_error;
     if before > 0.0 {
@@ -384,8 +422,12 @@ fn finite(v: f64) -> serde_json::Value {
     }
 }
 
-/// A trained avatar folder's rig, model and decoder (when it has one).
-fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel, Option<DecoderModel>), Box<dyn std::error::Error>> {
+/// A trained avatar folder: its rig, model, decoder and a body part's decoder with the first
+/// of its Gaussians (when it has them).
+type LoadedAvatar = (Rig, AvatarModel, Option<DecoderModel>, Option<(DecoderModel, u32)>);
+
+/// A trained avatar folder's rig, model and decoders (when it has them).
+fn load_avatar(dir: &Path) -> Result<LoadedAvatar, Box<dyn std::error::Error>> {
     let desc_path = dir.join(AVATAR_JSON);
     let desc: serde_json::Value = serde_json::from_slice(
         &std::fs::read(&desc_path).map_err(|e| format!("{}: {e} (not an avatar folder?)", desc_path.display()))?,
@@ -398,8 +440,12 @@ fn load_avatar(dir: &Path) -> Result<(Rig, AvatarModel, Option<DecoderModel>), B
     let canonical = vksplat::io::load_ply(dir.join("canonical.ply"))?.scene;
     let model = AvatarModel::load(canonical, &dir.join(SKIN_NPZ), rig.joints.len())?;
     let decoder_path = dir.join(DECODER_NPZ);
-    let decoder = if decoder_path.exists() { Some(DecoderModel::load(&decoder_path)?) } else { None };
-    Ok((rig, model, decoder))
+    let (decoder, part) = if decoder_path.exists() {
+        (Some(DecoderModel::load(&decoder_path)?), vksplat::avatar::load_part_decoder(&decoder_path)?)
+    } else {
+        (None, None)
+    };
+    Ok((rig, model, decoder, part))
 }
 
 fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
@@ -409,10 +455,11 @@ fn export(ctx: &Arc<Context>, args: &ExportArgs) -> CliResult {
         &args.output,
         &[("canonical", canonical_path.as_path()), ("skin", skin_path.as_path()), ("decoder", decoder_path.as_path())],
     )?;
-    let (rig, model, decoder) = load_avatar(&args.avatar)?;
+    let (rig, model, decoder, part) = load_avatar(&args.avatar)?;
     let local = rig.local_pose(args.animation, args.time)?;
     let skin = rig.skin_matrices_world(&rig.world_matrices(&local));
-    let avatar = GpuAvatar::with_decoder(ctx, &model, &rig, decoder.as_ref(), false)?;
+    let part = part.as_ref().map(|(d, first)| (d, *first));
+    let avatar = GpuAvatar::with_decoders(ctx, &model, &rig, decoder.as_ref(), part, false)?;
     let pose = PoseSpec::Animation { animation: args.animation, time: args.time };
     avatar.pose(ctx, &skin, clip_time(&rig, &pose).unwrap_or(0.0))?;
     let posed = avatar.posed.download()?;
@@ -436,7 +483,7 @@ fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
     if cameras.is_empty() {
         return Err(format!("{}: no cameras", args.camera.display()).into());
     }
-    let (rig, model, decoder) = load_avatar(&args.avatar)?;
+    let (rig, model, decoder, part) = load_avatar(&args.avatar)?;
     // Every pose first: a bad pose file is an error before anything is written.
     let mut frames = Vec::with_capacity(cameras.len());
     for c in &cameras {
@@ -454,7 +501,8 @@ fn render(ctx: &Arc<Context>, args: &RenderArgs) -> CliResult {
         frames.push((c, rig.skin_matrices_world(&rig.world_matrices(&local)), time));
     }
     std::fs::create_dir_all(&args.output).map_err(|e| format!("{}: {e}", args.output.display()))?;
-    let avatar = GpuAvatar::with_decoder(ctx, &model, &rig, decoder.as_ref(), false)?;
+    let part = part.as_ref().map(|(d, first)| (d, *first));
+    let avatar = GpuAvatar::with_decoders(ctx, &model, &rig, decoder.as_ref(), part, false)?;
     let mut renderer = vksplat::render::Renderer::new(ctx)?;
     let ext = if args.exr { "exr" } else { "png" };
     for (c, skin, time) in &frames {
