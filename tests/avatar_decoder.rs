@@ -128,6 +128,56 @@ fn host_pose(skin: &[glam::Mat4]) -> (Vec<[f64; 12]>, Vec<[f64; 4]>) {
         .unzip()
 }
 
+/// Random gradients shaped like `m` (the posed scene's, what the decoder's backward starts from).
+fn random_upstream(g: &mut Gen, m: &GaussianScene) -> GaussianScene {
+    let n = m.len();
+    let k = m.sh.len() / n;
+    GaussianScene {
+        means: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
+        log_scales: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
+        quats: (0..n).map(|_| [0; 4].map(|_| g.range(-1.0, 1.0))).collect(),
+        opacity_logits: (0..n).map(|_| g.range(-1.0, 1.0)).collect(),
+        sh: (0..n * k).map(|_| g.range(-1.0, 1.0)).collect(),
+        ..m.clone()
+    }
+}
+
+/// The avatar's forward at the case's time and the backward of `upstream` with every rate 0
+/// (the gradients are computed, nothing moves), regularised by `regularizer`.
+fn backward_at_rest(avatar: &GpuAvatar, c: &Case, upstream: &GaussianScene, regularizer: PlaneRegularizer) {
+    let ctx = common::ctx();
+    let grads = GpuScene::upload(&ctx, upstream).expect("grads");
+    let canonical_adam = CanonicalAdam::new(&ctx, avatar).expect("adam");
+    let gate = Buffer::from_slice(&ctx, "gate", &[0u32]).expect("gate");
+    let mut steps = AvatarSteps::uniform(0.0, 0.0, 1);
+    for s in [&mut steps.scale, &mut steps.colour, &mut steps.plane, &mut steps.mlp] {
+        s.lr = 0.0;
+    }
+    steps.regularizer = regularizer;
+    let mut rec = Recorder::new(&ctx).expect("recorder");
+    avatar.record_forward(&mut rec, c.time).expect("forward");
+    canonical_adam.record(&mut rec, avatar, &grads, &steps, &gate).expect("backward");
+    rec.submit_and_wait().expect("submit");
+    common::assert_validation_clean(&ctx);
+}
+
+/// The f64 gradient of Gaussian i's decoder outputs (scales `s`) from `upstream`: the skinning
+/// backward of its means and rotations, then each residual's scale.
+fn output_gradient(c: &Case, upstream: &GaussianScene, i: usize, s: [f64; 4]) -> Vec<f64> {
+    let (rows, rotations) = host_pose(&c.skin);
+    let k = upstream.sh.len() / upstream.len();
+    let weights = c.model.weights[i].map(f64::from);
+    let gm = upstream.means[i].map(f64::from);
+    let gq = upstream.quats[i].map(f64::from);
+    let (gem, geq) = skin_ref::skin_backward(c.model.joints[i], weights, &rows, &rotations, gm, gq);
+    let mut up = Vec::with_capacity(DECODER_OUT as usize);
+    up.extend(gem.iter().map(|v| s[0] * v));
+    up.extend(upstream.log_scales[i].iter().map(|&v| s[1] * f64::from(v)));
+    up.extend(geq.iter().map(|v| s[2] * v));
+    up.extend(upstream.sh[i * k..i * k + 3].iter().map(|&v| s[3] * f64::from(v)));
+    up
+}
+
 #[test]
 fn decoder_avatar_poses_as_the_reference_chain() {
     let ctx = common::ctx();
@@ -228,26 +278,8 @@ fn a_part_decoder_covers_the_last_rows() {
         }
     }
     // Backward: random posed-scene gradients; each decoder's MLP gradient from its own rows.
-    let k = m.sh.len() / n;
-    let upstream = GaussianScene {
-        means: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
-        log_scales: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
-        quats: (0..n).map(|_| [0; 4].map(|_| g.range(-1.0, 1.0))).collect(),
-        opacity_logits: (0..n).map(|_| g.range(-1.0, 1.0)).collect(),
-        sh: (0..n * k).map(|_| g.range(-1.0, 1.0)).collect(),
-        ..m.clone()
-    };
-    let grads = GpuScene::upload(&ctx, &upstream).expect("grads");
-    let canonical_adam = CanonicalAdam::new(&ctx, &avatar).expect("adam");
-    let gate = Buffer::from_slice(&ctx, "gate", &[0u32]).expect("gate");
-    let mut steps = AvatarSteps::uniform(0.0, 0.0, 1);
-    for s in [&mut steps.scale, &mut steps.colour, &mut steps.plane, &mut steps.mlp] {
-        s.lr = 0.0;
-    }
-    let mut rec = Recorder::new(&ctx).expect("recorder");
-    avatar.record_forward(&mut rec, c.time).expect("forward");
-    canonical_adam.record(&mut rec, &avatar, &grads, &steps, &gate).expect("backward");
-    rec.submit_and_wait().expect("submit");
+    let upstream = random_upstream(&mut g, m);
+    backward_at_rest(&avatar, &c, &upstream, PlaneRegularizer::default());
     for (which, d, range) in [("body", &body, 0..first), ("part", &part, first..n)] {
         let gpu = if which == "body" { avatar.decoder() } else { avatar.part_decoder() };
         let (_, got_mlp) = gpu.expect("decoder").gradients().expect("gradients");
@@ -255,15 +287,7 @@ fn a_part_decoder_covers_the_last_rows() {
         let s = d.scales.map(f64::from);
         let mut want = vec![0.0; params.len()];
         for i in range {
-            let weights = c.model.weights[i].map(f64::from);
-            let gm = upstream.means[i].map(f64::from);
-            let gq = upstream.quats[i].map(f64::from);
-            let (gem, geq) = skin_ref::skin_backward(c.model.joints[i], weights, &rows, &rotations, gm, gq);
-            let mut up = Vec::with_capacity(DECODER_OUT as usize);
-            up.extend(gem.iter().map(|v| s[0] * v));
-            up.extend(upstream.log_scales[i].iter().map(|&v| s[1] * f64::from(v)));
-            up.extend(geq.iter().map(|v| s[2] * v));
-            up.extend(upstream.sh[i * k..i * k + 3].iter().map(|&v| s[3] * f64::from(v)));
+            let up = output_gradient(&c, &upstream, i, s);
             let x = &inputs[usize::from(which == "part")][i];
             mlp_ref::backward(&d.mlp.dims, &params, x, &up, &mut want);
         }
@@ -290,50 +314,20 @@ fn decoder_gradients_match_the_reference_chain() {
             let avatar = GpuAvatar::with_decoder(&ctx, &c.model, &c.rig, Some(&d), deterministic).expect("avatar");
             avatar.pose(&ctx, &c.skin, c.time).expect("pose");
             let n = c.model.canonical.len();
-            let k = c.model.canonical.sh.len() / n;
-            let upstream = GaussianScene {
-                means: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
-                log_scales: (0..n).map(|_| [0; 3].map(|_| g.range(-1.0, 1.0))).collect(),
-                quats: (0..n).map(|_| [0; 4].map(|_| g.range(-1.0, 1.0))).collect(),
-                opacity_logits: (0..n).map(|_| g.range(-1.0, 1.0)).collect(),
-                sh: (0..n * k).map(|_| g.range(-1.0, 1.0)).collect(),
-                sh_degree: c.model.canonical.sh_degree,
-                ..c.model.canonical.clone()
-            };
-            let grads = GpuScene::upload(&ctx, &upstream).expect("grads");
-            let canonical_adam = CanonicalAdam::new(&ctx, &avatar).expect("adam");
-            let gate = Buffer::from_slice(&ctx, "gate", &[0u32]).expect("gate");
-            // Rates 0: the backward runs, nothing moves.
-            let mut steps = AvatarSteps::uniform(0.0, 0.0, 1);
-            for s in [&mut steps.scale, &mut steps.colour, &mut steps.plane, &mut steps.mlp] {
-                s.lr = 0.0;
-            }
-            steps.regularizer = PlaneRegularizer { tv: 0.3, time_smoothness: 0.2, time_l1: 0.1 };
-            let mut rec = Recorder::new(&ctx).expect("recorder");
-            avatar.record_forward(&mut rec, c.time).expect("forward");
-            canonical_adam.record(&mut rec, &avatar, &grads, &steps, &gate).expect("backward");
-            rec.submit_and_wait().expect("submit");
-            common::assert_validation_clean(&ctx);
+            let upstream = random_upstream(&mut g, &c.model.canonical);
+            let regularizer = PlaneRegularizer { tv: 0.3, time_smoothness: 0.2, time_l1: 0.1 };
+            backward_at_rest(&avatar, &c, &upstream, regularizer);
             let (got_planes, got_mlp) = avatar.decoder().expect("decoder").gradients().expect("gradients");
 
             // The chain backwards in f64.
             let inputs = reference_inputs(&c, &d);
             let params: Vec<f64> = d.mlp.flat.iter().map(|&v| f64::from(v)).collect();
-            let (rows, rotations) = host_pose(&c.skin);
             let s = d.scales.map(f64::from);
             let f = d.layout.features() as usize;
             let mut want_mlp = vec![0.0; params.len()];
             let mut grad_features = vec![0.0; n * f];
             for i in 0..n {
-                let weights = c.model.weights[i].map(f64::from);
-                let gm = upstream.means[i].map(f64::from);
-                let gq = upstream.quats[i].map(f64::from);
-                let (gem, geq) = skin_ref::skin_backward(c.model.joints[i], weights, &rows, &rotations, gm, gq);
-                let mut up = Vec::with_capacity(DECODER_OUT as usize);
-                up.extend(gem.iter().map(|v| s[0] * v));
-                up.extend(upstream.log_scales[i].iter().map(|&v| s[1] * f64::from(v)));
-                up.extend(geq.iter().map(|v| s[2] * v));
-                up.extend(upstream.sh[i * k..i * k + 3].iter().map(|&v| s[3] * f64::from(v)));
+                let up = output_gradient(&c, &upstream, i, s);
                 let dx = mlp_ref::backward(&d.mlp.dims, &params, &inputs[i], &up, &mut want_mlp);
                 assert_eq!(dx.len(), f + POSE_INPUTS as usize);
                 grad_features[i * f..(i + 1) * f].copy_from_slice(&dx[..f]);
@@ -341,7 +335,7 @@ fn decoder_gradients_match_the_reference_chain() {
             let planes: Vec<f64> = d.planes.iter().map(|&v| f64::from(v)).collect();
             let means: Vec<[f64; 3]> = c.model.canonical.means.iter().map(|m| m.map(f64::from)).collect();
             let mut want_planes = planes_ref::backward(&d.layout, &planes, &means, f64::from(c.time), &grad_features);
-            let (_, reg) = planes_ref::regularizer(&d.layout, &planes, &steps.regularizer);
+            let (_, reg) = planes_ref::regularizer(&d.layout, &planes, &regularizer);
             want_planes.iter_mut().zip(&reg).for_each(|(w, r)| *w += r);
             let what = format!("{name} deterministic={deterministic}");
             let scale = |v: &[f64]| v.iter().fold(1e-3f64, |m, x| m.max(x.abs()));
