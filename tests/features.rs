@@ -193,7 +193,8 @@ fn chunked_equals_unchunked() {
     let mut r = renderer();
     for kind in KINDS_OF_SPLAT {
         // The largest chunk of the device (8 channels on lavapipe's CPU shape, 32 on a GPU) in
-        // one pass and in chunks; 33 and 64 in chunks of every size, the last one partial.
+        // one pass and in chunks; 33 and 64 in chunks of 1 and of the largest (33: the last one
+        // partial). (Each chunk size is a pipeline lavapipe compiles: a few sizes.)
         r.set_feature_chunk(Some(32));
         let largest = r.feature_chunk();
         for channels in [largest, 33, 64] {
@@ -201,7 +202,7 @@ fn chunked_equals_unchunked() {
             let s = scene(&mut g, 150, 0, channels);
             let bg: Vec<f32> = (0..channels).map(|_| g.range(0.0, 1.0)).collect();
             let mut images = Vec::new();
-            for chunk in [None, Some(1), Some(3), Some(largest), Some(channels)] {
+            for chunk in [None, Some(1), Some(largest), Some(channels)] {
                 r.set_feature_chunk(chunk);
                 assert!(r.feature_chunk() <= largest, "chunk {} above {largest}", r.feature_chunk());
                 let (f, _) = render(&mut r, &s, kind, &cam, &bg);
@@ -571,11 +572,12 @@ fn deterministic_feature_backward_is_bit_identical() {
         assert_eq!(scene_bits(&a.0), scene_bits(&b.0), "{kind:?}: parameter gradients differ");
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&a.1), bits(&b.1), "{kind:?}: feature gradients differ");
-        // A chunk size does not change the deterministic result either.
-        r.set_feature_chunk(Some(3));
+        // A chunk size does not change the deterministic result either (chunks of 1: sixteen
+        // passes instead of two).
+        r.set_feature_chunk(Some(1));
         let c = run_backward(&mut r, &s, &cam, kind, &w, BackwardMode::Deterministic);
         r.set_feature_chunk(None);
-        assert_eq!(bits(&a.1), bits(&c.1), "{kind:?}: chunk 3 changed the feature gradients");
+        assert_eq!(bits(&a.1), bits(&c.1), "{kind:?}: chunk 1 changed the feature gradients");
     }
 }
 
