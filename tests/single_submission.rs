@@ -93,23 +93,7 @@ struct Run {
     accumulators: (Vec<f32>, Vec<f32>, Vec<u32>),
 }
 
-/// `steps` steps over the views in turn; `capacity` is set before the step of that index.
-#[allow(clippy::too_many_arguments)]
-fn run(
-    ctx: &std::sync::Arc<vksplat::vk::Context>,
-    host: &GaussianScene,
-    kind: SplatKind,
-    views: &Views,
-    single: bool,
-    deterministic: bool,
-    steps: u32,
-    capacity: Option<(u32, u32)>,
-    surface: SurfaceStep,
-) -> Run {
-    run_with_depth(ctx, host, kind, views, single, deterministic, steps, capacity, surface, None)
-}
-
-/// Depth priors for [`run_with_depth`]: the term's options and one prior per view.
+/// Depth priors for [`run`]: the term's options and one prior per view.
 struct Priors {
     opts: DepthTraining,
     priors: Vec<Arc<DepthPrior>>,
@@ -129,9 +113,10 @@ fn priors(rng: &mut common::Rng, views: &Views, loss: DepthLossKind) -> Priors {
     Priors { opts, priors }
 }
 
-/// [`run`] with depth priors on (`depth`).
+/// `steps` steps over the views in turn; `capacity` is set before the step of that index; with
+/// depth priors when `depth` is given.
 #[allow(clippy::too_many_arguments)]
-fn run_with_depth(
+fn run(
     ctx: &std::sync::Arc<vksplat::vk::Context>,
     host: &GaussianScene,
     kind: SplatKind,
@@ -201,8 +186,8 @@ fn single_submission_steps_equal_the_separate_submissions_bit_for_bit() {
         (SplatKind::Gaussian3d, SurfaceStep::default()),
         (SplatKind::Surfel2d, SurfaceStep { lambda_normal: 0.05, lambda_dist: 100.0, depth_ratio: 0.5 }),
     ] {
-        let separate = run(&ctx, &host, kind, &vs, false, true, 5, None, surface);
-        let single = run(&ctx, &host, kind, &vs, true, true, 5, None, surface);
+        let separate = run(&ctx, &host, kind, &vs, false, true, 5, None, surface, None);
+        let single = run(&ctx, &host, kind, &vs, true, true, 5, None, surface, None);
         assert_eq!(separate.scene, single.scene, "{kind:?}: parameters after 5 steps");
         assert_eq!(separate.accumulators, single.accumulators, "{kind:?}: densification statistics");
         assert_same_losses(&separate, &single);
@@ -225,12 +210,12 @@ fn depth_prior_steps_are_one_submission_and_equal_the_separate_ones() {
     let mut rng = common::Rng::for_test("single_submission_depth");
     let host = scene(&mut rng, 250);
     let vs = views(&ctx, &mut rng, 53, 41);
-    let plain = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 4, None, SurfaceStep::default());
+    let plain = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 4, None, SurfaceStep::default(), None);
     for loss in [DepthLossKind::Pearson, DepthLossKind::PatchPearson, DepthLossKind::Aligned] {
         let d = priors(&mut rng, &vs, loss);
         let args = (SplatKind::Gaussian3d, SurfaceStep::default());
-        let separate = run_with_depth(&ctx, &host, args.0, &vs, false, true, 4, None, args.1, Some(&d));
-        let single = run_with_depth(&ctx, &host, args.0, &vs, true, true, 4, None, args.1, Some(&d));
+        let separate = run(&ctx, &host, args.0, &vs, false, true, 4, None, args.1, Some(&d));
+        let single = run(&ctx, &host, args.0, &vs, true, true, 4, None, args.1, Some(&d));
         assert_eq!(separate.scene, single.scene, "{loss:?}: parameters after 4 steps");
         assert_same_losses(&separate, &single);
         assert_eq!(single.submissions[1..], [1; 3], "{loss:?} single: {:?}", single.submissions);
@@ -247,9 +232,10 @@ fn an_overflowed_step_is_rerun_and_applied_once() {
     let mut rng = common::Rng::for_test("single_submission_overflow");
     let host = scene(&mut rng, 200);
     let vs = views(&ctx, &mut rng, 48, 33);
-    let separate = run(&ctx, &host, SplatKind::Gaussian3d, &vs, false, true, 4, None, SurfaceStep::default());
+    let separate = run(&ctx, &host, SplatKind::Gaussian3d, &vs, false, true, 4, None, SurfaceStep::default(), None);
     // Step 2 (index) gets room for 7 intersections: it overflows, is run again separately.
-    let overflowed = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 4, Some((2, 7)), SurfaceStep::default());
+    let overflowed =
+        run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 4, Some((2, 7)), SurfaceStep::default(), None);
     assert_eq!(separate.scene, overflowed.scene, "parameters: the overflowed attempt changed nothing");
     assert_eq!(separate.accumulators, overflowed.accumulators, "statistics counted once");
     assert_same_losses(&separate, &overflowed);
@@ -258,7 +244,8 @@ fn an_overflowed_step_is_rerun_and_applied_once() {
     assert_eq!(overflowed.submissions[3], 1, "the capacity was grown from the count");
     // Right from the first step with a capacity set ahead (its submissions also build the
     // step's buffers and pipelines, so only the pass list shows which path it took).
-    let ahead = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 2, Some((0, 1 << 16)), SurfaceStep::default());
+    let ahead =
+        run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, true, 2, Some((0, 1 << 16)), SurfaceStep::default(), None);
     assert!(ahead.results[0].passes.iter().any(|(k, _)| k == "step gate"), "{:?}", ahead.results[0].passes);
     assert_eq!(ahead.submissions[1], 1);
     assert_same_losses(&separate, &ahead);
@@ -270,8 +257,8 @@ fn float_atomic_single_submission_steps_agree_with_the_separate_ones() {
     let mut rng = common::Rng::for_test("single_submission_atomic");
     let host = scene(&mut rng, 250);
     let vs = views(&ctx, &mut rng, 64, 48);
-    let separate = run(&ctx, &host, SplatKind::Gaussian3d, &vs, false, false, 3, None, SurfaceStep::default());
-    let single = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, false, 3, None, SurfaceStep::default());
+    let separate = run(&ctx, &host, SplatKind::Gaussian3d, &vs, false, false, 3, None, SurfaceStep::default(), None);
+    let single = run(&ctx, &host, SplatKind::Gaussian3d, &vs, true, false, 3, None, SurfaceStep::default(), None);
     assert_eq!(single.submissions[1..], [1, 1]);
     for (i, (x, y)) in separate.results.iter().zip(&single.results).enumerate() {
         // The float atomics sum in another order: the losses of later steps differ by rounding.
