@@ -70,13 +70,28 @@ struct Gpu {
 }
 
 fn run(dl: &DepthPriorLoss, scratch: &DepthPriorScratch, c: &Case, s: &DepthPriorLossSettings) -> Gpu {
+    run_onto(dl, scratch, c, s, None)
+}
+
+/// [`run`] with `grad_depth` holding `start` (an accumulating run) instead of poison.
+fn run_onto(
+    dl: &DepthPriorLoss,
+    scratch: &DepthPriorScratch,
+    c: &Case,
+    s: &DepthPriorLossSettings,
+    start: Option<&[f32]>,
+) -> Gpu {
     let ctx = common::ctx();
     let n = c.depth.len();
     let depth = Buffer::from_slice(&ctx, "depth", &c.depth).unwrap();
     let alpha = Buffer::from_slice(&ctx, "alpha", &c.alpha).unwrap();
     let prior = Buffer::from_slice(&ctx, "prior", &c.prior).unwrap();
     // Poisoned, one element longer than the image: every pixel must be written, none past it.
-    let grad_depth = Buffer::from_slice(&ctx, "gd", &vec![f32::NAN; n + 1]).unwrap();
+    let mut gd_start = vec![f32::NAN; n + 1];
+    if let Some(v) = start {
+        gd_start[..n].copy_from_slice(v);
+    }
+    let grad_depth = Buffer::from_slice(&ctx, "gd", &gd_start).unwrap();
     let grad_alpha = Buffer::from_slice(&ctx, "ga", &vec![f32::NAN; n + 1]).unwrap();
     let out = Buffer::from_slice(&ctx, "out", &[f32::NAN; 2]).unwrap();
     let input = DepthPriorInput { depth: &depth, alpha: &alpha, prior: &prior, width: c.width, height: c.height };
@@ -100,7 +115,7 @@ fn settings(g: &mut Gen, which: u32, disparity: bool) -> DepthPriorLossSettings 
         },
         _ => DepthPriorLossKind::Aligned { scale: g.range(0.3, 1.5), offset: g.range(-0.2, 0.2) },
     };
-    DepthPriorLossSettings { kind, disparity, lambda: g.range(0.1, 2.0) }
+    DepthPriorLossSettings { kind, disparity, lambda: g.range(0.1, 2.0), accumulate_depth: false }
 }
 
 /// Compares a GPU run with the reference: the loss within 1e-4 relative (of the loss, at least
@@ -215,11 +230,28 @@ fn reruns_are_bit_identical_and_bad_arguments_are_errors() {
         assert_eq!(bits(&a.loss), bits(&b.loss), "{s:?}");
         assert_eq!(bits(&a.grad_depth), bits(&b.grad_depth), "{s:?}");
         assert_eq!(bits(&a.grad_alpha), bits(&b.grad_alpha), "{s:?}");
+        // Accumulating (a 2DGS step's surface-loss gradient already in grad_depth): the
+        // depth gradient added to what was there (to rounding: the add may fuse with the
+        // weight's multiply), alpha's overwritten as before.
+        let start: Vec<f32> = (0..c.depth.len()).map(|_| g.range(-1.0, 1.0) * 1e-3).collect();
+        let acc = run_onto(&dl, &scratch, &c, &DepthPriorLossSettings { accumulate_depth: true, ..s }, Some(&start));
+        assert_eq!(bits(&a.loss), bits(&acc.loss), "{s:?} accumulating: loss");
+        assert_eq!(bits(&a.grad_alpha), bits(&acc.grad_alpha), "{s:?} accumulating: dL/dalpha");
+        for (i, ((&got, &x), &s0)) in acc.grad_depth.iter().zip(&a.grad_depth).zip(&start).enumerate() {
+            let want = f64::from(x) + f64::from(s0);
+            let tol = 2.0 * f64::from(f32::EPSILON) * (f64::from(x).abs() + f64::from(s0).abs());
+            assert!((f64::from(got) - want).abs() <= tol, "{s:?} accumulating: dL/ddepth[{i}] {got} vs {want}");
+        }
     }
     let buf = |n: usize| Buffer::from_slice(&ctx, "b", &vec![0.0f32; n]).unwrap();
     let (d, a, p, gd, ga, out) = (buf(100), buf(100), buf(100), buf(100), buf(100), buf(2));
     let small = dl.scratch(&ctx, 100).unwrap();
-    let good = DepthPriorLossSettings { kind: DepthPriorLossKind::Pearson, disparity: false, lambda: 1.0 };
+    let good = DepthPriorLossSettings {
+        kind: DepthPriorLossKind::Pearson,
+        disparity: false,
+        lambda: 1.0,
+        accumulate_depth: false,
+    };
     let try_ = |input: DepthPriorInput, s: DepthPriorLossSettings| {
         let mut rec = Recorder::new(&ctx).unwrap();
         dl.record(&mut rec, input, &s, &small, &gd, &ga, &out).is_err()

@@ -224,6 +224,20 @@ fn depth_prior_steps_are_one_submission_and_equal_the_separate_ones() {
         }
         assert_ne!(plain.scene, single.scene, "{loss:?}: the depth term moved nothing");
     }
+    // Surfels with the surface losses on (depth_ratio 0.5: the prior's depth gradient is added
+    // to the surface losses'), since 2026-12-18.
+    let surface = SurfaceStep { lambda_normal: 0.05, lambda_dist: 100.0, depth_ratio: 0.5 };
+    let plain = run(&ctx, &host, SplatKind::Surfel2d, &vs, true, true, 4, None, surface, None);
+    let d = priors(&mut rng, &vs, DepthLossKind::Pearson);
+    let separate = run(&ctx, &host, SplatKind::Surfel2d, &vs, false, true, 4, None, surface, Some(&d));
+    let single = run(&ctx, &host, SplatKind::Surfel2d, &vs, true, true, 4, None, surface, Some(&d));
+    assert_eq!(separate.scene, single.scene, "surfels: parameters after 4 steps");
+    assert_same_losses(&separate, &single);
+    assert_eq!(single.submissions[1..], [1; 3], "surfels single: {:?}", single.submissions);
+    for (a, b) in plain.results.iter().zip(&single.results) {
+        assert!(b.total > a.total, "surfels: the depth term is not in the loss ({} vs {})", b.total, a.total);
+    }
+    assert_ne!(plain.scene, single.scene, "surfels: the depth term moved nothing");
 }
 
 #[test]

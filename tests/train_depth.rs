@@ -254,3 +254,97 @@ fn depth_priors_train_with_features() {
     assert_ne!(plain_grads.means, grads.means, "the depth term's gradient did not reach the means");
     common::assert_validation_clean(&ctx);
 }
+
+/// Depth priors with 2DGS and its surface losses (since 2026-12-18): the backward is linear in
+/// the pixel gradients, so one step's gradient with both terms must be the photometric one plus
+/// what each term adds alone; before, the surface losses' depth gradient replaced the prior's.
+/// At depth_ratio 0.5 the two depth gradients are summed in one buffer; at 1 the surface
+/// depth is the median (its own gradient slot) and the prior keeps the expected depth's.
+#[test]
+fn depth_priors_and_surface_losses_add_in_a_surfel_step() {
+    use std::sync::Arc;
+    use vksplat::attributes::LearningRates;
+    use vksplat::camera::Camera;
+    use vksplat::scene::SplatKind;
+    use vksplat::train::depth::{DepthPrior, DepthStep};
+    use vksplat::train::{StepView, SurfaceStep, TrainStep};
+    use vksplat::vk::Buffer;
+
+    let ctx = common::ctx();
+    let mut rng = common::Rng::for_test("depth_priors_and_surface_losses_add");
+    let (w, h) = (44u32, 34u32);
+    let host = common::front_scene(&mut rng, 150, 1);
+    let mut g = common::Gen(&mut rng);
+    let cam =
+        Camera::look_at(w, h, w as f32, w as f32, glam::Vec3::ZERO, glam::Vec3::new(0.0, 0.0, 4.0), glam::Vec3::NEG_Y);
+    let target = Buffer::from_slice(&ctx, "target", &(0..3 * w * h).map(|_| g.range(0.2, 0.8)).collect::<Vec<_>>())
+        .expect("target");
+    let values: Vec<f64> = (0..w * h).map(|_| f64::from(g.range(0.1, 1.0))).collect();
+    let prior = Arc::new(DepthPrior { valid: vec![true; values.len()], values, scale_offset: (1.0, 0.0) });
+    let opts = DepthTraining {
+        dir: std::path::PathBuf::new(),
+        kind: PriorKind::Disparity,
+        loss: DepthLossKind::Pearson,
+        lambda: 0.5,
+    };
+    let step_with = |surface: SurfaceStep, depth: bool| {
+        let scene = GpuScene::upload_as(&ctx, &host, SplatKind::Surfel2d).expect("upload");
+        let m = GpuScene::zeros_like(&ctx, &scene).expect("m");
+        let v = GpuScene::zeros_like(&ctx, &scene).expect("v");
+        let mut step = TrainStep::new(&ctx, &scene, (w * h) as usize, true).expect("step");
+        step.surface_step = surface;
+        if depth {
+            let mut ds = DepthStep::new(&ctx, opts.clone(), 10, 3, (w * h) as usize).expect("depth step");
+            ds.prior = Some(prior.clone());
+            step.depth = Some(ds);
+        }
+        let view = StepView { camera: &cam, target: &target, mask: None, features: None, objects: None };
+        let r = step.run(&scene, &m, &v, &view, &RenderOptions::default(), 0.2, &LearningRates::new(), 1).expect("run");
+        let depth_loss = step.depth.as_ref().map_or(0.0, |d| d.last_loss);
+        (r.total, depth_loss, step.grads.params.download().expect("grads"))
+    };
+    let flat = |p: &vksplat::scene::GaussianScene| -> Vec<f64> {
+        let mut v: Vec<f64> = p.means.iter().flatten().map(|&x| f64::from(x)).collect();
+        v.extend(p.log_scales.iter().flatten().map(|&x| f64::from(x)));
+        v.extend(p.quats.iter().flatten().map(|&x| f64::from(x)));
+        v.extend(p.opacity_logits.iter().map(|&x| f64::from(x)));
+        v
+    };
+    let (_, _, none) = step_with(SurfaceStep::default(), false);
+    let (_, _, prior_only) = step_with(SurfaceStep::default(), true);
+    let none = flat(&none);
+    let prior_term: Vec<f64> = flat(&prior_only).iter().zip(&none).map(|(a, b)| a - b).collect();
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!(norm(&prior_term) > 1e-6 * norm(&none), "the prior moved no gradient");
+    for ratio in [0.5f32, 1.0] {
+        let surface = SurfaceStep { lambda_normal: 0.05, lambda_dist: 10.0, depth_ratio: ratio };
+        let (surface_total, _, surface_only) = step_with(surface, false);
+        let (total, depth_loss, both) = step_with(surface, true);
+        assert!(depth_loss > 0.0 && depth_loss.is_finite(), "ratio {ratio}: depth loss {depth_loss}");
+        let added = total - surface_total;
+        assert!(
+            (added - 0.5 * depth_loss).abs() <= 1e-4 * added.abs().max(1e-3),
+            "ratio {ratio}: added {added}, depth {depth_loss}"
+        );
+        let (surface_only, both) = (flat(&surface_only), flat(&both));
+        let surface_term: Vec<f64> = surface_only.iter().zip(&none).map(|(a, b)| a - b).collect();
+        assert!(norm(&surface_term) > 1e-6 * norm(&none), "ratio {ratio}: the surface losses moved no gradient");
+        let residual: Vec<f64> = both.iter().zip(&surface_only).zip(&prior_term).map(|((b, s), p)| b - s - p).collect();
+        let scale = norm(&prior_term).min(norm(&surface_term));
+        eprintln!(
+            "ratio {ratio}: residual {:.3e}, prior term {:.3e}, surface term {:.3e}, whole {:.3e}",
+            norm(&residual),
+            norm(&prior_term),
+            norm(&surface_term),
+            norm(&both)
+        );
+        assert!(
+            norm(&residual) <= 1e-3 * scale + 1e-4 * norm(&both),
+            "ratio {ratio}: both terms' gradient is not the sum of each's: residual {:.3e}, prior {:.3e}, surface {:.3e}",
+            norm(&residual),
+            norm(&prior_term),
+            norm(&surface_term)
+        );
+    }
+    common::assert_validation_clean(&ctx);
+}

@@ -232,6 +232,49 @@ fn deterministic_identity_runs_are_bit_identical_and_resume_exactly() {
     common::assert_validation_clean(&ctx);
 }
 
+/// Depth priors with identity training (allowed since 2026-12-18): every step reports both
+/// losses, and the priors change what is trained. The identity settings are the deterministic
+/// test's (the same pipelines).
+#[test]
+fn depth_priors_train_with_identity_codes() {
+    use vksplat::reference::depth_loss::PriorKind;
+    use vksplat::train::depth::{DepthLossKind, DepthTraining};
+
+    let ctx = common::ctx();
+    let dataset = lego();
+    let masks = alpha_masks(&dataset, "depth-masks");
+    let priors = out_dir("depth-priors");
+    std::fs::create_dir_all(&priors).unwrap();
+    let mut g = vksplat::rng::SplitMix64(11);
+    for v in dataset.train_views() {
+        let stem = Path::new(&v.name).file_stem().unwrap().to_string_lossy().to_string();
+        let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+        let values: Vec<f32> = (0..w * h).map(|_| 0.1 + (g.next_u32() >> 8) as f32 / (1u32 << 24) as f32).collect();
+        vksplat::io::save_npy_f32(priors.join(format!("{stem}.npy")), &[h, w], &values).unwrap();
+    }
+    let opts = IdentityTraining { dim: 5, num_classes: Some(3), lambda: 0.5, ..identity(&masks).unwrap() };
+    let depth =
+        DepthTraining { dir: priors.clone(), kind: PriorKind::Disparity, loss: DepthLossKind::Pearson, lambda: 0.5 };
+    let base = TrainConfig { deterministic: true, identity: Some(opts), ..small_config(8) };
+    let never = AtomicBool::new(false);
+    let (a, b) = (out_dir("depth-id-a"), out_dir("depth-id-b"));
+    let mut rec = Record::default();
+    let with = TrainConfig { depth: Some(depth), ..base.clone() };
+    let ra = train(&ctx, &dataset, &a, &with, None, &never, &mut rec).unwrap();
+    for s in &rec.steps {
+        let (d, i) = (s.depth_loss.expect("a depth loss every step"), s.identity_loss.expect("an identity loss"));
+        assert!(d.is_finite() && d > 0.0 && i.is_finite() && i > 0.0, "step {}: depth {d}, identity {i}", s.iteration);
+        assert!(s.loss >= 0.5 * (d + i), "step {}: the total {} misses a term", s.iteration, s.loss);
+    }
+    let rb = train(&ctx, &dataset, &b, &base, None, &never, &mut Record::default()).unwrap();
+    let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    assert_ne!(read(&ra.final_ply), read(&rb.final_ply), "the depth priors changed nothing");
+    for d in [a, b, masks, priors] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    common::assert_validation_clean(&ctx);
+}
+
 /// Spoils one view's mask in a copy of the folder; returns the file it spoiled.
 type Spoil<'a> = Box<dyn Fn(&Path) -> PathBuf + 'a>;
 

@@ -5,7 +5,9 @@
 // Reads  depth, alpha, prior [P]; stats (the patches' coefficients, depth_loss_stats); coef
 //        (depth_loss_reduce).
 // Writes grad_depth[P], grad_alpha[P]: every pixel (0 where the pixel is not valid), so the
-//        buffers need no clearing.
+//        buffers need no clearing; with `accumulate` grad_depth gets the gradient added to what
+//        it holds (a 2DGS step's surface-loss gradient with respect to the same expected
+//        depth), read only then.
 // One invocation per pixel.
 #include "lib/common.glsl"
 #include "train/depth_loss_common.glsl"
@@ -16,7 +18,7 @@ layout(std430, set = 0, binding = 1) readonly buffer Alpha { float alpha[]; };
 layout(std430, set = 0, binding = 2) readonly buffer Prior { float prior[]; };
 layout(std430, set = 0, binding = 3) readonly buffer Stats { float stats[]; };
 layout(std430, set = 0, binding = 4) readonly buffer Coef { float coef[]; };
-layout(std430, set = 0, binding = 5) writeonly buffer GradDepth { float grad_depth[]; };
+layout(std430, set = 0, binding = 5) buffer GradDepth { float grad_depth[]; };
 layout(std430, set = 0, binding = 6) writeonly buffer GradAlpha { float grad_alpha[]; };
 layout(push_constant) uniform Push { DepthLossParams p; } pc;
 
@@ -56,6 +58,6 @@ void main() {
         gd = -g * a / (d * d);
         ga = g / d;
     }
-    grad_depth[i] = gd;
+    grad_depth[i] = pc.p.accumulate != 0u ? grad_depth[i] + gd : gd;
     grad_alpha[i] = ga;
 }

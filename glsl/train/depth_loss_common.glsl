@@ -35,6 +35,7 @@ struct DepthLossParams {
     float lambda;        // the depth term's weight this step
     float scale;         // aligned: prior → inverse depth
     float offset;
+    uint accumulate;     // 1: depth_loss_backward adds to grad_depth (another term's gradient)
 };
 
 // The rendered quantity at pixel i (reference::depth_loss::rendered).

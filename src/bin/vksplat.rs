@@ -341,8 +341,8 @@ struct TrainArgs {
     depth_ratio: Option<f32>,
     /// Depth priors: DIR holds one map per training view, <image stem>.png (16-bit grey),
     /// .npy (float32 H×W) or .exr (channel Z, else Y), at the training resolution or resized to
-    /// it (bilinear); values ≤ 0 mark pixels without a prior. 3DGS only (with --features, not
-    /// with --objects yet).
+    /// it (bilinear); values ≤ 0 mark pixels without a prior. With 3DGS or --mode 2dgs,
+    /// --features or --objects.
     #[arg(long, value_name = "DIR")]
     depth: Option<PathBuf>,
     /// What the maps hold: disparity (relative inverse depth, as monocular estimators give) or
@@ -1413,6 +1413,9 @@ impl vksplat::train::TrainObserver for ProgressObserver {
         }
         if let Some(h) = info.hf_loss {
             feature.push_str(&format!(" hf {h:.4}"));
+        }
+        if let Some(d) = info.depth_loss {
+            feature.push_str(&format!(" depth {d:.4}"));
         }
         let status = format!("loss {:.4}{feature} psnr {:.2} gaussians {}", info.loss, info.psnr, info.gaussians);
         if info.iteration.is_multiple_of(10) || info.iteration == 1 {

@@ -44,6 +44,10 @@ pub struct DepthPriorLossSettings {
     pub disparity: bool,
     /// Multiplies the loss and the gradients.
     pub lambda: f32,
+    /// The depth gradient is added to what `grad_depth` holds (another term's gradient with
+    /// respect to the same depth: a 2DGS step's surface losses) instead of overwriting it;
+    /// `grad_alpha` is always overwritten.
+    pub accumulate_depth: bool,
 }
 
 crate::bindings! {
@@ -98,6 +102,7 @@ struct Params {
     lambda: f32,
     scale: f32,
     offset: f32,
+    accumulate: u32,
 }
 
 /// The frame's buffers the loss reads: `[P]` f32 each, `P = width · height`; `prior` is 0 (or
@@ -162,7 +167,8 @@ impl DepthPriorLoss {
     }
 
     /// Records the loss of `input` with `settings`: `loss_out` = [lambda · L, L], and
-    /// `grad_depth`, `grad_alpha` = lambda · dL/d(depth, alpha) at every pixel (overwritten).
+    /// `grad_depth`, `grad_alpha` = lambda · dL/d(depth, alpha) at every pixel (overwritten;
+    /// `grad_depth` added to with `settings.accumulate_depth`).
     #[allow(clippy::too_many_arguments)]
     pub fn record<'a>(
         &'a self,
@@ -203,6 +209,7 @@ impl DepthPriorLoss {
             chunk_pixels,
             global_weight: 1.0,
             lambda: settings.lambda,
+            accumulate: u32::from(settings.accumulate_depth),
             ..Params::default()
         };
         match settings.kind {

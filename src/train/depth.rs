@@ -271,12 +271,20 @@ impl DepthStep {
                 )
             }
         };
-        Ok(DepthPriorLossSettings { kind, disparity: self.opts.kind == PriorKind::Disparity, lambda: lambda as f32 })
+        Ok(DepthPriorLossSettings {
+            kind,
+            disparity: self.opts.kind == PriorKind::Disparity,
+            lambda: lambda as f32,
+            accumulate_depth: false,
+        })
     }
 
     /// Records the depth term of the frame whose expected depth and alpha are `depth`, `alpha`
     /// (`width × height`): its loss and the gradients in [`grad_depth`](Self::grad_depth),
-    /// [`grad_alpha`](Self::grad_alpha).
+    /// [`grad_alpha`](Self::grad_alpha), or, with `add_depth_gradient_to`, the depth gradient
+    /// added to that buffer (which holds another term's gradient with respect to the same
+    /// depth: a 2DGS step's surface losses) and `grad_depth` left alone.
+    #[allow(clippy::too_many_arguments)]
     pub fn record<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -285,10 +293,13 @@ impl DepthStep {
         width: u32,
         height: u32,
         settings: &DepthPriorLossSettings,
+        add_depth_gradient_to: Option<&'a Buffer>,
     ) -> Result<()> {
         rec.copy(&self.staging, &self.prior_values, 4 * u64::from(width) * u64::from(height))?;
         let input = DepthPriorInput { depth, alpha, prior: &self.prior_values, width, height };
-        self.loss.record(rec, input, settings, &self.scratch, &self.grad_depth, &self.grad_alpha, &self.out)
+        let settings = DepthPriorLossSettings { accumulate_depth: add_depth_gradient_to.is_some(), ..*settings };
+        let grad_depth = add_depth_gradient_to.unwrap_or(&self.grad_depth);
+        self.loss.record(rec, input, &settings, &self.scratch, grad_depth, &self.grad_alpha, &self.out)
     }
 
     /// [lambda · L, L] of the last recording (the single-submission step reads it from its

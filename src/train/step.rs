@@ -293,9 +293,9 @@ impl LossReadings {
     }
 }
 
-/// The backward's pixel gradients: the loss's image gradient, and (surfels with the surface
-/// losses on) their depth, normal, distortion and median-depth gradients, or (depth priors) the
-/// prior's depth and alpha gradients. A function of the step's fields (not of the step), so
+/// The backward's pixel gradients: the loss's image gradient, (surfels with the surface
+/// losses on) their depth, normal, distortion and median-depth gradients, and (depth priors)
+/// the prior's depth and alpha gradients (its depth gradient summed with the surface losses'). A function of the step's fields (not of the step), so
 /// the renderer can be borrowed mutably beside it.
 fn pixel_gradients<'s>(
     pixel_grad: &'s Buffer,
@@ -307,8 +307,10 @@ fn pixel_gradients<'s>(
     match (surface_on, surface) {
         (true, Some(st)) => PixelGradients {
             rgb: pixel_grad,
-            depth: (ss.lambda_normal > 0.0 && ss.depth_ratio < 1.0).then_some(&st.grad_depth),
-            alpha: None,
+            // The surface losses' expected-depth gradient, which holds the prior's too
+            // (DepthStep::record adds it there), or the prior's alone.
+            depth: surface_depth_gradient(surface, ss, surface_on).or(depth.map(|d| &d.grad_depth)),
+            alpha: depth.map(|d| &d.grad_alpha),
             normal: (ss.lambda_normal > 0.0).then_some(&st.grad_normal),
             distortion: (ss.lambda_dist > 0.0).then_some(&st.grad_distortion),
             // r = 1: the surface depth is the median depth, its gradient unsplit.
@@ -324,6 +326,13 @@ fn pixel_gradients<'s>(
             ..PixelGradients::rgb(pixel_grad)
         },
     }
+}
+
+/// The surface losses' gradient with respect to the expected depth when this step has one
+/// (a surfel step with the normal loss on and `depth_ratio` < 1; at 1 the surface depth is the
+/// median's): the buffer the depth priors' gradient is added to, so the backward gets both.
+fn surface_depth_gradient(surface: Option<&SurfaceState>, ss: SurfaceStep, surface_on: bool) -> Option<&Buffer> {
+    surface.filter(|_| surface_on && ss.lambda_normal > 0.0 && ss.depth_ratio < 1.0).map(|st| &st.grad_depth)
 }
 
 /// Adds `ms` to the pass `key` of `passes` (appended if new).
@@ -798,7 +807,8 @@ impl TrainStep {
             }
             if let (Some(ds), Some(settings)) = (self.depth.as_ref(), depth_settings.as_ref()) {
                 let (depth, alpha) = self.renderer.depth_alpha_buffers()?;
-                ds.record(&mut rec, depth, alpha, width, height, settings)?;
+                let add_to = surface_depth_gradient(self.surface.as_ref(), self.surface_step, surface_on);
+                ds.record(&mut rec, depth, alpha, width, height, settings, add_to)?;
             }
             rec.timestamp("end")?;
             let t = rec.submit_and_wait()?;
@@ -1001,7 +1011,8 @@ impl TrainStep {
             self.record_losses(&mut rec, self.renderer.color_buffer()?, view, lambda, surface_on)?;
             if let (Some(ds), Some(settings)) = (self.depth.as_ref(), depth_settings.as_ref()) {
                 let (depth, alpha) = self.renderer.depth_alpha_buffers()?;
-                ds.record(&mut rec, depth, alpha, width, height, settings)?;
+                let add_to = surface_depth_gradient(self.surface.as_ref(), self.surface_step, surface_on);
+                ds.record(&mut rec, depth, alpha, width, height, settings, add_to)?;
             }
             rec.timestamp("loss")?;
             let mut values: Vec<(&Buffer, u32)> = vec![(&self.loss_out, 4)];

@@ -131,8 +131,8 @@ pub struct TrainConfig {
     /// [`super::identity::initial_identity`]) and a 1×1 classifier trained beside them. Not
     /// together with `features`.
     pub identity: Option<IdentityTraining>,
-    /// Depth priors (`super::depth`): per-view maps and the depth loss. 3DGS only, not
-    /// together with `identity` yet.
+    /// Depth priors (`super::depth`): per-view maps and the depth loss; with 3DGS or 2DGS
+    /// (summed with the surface losses' depth gradient), features or identity training.
     pub depth: Option<super::depth::DepthTraining>,
     /// MCMC densification (`super::mcmc`, `--strategy mcmc`) instead of the 3DGS clone / split
     /// / prune: at the densification schedule's iterations dead Gaussians are relocated and
@@ -332,13 +332,6 @@ impl TrainConfig {
         }
         if let Some(d) = &self.depth {
             d.validate()?;
-            if self.identity.is_some() || self.mode != SplatKind::Gaussian3d {
-                return Err(Error::InvalidArgument(
-                    "--depth works with 3DGS training (with or without --features), not with --objects or --mode \
-                     2dgs yet"
-                        .into(),
-                ));
-            }
         }
         Ok(())
     }
@@ -433,6 +426,9 @@ pub struct StepInfo {
     pub identity_3d_loss: Option<f32>,
     /// With the high-frequency loss on: its unweighted value (`loss` includes λ times it).
     pub hf_loss: Option<f32>,
+    /// With depth priors: the unweighted depth loss of the step (`loss` includes its weight
+    /// times it).
+    pub depth_loss: Option<f32>,
 }
 
 /// What the caller hears about while training.
@@ -969,6 +965,7 @@ pub fn train(
             identity_3d_loss: result.identity_3d_loss,
             identity_loss: config.identity.is_some().then_some(result.identity_loss),
             hf_loss: (config.lambda_hf > 0.0).then_some(result.hf_loss),
+            depth_loss: stepper.depth.as_ref().map(|d| d.last_loss),
         });
         if config.identity.is_some() {
             if recent_identity_losses.len() == views.len() {
