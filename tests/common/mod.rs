@@ -13,35 +13,88 @@ use vksplat::reference::{self, ProjectedGaussian};
 use vksplat::render::Renderer;
 use vksplat::vk::{Context, ContextOptions};
 
-/// The shared context. Validation is always on in tests (VKSPLAT_VALIDATION is forced).
-pub fn ctx() -> Arc<Context> {
-    static CTX: OnceLock<Arc<Context>> = OnceLock::new();
-    CTX.get_or_init(|| {
-        let mut opts = ContextOptions::from_env();
-        opts.validation = true;
-        // VKSPLAT_TEST_TUNE="key=value,key=value": profile overrides for this binary's shared
-        // context (tools/test.sh runs some binaries with wide_always=on). Tests only: the
-        // library never reads kernel shapes from the environment.
-        if let Ok(tune) = std::env::var("VKSPLAT_TEST_TUNE") {
-            opts.tune = vksplat::vk::ProfileOverride::parse_list(&tune).expect("VKSPLAT_TEST_TUNE: key=value,...");
-        }
-        let ctx = Context::with_options(&opts).expect("create Vulkan context (is mesa-vulkan-drivers installed?)");
-        eprintln!(
-            "test device: {} subgroup {} profile {}",
-            ctx.info().name,
-            ctx.info().subgroup_size,
-            ctx.profile().summary()
-        );
-        ctx
-    })
-    .clone()
+/// The contexts of this binary's tests: one per test thread running at once (libtest runs
+/// `RUST_TEST_THREADS`, by default the core count). Each context has its own queue, and
+/// lavapipe compiles a pipeline (LLVM, most of a short test's time) at its first dispatch,
+/// on the queue's thread: one shared context would compile every test's shaders one after
+/// another on one core.
+const CONTEXT_SLOTS: usize = 4;
+
+struct Slots {
+    contexts: [OnceLock<Arc<Context>>; CONTEXT_SLOTS],
+    renderers: [OnceLock<Mutex<Renderer>>; CONTEXT_SLOTS],
+    /// Test threads using each slot now.
+    users: Mutex<[usize; CONTEXT_SLOTS]>,
 }
 
-/// One renderer per test binary (pipelines are built once), locked for the caller: tests of a
+fn slots() -> &'static Slots {
+    static SLOTS: OnceLock<Slots> = OnceLock::new();
+    SLOTS.get_or_init(|| Slots {
+        contexts: Default::default(),
+        renderers: Default::default(),
+        users: Mutex::new([0; CONTEXT_SLOTS]),
+    })
+}
+
+/// This thread's slot: taken at its first call (the least used of the first `threads`), given
+/// back when the thread (a test) ends.
+struct SlotGuard(usize);
+
+impl Drop for SlotGuard {
+    fn drop(&mut self) {
+        let mut users = slots().users.lock().unwrap_or_else(|p| p.into_inner());
+        users[self.0] -= 1;
+    }
+}
+
+fn slot() -> usize {
+    thread_local! {
+        static SLOT: SlotGuard = {
+            let threads = std::env::var("RUST_TEST_THREADS")
+                .ok()
+                .and_then(|v| v.parse::<usize>().ok())
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+                .clamp(1, CONTEXT_SLOTS);
+            let mut users = slots().users.lock().unwrap_or_else(|p| p.into_inner());
+            let i = (0..threads).min_by_key(|&i| (users[i], i)).unwrap_or(0);
+            users[i] += 1;
+            SlotGuard(i)
+        };
+    }
+    SLOT.with(|s| s.0)
+}
+
+/// The test's context (one per concurrently running test thread, see [`CONTEXT_SLOTS`]; a
+/// test sees the same one throughout). Validation is always on in tests (VKSPLAT_VALIDATION
+/// is forced).
+pub fn ctx() -> Arc<Context> {
+    slots().contexts[slot()]
+        .get_or_init(|| {
+            let mut opts = ContextOptions::from_env();
+            opts.validation = true;
+            // VKSPLAT_TEST_TUNE="key=value,key=value": profile overrides for this binary's
+            // contexts (tools/test.sh runs some binaries with wide_always=on). Tests only: the
+            // library never reads kernel shapes from the environment.
+            if let Ok(tune) = std::env::var("VKSPLAT_TEST_TUNE") {
+                opts.tune = vksplat::vk::ProfileOverride::parse_list(&tune).expect("VKSPLAT_TEST_TUNE: key=value,...");
+            }
+            let ctx = Context::with_options(&opts).expect("create Vulkan context (is mesa-vulkan-drivers installed?)");
+            eprintln!(
+                "test device: {} subgroup {} profile {}",
+                ctx.info().name,
+                ctx.info().subgroup_size,
+                ctx.profile().summary()
+            );
+            ctx
+        })
+        .clone()
+}
+
+/// One renderer per context (pipelines are built once), locked for the caller: tests of a
 /// binary run in parallel threads and a frame's buffers live in the renderer.
 pub fn renderer() -> MutexGuard<'static, Renderer> {
-    static R: OnceLock<Mutex<Renderer>> = OnceLock::new();
-    R.get_or_init(|| Mutex::new(Renderer::new(&ctx()).expect("renderer pipelines")))
+    slots().renderers[slot()]
+        .get_or_init(|| Mutex::new(Renderer::new(&ctx()).expect("renderer pipelines")))
         .lock()
         .unwrap_or_else(|p| p.into_inner())
 }
