@@ -318,8 +318,8 @@ fn scaled_error(got: &[f32], want: &[f64], floor: f64) -> f64 {
 }
 
 fn loss() -> &'static FeatureLoss {
-    static LOSS: std::sync::OnceLock<FeatureLoss> = std::sync::OnceLock::new();
-    LOSS.get_or_init(|| FeatureLoss::new(&common::ctx()).expect("feature loss pipelines"))
+    static LOSS: common::PerContext<FeatureLoss> = common::PerContext::new();
+    LOSS.get(|ctx| FeatureLoss::new(ctx).expect("feature loss pipelines"))
 }
 
 #[test]

@@ -22,8 +22,8 @@ use vksplat::reference::identity_consistency::{consistency_loss, knn};
 use vksplat::vk::Buffer;
 
 fn term() -> &'static IdentityConsistency {
-    static T: std::sync::OnceLock<IdentityConsistency> = std::sync::OnceLock::new();
-    T.get_or_init(|| IdentityConsistency::new(&common::ctx()).expect("consistency pipelines"))
+    static T: common::PerContext<IdentityConsistency> = common::PerContext::new();
+    T.get(|ctx| IdentityConsistency::new(ctx).expect("consistency pipelines"))
 }
 
 fn f64s(v: &[f32]) -> Vec<f64> {

@@ -24,8 +24,8 @@ use vksplat::scene::{sh_coeffs, GaussianScene};
 use vksplat::vk::Buffer;
 
 fn loss() -> &'static IdentityLoss {
-    static LOSS: std::sync::OnceLock<IdentityLoss> = std::sync::OnceLock::new();
-    LOSS.get_or_init(|| IdentityLoss::new(&common::ctx()).expect("identity loss pipelines"))
+    static LOSS: common::PerContext<IdentityLoss> = common::PerContext::new();
+    LOSS.get(|ctx| IdentityLoss::new(ctx).expect("identity loss pipelines"))
 }
 
 fn f64s(v: &[f32]) -> Vec<f64> {

@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
 use vksplat::kernels::{Gather, RadixSort, SortVariant};
 use vksplat::vk::{Buffer, Context, Recorder};
@@ -13,11 +13,11 @@ const SIZES: &[usize] = &[0, 1, 7, 255, 256, 257, 4095, 65537, (1 << 20) + 3];
 
 /// Both kernel shapes, so each is tested on every device (the default picks one by type).
 fn sorters() -> &'static [RadixSort] {
-    static SORTS: OnceLock<Vec<RadixSort>> = OnceLock::new();
-    SORTS.get_or_init(|| {
+    static SORTS: common::PerContext<Vec<RadixSort>> = common::PerContext::new();
+    SORTS.get(|ctx| {
         [SortVariant::Ballot, SortVariant::SerialRuns]
             .into_iter()
-            .map(|v| RadixSort::with_variant(&common::ctx(), v).expect("radix sort pipelines"))
+            .map(|v| RadixSort::with_variant(ctx, v).expect("radix sort pipelines"))
             .collect()
     })
 }

@@ -64,6 +64,28 @@ fn slot() -> usize {
     SLOT.with(|s| s.0)
 }
 
+/// A value built once per test context: kernels (their pipelines belong to one context) that
+/// a binary's tests share. A plain `static OnceLock` would hand one context's pipelines to
+/// tests running on another (a crash in the validation layer, or worse).
+pub struct PerContext<T>([OnceLock<T>; CONTEXT_SLOTS]);
+
+impl<T> PerContext<T> {
+    pub const fn new() -> Self {
+        Self([const { OnceLock::new() }; CONTEXT_SLOTS])
+    }
+
+    /// The calling test's value, made with its context on first use.
+    pub fn get(&self, make: impl FnOnce(&Arc<Context>) -> T) -> &T {
+        self.0[slot()].get_or_init(|| make(&ctx()))
+    }
+}
+
+impl<T> Default for PerContext<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// The test's context (one per concurrently running test thread, see [`CONTEXT_SLOTS`]; a
 /// test sees the same one throughout). Validation is always on in tests (VKSPLAT_VALIDATION
 /// is forced).
