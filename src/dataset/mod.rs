@@ -14,6 +14,7 @@
 //! `round(w / d)` with Python's round-half-to-even.
 
 pub mod colmap;
+pub mod composite;
 mod init;
 pub mod nerf_synthetic;
 mod pixels;
