@@ -109,6 +109,19 @@ fn cli_extract_and_remove_write_plys() {
     let got = vksplat::io::load_ply(&sel).expect("load").scene;
     assert_eq!(got.means, want.iter().map(|&i| s.means[i]).collect::<Vec<_>>());
     assert_eq!(codes(&got), want.iter().flat_map(|&i| codes(&s)[i * DIM..(i + 1) * DIM].to_vec()).collect::<Vec<_>>());
+    // A training output folder stands for its latest PLY (and the classifier beside it).
+    let run = dir.join("run");
+    for n in [3, 12] {
+        let it = run.join(format!("point_cloud/iteration_{n}"));
+        std::fs::create_dir_all(&it).expect("mkdir");
+        let scene = if n == 12 { s.clone() } else { s.select(&[0, 1, 2]) };
+        vksplat::io::save_ply(it.join("point_cloud.ply"), &scene, None).expect("save");
+        save_classifier(it.join(CLASSIFIER_FILE), &classifier()).expect("classifier");
+    }
+    let from_run = dir.join("from-run.ply");
+    let o = vksplat(&["extract", &p(&run), "--ids", "2,3", "-o", &p(&from_run)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(vksplat::io::load_ply(&from_run).expect("load").scene, got, "the folder's latest PLY");
     let o = vksplat(&["extract", &p(&ply), "--ids", "2,3", "--remove", "-o", &p(&rem)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(vksplat::io::load_ply(&rem).expect("load").scene.len(), s.len() - want.len());

@@ -158,7 +158,8 @@ struct SegmentArgs {
 
 #[derive(clap::Args)]
 struct ExtractArgs {
-    /// The scene: a PLY with identity codes (obj_dc_0 ...).
+    /// The scene: a PLY with identity codes (obj_dc_0 ...), or a training output folder (its
+    /// latest point_cloud/iteration_N/point_cloud.ply).
     scene: PathBuf,
     /// Object ids, comma-separated (e.g. 4,5).
     #[arg(long, value_delimiter = ',', required = true)]
@@ -1245,14 +1246,16 @@ fn load_scene_classifier(path: &Path) -> Result<vksplat::kernels::ClassifierPara
 }
 
 fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let classifier_path = scene_classifier_path(&args.scene, args.classifier.as_deref());
-    let inputs: Vec<(&str, &Path)> = vec![("scene", args.scene.as_path()), ("classifier", classifier_path.as_path())];
+    // A training output folder stands for its latest PLY (as for eval).
+    let scene = vksplat::train::find_scene_ply(&args.scene)?;
+    let classifier_path = scene_classifier_path(&scene, args.classifier.as_deref());
+    let inputs: Vec<(&str, &Path)> = vec![("scene", scene.as_path()), ("classifier", classifier_path.as_path())];
     if !["ply", "splat", "spz"].iter().any(|e| has_extension(&args.output, e)) {
         return Err(format!("-o {}: the file must end in .ply, .splat or .spz", args.output.display()).into());
     }
     check_output_as(&args.output, "-o", &inputs)?;
     let classifier = load_scene_classifier(&classifier_path)?;
-    let loaded = load_scene(&args.scene, None, false)?;
+    let loaded = load_scene(&scene, None, false)?;
     let options = vksplat::train::extract::ExtractOptions {
         ids: args.ids.clone(),
         threshold: args.threshold,
@@ -1260,7 +1263,7 @@ fn extract(args: &ExtractArgs) -> Result<(), Box<dyn std::error::Error>> {
         hull: args.hull,
     };
     let out = vksplat::train::extract::extract(&loaded.scene, &classifier, &options)
-        .map_err(|e| format!("{} with {}: {e}", args.scene.display(), classifier_path.display()))?;
+        .map_err(|e| format!("{} with {}: {e}", scene.display(), classifier_path.display()))?;
     for n in vksplat::io::save_scene(&args.output, &out, loaded.kind)? {
         note!("note: {}: {n}", args.output.display());
     }
