@@ -328,14 +328,20 @@ fn signature(s: &GaussianScene, cam: &Camera, kind: SplatKind) -> Vec<u64> {
 }
 
 /// dL/dfeatures exactly: Σ over pixels of u · (the splat's blend weight there).
-fn feature_gradients(s: &GaussianScene, cam: &Camera, kind: SplatKind, w: &Weights) -> Vec<f64> {
+/// The exact feature gradients `Σ_pixels weight · dL/dF` per splat and channel, and the sums of
+/// the terms' magnitudes `Σ |weight · dL/dF|` (the scale f32 accumulation errs on: the pixel
+/// weights are random-signed, so a sum can be far below its terms).
+fn feature_gradients(s: &GaussianScene, cam: &Camera, kind: SplatKind, w: &Weights) -> (Vec<f64>, Vec<f64>) {
     let c = channels_of(s) as usize;
     let p = (cam.width * cam.height) as usize;
     let mut out = vec![0.0; s.len() * c];
+    let mut magnitude = vec![0.0; s.len() * c];
     let grid = reference::tile_grid(cam.width, cam.height, 16);
     let mut add = |pixel: usize, splat: usize, weight: f64| {
         for ch in 0..c {
-            out[splat * c + ch] += f64::from(w.features[ch * p + pixel]) * weight;
+            let term = f64::from(w.features[ch * p + pixel]) * weight;
+            out[splat * c + ch] += term;
+            magnitude[splat * c + ch] += term.abs();
         }
     };
     match project(s, cam, kind) {
@@ -362,7 +368,7 @@ fn feature_gradients(s: &GaussianScene, cam: &Camera, kind: SplatKind, w: &Weigh
             }
         }
     }
-    out
+    (out, magnitude)
 }
 
 /// A case clear of the blend thresholds (so the GPU's f32 blend decides as the reference).
@@ -441,6 +447,8 @@ fn run_backward(
 /// surfel quaternion gradient off by 2.4e-5 of the largest with the 1e-2 floor
 /// (VKSPLAT_TEST_SEED=1797599312468494646).
 const TINY: f64 = 1e-2;
+/// The feature gradients' error floor as a fraction of the sum of their terms' magnitudes.
+const FEATURE_MAGNITUDE_FLOOR: f64 = 1e-2;
 const TINY_SURFEL_PARAMETERS: f64 = 5e-2;
 
 #[test]
@@ -498,7 +506,7 @@ fn check_feature_gradients(shape: Option<u32>, modes: &[BackwardMode], seed_name
             |x| signature(x, &cam, kind) == base,
         );
         skipped_total += skipped;
-        let want_features = feature_gradients(&s, &cam, kind, &w);
+        let (want_features, feature_magnitudes) = feature_gradients(&s, &cam, kind, &w);
         let mut r = renderer();
         {
             r.set_blend_backward_workgroup(shape).expect("backward pipelines");
@@ -514,7 +522,11 @@ fn check_feature_gradients(shape: Option<u32>, modes: &[BackwardMode], seed_name
                 for (i, (&g, &f)) in got_features.iter().zip(&want_features).enumerate() {
                     let g = f64::from(g);
                     assert!(g.is_finite(), "{}", what(&format!("feature gradient {i} is {g}")));
-                    let err = (g - f).abs() / f.abs().max(TINY * largest).max(1e-30);
+                    // Measured against the sum's terms too: f32 sums of random-signed terms
+                    // err by ~1e-7 of the terms' magnitude, which cancellation can make 1e-4 of
+                    // the sum (VKSPLAT_TEST_SEED=1797593705050364991: 5.8e-4 of it).
+                    let floor = f.abs().max(TINY * largest).max(FEATURE_MAGNITUDE_FLOOR * feature_magnitudes[i]);
+                    let err = (g - f).abs() / floor.max(1e-30);
                     worst[4] = worst[4].max(err);
                     assert!(err <= feature_tolerance, "{}", what(&format!("feature {i}: gpu {g:e} want {f:e}")));
                 }
