@@ -11,6 +11,7 @@ mod common;
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
 use common::train::{lego, out_dir, Record, DATA};
 use vksplat::dataset::{keep_sparse_train_views, load_dataset, Dataset, DatasetOptions};
@@ -18,7 +19,7 @@ use vksplat::io::{load_ply, save_npy_f32, save_png_rgb};
 use vksplat::reference::depth_loss::PriorKind;
 use vksplat::render::{GpuScene, RenderOptions};
 use vksplat::scene::GaussianScene;
-use vksplat::train::depth::{load_depth_priors, DepthLossKind, DepthTraining};
+use vksplat::train::depth::{load_depth_priors, DepthLossKind, DepthPrior, DepthTraining};
 use vksplat::train::{train, TrainConfig};
 
 #[test]
@@ -189,16 +190,29 @@ fn the_loss_mask_leaves_pixels_out_of_the_depth_term() {
     }
 }
 
+/// A random disparity prior valid everywhere (values in [0.1, 1)) for `pixels` pixels, and
+/// Pearson settings at λ 0.5 for it.
+fn random_prior(g: &mut common::Gen, pixels: u32) -> (Arc<DepthPrior>, DepthTraining) {
+    let values: Vec<f64> = (0..pixels).map(|_| f64::from(g.range(0.1, 1.0))).collect();
+    let prior = DepthPrior { valid: vec![true; values.len()], values, scale_offset: (1.0, 0.0) };
+    let opts = DepthTraining {
+        dir: std::path::PathBuf::new(),
+        kind: PriorKind::Disparity,
+        loss: DepthLossKind::Pearson,
+        lambda: 0.5,
+    };
+    (Arc::new(prior), opts)
+}
+
 /// Depth priors with feature training (allowed since the depth term runs on the GPU beside the
 /// feature loss, 2026-12-18): one step with both adds the depth term's weighted loss to the
 /// total, and its gradient reaches the parameters through the feature step's backward.
 #[test]
 fn depth_priors_train_with_features() {
-    use std::sync::Arc;
     use vksplat::attributes::{AttributeSpec, LearningRates};
     use vksplat::camera::Camera;
     use vksplat::kernels::FeatureLossConfig;
-    use vksplat::train::depth::{DepthPrior, DepthStep};
+    use vksplat::train::depth::DepthStep;
     use vksplat::train::{StepFeatureTarget, StepView, TrainStep};
     use vksplat::vk::Buffer;
 
@@ -216,14 +230,7 @@ fn depth_priors_train_with_features() {
     let feature_target =
         Buffer::from_slice(&ctx, "features", &(0..c * w * h).map(|_| g.range(-1.0, 1.0)).collect::<Vec<_>>())
             .expect("feature target");
-    let values: Vec<f64> = (0..w * h).map(|_| f64::from(g.range(0.1, 1.0))).collect();
-    let prior = Arc::new(DepthPrior { valid: vec![true; values.len()], values, scale_offset: (1.0, 0.0) });
-    let opts = DepthTraining {
-        dir: std::path::PathBuf::new(),
-        kind: PriorKind::Disparity,
-        loss: DepthLossKind::Pearson,
-        lambda: 0.5,
-    };
+    let (prior, opts) = random_prior(&mut g, w * h);
     let step_with = |depth: bool| {
         let scene = GpuScene::upload(&ctx, &host).expect("upload");
         let m = GpuScene::zeros_like(&ctx, &scene).expect("m");
@@ -262,11 +269,10 @@ fn depth_priors_train_with_features() {
 /// depth is the median (its own gradient slot) and the prior keeps the expected depth's.
 #[test]
 fn depth_priors_and_surface_losses_add_in_a_surfel_step() {
-    use std::sync::Arc;
     use vksplat::attributes::LearningRates;
     use vksplat::camera::Camera;
     use vksplat::scene::SplatKind;
-    use vksplat::train::depth::{DepthPrior, DepthStep};
+    use vksplat::train::depth::DepthStep;
     use vksplat::train::{StepView, SurfaceStep, TrainStep};
     use vksplat::vk::Buffer;
 
@@ -279,14 +285,7 @@ fn depth_priors_and_surface_losses_add_in_a_surfel_step() {
         Camera::look_at(w, h, w as f32, w as f32, glam::Vec3::ZERO, glam::Vec3::new(0.0, 0.0, 4.0), glam::Vec3::NEG_Y);
     let target = Buffer::from_slice(&ctx, "target", &(0..3 * w * h).map(|_| g.range(0.2, 0.8)).collect::<Vec<_>>())
         .expect("target");
-    let values: Vec<f64> = (0..w * h).map(|_| f64::from(g.range(0.1, 1.0))).collect();
-    let prior = Arc::new(DepthPrior { valid: vec![true; values.len()], values, scale_offset: (1.0, 0.0) });
-    let opts = DepthTraining {
-        dir: std::path::PathBuf::new(),
-        kind: PriorKind::Disparity,
-        loss: DepthLossKind::Pearson,
-        lambda: 0.5,
-    };
+    let (prior, opts) = random_prior(&mut g, w * h);
     let step_with = |surface: SurfaceStep, depth: bool| {
         let scene = GpuScene::upload_as(&ctx, &host, SplatKind::Surfel2d).expect("upload");
         let m = GpuScene::zeros_like(&ctx, &scene).expect("m");

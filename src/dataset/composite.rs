@@ -51,7 +51,8 @@ pub struct CompositeOptions {
     /// Fraction of the pixels on an id boundary whose label is replaced by a neighbour's in
     /// the mask (exact ids stay in `truth/ids`).
     pub label_noise: f64,
-    /// Standard deviation of the noise added to the prior, as a fraction of its range.
+    /// Standard deviation of the noise added to the prior, as a fraction of the disparity
+    /// term at depth 2 (`PRIOR_SCALE / 2`; the objects lie at depths of about 2 to 4).
     pub depth_noise: f64,
     pub seed: u64,
 }
@@ -197,7 +198,8 @@ pub fn make_composite(options: &CompositeOptions, out: &Path) -> Result<Composit
             (0..n).map(|i| if truth[i] != 0 && image.depth[i] > 0.0 { image.depth[i] as f32 } else { 0.0 }).collect();
         let shape = [size as usize, size as usize];
         save_npy_f32(out.join("truth/depth").join(format!("{name}.npy")), &shape, &depth)?;
-        let spread = PRIOR_SCALE / 2.0; // disparity range of depths 2..∞ at scale a: about a/2
+        // The noise's σ: a fraction of the prior at depth 2 (the objects lie at depths ≈ 2–4).
+        let spread = PRIOR_SCALE / 2.0;
         let prior: Vec<f32> = depth
             .iter()
             .map(|&z| {

@@ -295,8 +295,9 @@ impl LossReadings {
 
 /// The backward's pixel gradients: the loss's image gradient, (surfels with the surface
 /// losses on) their depth, normal, distortion and median-depth gradients, and (depth priors)
-/// the prior's depth and alpha gradients (its depth gradient summed with the surface losses'). A function of the step's fields (not of the step), so
-/// the renderer can be borrowed mutably beside it.
+/// the prior's depth and alpha gradients (its depth gradient summed with the surface
+/// losses'). A function of the step's fields (not of the step), so the renderer can be
+/// borrowed mutably beside it.
 fn pixel_gradients<'s>(
     pixel_grad: &'s Buffer,
     surface: Option<&'s SurfaceState>,
