@@ -142,7 +142,10 @@ fn the_draw_follows_its_integer_cdf_exactly_and_never_picks_the_dead() {
                     assert_eq!(w, 0, "Gaussian {i}: weight {w} for a NaN / excluded dead Gaussian");
                 } else {
                     let want = (o * scale).round().max(1.0);
-                    assert!((f64::from(w) - want).abs() <= 1.0, "Gaussian {i}: weight {w}, want {want}");
+                    // The GPU's f32 sigmoid is a few ulps off the f64 one: at weights of ~7e6
+                    // that is a unit or two (VKSPLAT_TEST_SEED=1797511873450188969: off by 2).
+                    let tolerance = 1.0 + 4e-7 * want;
+                    assert!((f64::from(w) - want).abs() <= tolerance, "Gaussian {i}: weight {w}, want {want}");
                 }
                 sum += w;
                 cdf.push(sum);
