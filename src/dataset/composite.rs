@@ -221,9 +221,7 @@ pub fn make_composite(options: &CompositeOptions, out: &Path) -> Result<Composit
     let fov = 2.0 * (0.5 * size as f64 / f64::from(focal)).atan();
     write_json(&out.join("transforms_train.json"), &serde_json::json!({ "camera_angle_x": fov, "frames": frames }))?;
     write_json(&out.join("objects.json"), &serde_json::json!({ "objects": objects, "background": 0 }))?;
-    let mut truth_scene = scene.clone();
-    truth_scene.extra.clear();
-    save_ply(out.join("truth/scene.ply"), &truth_scene, None)?;
+    save_ply(out.join("truth/scene.ply"), &scene, None)?;
     let sources_txt = "Composed by vksplat (src/dataset/composite.rs) from ../shared/data:\n\
          - 3dgs-ply-donut-sh0/donut_fused.ply (see that folder's SOURCE.md and LICENSE.GSHairLoD)\n\
          - 3dgs-ply-fruit-drops/fruit_drops_minimal_inria62.ply (SOURCE.md, LICENSE.supersplat)\n\
